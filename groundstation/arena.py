@@ -1,0 +1,1 @@
+"""groundstation.arena (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""groundstation.discovery (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""groundstation.hj (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""groundstation.link (placeholder; see docs/architecture.md)."""

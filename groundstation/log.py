@@ -1,0 +1,1 @@
+"""groundstation.log (placeholder; see docs/architecture.md)."""

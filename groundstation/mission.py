@@ -1,0 +1,1 @@
+"""groundstation.mission (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""groundstation.paths (placeholder; see docs/architecture.md)."""

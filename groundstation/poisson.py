@@ -1,0 +1,1 @@
+"""groundstation.poisson (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""Camera sources and the roof-tag tracker: images and geometry, no planners."""

@@ -1,0 +1,1 @@
+"""protocol.codec (placeholder; see docs/architecture.md)."""

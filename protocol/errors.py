@@ -1,0 +1,1 @@
+"""protocol.errors (placeholder; see docs/architecture.md)."""

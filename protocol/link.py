@@ -1,0 +1,1 @@
+"""protocol.link (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""protocol.messages (placeholder; see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""protocol.signing (placeholder; see docs/architecture.md)."""
