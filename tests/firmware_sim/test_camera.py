@@ -31,7 +31,8 @@ def _pose_from_frame(cam: Camera, det: cv2.aruco.ArucoDetector, frame: np.ndarra
     if ids is None:
         return None
     found = {int(i): c.reshape(4, 2) for i, c in zip(ids.ravel(), corners, strict=True)}
-    src, dst = [], []
+    src: list[np.ndarray] = []
+    dst: list[list[float]] = []
     for mk in cam.testbed.corner_markers:
         assert mk.id in found, f"corner marker {mk.id} not detected"
         s = mk.size / 2
@@ -64,7 +65,7 @@ def test_frame_format(cam: Camera) -> None:
     jpg = cam.render_jpeg((70.0, 70.0, 0.0), 0.0)
     assert jpg[:2] == b"\xff\xd8"
     dec = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
-    assert dec.shape == (720, 1280)
+    assert dec is not None and dec.shape == (720, 1280)
 
 
 def test_pose_recovered_within_3mm_across_arena(cam: Camera) -> None:
