@@ -1,0 +1,526 @@
+"""Path following and maneuver execution: pure logic, time passed in, no I/O.
+
+The :class:`Controller` turns the latest pose of the car into a steering setpoint
+``(curvature, speed)`` at every control tick (the executive calls :meth:`Controller.update` at
+>= 10 Hz and sends the result as a ``Command``). Its modes:
+
+- ``FOLLOW``: pure pursuit along the current HJ path towards a measurement target. It asks for a
+  new path (``replan``) every ``replan_distance`` cm of travel and whenever the car strays more
+  than ``stray_distance`` cm from the path (the paper's blue circles), and reports ``arrived``
+  when the car has reached the end of the path.
+- ``MANEUVER``: one of Algorithm 2's primitives (curvature, direction, distance) driven open
+  loop on the measured travel.
+- ``DWELL``: stopped at a measurement point; :class:`Dwell` averages the samples taken after the
+  car has settled.
+- ``IDLE``: stopped.
+
+Safety, checked on every tick whatever the mode: the car is stopped (speed 0) when the pose is
+older than ``pose_timeout`` (tag unseen), when the link is degraded, and whenever the arc the
+command would drive over the next ``check_horizon`` seconds (extended by half the car's length)
+comes closer than ``clearance_min`` to an obstacle or wall. A blocked arc is first retried at
+half speed; if it is still blocked the car stops and, after ``blocked_recovery_s``, backs off
+straight by ``recovery_distance`` when that is free.
+
+Units: cm, s, radians; curvature in 1/cm (+ = left), speed in cm/s (negative = reverse).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "ClearanceMap",
+    "ControlOutput",
+    "Controller",
+    "ControllerSettings",
+    "Dwell",
+    "DwellResult",
+    "Maneuver",
+    "Mode",
+    "Pose",
+    "arc_points",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """Pose of the car's reference point: x, y in cm, theta in rad (CCW from +x), t in s."""
+
+    x: float
+    y: float
+    theta: float
+    t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Maneuver:
+    """A motion primitive: drive at ``curvature`` (1/cm, + left) in ``direction`` (+1 forward,
+    -1 reverse) for ``distance`` cm of travel."""
+
+    curvature: float
+    direction: int
+    distance: float
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    speed: float = 10.0
+    """Cruise speed, cm/s (the car's limit is 15)."""
+    min_speed: float = 3.0
+    """Slowest forward speed while approaching a target, cm/s."""
+    maneuver_speed: float = 6.0
+    """Speed of Algorithm 2's primitives and of the back-off, cm/s."""
+    rho: float = 15.0
+    """Minimum turning radius, cm: |curvature| <= 1/rho."""
+    lookahead: float = 6.0
+    """Pure-pursuit look-ahead distance along the path, cm."""
+    arrive_tolerance: float = 2.0
+    """Arrived when this close to the end of the path, cm."""
+    overshoot_tolerance: float = 5.0
+    """Also arrived when past the end of the path and within this distance of it, cm."""
+    slow_radius: float = 10.0
+    """Start slowing down this far from the end of the path, cm."""
+    replan_distance: float = 20.0
+    """Re-extract the path after this much travel, cm (the paper's blue circles)."""
+    stray_distance: float = 3.0
+    """Re-extract the path when the car is this far from it, cm."""
+    pose_timeout: float = 0.3
+    """Stop when the newest pose is older than this, s."""
+    check_horizon: float = 0.5
+    """Look-ahead time of the collision check, s."""
+    clearance_min: float = 2.2
+    """Smallest allowed clearance of the car's reference point along the checked arc, cm."""
+    car_length: float = 7.0
+    """Length of the car, cm; half of it extends the checked arc beyond the reference point."""
+    dwell: float = 1.0
+    """Averaging time at a measurement point, s."""
+    settle: float = 0.3
+    """Time after stopping before samples count, s."""
+    blocked_recovery_s: float = 1.0
+    """Time blocked before backing off, s."""
+    recovery_distance: float = 5.0
+    """Back-off distance, cm."""
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "min_speed", "maneuver_speed", "rho", "lookahead",
+                     "arrive_tolerance", "replan_distance", "stray_distance", "pose_timeout",
+                     "check_horizon", "dwell"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ControllerSettings.{name} must be > 0, got {v!r}")
+
+
+class Mode(enum.Enum):
+    IDLE = "idle"
+    FOLLOW = "follow"
+    MANEUVER = "maneuver"
+    DWELL = "dwell"
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One tick's setpoint and what happened.
+
+    ``hold`` names why the car is held still (``""`` when it is not): ``"stale-pose"``,
+    ``"link"``, ``"blocked"``, ``"no-path"``. ``replan`` asks the executive for a new path from
+    ``pose`` (the reason in ``replan_reason``). ``arrived``, ``maneuver_done`` and
+    ``dwell_done`` are edge events (true on one tick only).
+    """
+
+    curvature: float
+    speed: float
+    mode: Mode
+    hold: str = ""
+    replan: bool = False
+    replan_reason: str = ""
+    arrived: bool = False
+    maneuver_done: bool = False
+    dwell_done: bool = False
+    cross_track: float = 0.0
+
+
+# --------------------------------------------------------------------------- clearance
+class ClearanceMap:
+    """Distance to the nearest obstacle or wall, cm, looked up at arbitrary floor points.
+
+    ``clearance[iy, ix]`` is the value at ``(x0 + ix * h, y0 + iy * h)`` (row 0 at the bottom);
+    points outside the grid have clearance 0. Built from a free mask with
+    :meth:`from_free_mask` (exact Euclidean distance transform).
+    """
+
+    def __init__(self, clearance: np.ndarray, h: float, origin: tuple[float, float] = (0.0, 0.0)
+                 ) -> None:
+        if clearance.ndim != 2:
+            raise ValueError("clearance must be a 2-D array [ny, nx]")
+        self.clearance = np.ascontiguousarray(clearance, dtype=np.float64)
+        self.h = float(h)
+        self.origin = (float(origin[0]), float(origin[1]))
+
+    @classmethod
+    def from_free_mask(cls, free: np.ndarray, h: float,
+                       origin: tuple[float, float] = (0.0, 0.0)) -> ClearanceMap:
+        """``free[iy, ix]`` True where the floor is free (nodes at ``origin + (ix, iy) * h``).
+        The grid's outer border counts as wall."""
+        from scipy.ndimage import distance_transform_edt
+
+        padded = np.zeros((free.shape[0] + 2, free.shape[1] + 2), dtype=bool)
+        padded[1:-1, 1:-1] = free
+        dist = distance_transform_edt(padded) * h
+        # Distance to the nearest non-free node minus half a cell: the wall lies between nodes.
+        clr = np.maximum(dist[1:-1, 1:-1] - 0.5 * h, 0.0)
+        clr[~free] = 0.0
+        return cls(clr, h, origin)
+
+    def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear clearance at points ``(x, y)`` (same-shape arrays), cm."""
+        c = self.clearance
+        ny, nx = c.shape
+        fx = (np.asarray(x, dtype=np.float64) - self.origin[0]) / self.h
+        fy = (np.asarray(y, dtype=np.float64) - self.origin[1]) / self.h
+        inside = (fx >= 0) & (fy >= 0) & (fx <= nx - 1) & (fy <= ny - 1)
+        fx = np.clip(fx, 0, nx - 1)
+        fy = np.clip(fy, 0, ny - 1)
+        ix = np.minimum(fx.astype(np.int64), nx - 2) if nx > 1 else np.zeros_like(fx, np.int64)
+        iy = np.minimum(fy.astype(np.int64), ny - 2) if ny > 1 else np.zeros_like(fy, np.int64)
+        ax = fx - ix
+        ay = fy - iy
+        ix1 = np.minimum(ix + 1, nx - 1)
+        iy1 = np.minimum(iy + 1, ny - 1)
+        v = ((1 - ax) * (1 - ay) * c[iy, ix] + ax * (1 - ay) * c[iy, ix1]
+             + (1 - ax) * ay * c[iy1, ix] + ax * ay * c[iy1, ix1])
+        return np.where(inside, v, 0.0)
+
+
+def arc_points(x: float, y: float, theta: float, curvature: float, length: float,
+               step: float = 1.0) -> np.ndarray:
+    """Points ``[n, 2]`` along the arc of signed ``length`` (negative = reverse) from the pose,
+    at most ``step`` apart, the start included."""
+    n = max(1, math.ceil(abs(length) / step))
+    s = np.linspace(0.0, length, n + 1)
+    k = curvature
+    if abs(k) < 1e-9:
+        px = x + s * math.cos(theta)
+        py = y + s * math.sin(theta)
+    else:
+        th = theta + k * s
+        px = x + (np.sin(th) - math.sin(theta)) / k
+        py = y - (np.cos(th) - math.cos(theta)) / k
+    return np.stack([px, py], axis=1)
+
+
+# --------------------------------------------------------------------------------- dwell
+@dataclass(frozen=True, slots=True)
+class DwellResult:
+    """Average of the samples of one stop: ``u`` mean signal, ``sigma`` its standard error
+    (from the per-sample sigmas), ``n`` samples, ``saturated`` fraction saturated, ``x, y`` the
+    mean sensor position, ``adc`` the mean raw count."""
+
+    u: float
+    sigma: float
+    n: int
+    saturated: float
+    x: float
+    y: float
+    adc: float
+    t0: float
+    t1: float
+
+
+@dataclass
+class Dwell:
+    """Collects the samples of one stop: those taken in ``[t_start, t_start + duration]``."""
+
+    t_start: float
+    duration: float
+    us: list[float] = field(default_factory=list)
+    sigmas: list[float] = field(default_factory=list)
+    sat: list[bool] = field(default_factory=list)
+    xs: list[float] = field(default_factory=list)
+    ys: list[float] = field(default_factory=list)
+    adcs: list[float] = field(default_factory=list)
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.duration
+
+    def add(self, t: float, u: float, sigma: float, saturated: bool, x: float, y: float,
+            adc: float) -> bool:
+        """Count one calibrated sample taken at ``t`` if it falls in the window."""
+        if not self.t_start <= t <= self.t_end:
+            return False
+        self.us.append(float(u))
+        self.sigmas.append(float(sigma))
+        self.sat.append(bool(saturated))
+        self.xs.append(float(x))
+        self.ys.append(float(y))
+        self.adcs.append(float(adc))
+        return True
+
+    def result(self) -> DwellResult | None:
+        if not self.us:
+            return None
+        n = len(self.us)
+        sig = float(np.sqrt(np.mean(np.square(self.sigmas))) / math.sqrt(n))
+        return DwellResult(float(np.mean(self.us)), sig, n, float(np.mean(self.sat)),
+                           float(np.mean(self.xs)), float(np.mean(self.ys)),
+                           float(np.mean(self.adcs)), self.t_start, self.t_end)
+
+
+# ---------------------------------------------------------------------------- controller
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class Controller:
+    """Pure-logic path follower; see the module docstring.
+
+    ``clearance`` maps point arrays ``(x, y)`` to clearance in cm (a :class:`ClearanceMap`).
+    """
+
+    def __init__(self, settings: ControllerSettings,
+                 clearance: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> None:
+        self.s = settings
+        self.clearance = clearance
+        self.mode = Mode.IDLE
+        self.path: np.ndarray | None = None     # [n, 2] or [n, 3] poses
+        self._cum: np.ndarray | None = None     # arc length at each path node
+        self._idx = 0                           # index of the closest node (monotone)
+        self._fresh = True                      # search the whole path on the next tick
+        self._since_replan = 0.0
+        self._replan_pending = False
+        self._last_pos: tuple[float, float] | None = None
+        self._maneuver: Maneuver | None = None
+        self._maneuver_done_dist = 0.0
+        self._travel = 0.0                      # total measured travel, cm
+        self._blocked_since: float | None = None
+        self._recovering = False
+        self.dwell: Dwell | None = None
+        self.last_clearance = math.inf
+
+    # ---------------------------------------------------------------- mode changes
+    @property
+    def travel(self) -> float:
+        """Total measured travel since construction, cm."""
+        return self._travel
+
+    def idle(self) -> None:
+        self.mode = Mode.IDLE
+        self.path = None
+        self._maneuver = None
+        self.dwell = None
+
+    def follow(self, path: np.ndarray) -> None:
+        """Follow ``path`` ([n, 2+] floor points, first near the car, last at the target)."""
+        p = np.asarray(path, dtype=np.float64)
+        if p.ndim != 2 or p.shape[0] < 1 or p.shape[1] < 2:
+            raise ValueError("path must be an array [n, 2] or [n, 3] with n >= 1")
+        self.path = p[:, :2].copy()
+        seg = np.hypot(np.diff(self.path[:, 0]), np.diff(self.path[:, 1]))
+        self._cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self._idx = 0
+        self._fresh = True
+        self._since_replan = 0.0
+        self._replan_pending = False
+        self._recovering = False
+        self.mode = Mode.FOLLOW
+
+    def maneuver(self, m: Maneuver) -> None:
+        if m.direction not in (1, -1):
+            raise ValueError(f"Maneuver.direction must be +1 or -1, got {m.direction}")
+        if not m.distance > 0:
+            raise ValueError(f"Maneuver.distance must be > 0, got {m.distance}")
+        self._maneuver = m
+        self._maneuver_done_dist = 0.0
+        self._blocked_since = None
+        self.mode = Mode.MANEUVER
+
+    def start_dwell(self, now: float) -> Dwell:
+        self.dwell = Dwell(now + self.s.settle, self.s.dwell)
+        self.mode = Mode.DWELL
+        self.path = None
+        self._maneuver = None
+        return self.dwell
+
+    # ---------------------------------------------------------------- helpers
+    def arc_clear(self, pose: Pose, curvature: float, speed: float) -> float:
+        """Smallest clearance along the arc driven over ``check_horizon`` at ``speed``, extended
+        by half the car's length in the direction of travel (``inf`` when stopped)."""
+        if speed == 0.0:
+            return math.inf
+        length = abs(speed) * self.s.check_horizon + 0.5 * self.s.car_length
+        pts = arc_points(pose.x, pose.y, pose.theta, curvature, math.copysign(length, speed))
+        return float(np.min(self.clearance(pts[:, 0], pts[:, 1])))
+
+    def _project(self, x: float, y: float) -> tuple[int, float, float]:
+        """Closest path segment near the current index: (index, cross-track distance, along-track
+        arc length of the projection)."""
+        assert self.path is not None and self._cum is not None
+        p = self.path
+        n = len(p)
+        if n == 1:
+            return 0, math.hypot(x - p[0, 0], y - p[0, 1]), 0.0
+        lo = self._idx
+        hi = n - 1 if self._fresh else min(n - 1, lo + 60)
+        self._fresh = False
+        a = p[lo:hi]
+        b = p[lo + 1:hi + 1]
+        ab = b - a
+        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+        tt = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) / L2, 0.0, 1.0)
+        qx = a[:, 0] + tt * ab[:, 0]
+        qy = a[:, 1] + tt * ab[:, 1]
+        d = np.hypot(x - qx, y - qy)
+        j = int(np.argmin(d))
+        i = lo + j
+        along = float(self._cum[i] + tt[j] * math.sqrt(L2[j]))
+        return i, float(d[j]), along
+
+    def _lookahead_point(self, along: float) -> tuple[float, float]:
+        assert self.path is not None and self._cum is not None
+        s = along + self.s.lookahead
+        cum = self._cum
+        if s >= cum[-1]:
+            return float(self.path[-1, 0]), float(self.path[-1, 1])
+        i = int(np.searchsorted(cum, s, side="right") - 1)
+        seg = cum[i + 1] - cum[i]
+        f = (s - cum[i]) / seg if seg > 0 else 0.0
+        q = self.path[i] + f * (self.path[i + 1] - self.path[i])
+        return float(q[0]), float(q[1])
+
+    def _pursuit(self, pose: Pose, gx: float, gy: float) -> float:
+        dx, dy = gx - pose.x, gy - pose.y
+        dist = math.hypot(dx, dy)
+        kmax = 1.0 / self.s.rho
+        if dist < 1e-6:
+            return 0.0
+        alpha = _wrap(math.atan2(dy, dx) - pose.theta)
+        if abs(alpha) > math.pi / 2:
+            return math.copysign(kmax, alpha)
+        k = 2.0 * math.sin(alpha) / dist
+        return max(-kmax, min(kmax, k))
+
+    def _safe(self, now: float, pose: Pose, k: float, v: float, mode: Mode,
+              **events: object) -> ControlOutput:
+        """Apply the arc check to a wanted (k, v): full speed, else half, else stop."""
+        for f in (1.0, 0.5):
+            c = self.arc_clear(pose, k, v * f)
+            if c >= self.s.clearance_min:
+                self._blocked_since = None
+                self.last_clearance = c
+                return ControlOutput(k, v * f, mode, **events)  # type: ignore[arg-type]
+        if self._blocked_since is None:
+            self._blocked_since = now
+        return ControlOutput(0.0, 0.0, mode, hold="blocked", **events)  # type: ignore[arg-type]
+
+    # ---------------------------------------------------------------- the tick
+    def update(self, now: float, pose: Pose | None, link_ok: bool = True) -> ControlOutput:
+        """One control tick at time ``now`` with the newest pose (or None) and link health."""
+        if pose is not None:
+            if self._last_pos is not None:
+                step = math.hypot(pose.x - self._last_pos[0], pose.y - self._last_pos[1])
+                if step < 20.0:   # ignore jumps (re-acquired tag)
+                    self._travel += step
+                    self._since_replan += step
+                    self._maneuver_done_dist += step
+            self._last_pos = (pose.x, pose.y)
+        mode = self.mode
+        if mode is Mode.DWELL:
+            done = self.dwell is not None and now >= self.dwell.t_end
+            return ControlOutput(0.0, 0.0, mode, dwell_done=done)
+        if mode is Mode.IDLE:
+            return ControlOutput(0.0, 0.0, mode)
+        if pose is None or now - pose.t > self.s.pose_timeout:
+            return ControlOutput(0.0, 0.0, mode, hold="stale-pose")
+        if not link_ok:
+            return ControlOutput(0.0, 0.0, mode, hold="link")
+        if mode is Mode.MANEUVER:
+            return self._update_maneuver(now, pose)
+        return self._update_follow(now, pose)
+
+    def _update_maneuver(self, now: float, pose: Pose) -> ControlOutput:
+        m = self._maneuver
+        assert m is not None
+        if self._maneuver_done_dist >= m.distance:
+            self._maneuver = None
+            self.mode = Mode.IDLE
+            return ControlOutput(0.0, 0.0, Mode.IDLE, maneuver_done=True)
+        kmax = 1.0 / self.s.rho
+        k = max(-kmax, min(kmax, m.curvature))
+        out = self._safe(now, pose, k, m.direction * self.s.maneuver_speed, Mode.MANEUVER)
+        if out.hold == "blocked" and self._blocked_since is not None \
+                and now - self._blocked_since >= self.s.blocked_recovery_s:
+            # The primitive cannot be completed safely: give it up, the strategy re-decides.
+            self._maneuver = None
+            self.mode = Mode.IDLE
+            return ControlOutput(0.0, 0.0, Mode.IDLE, hold="blocked", maneuver_done=True)
+        return out
+
+    def _update_follow(self, now: float, pose: Pose) -> ControlOutput:
+        if self.path is None:
+            return ControlOutput(0.0, 0.0, Mode.FOLLOW, hold="no-path", replan=True,
+                                 replan_reason="no-path")
+        assert self._cum is not None
+        if self._recovering:
+            if self._maneuver_done_dist >= self.s.recovery_distance:
+                self._recovering = False
+                self._replan_pending = True
+                return ControlOutput(0.0, 0.0, Mode.FOLLOW, replan=True,
+                                     replan_reason="recovered")
+            out = self._safe(now, pose, 0.0, -self.s.maneuver_speed, Mode.FOLLOW)
+            if out.hold == "blocked":
+                self._recovering = False
+            return out
+        i, xtrack, along = self._project(pose.x, pose.y)
+        self._idx = i
+        end = self.path[-1]
+        d_end = math.hypot(end[0] - pose.x, end[1] - pose.y)
+        total = float(self._cum[-1])
+        past_end = along >= total - 1e-6 and (
+            len(self.path) < 2
+            or (pose.x - end[0]) * (end[0] - self.path[-2, 0])
+            + (pose.y - end[1]) * (end[1] - self.path[-2, 1]) >= 0)
+        if d_end <= self.s.arrive_tolerance or (past_end and d_end <= self.s.overshoot_tolerance):
+            self.mode = Mode.IDLE
+            self.path = None
+            return ControlOutput(0.0, 0.0, Mode.IDLE, arrived=True, cross_track=xtrack)
+        replan = False
+        reason = ""
+        if not self._replan_pending:
+            if xtrack > self.s.stray_distance:
+                replan, reason = True, "strayed"
+            elif self._since_replan >= self.s.replan_distance:
+                replan, reason = True, "distance"
+            elif past_end:
+                replan, reason = True, "overshot"
+            if replan:
+                self._replan_pending = True
+        gx, gy = self._lookahead_point(along)
+        k = self._pursuit(pose, gx, gy)
+        remaining = max(0.0, total - along) if not past_end else d_end
+        v = self.s.speed
+        if remaining < self.s.slow_radius:
+            v = max(self.s.min_speed, self.s.speed * remaining / self.s.slow_radius)
+        out = self._safe(now, pose, k, v, Mode.FOLLOW, replan=replan, replan_reason=reason,
+                         cross_track=xtrack)
+        if out.hold == "blocked":
+            if self._blocked_since is not None \
+                    and now - self._blocked_since >= self.s.blocked_recovery_s:
+                back = self.arc_clear(pose, 0.0, -self.s.maneuver_speed)
+                if back >= self.s.clearance_min:
+                    self._recovering = True
+                    self._maneuver_done_dist = 0.0
+                    self._blocked_since = None
+            elif not self._replan_pending:
+                self._replan_pending = True
+                return ControlOutput(0.0, 0.0, Mode.FOLLOW, hold="blocked", replan=True,
+                                     replan_reason="blocked", cross_track=xtrack)
+        return out
+
+    def replan_failed(self) -> None:
+        """The executive could not extract a new path: allow another request."""
+        self._replan_pending = False
