@@ -98,7 +98,7 @@ class PoissonSolver:
         )
 
     # -- right-hand sides -------------------------------------------------------------------
-    def delta(self, point_xy: Sequence[float], spread: str = "bilinear") -> np.ndarray:
+    def delta(self, point_xy: Sequence[float] | np.ndarray, spread: str = "bilinear") -> np.ndarray:
         """Discrete unit delta at ``point_xy`` (cm) as node weights (n,) summing to 1 over
         the free nodes it touches (weights on non-free nodes are dropped)."""
         x, y = float(point_xy[0]), float(point_xy[1])
@@ -152,7 +152,7 @@ class PoissonSolver:
         return self._to_grid(self._lu.solve(b))
 
     def solve(
-        self, point_xy: Sequence[float], strength: float = 1.0, spread: str = "bilinear"
+        self, point_xy: Sequence[float] | np.ndarray, strength: float = 1.0, spread: str = "bilinear"
     ) -> np.ndarray:
         """u (ny, nx) for a point source of ``strength`` at ``point_xy`` (cm): (1), or the
         adjoint (3) with the observation point as ``point_xy``. 0 on walls and obstacles."""
