@@ -1,9 +1,23 @@
-"""``calibrate``: measure and fit the ADC-vs-gray curve of a car's floor sensor."""
+"""``calibrate``: measure and fit the ADC-vs-gray curve of a car's floor sensor.
+
+Every error is one line on stderr (``calibrate: error: FILE:LINE: ...`` or ``FILE: field
+'NAME': ...``) with exit status 2, and no output file is left behind (all files are written
+atomically). See docs/calibration.md.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.errors import CalibrationError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,27 +28,214 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     strip = sub.add_parser("strip", help="write a printable strip of labelled gray patches")
     strip.add_argument("--out", required=True, help="output PNG")
-    strip.add_argument("--levels", default="0:255:8", help="START:STOP:STEP gray levels")
+    strip.add_argument("--levels", default="0:255:8",
+                       help="START:STOP:STEP gray levels, STOP included (default 0:255:8)")
+    strip.add_argument("--toml", help="placement file to write (default: the PNG's name with .toml)")
+    strip.add_argument("--size", type=float, nargs=2, default=[140.0, 140.0], metavar=("W", "H"),
+                       help="sheet size in cm (default 140 140, the testbed floor)")
+    strip.add_argument("--patch", type=float, default=12.0, help="patch side in cm (default 12)")
+    strip.add_argument("--px-per-cm", type=float, default=10.0, help="resolution (default 10)")
     col = sub.add_parser("collect", help="record ADC samples patch by patch from a live link")
     col.add_argument("--link", required=True, metavar="URL")
-    col.add_argument("--camera", metavar="URL")
+    col.add_argument("--camera", metavar="URL",
+                     help="camera URL for finding the patch automatically (not supported yet)")
     col.add_argument("--out", required=True, help="samples CSV")
+    col.add_argument("--strip", metavar="STRIP_TOML",
+                     help="strip.toml: patch order, gray levels and positions for the prompts")
+    col.add_argument("--levels", default="0:255:8",
+                     help="gray levels to visit when no --strip is given (default 0:255:8)")
+    col.add_argument("--samples", type=int, default=100, metavar="N",
+                     help="readings recorded per patch (default 100)")
+    col.add_argument("--discard", type=int, default=10,
+                     help="readings dropped after each Enter (default 10)")
+    col.add_argument("--timeout", type=float, default=10.0,
+                     help="seconds without readings before giving up (default 10)")
+    col.add_argument("--key-file", help="file with the link's 32-byte signing key in hex")
+    col.add_argument("--car", help="car id to record (default: from the car's Hello)")
     fit = sub.add_parser("fit", help="fit the curve to collected samples")
     fit.add_argument("samples", help="samples CSV")
     fit.add_argument("--out", required=True, help="cal.toml to write")
     fit.add_argument("--json", action="store_true", help="print the residual report as JSON")
+    fit.add_argument("--car", help="car id (default: the CSV's '# car=' line, else 'unknown')")
+    fit.add_argument("--slope-fraction", type=float, default=0.1,
+                     help="working range: slope >= this fraction of the maximum (default 0.1)")
+    fit.add_argument("--slope-window", type=float, default=8.0,
+                     help="gray levels over which the slope is taken (default 8)")
     ev = sub.add_parser("eval", help="evaluate the curve or its inverse, as JSON")
     ev.add_argument("cal", help="cal.toml")
     g = ev.add_mutually_exclusive_group(required=True)
     g.add_argument("--gray", type=float, nargs="+")
     g.add_argument("--adc", type=float, nargs="+")
+    ev.add_argument("--floor", metavar="FLOOR_TOML",
+                    help="with --adc: also give the signal u and sigma_u through this floor's map")
     show = sub.add_parser("show", help="plot samples, curve, working range and sigma band")
     show.add_argument("cal", help="cal.toml")
     show.add_argument("--out", required=True, help="output PNG")
+    show.add_argument("--samples", help="samples CSV to draw as well")
     return parser
+
+
+def _now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _cmd_strip(args: argparse.Namespace) -> int:
+    from calibration.strip import layout, parse_levels, write_strip
+
+    levels = parse_levels(args.levels)
+    png = Path(args.out)
+    toml_path = Path(args.toml) if args.toml else png.with_suffix(".toml")
+    try:
+        image = str(png.resolve().relative_to(toml_path.resolve().parent))
+    except ValueError:
+        image = str(png.resolve())
+    strip = layout(levels, size=(args.size[0], args.size[1]), patch=args.patch,
+                   px_per_cm=args.px_per_cm, image=image)
+    title = (f"calibration strip {args.levels}  {len(levels)} patches of {args.patch:g} cm  "
+             f"sheet {args.size[0]:g} x {args.size[1]:g} cm: print at 100 %")
+    write_strip(png, toml_path, strip, title)
+    print(f"wrote {png} and {toml_path}: {len(levels)} patches", file=sys.stderr)
+    return 0
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from calibration.collect import Target, collect
+    from calibration.strip import load_strip, parse_levels
+
+    if args.camera:
+        raise CalibrationError("--camera: finding the patch from the camera is not supported "
+                               "yet; run without it (guided mode)")
+    if args.strip:
+        s = load_strip(args.strip)
+        targets = [Target(p.index, p.gray, p.center) for p in s.patches]
+    else:
+        targets = [Target(i, g) for i, g in enumerate(parse_levels(args.levels))]
+    key = None
+    if args.key_file:
+        try:
+            key = bytes.fromhex(Path(args.key_file).read_text().strip())
+        except (OSError, ValueError) as exc:
+            raise CalibrationError(f"cannot read the key: {exc}", path=args.key_file) from None
+    meta = {"date": _now(), "link": args.link}
+    if args.car:
+        meta["car"] = args.car
+    if args.strip:
+        meta["strip"] = str(args.strip)
+    collect(args.link, targets, samples=args.samples, discard=args.discard,
+            timeout_s=args.timeout, key=key, stdin=sys.stdin, stderr=sys.stderr,
+            out=args.out, meta=meta)
+    return 0
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from calibration.calfile import save_calibration
+    from calibration.model import fit_calibration
+    from calibration.samples import read_samples
+
+    samples = read_samples(args.samples)
+    car = args.car or samples.meta.get("car", "unknown")
+    if not 0 < args.slope_fraction < 1:
+        raise CalibrationError("--slope-fraction must lie strictly between 0 and 1")
+    if not args.slope_window > 0:
+        raise CalibrationError("--slope-window must be positive")
+    try:
+        cal = fit_calibration(samples, car_id=car, date=_now(),
+                              slope_fraction=args.slope_fraction, slope_window=args.slope_window)
+    except CalibrationError as exc:
+        if exc.path is None:
+            raise CalibrationError(exc.message, path=args.samples) from None
+        raise
+    save_calibration(args.out, cal)
+    report = {
+        "range_max_gray": cal.range_max_gray,
+        "range_min_gray": cal.range_min_gray,
+        "sigma_adc": cal.sigma_adc,
+        "rms_residual_adc": cal.rms_residual_adc,
+        "samples": cal.n_samples,
+        "patches": len(cal.patches),
+        "slope_threshold": cal.slope_threshold,
+        "car_id": cal.car_id,
+        "out": str(args.out),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"wrote {args.out}: working range gray {cal.range_min_gray:.1f}..{cal.range_max_gray:.1f}, "
+              f"sigma {cal.sigma_adc:.2f} ADC, RMS residual {cal.rms_residual_adc:.2f} ADC, "
+              f"{cal.n_samples} samples on {len(cal.patches)} patches")
+    return 0
+
+
+def _finite(values: list[float], name: str, lo: float, hi: float) -> np.ndarray:
+    for v in values:
+        if not math.isfinite(v) or not lo <= v <= hi:
+            raise CalibrationError(f"--{name} {v:g} outside {lo:g}..{hi:g}")
+    return np.asarray(values, dtype=np.float64)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from calibration.calfile import load_calibration
+
+    cal = load_calibration(args.cal)
+    out: dict[str, Any]
+    if args.gray is not None:
+        if args.floor:
+            raise CalibrationError("--floor goes with --adc")
+        g = _finite(args.gray, "gray", 0, 255)
+        out = {
+            "gray": g.tolist(),
+            "adc": cal.adc_from_gray(g).tolist(),
+            "in_range": ((g >= cal.range_min_gray) & (g <= cal.range_max_gray)).tolist(),
+        }
+    else:
+        a = _finite(args.adc, "adc", 0, 1023)
+        gray, sat = cal.gray_from_adc(a)
+        out = {"adc": a.tolist(), "gray": gray.tolist(), "saturated": sat.tolist(),
+               "sigma_gray": cal.sigma_gray(gray).tolist()}
+        if args.floor:
+            from calibration.floormap import FloorFileError, load_floor
+            from calibration.model import SignalModel
+
+            try:
+                spec = load_floor(args.floor)
+            except FloorFileError as exc:
+                raise CalibrationError(str(exc)) from None
+            sm = SignalModel(cal, spec.map)
+            u, su, _ = sm.u_from_adc(a)
+            out.update(u=u.tolist(), sigma_u=su.tolist(), u_saturation=sm.u_saturation)
+    out.update(range_min_gray=cal.range_min_gray, range_max_gray=cal.range_max_gray,
+               sigma_adc=cal.sigma_adc)
+    print(json.dumps(out))
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from calibration.calfile import load_calibration
+    from calibration.plot import plot_calibration
+    from calibration.samples import read_samples
+
+    cal = load_calibration(args.cal)
+    samples = read_samples(args.samples) if args.samples else None
+    plot_calibration(cal, args.out, samples)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+COMMANDS = {"strip": _cmd_strip, "collect": _cmd_collect, "fit": _cmd_fit,
+            "eval": _cmd_eval, "show": _cmd_show}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    print(f"calibrate {args.command}: not implemented yet", file=sys.stderr)
-    return 2
+    try:
+        return COMMANDS[args.command](args)
+    except CalibrationError as exc:
+        print(f"calibrate: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        name = f"{exc.filename}: " if exc.filename else ""
+        print(f"calibrate: error: {name}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("calibrate: interrupted; nothing written", file=sys.stderr)
+        return 130
