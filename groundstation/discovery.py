@@ -1,1 +1,0 @@
-"""groundstation.discovery (placeholder; see docs/architecture.md)."""

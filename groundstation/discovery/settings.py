@@ -1,0 +1,97 @@
+"""Settings of the three discovery strategies (frozen dataclasses; defaults documented in
+``docs/discovery.md`` with the measurements that chose them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["BayesSettings", "GradientSettings", "ReciprocitySettings"]
+
+
+@dataclass(frozen=True)
+class ReciprocitySettings:
+    """Algorithm 1 (reciprocity), paper-exact.
+
+    Attributes:
+        epsilon: threshold of the region of possible locations ``{P_M >= epsilon}`` (0..1).
+        area_tol: A_epsilon, cm^2: stop once the region's area is below it.
+        d: minimal separation between observing locations, cm.
+        sigma: the sigma of (7) in units of u, or None to use each stop's propagated
+            ``sigma_u`` times ``sigma_scale`` (the noise on u is relative with the log floor
+            map, so one fixed sigma cannot fit both ends of the floor).
+        sigma_scale: multiplier on the stop's ``sigma_u`` when ``sigma`` is None.
+        sigma_rel_floor: lower bound on sigma relative to the reading (model error), when
+            ``sigma`` is None.
+        max_measurements: give up after this many stops (``done`` with reason "budget").
+        tie_tol: cm; candidates for z_{k+1} whose distance to z_k is within ``tie_tol`` of
+            the nearest are ties, broken by the largest P_M (the paper leaves ties open).
+    """
+
+    epsilon: float = 0.5
+    area_tol: float = 40.0
+    d: float = 10.0
+    sigma: float | None = None
+    sigma_scale: float = 1.0
+    sigma_rel_floor: float = 0.05
+    max_measurements: int = 30
+    tie_tol: float = 1.5
+
+
+@dataclass(frozen=True)
+class GradientSettings:
+    """Algorithm 2 (gradient ascent with bang-bang steering), paper-exact.
+
+    Attributes:
+        i_min: weakest signal at which the gradient is measured, units of u; None:
+            ``i_min_fraction * u_saturation``.
+        i_min_fraction: see ``i_min``.
+        i_max: stop once a stop's reading reaches it; None: ``u_saturation`` (a saturated
+            reading also stops), or ``i_max_fallback * strength`` without saturation.
+        i_max_fallback: see ``i_max``.
+        d: separation of the exploration stops while the signal is weak, cm.
+        probe: arc length of each of the two gradient probes, cm (reverse, then forward to
+            the side at full lock).
+        step: arc length of one bang-bang step, cm.
+        max_stops: give up after this many stops.
+    """
+
+    i_min: float | None = None
+    i_min_fraction: float = 0.1
+    i_max: float | None = None
+    i_max_fallback: float = 1.0
+    d: float = 10.0
+    probe: float = 4.0
+    step: float = 4.0
+    max_stops: int = 120
+
+
+@dataclass(frozen=True)
+class BayesSettings:
+    """Our Bayesian, information-driven mode.
+
+    Attributes:
+        strength_range: (lo, hi) prior range of c relative to the problem's ``strength``
+            (log-uniform prior).
+        n_strength: number of log-spaced strength values on that range.
+        model_error: relative model error added in quadrature to each sample's sigma_u.
+        area_tol: A_epsilon, cm^2: stop when the ``credible`` region is smaller.
+        credible: mass of the highest-posterior-density region (0.95).
+        candidate_spacing: spacing of the candidate measurement points, cm.
+        stop_time_s: time charged for a stop's measurement, s (added to the travel time).
+        n_hypotheses: posterior nodes used for the expected information gain.
+        check_every: evaluate the stopping rule every this many samples (mid-leg).
+        max_stops: give up after this many stops.
+        min_target_distance: cm; candidates closer than this to the car are not targets.
+    """
+
+    strength_range: tuple[float, float] = (0.25, 4.0)
+    n_strength: int = 33
+    model_error: float = 0.03
+    area_tol: float = 12.0
+    credible: float = 0.95
+    candidate_spacing: float = 7.0
+    stop_time_s: float = 1.0
+    n_hypotheses: int = 600
+    check_every: int = 15
+    max_stops: int = 12
+    min_target_distance: float = 8.0
