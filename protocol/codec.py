@@ -1,1 +1,321 @@
-"""protocol.codec (placeholder; see docs/architecture.md)."""
+"""Sans-I/O framing: encoder, stream decoder (COBS, 0x00 delimiters) and datagram decoder.
+
+Frame body (little-endian)::
+
+    version:u8 | type:u8 | seq:u16 | payload | [timestamp:u48 | signature:8] | crc32:u32
+
+``type`` has bit 7 set when the frame is signed. ``crc32`` is ``zlib.crc32`` of everything
+before it followed by the message type's schema byte (:data:`protocol.messages.SCHEMA_BYTES`).
+On a stream a frame is ``0x00 | COBS(body) | 0x00``; as a datagram (Zenoh) it is the body.
+
+The decoders never raise on bad bytes: they count them in :attr:`stats` and go on; time is
+passed in (``now_ms``), nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import hmac
+import zlib
+from dataclasses import dataclass
+
+from protocol.errors import ProtocolError, UsageError
+from protocol.link import LinkStats
+from protocol.messages import (
+    BY_TYPE,
+    PROTOCOL_VERSION,
+    SCHEMA_BYTES,
+    Hello,
+    Message,
+    payload_size_ok,
+)
+from protocol.signing import (
+    DEFAULT_MAX_AGE_MS,
+    SIG_SIZE,
+    TRAILER_SIZE,
+    TS_SIZE,
+    ReplayGuard,
+    TimestampSource,
+    check_key,
+    signature,
+)
+
+HEADER_SIZE = 4
+CRC_SIZE = 4
+SIGNED_BIT = 0x80
+MIN_BODY = HEADER_SIZE + CRC_SIZE
+MAX_BODY = 254
+"""Largest frame body accepted (today's largest, a signed 8-sample AdcBatch, is 47 bytes)."""
+MAX_ENCODED = MAX_BODY + 2
+"""Largest COBS-encoded body; a longer run without 0x00 is discarded as ``oversize``."""
+
+_SEEDS: dict[int, bytes] = {t: bytes([s]) for t, s in SCHEMA_BYTES.items()}
+
+
+# ----------------------------------------------------------------------------- COBS
+def cobs_encode(data: bytes) -> bytes:
+    """COBS-encode ``data``: the result has no 0x00 byte and is at most
+    ``len(data) + len(data) // 254 + 1`` long."""
+    out = bytearray()
+    for piece in data.split(b"\x00"):
+        while len(piece) >= 254:
+            out.append(0xFF)
+            out += piece[:254]
+            piece = piece[254:]
+        out.append(len(piece) + 1)
+        out += piece
+    return bytes(out)
+
+
+def cobs_decode(enc: bytes) -> bytes | None:
+    """Decode one COBS block sequence (no 0x00 inside); None if it is not valid COBS."""
+    n = len(enc)
+    # Fast path: a single block (the body has no zero byte).
+    code = enc[0] if n else 0
+    if code == n:
+        return enc[1:]
+    out = bytearray()
+    i = 0
+    while i < n:
+        code = enc[i]
+        if code == 0:
+            return None
+        j = i + code
+        if j > n:
+            return None
+        out += enc[i + 1:j]
+        if j < n and code != 0xFF:
+            out.append(0)
+        i = j
+    return bytes(out)
+
+
+# ----------------------------------------------------------------------------- frames
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One accepted frame.
+
+    msg: the message; seq: its 16-bit sequence number; raw: the frame's bytes as received
+    (stream: the COBS bytes with both delimiters; datagram: the body); t_ms: receive time
+    passed to ``feed``; signed: whether it carried a signature (verified when the decoder has
+    a key); timestamp: the signing timestamp (ms, 48 bit) or None.
+    """
+
+    msg: Message
+    seq: int
+    raw: bytes
+    t_ms: int
+    signed: bool = False
+    timestamp: int | None = None
+
+
+def _check_now(now_ms: int) -> int:
+    if isinstance(now_ms, bool) or not isinstance(now_ms, int | float):
+        raise UsageError(f"now_ms must be a number of ms, got {now_ms!r}")
+    return int(now_ms)
+
+
+class Encoder:
+    """Turns messages into frames, assigning sequence numbers in order (mod 2**16).
+
+    key: 32-byte signing key or None; seq: first sequence number; timestamp_base_ms: added to
+    ``now_ms`` to form the signing timestamp (choose it so that timestamps keep increasing
+    across restarts, e.g. the wall clock in ms at start-up, or boot_counter << 32 on the car).
+    """
+
+    def __init__(self, key: bytes | None = None, *, seq: int = 0,
+                 timestamp_base_ms: int = 0) -> None:
+        self.key = check_key(key)
+        if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
+            raise UsageError(f"seq must be an int in [0, 65535], got {seq!r}")
+        self.seq = seq
+        self._ts = TimestampSource(timestamp_base_ms)
+
+    def body(self, msg: Message, now_ms: int) -> bytes:
+        """The frame body of ``msg`` (no COBS), consuming one sequence number."""
+        if not isinstance(msg, Message):
+            raise UsageError(f"cannot encode {type(msg).__name__}: not a protocol message")
+        now = _check_now(now_ms)
+        t = msg.TYPE
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFFFF
+        key = self.key
+        if key is None:
+            head = bytes((PROTOCOL_VERSION, t, seq & 0xFF, seq >> 8)) + msg.payload()
+        else:
+            head = bytes((PROTOCOL_VERSION, t | SIGNED_BIT, seq & 0xFF, seq >> 8)) + msg.payload()
+            signed = head + self._ts.next(now).to_bytes(TS_SIZE, "little")
+            head = signed + signature(key, signed)
+        crc = zlib.crc32(_SEEDS[t], zlib.crc32(head))
+        return head + crc.to_bytes(4, "little")
+
+    def encode(self, msg: Message, now_ms: int) -> bytes:
+        """One stream frame: ``0x00 | COBS(body) | 0x00``."""
+        return b"\x00" + cobs_encode(self.body(msg, now_ms)) + b"\x00"
+
+    def encode_datagram(self, msg: Message, now_ms: int) -> bytes:
+        """One datagram (Zenoh sample): the body, no COBS, no delimiters."""
+        return self.body(msg, now_ms)
+
+
+class _Core:
+    """Validation shared by both decoders; owns the link state of one peer."""
+
+    def __init__(self, key: bytes | None, max_age_ms: int | None) -> None:
+        self.key = check_key(key)
+        self.stats = LinkStats()
+        self.guard = ReplayGuard(max_age_ms)
+        self.boot_id: int | None = None
+
+    def _validate(self, body: bytes, now: int) -> tuple[Message, int, bool, int | None]:
+        """Check one body; raise ProtocolError(kind, reason) or return (msg, seq, signed, ts)."""
+        n = len(body)
+        if n < MIN_BODY:
+            raise ProtocolError("malformed", f"short frame: {n} bytes, minimum {MIN_BODY}")
+        if n > MAX_BODY:
+            raise ProtocolError("malformed", f"oversize frame: {n} bytes, maximum {MAX_BODY}")
+        tbyte = body[1]
+        t = tbyte & 0x7F
+        seed = _SEEDS.get(t)
+        if seed is None:
+            raise ProtocolError("malformed", f"unknown type: byte 1 = 0x{tbyte:02x}")
+        if zlib.crc32(seed, zlib.crc32(body[:-4])) != int.from_bytes(body[-4:], "little"):
+            raise ProtocolError("crc_errors", f"crc mismatch: type 0x{t:02x}, {n} bytes")
+        if body[0] != PROTOCOL_VERSION:
+            raise ProtocolError("malformed", f"version: byte 0 = {body[0]}, "
+                                             f"expected {PROTOCOL_VERSION}")
+        signed = bool(tbyte & SIGNED_BIT)
+        end = n - CRC_SIZE
+        ts: int | None = None
+        key = self.key
+        if signed:
+            end -= TRAILER_SIZE
+            if end < HEADER_SIZE:
+                raise ProtocolError("malformed", f"short signed frame: {n} bytes")
+            ts = int.from_bytes(body[end:end + TS_SIZE], "little")
+            if key is not None:
+                expect = signature(key, body[:end + TS_SIZE])
+                sig = body[end + TS_SIZE:end + TRAILER_SIZE]
+                if not hmac.compare_digest(expect, sig):
+                    raise ProtocolError("bad_signature", f"signature mismatch: type 0x{t:02x}, "
+                                                         f"timestamp {ts}")
+        elif key is not None:
+            raise ProtocolError("unsigned", f"unsigned frame on a signed link: type 0x{t:02x}")
+        cls = BY_TYPE[t]
+        payload = body[HEADER_SIZE:end]
+        if not payload_size_ok(cls, len(payload)):
+            raise ProtocolError("malformed", f"length: {cls.__name__} payload of "
+                                             f"{len(payload)} bytes")
+        try:
+            msg = cls.from_payload(payload)
+        except UsageError as e:
+            raise ProtocolError("malformed", f"field: {e}") from None
+        if ts is not None and key is not None:
+            self.guard.check(ts, now)
+        return msg, body[2] | (body[3] << 8), signed, ts
+
+    def _process(self, body: bytes, raw: bytes, now: int, out: list[Frame]) -> None:
+        try:
+            msg, seq, signed, ts = self._validate(body, now)
+        except ProtocolError as e:
+            self.stats.reject(e.kind, e.reason)
+            return
+        if ts is not None and self.key is not None:
+            self.guard.commit(ts, now)
+        if type(msg) is Hello:
+            boot = msg.boot_id
+            if self.boot_id is not None and boot != self.boot_id:
+                self.stats.restart()
+            self.boot_id = boot
+        self.stats.accept(seq, now)
+        out.append(Frame(msg, seq, raw, now, signed, ts))
+
+
+class StreamDecoder(_Core):
+    """Decoder for a byte stream (serial, pty, socket): feed it arbitrary chunks.
+
+    key: 32-byte signing key (then only valid signed frames are accepted) or None;
+    max_age_ms: stale limit for signed frames (None: off). Bad bytes are counted in
+    :attr:`stats`; an intact frame (its bytes and both 0x00 delimiters untouched) always decodes.
+    """
+
+    def __init__(self, key: bytes | None = None, *,
+                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS) -> None:
+        super().__init__(key, max_age_ms)
+        self._buf = b""
+        self._discarding = False
+
+    def feed(self, data: bytes, now_ms: int) -> list[Frame]:
+        """Feed received bytes; return the frames completed by them, in order."""
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise UsageError(f"feed() needs bytes, got {type(data).__name__}")
+        now = _check_now(now_ms)
+        out: list[Frame] = []
+        if not data:
+            return out
+        self.stats.bytes += len(data)
+        buf = self._buf + bytes(data) if self._buf else bytes(data)
+        parts = buf.split(b"\x00")
+        rest = parts.pop()
+        if parts:
+            first = True
+            for chunk in parts:
+                if first:
+                    first = False
+                    if self._discarding:
+                        self._discarding = False
+                        continue
+                if not chunk:
+                    continue
+                if len(chunk) > MAX_ENCODED:
+                    self.stats.reject("malformed", f"oversize: {len(chunk)} bytes without 0x00")
+                    continue
+                body = cobs_decode(chunk)
+                if body is None:
+                    self.stats.reject("malformed", f"cobs: invalid block code in "
+                                                   f"{len(chunk)} bytes")
+                    continue
+                self._process(body, b"\x00" + chunk + b"\x00", now, out)
+        if len(rest) > MAX_ENCODED:
+            if not self._discarding:
+                self.stats.reject("malformed", f"oversize: more than {MAX_ENCODED} bytes "
+                                               "without 0x00")
+                self._discarding = True
+            rest = b""
+        self._buf = rest
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Bytes buffered waiting for a closing 0x00."""
+        return len(self._buf)
+
+
+class DatagramDecoder(_Core):
+    """Decoder for datagrams (one Zenoh sample = one frame body, no COBS)."""
+
+    def __init__(self, key: bytes | None = None, *,
+                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS) -> None:
+        super().__init__(key, max_age_ms)
+
+    def feed(self, data: bytes, now_ms: int) -> list[Frame]:
+        """Feed one datagram; return [] or [frame]."""
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise UsageError(f"feed() needs bytes, got {type(data).__name__}")
+        now = _check_now(now_ms)
+        out: list[Frame] = []
+        body = bytes(data)
+        self.stats.bytes += len(body)
+        self._process(body, body, now, out)
+        return out
+
+
+__all__ = [
+    "MAX_BODY",
+    "SIG_SIZE",
+    "DatagramDecoder",
+    "Encoder",
+    "Frame",
+    "StreamDecoder",
+    "cobs_decode",
+    "cobs_encode",
+]

@@ -1,1 +1,123 @@
-"""Transports chosen by URL: serial and any pyserial URL, Zenoh, and an in-memory pair."""
+"""Transports chosen by URL: serial and any pyserial URL, Zenoh, and an in-memory pair.
+
+The only I/O of the protocol package. Every transport moves bytes, never messages: pair it with
+:class:`protocol.codec.StreamDecoder` (``datagram`` False) or
+:class:`protocol.codec.DatagramDecoder` (``datagram`` True).
+
+URLs (see docs/architecture.md and docs/protocol.md):
+
+- ``serial:///dev/ttyUSB0?baud=115200`` and any pyserial URL: ``loop://``,
+  ``socket://127.0.0.1:PORT`` (connect), a plain device path such as a pty slave ``/dev/pts/5``;
+- ``socket://127.0.0.1:PORT?listen=1``: listen on that address and serve one client at a time
+  (port 0 picks a free port, read it back from ``transport.address``);
+- ``pty://``: create a pseudo-terminal and serve its master; the slave's path is
+  ``transport.slave_path`` (what the other side opens as a serial port);
+- ``zenoh://PREFIX?mode=peer&listen=tcp/127.0.0.1:7447`` or ``&connect=...``: the car publishes on
+  ``PREFIX/up`` and subscribes to ``PREFIX/down``, the ground station the other way round;
+- ``memory://NAME``: in-process pair; the first open with ``role="ground"`` and the first with
+  ``role="car"`` are its two ends (``?datagram=1`` makes it a datagram pair).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+from urllib.parse import parse_qs, urlsplit
+
+from protocol.errors import LinkLost, UsageError
+
+Role = Literal["ground", "car"]
+
+
+class Transport:
+    """Bytes to and from one peer.
+
+    ``write(data)`` sends (a whole frame; on a datagram transport one call is one datagram);
+    ``read(timeout_s)`` returns what arrived, ``b""`` on timeout, one datagram per call on a
+    datagram transport; ``close()`` is idempotent. Both raise :class:`LinkLost` when the peer
+    is gone and :class:`UsageError` after ``close()``.
+    """
+
+    url: str = ""
+    datagram: bool = False
+
+    def write(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def read(self, timeout_s: float) -> bytes:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def wait_peer(self, timeout_s: float) -> bool:
+        """Wait until the peer is known to be there (Zenoh: its liveliness token); stream
+        transports return True at once. Use it before the first write when loss matters."""
+        return True
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.url}>"
+
+
+def _query(url: str) -> dict[str, str]:
+    q = parse_qs(urlsplit(url).query, keep_blank_values=True)
+    return {k: v[-1] for k, v in q.items()}
+
+
+def _strip_query(url: str, drop: set[str]) -> str:
+    """``url`` without the query parameters in ``drop`` (they are ours, not pyserial's)."""
+    if "?" not in url:
+        return url
+    base, query = url.split("?", 1)
+    keep = [p for p in query.split("&") if p and p.split("=", 1)[0] not in drop]
+    return base + ("?" + "&".join(keep) if keep else "")
+
+
+def _flag(q: dict[str, str], name: str) -> bool:
+    v = q.get(name, "0").lower()
+    if v in ("1", "true", "yes", "on", ""):
+        return True
+    if v in ("0", "false", "no", "off"):
+        return False
+    raise UsageError(f"URL parameter {name}={v!r}: expected 1 or 0")
+
+
+def open_transport(url: str, role: Role = "ground") -> Transport:
+    """Open the transport named by ``url`` for ``role`` ("ground" or "car").
+
+    Raises UsageError for a malformed URL or role, LinkLost when the peer cannot be reached
+    (connection refused, device missing).
+    """
+    if role not in ("ground", "car"):
+        raise UsageError(f"role must be 'ground' or 'car', got {role!r}")
+    if not isinstance(url, str) or not url:
+        raise UsageError(f"transport URL must be a non-empty string, got {url!r}")
+    scheme = urlsplit(url).scheme.lower() if "://" in url else ""
+    q = _query(url) if "?" in url else {}
+    if scheme == "memory":
+        from protocol.transports.memory import open_memory
+
+        return open_memory(url, role, datagram=_flag(q, "datagram"))
+    if scheme == "zenoh":
+        from protocol.transports.zenoh_link import ZenohTransport
+
+        return ZenohTransport(url, role)
+    if scheme == "pty":
+        from protocol.transports.pty_master import PtyMasterTransport
+
+        return PtyMasterTransport(url)
+    if scheme == "socket" and _flag(q, "listen"):
+        from protocol.transports.socket_listen import SocketListenTransport
+
+        return SocketListenTransport(url)
+    from protocol.transports.serial_url import SerialTransport
+
+    return SerialTransport(url)
+
+
+__all__ = ["LinkLost", "Role", "Transport", "UsageError", "open_transport"]
