@@ -1,0 +1,194 @@
+"""What the tracker needs from ``config/testbed.toml`` and from a camera calibration file.
+
+The ground station's own reader (the emulator has its own parser on purpose). Lengths in cm
+in the floor frame (origin at the floor's lower-left corner, +y up), angles in radians here.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "DEFAULT_TESTBED",
+    "CameraCalibration",
+    "CameraPlacement",
+    "CornerMarker",
+    "RoofTag",
+    "Testbed",
+    "load_calibration",
+    "load_testbed",
+    "square_corners",
+]
+
+#: ``config/testbed.toml`` of this repository.
+DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+
+
+def square_corners(center: tuple[float, float], size: float, theta: float = 0.0) -> np.ndarray:
+    """The four corners of a marker in OpenCV order, shape (4, 2), cm.
+
+    With ``theta = 0`` the marker's +x axis is the floor's +x: corner 0 is top-left (seen with
+    +y up), then top-right, bottom-right, bottom-left. ``theta`` rotates counter-clockwise about
+    the centre, so corner 0 -> 1 points along ``theta``.
+    """
+    h = size / 2.0
+    local = np.array([[-h, h], [h, h], [h, -h], [-h, -h]], dtype=np.float64)
+    c, s = math.cos(theta), math.sin(theta)
+    rot = np.array([[c, -s], [s, c]])
+    return local @ rot.T + np.asarray(center, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CornerMarker:
+    id: int
+    center: tuple[float, float]
+    size: float
+
+    def corners(self) -> np.ndarray:
+        """Floor corners (4, 2) in OpenCV order (markers lie axis-aligned on the floor)."""
+        return square_corners(self.center, self.size)
+
+
+@dataclass(frozen=True)
+class RoofTag:
+    id: int
+    size: float     # black outer square side, cm
+    height: float   # tag plane above the floor, cm
+
+
+@dataclass(frozen=True)
+class CameraPlacement:
+    height: float                   # camera centre above the floor, cm
+    nadir: tuple[float, float]      # floor point directly below the camera centre, cm
+    resolution: tuple[int, int]     # width, height in pixels
+    fps: float
+
+
+@dataclass(frozen=True)
+class Testbed:
+    dictionary: str
+    corner_markers: tuple[CornerMarker, ...]
+    roof_tag: RoofTag
+    camera: CameraPlacement
+    max_speed: float                # cm/s
+    min_turning_radius: float       # cm
+    floor_size: tuple[float, float] = (140.0, 140.0)
+
+    @property
+    def aruco_dictionary_id(self) -> int:
+        import cv2
+
+        try:
+            return int(getattr(cv2.aruco, self.dictionary))
+        except AttributeError:
+            raise ValueError(f"unknown ArUco dictionary {self.dictionary!r}") from None
+
+
+def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
+    """Read ``config/testbed.toml`` (format 1)."""
+    with open(path, "rb") as f:
+        doc = tomllib.load(f)
+    if doc.get("format") != 1:
+        raise ValueError(f"{path}: unsupported testbed format {doc.get('format')!r}")
+    try:
+        markers = tuple(
+            CornerMarker(id=int(m["id"]), center=(float(m["center"][0]), float(m["center"][1])),
+                         size=float(m["size"]))
+            for m in doc["corner_markers"])
+        tag = doc["roof_tag"]
+        cam = doc["camera"]
+        car = doc["car"]
+        testbed = Testbed(
+            dictionary=str(doc["aruco"]["dictionary"]),
+            corner_markers=markers,
+            roof_tag=RoofTag(id=int(tag["id"]), size=float(tag["size"]),
+                             height=float(tag["height"])),
+            camera=CameraPlacement(height=float(cam["height"]),
+                                   nadir=(float(cam["nadir"][0]), float(cam["nadir"][1])),
+                                   resolution=(int(cam["resolution"][0]),
+                                               int(cam["resolution"][1])),
+                                   fps=float(cam["fps"])),
+            max_speed=float(car["max_speed"]),
+            min_turning_radius=float(car["min_turning_radius"]),
+        )
+    except (KeyError, TypeError, IndexError) as exc:
+        raise ValueError(f"{path}: missing or malformed testbed field: {exc}") from exc
+    if len(markers) < 4:
+        raise ValueError(f"{path}: need four corner markers, found {len(markers)}")
+    if testbed.roof_tag.id in {m.id for m in markers}:
+        raise ValueError(f"{path}: the roof tag id is also a corner marker id")
+    if not 0.0 <= testbed.roof_tag.height < testbed.camera.height:
+        raise ValueError(f"{path}: the roof tag must be below the camera")
+    return testbed
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """OpenCV's pinhole model: camera matrix K (3, 3) and distortion coefficients
+    (k1, k2, p1, p2[, k3[, k4, k5, k6]]), for images of ``resolution`` (width, height)."""
+
+    camera_matrix: tuple[tuple[float, ...], ...]
+    dist_coeffs: tuple[float, ...]
+    resolution: tuple[int, int]
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.asarray(self.camera_matrix, dtype=np.float64)
+
+    @property
+    def D(self) -> np.ndarray:
+        return np.asarray(self.dist_coeffs, dtype=np.float64)
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixel coordinates (N, 2) -> ideal (undistorted) pixels (N, 2), same K."""
+        import cv2
+
+        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
+        out = cv2.undistortPoints(pts, self.K, self.D, R=None, P=self.K, criteria=crit)
+        return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+    def distort(self, pixels: np.ndarray) -> np.ndarray:
+        """Ideal pixels (N, 2) -> distorted pixels (N, 2) (the forward lens model)."""
+        import cv2
+
+        K = self.K
+        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        normalized = (pts - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+        obj = np.column_stack([normalized, np.ones(len(normalized))]).reshape(-1, 1, 3)
+        img, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, self.D)
+        return np.asarray(img, dtype=np.float64).reshape(-1, 2)
+
+
+def load_calibration(path: str | Path) -> CameraCalibration:
+    """Read a camera calibration file (TOML, format 1; see docs/groundstation.md)::
+
+        format = 1
+        resolution = [1280, 720]
+        camera_matrix = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
+        dist_coeffs = [k1, k2, p1, p2, k3]
+
+    The values are OpenCV's ``cv2.calibrateCamera`` outputs for that resolution.
+    """
+    with open(path, "rb") as f:
+        doc = tomllib.load(f)
+    if doc.get("format") != 1:
+        raise ValueError(f"{path}: unsupported calibration format {doc.get('format')!r}")
+    try:
+        K = np.asarray(doc["camera_matrix"], dtype=np.float64)
+        D = np.asarray(doc["dist_coeffs"], dtype=np.float64).ravel()
+        res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ValueError(f"{path}: malformed calibration: {exc}") from exc
+    if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
+        raise ValueError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+                         "values")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"{path}: focal lengths must be positive")
+    return CameraCalibration(camera_matrix=tuple(tuple(float(v) for v in row) for row in K),
+                             dist_coeffs=tuple(float(v) for v in D), resolution=res)
