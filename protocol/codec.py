@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hmac
 import zlib
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from protocol.errors import ProtocolError, UsageError
 from protocol.link import LinkStats
@@ -49,6 +49,12 @@ MAX_ENCODED = MAX_BODY + 2
 """Largest COBS-encoded body; a longer run without 0x00 is discarded as ``oversize``."""
 
 _SEEDS: dict[int, bytes] = {t: bytes([s]) for t, s in SCHEMA_BYTES.items()}
+_HELLO_TYPE = Hello.TYPE
+_SIZES: dict[int, frozenset[int]] = {
+    t: frozenset(k for k in range(MAX_BODY) if payload_size_ok(c, k)) for t, c in BY_TYPE.items()
+}
+_crc32 = zlib.crc32
+
 
 
 # ----------------------------------------------------------------------------- COBS
@@ -67,12 +73,34 @@ def cobs_encode(data: bytes) -> bytes:
 
 
 def cobs_decode(enc: bytes) -> bytes | None:
-    """Decode one COBS block sequence (no 0x00 inside); None if it is not valid COBS."""
+    """Decode one COBS block sequence (no 0x00 inside); None if it is not valid COBS.
+
+    Fast path for blocks shorter than 254 bytes: the code bytes are exactly where the decoded
+    zeros go, so walk the chain of codes, zero them in a copy and drop the first byte.
+    """
     n = len(enc)
-    # Fast path: a single block (the body has no zero byte).
-    code = enc[0] if n else 0
-    if code == n:
+    if n == 0 or b"\x00" in enc:
+        return None
+    i = enc[0]
+    if i == n:  # one block: the body has no zero byte
         return enc[1:]
+    if i == 0xFF:
+        return _cobs_decode_slow(enc)
+    buf = bytearray(enc)
+    while i < n:
+        c = buf[i]
+        if c == 0xFF:
+            return _cobs_decode_slow(enc)
+        buf[i] = 0
+        i += c
+    if i != n:
+        return None
+    return bytes(buf[1:])
+
+
+def _cobs_decode_slow(enc: bytes) -> bytes | None:
+    """Reference COBS decoder (any block length, including 0xFF blocks)."""
+    n = len(enc)
     out = bytearray()
     i = 0
     while i < n:
@@ -90,9 +118,8 @@ def cobs_decode(enc: bytes) -> bytes | None:
 
 
 # ----------------------------------------------------------------------------- frames
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One accepted frame.
+class Frame(NamedTuple):
+    """One accepted frame (immutable).
 
     msg: the message; seq: its 16-bit sequence number; raw: the frame's bytes as received
     (stream: the COBS bytes with both delimiters; datagram: the body); t_ms: receive time
@@ -166,67 +193,76 @@ class _Core:
         self.guard = ReplayGuard(max_age_ms)
         self.boot_id: int | None = None
 
-    def _validate(self, body: bytes, now: int) -> tuple[Message, int, bool, int | None]:
-        """Check one body; raise ProtocolError(kind, reason) or return (msg, seq, signed, ts)."""
+    def _process(self, body: bytes, raw: bytes, now: int, out: list[Frame]) -> None:
+        """Check one body; count it as rejected (with a reason) or append it to ``out``.
+
+        Order: length, type, CRC (cheap, catches noise), version, signature, payload length,
+        fields, replay/stale. Nothing but the rejection counters changes before the end.
+        """
+        stats = self.stats
         n = len(body)
         if n < MIN_BODY:
-            raise ProtocolError("malformed", f"short frame: {n} bytes, minimum {MIN_BODY}")
+            stats.reject("malformed", f"short frame: {n} bytes, minimum {MIN_BODY}")
+            return
         if n > MAX_BODY:
-            raise ProtocolError("malformed", f"oversize frame: {n} bytes, maximum {MAX_BODY}")
+            stats.reject("malformed", f"oversize frame: {n} bytes, maximum {MAX_BODY}")
+            return
         tbyte = body[1]
         t = tbyte & 0x7F
         seed = _SEEDS.get(t)
         if seed is None:
-            raise ProtocolError("malformed", f"unknown type: byte 1 = 0x{tbyte:02x}")
-        if zlib.crc32(seed, zlib.crc32(body[:-4])) != int.from_bytes(body[-4:], "little"):
-            raise ProtocolError("crc_errors", f"crc mismatch: type 0x{t:02x}, {n} bytes")
-        if body[0] != PROTOCOL_VERSION:
-            raise ProtocolError("malformed", f"version: byte 0 = {body[0]}, "
-                                             f"expected {PROTOCOL_VERSION}")
-        signed = bool(tbyte & SIGNED_BIT)
+            stats.reject("malformed", f"unknown type: byte 1 = 0x{tbyte:02x}")
+            return
         end = n - CRC_SIZE
-        ts: int | None = None
+        if _crc32(seed, _crc32(body[:end])) != int.from_bytes(body[end:], "little"):
+            stats.reject("crc_errors", f"crc mismatch: type 0x{t:02x}, {n} bytes")
+            return
+        if body[0] != PROTOCOL_VERSION:
+            stats.reject("malformed", f"version: byte 0 = {body[0]}, expected {PROTOCOL_VERSION}")
+            return
         key = self.key
+        ts: int | None = None
+        signed = tbyte >= SIGNED_BIT
         if signed:
             end -= TRAILER_SIZE
             if end < HEADER_SIZE:
-                raise ProtocolError("malformed", f"short signed frame: {n} bytes")
+                stats.reject("malformed", f"short signed frame: {n} bytes")
+                return
             ts = int.from_bytes(body[end:end + TS_SIZE], "little")
             if key is not None:
                 expect = signature(key, body[:end + TS_SIZE])
-                sig = body[end + TS_SIZE:end + TRAILER_SIZE]
-                if not hmac.compare_digest(expect, sig):
-                    raise ProtocolError("bad_signature", f"signature mismatch: type 0x{t:02x}, "
-                                                         f"timestamp {ts}")
+                if not hmac.compare_digest(expect, body[end + TS_SIZE:end + TRAILER_SIZE]):
+                    stats.reject("bad_signature",
+                                 f"signature mismatch: type 0x{t:02x}, timestamp {ts}")
+                    return
         elif key is not None:
-            raise ProtocolError("unsigned", f"unsigned frame on a signed link: type 0x{t:02x}")
+            stats.reject("unsigned", f"unsigned frame on a signed link: type 0x{t:02x}")
+            return
         cls = BY_TYPE[t]
         payload = body[HEADER_SIZE:end]
-        if not payload_size_ok(cls, len(payload)):
-            raise ProtocolError("malformed", f"length: {cls.__name__} payload of "
-                                             f"{len(payload)} bytes")
+        if end - HEADER_SIZE not in _SIZES[t]:
+            stats.reject("malformed", f"length: {cls.__name__} payload of "
+                                      f"{end - HEADER_SIZE} bytes")
+            return
         try:
             msg = cls.from_payload(payload)
         except UsageError as e:
-            raise ProtocolError("malformed", f"field: {e}") from None
-        if ts is not None and key is not None:
-            self.guard.check(ts, now)
-        return msg, body[2] | (body[3] << 8), signed, ts
-
-    def _process(self, body: bytes, raw: bytes, now: int, out: list[Frame]) -> None:
-        try:
-            msg, seq, signed, ts = self._validate(body, now)
-        except ProtocolError as e:
-            self.stats.reject(e.kind, e.reason)
+            stats.reject("malformed", f"field: {e}")
             return
-        if ts is not None and self.key is not None:
+        if ts is not None and key is not None:
+            try:
+                self.guard.check(ts, now)
+            except ProtocolError as e:
+                stats.reject(e.kind, e.reason)
+                return
             self.guard.commit(ts, now)
-        if type(msg) is Hello:
-            boot = msg.boot_id
+        seq = body[2] | (body[3] << 8)
+        if t == _HELLO_TYPE:
+            boot = msg.boot_id  # type: ignore[attr-defined]
             if self.boot_id is not None and boot != self.boot_id:
-                self.stats.restart()
+                stats.restart()
             self.boot_id = boot
-        self.stats.accept(seq, now)
+        stats.accept(seq, now)
         out.append(Frame(msg, seq, raw, now, signed, ts))
 
 

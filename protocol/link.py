@@ -71,8 +71,10 @@ class LinkStats:
         if last is None:
             self.last_seq = seq
             return
-        d = seq_delta(seq, last)
-        if d > 0:
+        d = (seq - last) & 0xFFFF
+        if d == 1:
+            self.last_seq = seq
+        elif 0 < d < SEQ_HALF:
             self.lost += d - 1
             self.last_seq = seq
         elif d == 0:

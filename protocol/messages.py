@@ -91,6 +91,8 @@ class Message:
     schema byte), ``FORMAT`` (``struct`` format of the fixed part of the payload).
     """
 
+    __slots__ = ()
+
     TYPE: ClassVar[int]
     SCHEMA: ClassVar[str]
     FORMAT: ClassVar[struct.Struct]
@@ -101,9 +103,14 @@ class Message:
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Message:
-        """Parse a payload; raises UsageError with the reason if a field is out of range or
-        ValueError-like struct.error if the length is wrong (the codec checks length first)."""
+        """Parse a payload of the right length (the codec checks it first); raises UsageError
+        with the reason if a field is out of range. Same rules as the constructor, checked
+        faster: the struct format already bounds the unsigned fields."""
         return cls(*cls.FORMAT.unpack(payload))
+
+
+_new = object.__new__
+_set = object.__setattr__
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,6 +137,17 @@ class Hello(Message):
 
     def payload(self) -> bytes:
         return self.FORMAT.pack(self.protocol_version, self.car_id, self.boot_id)
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Message:
+        pv, car, boot = _HELLO.unpack(payload)
+        if pv == 0:
+            raise UsageError("Hello.protocol_version=0 out of range [1, 255]")
+        m = _new(cls)
+        _set(m, "protocol_version", pv)
+        _set(m, "car_id", car)
+        _set(m, "boot_id", boot)
+        return m
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,7 +192,19 @@ class AdcBatch(Message):
         if len(payload) != 9 + 2 * n:
             raise UsageError(f"AdcBatch count={n} needs {9 + 2 * n} payload bytes, "
                              f"got {len(payload)}")
-        return cls(t0, period, struct.unpack_from(f"<{n}H", payload, 9))
+        if not 1 <= period <= MAX_PERIOD_US:
+            raise UsageError(f"AdcBatch.period_us={period} out of range [1, {MAX_PERIOD_US}]")
+        if not 1 <= n <= MAX_SAMPLES:
+            raise UsageError(f"AdcBatch.samples has {n} samples, allowed 1..{MAX_SAMPLES}")
+        samples = _SAMPLES[n].unpack_from(payload, 9)
+        if max(samples) > MAX_ADC:
+            i = next(i for i, v in enumerate(samples) if v > MAX_ADC)
+            raise UsageError(f"AdcBatch.samples[{i}]={samples[i]} out of range [0, {MAX_ADC}]")
+        m = _new(cls)
+        _set(m, "t0_ms", t0)
+        _set(m, "period_us", period)
+        _set(m, "samples", samples)
+        return m
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,7 +246,11 @@ class Command(Message):
         if abs(v) > MAX_SPEED * SPEED_SCALE:
             raise UsageError(f"Command.speed={v / SPEED_SCALE} out of range "
                              f"[-{MAX_SPEED}, {MAX_SPEED}]")
-        return cls(cid, k / CURVATURE_SCALE, v / SPEED_SCALE)
+        m = _new(cls)
+        _set(m, "command_id", cid)
+        _set(m, "curvature", k / CURVATURE_SCALE)
+        _set(m, "speed", v / SPEED_SCALE)
+        return m
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,6 +303,26 @@ class Status(Message):
                                 self.frames_rejected, self.last_command_id, self.uptime_ms,
                                 self.collisions)
 
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Message:
+        mode, flags, batt, rx, rej, last, up, coll = _STATUS.unpack(payload)
+        if mode > 2:
+            raise UsageError(f"Status.mode={mode} is not a Mode "
+                             f"({', '.join(f'{x.value}={x.name}' for x in Mode)})")
+        if flags & ~STATUS_FLAGS_MASK:
+            raise UsageError(f"Status.flags=0x{flags:02x} sets reserved bits "
+                             f"0x{flags & ~STATUS_FLAGS_MASK:02x}")
+        m = _new(cls)
+        _set(m, "mode", _MODES[mode])
+        _set(m, "flags", flags)
+        _set(m, "battery_mv", batt)
+        _set(m, "frames_rx", rx)
+        _set(m, "frames_rejected", rej)
+        _set(m, "last_command_id", last)
+        _set(m, "uptime_ms", up)
+        _set(m, "collisions", coll)
+        return m
+
 
 @dataclass(frozen=True, slots=True)
 class Ping(Message):
@@ -287,6 +341,14 @@ class Ping(Message):
 
     def payload(self) -> bytes:
         return self.FORMAT.pack(self.nonce, self.t_ms)
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Message:
+        nonce, t = _PING.unpack(payload)
+        m = _new(cls)
+        _set(m, "nonce", nonce)
+        _set(m, "t_ms", t)
+        return m
 
 
 @dataclass(frozen=True, slots=True)
@@ -307,6 +369,20 @@ class Pong(Message):
     def payload(self) -> bytes:
         return self.FORMAT.pack(self.nonce, self.t_ms)
 
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Message:
+        nonce, t = _PING.unpack(payload)
+        m = _new(cls)
+        _set(m, "nonce", nonce)
+        _set(m, "t_ms", t)
+        return m
+
+
+_HELLO = Hello.FORMAT
+_STATUS = Status.FORMAT
+_PING = Ping.FORMAT
+_MODES = tuple(Mode)
+_SAMPLES = [struct.Struct(f"<{n}H") for n in range(MAX_SAMPLES + 1)]
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, AdcBatch, Command, Status, Ping, Pong)
 BY_TYPE: dict[int, type[Message]] = {cls.TYPE: cls for cls in MESSAGE_TYPES}
