@@ -180,10 +180,10 @@ def to_jsonable(obj: Any) -> Any:
 
     Bytes become base64 strings; enums their name; non-finite floats ``None``.
     """
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
     if isinstance(obj, enum.Enum):
         return obj.name
+    if obj is None or isinstance(obj, bool | int | str):
+        return obj
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, bytes | bytearray | memoryview):
