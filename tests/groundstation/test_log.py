@@ -101,7 +101,7 @@ def test_flush_interval_bounds_what_a_cut_file_loses(tmp_path: Path) -> None:
         got = read_log(cut)
         idx = [r.data["i"] for r in got.topic("/estimator")]
         assert idx == list(range(len(idx)))
-        assert not got.complete and got.error is not None or size == len(data)
+        assert (not got.complete and got.error is not None) or size == len(data)
         older = [j for j, tj, _ in sizes if tj <= t - 0.5 - 1e-9]
         assert set(older) <= set(idx), (i, idx[-1:] if idx else None)
     log.close()
