@@ -58,7 +58,9 @@ def make_strategy(
             raise TypeError("gradient needs GradientSettings")
         return Gradient(problem, settings or GradientSettings())
     if name == "bayes":
+        from groundstation.discovery.bayes import Bayes
+
         if settings is not None and not isinstance(settings, BayesSettings):
             raise TypeError("bayes needs BayesSettings")
-        raise NotImplementedError("the Bayesian mode lands in the next commit")
+        return Bayes(problem, settings or BayesSettings())
     raise ValueError(f"unknown algorithm {name!r}; choose one of {ALGORITHMS}")

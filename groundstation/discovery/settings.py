@@ -82,10 +82,19 @@ class BayesSettings:
         check_every: evaluate the stopping rule every this many samples (mid-leg).
         max_stops: give up after this many stops.
         min_target_distance: cm; candidates closer than this to the car are not targets.
+        sample_lattice: cm; Green's function rows G(z, .) for samples are computed at the
+            nodes of a lattice of this spacing and interpolated bilinearly in z (None: the
+            grid itself, exact but one solve per new node).
+        row_cache: how many lattice rows to keep (LRU).
+        tau_guess: relative noise of one sample assumed before any sample was seen.
+        stop_samples: samples averaged at a stop, for the information gain of a stop.
+        rerank: how many best candidates ``problem.travel_time`` re-ranks.
+        estimate_radius: cm; the estimate is the posterior mean within this radius of the
+            most probable node.
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
-    n_strength: int = 33
+    n_strength: int = 48
     model_error: float = 0.03
     area_tol: float = 12.0
     credible: float = 0.95
@@ -95,3 +104,9 @@ class BayesSettings:
     check_every: int = 15
     max_stops: int = 12
     min_target_distance: float = 8.0
+    sample_lattice: float | None = 2.0
+    row_cache: int = 1500
+    tau_guess: float = 0.08
+    stop_samples: int = 15
+    rerank: int = 5
+    estimate_radius: float = 4.0

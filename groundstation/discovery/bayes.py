@@ -1,0 +1,478 @@
+"""Our Bayesian, information-driven mode.
+
+Model. The source S is one of the free nodes x of the grid (uniform prior); its strength c is
+unknown with a log-uniform prior on ``strength_range`` times the problem's strength. A reading
+at z is ``ln u = ln c + ln G(z, x) + e``, ``e ~ N(0, tau^2)``, with
+``tau^2 = (sigma_u / u)^2 + model_error^2``: the calibration's sigma_u (which grows where the
+sensor curve flattens) relative to u, since the log floor map makes gray noise a relative
+noise on u, plus a relative model error. Saturated readings are right-censored
+(``ln u >= ln u_saturation``: likelihood ``Phi((ln c + ln G - ln u_sat) / tau)``); readings at
+or below the floor's darkest print ``u_floor`` are left-censored the same way.
+
+Inference. With ``l = ln c`` the uncensored log-likelihood is quadratic in l for every x, so
+three running sums carry all of it: ``W = sum w_i``, ``S1(x) = sum w_i a_i(x)``,
+``S2(x) = sum w_i a_i(x)^2`` with ``w_i = 1/tau_i^2`` and ``a_i(x) = ln u_i - ln G(z_i, x)``.
+The prior on l is integrated analytically (a truncated Gaussian). Censored readings are
+accumulated on a grid of l values (``n_strength`` cells, the Gaussian part integrated over
+each cell exactly). One update costs O(n) for the n free nodes, plus one Green's function
+row per new sample-lattice node: rows G(z, .) are computed on a lattice of spacing
+``sample_lattice`` (bilinear in z; cached, batched).
+
+Decisions. The next target maximizes expected information gain per second: the mutual
+information between the position/strength hypotheses (the posterior's heaviest nodes) and a
+stop's reading at each candidate (a lattice of ``candidate_spacing`` over the reachable
+region; outcome bins include the censored ends), divided by the travel time (8-connected
+geodesic distance on the reachable mask plus a turning penalty rho * |heading change| / 2,
+over the speed, plus ``stop_time_s``), re-ranked by ``problem.travel_time`` (e.g. the HJ value
+function) for the best few when it is given. Stop when the ``credible`` highest-posterior-
+density region is smaller than ``area_tol``; the check runs mid-leg too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+from scipy.special import log_ndtr, logsumexp, ndtr
+
+from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
+from groundstation.discovery.common import Geodesic, node_xy, reachable_mask
+from groundstation.discovery.settings import BayesSettings
+
+__all__ = ["Bayes", "hpd_region", "mutual_information"]
+
+_TINY = 1e-300
+
+
+def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
+    """Highest-density region of a normalized probability vector ``p`` (n,): the smallest set
+    of entries whose total reaches ``mass``; (n,) bool."""
+    order = np.argsort(p)[::-1]
+    c = np.cumsum(p[order])
+    k = int(np.searchsorted(c, mass * c[-1])) + 1
+    out = np.zeros(p.shape, dtype=bool)
+    out[order[: min(k, p.size)]] = True
+    return out
+
+
+def mutual_information(
+    means: np.ndarray, weights: np.ndarray, sd: float, lo: float, hi: float, max_bins: int = 80
+) -> np.ndarray:
+    """Expected information gain (nats) of one reading per candidate.
+
+    Args:
+        means: (m, K) predicted ln u of K hypotheses at m candidates.
+        weights: (K,) hypothesis probabilities (sum 1).
+        sd: predictive standard deviation of ln u given a hypothesis.
+        lo, hi: censoring limits of ln u (-inf/inf for none): outcomes below lo (above hi)
+            fall into one bin.
+        max_bins: cap on the number of outcome bins per candidate.
+
+    Returns:
+        (m,) mutual information between the hypothesis and the binned outcome.
+    """
+    m, _ = means.shape
+    out = np.zeros(m)
+    w = weights / weights.sum()
+    for c in range(m):
+        mu = means[c]
+        a = max(float(mu.min()) - 4 * sd, lo)
+        b = min(float(mu.max()) + 4 * sd, hi)
+        if not b > a:
+            continue
+        nb = int(min(max_bins, max(2, math.ceil((b - a) / (0.5 * sd)))))
+        edges = np.linspace(a, b, nb + 1)
+        cdf = ndtr((edges[None, :] - mu[:, None]) / sd)  # (K, nb+1)
+        pk = np.diff(cdf, axis=1)
+        pk = np.concatenate([cdf[:, :1], pk, 1.0 - cdf[:, -1:]], axis=1)  # tails as bins
+        pk = np.maximum(pk, 0.0)
+        pb = w @ pk
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(pk > 0, pk * (np.log(pk + _TINY) - np.log(pb[None, :] + _TINY)), 0.0)
+        out[c] = float(w @ t.sum(axis=1))
+    return out
+
+
+class Bayes:
+    """The Bayesian mode as a strategy (see :mod:`groundstation.discovery.api`)."""
+
+    name = "bayes"
+
+    def __init__(self, problem: DiscoveryProblem, settings: BayesSettings):
+        self.problem = problem
+        self.settings = settings
+        s = settings
+        self.h = float(problem.h)
+        self.free = np.asarray(problem.free, dtype=bool)
+        self.shape = self.free.shape
+        self.reachable = reachable_mask(problem)
+        X, Y = node_xy(self.shape, self.h)
+        self.X, self.Y = X, Y
+        self.fi, self.fj = np.nonzero(self.free)
+        self.nodes = np.stack([self.fj * self.h, self.fi * self.h], axis=1)  # (n, 2)
+        self.n = self.fi.size
+        c0 = math.log(problem.strength)
+        self.l_lo = c0 + math.log(s.strength_range[0])
+        self.l_hi = c0 + math.log(s.strength_range[1])
+        # strength cells for censored readings and for the strength estimate
+        self.l_edges = np.linspace(self.l_lo, self.l_hi, s.n_strength + 1)
+        self.l_mid = 0.5 * (self.l_edges[1:] + self.l_edges[:-1])
+        # running sums
+        self.W = 0.0
+        self.S1 = np.zeros(self.n)
+        self.S2 = np.zeros(self.n)
+        self.Lc = np.zeros((s.n_strength, self.n))  # censored log-likelihood per strength cell
+        self.n_censored = 0
+        self.samples_used = 0
+        self.taus: list[float] = []
+        # Green's rows on the sample lattice
+        self.lattice = float(s.sample_lattice) if s.sample_lattice else self.h
+        self._rows: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._queue: list[tuple[float, float, float, float, bool]] = []
+        self._since_check = 0
+        # candidates and their rows
+        step = max(1, round(s.candidate_spacing / self.h))
+        cand = np.zeros(self.shape, dtype=bool)
+        off = step // 2
+        cand[off::step, off::step] = True
+        cand &= self.reachable
+        ci, cj = np.nonzero(cand)
+        self.cand_xy = np.stack([cj * self.h, ci * self.h], axis=1)
+        if self.cand_xy.shape[0]:
+            rows = problem.green.solve_many(self.cand_xy)[:, self.free]
+            self.cand_lng = np.log(np.maximum(rows, _TINY)).astype(np.float32)
+        else:
+            self.cand_lng = np.zeros((0, self.n), dtype=np.float32)
+        self.geo = Geodesic(self.reachable, self.h)
+        self.pose = problem.start
+        self.stops: list[tuple[float, float, float]] = []
+        self.path_pts: list[tuple[float, float]] = []
+        self._stop_hits = 0
+        self.done = False
+        self._post: np.ndarray | None = None
+        self.last_reason = ""
+
+    # -- Green's rows -----------------------------------------------------------------------
+    def _lattice_corners(self, x: float, y: float) -> list[tuple[tuple[int, int], float]]:
+        L = self.lattice
+        fx, fy = x / L, y / L
+        j0, i0 = math.floor(fx), math.floor(fy)
+        tx, ty = fx - j0, fy - i0
+        return [
+            ((i0, j0), (1 - tx) * (1 - ty)),
+            ((i0, j0 + 1), tx * (1 - ty)),
+            ((i0 + 1, j0), (1 - tx) * ty),
+            ((i0 + 1, j0 + 1), tx * ty),
+        ]
+
+    def _ensure_rows(self, keys: list[tuple[int, int]]) -> None:
+        missing = [k for k in dict.fromkeys(keys) if k not in self._rows]
+        if missing:
+            L = self.lattice
+            pts = np.array([[k[1] * L, k[0] * L] for k in missing], dtype=float)
+            ok = self._point_free(pts)
+            rows = np.zeros((len(missing), self.n), dtype=np.float32)
+            if ok.any():
+                rows[ok] = self.problem.green.solve_many(pts[ok])[:, self.free]
+            for k, r in zip(missing, rows, strict=True):
+                self._rows[k] = r
+        for k in keys:
+            self._rows.move_to_end(k)
+        while len(self._rows) > self.settings.row_cache:
+            self._rows.popitem(last=False)
+
+    def _point_free(self, pts: np.ndarray) -> np.ndarray:
+        ny, nx = self.shape
+        j = np.clip(np.rint(pts[:, 0] / self.h).astype(np.int64), 0, nx - 1)
+        i = np.clip(np.rint(pts[:, 1] / self.h).astype(np.int64), 0, ny - 1)
+        inside = (
+            (pts[:, 0] >= 0)
+            & (pts[:, 1] >= 0)
+            & (pts[:, 0] <= (nx - 1) * self.h)
+            & (pts[:, 1] <= (ny - 1) * self.h)
+        )
+        return inside & self.free[i, j]
+
+    def green_row(self, x: float, y: float) -> np.ndarray:
+        """G((x, y), .) on the free nodes (n,), bilinear on the sample lattice."""
+        corners = self._lattice_corners(x, y)
+        self._ensure_rows([k for k, _ in corners])
+        g = np.zeros(self.n)
+        for k, w in corners:
+            if w > 0:
+                g += w * self._rows[k]
+        return g
+
+    # -- data -------------------------------------------------------------------------------
+    def _tau(self, u: float, sigma_u: float) -> float:
+        rel = float(sigma_u) / max(abs(float(u)), _TINY)
+        return math.sqrt(rel * rel + self.settings.model_error**2)
+
+    def _process(self) -> None:
+        if not self._queue:
+            return
+        q, self._queue = self._queue, []
+        keys = [k for (x, y, *_r) in q for k, w in self._lattice_corners(x, y) if w > 0]
+        self._ensure_rows(keys)
+        for x, y, u, sigma_u, sat in q:
+            g = self.green_row(x, y)
+            if not np.any(g > 0) or not u > 0:
+                continue
+            lng = np.log(np.maximum(g, _TINY))
+            tau = self._tau(u, sigma_u)
+            lu = math.log(u)
+            usat = self.problem.u_saturation
+            ufl = self.problem.u_floor
+            if sat:
+                ls = math.log(usat) if usat is not None else lu
+                self.Lc += log_ndtr((self.l_mid[:, None] + lng[None, :] - ls) / tau)
+                self.n_censored += 1
+            elif ufl is not None and u <= ufl * (1 + 1e-9):
+                self.Lc += log_ndtr((math.log(ufl) - self.l_mid[:, None] - lng[None, :]) / tau)
+                self.n_censored += 1
+            else:
+                w = 1.0 / (tau * tau)
+                a = lu - lng
+                self.W += w
+                self.S1 += w * a
+                self.S2 += w * a * a
+                self.taus.append(tau)
+            self.samples_used += 1
+        self._post = None
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        self.pose = pose
+
+    def observe_sample(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, t_s: float
+    ) -> Decision | None:
+        self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
+        self.path_pts.append((float(x), float(y)))
+        self._stop_hits += 1
+        self._since_check += 1
+        if self._since_check >= self.settings.check_every and not self.done:
+            self._since_check = 0
+            self._process()
+            if self.region_area() < self.settings.area_tol:
+                self.done = True
+                self.last_reason = "credible region small (mid-leg)"
+                return Decision(done=True, reason=self.last_reason)
+        return None
+
+    def observe_stop(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, n_samples: int
+    ) -> Decision:
+        self.stops.append((float(x), float(y), float(u)))
+        self.pose = (float(x), float(y), self.pose[2])
+        # samples taken at the stop already came through observe_sample: count the average
+        # only when they did not (a mission that feeds the stop's mean alone).
+        if self._stop_hits < max(1, n_samples // 2):
+            n = max(1, int(n_samples))
+            # the stop's sigma_u is already a standard error; model error still applies
+            self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
+            self.samples_used += n - 1
+        self._process()
+        return self._decide()
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        self.pose = pose
+        self._process()
+        return self._decide()
+
+    # -- posterior --------------------------------------------------------------------------
+    def _gauss_part(self) -> tuple[np.ndarray, np.ndarray]:
+        """(log marginal over l of the uncensored part per node, posterior mean of l)."""
+        if self.W <= 0:
+            return np.zeros(self.n), np.full(self.n, 0.5 * (self.l_lo + self.l_hi))
+        W = self.W
+        mu = self.S1 / W
+        resid = np.maximum(self.S2 - self.S1 * mu, 0.0)
+        sw = math.sqrt(W)
+        za, zb = (self.l_lo - mu) * sw, (self.l_hi - mu) * sw
+        # log(Phi(zb) - Phi(za)), stable on both tails
+        lmass = np.where(
+            zb < 0,
+            log_ndtr(zb) + np.log1p(-np.exp(np.minimum(log_ndtr(za) - log_ndtr(zb), -1e-16))),
+            log_ndtr(-za) + np.log1p(-np.exp(np.minimum(log_ndtr(-zb) - log_ndtr(-za), -1e-16))),
+        )
+        return -0.5 * resid + lmass, np.clip(mu, self.l_lo, self.l_hi)
+
+    def _cell_logmass(self) -> np.ndarray:
+        """(n_strength, n): log of the uncensored likelihood integrated over each l cell
+        (up to a constant), for the censored combination and the strength estimate."""
+        if self.W <= 0:
+            return np.zeros((self.settings.n_strength, self.n))
+        W = self.W
+        mu = self.S1 / W
+        resid = np.maximum(self.S2 - self.S1 * mu, 0.0)
+        z = (self.l_edges[:, None] - mu[None, :]) * math.sqrt(W)
+        c = ndtr(z)
+        mass = np.diff(c, axis=0)
+        # far tails: fall back to the density at the cell centre times its width
+        dens = -0.5 * ((self.l_mid[:, None] - mu[None, :]) ** 2) * W
+        width = self.l_edges[1] - self.l_edges[0]
+        lm = np.where(
+            mass > 1e-280,
+            np.log(np.maximum(mass, 1e-300)),
+            dens + math.log(width * math.sqrt(W / (2 * math.pi))),
+        )
+        return -0.5 * resid[None, :] + lm
+
+    def log_posterior(self) -> np.ndarray:
+        """Unnormalized log posterior over the free nodes (n,), strength integrated out."""
+        self._process()
+        if self.n_censored == 0:
+            return self._gauss_part()[0]
+        return np.asarray(logsumexp(self._cell_logmass() + self.Lc, axis=0))
+
+    def posterior(self) -> np.ndarray:
+        """Normalized posterior over the free nodes (n,)."""
+        self._process()
+        if self._post is None:
+            lp = self.log_posterior()
+            p = np.exp(lp - lp.max())
+            self._post = p / p.sum()
+        return self._post
+
+    def posterior_grid(self) -> np.ndarray:
+        """The position posterior on the grid (ny, nx), 0 off the free region, sums to 1."""
+        out = np.zeros(self.shape)
+        out[self.fi, self.fj] = self.posterior()
+        return out
+
+    def region_area(self) -> float:
+        """Area (cm^2) of the ``credible`` highest-posterior-density region."""
+        p = self.posterior()
+        return float(hpd_region(p, self.settings.credible).sum()) * self.h * self.h
+
+    def strength_posterior(self) -> tuple[float, float]:
+        """Posterior mean and standard deviation of c."""
+        p = self.posterior()
+        top = p > p.max() * 1e-6
+        lm = self._cell_logmass()[:, top] + self.Lc[:, top]
+        lm = lm - lm.max(axis=0, keepdims=True)
+        q = np.exp(lm)
+        q /= q.sum(axis=0, keepdims=True)
+        if self.n_censored == 0 and self.W > 0:
+            lmean = self._gauss_part()[1][top]
+            lvar = np.full(lmean.shape, 1.0 / self.W)
+        else:
+            lmean = q.T @ self.l_mid
+            lvar = q.T @ (self.l_mid**2) - lmean**2
+        cm = np.exp(lmean + 0.5 * lvar)
+        c2 = np.exp(2 * lmean + 2 * lvar)
+        w = p[top] / p[top].sum()
+        mean = float(w @ cm)
+        var = float(w @ c2) - mean * mean
+        return mean, math.sqrt(max(var, 0.0))
+
+    def point_estimate(self) -> tuple[float, float]:
+        """The posterior mean over the nodes within ``estimate_radius`` of the MAP node."""
+        p = self.posterior()
+        k = int(np.argmax(p))
+        d2 = np.sum((self.nodes - self.nodes[k]) ** 2, axis=1)
+        near = d2 <= self.settings.estimate_radius**2
+        w = p[near] / p[near].sum()
+        xy = w @ self.nodes[near]
+        return float(xy[0]), float(xy[1])
+
+    # -- decisions --------------------------------------------------------------------------
+    def _decide(self) -> Decision:
+        s = self.settings
+        if self.done:
+            return Decision(done=True, reason=self.last_reason)
+        area = self.region_area()
+        if area < s.area_tol:
+            self.done = True
+            self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
+            return Decision(done=True, reason=self.last_reason)
+        if len(self.stops) >= s.max_stops:
+            self.done = True
+            self.last_reason = f"budget: {len(self.stops)} stops"
+            return Decision(done=True, reason=self.last_reason)
+        self._stop_hits = 0
+        self._since_check = 0
+        tgt, why = self.next_target()
+        if tgt is None:
+            self.done = True
+            self.last_reason = why
+            return Decision(done=True, reason=why)
+        return Decision(done=False, target=tgt, reason=why)
+
+    def information_gain(self) -> np.ndarray:
+        """Expected information gain (nats) of a stop at each candidate (m,)."""
+        s = self.settings
+        p = self.posterior()
+        k = min(s.n_hypotheses, self.n)
+        top = np.argpartition(p, -k)[-k:]
+        w = p[top] / p[top].sum()
+        if self.W > 0:
+            lmean = self._gauss_part()[1][top]
+            lvar = 1.0 / self.W
+        else:
+            lmean = np.full(k, 0.5 * (self.l_lo + self.l_hi))
+            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
+        tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
+        sd = math.sqrt(tau_s**2 / s.stop_samples + s.model_error**2 + lvar)
+        means = self.cand_lng[:, top].astype(float) + lmean[None, :]
+        usat, ufl = self.problem.u_saturation, self.problem.u_floor
+        hi = math.log(usat) if usat is not None else math.inf
+        lo = math.log(ufl) if ufl is not None else -math.inf
+        return mutual_information(means, w, sd, lo, hi)
+
+    def travel_times(self) -> np.ndarray:
+        """Proxy travel time (s) from the current pose to each candidate (m,)."""
+        s = self.settings
+        x, y, th = self.pose
+        geo = self.geo.from_point((x, y))
+        ci = np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64)
+        cj = np.rint(self.cand_xy[:, 0] / self.h).astype(np.int64)
+        dist = geo[ci, cj]
+        bearing = np.arctan2(self.cand_xy[:, 1] - y, self.cand_xy[:, 0] - x)
+        turn = np.abs((bearing - th + np.pi) % (2 * np.pi) - np.pi)
+        return (
+            dist + 0.5 * self.problem.turning_radius * turn
+        ) / self.problem.speed + s.stop_time_s
+
+    def next_target(self) -> tuple[tuple[float, float] | None, str]:
+        """The candidate with the largest information gain per second, and why."""
+        s = self.settings
+        if self.cand_xy.shape[0] == 0:
+            return None, "no candidate targets"
+        ig = self.information_gain()
+        tt = self.travel_times()
+        x, y, _ = self.pose
+        near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
+        rate = np.where(np.isfinite(tt) & ~near, ig / tt, -np.inf)
+        if not np.isfinite(rate).any():
+            return None, "no reachable candidate"
+        if self.problem.travel_time is not None:
+            best = np.argsort(rate)[::-1][: s.rerank]
+            best = best[np.isfinite(rate[best])]
+            t2 = np.asarray(self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float)
+            r2 = ig[best] / (t2 + s.stop_time_s)
+            b = int(best[int(np.argmax(np.where(np.isfinite(r2), r2, -np.inf)))])
+        else:
+            b = int(np.argmax(rate))
+        tx, ty = self.cand_xy[b]
+        return (float(tx), float(ty)), f"max info gain/s: {ig[b]:.2f} nats in {tt[b]:.1f} s"
+
+    def estimate(self) -> Estimate:
+        self._process()
+        c, c_sd = self.strength_posterior()
+        p = self.posterior()
+        region = hpd_region(p, self.settings.credible)
+        rg = np.zeros(self.shape, dtype=bool)
+        rg[self.fi, self.fj] = region
+        return Estimate(
+            position=self.point_estimate(),
+            strength=c,
+            region_area=float(region.sum()) * self.h * self.h,
+            stops=len(self.stops),
+            samples_used=self.samples_used,
+            field=self.posterior_grid(),
+            field_kind="posterior",
+            strength_std=c_sd,
+            region=rg,
+        )
