@@ -22,6 +22,10 @@ CONTACT_RELEASE = 0.5
 """cm the car must move away from where it hit something before a new hit counts again."""
 
 
+STICTION_SPEED = 0.2
+"""cm/s: commanded to stop, the car halts once slower than this (static friction)."""
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     min_turning_radius: float = 15.0   # cm; |kappa| <= 1 / min_turning_radius
@@ -179,7 +183,7 @@ class Vehicle:
         v_cmd, k_cmd = self.saturate(speed_cmd, curvature_cmd)
         st.v += (v_cmd - st.v) * (1.0 - math.exp(-dt / p.tau_speed))
         st.kappa += (k_cmd - st.kappa) * (1.0 - math.exp(-dt / p.tau_steer))
-        if abs(st.v) < 1e-6 and v_cmd == 0.0:
+        if abs(st.v) < STICTION_SPEED and v_cmd == 0.0:
             st.v = 0.0
             return None
         n = self.rng.standard_normal(3)
