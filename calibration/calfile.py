@@ -12,7 +12,7 @@ adc = [141.2, 203.9, ...]         # mean reading at each knot, monotone
 min_gray = 0.0
 max_gray = 185.4                  # beyond it readings are saturated
 slope_threshold = 0.43            # |dADC/dgray| at the range's ends
-slope_window = 8.0                # gray levels over which the slope was taken
+slope_window = 16.0               # gray levels over which the slope was taken
 [noise]
 sigma_adc = 12.1                  # pooled within-patch standard deviation
 [samples]

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import CalibrationError
+from calibration.model import DEFAULT_SLOPE_FRACTION, DEFAULT_SLOPE_WINDOW
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,10 +58,12 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", required=True, help="cal.toml to write")
     fit.add_argument("--json", action="store_true", help="print the residual report as JSON")
     fit.add_argument("--car", help="car id (default: the CSV's '# car=' line, else 'unknown')")
-    fit.add_argument("--slope-fraction", type=float, default=0.1,
-                     help="working range: slope >= this fraction of the maximum (default 0.1)")
-    fit.add_argument("--slope-window", type=float, default=8.0,
-                     help="gray levels over which the slope is taken (default 8)")
+    fit.add_argument("--slope-fraction", type=float, default=DEFAULT_SLOPE_FRACTION,
+                     help="working range: slope >= this fraction of the maximum "
+                          f"(default {DEFAULT_SLOPE_FRACTION:g})")
+    fit.add_argument("--slope-window", type=float, default=DEFAULT_SLOPE_WINDOW,
+                     help="gray levels over which the slope is taken "
+                          f"(default {DEFAULT_SLOPE_WINDOW:g})")
     ev = sub.add_parser("eval", help="evaluate the curve or its inverse, as JSON")
     ev.add_argument("cal", help="cal.toml")
     g = ev.add_mutually_exclusive_group(required=True)

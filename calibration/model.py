@@ -13,10 +13,13 @@ Fit (:func:`fit_calibration`):
 4. the curve is the monotone piecewise-cubic Hermite interpolant (PCHIP) through the knots,
    held constant outside the knots' span;
 5. the working range is the longest gray interval on which the curve's slope magnitude is at
-   least ``slope_threshold = slope_fraction * max slope`` (default fraction 0.1), the slope
-   taken as the secant over a window of ``slope_window`` gray levels (default 8) centred on
-   each gray level, which averages the patch means' noise. The range's upper end
-   ``range_max_gray`` is where the sensor stops telling grays apart (about 185 in the paper).
+   least ``slope_threshold = slope_fraction * max slope`` (default fraction 0.06), the slope
+   taken as the secant over a window of ``slope_window`` gray levels (default 16, two patch
+   steps of the default strip) centred on each gray level, which averages the patch means'
+   noise. The range's upper end ``range_max_gray`` is where the sensor stops telling grays
+   apart (about 185 in the paper). On a noise-free paper-like curve whose slope vanishes as
+   ``(knee - g)^0.5`` at the knee 185 this puts the end at 185.8; on a curve with a hard
+   corner the end lies past the corner by less than half the window.
 
 Apply: :meth:`Calibration.gray_from_adc` inverts the curve inside the working range;
 readings beyond the curve's value at ``range_max_gray`` are flagged saturated (returned as
@@ -40,8 +43,8 @@ from calibration.samples import ADC_MAX, Samples
 
 FloatArray = npt.NDArray[np.float64]
 
-DEFAULT_SLOPE_FRACTION = 0.1
-DEFAULT_SLOPE_WINDOW = 8.0
+DEFAULT_SLOPE_FRACTION = 0.06
+DEFAULT_SLOPE_WINDOW = 16.0
 _GRID_STEP = 0.125  # gray levels between evaluation points for the range search and inverse
 
 
@@ -145,6 +148,17 @@ class Calibration:
         """
         a = np.asarray(adc, dtype=np.float64)
         gray = np.interp(self.direction * a, self._inv_adc, self._inv_gray)
+        # Two Newton steps on the spline itself make the table's answer exact to rounding.
+        lo, hi = self.range_min_gray, self.range_max_gray
+        inside = (gray > lo) & (gray < hi)
+        for _ in range(2):
+            d = np.asarray(self._curve(gray, 1), dtype=np.float64)
+            step = np.where(
+                inside & (np.abs(d) > 1e-12),
+                (np.asarray(self._curve(gray), dtype=np.float64) - a) / np.where(d == 0, 1.0, d),
+                0.0,
+            )
+            gray = np.clip(gray - np.nan_to_num(step), lo, hi)
         saturated = self.direction * (a - self.adc_at_range_max) > 0
         gray = np.where(np.isnan(a), np.nan, gray)
         return np.asarray(gray, dtype=np.float64), np.asarray(saturated, dtype=np.bool_)

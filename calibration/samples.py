@@ -89,8 +89,11 @@ def parse_samples(text: str, path: str = "<samples>") -> Samples:
                         f"unexpected column {name!r} (allowed: {', '.join(COLUMNS)})",
                         path=path, line=lineno,
                     )
-            if len(set(cells)) != len(cells):
-                raise CalibrationError("a column appears twice in the header", path=path, line=lineno)
+            dup = sorted({c for c in cells if cells.count(c) > 1})
+            if dup:
+                raise CalibrationError(
+                    f"column {dup[0]!r} appears twice in the header", path=path, line=lineno
+                )
             for name in REQUIRED:
                 if name not in cells:
                     raise CalibrationError(f"missing column {name!r} in the header", path=path, line=lineno)
