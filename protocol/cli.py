@@ -1,9 +1,32 @@
-"""Command line of the protocol package (``python -m protocol``)."""
+"""Command line of the protocol package (``python -m protocol``).
+
+- ``examples``: one JSON line per message type, ``{"type": "AdcBatch", ...fields}``;
+- ``encode``: JSON lines on stdin -> framed stream bytes on stdout (seq assigned in order, or
+  taken from a ``seq`` key when the line has one, so that ``decode | encode`` is exact too);
+- ``decode [FILE] [--link URL]``: stream bytes (file, stdin or a live link) -> one JSON line per
+  valid frame on stdout (as ``examples`` plus ``seq``), then one JSON line of link statistics on
+  stderr.
+
+Exit status 0 on success, 2 on a usage or input error (one line on stderr naming the line or
+field; nothing is written to stdout by ``encode`` in that case).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from protocol.codec import DatagramDecoder, Encoder, StreamDecoder
+from protocol.errors import Error, LinkLost, UsageError
+from protocol.messages import examples, from_dict, to_dict
+from protocol.signing import KEY_SIZE
+
+STATS_KEYS = ("frames", "bytes", "crc_errors", "malformed", "lost", "duplicated", "reordered",
+              "unsigned", "bad_signature", "replayed", "stale", "restarts")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,14 +37,161 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sub.add_parser("examples", help="print one JSON line per message type")
-    sub.add_parser("encode", help="JSON lines on stdin -> framed stream bytes on stdout")
+    enc = sub.add_parser("encode", help="JSON lines on stdin -> framed stream bytes on stdout")
+    enc.add_argument("--key-file", help="sign with this 32-byte key (raw or 64 hex digits)")
     dec = sub.add_parser("decode", help="framed stream bytes -> one JSON line per valid frame")
     dec.add_argument("file", nargs="?", help="file of stream bytes (default: stdin)")
     dec.add_argument("--link", metavar="URL", help="read from a live link instead of a file")
+    dec.add_argument("--role", choices=("ground", "car"), default="ground",
+                     help="our end of the link (default: ground)")
+    dec.add_argument("--count", type=int, default=0,
+                     help="with --link: stop after this many valid frames (0: until link lost)")
+    dec.add_argument("--duration", type=float, default=0.0,
+                     help="with --link: stop after this many seconds (0: no limit)")
+    dec.add_argument("--key-file", help="accept only frames signed with this 32-byte key")
     return parser
+
+
+def load_key(path: str | None) -> bytes | None:
+    """A signing key from a file: 32 raw bytes or 64 hex digits (whitespace ignored)."""
+    if path is None:
+        return None
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as e:
+        raise UsageError(f"{path}: cannot read key: {e.strerror}") from None
+    if len(raw) == KEY_SIZE:
+        return raw
+    text = raw.decode("ascii", "replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_SIZE:
+        raise UsageError(f"{path}: key must be {KEY_SIZE} raw bytes or {2 * KEY_SIZE} hex digits")
+    return key
+
+
+def _json_line(d: dict[str, Any]) -> str:
+    return json.dumps(d, separators=(", ", ": "))
+
+
+def cmd_examples() -> int:
+    for msg in examples():
+        print(_json_line(to_dict(msg)))
+    return 0
+
+
+def cmd_encode(key_file: str | None) -> int:
+    enc = Encoder(load_key(key_file))
+    out = bytearray()
+    for lineno, line in enumerate(sys.stdin, 1):
+        if not line.strip():
+            continue
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise UsageError(f"stdin:{lineno}: invalid JSON: {e.msg} at column {e.colno}") from None
+        try:
+            msg = from_dict(d)
+            if isinstance(d, dict) and "seq" in d:
+                seq = d["seq"]
+                if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
+                    raise UsageError(f"seq={seq!r} out of range [0, 65535]")
+                enc.seq = seq
+        except UsageError as e:
+            raise UsageError(f"stdin:{lineno}: {e}") from None
+        out += enc.encode(msg, now_ms=lineno)
+    sys.stdout.buffer.write(out)
+    sys.stdout.buffer.flush()
+    return 0
+
+
+def _emit(frames: list[Any]) -> None:
+    for f in frames:
+        d = to_dict(f.msg)
+        d["seq"] = f.seq
+        sys.stdout.write(_json_line(d) + "\n")
+    if frames:
+        sys.stdout.flush()
+
+
+def _stats_line(dec: StreamDecoder | DatagramDecoder) -> str:
+    s = dec.stats.as_dict()
+    return _json_line({k: s[k] for k in STATS_KEYS})
+
+
+def _decode_file(src: BinaryIO, dec: StreamDecoder) -> None:
+    while True:
+        chunk = src.read1(65536) if hasattr(src, "read1") else src.read(65536)
+        if not chunk:
+            break
+        _emit(dec.feed(chunk, 0))
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    key = load_key(args.key_file)
+    if args.link is not None:
+        if args.file is not None:
+            raise UsageError("give either FILE or --link, not both")
+        return _decode_link(args, key)
+    dec = StreamDecoder(key, max_age_ms=None)
+    if args.file is None or args.file == "-":
+        _decode_file(sys.stdin.buffer, dec)
+    else:
+        try:
+            with open(args.file, "rb") as f:
+                _decode_file(f, dec)
+        except OSError as e:
+            raise UsageError(f"{args.file}: {e.strerror}") from None
+    print(_stats_line(dec), file=sys.stderr)
+    return 0
+
+
+def _decode_link(args: argparse.Namespace, key: bytes | None) -> int:
+    from protocol.transports import open_transport
+
+    link = open_transport(args.link, role=args.role)
+    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key) if link.datagram
+                                            else StreamDecoder(key))
+    t0 = time.monotonic()
+    status = 0
+    try:
+        while True:
+            now = time.monotonic()
+            if args.duration and now - t0 >= args.duration:
+                break
+            if args.count and dec.stats.frames >= args.count:
+                break
+            try:
+                data = link.read(0.1)
+            except LinkLost as e:
+                print(f"link lost: {e}", file=sys.stderr)
+                status = 1
+                break
+            if data:
+                _emit(dec.feed(data, int(time.monotonic() * 1000)))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        link.close()
+    print(_stats_line(dec), file=sys.stderr)
+    return status
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    print(f"python -m protocol {args.command}: not implemented yet", file=sys.stderr)
-    return 2
+    try:
+        if args.command == "examples":
+            return cmd_examples()
+        if args.command == "encode":
+            return cmd_encode(args.key_file)
+        return cmd_decode(args)
+    except UsageError as e:
+        print(f"python -m protocol {args.command}: {e}", file=sys.stderr)
+        return 2
+    except Error as e:
+        print(f"python -m protocol {args.command}: {e}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        return 1
