@@ -78,14 +78,23 @@ def _paste(frame: np.ndarray, template: np.ndarray, dst_quad: np.ndarray) -> Non
     if sigma > 0.5:
         template = cv2.GaussianBlur(template, (0, 0), sigma)
     src = np.array([[0, 0], [n, 0], [n, n], [0, n]], dtype=np.float32) - 0.5
-    M = cv2.getPerspectiveTransform(src, dst_quad.astype(np.float32))
     h, w = frame.shape
-    warped = cv2.warpPerspective(template, M, (w, h), flags=cv2.INTER_LINEAR,
+    x0 = int(max(0, np.floor(dst_quad[:, 0].min()) - 2))
+    y0 = int(max(0, np.floor(dst_quad[:, 1].min()) - 2))
+    x1 = int(min(w, np.ceil(dst_quad[:, 0].max()) + 3))
+    y1 = int(min(h, np.ceil(dst_quad[:, 1].max()) + 3))
+    if x1 <= x0 or y1 <= y0:
+        return
+    local = (dst_quad - np.array([x0, y0])).astype(np.float32)
+    M = cv2.getPerspectiveTransform(src, local)
+    size = (x1 - x0, y1 - y0)
+    warped = cv2.warpPerspective(template, M, size, flags=cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    mask = cv2.warpPerspective(np.full_like(template, 255), M, (w, h), flags=cv2.INTER_LINEAR,
+    mask = cv2.warpPerspective(np.full_like(template, 255), M, size, flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     a = mask.astype(np.float32) / 255.0
-    frame[:] = np.clip(frame * (1 - a) + warped * a, 0, 255).astype(np.uint8)
+    roi = frame[y0:y1, x0:x1]
+    roi[:] = np.clip(roi * (1 - a) + warped * a, 0, 255).astype(np.uint8)
 
 
 def _marker_quad_3d(center: tuple[float, float], size: float, theta: float, z: float
