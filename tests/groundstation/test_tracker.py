@@ -172,7 +172,8 @@ def test_lens_undistortion_from_a_calibration_file(tmp_path: Path) -> None:
     pts = np.array([[5.0, 5.0], [640.0, 360.0], [1270.0, 700.0]])
     np.testing.assert_allclose(cal.distort(cal.undistort(pts)), pts, atol=1e-6)
     rng = np.random.default_rng(2)
-    with_cal, without = [], []
+    with_cal: list[float] = []
+    without: list[float] = []
     for _ in range(12):
         x, y = rng.uniform(5, 135, 2)
         th = rng.uniform(-math.pi, math.pi)

@@ -63,8 +63,10 @@ def _run(camera: Camera, tracks: list[list[tuple[float, float, float, float]]], 
         for t, x, y, th in seg:
             img = camera.render(x, y, th, t)
             if jpeg:
-                img = cv2.imdecode(np.frombuffer(camera.encode_jpeg(img), np.uint8),
+                dec = cv2.imdecode(np.frombuffer(camera.encode_jpeg(img), np.uint8),
                                    cv2.IMREAD_UNCHANGED)
+                assert dec is not None
+                img = dec
             res = tr.process(img, t)
             if res.pose is None:
                 continue
