@@ -1,0 +1,160 @@
+"""``firmware-sim --lockstep``: the World served over stdin/stdout, for a client in another
+process (``groundstation sim``) that must not import ``firmware_sim``.
+
+Every message in both directions is ``u32 length (LE) | u8 kind | payload`` where ``length``
+counts the kind byte and the payload. Integers little-endian. See docs/emulator.md.
+
+client -> server
+  0x01 STEP   u32 advance_ms | u8 want (bit 0: JPEG frame, bit 1: truth JSON)
+              | u32 n | n radio bytes to the car
+  0x02 PLACE  f64 x_cm | f64 y_cm | f64 theta_deg              (teleport, at rest)
+  0x03 QUIT
+server -> client
+  0x10 READY  u32 exchange version (1) | UTF-8 JSON (link, camera resolution, car limits)
+  0x11 STEPPED u64 t_ms | u32 n | n radio bytes from the car | u32 m | m bytes JPEG
+              | u32 k | k bytes UTF-8 JSON truth
+  0x12 PLACED u64 t_ms
+  0x13 BYE    UTF-8 JSON final truth
+  0x1F ERROR  UTF-8 one-line reason (the server then exits with status 2)
+
+STEP semantics: the radio bytes enter the car's downlink at the current time t; the world
+advances to t + advance_ms; STEPPED carries the bytes that reached the ground station during
+(t, t + advance_ms] (stream framing: COBS frames with 0x00 delimiters, as on a serial port),
+the frame rendered at t + advance_ms if asked for (m = 0 otherwise), the truth if asked for.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import IO, Any
+
+from firmware_sim.world import World
+
+VERSION = 1
+STEP, PLACE, QUIT = 0x01, 0x02, 0x03
+READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
+WANT_FRAME, WANT_TRUTH = 0x01, 0x02
+MAX_MESSAGE = 16 * 1024 * 1024
+
+
+class LockstepError(Exception):
+    pass
+
+
+def _read_exact(fh: IO[bytes], n: int) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        chunk = fh.read(n - len(buf))
+        if not chunk:
+            raise EOFError
+        buf += chunk
+    return buf
+
+
+def read_message(fh: IO[bytes]) -> tuple[int, bytes]:
+    (n,) = struct.unpack("<I", _read_exact(fh, 4))
+    if not 1 <= n <= MAX_MESSAGE:
+        raise LockstepError(f"message length {n} out of range 1..{MAX_MESSAGE}")
+    body = _read_exact(fh, n)
+    return body[0], body[1:]
+
+
+def write_message(fh: IO[bytes], kind: int, payload: bytes = b"") -> None:
+    fh.write(struct.pack("<IB", len(payload) + 1, kind) + payload)
+    fh.flush()
+
+
+def _blob(b: bytes) -> bytes:
+    return struct.pack("<I", len(b)) + b
+
+
+def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
+    """Serve until QUIT or end of input; returns the process exit status."""
+    info: dict[str, Any] = {
+        "link": "stream", "signed": world.settings.key is not None,
+        "camera": None if world.camera is None else list(world.camera.size),
+        "car": {"min_turning_radius": world.fw_settings.min_turning_radius,
+                "max_speed": world.fw_settings.max_speed},
+        "start": list(world.vehicle.pose)}
+    write_message(fout, READY, struct.pack("<I", VERSION) + json.dumps(info).encode())
+    try:
+        while True:
+            try:
+                kind, p = read_message(fin)
+            except EOFError:
+                return 0
+            if kind == STEP:
+                if len(p) < 9:
+                    raise LockstepError(f"STEP payload of {len(p)} bytes, need >= 9")
+                adv, want, n = struct.unpack_from("<IBI", p)
+                if len(p) != 9 + n:
+                    raise LockstepError(f"STEP says {n} radio bytes, carries {len(p) - 9}")
+                world.send_to_car(p[9:])
+                world.step(adv)
+                radio = world.read_from_car()
+                jpg = world.frame_jpeg() if want & WANT_FRAME and world.camera else b""
+                truth = json.dumps(world.truth_now()).encode() if want & WANT_TRUTH else b""
+                write_message(fout, STEPPED, struct.pack("<Q", world.t_ms) + _blob(radio)
+                              + _blob(jpg) + _blob(truth))
+            elif kind == PLACE:
+                if len(p) != 24:
+                    raise LockstepError(f"PLACE payload of {len(p)} bytes, need 24")
+                x, y, th = struct.unpack("<ddd", p)
+                w, h = world.arena.size
+                if not all(math.isfinite(v) for v in (x, y, th)) or not (
+                        0 <= x <= w and 0 <= y <= h):
+                    raise LockstepError(f"PLACE ({x}, {y}, {th}) outside the floor")
+                world.place(x, y, math.radians(th))
+                write_message(fout, PLACED, struct.pack("<Q", world.t_ms))
+            elif kind == QUIT:
+                write_message(fout, BYE, json.dumps(world.truth_now()).encode())
+                return 0
+            else:
+                raise LockstepError(f"unknown message kind 0x{kind:02x}")
+    except LockstepError as e:
+        write_message(fout, ERROR, str(e).encode())
+        return 2
+
+
+class LockstepClient:
+    """Reference client (for this package's tests and Python users of the exchange)."""
+
+    def __init__(self, fin: IO[bytes], fout: IO[bytes]) -> None:
+        self.fin, self.fout = fin, fout   # fin: server's stdout, fout: server's stdin
+        kind, p = read_message(fin)
+        if kind != READY:
+            raise LockstepError(f"expected READY, got 0x{kind:02x}: {p[:200]!r}")
+        (self.version,) = struct.unpack_from("<I", p)
+        self.info = json.loads(p[4:])
+
+    def step(self, advance_ms: int, radio: bytes = b"", frame: bool = False,
+             truth: bool = False) -> tuple[int, bytes, bytes, dict[str, Any] | None]:
+        want = (WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+        write_message(self.fout, STEP, struct.pack("<IBI", advance_ms, want, len(radio)) + radio)
+        kind, p = read_message(self.fin)
+        if kind != STEPPED:
+            raise LockstepError(f"expected STEPPED, got 0x{kind:02x}: {p[:200]!r}")
+        (t,) = struct.unpack_from("<Q", p)
+        off = 8
+        parts = []
+        for _ in range(3):
+            (n,) = struct.unpack_from("<I", p, off)
+            parts.append(p[off + 4:off + 4 + n])
+            off += 4 + n
+        return t, parts[0], parts[1], (json.loads(parts[2]) if parts[2] else None)
+
+    def place(self, x: float, y: float, theta_deg: float) -> int:
+        write_message(self.fout, PLACE, struct.pack("<ddd", x, y, theta_deg))
+        kind, p = read_message(self.fin)
+        if kind != PLACED:
+            raise LockstepError(f"expected PLACED, got 0x{kind:02x}: {p[:200]!r}")
+        return int(struct.unpack("<Q", p)[0])
+
+    def quit(self) -> dict[str, Any]:
+        write_message(self.fout, QUIT)
+        kind, p = read_message(self.fin)
+        if kind != BYE:
+            raise LockstepError(f"expected BYE, got 0x{kind:02x}")
+        return dict(json.loads(p))
