@@ -5,7 +5,10 @@
   taken from a ``seq`` key when the line has one, so that ``decode | encode`` is exact too);
 - ``decode [FILE] [--link URL]``: stream bytes (file, stdin or a live link) -> one JSON line per
   valid frame on stdout (as ``examples`` plus ``seq``), then one JSON line of link statistics on
-  stderr.
+  stderr;
+- ``echo --link URL``: a link test peer (role car by default): answers each valid Ping with a
+  Pong and sends every other valid message back; prints one JSON line ``{"ready": ...}`` when
+  the link is open (with ``slave_path`` for ``pty://`` and ``address`` for a listener).
 
 Exit status 0 on success, 2 on a usage or input error (one line on stderr naming the line or
 field; nothing is written to stdout by ``encode`` in that case).
@@ -49,6 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
     dec.add_argument("--duration", type=float, default=0.0,
                      help="with --link: stop after this many seconds (0: no limit)")
     dec.add_argument("--key-file", help="accept only frames signed with this 32-byte key")
+    echo = sub.add_parser("echo", help="link test peer: Ping -> Pong, anything else echoed")
+    echo.add_argument("--link", metavar="URL", required=True, help="transport URL to serve")
+    echo.add_argument("--role", choices=("ground", "car"), default="car",
+                      help="our end of the link (default: car)")
+    echo.add_argument("--count", type=int, default=0,
+                      help="exit after answering this many frames (0: until link lost)")
+    echo.add_argument("--key-file", help="sign with and accept only this 32-byte key")
     return parser
 
 
@@ -179,6 +189,58 @@ def _decode_link(args: argparse.Namespace, key: bytes | None) -> int:
     return status
 
 
+def serve_echo(link: Any, key: bytes | None = None, count: int = 0,
+               stop: Any = None) -> StreamDecoder | DatagramDecoder:
+    """Answer frames on ``link`` until LinkLost, ``count`` answers, or ``stop()`` is true:
+    Ping -> Pong (same nonce and t_ms), any other valid message sent back unchanged.
+    Returns the decoder (its stats)."""
+    from protocol.messages import Ping, Pong
+
+    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key) if link.datagram
+                                            else StreamDecoder(key))
+    enc = Encoder(key, timestamp_base_ms=int(time.time() * 1000))
+    answered = 0
+    while not (count and answered >= count) and not (stop is not None and stop()):
+        try:
+            data = link.read(0.05)
+        except LinkLost:
+            break
+        if not data:
+            continue
+        now = int(time.monotonic() * 1000)
+        for f in dec.feed(data, now):
+            msg = f.msg
+            reply = Pong(msg.nonce, msg.t_ms) if isinstance(msg, Ping) else msg
+            out = enc.encode_datagram(reply, now) if link.datagram else enc.encode(reply, now)
+            try:
+                link.write(out)
+            except LinkLost:
+                return dec
+            answered += 1
+    return dec
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from protocol.transports import open_transport
+
+    key = load_key(args.key_file)
+    link = open_transport(args.link, role=args.role)
+    ready: dict[str, Any] = {"ready": True, "url": args.link}
+    if hasattr(link, "slave_path"):
+        ready["slave_path"] = link.slave_path
+    if hasattr(link, "address"):
+        ready["address"] = list(link.address)
+    print(json.dumps(ready), flush=True)
+    try:
+        dec = serve_echo(link, key, args.count)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        link.close()
+    print(_stats_line(dec), file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -186,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_examples()
         if args.command == "encode":
             return cmd_encode(args.key_file)
+        if args.command == "echo":
+            return cmd_echo(args)
         return cmd_decode(args)
     except UsageError as e:
         print(f"python -m protocol {args.command}: {e}", file=sys.stderr)

@@ -1,0 +1,155 @@
+"""Structure-aware fuzzing (hypothesis): frames with valid CRCs and arbitrary field values are
+accepted exactly when every field is in its documented range and otherwise counted as
+malformed with a reason naming the field; no input makes a decoder raise."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import Any
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocol.codec import DatagramDecoder, Encoder, StreamDecoder, cobs_encode
+from protocol.errors import UsageError
+from protocol.messages import (
+    SCHEMA_BYTES,
+    AdcBatch,
+    Command,
+    Hello,
+    Message,
+    Mode,
+    Ping,
+    Pong,
+    Status,
+)
+
+FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+u8 = st.integers(0, 0xFF)
+u16 = st.integers(0, 0xFFFF)
+u32 = st.integers(0, 0xFFFF_FFFF)
+i16 = st.integers(-0x8000, 0x7FFF)
+
+
+def frame_body(t: int, payload: bytes, seq: int) -> bytes:
+    """A frame body built from the documented layout, independently of the encoder."""
+    head = struct.pack("<BBH", 1, t, seq) + payload
+    return head + zlib.crc32(head + bytes([SCHEMA_BYTES[t]])).to_bytes(4, "little")
+
+
+@st.composite
+def wire_fields(draw: Any) -> tuple[int, bytes, dict[str, Any] | None, str]:
+    """(type, payload, expected fields or None if out of range, field named in the reason)."""
+    kind = draw(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong"]))
+    if kind == "Hello":
+        pv, car, boot = draw(u8), draw(u16), draw(u32)
+        ok = pv >= 1
+        return 1, struct.pack("<BHI", pv, car, boot), (
+            dict(protocol_version=pv, car_id=car, boot_id=boot) if ok else None), "protocol_version"
+    if kind == "AdcBatch":
+        n = draw(st.integers(0, 12))
+        t0 = draw(u32)
+        period = draw(st.one_of(st.integers(0, 20), st.integers(9_999_990, 10_000_010), u32))
+        samples = draw(st.lists(st.one_of(st.integers(0, 1023), u16), min_size=n, max_size=n))
+        payload = struct.pack(f"<IIB{n}H", t0, period, n, *samples)
+        bad = ("period_us" if not 1 <= period <= 10_000_000 else
+               "samples" if not 1 <= n <= 8 or max(samples) > 1023 else "")
+        if not 1 <= n <= 8:
+            bad = "payload" if n == 0 or n > 8 else bad
+        exp = None if bad else dict(t0_ms=t0, period_us=period, samples=tuple(samples))
+        return 2, payload, exp, bad
+    if kind == "Command":
+        cid = draw(u32)
+        k = draw(st.one_of(st.integers(-30005, -29995), st.integers(29995, 30005), i16))
+        v = draw(st.one_of(st.integers(-10005, -9995), st.integers(9995, 10005), i16))
+        bad = "curvature" if abs(k) > 30000 else "speed" if abs(v) > 10000 else ""
+        exp = None if bad else dict(command_id=cid, curvature=k / 1e5, speed=v / 100)
+        return 3, struct.pack("<Ihh", cid, k, v), exp, bad
+    if kind == "Status":
+        mode = draw(st.one_of(st.integers(0, 3), u8))
+        flags = draw(st.one_of(st.integers(0, 15), u8))
+        rest = [draw(u16), draw(u32), draw(u32), draw(u32), draw(u32), draw(u16)]
+        bad = "mode" if mode > 2 else "flags" if flags & ~15 else ""
+        names = ["battery_mv", "frames_rx", "frames_rejected", "last_command_id", "uptime_ms",
+                 "collisions"]
+        exp = None if bad else dict(mode=Mode(mode), flags=flags, **dict(zip(names, rest,
+                                                                                  strict=True)))
+        return 4, struct.pack("<BBHIIIIH", mode, flags, *rest), exp, bad
+    nonce, t = draw(u32), draw(u32)
+    return (5 if kind == "Ping" else 6), struct.pack("<II", nonce, t), dict(nonce=nonce, t_ms=t), ""
+
+
+CLASSES: dict[int, type[Message]] = {1: Hello, 2: AdcBatch, 3: Command, 4: Status, 5: Ping,
+                                     6: Pong}
+
+
+@FAST
+@given(wire_fields(), u16)
+def test_valid_crc_frames_accepted_iff_fields_in_range(case, seq):
+    t, payload, expected, bad = case
+    body = frame_body(t, payload, seq)
+    for dec, data in ((StreamDecoder(), b"\x00" + cobs_encode(body) + b"\x00"),
+                      (DatagramDecoder(), body)):
+        got = dec.feed(data, 0)
+        if expected is None:
+            assert got == [] and dec.stats.malformed == 1, dec.stats
+            assert bad in dec.stats.last_reason, (bad, dec.stats.last_reason)
+        else:
+            assert len(got) == 1 and dec.stats.rejected == 0
+            msg = got[0].msg
+            assert type(msg) is CLASSES[t] and got[0].seq == seq
+            assert msg == CLASSES[t](**expected)
+            # a decoded message re-encodes to the same bytes
+            assert Encoder(seq=seq).encode_datagram(msg, 0) == body
+
+
+@FAST
+@given(st.binary(max_size=600), st.integers(1, 64))
+def test_arbitrary_bytes_never_raise(data, step):
+    sdec = StreamDecoder(bytes(32))
+    for i in range(0, len(data), step):
+        sdec.feed(data[i:i + step], i)
+    assert sdec.stats.bytes == len(data)
+    ddec = DatagramDecoder()
+    ddec.feed(data, 0)
+    assert ddec.stats.frames + ddec.stats.rejected == 1
+
+
+@FAST
+@given(st.lists(st.tuples(wire_fields(), st.binary(max_size=40)), min_size=1, max_size=8),
+       st.integers(1, 50))
+def test_valid_frames_survive_arbitrary_garbage_between_them(items, step):
+    stream = bytearray()
+    want = []
+    for (t, payload, expected, _), garbage in items:
+        stream += garbage + b"\x00" + cobs_encode(frame_body(t, payload, 1)) + b"\x00"
+        if expected is not None:
+            want.append(CLASSES[t](**expected))
+    dec = StreamDecoder()
+    got = []
+    for i in range(0, len(stream), step):
+        got += [f.msg for f in dec.feed(bytes(stream[i:i + step]), 0)]
+    # garbage may by chance contain a valid frame (no: it would need a CRC match), so exact
+    assert got == want
+
+
+anything = st.one_of(st.integers(-2**40, 2**40), st.floats(allow_nan=True), st.text(max_size=3),
+                     st.none(), st.booleans(), st.tuples(st.integers(-5, 1100)),
+                     st.lists(st.integers(-5, 1100), max_size=10))
+
+
+@FAST
+@given(st.sampled_from([Hello, AdcBatch, Command, Status, Ping, Pong]), st.data())
+def test_constructors_raise_only_usage_error(cls, data):
+    n = {Hello: 3, AdcBatch: 3, Command: 3, Status: 8, Ping: 2, Pong: 2}[cls]
+    args = [data.draw(anything) for _ in range(n)]
+    try:
+        msg = cls(*args)
+    except UsageError as e:
+        assert str(e)
+        return
+    # what the constructor accepts always encodes and decodes back to itself
+    (f,) = DatagramDecoder().feed(Encoder().encode_datagram(msg, 0), 0)
+    assert f.msg == msg
