@@ -100,7 +100,7 @@ def test_stale_frames_are_rejected(link):
     # an attacker holds the frame back; it arrives 2 s later than its timestamp says
     expect_reject(dec, held, "stale", now=30 + 2000)
     fresh = enc.encode_datagram(Command(2, 0.0, 10.0), 2030)
-    assert dec.feed(fresh, 2031)[0].msg.command_id == 2  # type: ignore[attr-defined]
+    assert dec.feed(fresh, 2031)[0].msg.command_id == 2
 
 
 def test_unsigned_frames_on_a_signed_link_are_rejected(link):
@@ -139,6 +139,6 @@ def test_unsigned_decoder_accepts_signed_frames_unverified():
 @pytest.mark.parametrize("key", [b"", bytes(31), bytes(33), "k" * 32])
 def test_bad_keys_are_usage_errors(key):
     with pytest.raises(UsageError):
-        Encoder(key)  # type: ignore[arg-type]
+        Encoder(key)
     with pytest.raises(UsageError):
-        StreamDecoder(key)  # type: ignore[arg-type]
+        StreamDecoder(key)
