@@ -1,1 +1,0 @@
-"""groundstation.mission (placeholder; see docs/architecture.md)."""

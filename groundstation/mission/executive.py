@@ -1,0 +1,406 @@
+"""The mission executive: the phase machine that composes tracker poses, calibrated samples,
+the discovery strategy, the HJ planner and the controller.
+
+It is driven from outside, by a driver that owns the I/O and the clock (lockstep on a virtual
+clock in ``groundstation sim``, real time in ``run`` and ``demo``):
+
+- :meth:`Executive.on_pose` for every accepted tracker pose,
+- :meth:`Executive.on_adc` for every ADC sample (already on the ground clock),
+- :meth:`Executive.tick` once per control period: returns the ``(curvature, speed)`` to send.
+
+Slow work (value functions, path extraction, discovery decisions) runs on a
+:class:`~groundstation.mission.worker.Worker` thread; the tick never waits for it, so commands
+keep flowing (a stop while no path is known yet).
+
+Phases: ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> ``dwell`` ->
+``decide`` ... -> ``done`` (or ``failed``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from groundstation.controller import (
+    Controller,
+    ControlOutput,
+    Dwell,
+    DwellResult,
+    Maneuver,
+    Mode,
+    Pose,
+)
+from groundstation.mission.timeline import PoseHistory
+from groundstation.mission.worker import JobResult, Worker
+
+__all__ = ["Executive", "MissionRecord", "PathPlan", "PathPlanner", "SampleModel", "StopRecord"]
+
+
+@dataclass(frozen=True)
+class PathPlan:
+    """A path from a pose to a target: ``poses`` (n, 3) x cm, y cm, theta rad, ``length`` cm,
+    ``min_clearance`` cm."""
+
+    poses: np.ndarray
+    length: float
+    min_clearance: float
+    target: tuple[float, float]
+
+
+class PathPlanner(Protocol):
+    """The HJ planner as the executive uses it (see :mod:`groundstation.mission.planner`)."""
+
+    def prepare(self, target: tuple[float, float]) -> Any:
+        """Solve (or fetch) the value function of ``target`` (slow)."""
+        ...
+
+    def extract(self, prepared: Any, pose: tuple[float, float, float]) -> PathPlan | None:
+        """The optimal path from ``pose`` to the prepared target (None: unreachable)."""
+        ...
+
+
+class SampleModel(Protocol):
+    def u_from_adc(self, adc: Any) -> tuple[Any, Any, Any]: ...
+
+
+@dataclass(frozen=True)
+class StopRecord:
+    index: int
+    t: float
+    x: float
+    y: float
+    u: float
+    sigma: float
+    n: int
+    saturated: float
+    adc: float
+    decision: str
+    target: tuple[float, float] | None
+
+
+@dataclass
+class MissionRecord:
+    """Everything the report needs, appended as the mission runs."""
+
+    path: list[tuple[float, float, float, float]] = field(default_factory=list)   # t, x, y, th
+    samples: list[tuple[float, float, float, float, float, bool]] = field(default_factory=list)
+    stops: list[StopRecord] = field(default_factory=list)
+    replans: list[tuple[float, float, float, str]] = field(default_factory=list)  # t, x, y, why
+    targets: list[tuple[float, float]] = field(default_factory=list)
+    planned: list[np.ndarray] = field(default_factory=list)
+    holds: list[tuple[float, str]] = field(default_factory=list)
+    phases: list[tuple[float, str]] = field(default_factory=list)
+    commands: int = 0
+    min_clearance: float = math.inf
+
+
+class Executive:
+    """See the module docstring. ``strategy`` follows :class:`groundstation.discovery.Strategy`.
+
+    ``clearance(x, y)`` gives the true-geometry clearance (for ``min_clearance``);
+    ``say`` prints progress lines; ``log`` (optional) is a :class:`groundstation.log.LogWriter`.
+    """
+
+    def __init__(self, *, controller: Controller, strategy: Any, planner: PathPlanner,
+                 model: SampleModel, worker: Worker,
+                 say: Callable[[str], None] = print, log: Any = None,
+                 max_time: float = 900.0, sensor_offset: tuple[float, float] = (0.0, 0.0),
+                 clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                 ) -> None:
+        self.ctrl = controller
+        self.strategy = strategy
+        self.planner = planner
+        self.model = model
+        self.worker = worker
+        self.say = say
+        self.log = log
+        self.max_time = max_time
+        self.sensor_offset = sensor_offset
+        self.clearance = clearance
+        self.poses = PoseHistory()
+        self.record = MissionRecord()
+        self.phase = "wait-pose"
+        self.t0: float | None = None
+        self.t_end: float | None = None
+        self.error: str | None = None
+        self.decision: Any = None
+        self._target: tuple[float, float] | None = None
+        self._prepared: Any = None
+        self._extracting = False
+        self._primitives: list[Maneuver] = []
+        self._dwell: Dwell | None = None
+        self._last_hold = ""
+        self._last_out: ControlOutput | None = None
+        self._samples_seen = 0
+        self._stop_index = 0
+        self._finish_reason = ""
+        self.last_estimate: Any = None
+
+    # ------------------------------------------------------------------------ inputs
+    def on_pose(self, pose: Pose) -> None:
+        self.poses.add(pose)
+        self.record.path.append((pose.t, pose.x, pose.y, pose.theta))
+        if self.clearance is not None:
+            c = float(self.clearance(np.array([pose.x]), np.array([pose.y]))[0])
+            self.record.min_clearance = min(self.record.min_clearance, c)
+
+    def on_adc(self, t: float, adcs: list[int] | tuple[int, ...], dt: float) -> None:
+        """ADC samples ``adcs`` taken at ``t, t + dt, ...`` (ground clock, s)."""
+        if not adcs:
+            return
+        us, sigmas, sats = self.model.u_from_adc(np.asarray(adcs, dtype=np.float64))
+        for i, adc in enumerate(adcs):
+            ts = t + i * dt
+            p = self.poses.at(ts)
+            if p is None:
+                continue
+            fx, fy = self.sensor_offset
+            x = p.x + fx * math.cos(p.theta) - fy * math.sin(p.theta)
+            y = p.y + fx * math.sin(p.theta) + fy * math.cos(p.theta)
+            u, s, sat = float(us[i]), float(sigmas[i]), bool(sats[i])
+            self.record.samples.append((ts, x, y, u, s, sat))
+            self._samples_seen += 1
+            if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
+                continue
+            if self.phase in ("drive", "maneuver", "plan", "decide"):
+                self.worker.submit("sample", functools.partial(
+                    self.strategy.observe_sample, x, y, u, s, sat, ts))
+
+    # ------------------------------------------------------------------------ helpers
+    def _set_phase(self, now: float, phase: str, note: str = "") -> None:
+        if phase == self.phase:
+            return
+        self.phase = phase
+        self.record.phases.append((now, phase))
+        if note:
+            self._say(now, note)
+        if self.log is not None:
+            self.log.log_text(f"phase {phase}" + (f": {note}" if note else ""))
+
+    def _say(self, now: float, text: str) -> None:
+        t = now - (self.t0 if self.t0 is not None else now)
+        self.say(f"[{t:7.1f} s] {text}")
+
+    def _pose_tuple(self, p: Pose) -> tuple[float, float, float]:
+        return (p.x, p.y, p.theta)
+
+    def _fail(self, now: float, why: str) -> None:
+        self.error = why
+        self.ctrl.idle()
+        self._dwell = None
+        self.t_end = now
+        self._set_phase(now, "failed", f"mission failed: {why}")
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in ("done", "failed")
+
+    # ------------------------------------------------------------------------ decisions
+    def _apply_decision(self, now: float, d: Any) -> None:
+        self.decision = d
+        pose = self.poses.latest
+        if d.done:
+            self.t_end = now
+            self.ctrl.idle()
+            self._finish_reason = d.reason
+            est = self.strategy.estimate()
+            self._set_phase(now, "done", f"done ({d.reason}): estimate "
+                            f"({est.position[0]:.1f}, {est.position[1]:.1f}) cm")
+            return
+        if d.target is not None:
+            tgt = (float(d.target[0]), float(d.target[1]))
+            self._target = tgt
+            self.record.targets.append(tgt)
+            self._set_phase(now, "plan", f"next target ({tgt[0]:.1f}, {tgt[1]:.1f}) cm"
+                            + (f": {d.reason}" if d.reason else ""))
+            self.ctrl.idle()
+            planner = self.planner
+
+            def job(tgt: tuple[float, float] = tgt) -> tuple[Any, PathPlan | None]:
+                prepared = planner.prepare(tgt)
+                latest = self.poses.latest
+                start = self._pose_tuple(latest if latest is not None else pose)  # type: ignore[arg-type]
+                return prepared, planner.extract(prepared, start)
+
+            self.worker.submit("plan", job, tag=tgt)
+            return
+        prims = [Maneuver(float(p.curvature), int(p.direction), float(p.distance))
+                 for p in d.maneuver]
+        self._primitives = prims
+        if not prims:
+            self._start_dwell(now)
+            return
+        self._set_phase(now, "maneuver", f"maneuver: {len(prims)} primitive(s)"
+                        + (f": {d.reason}" if d.reason else ""))
+        self.ctrl.maneuver(self._primitives.pop(0))
+
+    def _start_dwell(self, now: float) -> None:
+        self._dwell = self.ctrl.start_dwell(now)
+        self._set_phase(now, "dwell")
+
+    def _finish_dwell(self, now: float) -> None:
+        dw = self._dwell
+        self._dwell = None
+        res: DwellResult | None = dw.result() if dw is not None else None
+        pose = self.poses.latest
+        if res is None:
+            # No sample could be placed (tag or link lost during the stop): measure again.
+            self._say(now, "no samples at this stop; measuring again")
+            self._start_dwell(now)
+            return
+        self._stop_index += 1
+        idx = self._stop_index
+        strat = self.strategy
+        self._set_phase(now, "decide", f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
+                        f"u = {res.u:.4g} +- {res.sigma:.2g} ({res.n} samples"
+                        + (f", {100 * res.saturated:.0f} % saturated" if res.saturated else "")
+                        + ")")
+
+        def job() -> Any:
+            if pose is not None:
+                strat.observe_pose(self._pose_tuple(pose))
+            d = strat.observe_stop(res.x, res.y, res.u, res.sigma, res.saturated >= 0.5, res.n)
+            return d, strat.estimate()
+
+        self.worker.submit("stop", job, tag=(idx, res))
+
+    def _handle(self, now: float, r: JobResult) -> None:
+        if r.error is not None:
+            if r.kind == "sample":
+                return   # a sample the strategy could not use; it carries on
+            self._fail(now, f"{r.kind}: {type(r.error).__name__}: {r.error}")
+            return
+        if r.kind == "first" or r.kind == "stop":
+            d = r.value
+            if r.kind == "stop":
+                d, est = r.value
+                self.last_estimate = est
+                idx, res = r.tag
+                self.record.stops.append(StopRecord(
+                    idx, now, res.x, res.y, res.u, res.sigma, res.n, res.saturated, res.adc,
+                    "done" if d.done else ("target" if d.target is not None else "maneuver"),
+                    None if d.target is None else (float(d.target[0]), float(d.target[1]))))
+                if self.log is not None:
+                    self._log_estimate(now, est)
+            self._apply_decision(now, d)
+        elif r.kind == "plan":
+            prepared, plan = r.value
+            if r.tag != self._target or self.phase != "plan":
+                return
+            self._prepared = prepared
+            if plan is None or len(plan.poses) < 2:
+                self._say(now, "target unreachable from here; measuring where the car is")
+                self._start_dwell(now)
+                return
+            self.record.planned.append(plan.poses)
+            self.ctrl.follow(plan.poses)
+            self._set_phase(now, "drive", f"driving {plan.length:.0f} cm "
+                            f"(min clearance {plan.min_clearance:.1f} cm)")
+        elif r.kind == "extract":
+            self._extracting = False
+            plan = r.value
+            if self.phase != "drive" or r.tag != self._target:
+                return
+            if plan is None or len(plan.poses) < 2:
+                self.ctrl.replan_failed()
+                return
+            self.record.planned.append(plan.poses)
+            self.ctrl.follow(plan.poses)
+
+    def _log_estimate(self, now: float, est: Any) -> None:
+        self.log.log_estimator({
+            "t": now, "x": est.position[0], "y": est.position[1], "strength": est.strength,
+            "region_area": est.region_area, "stops": est.stops, "samples_used": est.samples_used,
+            "algorithm": getattr(self.strategy, "name", ""),
+        })
+
+    # ------------------------------------------------------------------------ the tick
+    def tick(self, now: float, link_ok: bool = True) -> tuple[float, float]:
+        """One control period at ``now``: returns (curvature 1/cm, speed cm/s)."""
+        if self.t0 is None:
+            self.t0 = now
+            self.record.phases.append((now, self.phase))
+            self._say(now, "waiting for the first pose")
+        for r in self.worker.poll():
+            self._handle(now, r)
+        if self.finished:
+            return (0.0, 0.0)
+        if now - self.t0 > self.max_time:
+            self._fail(now, f"mission time limit {self.max_time:.0f} s reached")
+            return (0.0, 0.0)
+        pose = self.poses.latest
+        if self.phase == "wait-pose":
+            if pose is not None and now - pose.t <= self.ctrl.s.pose_timeout and link_ok:
+                strat = self.strategy
+                p = self._pose_tuple(pose)
+                self.worker.submit("first", lambda: strat.first_target(p))
+                self._set_phase(now, "decide", f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
+                                f"{math.degrees(pose.theta):.0f} deg")
+            return (0.0, 0.0)
+        out = self.ctrl.update(now, pose, link_ok)
+        self._last_out = out
+        if out.hold != self._last_hold:
+            if out.hold:
+                self.record.holds.append((now, out.hold))
+                self._say(now, f"holding: {out.hold}")
+            elif self._last_hold:
+                self._say(now, "resuming")
+            self._last_hold = out.hold
+        if self.phase == "drive":
+            if out.arrived:
+                self._start_dwell(now)
+            elif out.replan and not self._extracting and self._prepared is not None \
+                    and pose is not None:
+                self._extracting = True
+                self.record.replans.append((now, pose.x, pose.y, out.replan_reason))
+                prepared, planner = self._prepared, self.planner
+                start = self._pose_tuple(pose)
+                self.worker.submit("extract", lambda: planner.extract(prepared, start),
+                                   tag=self._target)
+            elif out.replan:
+                self.ctrl.replan_failed()
+        elif self.phase == "maneuver":
+            if out.maneuver_done:
+                if self._primitives:
+                    self.ctrl.maneuver(self._primitives.pop(0))
+                else:
+                    self._start_dwell(now)
+        elif self.phase == "dwell" and out.dwell_done:
+            self._finish_dwell(now)
+        if self.ctrl.mode is Mode.DWELL or out.hold:
+            return (0.0, 0.0)
+        return (out.curvature, out.speed)
+
+    # ------------------------------------------------------------------------ summary
+    def summary(self) -> dict[str, Any]:
+        est = self.strategy.estimate()
+        t0 = self.t0 or 0.0
+        t1 = self.t_end if self.t_end is not None else (self.record.path[-1][0]
+                                                        if self.record.path else t0)
+        return {
+            "algorithm": getattr(self.strategy, "name", ""),
+            "phase": self.phase,
+            "error": self.error,
+            "finish_reason": self._finish_reason,
+            "estimate": [float(est.position[0]), float(est.position[1])],
+            "strength_estimate": float(est.strength),
+            "region_area_cm2": float(est.region_area),
+            "stops": len(self.record.stops),
+            "samples_used": int(est.samples_used),
+            "samples_seen": self._samples_seen,
+            "travel_cm": float(self.ctrl.travel),
+            "travel_s": float(t1 - t0),
+            "replans": len(self.record.replans),
+            "holds": len(self.record.holds),
+            "commands": self.record.commands,
+            "min_clearance_cm": (float(self.record.min_clearance)
+                                 if math.isfinite(self.record.min_clearance) else None),
+            "measurements": [{"x": s.x, "y": s.y, "u": s.u, "sigma": s.sigma, "n": s.n,
+                              "saturated": s.saturated, "adc": s.adc} for s in
+                             self.record.stops],
+        }

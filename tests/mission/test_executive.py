@@ -1,0 +1,118 @@
+"""The mission executive end to end on a virtual clock, with the real Poisson solver and the
+real discovery strategies; the fakes are only at the true boundaries: the car (a unicycle with
+a speed lag), its floor sensor (a linear ADC curve with noise) and a straight-line planner
+standing in for the HJ planner (its own tests live with it)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from groundstation.arena import Arena, free_mask
+from groundstation.controller import ClearanceMap, Controller, ControllerSettings, Pose, arc_points
+from groundstation.discovery import DiscoveryProblem, make_strategy
+from groundstation.mission.executive import Executive, PathPlan
+from groundstation.mission.worker import Worker
+from groundstation.poisson import PoissonSolver, sample
+
+H = 2.0
+SOURCE = (80.0, 70.0)
+DT = 0.05
+
+
+class LinearSensor:
+    """adc = 100 + 1500 u (the fake car's sensor) and its exact inverse with sigma."""
+
+    sigma_adc = 3.0
+
+    def u_from_adc(self, adc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = np.asarray(adc, dtype=np.float64)
+        u = (a - 100.0) / 1500.0
+        return u, np.full_like(u, self.sigma_adc / 1500.0), a >= 1023
+
+
+class OpenFloorPlanner:
+    """A feasible forward path on an open floor: straight on while the target lies inside a
+    turning circle, else turn towards it at full lock, then straight (a Dubins-like curve)."""
+
+    rho = 15.0
+
+    def prepare(self, target: tuple[float, float]) -> tuple[float, float]:
+        return target
+
+    def extract(self, prepared: tuple[float, float], pose: tuple[float, float, float]
+                ) -> PathPlan:
+        x, y, th = pose
+        tx, ty = prepared
+        pts = [(x, y, th)]
+        for _ in range(2000):
+            d = math.hypot(tx - x, ty - y)
+            if d < 1.0:
+                break
+            alpha = (math.atan2(ty - y, tx - x) - th + math.pi) % (2 * math.pi) - math.pi
+            side = 1.0 if alpha > 0 else -1.0
+            cx, cy = x - side * self.rho * math.sin(th), y + side * self.rho * math.cos(th)
+            inside = math.hypot(tx - cx, ty - cy) < self.rho + 0.5
+            k = 0.0 if inside or abs(alpha) < 0.02 else side / self.rho
+            p = arc_points(x, y, th, k, 0.5, step=0.5)[-1]
+            x, y, th = float(p[0]), float(p[1]), th + k * 0.5
+            pts.append((x, y, th))
+        poses = np.array(pts)
+        length = float(np.sum(np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))))
+        return PathPlan(poses, length, 10.0, prepared)
+
+
+@pytest.fixture(scope="module")
+def world() -> tuple[np.ndarray, PoissonSolver, np.ndarray]:
+    arena = Arena(name="open", size=(140.0, 140.0))
+    free = free_mask(arena, H)
+    solver = PoissonSolver(free, H)
+    u = solver.solve(SOURCE)
+    return free, solver, u
+
+
+@pytest.mark.parametrize("algorithm", ["gradient"])
+def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> None:
+    free, solver, u_true = world
+    rng = np.random.default_rng(1)
+    start = (50.0, 50.0, math.radians(45.0))
+    problem = DiscoveryProblem(free=free, h=H, green=solver, start=start, strength=1.0,
+                               speed=10.0, u_saturation=(1023 - 100) / 1500.0)
+    strategy = make_strategy(algorithm, problem)
+    clearance = ClearanceMap.from_free_mask(free, H)
+    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
+    worker = Worker()
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
+                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
+                   clearance=clearance)
+    x, y, th = start
+    v_act = 0.0
+    k, v = 0.0, 0.0
+    t = 0.0
+    try:
+        while not ex.finished and t < 900.0:
+            # the car: first-order speed lag, exact arcs
+            v_act += (v - v_act) * min(1.0, DT / 0.1)
+            p = arc_points(x, y, th, k, v_act * DT, step=0.2)[-1]
+            x, y, th = float(p[0]), float(p[1]), th + k * v_act * DT
+            t += DT
+            ex.on_pose(Pose(x, y, th, t))
+            u = float(sample(u_true, H, np.array([[x, y]]))[0])
+            adc = int(np.clip(round(100 + 1500 * u + rng.normal(0, 3.0)), 0, 1023))
+            ex.on_adc(t, [adc], DT)
+            worker.wait_idle(60.0)
+            k, v = ex.tick(t)
+            assert abs(k) <= 1 / 15 + 1e-9 and abs(v) <= ctrl.s.speed + 1e-9
+    finally:
+        worker.close()
+    s = ex.summary()
+    assert ex.phase == "done", "\n".join(lines[:40])
+    err = math.hypot(s["estimate"][0] - SOURCE[0], s["estimate"][1] - SOURCE[1])
+    assert err < 8.0, (s, "\n".join(lines[:60]))
+    assert s["stops"] >= 2 and len(s["measurements"]) == s["stops"]
+    assert s["travel_cm"] > 20.0
+    assert s["min_clearance_cm"] > 0.0
+    assert any("stop 1 at" in ln for ln in lines)
