@@ -47,8 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="gray levels to visit when no --strip is given (default 0:255:8)")
     col.add_argument("--samples", type=int, default=100, metavar="N",
                      help="readings recorded per patch (default 100)")
-    col.add_argument("--discard", type=int, default=10,
-                     help="readings dropped after each Enter (default 10)")
+    col.add_argument("--settle-ms", type=float, default=300.0,
+                     help="readings taken less than this long after Enter are dropped (default 300)")
+    col.add_argument("--discard", type=int, default=3,
+                     help="further readings dropped after the settling time (default 3)")
     col.add_argument("--timeout", type=float, default=10.0,
                      help="seconds without readings before giving up (default 10)")
     col.add_argument("--key-file", help="file with the link's 32-byte signing key in hex")
@@ -125,6 +127,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     if args.strip:
         meta["strip"] = str(args.strip)
     collect(args.link, targets, samples=args.samples, discard=args.discard,
+            settle_ms=args.settle_ms,
             timeout_s=args.timeout, key=key, stdin=sys.stdin, stderr=sys.stderr,
             out=args.out, meta=meta)
     return 0

@@ -8,18 +8,27 @@ Guided mode. For each patch, in the strip's order:
 
    (``x`` and ``y``, the patch centre in cm on the floor, only when a ``strip.toml`` is given);
 2. wait for a line on stdin (Enter);
-3. drop every reading received so far, then the next ``discard`` readings (the car settling
-   and batches still in flight), then record ``samples`` readings from the live ``AdcBatch``
-   packets, printing ``PROGRESS patch=3 n=40/100`` lines on stderr as they come;
+3. drop every reading taken before Enter + ``settle_ms`` (the hand leaving, the car settling),
+   then the next ``discard`` readings, then record ``samples`` readings from the live
+   ``AdcBatch`` packets, printing ``PROGRESS patch=3 n=40/100`` lines on stderr as they come;
 4. print ``DONE patch=3 gray=24 n=100 mean=412.3 std=11.8``.
 
 At the end the CSV (``gray,adc,patch,t_ms``; see :mod:`calibration.samples`) is written
 atomically; nothing is written if the run stops early (stdin closed, link lost, no readings
 for ``timeout_s``, Ctrl-C).
+
+When was a reading taken? Each ``AdcBatch`` carries the car's clock (``t0_ms``, ``period_us``).
+The offset between the car's clock and ours is estimated as the smallest ``arrival - t_car``
+seen so far (the link's latency only ever adds to it, so the minimum converges to the offset
+plus the smallest latency); a reading is taken at ``t_car + offset`` on our clock. A reading
+counts for a patch only if it was taken at least ``settle_ms`` after Enter, so batches still in
+flight from the previous spot can never leak into the next patch. The estimate restarts when
+the car reboots (a new ``Hello`` boot id, or its clock going backwards).
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -27,7 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TextIO
+from typing import Protocol
 
 from calibration.errors import CalibrationError
 from calibration.samples import write_samples
@@ -35,6 +44,25 @@ from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.errors import LinkLost
 from protocol.messages import AdcBatch, Hello
 from protocol.transports import Transport, open_transport
+
+
+class LineSource(Protocol):
+    """What collect reads the user's Enter from (``sys.stdin``)."""
+
+    def readline(self) -> str: ...
+
+
+class TextSink(Protocol):
+    """Where collect writes its prompts and progress (``sys.stderr``)."""
+
+    def write(self, s: str, /) -> int: ...
+
+    def flush(self) -> None: ...
+
+
+def now_ms() -> float:
+    """Our clock, in ms (monotonic)."""
+    return time.monotonic() * 1000.0
 
 
 @dataclass(frozen=True)
@@ -57,9 +85,11 @@ class _Reader(threading.Thread):
         )
         self.readings: queue.Queue[tuple[float, int]] = queue.Queue()
         self.car_id: int | None = None
+        self.boot_id: int | None = None
         self.error: str | None = None
         self.stop = threading.Event()
-        self._t0 = time.monotonic()
+        self.offset_ms = math.inf  # our clock (now_ms()) minus the car's clock, upper bound
+        self._last_car_ms = -math.inf
 
     def run(self) -> None:
         try:
@@ -67,14 +97,22 @@ class _Reader(threading.Thread):
                 data = self.transport.read(0.1)
                 if not data:
                     continue
-                now_ms = int((time.monotonic() - self._t0) * 1000)
-                for frame in self.decoder.feed(data, now_ms):
+                now = now_ms()
+                for frame in self.decoder.feed(data, int(now)):
                     msg = frame.msg
                     if isinstance(msg, AdcBatch):
                         step = msg.period_us / 1000.0
+                        last = msg.t0_ms + (len(msg.samples) - 1) * step
+                        if last < self._last_car_ms - 1000.0:  # the car's clock restarted
+                            self.offset_ms = math.inf
+                        self._last_car_ms = last
+                        self.offset_ms = min(self.offset_ms, now - last)
                         for i, v in enumerate(msg.samples):
                             self.readings.put((msg.t0_ms + i * step, int(v)))
                     elif isinstance(msg, Hello):
+                        if self.boot_id is not None and msg.boot_id != self.boot_id:
+                            self.offset_ms = math.inf
+                        self.boot_id = msg.boot_id
                         self.car_id = msg.car_id
         except LinkLost as exc:
             self.error = f"link lost: {exc}"
@@ -87,11 +125,12 @@ def collect(
     targets: Sequence[Target],
     *,
     samples: int = 100,
-    discard: int = 10,
+    discard: int = 3,
+    settle_ms: float = 300.0,
     timeout_s: float = 10.0,
     key: bytes | None = None,
-    stdin: TextIO,
-    stderr: TextIO,
+    stdin: LineSource,
+    stderr: TextSink,
     out: str | Path,
     meta: dict[str, str] | None = None,
 ) -> int:
@@ -103,6 +142,8 @@ def collect(
         raise CalibrationError("--samples must be at least 2 (the noise needs repeats)")
     if discard < 0:
         raise CalibrationError("--discard must be >= 0")
+    if not settle_ms >= 0:
+        raise CalibrationError("--settle-ms must be >= 0")
     if not targets:
         raise CalibrationError("no patches to visit")
     try:
@@ -127,6 +168,7 @@ def collect(
             )
             if not stdin.readline():
                 raise CalibrationError(f"stdin closed before patch #{tgt.index} was placed")
+            start_ms = now_ms() + settle_ms
             while True:  # everything read before Enter belongs to the previous spot
                 try:
                     reader.readings.get_nowait()
@@ -144,6 +186,8 @@ def collect(
                     raise CalibrationError(
                         f"no ADC readings from {link} for {timeout_s:g} s (patch #{tgt.index})"
                     ) from None
+                if t_ms + reader.offset_ms < start_ms:  # taken before Enter + settle
+                    continue
                 if skipped < discard:
                     skipped += 1
                     continue
