@@ -1,0 +1,191 @@
+"""The ground station's side of the emulator's lockstep exchange (``firmware-sim --lockstep``).
+
+The emulator runs as a subprocess; the two meet only as bytes on its stdin/stdout, exactly as
+``docs/emulator.md`` describes (this module never imports ``firmware_sim``). Every message is
+``u32 length (LE) | u8 kind | payload``, ``length`` counting the kind byte and the payload:
+
+client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes``,
+``0x02 PLACE f64 x | f64 y | f64 theta_deg``, ``0x03 QUIT``;
+server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
+blob jpeg | blob truth-json``, ``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``,
+``0x1F ERROR reason``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import IO, Any
+
+__all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command"]
+
+STEP, PLACE, QUIT = 0x01, 0x02, 0x03
+READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
+WANT_FRAME, WANT_TRUTH = 0x01, 0x02
+MAX_MESSAGE = 64 * 1024 * 1024
+VERSION = 1
+
+
+class LockstepError(RuntimeError):
+    """The emulator refused a request, died, or sent something this client cannot read."""
+
+
+@dataclass(frozen=True)
+class Stepped:
+    t_ms: int
+    radio: bytes
+    jpeg: bytes
+    truth: dict[str, Any] | None
+
+
+def firmware_sim_command() -> list[str]:
+    """How to start ``firmware-sim``: the console script beside this Python, else on PATH,
+    else ``python -c`` on its entry point."""
+    here = os.path.join(os.path.dirname(sys.executable), "firmware-sim")
+    if os.path.exists(here):
+        return [here]
+    found = shutil.which("firmware-sim")
+    if found:
+        return [found]
+    return [sys.executable, "-c", "import sys; from firmware_sim.cli import main; "
+            "sys.exit(main())"]
+
+
+def _read_exact(fh: IO[bytes], n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        chunk = fh.read(n - len(buf))
+        if not chunk:
+            raise EOFError
+        buf += chunk
+    return bytes(buf)
+
+
+class LockstepClient:
+    """Starts ``firmware-sim --lockstep ARGS`` and drives it.
+
+    ``args`` are the emulator's own options (``--arena``, ``--floor``, ``--start``, ...).
+    Use as a context manager; :meth:`close` ends the process (QUIT, then kill).
+    """
+
+    def __init__(self, args: Sequence[str], *, stderr: IO[bytes] | int | None = None) -> None:
+        cmd = [*firmware_sim_command(), "--lockstep", *args]
+        # stderr to a file (never a pipe nobody reads, which could fill and block the emulator)
+        self._errfile: IO[bytes] | None = (
+            tempfile.TemporaryFile() if stderr is None else None)  # noqa: SIM115 (closed in close())
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self._errfile if stderr is None else stderr)
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self._in = self.proc.stdout
+        self._out = self.proc.stdin
+        self.final_truth: dict[str, Any] | None = None
+        kind, p = self._read()
+        if kind != READY or len(p) < 4:
+            raise LockstepError(f"firmware-sim: expected READY, got kind 0x{kind:02x}")
+        (self.version,) = struct.unpack_from("<I", p)
+        if self.version != VERSION:
+            raise LockstepError(f"firmware-sim speaks lockstep version {self.version}, "
+                                f"this ground station {VERSION}")
+        self.info: dict[str, Any] = json.loads(p[4:].decode())
+
+    # ------------------------------------------------------------------ framing
+    def _died(self) -> LockstepError:
+        err = b""
+        if self._errfile is not None:
+            try:
+                self.proc.wait(timeout=5.0)
+                self._errfile.seek(0)
+                err = self._errfile.read()
+            except (subprocess.TimeoutExpired, OSError, ValueError):
+                pass
+        lines = [ln for ln in err.decode(errors="replace").splitlines() if ln.strip()]
+        return LockstepError(lines[-1] if lines else
+                             f"firmware-sim exited (status {self.proc.poll()})")
+
+    def _read(self) -> tuple[int, bytes]:
+        try:
+            (n,) = struct.unpack("<I", _read_exact(self._in, 4))
+            if not 1 <= n <= MAX_MESSAGE:
+                raise LockstepError(f"firmware-sim: message length {n} out of range")
+            body = _read_exact(self._in, n)
+        except EOFError:
+            raise self._died() from None
+        kind = body[0]
+        if kind == ERROR:
+            raise LockstepError(f"firmware-sim: {body[1:].decode(errors='replace')}")
+        return kind, body[1:]
+
+    def _write(self, kind: int, payload: bytes = b"") -> None:
+        try:
+            self._out.write(struct.pack("<IB", len(payload) + 1, kind) + payload)
+            self._out.flush()
+        except (BrokenPipeError, OSError):
+            raise self._died() from None
+
+    # ------------------------------------------------------------------ requests
+    def step(self, advance_ms: int, radio: bytes = b"", *, frame: bool = False,
+             truth: bool = False) -> Stepped:
+        """Radio bytes enter the car now; the world advances ``advance_ms``; returns what
+        reached the ground station meanwhile, the camera frame (JPEG) and the truth."""
+        want = (WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+        self._write(STEP, struct.pack("<IBI", int(advance_ms), want, len(radio)) + radio)
+        kind, p = self._read()
+        if kind != STEPPED:
+            raise LockstepError(f"firmware-sim: expected STEPPED, got kind 0x{kind:02x}")
+        (t,) = struct.unpack_from("<Q", p)
+        off = 8
+        parts: list[bytes] = []
+        for _ in range(3):
+            (n,) = struct.unpack_from("<I", p, off)
+            parts.append(p[off + 4:off + 4 + n])
+            off += 4 + n
+        return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None)
+
+    def place(self, x: float, y: float, theta_deg: float) -> int:
+        """Teleport the car (at rest); returns the world time in ms."""
+        self._write(PLACE, struct.pack("<ddd", x, y, theta_deg))
+        kind, p = self._read()
+        if kind != PLACED:
+            raise LockstepError(f"firmware-sim: expected PLACED, got kind 0x{kind:02x}")
+        return int(struct.unpack("<Q", p)[0])
+
+    def quit(self) -> dict[str, Any]:
+        """End the session; returns the emulator's final truth."""
+        self._write(QUIT)
+        kind, p = self._read()
+        if kind != BYE:
+            raise LockstepError(f"firmware-sim: expected BYE, got kind 0x{kind:02x}")
+        self.final_truth = dict(json.loads(p.decode()))
+        return self.final_truth
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                if self.final_truth is None:
+                    self.quit()
+            except LockstepError:
+                pass
+            with contextlib.suppress(OSError):
+                self._out.close()
+            try:
+                self.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for fh in (self.proc.stdout, self._errfile):
+            if fh is not None:
+                fh.close()
+
+    def __enter__(self) -> LockstepClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
