@@ -227,15 +227,18 @@ def _run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    started = False
     try:
         rt.start()
+        started = True
         rt.run()
     finally:
         rt.close()
-        t = world.truth_now()
-        print(f"firmware-sim: stopped at t={t['t_ms'] / 1000:.1f} s, collisions "
-              f"{t['collisions']}, dropped up/down {t['dropped_up']}/{t['dropped_down']}",
-              file=sys.stderr)
+        if started:
+            t = world.truth_now()
+            print(f"firmware-sim: stopped at t={t['t_ms'] / 1000:.1f} s, collisions "
+                  f"{t['collisions']}, dropped up/down {t['dropped_up']}/{t['dropped_down']}",
+                  file=sys.stderr)
     return 0
 
 
