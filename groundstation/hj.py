@@ -1,1 +1,589 @@
-"""groundstation.hj (placeholder; see docs/architecture.md)."""
+"""The Hamilton-Jacobi value function (13)-(14) of a forward-only car with turning radius rho.
+
+``phi(x, y, theta)`` is the least travel length (unit speed, so also time) from the pose
+``(x, y, theta)`` to a target point, driving forward with curvature at most ``1/rho`` and
+staying in the free region (obstacles are state constraints). It solves
+
+    -1 = cos(theta) phi_x + sin(theta) phi_y - |phi_theta| / rho,      phi = 0 at the target,
+
+on a uniform grid: nodes ``(k, i, j)`` at ``theta = k * dtheta``, ``y = i * h``, ``x = j * h``
+(arrays of shape ``(ntheta, ny, nx)``, theta periodic, lengths in cm, theta in radians).
+
+Two discretizations share one Gauss-Seidel kernel (every scheme writes each node's update as
+``phi = min over controls a in {right, straight, left} of tau_a + sum_n w_an phi(foot_an)``
+with nonnegative weights summing to 1, so both are monotone and converge from above):
+
+``"semi-lagrangian"`` (default): exact motion. Straight: travel until the next grid line
+    (``tau = h / max(|cos|, |sin|)``), linear interpolation on that line. Turning: follow the
+    exact arc of length ``rho * dtheta``, which lands on the neighbouring theta plane, and
+    interpolate bilinearly there. Measured ~1 % against the exact free-space value.
+``"upwind"``: the paper's monotone upwind finite differences of (13) (one-sided differences
+    in x, y and theta downstream of the motion). First order with strong numerical diffusion
+    in theta when rho is large (~15 % at rho = 20 cm, 1 cm x 5 deg); kept for comparison.
+
+Sweeps: every pass visits every theta plane (alternately ascending and descending, so that
+right and left turns propagate all around the circle in one pass), and each plane in the
+raster order adapted to its heading (x descending when cos(theta) > 0, y descending when
+sin(theta) > 0), so that straight motion is resolved in one sweep. Passes repeat until no
+value changes by more than ``tol``.
+
+Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
+heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
+``phi = |x - x_t|`` (the remaining straight distance), the others are solved for like any
+node, so ``phi`` approximates the travel to the *point* rather than to the disk's rim.
+Unreached nodes (and all non-free nodes) hold the large finite value ``settings.big``.
+
+Pure: numpy and numba; the kernel is compiled with ``cache=True`` (first call in a fresh
+environment compiles, see :func:`warm_up`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "SCHEMES",
+    "HJSettings",
+    "ValueFunction",
+    "solve_value_function",
+    "warm_up",
+]
+
+SCHEMES = ("semi-lagrangian", "upwind")
+
+
+@dataclass(frozen=True)
+class HJSettings:
+    """Settings of one value-function solve.
+
+    Attributes:
+        rho: minimum turning radius, cm.
+        dtheta_deg: heading spacing, degrees (360 / dtheta_deg must be an integer).
+        scheme: ``"semi-lagrangian"`` (default) or ``"upwind"``.
+        target_radius: radius of the target disk, cm; ``None`` = 2 h.
+        tol: stop when no value changes by more than this in a pass, cm.
+        max_passes: bound on the number of passes.
+        big: value of unreached and non-free nodes, cm.
+    """
+
+    rho: float = 15.0
+    dtheta_deg: float = 5.0
+    scheme: str = "semi-lagrangian"
+    target_radius: float | None = None
+    tol: float = 1e-6
+    max_passes: int = 1000
+    big: float = 1e6
+
+    def __post_init__(self) -> None:
+        if not (self.rho > 0 and math.isfinite(self.rho)):
+            raise ValueError("rho must be finite and > 0")
+        if not self.dtheta_deg > 0:
+            raise ValueError("dtheta must be > 0")
+        n = 360.0 / self.dtheta_deg
+        if abs(n - round(n)) > 1e-6 or round(n) < 8:
+            raise ValueError("360 / dtheta must be an integer >= 8")
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, not {self.scheme!r}")
+        if self.target_radius is not None and not self.target_radius > 0:
+            raise ValueError("target_radius must be > 0")
+
+    @property
+    def ntheta(self) -> int:
+        return round(360.0 / self.dtheta_deg)
+
+
+@dataclass(frozen=True)
+class ValueFunction:
+    """A solved value function.
+
+    Attributes:
+        phi: (ntheta, ny, nx) float64, cm; ``big`` where unreached or not free.
+        h: grid spacing, cm.
+        dtheta: heading spacing, radians.
+        target: target point (x, y), cm.
+        target_radius: radius of the target disk, cm.
+        free: (ny, nx) bool, the free mask the solve used.
+        settings: the HJSettings.
+        passes: number of Gauss-Seidel passes made.
+        converged: whether the last pass changed no value by more than ``tol``.
+        solve_s: wall time of the kernels, s (viability + sweeps; not JIT compilation).
+        stats: timings and counts of the solve's stages.
+    """
+
+    phi: np.ndarray
+    h: float
+    dtheta: float
+    target: tuple[float, float]
+    target_radius: float
+    free: np.ndarray
+    settings: HJSettings
+    passes: int
+    converged: bool
+    solve_s: float = field(default=0.0, compare=False)
+    stats: dict[str, float] = field(default_factory=dict, compare=False)
+
+    @property
+    def ntheta(self) -> int:
+        return int(self.phi.shape[0])
+
+    @property
+    def big(self) -> float:
+        return self.settings.big
+
+    def reached(self) -> np.ndarray:
+        """(ntheta, ny, nx) bool: nodes from which the target is reachable."""
+        return self.phi < 0.5 * self.settings.big
+
+    def value_at(self, poses: np.ndarray) -> np.ndarray:
+        """phi at poses (m, 3) = (x cm, y cm, theta rad) by trilinear interpolation: (m,).
+
+        Returns ``big`` where any of the 8 surrounding nodes is unreached."""
+        return _trilinear_many(self.phi, self.h, self.dtheta, np.asarray(poses, float).reshape(-1, 3),
+                               self.settings.big)
+
+
+# -- stencils ----------------------------------------------------------------------------
+
+#: Each control a in (right, straight, left) of plane k: up to NT terms (plane, di, dj, w).
+NT = 4
+
+
+def _stencils(ntheta: int, h: float, rho: float, scheme: str):
+    """Per plane and control: cost tau (ntheta, 3), term planes (ntheta, 3, NT), term offsets
+    di, dj (ntheta, 3, NT) in nodes, weights (ntheta, 3, NT) summing to 1."""
+    dth = 2 * np.pi / ntheta
+    tau = np.zeros((ntheta, 3))
+    tk = np.zeros((ntheta, 3, NT), dtype=np.int64)
+    tdi = np.zeros((ntheta, 3, NT), dtype=np.int64)
+    tdj = np.zeros((ntheta, 3, NT), dtype=np.int64)
+    tw = np.zeros((ntheta, 3, NT))
+    for k in range(ntheta):
+        th = k * dth
+        c, s = math.cos(th), math.sin(th)
+        if abs(c) < 1e-12:
+            c = 0.0
+        if abs(s) < 1e-12:
+            s = 0.0
+        tk[k, :, :] = k
+        if scheme == "semi-lagrangian":
+            # straight: to the next grid line, linear interpolation along it
+            if abs(c) >= abs(s):
+                t = h / abs(c)
+                dj = int(np.sign(c))
+                fy = t * s / h
+                i0 = math.floor(fy)
+                if i0 == 1:  # fy == 1 exactly
+                    i0 = 0
+                ty = fy - i0
+                tau[k, 1] = t
+                tdi[k, 1, 0], tdj[k, 1, 0], tw[k, 1, 0] = i0, dj, 1 - ty
+                tdi[k, 1, 1], tdj[k, 1, 1], tw[k, 1, 1] = i0 + 1, dj, ty
+            else:
+                t = h / abs(s)
+                di = int(np.sign(s))
+                fx = t * c / h
+                j0 = math.floor(fx)
+                if j0 == 1:
+                    j0 = 0
+                tx = fx - j0
+                tau[k, 1] = t
+                tdi[k, 1, 0], tdj[k, 1, 0], tw[k, 1, 0] = di, j0, 1 - tx
+                tdi[k, 1, 1], tdj[k, 1, 1], tw[k, 1, 1] = di, j0 + 1, tx
+            # turns: exact arc of angle dth onto plane k +- 1, bilinear there
+            for a, sgn in ((0, -1), (2, 1)):
+                th2 = th + sgn * dth
+                dx = sgn * rho * (math.sin(th2) - math.sin(th))
+                dy = -sgn * rho * (math.cos(th2) - math.cos(th))
+                fx, fy = dx / h, dy / h
+                j0, i0 = math.floor(fx), math.floor(fy)
+                tx, ty = fx - j0, fy - i0
+                tau[k, a] = rho * dth
+                tk[k, a, :] = (k + sgn) % ntheta
+                corners = ((0, 0, (1 - tx) * (1 - ty)), (0, 1, tx * (1 - ty)),
+                           (1, 0, (1 - tx) * ty), (1, 1, tx * ty))
+                for n, (ddi, ddj, w) in enumerate(corners):
+                    tdi[k, a, n], tdj[k, a, n], tw[k, a, n] = i0 + ddi, j0 + ddj, w
+        else:
+            # upwind: f = (c, s, a/rho); phi = (1 + sum |f_d| phi_nb / D_d) / sum |f_d| / D_d
+            for a, sgn in ((0, -1), (1, 0), (2, 1)):
+                coef = []
+                if c != 0.0:
+                    coef.append((k, 0, int(np.sign(c)), abs(c) / h))
+                if s != 0.0:
+                    coef.append((k, int(np.sign(s)), 0, abs(s) / h))
+                if sgn != 0:
+                    coef.append(((k + sgn) % ntheta, 0, 0, 1.0 / (rho * dth)))
+                tot = sum(q[3] for q in coef)
+                tau[k, a] = 1.0 / tot
+                for n, (kk, ddi, ddj, q) in enumerate(coef):
+                    tk[k, a, n], tdi[k, a, n], tdj[k, a, n], tw[k, a, n] = kk, ddi, ddj, q / tot
+    tw[np.abs(tw) < 1e-14] = 0.0
+    # Merge duplicate terms, drop zero weights, then pad to NT terms by splitting the largest
+    # weight, so that every weight is > 0 (0 * inf would be nan in the kernel).
+    for k in range(ntheta):
+        for a in range(3):
+            merged: dict[tuple[int, int, int], float] = {}
+            for n in range(NT):
+                if tw[k, a, n] > 0:
+                    key = (int(tk[k, a, n]), int(tdi[k, a, n]), int(tdj[k, a, n]))
+                    merged[key] = merged.get(key, 0.0) + float(tw[k, a, n])
+            keys = sorted(merged, key=lambda q: -merged[q])
+            ws = [merged[q] for q in keys]
+            nearest = keys[0]
+            while len(keys) < NT:
+                m = max(range(len(ws)), key=lambda q: ws[q])
+                ws[m] /= 2
+                keys.append(keys[m])
+                ws.append(ws[m])
+            tot = sum(ws)
+            # term 0 is the node nearest to the foot (largest weight): the state constraint
+            order = sorted(range(NT), key=lambda q: keys[q] != nearest)
+            for n, q in enumerate(order):
+                tk[k, a, n], tdi[k, a, n], tdj[k, a, n] = keys[q]
+                tw[k, a, n] = ws[q] / tot
+    return tau, tk, tdi, tdj, tw
+
+
+@njit(cache=True)
+def _candidate_slow(f, idx, t, o0, o1, o2, o3, w0, w1, w2, w3, strict):
+    """One candidate near obstacles: the interpolation renormalized over the viable (finite)
+    terms; +inf if none is, or (``strict``) if the foot's nearest node (term 0) is not."""
+    a0 = f[idx + o0]
+    num = 0.0
+    den = 0.0
+    if a0 < np.inf:
+        num = w0 * a0
+        den = w0
+    elif strict:
+        return np.inf
+    a = f[idx + o1]
+    if a < np.inf:
+        num += w1 * a
+        den += w1
+    a = f[idx + o2]
+    if a < np.inf:
+        num += w2 * a
+        den += w2
+    a = f[idx + o3]
+    if a < np.inf:
+        num += w3 * a
+        den += w3
+    if den == 0.0:
+        return np.inf
+    return t + num / den
+
+
+@njit(cache=True)
+def _viability(f, fixed, off, tk, strict):
+    """In place on ``f`` (ntheta, nyp, nxp), finite = viable, +inf = not.
+
+    A node stays viable while some control's foot has a viable nearest node (term 0;
+    ``strict``) or while any stencil term is viable (not ``strict``); ``fixed`` (target)
+    nodes stay viable. Worklist algorithm: each node counts its viable term slots; a node
+    whose count drops to 0 dies and decrements the nodes that use it. O(nodes * terms).
+    Returns the number of nodes removed."""
+    ntheta, nyp, nxp = f.shape
+    v = f.reshape(ntheta * nyp * nxp)
+    fx = fixed.reshape(ntheta * nyp * nxp)
+    plane = nyp * nxp
+    n = v.size
+    mterms = 1 if strict else 4
+    count = np.zeros(n, dtype=np.int32)
+    stack = np.empty(n, dtype=np.int64)
+    top = 0
+    for idx in range(n):
+        if v[idx] == np.inf or fx[idx]:
+            continue
+        k = idx // plane
+        c = 0
+        for a in range(3):
+            for m in range(mterms):
+                if v[idx + off[k, a, m]] < np.inf:
+                    c += 1
+        count[idx] = c
+        if c == 0:
+            stack[top] = idx
+            top += 1
+    for q in range(top):  # mark only after all counts are taken (no double decrement)
+        v[stack[q]] = np.inf
+    removed = top
+    while top > 0:
+        top -= 1
+        x = stack[top]
+        kx = x // plane
+        for dk in range(-1, 2):
+            k = (kx + dk) % ntheta
+            for a in range(3):
+                for m in range(mterms):
+                    if tk[k, a, m] != kx:
+                        continue
+                    dep = x - off[k, a, m]
+                    if dep < 0 or dep >= n or dep // plane != k:
+                        continue
+                    if v[dep] == np.inf or fx[dep]:
+                        continue
+                    count[dep] -= 1
+                    if count[dep] == 0:
+                        v[dep] = np.inf
+                        stack[top] = dep
+                        top += 1
+                        removed += 1
+    return removed
+
+
+@njit(cache=True)
+def _classify(f, active, off):
+    """In place: ``active`` 1 -> 2 where some stencil term of the node is not viable (the
+    slow, renormalizing update is needed there)."""
+    ntheta, nyp, nxp = f.shape
+    v = f.reshape(ntheta * nyp * nxp)
+    act = active.reshape(ntheta * nyp * nxp)
+    plane = nyp * nxp
+    for idx in range(v.size):
+        if act[idx] != 1:
+            continue
+        k = idx // plane
+        for a in range(3):
+            for m in range(4):
+                if v[idx + off[k, a, m]] == np.inf:
+                    act[idx] = 2
+
+
+@njit(cache=True)
+def _gauss_seidel(phi, active, tau, off, tw, cs, sn, pad, strict, tol, max_passes):
+    """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
+
+    ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
+    reached. ``active`` is 0 for nodes not updated (inf, target), 1 where every stencil term
+    is viable (fast update), 2 near obstacles (:func:`_candidate_slow`). ``off`` (ntheta, 3,
+    NT) are flat index offsets (plane and node) of the stencil terms relative to the node
+    updated, ``tw`` their weights (all > 0, summing to 1). Returns (passes, max change in the
+    last pass)."""
+    ntheta, nyp, nxp = phi.shape
+    f = phi.reshape(ntheta * nyp * nxp)
+    act = active.reshape(ntheta * nyp * nxp)
+    plane = nyp * nxp
+    change = 0.0
+    p = 0
+    for p in range(max_passes):
+        change = 0.0
+        for kk in range(ntheta):
+            k = kk if p % 2 == 0 else ntheta - 1 - kk
+            t0 = tau[k, 0]
+            t1 = tau[k, 1]
+            t2 = tau[k, 2]
+            o00 = off[k, 0, 0]
+            o01 = off[k, 0, 1]
+            o02 = off[k, 0, 2]
+            o03 = off[k, 0, 3]
+            o10 = off[k, 1, 0]
+            o11 = off[k, 1, 1]
+            o12 = off[k, 1, 2]
+            o13 = off[k, 1, 3]
+            o20 = off[k, 2, 0]
+            o21 = off[k, 2, 1]
+            o22 = off[k, 2, 2]
+            o23 = off[k, 2, 3]
+            w00 = tw[k, 0, 0]
+            w01 = tw[k, 0, 1]
+            w02 = tw[k, 0, 2]
+            w03 = tw[k, 0, 3]
+            w10 = tw[k, 1, 0]
+            w11 = tw[k, 1, 1]
+            w12 = tw[k, 1, 2]
+            w13 = tw[k, 1, 3]
+            w20 = tw[k, 2, 0]
+            w21 = tw[k, 2, 1]
+            w22 = tw[k, 2, 2]
+            w23 = tw[k, 2, 3]
+            # The straight foot lies on the next grid line across the dominant direction of
+            # motion; the turning feet lie in other planes. Lines across that direction are
+            # therefore independent: sweep them in the direction of motion (outer loop) and
+            # update each line's nodes without a dependency chain (inner loop).
+            ny_in = nyp - 2 * pad
+            nx_in = nxp - 2 * pad
+            # (inner direction also downstream, for the upwind scheme's same-plane terms)
+            if abs(cs[k]) >= abs(sn[k]):
+                n_outer, n_inner = nx_in, ny_in
+                o_mult, s_inner = 1, nxp
+                o_down, i_down = cs[k] > 0, sn[k] > 0
+                o_lo, o_hi, i_lo, i_hi = pad, nxp - 1 - pad, pad, nyp - 1 - pad
+            else:
+                n_outer, n_inner = ny_in, nx_in
+                o_mult, s_inner = nxp, 1
+                o_down, i_down = sn[k] > 0, cs[k] > 0
+                o_lo, o_hi, i_lo, i_hi = pad, nyp - 1 - pad, pad, nxp - 1 - pad
+            if o_down:
+                o_first, o_step = o_hi, -1
+            else:
+                o_first, o_step = o_lo, 1
+            if i_down:
+                inner0, s_inner = i_hi * s_inner, -s_inner
+            else:
+                inner0 = i_lo * s_inner
+            base = k * plane
+            for oo in range(n_outer):
+                line = base + (o_first + o_step * oo) * o_mult + inner0
+                for q in range(n_inner):
+                    idx = line + q * s_inner
+                    c = act[idx]
+                    if c == 0:
+                        continue
+                    old = f[idx]
+                    if c == 1:
+                        v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
+                              + w02 * f[idx + o02] + w03 * f[idx + o03])
+                        v1 = (t1 + w10 * f[idx + o10] + w11 * f[idx + o11]
+                              + w12 * f[idx + o12] + w13 * f[idx + o13])
+                        v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
+                              + w22 * f[idx + o22] + w23 * f[idx + o23])
+                    else:
+                        v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
+                                             strict)
+                        v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13,
+                                             strict)
+                        v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
+                                             strict)
+                    best = min(v0, v1, v2)
+                    if best < old:
+                        f[idx] = best
+                        d = old - best
+                        if d > change:
+                            change = d
+        if change <= tol:
+            return p + 1, change
+    return p + 1, change
+
+
+@njit(cache=True)
+def _trilinear(phi, h, dth, x, y, th, big):
+    ntheta, ny, nx = phi.shape
+    fx = x / h
+    fy = y / h
+    if fx < 0.0 or fy < 0.0 or fx > nx - 1 or fy > ny - 1:
+        return big
+    j0 = min(int(fx), nx - 2)
+    i0 = min(int(fy), ny - 2)
+    tx = fx - j0
+    ty = fy - i0
+    ft = (th / dth) % ntheta
+    k0 = int(ft) % ntheta
+    tt = ft - int(ft)
+    k1 = (k0 + 1) % ntheta
+    v = 0.0
+    for dk in range(2):
+        kk = k0 if dk == 0 else k1
+        wk = 1.0 - tt if dk == 0 else tt
+        for di in range(2):
+            wi = 1.0 - ty if di == 0 else ty
+            for dj in range(2):
+                wj = 1.0 - tx if dj == 0 else tx
+                w = wk * wi * wj
+                val = phi[kk, i0 + di, j0 + dj]
+                if val >= 0.5 * big:
+                    if w > 1e-12:
+                        return big
+                else:
+                    v += w * val
+    return v
+
+
+@njit(cache=True)
+def _trilinear_many(phi, h, dth, poses, big):
+    out = np.empty(poses.shape[0])
+    for m in range(poses.shape[0]):
+        out[m] = _trilinear(phi, h, dth, poses[m, 0], poses[m, 1], poses[m, 2], big)
+    return out
+
+
+def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
+                  r_t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ntheta, ny, nx) bool of fixed nodes and their values (the distance to the target)."""
+    ny, nx = free.shape
+    X, Y = np.meshgrid(np.arange(nx) * h, np.arange(ny) * h)
+    dx, dy = target[0] - X, target[1] - Y
+    d = np.hypot(dx, dy)
+    disk = (d <= r_t) & free
+    th = np.arange(ntheta) * (2 * np.pi / ntheta)
+    facing = (np.cos(th)[:, None, None] * dx[None] + np.sin(th)[:, None, None] * dy[None]) >= 0.0
+    fixed = disk[None] & (facing | (d[None] < 1e-9))
+    return fixed, np.broadcast_to(d, fixed.shape)
+
+
+def solve_value_function(
+    free: np.ndarray,
+    h: float,
+    target: tuple[float, float],
+    settings: HJSettings | None = None,
+) -> ValueFunction:
+    """Solve (13)-(14) for the target point on the free mask (ny, nx) of spacing ``h`` cm.
+
+    Raises ValueError if the target's disk holds no free node.
+    """
+    st = settings or HJSettings()
+    free = np.asarray(free, dtype=bool)
+    ny, nx = free.shape
+    ntheta = st.ntheta
+    r_t = st.target_radius if st.target_radius is not None else 2.0 * h
+    if r_t < 2.0 * h - 1e-12:
+        raise ValueError("target_radius must be >= 2 h")
+    tau, tk, tdi, tdj, tw = _stencils(ntheta, h, st.rho, st.scheme)
+    fixed, g = _target_nodes(free, h, ntheta, target, r_t)
+    if not fixed.any():
+        raise ValueError(f"target ({target[0]:g}, {target[1]:g}) has no free node within "
+                         f"{r_t:g} cm")
+    # pad by the stencil's reach with non-free (+inf) nodes: no bounds checks in the kernel
+    pad = int(max(np.abs(tdi).max(), np.abs(tdj).max())) + 1
+    nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    inner = (slice(None), slice(pad, pad + ny), slice(pad, pad + nx))
+    ks = np.arange(ntheta)[:, None, None]
+    off = ((tk - ks) * (nyp * nxp) + tdi * nxp + tdj).astype(np.int64)
+    th = np.arange(ntheta) * (2 * np.pi / ntheta)
+    cs, sn = np.cos(th), np.sin(th)
+    cs[np.abs(cs) < 1e-12] = 0.0
+    sn[np.abs(sn) < 1e-12] = 0.0
+    # viability: nodes from which no control's foot lies nearest to a viable node are doomed
+    # (heading into a wall or obstacle too closely): they are +inf like obstacles; every other
+    # free node starts at the finite ``big`` and decreases to its value (or stays ``big``).
+    fixed_p = np.zeros((ntheta, nyp, nxp), dtype=np.bool_)
+    fixed_p[inner] = fixed
+    phi_p = np.full((ntheta, nyp, nxp), np.inf)
+    phi_p[inner] = np.where(free[None], float(st.big), np.inf)
+    t0 = time.perf_counter()
+    strict = st.scheme == "semi-lagrangian"
+    removed = _viability(phi_p, fixed_p, off, tk, strict)
+    phi_p[fixed_p] = g[fixed]
+    active = np.where(np.isfinite(phi_p) & ~fixed_p, 1, 0).astype(np.uint8)
+    _classify(phi_p, active, off)
+    t1 = time.perf_counter()
+    passes, change = _gauss_seidel(phi_p, active, tau, off, tw, cs, sn, pad, strict,
+                                   float(st.tol), int(st.max_passes))
+    t2 = time.perf_counter()
+    dt = t2 - t0
+    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1}
+    phi = np.ascontiguousarray(phi_p[inner])
+    phi[~(phi < 0.5 * st.big)] = st.big
+    phi.setflags(write=False)
+    fr = free.copy()
+    fr.setflags(write=False)
+    return ValueFunction(phi=phi, h=float(h), dtheta=2 * np.pi / ntheta,
+                         target=(float(target[0]), float(target[1])), target_radius=float(r_t),
+                         free=fr, settings=st, passes=int(passes),
+                         converged=bool(change <= st.tol), solve_s=dt, stats=stats)
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) the kernels on a tiny grid; returns seconds."""
+    t0 = time.perf_counter()
+    free = np.zeros((12, 12), dtype=bool)
+    free[1:-1, 1:-1] = True
+    for scheme in SCHEMES:
+        vf = solve_value_function(free, 1.0, (5.0, 5.0), HJSettings(rho=2.0, dtheta_deg=45.0,
+                                                                     scheme=scheme))
+        vf.value_at(np.array([[6.0, 6.0, 0.3]]))
+    return time.perf_counter() - t0
