@@ -9,8 +9,6 @@ import threading
 import time
 from collections.abc import Callable
 
-import numpy as np
-
 from protocol.codec import Encoder
 from protocol.errors import LinkLost
 from protocol.messages import PROTOCOL_VERSION, AdcBatch, Hello
@@ -77,15 +75,3 @@ class FakeCar(threading.Thread):
             if not w:
                 return  # nobody reads: the radio drops it
         self.transport.write(data)
-
-
-def noisy(curve: Callable[[np.ndarray], np.ndarray], sigma: float, seed: int) -> Callable[[float, int], int]:
-    rng = np.random.default_rng(seed)
-    lock = threading.Lock()
-
-    def reading(gray: float, k: int) -> int:
-        with lock:
-            e = float(rng.normal(0.0, sigma))
-        return int(min(1023, max(0, round(float(curve(np.asarray(gray))) + e))))
-
-    return reading

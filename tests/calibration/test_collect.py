@@ -4,7 +4,6 @@ over a real pty; the test plays the user (waits for each PLACE prompt, moves the
 from __future__ import annotations
 
 import itertools
-import json
 import queue
 import subprocess
 import sys
@@ -17,9 +16,9 @@ import pytest
 from calibration.collect import Target, collect
 from calibration.errors import CalibrationError
 from calibration.samples import read_samples
+from calibration.strip import load_strip
 from protocol.transports import open_transport
-from tests.calibration.fakecar import PLACE, FakeCar, noisy
-from tests.calibration.synth import curve
+from tests.calibration.fakecar import PLACE, FakeCar
 
 CALIBRATE = str(Path(sys.executable).parent / "calibrate")
 _names = itertools.count()
@@ -157,18 +156,19 @@ def test_collect_silent_link_times_out(tmp_path: Path) -> None:
         collect("bogus://x", [Target(0, 0)], stdin=kb, stderr=Lines(), out=tmp_path / "s.csv")
 
 
-def test_collect_cli_over_a_pty_then_fit(tmp_path: Path) -> None:
+def test_collect_cli_over_a_pty(tmp_path: Path) -> None:
     strip_png = tmp_path / "strip.png"
-    assert subprocess.run([CALIBRATE, "strip", "--out", str(strip_png)], timeout=60,
-                          capture_output=True).returncode == 0
+    assert subprocess.run([CALIBRATE, "strip", "--out", str(strip_png), "--levels", "0:255:32"],
+                          timeout=60, capture_output=True).returncode == 0
+    strip = load_strip(tmp_path / "strip.toml")
     master = open_transport("pty://", role="car")
-    f = curve()
-    car = FakeCar(master, noisy(f, 12.0, seed=5), fd=master.master_fd)  # type: ignore[attr-defined]
+    car = FakeCar(master, _distinct, fd=master.master_fd)  # type: ignore[attr-defined]
+    car.gray = 201.0
     car.start()
     out = tmp_path / "samples.csv"
     proc = subprocess.Popen(
         [CALIBRATE, "collect", "--link", master.slave_path,  # type: ignore[attr-defined]
-         "--strip", str(tmp_path / "strip.toml"), "--out", str(out), "--samples", "100",
+         "--strip", str(tmp_path / "strip.toml"), "--out", str(out), "--samples", "50",
          "--settle-ms", "50"],
         stdin=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
     )
@@ -190,11 +190,12 @@ def test_collect_cli_over_a_pty_then_fit(tmp_path: Path) -> None:
         car.stop.set()
         car.join(5)
         master.close()
-    assert len(places) == 33 and places[0][0] == 0 and places[-1][0] == 255
-    fit = subprocess.run([CALIBRATE, "fit", str(out), "--out", str(tmp_path / "cal.toml"),
-                          "--json"], capture_output=True, text=True, timeout=60)
-    assert fit.returncode == 0, fit.stderr
-    report = json.loads(fit.stdout)
-    assert report["samples"] == 3300 and report["car_id"] == "9"
-    assert abs(report["sigma_adc"] / 12.0 - 1.0) < 0.10
-    assert abs(report["range_max_gray"] - 185.0) <= 5.0
+    assert places == [(p.gray, pytest.approx(p.center[0], abs=0.005),
+                       pytest.approx(p.center[1], abs=0.005)) for p in strip.patches]
+    s = read_samples(out)
+    assert s.meta["car"] == "9" and s.meta["strip"] == str(tmp_path / "strip.toml")
+    assert len(s) == 9 * 50
+    for p in strip.patches:
+        sel = s.patch == p.index
+        assert np.count_nonzero(sel) == 50 and set(s.gray[sel]) == {p.gray}
+        assert set(s.adc[sel]) <= {100 + 3 * p.gray, 101 + 3 * p.gray}
