@@ -422,7 +422,8 @@ def to_dict(msg: Message) -> dict[str, Any]:
 
 
 def from_dict(d: dict[str, Any]) -> Message:
-    """Inverse of :func:`to_dict`; extra keys other than ``seq`` are refused (UsageError)."""
+    """Inverse of :func:`to_dict`; keys other than the fields and the frame metadata ``seq``
+    and ``timestamp`` are refused (UsageError)."""
     if not isinstance(d, dict):
         raise UsageError(f"a message must be a JSON object, got {type(d).__name__}")
     name = d.get("type")
@@ -430,7 +431,7 @@ def from_dict(d: dict[str, Any]) -> Message:
     if cls is None:
         raise UsageError(f"unknown message type {name!r} (known: {', '.join(BY_NAME)})")
     names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-    extra = sorted(set(d) - set(names) - {"type", "seq"})
+    extra = sorted(set(d) - set(names) - {"type", "seq", "timestamp"})
     if extra:
         raise UsageError(f"{name}: unknown field(s) {', '.join(extra)}")
     missing = [n for n in names if n not in d]

@@ -4,9 +4,16 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import select
 from urllib.parse import urlsplit
 
 import serial
+
+try:
+    from serial.serialposix import Serial as PosixSerial
+except ImportError:  # not a POSIX system
+    PosixSerial = None
 
 from protocol.errors import LinkLost, UsageError
 from protocol.transports import Transport, _query, _strip_query
@@ -37,11 +44,19 @@ class SerialTransport(Transport):
                                  "serial:///dev/ttyUSB0")
         self._timeout: float | None = 0.0
         try:
-            self._port = serial.serial_for_url(target, baudrate=baud, timeout=0.0)
+            port = serial.serial_for_url(target, baudrate=baud, timeout=0.0, do_not_open=True)
+            # pyserial's open() flushes the input; a fast peer's first bytes (socket://: sent
+            # right after accept) would be lost. The decoder resynchronizes by itself.
+            port.reset_input_buffer = lambda: None
+            port.open()
         except ValueError as e:
             raise UsageError(f"{url}: {e}") from None
         except (serial.SerialException, OSError) as e:
             raise LinkLost(f"{url}: cannot open: {e}") from None
+        self._port = port
+        # A POSIX device (tty, pty slave): read its descriptor directly (one select + read).
+        self._fd: int | None = (port.fd if PosixSerial is not None and isinstance(port, PosixSerial)
+                                else None)
         self._closed = False
 
     def _set_timeout(self, t: float) -> None:
@@ -53,20 +68,24 @@ class SerialTransport(Transport):
         if self._closed:
             raise UsageError(f"{self.url}: read after close")
         port = self._port
+        fd = self._fd
         try:
-            n = port.in_waiting
-            if n:
-                self._set_timeout(0.0)
-                return bytes(port.read(n))
+            if fd is not None:
+                r, _, _ = select.select([fd], [], [], max(0.0, float(timeout_s)))
+                if not r:
+                    return b""
+                data = os.read(fd, 4096)
+                if not data:
+                    raise LinkLost(f"{self.url}: device closed (end of file)")
+                return data
             self._set_timeout(max(0.0, float(timeout_s)))
             first = port.read(1)
             if not first:
                 return b""
-            n = port.in_waiting
-            if n:
-                self._set_timeout(0.0)
-                return bytes(first) + bytes(port.read(n))
-            return bytes(first)
+            self._set_timeout(0.0)
+            return bytes(first) + bytes(port.read(65536))
+        except InterruptedError:
+            return b""
         except (serial.SerialException, OSError) as e:
             raise LinkLost(f"{self.url}: {e}") from None
 
