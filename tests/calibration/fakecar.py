@@ -31,6 +31,7 @@ class FakeCar(threading.Thread):
         car_id: int = 9,
         clock0_ms: int = 777_000,
         fd: int | None = None,
+        key: bytes | None = None,
     ) -> None:
         super().__init__(name="fake-car", daemon=True)
         self.transport = transport
@@ -39,13 +40,14 @@ class FakeCar(threading.Thread):
         self.batch = batch
         self.car_id = car_id
         self.clock0_ms = clock0_ms
+        self.key = key
         self.fd = fd  # when set, only write when the fd is writable (a pty nobody reads)
         self.gray = 0.0
         self.stop = threading.Event()
         self._k = 0
 
     def run(self) -> None:
-        enc = Encoder()
+        enc = Encoder(self.key)
         start = time.monotonic()
 
         def car_ms() -> int:

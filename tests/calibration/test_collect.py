@@ -120,6 +120,37 @@ def test_collect_in_process_records_each_patch_purely(tmp_path: Path) -> None:
     assert any(line == "PROGRESS patch=4 n=40/40" for line in err.all)
 
 
+@pytest.mark.parametrize("right_key", [True, False])
+def test_collect_on_a_signed_link(tmp_path: Path, right_key: bool) -> None:
+    key = bytes(range(32))
+    name = f"memory://collect-{next(_names)}"
+    car_end = open_transport(name, role="car")
+    car = FakeCar(car_end, _distinct, key=key)
+    car.start()
+    err, kb = Lines(), Keyboard()
+    user = _user(err, kb, car)
+    out = tmp_path / "s.csv"
+    try:
+        if right_key:
+            n = collect(name, [Target(0, 16), Target(1, 240)], samples=20, settle_ms=20,
+                        key=key, stdin=kb, stderr=err, out=out)
+        else:  # a wrong key hears nothing: every frame is rejected
+            with pytest.raises(CalibrationError, match="no ADC readings"):
+                collect(name, [Target(0, 0)], samples=5, timeout_s=0.3, key=bytes(32),
+                        stdin=kb, stderr=err, out=out)
+    finally:
+        err.write("calibrate: end of test\n")  # lets the user thread go home
+        car.stop.set()
+        car.join(5)
+        car_end.close()
+    user.join(5)
+    if right_key:
+        s = read_samples(out)
+        assert n == 40 and set(s.adc[s.patch == 1]) <= {820.0, 821.0}
+    else:
+        assert list(tmp_path.iterdir()) == []
+
+
 def test_collect_stops_cleanly_without_output(tmp_path: Path) -> None:
     name = f"memory://collect-{next(_names)}"
     car_end = open_transport(name, role="car")
