@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import os
-import select
+import queue
 import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -32,18 +34,31 @@ SIM = str(Path(sys.executable).parent / "firmware-sim")
 
 @contextmanager
 def sim(*args: str, timeout: float = 30.0) -> Iterator[tuple[subprocess.Popen[str], dict[str, str]]]:
-    """Start firmware-sim, read its announcement lines up to READY."""
-    proc = subprocess.Popen([SIM, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    """Start firmware-sim, read its announcement lines up to READY (a reader thread, since
+    select() on a buffered pipe misses lines already in Python's buffer)."""
+    err = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed below; not a pipe)
+    proc = subprocess.Popen([SIM, *args], stdout=subprocess.PIPE, stderr=err, text=True)
     lines: dict[str, str] = {}
+    q: queue.Queue[str] = queue.Queue()
+
+    def reader() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            q.put(line)
+        q.put("")
+
+    threading.Thread(target=reader, daemon=True).start()
     try:
         deadline = time.monotonic() + timeout
-        assert proc.stdout is not None
         while True:
-            r, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-            assert r, f"no READY from firmware-sim within {timeout} s"
-            line = proc.stdout.readline()
-            assert line, f"firmware-sim exited: {proc.stderr.read() if proc.stderr else ''}"
+            try:
+                line = q.get(timeout=max(0.01, deadline - time.monotonic()))
+            except queue.Empty:
+                raise AssertionError(f"no READY from firmware-sim within {timeout} s") from None
+            if not line:
+                proc.wait(10)
+                err.seek(0)
+                raise AssertionError(f"firmware-sim exited: {err.read()}")
             word, _, rest = line.strip().partition(" ")
             lines[word] = rest
             if word == "READY":
@@ -56,6 +71,7 @@ def sim(*args: str, timeout: float = 30.0) -> Iterator[tuple[subprocess.Popen[st
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        err.close()
 
 
 def _measure(tr: Transport, dec: StreamDecoder | DatagramDecoder, enc: Encoder, seconds: float,
