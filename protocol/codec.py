@@ -201,11 +201,11 @@ class _Core:
         """
         stats = self.stats
         n = len(body)
-        if n < MIN_BODY:
-            stats.reject("malformed", f"short frame: {n} bytes, minimum {MIN_BODY}")
-            return
-        if n > MAX_BODY:
-            stats.reject("malformed", f"oversize frame: {n} bytes, maximum {MAX_BODY}")
+        if not MIN_BODY <= n <= MAX_BODY:
+            if n < MIN_BODY:
+                stats.reject("malformed", f"short frame: {n} bytes, minimum {MIN_BODY}")
+            else:
+                stats.reject("malformed", f"oversize frame: {n} bytes, maximum {MAX_BODY}")
             return
         tbyte = body[1]
         t = tbyte & 0x7F
@@ -293,24 +293,22 @@ class StreamDecoder(_Core):
         parts = buf.split(b"\x00")
         rest = parts.pop()
         if parts:
-            first = True
+            if self._discarding:  # the tail of an overlong run: not a frame
+                self._discarding = False
+                parts[0] = b""
+            process = self._process
+            reject = self.stats.reject
             for chunk in parts:
-                if first:
-                    first = False
-                    if self._discarding:
-                        self._discarding = False
-                        continue
                 if not chunk:
                     continue
                 if len(chunk) > MAX_ENCODED:
-                    self.stats.reject("malformed", f"oversize: {len(chunk)} bytes without 0x00")
+                    reject("malformed", f"oversize: {len(chunk)} bytes without 0x00")
                     continue
                 body = cobs_decode(chunk)
                 if body is None:
-                    self.stats.reject("malformed", f"cobs: invalid block code in "
-                                                   f"{len(chunk)} bytes")
+                    reject("malformed", f"cobs: invalid block code in {len(chunk)} bytes")
                     continue
-                self._process(body, b"\x00" + chunk + b"\x00", now, out)
+                process(body, b"\x00" + chunk + b"\x00", now, out)
         if len(rest) > MAX_ENCODED:
             if not self._discarding:
                 self.stats.reject("malformed", f"oversize: more than {MAX_ENCODED} bytes "

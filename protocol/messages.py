@@ -110,7 +110,12 @@ class Message:
 
 
 _new = object.__new__
-_set = object.__setattr__
+
+
+def _setters(cls: type) -> tuple[Any, ...]:
+    """The slot descriptors' setters of a frozen slotted dataclass, in field order: the fast
+    way for the decoder to fill a message it has already validated."""
+    return tuple(cls.__dict__[f.name].__set__ for f in fields(cls))
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,9 +149,10 @@ class Hello(Message):
         if pv == 0:
             raise UsageError("Hello.protocol_version=0 out of range [1, 255]")
         m = _new(cls)
-        _set(m, "protocol_version", pv)
-        _set(m, "car_id", car)
-        _set(m, "boot_id", boot)
+        a, b, c = _SET_HELLO
+        a(m, pv)
+        b(m, car)
+        c(m, boot)
         return m
 
 
@@ -201,9 +207,10 @@ class AdcBatch(Message):
             i = next(i for i, v in enumerate(samples) if v > MAX_ADC)
             raise UsageError(f"AdcBatch.samples[{i}]={samples[i]} out of range [0, {MAX_ADC}]")
         m = _new(cls)
-        _set(m, "t0_ms", t0)
-        _set(m, "period_us", period)
-        _set(m, "samples", samples)
+        a, b, c = _SET_ADC
+        a(m, t0)
+        b(m, period)
+        c(m, samples)
         return m
 
 
@@ -247,9 +254,10 @@ class Command(Message):
             raise UsageError(f"Command.speed={v / SPEED_SCALE} out of range "
                              f"[-{MAX_SPEED}, {MAX_SPEED}]")
         m = _new(cls)
-        _set(m, "command_id", cid)
-        _set(m, "curvature", k / CURVATURE_SCALE)
-        _set(m, "speed", v / SPEED_SCALE)
+        a, b, c = _SET_COMMAND
+        a(m, cid)
+        b(m, k / CURVATURE_SCALE)
+        c(m, v / SPEED_SCALE)
         return m
 
 
@@ -313,14 +321,15 @@ class Status(Message):
             raise UsageError(f"Status.flags=0x{flags:02x} sets reserved bits "
                              f"0x{flags & ~STATUS_FLAGS_MASK:02x}")
         m = _new(cls)
-        _set(m, "mode", _MODES[mode])
-        _set(m, "flags", flags)
-        _set(m, "battery_mv", batt)
-        _set(m, "frames_rx", rx)
-        _set(m, "frames_rejected", rej)
-        _set(m, "last_command_id", last)
-        _set(m, "uptime_ms", up)
-        _set(m, "collisions", coll)
+        s0, s1, s2, s3, s4, s5, s6, s7 = _SET_STATUS
+        s0(m, _MODES[mode])
+        s1(m, flags)
+        s2(m, batt)
+        s3(m, rx)
+        s4(m, rej)
+        s5(m, last)
+        s6(m, up)
+        s7(m, coll)
         return m
 
 
@@ -346,8 +355,9 @@ class Ping(Message):
     def from_payload(cls, payload: bytes) -> Message:
         nonce, t = _PING.unpack(payload)
         m = _new(cls)
-        _set(m, "nonce", nonce)
-        _set(m, "t_ms", t)
+        a, b = _SET_PING if cls is Ping else _SET_PONG
+        a(m, nonce)
+        b(m, t)
         return m
 
 
@@ -373,8 +383,9 @@ class Pong(Message):
     def from_payload(cls, payload: bytes) -> Message:
         nonce, t = _PING.unpack(payload)
         m = _new(cls)
-        _set(m, "nonce", nonce)
-        _set(m, "t_ms", t)
+        a, b = _SET_PING if cls is Ping else _SET_PONG
+        a(m, nonce)
+        b(m, t)
         return m
 
 
@@ -382,6 +393,12 @@ _HELLO = Hello.FORMAT
 _STATUS = Status.FORMAT
 _PING = Ping.FORMAT
 _MODES = tuple(Mode)
+_SET_HELLO = _setters(Hello)
+_SET_ADC = _setters(AdcBatch)
+_SET_COMMAND = _setters(Command)
+_SET_STATUS = _setters(Status)
+_SET_PING = _setters(Ping)
+_SET_PONG = _setters(Pong)
 _SAMPLES = [struct.Struct(f"<{n}H") for n in range(MAX_SAMPLES + 1)]
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, AdcBatch, Command, Status, Ping, Pong)
