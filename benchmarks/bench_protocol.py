@@ -15,6 +15,7 @@ import sys
 import time
 import uuid
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 from protocol.channel import Impairment, impair, random_message, run_channel
@@ -26,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RUNS = 5
 
 
-def _median_time(fn, runs: int = RUNS) -> float:  # type: ignore[no-untyped-def]
+def _median_time(fn: Callable[[], object], runs: int = RUNS) -> float:
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
