@@ -64,13 +64,13 @@ class HarnessSettings:
     """Harness settings (lengths cm, times s, ADC counts)."""
 
     h: float = 1.0
-    truth_refine: int = 1
+    truth_refine: int = 2
     sigma_adc: float = 12.0
     speed: float = 15.0
     rate_hz: float = 30.0
     stop_samples: int = 15
     stop_time_s: float = 1.0
-    pose_noise: float = 0.0
+    pose_noise: float = 0.3
     ring_cm: float = 5.0
     knee_gray: float = 185.0
     adc_dark: float = 92.0

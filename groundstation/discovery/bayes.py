@@ -33,16 +33,68 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 
+import numba
 import numpy as np
 from scipy.special import log_ndtr, logsumexp, ndtr
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
-from groundstation.discovery.common import Geodesic, node_xy, reachable_mask
+from groundstation.discovery.common import Geodesic, bilinear, node_xy, reachable_mask
 from groundstation.discovery.settings import BayesSettings
 
 __all__ = ["Bayes", "hpd_region", "mutual_information"]
 
 _TINY = 1e-300
+#: right-hand sides per call of the factored solver (SuperLU's per-RHS cost is lowest for
+#: small blocks: measured 0.85 ms per RHS in blocks of 4 vs 7.6 ms in blocks of 64, 1 cm grid)
+SOLVE_CHUNK = 4
+
+
+@numba.njit(cache=False, fastmath=False)
+def _accumulate(
+    rows: np.ndarray, wts: np.ndarray, lu: float, w: float, s1: np.ndarray, s2: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """S1 += w a, S2 += w a^2 with a = lu - ln(sum_k wts[k] rows[k]) over the n nodes."""
+    n = s1.shape[0]
+    for i in range(n):
+        g = 0.0
+        for k in range(rows.shape[0]):
+            g += wts[k] * rows[k, i]
+        if g < 1e-300:
+            g = 1e-300
+        a = lu - math.log(g)
+        s1[i] += w * a
+        s2[i] += w * a * a
+
+
+@numba.njit(cache=False)
+def _log_ndtr_scalar(z: float) -> float:  # pragma: no cover - compiled
+    if z > -20.0:
+        return math.log(0.5 * math.erfc(-z / math.sqrt(2.0)))
+    # asymptotic expansion for the far lower tail
+    return -0.5 * z * z - math.log(-z) - 0.5 * math.log(2.0 * math.pi)
+
+
+@numba.njit(cache=False)
+def _gauss_logpost(
+    s1: np.ndarray, s2: np.ndarray, W: float, l_lo: float, l_hi: float, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """-0.5 (S2 - S1^2/W) + log(Phi(zb) - Phi(za)) per node (the l prior integrated)."""
+    sw = math.sqrt(W)
+    for i in range(s1.shape[0]):
+        mu = s1[i] / W
+        r = s2[i] - s1[i] * mu
+        if r < 0.0:
+            r = 0.0
+        za = (l_lo - mu) * sw
+        zb = (l_hi - mu) * sw
+        if zb < 0.0:
+            la, lb = _log_ndtr_scalar(za), _log_ndtr_scalar(zb)
+        else:
+            la, lb = _log_ndtr_scalar(-zb), _log_ndtr_scalar(-za)
+        d = la - lb
+        if d > -1e-16:
+            d = -1e-16
+        out[i] = -0.5 * r + lb + math.log1p(-math.exp(d))
 
 
 def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
@@ -130,6 +182,8 @@ class Bayes:
         self.lattice = float(s.sample_lattice) if s.sample_lattice else self.h
         self._rows: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._queue: list[tuple[float, float, float, float, bool]] = []
+        self._obs: list[tuple[float, float, float, float]] = []  # x, y, ln u, weight
+        self._refined: tuple[float, float, float, float] | None = None
         self._since_check = 0
         # candidates and their rows
         step = max(1, round(s.candidate_spacing / self.h))
@@ -140,7 +194,7 @@ class Bayes:
         ci, cj = np.nonzero(cand)
         self.cand_xy = np.stack([cj * self.h, ci * self.h], axis=1)
         if self.cand_xy.shape[0]:
-            rows = problem.green.solve_many(self.cand_xy)[:, self.free]
+            rows = self._solve(self.cand_xy)
             self.cand_lng = np.log(np.maximum(rows, _TINY)).astype(np.float32)
         else:
             self.cand_lng = np.zeros((0, self.n), dtype=np.float32)
@@ -154,6 +208,15 @@ class Bayes:
         self.last_reason = ""
 
     # -- Green's rows -----------------------------------------------------------------------
+    def _solve(self, pts: np.ndarray) -> np.ndarray:
+        """G(p, .) on the free nodes for points (m, 2): (m, n) float32, solved in blocks."""
+        out = np.zeros((len(pts), self.n), dtype=np.float32)
+        for a in range(0, len(pts), SOLVE_CHUNK):
+            out[a : a + SOLVE_CHUNK] = self.problem.green.solve_many(pts[a : a + SOLVE_CHUNK])[
+                :, self.free
+            ]
+        return out
+
     def _lattice_corners(self, x: float, y: float) -> list[tuple[tuple[int, int], float]]:
         L = self.lattice
         fx, fy = x / L, y / L
@@ -174,7 +237,7 @@ class Bayes:
             ok = self._point_free(pts)
             rows = np.zeros((len(missing), self.n), dtype=np.float32)
             if ok.any():
-                rows[ok] = self.problem.green.solve_many(pts[ok])[:, self.free]
+                rows[ok] = self._solve(pts[ok])
             for k, r in zip(missing, rows, strict=True):
                 self._rows[k] = r
         for k in keys:
@@ -215,31 +278,37 @@ class Bayes:
         q, self._queue = self._queue, []
         keys = [k for (x, y, *_r) in q for k, w in self._lattice_corners(x, y) if w > 0]
         self._ensure_rows(keys)
+        usat = self.problem.u_saturation
+        ufl = self.problem.u_floor
         for x, y, u, sigma_u, sat in q:
-            g = self.green_row(x, y)
-            if not np.any(g > 0) or not u > 0:
+            corners = [(k, w) for k, w in self._lattice_corners(x, y) if w > 0]
+            if not u > 0 or not any(self._rows[k].any() for k, _ in corners):
                 continue
-            lng = np.log(np.maximum(g, _TINY))
             tau = self._tau(u, sigma_u)
             lu = math.log(u)
-            usat = self.problem.u_saturation
-            ufl = self.problem.u_floor
+            low = ufl is not None and u <= ufl * (1 + 1e-9)
+            if not sat and not low:
+                w = 1.0 / (tau * tau)
+                rows = np.stack([self._rows[k] for k, _ in corners])
+                wts = np.array([wt for _, wt in corners])
+                _accumulate(rows, wts, lu, w, self.S1, self.S2)
+                self._obs.append((x, y, lu, w))
+                self.W += w
+                self.taus.append(tau)
+                self.samples_used += 1
+                continue
+            lng = np.log(np.maximum(self.green_row(x, y), _TINY))
             if sat:
                 ls = math.log(usat) if usat is not None else lu
                 self.Lc += log_ndtr((self.l_mid[:, None] + lng[None, :] - ls) / tau)
                 self.n_censored += 1
-            elif ufl is not None and u <= ufl * (1 + 1e-9):
+            else:
+                assert ufl is not None
                 self.Lc += log_ndtr((math.log(ufl) - self.l_mid[:, None] - lng[None, :]) / tau)
                 self.n_censored += 1
-            else:
-                w = 1.0 / (tau * tau)
-                a = lu - lng
-                self.W += w
-                self.S1 += w * a
-                self.S2 += w * a * a
-                self.taus.append(tau)
             self.samples_used += 1
         self._post = None
+        self._refined = None
 
     def observe_pose(self, pose: tuple[float, float, float]) -> None:
         self.pose = pose
@@ -276,8 +345,11 @@ class Bayes:
         return self._decide()
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        """Measure at the start when nothing was observed yet (``first_stop``), else decide."""
         self.pose = pose
         self._process()
+        if self.settings.first_stop and self.samples_used == 0:
+            return Decision(done=False, maneuver=(), reason="measure at the start")
         return self._decide()
 
     # -- posterior --------------------------------------------------------------------------
@@ -285,18 +357,9 @@ class Bayes:
         """(log marginal over l of the uncensored part per node, posterior mean of l)."""
         if self.W <= 0:
             return np.zeros(self.n), np.full(self.n, 0.5 * (self.l_lo + self.l_hi))
-        W = self.W
-        mu = self.S1 / W
-        resid = np.maximum(self.S2 - self.S1 * mu, 0.0)
-        sw = math.sqrt(W)
-        za, zb = (self.l_lo - mu) * sw, (self.l_hi - mu) * sw
-        # log(Phi(zb) - Phi(za)), stable on both tails
-        lmass = np.where(
-            zb < 0,
-            log_ndtr(zb) + np.log1p(-np.exp(np.minimum(log_ndtr(za) - log_ndtr(zb), -1e-16))),
-            log_ndtr(-za) + np.log1p(-np.exp(np.minimum(log_ndtr(-zb) - log_ndtr(-za), -1e-16))),
-        )
-        return -0.5 * resid + lmass, np.clip(mu, self.l_lo, self.l_hi)
+        out = np.empty(self.n)
+        _gauss_logpost(self.S1, self.S2, self.W, self.l_lo, self.l_hi, out)
+        return out, np.clip(self.S1 / self.W, self.l_lo, self.l_hi)
 
     def _cell_logmass(self) -> np.ndarray:
         """(n_strength, n): log of the uncensored likelihood integrated over each l cell
@@ -377,6 +440,63 @@ class Bayes:
         xy = w @ self.nodes[near]
         return float(xy[0]), float(xy[1])
 
+    def refine(self) -> tuple[float, float, float, float]:
+        """Sub-grid refinement of the estimate: (x, y, c, sd of ln c).
+
+        The posterior lives on the nodes; a source between nodes is fitted by its nearest
+        node with a biased strength. Around the most probable node, candidate positions on two
+        nested 7 x 7 patterns (spacing h/3, then h/12) are scored by the weighted residual of
+        the uncensored readings, ``min_l sum w_i (ln u_i - l - ln G(z_i, x))^2``, with G(., x)
+        from one solve per candidate (reciprocity); the best gives position and strength.
+        """
+        self._process()
+        if self._refined is not None:
+            return self._refined
+        p = self.posterior()
+        k = int(np.argmax(p))
+        cx, cy = float(self.nodes[k, 0]), float(self.nodes[k, 1])
+        if not self._obs or self.W <= 0:
+            self._refined = (cx, cy, math.exp(0.5 * (self.l_lo + self.l_hi)), math.nan)
+            return self._refined
+        obs = np.array(self._obs)
+        zs, lu, w = obs[:, :2], obs[:, 2], obs[:, 3]
+        best = (math.inf, cx, cy, 0.0)
+        for step in (self.h / 3.0, self.h / 12.0):
+            offs = np.arange(-3, 4) * step
+            pts = np.array(
+                [
+                    [
+                        best[1] + dx if math.isfinite(best[0]) else cx + dx,
+                        best[2] + dy if math.isfinite(best[0]) else cy + dy,
+                    ]
+                    for dy in offs
+                    for dx in offs
+                ]
+            )
+            pts = pts[self._point_free(pts)]
+            if not len(pts):
+                break
+            fields = np.concatenate(
+                [
+                    self.problem.green.solve_many(pts[a : a + SOLVE_CHUNK])
+                    for a in range(0, len(pts), SOLVE_CHUNK)
+                ]
+            )
+            for q, f in zip(pts, fields, strict=True):
+                g = bilinear(f, self.h, zs)
+                if np.any(g <= 0):
+                    continue
+                a = lu - np.log(g)
+                ell = min(max(float(w @ a) / self.W, self.l_lo), self.l_hi)
+                r = float(w @ (a - ell) ** 2)
+                if r < best[0]:
+                    best = (r, float(q[0]), float(q[1]), ell)
+        if not math.isfinite(best[0]):
+            self._refined = (cx, cy, math.exp(0.5 * (self.l_lo + self.l_hi)), math.nan)
+        else:
+            self._refined = (best[1], best[2], math.exp(best[3]), 1.0 / math.sqrt(self.W))
+        return self._refined
+
     # -- decisions --------------------------------------------------------------------------
     def _decide(self) -> Decision:
         s = self.settings
@@ -444,14 +564,14 @@ class Bayes:
         tt = self.travel_times()
         x, y, _ = self.pose
         near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
-        rate = np.where(np.isfinite(tt) & ~near, ig / tt, -np.inf)
+        rate = np.where(np.isfinite(tt) & ~near, ig / tt**s.time_exponent, -np.inf)
         if not np.isfinite(rate).any():
             return None, "no reachable candidate"
         if self.problem.travel_time is not None:
             best = np.argsort(rate)[::-1][: s.rerank]
             best = best[np.isfinite(rate[best])]
             t2 = np.asarray(self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float)
-            r2 = ig[best] / (t2 + s.stop_time_s)
+            r2 = ig[best] / (t2 + s.stop_time_s) ** s.time_exponent
             b = int(best[int(np.argmax(np.where(np.isfinite(r2), r2, -np.inf)))])
         else:
             b = int(np.argmax(rate))
@@ -461,12 +581,18 @@ class Bayes:
     def estimate(self) -> Estimate:
         self._process()
         c, c_sd = self.strength_posterior()
+        position = self.point_estimate()
+        if self.settings.refine:
+            rx, ry, rc, rsd = self.refine()
+            position = (rx, ry)
+            if math.isfinite(rsd):
+                c, c_sd = rc, math.hypot(c_sd, rc * rsd)
         p = self.posterior()
         region = hpd_region(p, self.settings.credible)
         rg = np.zeros(self.shape, dtype=bool)
         rg[self.fi, self.fj] = region
         return Estimate(
-            position=self.point_estimate(),
+            position=position,
             strength=c,
             region_area=float(region.sum()) * self.h * self.h,
             stops=len(self.stops),

@@ -8,7 +8,9 @@ Per stop k at z_k with reading I_k:
 * ``A = h^2 * #{free nodes with P_M >= epsilon}``; stop when ``0 < A < A_epsilon`` (the paper's
   text; its pseudo-code's ``while 0 <= A < A_eps`` is read as "while not yet below"),
 * next ``z_{k+1}``: the reachable node nearest to z_k in ``{c v_k > I_k}`` at least ``d`` from
-  every earlier z (ties within ``tie_tol`` broken by the largest P_M); if that set is empty,
+  every earlier z (ties within ``tie_tol`` broken by the largest P_M, compared in log space
+  so that far below the level set, where every p_k underflows, the tie still goes to the
+  node nearest the level sets); if that set is empty,
   the nearest reachable node at least ``d`` from every earlier z,
 * estimate: ``argmax P_M`` over the free nodes.
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import logsumexp
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
 from groundstation.discovery.common import node_xy, reachable_mask
@@ -64,6 +67,7 @@ class Reciprocity:
         self.saturated: list[bool] = []
         self.levels: list[np.ndarray] = []  # c * v_k, (ny, nx) each
         self._psum = np.zeros(self.free.shape)
+        self._logp: list[np.ndarray] = []  # log p_k, (ny, nx) each
         self.pm = np.zeros(self.free.shape)
         self.area = math.inf
         self.region = np.zeros(self.free.shape, dtype=bool)
@@ -107,6 +111,7 @@ class Reciprocity:
         self.saturated.append(bool(saturated))
         self.levels.append(v)
         self._psum += imaging_function(v, float(u), sig, self.free)
+        self._logp.append(-((v - float(u)) ** 2) / (sig * sig))
         m = len(self.points)
         self.pm = self._psum / m
         self.area, self.region = region_area(self.pm, s.epsilon, self.free, self.h)
@@ -135,7 +140,19 @@ class Reciprocity:
                 continue
             dmin = float(dist[cand].min())
             ties = cand & (dist <= dmin + s.tie_tol)
-            score = np.where(ties, self.pm - 1e-9 * dist, -np.inf)
+            if s.tie_break == "spread":
+                spread = np.zeros(self.free.shape)
+                for p in self.points:
+                    spread += np.hypot(self.X - p[0], self.Y - p[1])
+                key = spread
+            elif s.tie_break == "heading":
+                th = self.pose[2]
+                key = -np.abs(
+                    (np.arctan2(self.Y - zk[1], self.X - zk[0]) - th + np.pi) % (2 * np.pi) - np.pi
+                )
+            else:
+                key = logsumexp(np.stack(self._logp), axis=0)
+            score = np.where(ties, key - 1e-9 * dist, -np.inf)
             i, j = np.unravel_index(int(np.argmax(score)), score.shape)
             return (float(self.X[i, j]), float(self.Y[i, j]))
         return None

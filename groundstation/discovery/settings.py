@@ -24,17 +24,21 @@ class ReciprocitySettings:
             ``sigma`` is None.
         max_measurements: give up after this many stops (``done`` with reason "budget").
         tie_tol: cm; candidates for z_{k+1} whose distance to z_k is within ``tie_tol`` of
-            the nearest are ties, broken by the largest P_M (the paper leaves ties open).
+            the nearest are ties, broken by ``tie_break`` (the paper leaves ties open).
+        tie_break: ``"pm"``: the largest P_M (log space); ``"spread"``: the largest summed
+            distance to the earlier points; ``"heading"``: the smallest turn from the car's
+            heading.
     """
 
-    epsilon: float = 0.5
-    area_tol: float = 40.0
+    epsilon: float = 0.8
+    area_tol: float = 25.0
     d: float = 10.0
     sigma: float | None = None
     sigma_scale: float = 1.0
-    sigma_rel_floor: float = 0.05
+    sigma_rel_floor: float = 0.1
     max_measurements: int = 30
     tie_tol: float = 1.5
+    tie_break: str = "pm"
 
 
 @dataclass(frozen=True)
@@ -56,12 +60,12 @@ class GradientSettings:
     """
 
     i_min: float | None = None
-    i_min_fraction: float = 0.1
+    i_min_fraction: float = 0.01
     i_max: float | None = None
     i_max_fallback: float = 1.0
-    d: float = 10.0
-    probe: float = 4.0
-    step: float = 4.0
+    d: float = 15.0
+    probe: float = 6.0
+    step: float = 8.0
     max_stops: int = 120
 
 
@@ -91,6 +95,12 @@ class BayesSettings:
         rerank: how many best candidates ``problem.travel_time`` re-ranks.
         estimate_radius: cm; the estimate is the posterior mean within this radius of the
             most probable node.
+        time_exponent: the utility is information gain / time**time_exponent (1: per second;
+            larger values prefer short legs).
+        refine: refine the estimate below the grid (see ``Bayes.refine``; about 100 solves,
+            once per ``estimate()``).
+        first_stop: measure at the start before the first decision when no sample has been
+            observed yet (the prior alone cannot tell where to go).
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
@@ -98,9 +108,9 @@ class BayesSettings:
     model_error: float = 0.03
     area_tol: float = 12.0
     credible: float = 0.95
-    candidate_spacing: float = 7.0
+    candidate_spacing: float = 8.0
     stop_time_s: float = 1.0
-    n_hypotheses: int = 600
+    n_hypotheses: int = 300
     check_every: int = 15
     max_stops: int = 12
     min_target_distance: float = 8.0
@@ -110,3 +120,6 @@ class BayesSettings:
     stop_samples: int = 15
     rerank: int = 5
     estimate_radius: float = 4.0
+    first_stop: bool = True
+    refine: bool = True
+    time_exponent: float = 1.0

@@ -1,0 +1,169 @@
+"""The Bayesian mode: normalization, shrinkage, censoring, strength, against brute force."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy.special import log_ndtr
+
+from groundstation.discovery import BayesSettings, DiscoveryProblem, make_strategy
+from groundstation.discovery.bayes import Bayes, hpd_region, mutual_information
+from tests.discovery.reference import DenseGreen, box_mask, sample
+
+H = 2.0
+SOURCE = (27.3, 25.1)
+
+
+@pytest.fixture(scope="module")
+def world() -> tuple[np.ndarray, DenseGreen]:
+    free = box_mask(22, 24, block=(6, 12, 5, 9))
+    return free, DenseGreen(free, H)
+
+
+def _bayes(free: np.ndarray, green: DenseGreen, u_sat: float | None = None, **kw: object) -> Bayes:
+    s = BayesSettings(sample_lattice=None, candidate_spacing=8.0, **kw)  # type: ignore[arg-type]
+    prob = DiscoveryProblem(
+        free=free, h=H, green=green, start=(6.0, 6.0, 0.0), clearance_cm=2.5, u_saturation=u_sat
+    )
+    b = make_strategy("bayes", prob, s)
+    assert isinstance(b, Bayes)
+    return b
+
+
+def _path(n: int) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, n)
+    return np.stack([6.0 + 30.0 * t, 6.0 + 4.0 * np.sin(3 * t) + 28.0 * t**2], axis=1)
+
+
+def test_posterior_is_normalized_and_shrinks(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    b = _bayes(free, green)
+    u = green.field(SOURCE, 1.0)
+    rng = np.random.default_rng(3)
+    areas, ents = [], []
+    for k, (x, y) in enumerate(_path(60)):
+        uz = sample(u, H, (x, y)) * math.exp(rng.normal(0, 0.05))
+        b.observe_sample(x, y, uz, 0.05 * uz, False, k / 30)
+        if k % 15 == 14:
+            p = b.posterior()
+            assert p.min() >= 0.0
+            assert p.sum() == pytest.approx(1.0, abs=1e-12)
+            g = b.posterior_grid()
+            assert g.sum() == pytest.approx(1.0, abs=1e-12) and not g[~free].any()
+            areas.append(b.region_area())
+            ents.append(float(-(p[p > 0] * np.log(p[p > 0])).sum()))
+    assert all(a2 <= a1 for a1, a2 in itertools.pairwise(areas))
+    assert all(e2 < e1 for e1, e2 in itertools.pairwise(ents))
+    assert areas[-1] < 0.5 * areas[0]
+    ex, ey = b.point_estimate()
+    assert math.hypot(ex - SOURCE[0], ey - SOURCE[1]) < 4.0
+
+
+def _brute_log_post(
+    free: np.ndarray,
+    green: DenseGreen,
+    obs: list[tuple[float, float, float, float, bool]],
+    l_lo: float,
+    l_hi: float,
+    u_sat: float,
+) -> np.ndarray:
+    """Posterior over free nodes by quadrature over l = ln c on a fine grid (uniform prior)."""
+    ls = np.linspace(l_lo, l_hi, 4001)
+    rows = [green.solve_many(np.array([[x, y]]))[0][free] for x, y, *_ in obs]
+    lp = np.zeros((ls.size, int(free.sum())))
+    for (_x, _y, uu, tau, sat), g in zip(obs, rows, strict=True):
+        pred = ls[:, None] + np.log(g)[None, :]
+        if sat:
+            lp += log_ndtr((pred - math.log(u_sat)) / tau)
+        else:
+            lp += -0.5 * ((math.log(uu) - pred) / tau) ** 2
+    m = lp.max()
+    post = np.exp(lp - m).sum(axis=0)
+    return post / post.sum()
+
+
+def test_posterior_matches_brute_force_with_censoring(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    u = green.field(SOURCE, 1.3)
+    z_sat = (25.0, 28.0)
+    u_sat = 0.8 * sample(u, H, z_sat)
+    b = _bayes(free, green, u_sat=u_sat, model_error=0.0, n_strength=400)
+    obs = []
+    for x, y in [(8.0, 30.0), (36.0, 8.0), (40.0, 36.0), (20.0, 14.0)]:
+        uz = sample(u, H, (x, y)) * 1.03
+        obs.append((x, y, uz, 0.1, False))
+        b.observe_sample(x, y, uz, 0.1 * uz, False, 0.0)
+    obs.append((z_sat[0], z_sat[1], u_sat, 0.1, True))
+    b.observe_sample(z_sat[0], z_sat[1], u_sat, 0.1 * u_sat, True, 0.0)
+    p = b.posterior()
+    ref = _brute_log_post(free, green, obs, b.l_lo, b.l_hi, u_sat)
+    assert b.n_censored == 1
+    np.testing.assert_allclose(p, ref, atol=2e-3 * ref.max())
+    # the censored reading rules out nodes whose field at z_sat cannot reach u_sat
+    g = green.solve_many(np.array([z_sat]))[0][free]
+    impossible = math.exp(b.l_hi) * g < 0.5 * u_sat
+    assert impossible.any() and p[impossible].sum() < 1e-6
+
+
+def test_censored_reading_moves_mass_towards_it(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    u = green.field(SOURCE, 1.0)
+    z = (26.0, 24.0)
+    u_sat = 0.9 * sample(u, H, z)
+    b = _bayes(free, green, u_sat=u_sat)
+    p0 = b.posterior().copy()
+    b.observe_sample(z[0], z[1], u_sat, 0.05 * u_sat, True, 0.0)
+    p1 = b.posterior()
+    near = np.hypot(b.nodes[:, 0] - z[0], b.nodes[:, 1] - z[1]) < 8.0
+    assert p1[near].sum() > 3 * p0[near].sum()
+
+
+def test_strength_recovered_within_ten_percent(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    c = 2.2
+    u = green.field(SOURCE, c)
+    b = _bayes(free, green)
+    rng = np.random.default_rng(11)
+    for k, (x, y) in enumerate(_path(90)):
+        uz = sample(u, H, (x, y)) * math.exp(rng.normal(0, 0.05))
+        b.observe_sample(x, y, uz, 0.05 * uz, False, k / 30)
+    est = b.estimate()
+    assert est.strength == pytest.approx(c, rel=0.10)
+    assert 0 < est.strength_std < 0.5 * c
+    assert est.field_kind == "posterior" and est.region is not None
+
+
+def test_hpd_region_and_mutual_information() -> None:
+    p = np.array([0.5, 0.1, 0.3, 0.1])
+    assert hpd_region(p, 0.75).tolist() == [True, False, True, False]
+    # two well separated hypotheses: one reading tells them apart, ln 2 nats
+    mi = mutual_information(
+        np.array([[0.0, 5.0], [0.0, 0.0]]), np.array([0.5, 0.5]), 0.1, -math.inf, math.inf
+    )
+    assert mi[0] == pytest.approx(math.log(2), rel=1e-3)
+    assert mi[1] == pytest.approx(0.0, abs=1e-9)
+    # censoring: both above the saturation level, indistinguishable
+    mi = mutual_information(np.array([[3.0, 5.0]]), np.array([0.5, 0.5]), 0.1, -math.inf, 1.0)
+    assert mi[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_decides_a_reachable_target_and_stops(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    b = _bayes(free, green, area_tol=40.0)
+    d = b.first_target((6.0, 6.0, 0.0))
+    assert d.maneuver == ()
+    u = green.field(SOURCE)
+    d = b.observe_stop(6.0, 6.0, sample(u, H, (6.0, 6.0)), 0.01, False, 15)
+    assert d.target is not None
+    tx, ty = d.target
+    assert b.reachable[round(ty / H), round(tx / H)]
+    for k, (x, y) in enumerate(_path(90)):
+        r = b.observe_sample(x, y, sample(u, H, (x, y)), 0.02 * sample(u, H, (x, y)), False, k)
+        if r is not None:
+            assert r.done
+            break
+    else:
+        pytest.fail("the credible region never got below 40 cm2")
