@@ -3,8 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+import time
+from pathlib import Path
 from typing import Any
+
+PAPER_ARENA = Path(__file__).resolve().parents[2] / "arenas" / "paper-like.toml"
+PAPER_SOURCE = (70.21, 70.21)
+PAPER_START = (15.0, 15.0, 45.0)
 
 
 def register(sub: Any) -> None:
@@ -15,9 +23,110 @@ def register(sub: Any) -> None:
                    help="how the emulator process is reached")
     p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speedup", type=float, default=1.0, metavar="K",
+                   help="run the emulator and the ground station's clock K times real time")
+    p.add_argument("--faults", metavar="F.toml", help="emulator fault profile")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    print("groundstation demo: not implemented yet", file=sys.stderr)
-    return 2
+    from groundstation.cli import CliError
+
+    if not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise CliError(f"--speedup {args.speedup}: must be > 0")
+    if args.faults is not None and not Path(args.faults).is_file():
+        raise CliError(f"--faults {args.faults}: file not found")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = run_demo(out=out, link=args.link, algorithm=args.algorithm, seed=args.seed,
+                      speedup=args.speedup, faults=args.faults)
+    est = result["estimate"]
+    print(f"demo: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
+          f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm, "
+          f"{'success' if result['success'] else 'FAILED'}; report in {out}/ "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 0 if result["success"] else 1
+
+
+def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: int = 0,
+             speedup: float = 1.0, faults: str | None = None, arena: Path = PAPER_ARENA,
+             source: tuple[float, float] = PAPER_SOURCE,
+             start: tuple[float, float, float] = PAPER_START,
+             say: Any = None) -> dict[str, Any]:
+    """Render the floor, calibrate the emulated car (cached), start ``firmware-sim`` as its own
+    process, run the mission over the link and the emulator's camera stream, write the report."""
+    from groundstation.mission.emucal import emulator_calibration
+    from groundstation.mission.emuproc import EmulatorProcess
+    from groundstation.mission.realtime import run_mission
+    from groundstation.mission.sim import DEFAULT_TESTBED, mission_metadata, render_floor
+    from groundstation.mission.station import MissionSettings
+    from groundstation.report import jsonable, write_report
+
+    def _say(s: str) -> None:
+        print(s, flush=True)
+
+    say = say or _say
+    say(f"demo: arena {arena.name}, source hidden from the ground station, start "
+        f"({start[0]:.0f}, {start[1]:.0f}, {start[2]:.0f} deg), algorithm {algorithm}, "
+        f"link {link}")
+    floor = render_floor(arena, source, 1.0, out / "floor")
+    cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=say)
+    truth = out / "truth.jsonl"
+    emu_args = ["--arena", str(arena), "--floor", str(floor), "--start",
+                f"{start[0]},{start[1]},{start[2]}", "--seed", str(seed),
+                "--truth-log", str(truth), "--speedup", str(speedup)]
+    if faults is not None:
+        emu_args += ["--faults", str(faults)]
+    log_path = out / "mission.mcap"
+    with open(out / "firmware-sim.log", "w") as err:
+        emu = EmulatorProcess(link, emu_args)
+        emu.start(stderr=err)
+        try:
+            say(f"demo: firmware-sim up: link {emu.ground_link}, camera {emu.camera_url}")
+            settings = MissionSettings(algorithm=algorithm)
+            md = mission_metadata(mode="demo", algorithm=algorithm, arena=arena, floor=floor,
+                                  calibration=cal, testbed=DEFAULT_TESTBED, start=start,
+                                  source=source)
+            summary, record, station = run_mission(
+                link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena, floor=floor,
+                calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
+                log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
+                say=say, speedup=speedup, metadata=md, return_state=True)
+        finally:
+            emu.stop()
+    est = summary["estimate"]
+    summary["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
+    summary["source"] = list(source)
+    final = _last_truth(truth)
+    summary["collisions"] = int(final.get("collisions", 0)) if final else None
+    summary["success"] = bool(summary["phase"] == "done" and summary["error_cm"] <= 6.0
+                              and not summary["collisions"])
+    write_report(out, summary=summary, record=record, arena=station.arena,
+                 estimate=station.executive.last_estimate, source=source,
+                 h_field=settings.discovery_h)
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    return summary
+
+
+def _last_truth(path: Path) -> dict[str, Any] | None:
+    last: dict[str, Any] | None = None
+    try:
+        with open(path) as fh:
+            for line in fh:
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    d = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if "collisions" in d:
+                    last = d
+    except OSError:
+        return None
+    return last
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(0)

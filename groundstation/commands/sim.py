@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -18,9 +21,62 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--faults", metavar="F.toml")
     p.add_argument("--json", metavar="OUT", help="write the result as JSON ('-' for stdout)")
+    p.add_argument("--work", metavar="DIR",
+                   help="keep the rendered floor and the log here (default: a temporary folder)")
+    p.add_argument("--log", metavar="OUT.mcap", help="write the mission's MCAP log")
+    p.add_argument("--report", metavar="DIR", help="write the mission figures and summary here")
+    p.add_argument("--quiet", action="store_true", help="do not print the mission's progress")
     p.set_defaults(run=run)
 
 
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
 def run(args: argparse.Namespace) -> int:
-    print("groundstation sim: not implemented yet", file=sys.stderr)
-    return 2
+    from groundstation.cli import CliError
+    from groundstation.mission.station import InputError, parse_pose, parse_xy
+
+    try:
+        source = parse_xy(args.source, "--source")
+        start = parse_pose(args.start, "--start")
+    except InputError as exc:
+        raise CliError(str(exc)) from None
+    for path, flag in ((args.arena, "--arena"), (args.faults, "--faults")):
+        if path is not None and not Path(path).is_file():
+            raise CliError(f"{flag} {path}: file not found")
+    if not (args.strength > 0 and math.isfinite(args.strength)):
+        raise CliError(f"--strength {args.strength}: must be > 0")
+    from groundstation.arena import ArenaError
+    from groundstation.lockstep_client import LockstepError
+    from groundstation.mission.sim import simulate
+
+    say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
+    try:
+        result = simulate(arena=args.arena, source=source, start=start,
+                          algorithm=args.algorithm, strength=args.strength, seed=args.seed,
+                          faults=args.faults, work=args.work, log_path=args.log, say=say,
+                          report=args.report)
+    except (InputError, ArenaError) as exc:
+        raise CliError(str(exc)) from None
+    except LockstepError as exc:
+        raise CliError(f"emulator: {exc}") from None
+    text = json.dumps(_jsonable(result), indent=2)
+    if args.json == "-":
+        print(text)
+    elif args.json:
+        Path(args.json).write_text(text + "\n")
+    if not args.quiet:
+        est = result["estimate"]
+        print(f"estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
+              f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm in "
+              f"{result['travel_s']:.1f} s, collisions {result['collisions']}, "
+              f"{'success' if result['success'] else 'FAILED'} (wall {result['wall_s']:.1f} s)",
+              file=sys.stderr if args.json == "-" else sys.stdout)
+    return 0 if result["phase"] == "done" else 1

@@ -140,6 +140,9 @@ class Executive:
         self._stop_index = 0
         self._finish_reason = ""
         self.last_estimate: Any = None
+        self._backed_off = False
+        self._replan_after_maneuver = False
+        self.backoff_cm = 8.0
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
@@ -172,6 +175,14 @@ class Executive:
                     self.strategy.observe_sample, x, y, u, s, sat, ts))
 
     # ------------------------------------------------------------------------ helpers
+    def log_event(self, topic: str, data: dict[str, Any]) -> None:
+        """Write ``data`` on the mission channel ``topic`` of the MCAP log (if any)."""
+        if self.log is None:
+            return
+        self.log.register(topic, {"title": "groundstation.Mission" + topic.rsplit("/", 1)[-1]
+                                  .title(), "type": "object", "additionalProperties": True})
+        self.log.write(topic, data)
+
     def _set_phase(self, now: float, phase: str, note: str = "") -> None:
         if phase == self.phase:
             return
@@ -203,7 +214,6 @@ class Executive:
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Any) -> None:
         self.decision = d
-        pose = self.poses.latest
         if d.done:
             self.t_end = now
             self.ctrl.idle()
@@ -215,19 +225,12 @@ class Executive:
         if d.target is not None:
             tgt = (float(d.target[0]), float(d.target[1]))
             self._target = tgt
+            self._backed_off = False
             self.record.targets.append(tgt)
-            self._set_phase(now, "plan", f"next target ({tgt[0]:.1f}, {tgt[1]:.1f}) cm"
-                            + (f": {d.reason}" if d.reason else ""))
-            self.ctrl.idle()
-            planner = self.planner
-
-            def job(tgt: tuple[float, float] = tgt) -> tuple[Any, PathPlan | None]:
-                prepared = planner.prepare(tgt)
-                latest = self.poses.latest
-                start = self._pose_tuple(latest if latest is not None else pose)  # type: ignore[arg-type]
-                return prepared, planner.extract(prepared, start)
-
-            self.worker.submit("plan", job, tag=tgt)
+            self.log_event("/mission/target", {"t": now, "x": tgt[0], "y": tgt[1],
+                                               "reason": d.reason})
+            self._plan(now, tgt, f"next target ({tgt[0]:.1f}, {tgt[1]:.1f}) cm"
+                       + (f": {d.reason}" if d.reason else ""))
             return
         prims = [Maneuver(float(p.curvature), int(p.direction), float(p.distance))
                  for p in d.maneuver]
@@ -238,6 +241,25 @@ class Executive:
         self._set_phase(now, "maneuver", f"maneuver: {len(prims)} primitive(s)"
                         + (f": {d.reason}" if d.reason else ""))
         self.ctrl.maneuver(self._primitives.pop(0))
+
+    def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
+        self._set_phase(now, "plan", note)
+        self.ctrl.idle()
+        planner = self.planner
+
+        def job() -> tuple[Any, PathPlan | None, tuple[float, float] | None]:
+            prepared = planner.prepare(tgt)
+            latest = self.poses.latest
+            if latest is None:
+                return prepared, None, None
+            start = self._pose_tuple(latest)
+            plan = planner.extract(prepared, start)
+            back = None
+            if plan is None and hasattr(planner, "backoff"):
+                back = planner.backoff(prepared, start, self.ctrl.s.clearance_min)
+            return prepared, plan, back
+
+        self.worker.submit("plan", job, tag=tgt)
 
     def _start_dwell(self, now: float) -> None:
         self._dwell = self.ctrl.start_dwell(now)
@@ -287,16 +309,32 @@ class Executive:
                     None if d.target is None else (float(d.target[0]), float(d.target[1]))))
                 if self.log is not None:
                     self._log_estimate(now, est)
+                    self.log_event("/mission/stop", {
+                        "t": now, "index": idx, "x": res.x, "y": res.y, "u": res.u,
+                        "sigma": res.sigma, "n": res.n, "saturated": res.saturated,
+                        "adc": res.adc, "t0": res.t0, "t1": res.t1,
+                        "decision": self.record.stops[-1].decision,
+                        "target": self.record.stops[-1].target})
             self._apply_decision(now, d)
         elif r.kind == "plan":
-            prepared, plan = r.value
+            prepared, plan, back = r.value
             if r.tag != self._target or self.phase != "plan":
                 return
             self._prepared = prepared
             if plan is None or len(plan.poses) < 2:
+                if not self._backed_off and back is not None:
+                    # Facing an obstacle too closely: reverse out, then plan again.
+                    self._backed_off = True
+                    self._set_phase(now, "maneuver", "no forward path from this pose; "
+                                    f"reversing {back[1]:.0f} cm first")
+                    self._primitives = []
+                    self._replan_after_maneuver = True
+                    self.ctrl.maneuver(Maneuver(back[0], -1, back[1]))
+                    return
                 self._say(now, "target unreachable from here; measuring where the car is")
                 self._start_dwell(now)
                 return
+            self._backed_off = False
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
             self._set_phase(now, "drive", f"driving {plan.length:.0f} cm "
@@ -368,6 +406,9 @@ class Executive:
             if out.maneuver_done:
                 if self._primitives:
                     self.ctrl.maneuver(self._primitives.pop(0))
+                elif self._replan_after_maneuver and self._target is not None:
+                    self._replan_after_maneuver = False
+                    self._plan(now, self._target, note="planning again")
                 else:
                     self._start_dwell(now)
         elif self.phase == "dwell" and out.dwell_done:

@@ -73,33 +73,36 @@ class LinkSide:
             return 0
         frames = self.decoder.feed(data, self._ms(now))
         for f in frames:
-            m = f.msg
-            name = type(m).__name__
-            self.rx_frames += 1
-            self.rx_by_type[name] = self.rx_by_type.get(name, 0) + 1
-            self.last_rx = now
-            if self.log is not None:
-                self.log.log_rx(f.raw, m, t=now, seq=f.seq)
-            if isinstance(m, AdcBatch):
-                dt = m.period_us / 1e6
-                last_ms = m.t0_ms + (len(m.samples) - 1) * m.period_us / 1000.0
-                self.car_clock.observe(int(last_ms), now)
-                t0 = self.car_clock.to_ground(m.t0_ms)
-                if t0 is not None:
-                    self.executive.on_adc(t0, m.samples, dt)
-            elif isinstance(m, Hello):
-                if self.boot_id is not None and m.boot_id != self.boot_id:
-                    self.restarts += 1
-                    self.car_clock.reset()
-                self.boot_id = m.boot_id
-            elif isinstance(m, Status):
-                self.status = m
-                self.car_clock.observe(m.uptime_ms, now)
-            elif isinstance(m, Pong):
-                t_sent = self._ping_sent.pop(m.nonce, None)
-                if t_sent is not None:
-                    self.pongs.append((now, now - t_sent))
+            self.handle(now, f.msg, f.raw, f.seq)
         return len(frames)
+
+    def handle(self, now: float, m: Any, raw: bytes, seq: int | None) -> None:
+        """One valid frame received at ``now`` (from :meth:`feed` or a link manager)."""
+        name = type(m).__name__
+        self.rx_frames += 1
+        self.rx_by_type[name] = self.rx_by_type.get(name, 0) + 1
+        self.last_rx = now
+        if self.log is not None:
+            self.log.log_rx(raw, m, t=now, seq=seq)
+        if isinstance(m, AdcBatch):
+            dt = m.period_us / 1e6
+            last_ms = m.t0_ms + (len(m.samples) - 1) * m.period_us / 1000.0
+            self.car_clock.observe(int(last_ms), now)
+            t0 = self.car_clock.to_ground(m.t0_ms)
+            if t0 is not None:
+                self.executive.on_adc(t0, m.samples, dt)
+        elif isinstance(m, Hello):
+            if self.boot_id is not None and m.boot_id != self.boot_id:
+                self.restarts += 1
+                self.car_clock.reset()
+            self.boot_id = m.boot_id
+        elif isinstance(m, Status):
+            self.status = m
+            self.car_clock.observe(m.uptime_ms, now)
+        elif isinstance(m, Pong):
+            t_sent = self._ping_sent.pop(m.nonce, None)
+            if t_sent is not None:
+                self.pongs.append((now, now - t_sent))
 
     def health(self, now: float) -> LinkHealth:
         if self.last_rx is None:

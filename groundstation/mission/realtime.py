@@ -1,0 +1,214 @@
+"""The mission against a live car: a radio link (serial, pty, socket or Zenoh) and a camera
+(device, HTTP/RTSP stream, Zenoh), on the real clock. ``groundstation run`` and ``demo``.
+
+Threads: the camera thread reads frames and runs the tracker (poses go to the control loop
+through a queue); the planning worker (see :mod:`~groundstation.mission.worker`); the control
+loop (the caller's thread) polls the link, feeds the executive and sends a command after every
+ADC packet and at least every ``period_s``, so that a reading's effect leaves within a
+millisecond or two of its arrival and the car's 0.5 s watchdog is always fed.
+
+On every exit path (mission done, failure, Ctrl-C, an exception) the car is sent stop
+commands before the link closes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from groundstation.clock import RealClock, VirtualClock
+from groundstation.controller import Pose
+from groundstation.mission.ground import LinkSide
+from groundstation.mission.station import MissionSettings, build_station
+
+__all__ = ["RealtimeOptions", "run_mission"]
+
+
+@dataclass(frozen=True)
+class RealtimeOptions:
+    period_s: float = 0.05
+    """Longest time between two commands, s (>= 20 Hz)."""
+    stats_every_s: float = 1.0
+    """Link statistics are logged this often, s."""
+    first_pose_timeout_s: float = 60.0
+    """Give up when no pose and no frame arrived within this time, s."""
+    stop_repeats: int = 5
+    """Stop commands sent on exit."""
+
+
+class _Camera(threading.Thread):
+    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any]) -> None:
+        super().__init__(name="camera", daemon=True)
+        self.source = source
+        self.tracker = tracker
+        self.out = out
+        self.stop = threading.Event()
+        self.frames = 0
+        self.lost = 0
+        self.track_s: list[float] = []
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            f = self.source.read(0.1)
+            if f is None:
+                if self.source.ended:
+                    return
+                continue
+            self.frames += 1
+            t0 = time.perf_counter()
+            res = self.tracker.process(f.image, f.t)
+            self.track_s.append(time.perf_counter() - t0)
+            if res.pose is not None:
+                self.out.put(res.pose)
+            else:
+                self.lost += 1
+
+
+def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str | Path,
+                calibration: str | Path, testbed: str | Path, settings: MissionSettings,
+                log_path: str | Path | None = None, key: bytes | None = None,
+                start: tuple[float, float, float] | None = None,
+                say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
+                stop_event: threading.Event | None = None, speedup: float = 1.0,
+                metadata: dict[str, str] | None = None, return_state: bool = False) -> Any:
+    """Run the mission in real time; returns the summary dict.
+
+    ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
+    then runs that many times the wall clock too (a :class:`VirtualClock` with that rate), so
+    speeds, timeouts and dwell times keep their meaning."""
+    from groundstation.link import LinkManager, LinkSettings
+    from groundstation.log import LogWriter
+    from groundstation.vision.sources import open_source
+    from protocol.messages import AdcBatch, Command
+
+    clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
+    md = {"mode": "run", "algorithm": settings.algorithm, **(metadata or {}),
+          "link": link_url, "camera": camera_url, "speedup": str(speedup)}
+    log = LogWriter(log_path, clock, background_flush=True, metadata=md) \
+        if log_path is not None else None
+    station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
+                            testbed_path=testbed, start=start, settings=settings, say=say,
+                            log=log)
+    ex = station.executive
+    side = LinkSide(ex, datagram=False, log=log)
+    got_adc = [False]
+    rx_t: list[float] = []
+    latency: list[float] = []
+    events: list[str] = []
+
+    def on_frame(rx: Any) -> None:
+        side.handle(rx.t, rx.msg, rx.raw, rx.frame.seq)
+        if isinstance(rx.msg, AdcBatch):
+            got_adc[0] = True
+            rx_t.append(time.perf_counter())
+
+    def on_tx(tx: Any) -> None:
+        if log is not None:
+            log.log_tx(tx.raw, tx.msg, t=tx.t, seq=tx.seq)
+
+    def on_event(ev: Any) -> None:
+        events.append(ev.kind)
+        if ev.kind in ("up", "degraded", "lost", "peer_restarted", "transport_lost",
+                       "peer_back", "open_failed"):
+            t_rel = ev.t - (ex.t0 if ex.t0 is not None else ev.t)
+            say(f"[{t_rel:7.1f} s] link {ev.kind}" + (f": {ev.detail}" if ev.detail else ""))
+        if log is not None:
+            log.log_text(f"link {ev.kind} {ev.detail}".strip(),
+                         level="warning" if ev.kind in ("degraded", "lost") else "info")
+
+    lm = LinkManager(link_url, clock, LinkSettings(key=key), on_frame=on_frame, on_tx=on_tx,
+                     on_event=on_event)
+    source = open_source(camera_url, clock)
+    poses: queue.Queue[Any] = queue.Queue()
+    cam = _Camera(source, station.tracker, poses)
+    cam.start()
+    cmd_id = [0]
+
+    def send(k: float, v: float) -> None:
+        cmd_id[0] = (cmd_id[0] + 1) & 0xFFFF_FFFF
+        lm.send(Command(cmd_id[0], k, v))
+        ex.record.commands += 1
+
+    t_start = clock.monotonic()
+    next_cmd = t_start
+    next_stats = t_start
+    try:
+        while not ex.finished:
+            if stop_event is not None and stop_event.is_set():
+                ex._fail(clock.monotonic(), "stopped by the operator")
+                break
+            now = clock.monotonic()
+            lm.poll(max(0.0, min(next_cmd - now, 0.02)))
+            while True:
+                try:
+                    p = poses.get_nowait()
+                except queue.Empty:
+                    break
+                ex.on_pose(Pose(p.x, p.y, p.theta, p.t))
+                if log is not None:
+                    log.log_pose(p)
+            now = clock.monotonic()
+            if got_adc[0] or now >= next_cmd:
+                k, v = ex.tick(now, link_ok=lm.healthy)
+                send(k, v)
+                if got_adc[0] and rx_t:
+                    t_done = time.perf_counter()
+                    latency.extend(t_done - t for t in rx_t)
+                    rx_t.clear()
+                got_adc[0] = False
+                next_cmd = now + options.period_s
+            if now >= next_stats:
+                next_stats = now + options.stats_every_s
+                if log is not None:
+                    log.log_link_stats(lm.snapshot())
+                if ex.phase == "wait-pose" and now - t_start > options.first_pose_timeout_s:
+                    why = ("no camera frame" if cam.frames == 0 else
+                           "the tag was never seen" if ex.poses.latest is None else
+                           "no data from the car")
+                    ex._fail(now, f"{why} within {options.first_pose_timeout_s:.0f} s")
+    finally:
+        for _ in range(options.stop_repeats):
+            with contextlib.suppress(Exception):   # the stop must be attempted every time
+                send(0.0, 0.0)
+            lm.poll(0.01)
+        cam.stop.set()
+        cam.join(timeout=2.0)
+        source.close()
+        snap = lm.snapshot()
+        lm.close()
+        station.close()
+        if log is not None:
+            log.log_link_stats(snap)
+            with contextlib.suppress(Exception):
+                ex.log_event("/mission/summary", ex.summary())
+            log.close()
+    s = ex.summary()
+    lat = sorted(latency)
+
+    def q(p: float) -> float | None:
+        return 1000.0 * lat[min(len(lat) - 1, int(p * len(lat)))] if lat else None
+
+    s.update({
+        "link": {"frames": snap.frames, "lost": snap.lost, "loss": snap.loss,
+                 "restarts": snap.restarts, "reconnects": snap.reconnects,
+                 "rtt_ms_median": snap.rtt_ms_median, "by_type": snap.counts_by_type},
+        "camera_frames": cam.frames, "tracker_lost_frames": cam.lost,
+        "track_ms_median": (1000.0 * sorted(cam.track_s)[len(cam.track_s) // 2]
+                            if cam.track_s else None),
+        "adc_to_command_ms": {"p50": q(0.5), "p99": q(0.99), "n": len(lat)},
+        "link_events": events,
+        "wall_s": clock.monotonic() - t_start,
+        "holds_detail": [(round(t - (ex.t0 or 0.0), 2), h) for t, h in ex.record.holds],
+    })
+    if not math.isfinite(s.get("travel_s", 0.0)):
+        s["travel_s"] = None
+    if return_state:
+        return s, ex.record, station
+    return s

@@ -1,0 +1,149 @@
+"""Builds the ground station's mission pieces from files, the same way for ``sim``, ``demo`` and
+``run``: the arena (its ``[source]`` is dropped: discovery must not know it), the floor's print
+map, the car's calibration, the tracker, discovery, planner, controller and executive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.arena import Arena, clearance_at, free_mask, load_arena
+from groundstation.controller import Controller, ControllerSettings
+from groundstation.mission.executive import Executive
+from groundstation.mission.planner import HJPlanner, PlannerSettings
+from groundstation.mission.worker import Worker
+
+__all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
+
+
+class InputError(ValueError):
+    """Bad user input: one line naming the file or flag."""
+
+
+def parse_xy(text: str, flag: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"{flag} {text!r}: expected X,Y in cm") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise InputError(f"{flag} {text!r}: not finite")
+    return a, b
+
+
+def parse_pose(text: str, flag: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"{flag} {text!r}: expected X,Y,THETA_DEG") from None
+    if not all(math.isfinite(v) for v in (a, b, c)):
+        raise InputError(f"{flag} {text!r}: not finite")
+    return a, b, c
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    algorithm: str = "bayes"
+    discovery_h: float = 1.0
+    """Grid of the Poisson problem the discovery strategies work on, cm."""
+    target_clearance: float = 8.0
+    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation)."""
+    controller: ControllerSettings = field(default_factory=lambda: ControllerSettings(
+        clearance_min=4.2, speed=10.0, dwell=1.0))
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    max_time: float = 600.0
+    """Mission time limit, s."""
+    strength: float = 1.0
+    """The source strength the strategies assume (the Bayesian mode estimates it)."""
+
+
+@dataclass
+class Station:
+    arena: Arena
+    executive: Executive
+    worker: Worker
+    planner: HJPlanner
+    model: Any
+    floormap: Any
+    tracker: Any
+    testbed: Any
+    settings: MissionSettings
+
+    def close(self) -> None:
+        self.worker.close()
+
+
+def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,
+                  testbed_path: str | Path, start: tuple[float, float, float] | None,
+                  settings: MissionSettings, say: Callable[[str], None] = print,
+                  log: Any = None) -> Station:
+    """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
+    strategies' prior uses it; None: the arena's centre)."""
+    from calibration import load_calibration
+    from calibration.floormap import load_floor
+    from calibration.model import SignalModel
+    from groundstation.discovery import (
+        BayesSettings,
+        DiscoveryProblem,
+        GradientSettings,
+        ReciprocitySettings,
+        make_strategy,
+    )
+    from groundstation.poisson import PoissonSolver
+    from groundstation.vision.testbed import load_testbed
+    from groundstation.vision.tracker import TagTracker
+
+    arena = load_arena(arena_path)
+    arena = dataclasses.replace(arena, source=None)   # the ground station never knows it
+    spec = load_floor(floor_path)
+    cal = load_calibration(cal_path)
+    model = SignalModel(cal, spec.map)
+    testbed = load_testbed(testbed_path)
+    tracker = TagTracker(testbed)
+    ps = dataclasses.replace(settings.planner, rho=max(settings.planner.rho,
+                                                       testbed.min_turning_radius))
+    planner = HJPlanner(arena, ps)
+    h = settings.discovery_h
+    free = free_mask(arena, h)
+    reachable = free_mask(arena, h, inflation=settings.target_clearance)
+    green = PoissonSolver(free, h)
+    if start is None:
+        start = (arena.width / 2, arena.height / 2, 0.0)
+    cs = settings.controller
+    u_sat = float(model.u_saturation)
+    u_floor = float(spec.map.u_from_gray(np.asarray(spec.map.gray_lo)))
+    problem = DiscoveryProblem(
+        free=free, h=h, green=green, start=start, strength=settings.strength,
+        reachable=reachable, clearance_cm=settings.target_clearance, u_saturation=u_sat,
+        u_floor=u_floor, turning_radius=ps.rho, speed=cs.speed,
+        travel_time=planner.travel_time(cs.speed))  # type: ignore[arg-type]
+    strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
+                      "bayes": BayesSettings}
+    if settings.algorithm not in strat_settings:
+        raise InputError(f"--algorithm {settings.algorithm!r}: choose one of "
+                         f"{', '.join(strat_settings)}")
+    strategy = make_strategy(settings.algorithm, problem)
+
+    def clearance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return clearance_at(arena, np.stack([np.ravel(x), np.ravel(y)], axis=1))
+
+    from groundstation.controller import ClearanceMap
+    cmap = ClearanceMap(clearance_at_grid(arena, 1.0), 1.0)
+    ctrl = Controller(cs, cmap)
+    worker = Worker()
+    ex = Executive(controller=ctrl, strategy=strategy, planner=planner, model=model,
+                   worker=worker, say=say, log=log, max_time=settings.max_time,
+                   clearance=clearance)
+    return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
+
+
+def clearance_at_grid(arena: Arena, h: float) -> np.ndarray:
+    from groundstation.arena import clearance as clearance_grid
+
+    return clearance_grid(arena, h)
