@@ -76,7 +76,12 @@ def sim(*args: str, timeout: float = 30.0) -> Iterator[tuple[subprocess.Popen[st
 
 def _measure(tr: Transport, dec: StreamDecoder | DatagramDecoder, enc: Encoder, seconds: float,
              datagram: bool) -> tuple[list[float], list[tuple[float, int]], list[Status]]:
-    """Drive forward with fresh commands every 0.2 s; collect sample car times and arrivals."""
+    """Drive forward with fresh commands every 0.2 s; collect sample car times and arrivals.
+    What was queued before the start (frames sent before we listened) is drained first, so
+    that arrival times are when frames arrive, not when this loop first looks."""
+    drain_until = time.monotonic() + 2.0
+    while tr.read(0.0) and time.monotonic() < drain_until:
+        pass
     t0 = time.monotonic()
     car_times: list[float] = []
     arrivals: list[tuple[float, int]] = []
@@ -108,9 +113,14 @@ def _measure(tr: Transport, dec: StreamDecoder | DatagramDecoder, enc: Encoder, 
 
 
 def _rates(car_times: list[float], arrivals: list[tuple[float, int]]) -> tuple[float, float]:
+    """Sample rate in car time stamps, and on arrival: the least-squares slope of samples
+    received so far against arrival time over the whole window (one late batch at an edge
+    of the window cannot swing it)."""
     car = (len(car_times) - 1) / ((car_times[-1] - car_times[0]) / 1000)
-    n = sum(k for _, k in arrivals[1:])
-    arr = n / (arrivals[-1][0] - arrivals[0][0])
+    t = np.array([a for a, _ in arrivals])
+    n = np.cumsum([k for _, k in arrivals])
+    assert t[-1] - t[0] > 9.0, "less than 9 s of arrivals"
+    arr = float(np.polyfit(t, n, 1)[0])
     return car, arr
 
 
