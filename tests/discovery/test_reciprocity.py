@@ -119,7 +119,7 @@ def test_noise_free_run_finds_the_source(world: tuple[np.ndarray, DenseGreen]) -
     strat = make_strategy(
         "reciprocity",
         _problem(free, green),
-        ReciprocitySettings(area_tol=12.0, d=6.0, sigma_rel_floor=0.02),
+        ReciprocitySettings(area_tol=12.0, d=6.0, sigma_rel_floor=0.1, epsilon=0.5),
     )
     u = green.field(SOURCE)
     pose = (6.0, 6.0, 0.0)
