@@ -48,6 +48,7 @@ class SerialTransport(Transport):
             # pyserial's open() flushes the input; a fast peer's first bytes (socket://: sent
             # right after accept) would be lost. The decoder resynchronizes by itself.
             port.reset_input_buffer = lambda: None
+            port._reset_input_buffer = lambda: None  # PosixSerial.open() calls this one
             port.open()
         except ValueError as e:
             raise UsageError(f"{url}: {e}") from None
