@@ -14,7 +14,8 @@ Behaviour (see docs/emulator.md):
   ``t0_ms + i * period_us / 1000``.
 - ``Status`` every ``status_period_ms`` (>= 2 Hz) and at once on a mode change or a new
   collision.
-- ``Ping`` -> ``Pong`` with the same nonce and t_ms.
+- ``Ping`` -> ``Pong`` with the same nonce and t_ms; a ``Hello`` from the ground station (it
+  connected or restarted) -> our ``Hello`` at once.
 - ``Command``: executed within the car's limits (|curvature| <= 1 / min turning radius,
   |speed| <= max speed). In IDLE and FAILSAFE only a command whose id differs from the last
   executed one starts driving; in DRIVING any valid command (a repeat included) is executed and
@@ -209,6 +210,8 @@ class Firmware:
                 self._on_command(msg, now_ms)
             elif isinstance(msg, Ping):
                 self._send(Pong(msg.nonce, msg.t_ms), now_ms)
+            elif isinstance(msg, Hello):      # the ground (re)connected: introduce ourselves
+                self._send(Hello(PROTOCOL_VERSION, self.settings.car_id, self.boot_id), now_ms)
 
     def _on_command(self, c: Command, now_ms: int) -> None:
         if self.mode != Mode.DRIVING and self._have_command and \

@@ -43,6 +43,14 @@ def test_hello_at_boot_and_pong(floor_toml: Path) -> None:
     pongs = [f.msg for f in g.frames if isinstance(f.msg, Pong)]
     assert pongs == [Pong(77, 1234)]
     assert g.statuses()[-1].mode == Mode.IDLE
+    # after contact no more periodic Hello; a Hello from the ground is answered
+    n = len([f for f in g.frames if isinstance(f.msg, Hello)])
+    g.step(3000)
+    assert len([f for f in g.frames if isinstance(f.msg, Hello)]) == n
+    g.send(Hello(1, 0, 99))
+    g.step(10)
+    hellos = [f.msg for f in g.frames if isinstance(f.msg, Hello)]
+    assert len(hellos) == n + 1 and hellos[-1].boot_id == w.firmware.boot_id
 
 
 def test_watchdog_gaps_like_ardupilot(floor_toml: Path) -> None:
