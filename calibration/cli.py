@@ -39,7 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     col = sub.add_parser("collect", help="record ADC samples patch by patch from a live link")
     col.add_argument("--link", required=True, metavar="URL")
     col.add_argument("--camera", metavar="URL",
-                     help="camera URL for finding the patch automatically (not supported yet)")
+                     help="overhead camera (MJPEG URL or device number): find the patch the car "
+                          "is on instead of asking (needs --strip)")
+    col.add_argument("--testbed", metavar="T.toml",
+                     help="testbed description for --camera (default: config/testbed.toml)")
     col.add_argument("--out", required=True, help="samples CSV")
     col.add_argument("--strip", metavar="STRIP_TOML",
                      help="strip.toml: patch order, gray levels and positions for the prompts")
@@ -104,12 +107,11 @@ def _cmd_strip(args: argparse.Namespace) -> int:
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
-    from calibration.collect import Target, collect
+    from calibration.collect import Target, collect, collect_with_camera
     from calibration.strip import load_strip, parse_levels
 
-    if args.camera:
-        raise CalibrationError("--camera: finding the patch from the camera is not supported "
-                               "yet; run without it (guided mode)")
+    if args.camera and not args.strip:
+        raise CalibrationError("--camera needs --strip (where the patches lie on the floor)")
     if args.strip:
         s = load_strip(args.strip)
         targets = [Target(p.index, p.gray, p.center) for p in s.patches]
@@ -126,6 +128,15 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         meta["car"] = args.car
     if args.strip:
         meta["strip"] = str(args.strip)
+    if args.camera:
+        from calibration.camera import DEFAULT_TESTBED, load_geometry
+
+        collect_with_camera(args.link, load_strip(args.strip), args.camera,
+                            load_geometry(args.testbed or DEFAULT_TESTBED),
+                            samples=args.samples, discard=args.discard, settle_ms=args.settle_ms,
+                            timeout_s=args.timeout, key=key, stderr=sys.stderr, out=args.out,
+                            meta=meta)
+        return 0
     collect(args.link, targets, samples=args.samples, discard=args.discard,
             settle_ms=args.settle_ms,
             timeout_s=args.timeout, key=key, stdin=sys.stdin, stderr=sys.stderr,
