@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import math
+import signal
+import threading
+from pathlib import Path
 from typing import Any
 
 
@@ -18,9 +21,79 @@ def register(sub: Any) -> None:
     p.add_argument("--key", metavar="FILE")
     p.add_argument("--log", metavar="OUT.mcap")
     p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--testbed", default=None, metavar="T.toml",
+                   help="testbed description (default: config/testbed.toml)")
+    p.add_argument("--report", metavar="DIR", help="write the summary and figures here")
+    p.add_argument("--start", metavar="X,Y,THETA_DEG",
+                   help="expected start pose (the Bayesian prior's centre; default: the "
+                        "arena's centre)")
+    p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
     p.set_defaults(run=run)
 
 
+def read_key(path: str) -> bytes:
+    from groundstation.cli import CliError
+
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise CliError(f"--key {path}: cannot read ({exc.strerror})") from None
+    if len(raw) == 32:
+        return raw
+    try:
+        key = bytes.fromhex(raw.strip().decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise CliError(f"--key {path}: must be 32 raw bytes or 64 hex digits")
+    return key
+
+
 def run(args: argparse.Namespace) -> int:
-    print("groundstation run: not implemented yet", file=sys.stderr)
-    return 2
+    from groundstation.cli import CliError
+    from groundstation.mission.sim import DEFAULT_TESTBED
+    from groundstation.mission.station import InputError, MissionSettings, parse_pose
+
+    testbed = args.testbed or str(DEFAULT_TESTBED)
+    for path, flag in ((args.arena, "--arena"), (args.calibration, "--calibration"),
+                       (args.floor, "--floor"), (testbed, "--testbed")):
+        if not Path(path).is_file():
+            raise CliError(f"{flag} {path}: file not found")
+    start = None
+    if args.start:
+        try:
+            x, y, th = parse_pose(args.start, "--start")
+        except InputError as exc:
+            raise CliError(str(exc)) from None
+        start = (x, y, math.radians(th))
+    key = read_key(args.key) if args.key else None
+    from groundstation.arena import ArenaError
+    from groundstation.mission.realtime import run_mission
+
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    old_int = signal.signal(signal.SIGINT, _stop)
+    try:
+        summary, record, station = run_mission(
+            link_url=args.link, camera_url=args.camera, arena=args.arena, floor=args.floor,
+            calibration=args.calibration, testbed=testbed,
+            settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
+            start=start, stop_event=stop, speedup=args.speedup, return_state=True,
+            say=lambda s: print(s, flush=True))
+    except (InputError, ArenaError, ValueError) as exc:
+        raise CliError(str(exc).splitlines()[0]) from None
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
+    if args.report:
+        from groundstation.report import write_report
+        write_report(args.report, summary=summary, record=record, arena=station.arena,
+                     estimate=station.executive.last_estimate)
+    est = summary["estimate"]
+    print(f"run: {summary['phase']}: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, "
+          f"{summary['stops']} stops, travel {summary['travel_cm']:.0f} cm")
+    return 0 if summary["phase"] == "done" else 1

@@ -140,7 +140,7 @@ class Executive:
         self._stop_index = 0
         self._finish_reason = ""
         self.last_estimate: Any = None
-        self._backed_off = False
+        self._backed_off = 0
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
 
@@ -225,7 +225,7 @@ class Executive:
         if d.target is not None:
             tgt = (float(d.target[0]), float(d.target[1]))
             self._target = tgt
-            self._backed_off = False
+            self._backed_off = 0
             self.record.targets.append(tgt)
             self.log_event("/mission/target", {"t": now, "x": tgt[0], "y": tgt[1],
                                                "reason": d.reason})
@@ -322,9 +322,9 @@ class Executive:
                 return
             self._prepared = prepared
             if plan is None or len(plan.poses) < 2:
-                if not self._backed_off and back is not None:
+                if self._backed_off < 2 and back is not None:
                     # Facing an obstacle too closely: reverse out, then plan again.
-                    self._backed_off = True
+                    self._backed_off += 1
                     self._set_phase(now, "maneuver", "no forward path from this pose; "
                                     f"reversing {back[1]:.0f} cm first")
                     self._primitives = []
@@ -334,7 +334,7 @@ class Executive:
                 self._say(now, "target unreachable from here; measuring where the car is")
                 self._start_dwell(now)
                 return
-            self._backed_off = False
+            self._backed_off = 0
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
             self._set_phase(now, "drive", f"driving {plan.length:.0f} cm "

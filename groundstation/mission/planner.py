@@ -155,16 +155,23 @@ class HJPlanner:
         big = 0.5 * prepared.big
         for k in (0.0, 1.0 / self.s.rho, -1.0 / self.s.rho):
             for d in np.arange(4.0, 30.1, 2.0):
-                pts = arc_points(pose[0], pose[1], pose[2], k, -float(d) - 3.5, step=1.0)
+                pts = arc_points(pose[0], pose[1], pose[2], k, -float(d) - 7.5, step=1.0)
                 if float(clearance_at(self.arena, pts).min()) < clearance_min:
                     break
-                th = pose[2] - k * float(d)
-                end = arc_points(pose[0], pose[1], pose[2], k, -float(d))[-1]
-                v = float(prepared.value_at(np.array([[end[0], end[1], th]]))[0])
-                if v < big:
+                # reachable at d and still a little beyond (the car stops imprecisely)
+                ok = True
+                v = 0.0
+                for dd in (float(d), float(d) + 2.0, float(d) + 4.0):
+                    end = arc_points(pose[0], pose[1], pose[2], k, -dd)[-1]
+                    th = pose[2] - k * dd
+                    v = float(prepared.value_at(np.array([[end[0], end[1], th]]))[0])
+                    if not v < big:
+                        ok = False
+                        break
+                if ok:
                     cost = float(d) + v
                     if best is None or cost < best[0]:
-                        best = (cost, k, float(d))
+                        best = (cost, k, float(d) + 2.0)
                     break
         return None if best is None else (best[1], best[2])
 
