@@ -75,7 +75,7 @@ class HJSettings:
     dtheta_deg: float = 5.0
     scheme: str = "semi-lagrangian"
     target_radius: float | None = None
-    tol: float = 1e-6
+    tol: float = 1e-2
     max_passes: int = 1000
     big: float = 1e6
 
