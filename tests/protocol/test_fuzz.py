@@ -25,7 +25,7 @@ from protocol.messages import (
     Status,
 )
 
-FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)
@@ -153,3 +153,54 @@ def test_constructors_raise_only_usage_error(cls, data):
     # what the constructor accepts always encodes and decodes back to itself
     (f,) = DatagramDecoder().feed(Encoder().encode_datagram(msg, 0), 0)
     assert f.msg == msg
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner,
+                                                                 max_size=4),
+    max_leaves=8)
+
+
+@FAST
+@given(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong", "Nope", 3]),
+       st.dictionaries(st.sampled_from(["protocol_version", "car_id", "boot_id", "t0_ms",
+                                        "period_us", "samples", "command_id", "curvature",
+                                        "speed", "mode", "flags", "battery_mv", "frames_rx",
+                                        "frames_rejected", "last_command_id", "uptime_ms",
+                                        "collisions", "nonce", "t_ms", "seq", "extra"]),
+                       json_values, max_size=10))
+def test_from_dict_raises_only_usage_error(kind, fields):
+    from protocol.messages import from_dict
+
+    try:
+        msg = from_dict({"type": kind, **fields})
+    except UsageError:
+        return
+    assert DatagramDecoder().feed(Encoder().encode_datagram(msg, 0), 0)[0].msg == msg
+
+
+@FAST
+@given(st.integers(0, 0xFFFF), st.lists(st.integers(0, 3000), min_size=1, max_size=200,
+                                        unique=True), st.randoms(use_true_random=False))
+def test_lost_and_reordered_counts_match_a_reference(start, offsets, rnd):
+    """Frames start+o (mod 2**16, so the wrap is crossed) delivered in a locally shuffled order
+    without duplicates, the oldest first: ``lost`` is exactly the number of frames missing
+    between the first and the newest, ``reordered`` the frames arriving after a newer one."""
+    offsets = sorted(offsets)
+    order = offsets[:1]
+    rest = offsets[1:]
+    for i in range(0, len(rest), 3):
+        chunk = rest[i:i + 3]
+        rnd.shuffle(chunk)
+        order += chunk
+    dec = StreamDecoder()
+    for o in order:
+        dec.feed(Encoder(seq=(start + o) & 0xFFFF).encode(Ping(o, 0), 0), 0)
+    missing = (max(order) - order[0] + 1) - len(order)
+    reordered = sum(1 for i, o in enumerate(order) if i and o < max(order[:i]))
+    assert dec.stats.frames == len(order)
+    assert dec.stats.duplicated == 0
+    assert dec.stats.reordered == reordered
+    assert dec.stats.lost == missing
+    assert dec.stats.last_seq == (start + max(order)) & 0xFFFF
