@@ -131,14 +131,14 @@ def _tricubic(phi, h, dth, x, y, th, big):
     ntheta, ny, nx = phi.shape
     fx = x / h
     fy = y / h
-    j0 = int(math.floor(fx))
-    i0 = int(math.floor(fy))
+    j0 = int(math.floor(fx))  # noqa: RUF046 (numba)
+    i0 = int(math.floor(fy))  # noqa: RUF046 (numba)
     if j0 < 1 or i0 < 1 or j0 + 2 > nx - 1 or i0 + 2 > ny - 1:
         return _trilinear(phi, h, dth, x, y, th, big)
     tx = fx - j0
     ty = fy - i0
     ft = th / dth
-    k0 = int(math.floor(ft))
+    k0 = int(math.floor(ft))  # noqa: RUF046 (numba)
     tt = ft - k0
     wx = _cr_weights(tx)
     wy = _cr_weights(ty)
@@ -246,13 +246,13 @@ def _sample_cs(pose: tuple[float, float, float], target: tuple[float, float], rh
     """Poses (n, 3) along the CS path every ~ds cm, ending exactly on the target."""
     x, y, th = pose
     out = []
-    n_arc = max(int(math.ceil(rho * alpha / ds)), 1) if alpha > 1e-12 else 0
+    n_arc = max(math.ceil(rho * alpha / ds), 1) if alpha > 1e-12 else 0
     for q in range(1, n_arc + 1):
         out.append(_move(x, y, th, side, rho * alpha * q / n_arc, rho))
     if n_arc:
         x, y, th = out[-1]
     d = math.hypot(target[0] - x, target[1] - y)
-    n_s = max(int(math.ceil(d / ds)), 1)
+    n_s = max(math.ceil(d / ds), 1)
     for q in range(1, n_s + 1):
         out.append((x + d * q / n_s * math.cos(th), y + d * q / n_s * math.sin(th), th))
     return np.array(out, dtype=float).reshape(-1, 3)
