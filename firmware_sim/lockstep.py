@@ -102,11 +102,10 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 if len(p) != 24:
                     raise LockstepError(f"PLACE payload of {len(p)} bytes, need 24")
                 x, y, th = struct.unpack("<ddd", p)
-                w, h = world.arena.size
-                if not all(math.isfinite(v) for v in (x, y, th)) or not (
-                        0 <= x <= w and 0 <= y <= h):
-                    raise LockstepError(f"PLACE ({x}, {y}, {th}) outside the floor")
-                world.place(x, y, math.radians(th))
+                try:
+                    world.place(x, y, math.radians(th))
+                except ValueError as e:
+                    raise LockstepError(str(e)) from None
                 write_message(fout, PLACED, struct.pack("<Q", world.t_ms))
             elif kind == QUIT:
                 write_message(fout, BYE, json.dumps(world.truth_now()).encode())

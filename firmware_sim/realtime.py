@@ -103,9 +103,6 @@ class Realtime:
             return self.world.truth_now()
 
     def _place(self, x: float, y: float, theta_deg: float) -> dict[str, Any]:
-        w, h = self.world.arena.size
-        if not (0 <= x <= w and 0 <= y <= h):
-            raise ValueError(f"/place: ({x}, {y}) is outside the floor 0..{w} x 0..{h} cm")
         with self.lock:
             self.world.place(x, y, math.radians(theta_deg))
             return self.world.truth_now()

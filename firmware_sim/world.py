@@ -356,7 +356,14 @@ class World:
                 "corrupted_up": self.up.corrupted, "corrupted_down": self.down.corrupted}
 
     def place(self, x: float, y: float, theta: float) -> None:
-        """Teleport the car (the user's hand), at rest; theta in rad."""
+        """Teleport the car (the user's hand), at rest; theta in rad. ValueError (nothing
+        changes) if the car there would overlap a wall or an obstacle."""
+        if not all(math.isfinite(v) for v in (x, y, theta)):
+            raise ValueError(f"place: pose ({x}, {y}, {theta}) is not finite")
+        hit = self.vehicle.collider.hits(x, y, theta)
+        if hit is not None:
+            raise ValueError(f"place: the car at ({x:g}, {y:g}, {math.degrees(theta):g} deg) "
+                             f"would overlap the {hit}")
         self.vehicle.place(x, y, theta)
         self.truth({"t_ms": self.t_ms, "type": "place", "x": x, "y": y,
                     "theta_deg": math.degrees(theta)})

@@ -13,6 +13,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -161,12 +162,21 @@ def test_pty_process_adc_rate_commands_camera(floor_toml: Path, tmp_path: Path) 
         _c, ids, _r = det.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
         assert ids is not None and {0, 1, 2, 3, 10} <= set(ids.ravel().tolist())
         # the user's hand
-        req = urllib.request.Request(cam.replace("stream.mjpg", "place?x=30&y=110&theta_deg=-45"),
+        req = urllib.request.Request(cam.replace("stream.mjpg", "place?x=30&y=80&theta_deg=-45"),
                                      method="POST")
         with urllib.request.urlopen(req, timeout=10) as r:
             placed = json.load(r)
-        assert placed["x"] == 30.0 and placed["y"] == 110.0
+        assert placed["x"] == 30.0 and placed["y"] == 80.0
         assert abs(placed["theta_deg"] + 45.0) < 1e-9
+        # into the L-shaped obstacle: refused, nothing changes
+        req = urllib.request.Request(cam.replace("stream.mjpg", "place?x=29&y=50&theta_deg=0"),
+                                     method="POST")
+        try:
+            urllib.request.urlopen(req, timeout=10)
+            raise AssertionError("placing the car into an obstacle was accepted")
+        except urllib.error.HTTPError as e:
+            assert e.code == 400 and b"obstacle[0]" in e.read()
+        assert _truth(cam)["y"] != 50.0
     recs = [json.loads(line) for line in truth_log.read_text().splitlines()]
     kinds = {r["type"] for r in recs}
     assert {"start", "boot", "adc", "command", "mode", "frame", "place", "end"} <= kinds
