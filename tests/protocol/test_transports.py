@@ -117,6 +117,11 @@ def test_pty_keeps_bytes_written_before_the_slave_is_opened():
         assert got == frame
         slave.write(b"back")
         assert master.read(5.0) == b"back"
+        master.close()  # the master goes away: the slave side sees a clean LinkLost
+        with pytest.raises(LinkLost):
+            slave.read(5.0)
+        with pytest.raises(LinkLost):
+            slave.write(frame)
         slave.close()
     finally:
         master.close()
