@@ -210,6 +210,7 @@ class LinkManager:
         self.last_hello: Hello | None = None
         self.events: deque[LinkEvent] = deque(maxlen=256)
         self._closed = False
+        self._wake = threading.Event()
         if connect:
             self._try_open(clock.monotonic())
 
@@ -273,6 +274,11 @@ class LinkManager:
             else:
                 if data:
                     out = self._receive(data)
+        elif timeout_s > 0 and not self._closed:
+            # no transport: wait (as a read would) until the next reopen attempt is due, so
+            # that a caller polling in a loop does not spin; close() ends the wait
+            due = self._next_open - self.clock.monotonic()
+            self._wake.wait(min(timeout_s, max(due, 0.0)))
         self.tick()
         return out
 
@@ -285,7 +291,9 @@ class LinkManager:
             if now >= self._next_open:
                 self._try_open(now)
         elif now >= self._next_ping and not self._transport_lost:
-            self._next_ping = now + self.settings.heartbeat_s
+            hb = self.settings.heartbeat_s
+            nxt = self._next_ping + hb          # a fixed grid: no drift with poll jitter
+            self._next_ping = nxt if nxt > now else now + hb
             self._send_ping(now)
         self._pings = {n: t0 for n, t0 in self._pings.items()
                        if now - t0 <= self.settings.ping_timeout_s}
@@ -313,6 +321,7 @@ class LinkManager:
         if self._closed:
             return
         self._closed = True
+        self._wake.set()
         self._drop_transport()
         self._emit(self.clock.monotonic(), "closed")
 
