@@ -237,8 +237,7 @@ def test_speedup_scales_time(floor_toml: Path) -> None:
         host, port = lines["SOCKET"].split(":")
         tr = open_transport(f"socket://{host}:{port}")
         dec = StreamDecoder()
-        first: tuple[float, float] | None = None
-        last: tuple[float, float] | None = None
+        pts: list[tuple[float, float]] = []      # (arrival wall s, car ms of the batch)
         hello = False
         t0 = time.monotonic()
         try:
@@ -249,14 +248,12 @@ def test_speedup_scales_time(floor_toml: Path) -> None:
                     if isinstance(fr.msg, Hello):
                         hello = True
                     if isinstance(fr.msg, AdcBatch):
-                        last = (now, fr.msg.t0_ms)
-                        if first is None:
-                            first = last
+                        pts.append((now, fr.msg.t0_ms))
         finally:
             tr.close()
     assert hello                       # repeated until contact, so a late client sees one
-    assert first is not None and last is not None
-    ratio = (last[1] - first[1]) / 1000 / (last[0] - first[0])
+    assert len(pts) > 50 and pts[-1][0] - pts[0][0] > 2.5
+    ratio = float(np.polyfit([p[0] for p in pts], [p[1] / 1000 for p in pts], 1)[0])
     print(f"speedup 4: car time / wall time = {ratio:.2f}")
     assert abs(ratio - 4.0) < 0.4
 
