@@ -187,7 +187,7 @@ def test_send_fails_softly_without_a_peer() -> None:
     link.close()
 
 
-def _until(cond: Callable[[], bool], step: Callable[[], None], timeout_s: float) -> bool:
+def _until(cond: Callable[[], bool], step: Callable[[], object], timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         step()
