@@ -166,8 +166,14 @@ def format_samples(
         out.write(f"# {key}={value}\n")
     out.write(",".join(COLUMNS) + "\n")
     for gray, adc, patch, t_ms in rows:
-        out.write(f"{gray:g},{adc:g},{int(patch)},{t_ms:.1f}\n")
+        out.write(f"{_fmt(gray)},{_fmt(adc)},{int(patch)},{_fmt(t_ms)}\n")
     return out.getvalue()
+
+
+def _fmt(v: float) -> str:
+    """Integers without a decimal point, other values in shortest round-trip form."""
+    f = float(v)
+    return str(int(f)) if f.is_integer() else repr(f)
 
 
 def write_samples(

@@ -126,13 +126,13 @@ def test_cal_element_and_syntax_errors(tmp_path: Path, cal_doc: dict[str, object
         load_calibration(tmp_path / "absent.toml")
 
 
-GOOD = "# car=5\ngray,adc,patch,t_ms\n0,100,0,1.0\n0,104,0,2.0\n128,600,1,3.0\n128,590,1,4.0\n"
+GOOD = "# car=5\ngray,adc,patch,t_ms\n0,100,0,1\n0,104,0,2.5\n128.25,600,1,3\n128.25,590,1,41233.3\n"
 
 
 def test_samples_parse_and_format_round_trip(tmp_path: Path) -> None:
     s = parse_samples(GOOD, "s.csv")
     assert s.meta == {"car": "5"}
-    assert s.gray.tolist() == [0, 0, 128, 128] and s.adc.tolist() == [100, 104, 600, 590]
+    assert s.gray.tolist() == [0, 0, 128.25, 128.25] and s.adc.tolist() == [100, 104, 600, 590]
     assert s.patch.tolist() == [0, 0, 1, 1] and s.t_ms is not None
     rows = list(zip(s.gray, s.adc, s.patch, s.t_ms, strict=True))
     assert format_samples(rows, s.meta) == GOOD
