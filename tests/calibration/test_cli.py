@@ -126,6 +126,10 @@ def test_fit_failure_keeps_previous_cal(tmp_path: Path, capsys: pytest.CaptureFi
     assert rc == 2 and out.read_text() == "previous"
     rc, _, err = _run(capsys, "fit", str(tmp_path / "absent.csv"), "--out", str(out))
     assert rc == 2 and "absent.csv: cannot read" in err and out.read_text() == "previous"
+    _write_synthetic(csv)
+    rc, _, err = _run(capsys, "fit", str(csv), "--out", str(tmp_path / "no" / "cal.toml"))
+    assert rc == 2 and err == (f"calibrate: error: {tmp_path / 'no' / 'cal.toml'}: cannot write: "
+                               "No such file or directory\n")
 
 
 def test_bad_cal_file_for_eval_and_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -182,7 +182,7 @@ def test_atomic_write_leaves_old_file_on_failure(tmp_path: Path, monkeypatch: py
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(atomic.os, "replace", boom)
-    with pytest.raises(OSError):
+    with pytest.raises(CalibrationError, match=r"cal\.toml: cannot write: No space left"):
         atomic.write_text_atomic(target, "new")
     assert target.read_text() == "old"
     assert os.listdir(tmp_path) == ["cal.toml"]
