@@ -10,8 +10,8 @@
   Pong and sends every other valid message back; prints one JSON line ``{"ready": ...}`` when
   the link is open (with ``slave_path`` for ``pty://`` and ``address`` for a listener).
 
-Exit status 0 on success, 2 on a usage or input error (one line on stderr naming the line or
-field; nothing is written to stdout by ``encode`` in that case).
+Exit status 0 on success, 1 when a live link is lost, 2 on a usage or input error (one line on
+stderr naming the line or field; nothing is written to stdout by ``encode`` in that case).
 """
 
 from __future__ import annotations

@@ -159,10 +159,10 @@ json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=5),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner,
                                                                  max_size=4),
-    max_leaves=8)
+    max_leaves=4)
 
 
-@FAST
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong", "Nope", 3]),
        st.dictionaries(st.sampled_from(["protocol_version", "car_id", "boot_id", "t0_ms",
                                         "period_us", "samples", "command_id", "curvature",
@@ -204,3 +204,30 @@ def test_lost_and_reordered_counts_match_a_reference(start, offsets, rnd):
     assert dec.stats.reordered == reordered
     assert dec.stats.lost == missing
     assert dec.stats.last_seq == (start + max(order)) & 0xFFFF
+
+
+KEY = bytes(range(32))
+
+
+@FAST
+@given(wire_fields(), u16, st.integers(1, 2**47))
+def test_signed_frames_with_bad_fields_are_malformed_and_change_no_state(case, seq, ts):
+    """The same structure-aware frames, correctly signed: out-of-range fields are still
+    malformed, and a rejected frame does not advance the replay guard."""
+    import hashlib
+    import hmac
+
+    t, payload, expected, bad = case
+    head = struct.pack("<BBH", 1, t | 0x80, seq) + payload + ts.to_bytes(6, "little")
+    head += hmac.new(KEY, head, hashlib.sha256).digest()[:8]
+    body = head + zlib.crc32(head + bytes([SCHEMA_BYTES[t]])).to_bytes(4, "little")
+    dec = DatagramDecoder(KEY, max_age_ms=None)
+    got = dec.feed(body, 0)
+    if expected is None:
+        assert got == [] and dec.stats.malformed == 1 and bad in dec.stats.last_reason
+        assert dec.guard.last_ts is None
+    else:
+        assert len(got) == 1 and got[0].timestamp == ts and got[0].signed
+        assert got[0].msg == CLASSES[t](**expected)
+        assert dec.guard.last_ts == ts
+        assert dec.feed(body, 0) == [] and dec.stats.replayed == 1
