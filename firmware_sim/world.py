@@ -192,6 +192,8 @@ class World:
                                "theta_deg": round(math.degrees(th), 3),
                                "gray": round(r.gray, 3), "adc_true": round(r.adc_true, 3),
                                "adc": r.adc}
+        if fwd or left:
+            rec["sx"], rec["sy"] = round(sx, 4), round(sy, 4)
         if r.fault:
             rec["fault"] = r.fault
         self.truth(rec)
