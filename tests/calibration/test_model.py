@@ -6,10 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.interpolate import PchipInterpolator
 
 from calibration.errors import CalibrationError
 from calibration.floormap import FloorMap
-from calibration.model import Calibration, SignalModel, fit_calibration
+from calibration.model import Calibration, SignalModel, find_working_range, fit_calibration
 from calibration.samples import Samples
 from tests.calibration.synth import Curve, curve, draw, true_range
 
@@ -139,3 +142,31 @@ def test_calibration_rejects_bad_knots() -> None:
                    {"range_max_gray": 230.0}, {"sigma_adc": 0.0}, {"slope_threshold": -1.0}):
         with pytest.raises(ValueError):
             Calibration(**{**ok, **change})  # type: ignore[arg-type]
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(
+    steps=st.lists(st.floats(0.0, 40.0), min_size=3, max_size=20),
+    decreasing=st.booleans(),
+    where=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=20),
+)
+def test_inverse_round_trip_on_any_monotone_curve(
+    steps: list[float], decreasing: bool, where: list[float]
+) -> None:
+    if sum(steps) < 1.0:
+        steps = [*steps, 5.0]
+    adc = 100.0 + np.concatenate([[0.0], np.cumsum(steps)])
+    if decreasing:
+        adc = adc[::-1].copy()
+    kg = np.linspace(0.0, 255.0, adc.size)
+    curve = PchipInterpolator(kg, adc)
+    lo, hi, thr = find_working_range(curve, 0.0, 255.0)
+    cal = Calibration(tuple(kg), tuple(adc), lo, hi, 12.0, thr)
+    g = lo + (hi - lo) * np.asarray(where)
+    back, sat = cal.gray_from_adc(cal.adc_from_gray(g))
+    # where the curve is strictly monotone the inverse is exact; on a flat piece inside the
+    # range any gray of the piece is an answer, so compare readings, not grays
+    assert np.allclose(cal.adc_from_gray(back), cal.adc_from_gray(g), atol=1e-6)
+    assert not sat.any()
+    assert np.all((back >= lo) & (back <= hi))
+    assert np.all(cal.sigma_gray(g) > 0) and np.all(cal.sigma_gray(g) <= 12.0 / thr + 1e-9)
