@@ -18,7 +18,6 @@ Phases: ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> `
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -143,6 +142,7 @@ class Executive:
         self._backed_off = 0
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
+        self._pending_samples: list[tuple[float, float, float, float, bool, float]] = []
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
@@ -171,8 +171,7 @@ class Executive:
             if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
                 continue
             if self.phase in ("drive", "maneuver", "plan", "decide"):
-                self.worker.submit("sample", functools.partial(
-                    self.strategy.observe_sample, x, y, u, s, sat, ts))
+                self._pending_samples.append((x, y, u, s, sat, ts))
 
     # ------------------------------------------------------------------------ helpers
     def log_event(self, topic: str, data: dict[str, Any]) -> None:
@@ -242,6 +241,20 @@ class Executive:
                         + (f": {d.reason}" if d.reason else ""))
         self.ctrl.maneuver(self._primitives.pop(0))
 
+    def _flush_samples(self) -> None:
+        """Hand the samples gathered since the last call to the strategy, in one job."""
+        if not self._pending_samples:
+            return
+        batch, self._pending_samples = self._pending_samples, []
+        strat = self.strategy
+
+        def job() -> int:
+            for x, y, u, s, sat, ts in batch:
+                strat.observe_sample(x, y, u, s, sat, ts)
+            return len(batch)
+
+        self.worker.submit("sample", job)
+
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
         self._set_phase(now, "plan", note)
         self.ctrl.idle()
@@ -259,7 +272,7 @@ class Executive:
                 back = planner.backoff(prepared, start, self.ctrl.s.clearance_min)
             return prepared, plan, back
 
-        self.worker.submit("plan", job, tag=tgt)
+        self.worker.submit("plan", job, tag=tgt, urgent=True)
 
     def _start_dwell(self, now: float) -> None:
         self._dwell = self.ctrl.start_dwell(now)
@@ -289,6 +302,7 @@ class Executive:
             d = strat.observe_stop(res.x, res.y, res.u, res.sigma, res.saturated >= 0.5, res.n)
             return d, strat.estimate()
 
+        self._flush_samples()
         self.worker.submit("stop", job, tag=(idx, res))
 
     def _handle(self, now: float, r: JobResult) -> None:
@@ -364,6 +378,7 @@ class Executive:
             self.t0 = now
             self.record.phases.append((now, self.phase))
             self._say(now, "waiting for the first pose")
+        self._flush_samples()
         for r in self.worker.poll():
             self._handle(now, r)
         if self.finished:
@@ -399,7 +414,7 @@ class Executive:
                 prepared, planner = self._prepared, self.planner
                 start = self._pose_tuple(pose)
                 self.worker.submit("extract", lambda: planner.extract(prepared, start),
-                                   tag=self._target)
+                                   tag=self._target, urgent=True)
             elif out.replan:
                 self.ctrl.replan_failed()
         elif self.phase == "maneuver":
@@ -439,6 +454,8 @@ class Executive:
             "replans": len(self.record.replans),
             "holds": len(self.record.holds),
             "commands": self.record.commands,
+            "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},
+            "worker_max_s": {k: round(v, 3) for k, v in self.worker.max_s.items()},
             "min_clearance_cm": (float(self.record.min_clearance)
                                  if math.isfinite(self.record.min_clearance) else None),
             "measurements": [{"x": s.x, "y": s.y, "u": s.u, "sigma": s.sigma, "n": s.n,

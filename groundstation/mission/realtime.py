@@ -83,11 +83,18 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
     then runs that many times the wall clock too (a :class:`VirtualClock` with that rate), so
     speeds, timeouts and dwell times keep their meaning."""
+    import sys
+
     from groundstation.link import LinkManager, LinkSettings
     from groundstation.log import LogWriter
     from groundstation.vision.sources import open_source
     from protocol.messages import AdcBatch, Command
 
+    # The control loop shares the interpreter with the camera and planning threads: a short
+    # GIL switch interval bounds how long a received ADC packet waits for the loop (~1 ms
+    # instead of the default 5 ms).
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
     md = {"mode": "run", "algorithm": settings.algorithm, **(metadata or {}),
           "link": link_url, "camera": camera_url, "speedup": str(speedup)}
@@ -184,6 +191,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         snap = lm.snapshot()
         lm.close()
         station.close()
+        sys.setswitchinterval(old_switch)
         if log is not None:
             log.log_link_stats(snap)
             with contextlib.suppress(Exception):

@@ -95,10 +95,12 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
         ReciprocitySettings,
         make_strategy,
     )
+    from groundstation.hj import warm_up
     from groundstation.poisson import PoissonSolver
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
 
+    warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
     arena = load_arena(arena_path)
     arena = dataclasses.replace(arena, source=None)   # the ground station never knows it
     spec = load_floor(floor_path)

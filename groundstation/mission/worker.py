@@ -1,5 +1,9 @@
 """The planning worker: one thread that runs the slow work (value functions, path extraction,
-discovery decisions) off the control path, in submission order.
+discovery decisions) off the control path.
+
+Jobs run in submission order, except that *urgent* jobs (path planning and re-extraction) go
+before the queued ordinary ones (samples, decisions), so that a backlog of estimator updates
+never delays the path the car is waiting for.
 
 The control loop submits jobs and collects results with :meth:`Worker.poll` on every tick; in
 lockstep the driver calls :meth:`Worker.wait_idle` before advancing the virtual clock, so the
@@ -10,6 +14,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -27,17 +32,23 @@ class JobResult:
 
 class Worker:
     def __init__(self, name: str = "planner") -> None:
-        self._jobs: queue.Queue[tuple[str, Callable[[], Any], Any] | None] = queue.Queue()
+        self._jobs: queue.PriorityQueue[tuple[int, int, Any]] = queue.PriorityQueue()
+        self._n = 0
+        self.busy_s: dict[str, float] = {}
+        self.max_s: dict[str, float] = {}
         self._results: queue.Queue[JobResult] = queue.Queue()
         self._pending = 0
         self._lock = threading.Condition()
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, kind: str, fn: Callable[[], Any], tag: Any = None) -> None:
+    def submit(self, kind: str, fn: Callable[[], Any], tag: Any = None,
+               urgent: bool = False) -> None:
         with self._lock:
             self._pending += 1
-        self._jobs.put((kind, fn, tag))
+            self._n += 1
+            n = self._n
+        self._jobs.put((0 if urgent else 1, n, (kind, fn, tag)))
 
     @property
     def pending(self) -> int:
@@ -50,14 +61,18 @@ class Worker:
 
     def _loop(self) -> None:
         while True:
-            job = self._jobs.get()
+            _, _, job = self._jobs.get()
             if job is None:
                 return
             kind, fn, tag = job
+            t0 = time.perf_counter()
             try:
                 res = JobResult(kind, fn(), None, tag)
             except BaseException as exc:  # reported to the control loop, which stops the car
                 res = JobResult(kind, None, exc, tag)
+            dt = time.perf_counter() - t0
+            self.busy_s[kind] = self.busy_s.get(kind, 0.0) + dt
+            self.max_s[kind] = max(self.max_s.get(kind, 0.0), dt)
             self._results.put(res)
             with self._lock:
                 self._lock.notify_all()
@@ -83,5 +98,5 @@ class Worker:
                 lambda: self._results.qsize() >= self._pending, timeout=timeout)
 
     def close(self) -> None:
-        self._jobs.put(None)
+        self._jobs.put((2, 0, None))
         self._thread.join(timeout=5.0)
