@@ -28,9 +28,11 @@ class CalibrationError(Exception):
         super().__init__(self._render())
 
     def _render(self) -> str:
-        where = self.path or "<input>"
-        if self.line is not None:
-            where = f"{where}:{self.line}"
+        parts = []
+        if self.path is not None:
+            parts.append(self.path if self.line is None else f"{self.path}:{self.line}")
+        elif self.line is not None:
+            parts.append(f"line {self.line}")
         if self.field is not None:
-            where = f"{where}: field '{self.field}'"
-        return f"{where}: {self.message}".replace("\n", " ")
+            parts.append(f"field '{self.field}'")
+        return ": ".join([*parts, self.message]).replace("\n", " ")
