@@ -91,7 +91,20 @@ def bench_throughput() -> list[str]:
         for m in msgs:
             e.encode(m, 0)
 
+    key = bytes(range(32))
+    senc = Encoder(key)
+    signed = b"".join(senc.encode(m, i) for i, m in enumerate(msgs))
+    signed_len = len(signed) / n
+
+    def decode_signed() -> None:
+        dec = StreamDecoder(key, max_age_ms=None)
+        got = 0
+        for i in range(0, len(signed), 4096):
+            got += len(dec.feed(signed[i:i + 4096], i))
+        assert got == n, got
+
     t_dec = _median_time(lambda: decode(stream, 4096))
+    t_signed = _median_time(decode_signed)
     t_dec64 = _median_time(lambda: decode(stream, 64))
     t_mixed = _median_time(lambda: decode(mixed, 4096))
     t_lp = _median_time(lambda: _parse_length_prefixed(lp))
@@ -101,6 +114,8 @@ def bench_throughput() -> list[str]:
         ("StreamDecoder, Status frames, 4096-byte reads", mean_len, t_dec),
         ("StreamDecoder, Status frames, 64-byte reads", mean_len, t_dec64),
         ("StreamDecoder, random mix of all types, 4096-byte reads", mixed_len, t_mixed),
+        ("StreamDecoder, signed Status frames (HMAC check), 4096-byte reads", signed_len,
+         t_signed),
         ("Encoder.encode, Status frames", mean_len, t_enc),
         ("baseline: length-prefixed parse + CRC (no COBS, no messages)", mean_len, t_lp),
         ("baseline: zlib.crc32 alone per frame", mean_len, t_crc),
