@@ -84,6 +84,8 @@ def test_pose_recovered_within_3mm_across_arena(cam: Camera) -> None:
         worst = max(worst, err)
         dth = (got[2] - th + math.pi) % (2 * math.pi) - math.pi
         worst_heading = max(worst_heading, abs(dth))
+    print(f"camera: {len(poses)} poses, worst position error {worst * 10:.2f} mm, "
+          f"worst heading error {math.degrees(worst_heading):.2f} deg")
     assert worst < 0.3, f"worst position error {worst * 10:.2f} mm"
     assert math.degrees(worst_heading) < 5.0
 

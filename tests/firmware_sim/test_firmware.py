@@ -69,6 +69,7 @@ def test_watchdog_gaps_like_ardupilot(floor_toml: Path) -> None:
     g.step(600)
     t_fail, mode = _modes(w)[-1]
     assert mode == "FAILSAFE"
+    print(f"watchdog: failsafe {t_fail - last_cmd} ms after the last valid command")
     assert 500 <= t_fail - last_cmd <= 550
     assert w.drive == (0.0, 0.0)
     st = g.statuses()[-1]

@@ -99,6 +99,7 @@ def test_sensor_noise_sigma_within_5_percent(uniform_floor_toml: Path) -> None:
     xs = np.array([s.read(30.0, 70.0, i / 30).adc for i in range(10_000)], dtype=float)
     ideal = float(true_adc(100.0))
     assert abs(xs.mean() - ideal) < 0.5
+    print(f"sensor: sigma {xs.std():.3f} ADC over {len(xs)} samples (configured 12)")
     assert abs(xs.std() - 12.0) / 12.0 < 0.05
     # above the working range: gray 230 reads exactly like the flat top
     hi = np.array([s.read(110.0, 70.0, i / 30).adc for i in range(10_000)], dtype=float)
