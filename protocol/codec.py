@@ -56,7 +56,6 @@ _SIZES: dict[int, frozenset[int]] = {
 _crc32 = zlib.crc32
 
 
-
 # ----------------------------------------------------------------------------- COBS
 def cobs_encode(data: bytes) -> bytes:
     """COBS-encode ``data``: the result has no 0x00 byte and is at most
