@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 from protocol.codec import Encoder
 from protocol.errors import LinkLost
-from protocol.messages import PROTOCOL_VERSION, AdcBatch, Hello
+from protocol.messages import PROTOCOL_VERSION, AdcBatch, Hello, Message
 from protocol.transports import Transport
 
 PLACE = re.compile(r"^PLACE patch=(\d+) gray=(\d+)(?: x=([\d.]+) y=([\d.]+))?  \(")
@@ -58,7 +58,7 @@ class FakeCar(threading.Thread):
             while not self.stop.is_set():
                 t0 = car_ms()
                 if t0 - last_hello >= 200:  # like the firmware: Hello until someone answers
-                    self._write(enc.encode(Hello(PROTOCOL_VERSION, self.car_id, 4242), t0))
+                    self._write(self._frame(enc, Hello(PROTOCOL_VERSION, self.car_id, 4242), t0))
                     last_hello = t0
                 vals = []
                 for _ in range(self.batch):
@@ -67,9 +67,14 @@ class FakeCar(threading.Thread):
                 msg = AdcBatch(t0, self.period_ms * 1000, tuple(vals))
                 # the samples are "taken" over the next batch * period: wait until then
                 self.stop.wait(self.batch * self.period_ms / 1000)
-                self._write(enc.encode(msg, car_ms()))
+                self._write(self._frame(enc, msg, car_ms()))
         except LinkLost:
             return
+
+    def _frame(self, enc: Encoder, msg: Message, now_ms: int) -> bytes:
+        if self.transport.datagram:
+            return enc.encode_datagram(msg, now_ms)
+        return enc.encode(msg, now_ms)
 
     def _write(self, data: bytes) -> None:
         if self.fd is not None:

@@ -86,8 +86,9 @@ def _distinct(gray: float, k: int) -> int:
     return int(100 + 3 * gray + k % 2)
 
 
-def test_collect_in_process_records_each_patch_purely(tmp_path: Path) -> None:
-    name = f"memory://collect-{next(_names)}"
+@pytest.mark.parametrize("datagram", [False, True])
+def test_collect_in_process_records_each_patch_purely(tmp_path: Path, datagram: bool) -> None:
+    name = f"memory://collect-{next(_names)}" + ("?datagram=1" if datagram else "")
     car_end = open_transport(name, role="car")
     car = FakeCar(car_end, _distinct)
     # the car starts on a gray no patch has
