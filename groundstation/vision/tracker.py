@@ -25,6 +25,7 @@ The tracker searches a region of interest around the last pose; when the tag is 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -83,8 +84,14 @@ class TrackerSettings:
     subpix_window: int = 3
     subpix_iterations: int = 50
     subpix_accuracy: float = 0.01
-    #: adaptive-threshold window sizes of the detector (min, max, step), px
+    #: adaptive-threshold window sizes (min, max, step), px, of the thorough detector that
+    #: runs when the fast one misses a marker it should have seen
     threshold_windows: tuple[int, int, int] = (5, 25, 10)
+    #: the fast detectors' single adaptive-threshold window, px (full frame, ROI), and the
+    #: fast full-frame detector's smallest marker perimeter (fraction of the image's size)
+    fast_window: int = 9
+    roi_window: int = 7
+    fast_min_perimeter_rate: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -116,16 +123,20 @@ class TrackResult:
     markers_seen: int = 0
 
 
-def make_detector(dictionary_id: int, settings: TrackerSettings = TrackerSettings()
-                  ) -> cv2.aruco.ArucoDetector:
-    """An ``ArucoDetector`` with sub-pixel corner refinement."""
+def make_detector(dictionary_id: int, settings: TrackerSettings = TrackerSettings(), *,
+                  windows: tuple[int, int, int] | None = None,
+                  min_perimeter_rate: float | None = None) -> cv2.aruco.ArucoDetector:
+    """An ``ArucoDetector`` with sub-pixel corner refinement (``CORNER_REFINE_SUBPIX``);
+    ``windows`` (min, max, step) defaults to ``settings.threshold_windows``."""
     params = cv2.aruco.DetectorParameters()
+    if min_perimeter_rate is not None:
+        params.minMarkerPerimeterRate = float(min_perimeter_rate)
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.cornerRefinementWinSize = int(settings.subpix_window)
     params.relativeCornerRefinmentWinSize = 0.3
     params.cornerRefinementMaxIterations = int(settings.subpix_iterations)
     params.cornerRefinementMinAccuracy = float(settings.subpix_accuracy)
-    wmin, wmax, wstep = settings.threshold_windows
+    wmin, wmax, wstep = windows if windows is not None else settings.threshold_windows
     params.adaptiveThreshWinSizeMin = int(wmin)
     params.adaptiveThreshWinSizeMax = int(wmax)
     params.adaptiveThreshWinSizeStep = int(wstep)
@@ -162,52 +173,62 @@ def refine_edges(gray: np.ndarray, quads: np.ndarray, *, samples: int = 12,
     n_m = q.shape[0]
     if n_m == 0:
         return q
-    a = q
-    b = np.roll(q, -1, axis=1)
-    side = b - a                                                         # (N, 4, 2)
-    length = np.linalg.norm(side, axis=2, keepdims=True)
-    d = side / np.maximum(length, 1e-9)
-    n = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-    centre = q.mean(axis=1, keepdims=True)
-    flip = np.sum(n * ((a + b) / 2 - centre), axis=2, keepdims=True) < 0
-    n = np.where(flip, -n, n)                                            # outward normals
-    module = length.mean(axis=1, keepdims=True) / 6.0                    # (N, 1, 1)
-    n_off = 13
-    unit = np.linspace(-1.0, 1.0, n_off)
-    r = np.maximum(reach * module, 1.0)                                  # (N, 1, 1)
-    offs = r[..., None] * unit                                           # (N, 1, 1, O)
-    fr = np.linspace(0.15, 0.85, samples)
-    base = a[:, :, None, :] + fr[None, None, :, None] * side[:, :, None, :]  # (N, 4, S, 2)
-    pts = base[:, :, :, None, :] + offs[..., None] * n[:, :, None, None, :]  # (N,4,S,O,2)
+    unit, fr = _profile_grid(samples)
+    n_off = unit.size
+    side = q[:, _NEXT] - q                                               # (N, 4, 2)
+    length = np.sqrt((side * side).sum(axis=2))                          # (N, 4)
+    d = side / np.maximum(length, 1e-9)[..., None]
+    n = np.empty_like(d)
+    n[..., 0] = d[..., 1]
+    n[..., 1] = -d[..., 0]
+    mid = q + 0.5 * side - q.mean(axis=1, keepdims=True)
+    n *= np.where((n * mid).sum(axis=2) < 0, -1.0, 1.0)[..., None]      # outward normals
+    module = length.mean(axis=1) / 6.0                                   # (N,)
+    r = np.maximum(reach * module, 1.0)                                  # (N,)
+    offs = r[:, None] * unit[None, :]                                    # (N, O)
+    base = q[:, :, None, :] + fr[None, None, :, None] * side[:, :, None, :]  # (N, 4, S, 2)
+    pts = (base[:, :, :, None, :]
+           + offs[:, None, None, :, None] * n[:, :, None, None, :])     # (N, 4, S, O, 2)
     flat = pts.reshape(-1, n_off, 2).astype(np.float32)
     prof = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     prof = prof.reshape(n_m, 4, samples, n_off)
-    g = np.clip(np.diff(prof, axis=3), 0.0, None)                        # dark -> light
-    mids = 0.5 * (offs[..., 1:] + offs[..., :-1])                        # (N, 1, 1, O-1)
+    g = np.maximum(prof[..., 1:] - prof[..., :-1], 0.0)                  # dark -> light
+    mids = 0.5 * (offs[:, 1:] + offs[:, :-1])                            # (N, O-1)
     wsum = g.sum(axis=3)                                                 # (N, 4, S)
-    s = (g * mids).sum(axis=3) / np.maximum(wsum, 1e-9)
-    edge = base + s[..., None] * n[:, :, None, :]                        # (N, 4, S, 2)
+    sh = (g * mids[:, None, None, :]).sum(axis=3) / np.maximum(wsum, 1e-9)
+    edge = base + sh[..., None] * n[:, :, None, :]                       # (N, 4, S, 2)
     w = wsum / np.maximum(wsum.sum(axis=2, keepdims=True), 1e-9)
-    mean = np.einsum("mks,mksi->mki", w, edge)                           # (N, 4, 2)
+    mean = (w[..., None] * edge).sum(axis=2)                             # (N, 4, 2)
     e = edge - mean[:, :, None, :]
-    cxx = np.einsum("mks,mks->mk", w, e[..., 0] ** 2)
-    cyy = np.einsum("mks,mks->mk", w, e[..., 1] ** 2)
-    cxy = np.einsum("mks,mks->mk", w, e[..., 0] * e[..., 1])
+    ex, ey = e[..., 0], e[..., 1]
+    cxx = (w * ex * ex).sum(axis=2)
+    cyy = (w * ey * ey).sum(axis=2)
+    cxy = (w * ex * ey).sum(axis=2)
     ang = 0.5 * np.arctan2(2 * cxy, cxx - cyy)                           # principal direction
-    ld = np.stack([np.cos(ang), np.sin(ang)], axis=-1)                   # (N, 4, 2)
-    p1, d1 = np.roll(mean, 1, axis=1), np.roll(ld, 1, axis=1)            # previous side
-    p2, d2 = mean, ld
-    det = d1[..., 0] * (-d2[..., 1]) - (-d2[..., 0]) * d1[..., 1]
-    rhs = p2 - p1
-    u = (rhs[..., 0] * (-d2[..., 1]) - (-d2[..., 0]) * rhs[..., 1]) / np.where(
-        np.abs(det) < 1e-9, np.nan, det)
-    out = p1 + u[..., None] * d1                                         # corner i
+    dx, dy = np.cos(ang), np.sin(ang)                                    # (N, 4)
+    # corner i = intersection of side i-1 (p1 + u d1) and side i (p2 + v d2)
+    p1, d1x, d1y = mean[:, _PREV], dx[:, _PREV], dy[:, _PREV]
+    rx, ry = mean[..., 0] - p1[..., 0], mean[..., 1] - p1[..., 1]
+    det = dx * d1y - d1x * dy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (dx * ry - dy * rx) / np.where(np.abs(det) < 1e-9, np.nan, -det)
+    out = p1 - u[..., None] * np.stack([d1x, d1y], axis=-1)
     bad = (~np.isfinite(out).all(axis=(1, 2))
-           | (np.linalg.norm(out - q, axis=2).max(axis=1) > 0.5 * module[:, 0, 0] + 1.0)
+           | (np.sqrt(((out - q) ** 2).sum(axis=2)).max(axis=1) > 0.5 * module + 1.0)
            | ((wsum > 1e-6).sum(axis=2).min(axis=1) < 3))
     out[bad] = q[bad]
     return out
+
+
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
+
+
+@functools.lru_cache(maxsize=8)
+def _profile_grid(samples: int, n_off: int = 13) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets across an edge (in units of the reach) and positions along it (fractions)."""
+    return np.linspace(-1.0, 1.0, n_off), np.linspace(0.15, 0.85, samples)
 
 
 def detect_markers(detector: cv2.aruco.ArucoDetector, gray: np.ndarray,
@@ -303,7 +324,12 @@ class TagTracker:
         self.testbed = testbed
         self.calibration = calibration
         self.settings = settings
-        self.detector = make_detector(testbed.aruco_dictionary_id, settings)
+        d = testbed.aruco_dictionary_id
+        self.detector = make_detector(d, settings)
+        self.fast_detector = make_detector(d, settings, windows=(settings.fast_window,) * 2 + (10,),
+                                           min_perimeter_rate=settings.fast_min_perimeter_rate)
+        self.roi_detector = make_detector(d, settings, windows=(settings.roi_window,) * 2 + (10,))
+        self._expected = {m.id for m in testbed.corner_markers} | {testbed.roof_tag.id}
         self._state = _State()
 
     # -- state -----------------------------------------------------------------------------
@@ -411,16 +437,24 @@ class TagTracker:
             roi = self._roi(last, t - last.t, gray.shape[:2])
             x0, y0, x1, y1 = roi
             if x1 - x0 >= 8 and y1 - y0 >= 8:
-                det = detect_markers(self.detector, gray[y0:y1, x0:x1], (x0, y0),
-                                     self.calibration)
+                crop = gray[y0:y1, x0:x1]
+                det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
                 corners = det.get(tag_id)
+                if corners is None:
+                    det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
+                    corners = det.get(tag_id)
                 if corners is not None:
                     pose = self._pose_from(corners, t)
                     if self._plausible(pose):
                         return self._finish(TrackResult(t=t, status="roi", pose=pose, roi=roi,
                                                         markers_seen=len(det.ids)))
         # full frame: corner markers and tag
-        det = detect_markers(self.detector, gray, (0, 0), self.calibration)
+        det = detect_markers(self.fast_detector, gray, (0, 0), self.calibration)
+        if not self._expected <= set(det.ids.tolist()):
+            slow = detect_markers(self.detector, gray, (0, 0), self.calibration)
+            if len(set(slow.ids.tolist()) & self._expected) >= len(
+                    set(det.ids.tolist()) & self._expected):
+                det = slow
         H = homography_from_markers(self.testbed, det)
         updated = H is not None
         if H is not None:
