@@ -82,16 +82,16 @@ class Collider:
         self.hl = half_length
         self.hw = half_width
         self.reach = math.hypot(half_length, half_width)
-        self._polys: list[tuple[tuple[tuple[float, float], ...], tuple[float, float, float,
-                                                                           float]]] = []
-        self._circles: list[Circle] = []
+        self._bbox: list[tuple[float, float, float, float]] = []
         for ob in arena.obstacles:
             if isinstance(ob, Polygon):
                 xs = [p[0] for p in ob.points]
                 ys = [p[1] for p in ob.points]
-                self._polys.append((ob.points, (min(xs), min(ys), max(xs), max(ys))))
+                self._bbox.append((min(xs), min(ys), max(xs), max(ys)))
             else:
-                self._circles.append(ob)
+                cx, cy = ob.center
+                self._bbox.append((cx - ob.radius, cy - ob.radius, cx + ob.radius,
+                                   cy + ob.radius))
 
     def corners(self, x: float, y: float, theta: float) -> list[tuple[float, float]]:
         c, s = math.cos(theta), math.sin(theta)
@@ -107,11 +107,13 @@ class Collider:
             if cx < 0 or cy < 0 or cx > w or cy > h:
                 return "wall"
         c, s = math.cos(theta), math.sin(theta)
+        reach = self.reach
         for i, ob in enumerate(self.arena.obstacles):
+            x0, y0, x1, y1 = self._bbox[i]
+            if x + reach < x0 or x - reach > x1 or y + reach < y0 or y - reach > y1:
+                continue
             if isinstance(ob, Circle):
                 dx, dy = ob.center[0] - x, ob.center[1] - y
-                if math.hypot(dx, dy) > ob.radius + self.reach:
-                    continue
                 a, b = dx * c + dy * s, -dx * s + dy * c
                 qa = max(-self.hl, min(self.hl, a))
                 qb = max(-self.hw, min(self.hw, b))
@@ -119,11 +121,6 @@ class Collider:
                     return f"obstacle[{i}]"
                 continue
             pts = ob.points
-            xs = [p[0] for p in pts]
-            ys = [p[1] for p in pts]
-            if (x + self.reach < min(xs) or x - self.reach > max(xs)
-                    or y + self.reach < min(ys) or y - self.reach > max(ys)):
-                continue
             if any(_inside(q, pts) for q in corners) or _inside((x, y), pts):
                 return f"obstacle[{i}]"
             for px, py in pts:   # an obstacle vertex inside the footprint
@@ -157,11 +154,22 @@ class Vehicle:
         self.collider = Collider(arena, params.length / 2, params.half_width)
         self.state = VehicleState(*start)
         self.rng = np.random.default_rng(seed)
+        self._nblock: list[list[float]] = []
+        self._ni = 0
         self.slip = params.slip_mean
         self.collisions = 0
         self.in_contact = self.collider.hits(*start) is not None
         self._contact_at = start[:2]
         self.odometer = 0.0
+
+    def _normals(self) -> tuple[float, float, float]:
+        """Three standard normal draws (taken from a seeded block: fewer numpy calls)."""
+        if self._ni >= len(self._nblock):
+            self._nblock = self.rng.standard_normal((1024, 3)).tolist()
+            self._ni = 0
+        v = self._nblock[self._ni]
+        self._ni += 1
+        return (v[0], v[1], v[2])
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -186,15 +194,15 @@ class Vehicle:
         if abs(st.v) < STICTION_SPEED and v_cmd == 0.0:
             st.v = 0.0
             return None
-        n = self.rng.standard_normal(3)
+        n = self._normals()
         a = math.exp(-dt / p.slip_tau)
         self.slip = (p.slip_mean + (self.slip - p.slip_mean) * a
-                     + p.slip_sigma * math.sqrt(1 - a * a) * float(n[0]))
+                     + p.slip_sigma * math.sqrt(1 - a * a) * n[0])
         ground = st.v * (1.0 - max(0.0, min(0.5, self.slip)))
-        ground *= 1.0 + p.speed_noise * float(n[1])
+        ground *= 1.0 + p.speed_noise * n[1]
         ds = ground * dt
         dtheta = ds * st.kappa + (p.heading_noise * math.sqrt(dt) * abs(st.v) / p.max_speed
-                                  * float(n[2]))
+                                  * n[2])
         if abs(dtheta) < 1e-9:
             nx = st.x + ds * math.cos(st.theta)
             ny = st.y + ds * math.sin(st.theta)
