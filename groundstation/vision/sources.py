@@ -58,13 +58,16 @@ class SourceError(ValueError):
 
 @dataclass(frozen=True)
 class CameraFrame:
-    """One image (H, W) gray or (H, W, 3) BGR uint8, captured at clock time ``t`` (s);
-    ``index`` counts frames delivered by this source since it was opened."""
+    """One image (H, W) gray or (H, W, 3) BGR uint8, received at clock time ``t`` (s);
+    ``index`` counts frames delivered by this source since it was opened; ``stamp_ms`` is the
+    sender's own time stamp when the source carries one (Zenoh attachment ``t_ms=...``, as
+    the emulator's camera sends), else None."""
 
     image: np.ndarray
     t: float
     index: int
     source: str
+    stamp_ms: int | None = None
 
 
 class FrameSource(Protocol):
@@ -176,12 +179,13 @@ class _LiveSource:
         self.connected = False
         self.last_error = ""
 
-    def _deliver(self, image: np.ndarray) -> None:
+    def _deliver(self, image: np.ndarray, stamp_ms: int | None = None) -> None:
         t = self.clock.monotonic()
         with self._cv:
             if self._latest is not None:
                 self.frames_dropped += 1
-            self._latest = CameraFrame(image=image, t=t, index=self._index, source=self.url)
+            self._latest = CameraFrame(image=image, t=t, index=self._index, source=self.url,
+                                       stamp_ms=stamp_ms)
             self._index += 1
             self._cv.notify_all()
 
@@ -319,6 +323,22 @@ def _zenoh_config(q: dict[str, str]) -> Any:
     return conf
 
 
+def _attachment_ms(sample: Any) -> int | None:
+    """``t_ms=<int>`` from a sample's attachment, if any."""
+    att = getattr(sample, "attachment", None)
+    if att is None:
+        return None
+    try:
+        text = att.to_bytes().decode("ascii", "replace")
+    except AttributeError:
+        return None
+    for part in text.replace(";", ",").split(","):
+        k, _, v = part.strip().partition("=")
+        if k == "t_ms" and v.strip().lstrip("-").isdigit():
+            return int(v)
+    return None
+
+
 class ZenohImageSource(_LiveSource):
     """Images published as JPEG/PNG samples on a Zenoh key (newest kept).
 
@@ -357,7 +377,7 @@ class ZenohImageSource(_LiveSource):
                 self.reconnects += 1
             self.connected = True
         self._last_rx = now
-        self._deliver(img)
+        self._deliver(img, _attachment_ms(sample))
 
     def read(self, timeout_s: float = 0.0) -> CameraFrame | None:
         frame = super().read(timeout_s)

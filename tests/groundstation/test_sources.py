@@ -184,7 +184,7 @@ def test_zenoh_jpeg_source_and_publisher_coming_back() -> None:
         try:
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:
-                pub.put(jpg.tobytes())
+                pub.put(jpg.tobytes(), attachment=b"t_ms=1234")
                 pub.put(b"garbage")
                 f = src.read(0.05)
                 if f is not None and f.index >= n_before:
@@ -198,7 +198,7 @@ def test_zenoh_jpeg_source_and_publisher_coming_back() -> None:
         f = publish_until_seen(0)
         assert f.image.shape == (72, 128)
         assert np.abs(f.image.astype(int) - img.astype(int)).mean() < 3
-        assert src.connected and src.undecodable >= 1
+        assert src.connected and src.undecodable >= 1 and f.stamp_ms == 1234
         # the publisher is gone: after stall_s without a sample the source says so
         deadline = time.monotonic() + 30
         while src.connected and time.monotonic() < deadline:

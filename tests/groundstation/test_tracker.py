@@ -208,3 +208,23 @@ def test_homography_needs_all_corner_markers() -> None:
 
     det = Detection(ids=np.array([0, 1, 2]), corners=np.zeros((3, 4, 2)))
     assert homography_from_markers(TESTBED, det) is None
+
+
+def test_thorough_detector_takes_over_when_the_fast_one_misses() -> None:
+    """A fast full-frame detector that accepts only huge markers finds nothing, and a fast ROI
+    detector of another dictionary neither: the thorough detector still tracks."""
+    import cv2
+
+    from groundstation.vision.tracker import TrackerSettings, detect_markers, make_detector
+
+    cam = overhead_camera(TESTBED)
+    tr = TagTracker(TESTBED, settings=TrackerSettings(fast_min_perimeter_rate=0.5))
+    tr.roi_detector = make_detector(cv2.aruco.DICT_6X6_50)
+    img = render(TESTBED, cam, (50.0, 80.0, -0.7), noise=2.0)
+    assert len(detect_markers(tr.fast_detector, img).ids) == 0
+    res = tr.process(img, 0.0)
+    assert res.status == "full" and res.pose is not None
+    assert _err((res.pose.x, res.pose.y, res.pose.theta), 50.0, 80.0, -0.7)[0] < 0.1
+    res = tr.process(render(TESTBED, cam, (50.3, 79.8, -0.69), noise=2.0), 1 / 30)
+    assert res.status == "roi" and res.pose is not None
+    assert _err((res.pose.x, res.pose.y, res.pose.theta), 50.3, 79.8, -0.69)[0] < 0.1
