@@ -54,6 +54,7 @@ _SIZES: dict[int, frozenset[int]] = {
     t: frozenset(k for k in range(MAX_BODY) if payload_size_ok(c, k)) for t, c in BY_TYPE.items()
 }
 _crc32 = zlib.crc32
+_tuple_new = tuple.__new__
 
 
 # ----------------------------------------------------------------------------- COBS
@@ -261,8 +262,15 @@ class _Core:
             if self.boot_id is not None and boot != self.boot_id:
                 stats.restart()
             self.boot_id = boot
-        stats.accept(seq, now)
-        out.append(Frame(msg, seq, raw, now, signed, ts))
+        # stats.accept(seq, now), inlined (the hot path of every valid frame)
+        stats.frames += 1
+        stats.last_rx_ms = now
+        last = stats.last_seq
+        if last is None or (seq - last) & 0xFFFF == 1:
+            stats.last_seq = seq
+        else:
+            stats.accept_jump(seq, last)
+        out.append(_tuple_new(Frame, (msg, seq, raw, now, signed, ts)))
 
 
 class StreamDecoder(_Core):

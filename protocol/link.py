@@ -84,6 +84,20 @@ class LinkStats:
             if self.lost > 0:
                 self.lost -= 1
 
+    def accept_jump(self, seq: int, last: int) -> None:
+        """The part of :meth:`accept` after ``frames``/``last_rx_ms`` for a frame that is not
+        the successor of ``last`` (the decoder inlines the common case)."""
+        d = (seq - last) & 0xFFFF
+        if 0 < d < SEQ_HALF:
+            self.lost += d - 1
+            self.last_seq = seq
+        elif d == 0:
+            self.duplicated += 1
+        else:
+            self.reordered += 1
+            if self.lost > 0:
+                self.lost -= 1
+
     def restart(self) -> None:
         """The peer restarted (a Hello with a new boot id): sequence tracking starts anew."""
         self.restarts += 1
