@@ -503,7 +503,13 @@ def _trilinear_many(phi, h, dth, poses, big):
 
 def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
                   r_t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(ntheta, ny, nx) bool of fixed nodes and their values (the distance to the target)."""
+    """(ntheta, ny, nx) bool of fixed nodes and their values (the distance to the target).
+
+    Fixed: the free nodes within ``r_t`` of the target whose heading points into the
+    target's half plane (and the target node for every heading), at ``phi = distance``.
+    Requiring the exact CS value instead (the target outside a turning circle) leaves too
+    few (node, heading) pairs at 1 cm x 5 deg and the scheme does not converge (measured:
+    errors of 50 % in free space)."""
     ny, nx = free.shape
     X, Y = np.meshgrid(np.arange(nx) * h, np.arange(ny) * h)
     dx, dy = target[0] - X, target[1] - Y

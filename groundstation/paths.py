@@ -37,20 +37,22 @@ class PathSettings:
     """Settings of the path integration.
 
     Attributes:
-        step: arc-length step ds, cm.
+        step: arc-length step ds, cm; ``None`` = the grid spacing h (measured: steps of h
+            follow the solver's reachable set past convex obstacle corners, steps of h/4
+            slid off it there).
         tol: the path has reached the target when within this distance, cm.
         finish_radius: distance from the target within which the exact CS completion is
-            tried, cm; ``None`` = max(4 target radii, 10 cm).
+            tried, cm; ``None`` = 2 rho.
         max_length_factor: give up after this many times phi(start) (plus 50 cm).
     """
 
-    step: float = 0.25
+    step: float | None = None
     tol: float = 1.0
     finish_radius: float | None = None
     max_length_factor: float = 3.0
 
     def __post_init__(self) -> None:
-        if not self.step > 0 or not self.tol > 0:
+        if (self.step is not None and not self.step > 0) or not self.tol > 0:
             raise ValueError("step and tol must be > 0")
 
 
@@ -60,7 +62,7 @@ class Path:
 
     Attributes:
         poses: (N, 3) float: x cm, y cm, theta rad, spaced ``step`` cm along the path (the
-            exact CS completion, if used, is sampled at the same spacing).
+            exact CS completion, if used, is sampled at about the same spacing).
         length: arc length, cm.
         value: phi at the start pose (trilinear), cm; ``big`` if unreached.
         min_clearance: least clearance along the poses, cm (exact geometric distance when an
@@ -286,10 +288,10 @@ def extract_path(
     """
     st = settings or PathSettings()
     rho = vf.settings.rho
-    ds = st.step
+    ds = st.step if st.step is not None else vf.h
     tgt = vf.target
     big = vf.big
-    finish = st.finish_radius if st.finish_radius is not None else max(4 * vf.target_radius, 10.0)
+    finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
     x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
     v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
     phi_e = extended_phi(vf)
@@ -311,12 +313,21 @@ def extract_path(
                         poses.extend(map(tuple, seg))
                         reached = True
                         break
+            # moves whose end pose has a reached nearest node come first (the solver's own
+            # state constraint); among them, the least tricubic value of the barrier-extended
+            # phi. Without any, the least extended value (grazing an obstacle).
             best = None
+            best_rank = 2
             for u in (0, 1, -1):  # straight first: ties go straight (singular arcs)
                 nx_, ny_, nt_ = _move(x, y, th, u, ds, rho)
-                val = _tricubic(phi_e, vf.h, vf.dtheta, nx_, ny_, nt_ % (2 * math.pi), big)
-                if best is None or val < best[0] - 1e-9:
-                    best = (val, nx_, ny_, nt_ % (2 * math.pi))
+                nt_ %= 2 * math.pi
+                val = _tricubic(phi_e, vf.h, vf.dtheta, nx_, ny_, nt_, big)
+                ok = _trilinear_renorm(vf.phi, vf.h, vf.dtheta, nx_, ny_, nt_, big, True)
+                rank = 0 if ok < 0.5 * big else 1
+                if rank < best_rank or (rank == best_rank and best is not None
+                                        and val < best[0] - 1e-9):
+                    best = (val, nx_, ny_, nt_)
+                    best_rank = rank
             assert best is not None
             if best[0] >= 0.5 * big:
                 break
