@@ -90,7 +90,7 @@ class FrameSource:
 class CameraServer:
     """The tiny HTTP server (one thread per client)."""
 
-    def __init__(self, source: FrameSource, truth: Callable[[], dict[str, Any]],
+    def __init__(self, source: FrameSource | None, truth: Callable[[], dict[str, Any]],
                  place: Callable[[float, float, float], dict[str, Any]], port: int = 0) -> None:
         self.source = source
         server = self
@@ -113,12 +113,16 @@ class CameraServer:
                 path = urlsplit(self.path).path
                 if path == "/truth":
                     self._json(200, truth())
+                elif path in ("/frame.jpg", "/stream.mjpg") and server.source is None:
+                    self._json(404, {"error": "no camera (firmware-sim --no-camera)"})
                 elif path == "/frame.jpg":
-                    server.source.want(1)
+                    src = server.source
+                    assert src is not None
+                    src.want(1)
                     try:
-                        fr = server.source.next_frame(server.source.latest_index())
+                        fr = src.next_frame(src.latest_index())
                     finally:
-                        server.source.want(-1)
+                        src.want(-1)
                     if fr is None:
                         self._json(503, {"error": "no frame"})
                         return
@@ -138,13 +142,15 @@ class CameraServer:
                 self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
                 self.send_header("Cache-Control", "no-cache")
                 self.end_headers()
-                server.source.want(1)
+                src = server.source
+                assert src is not None
+                src.want(1)
                 last = -1
                 try:
                     while True:
-                        fr = server.source.next_frame(last)
+                        fr = src.next_frame(last)
                         if fr is None:
-                            if server.source.stopped:
+                            if src.stopped:
                                 return
                             continue
                         last, t_ms, jpg = fr
@@ -156,7 +162,7 @@ class CameraServer:
                 except (BrokenPipeError, ConnectionResetError, OSError):
                     return
                 finally:
-                    server.source.want(-1)
+                    src.want(-1)
 
             def do_POST(self) -> None:
                 parts = urlsplit(self.path)
@@ -180,7 +186,8 @@ class CameraServer:
         self.httpd = ThreadingHTTPServer(("127.0.0.1", port), Handler)
         self.httpd.daemon_threads = True
         self.port = self.httpd.server_address[1]
-        self.url = f"http://127.0.0.1:{self.port}/stream.mjpg"
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.url = f"{self.base}/stream.mjpg"
         self._thread = threading.Thread(target=self.httpd.serve_forever, name="http",
                                         daemon=True)
         self._thread.start()

@@ -3,7 +3,8 @@
 Real time: ``firmware-sim --link URL --arena A.toml --floor floor.toml --start X,Y,THETA_DEG``
 prints, one per line on stdout: the link (``PTY /dev/pts/N``, ``SOCKET 127.0.0.1:PORT``,
 ``ZENOH PREFIX`` or ``LINK URL``), ``CAMERA http://127.0.0.1:PORT/stream.mjpg`` (unless
-``--no-camera``), ``CAMERA-ZENOH PREFIX/camera`` on a Zenoh link, then ``READY``.
+``--no-camera``), ``CAMERA-ZENOH PREFIX/camera`` on a Zenoh link (with the camera),
+``HTTP http://127.0.0.1:PORT`` (/truth and /place, always), then ``READY``.
 
 Lockstep: ``firmware-sim --lockstep --arena ... --floor ... --start ...`` serves the World on
 stdin/stdout (binary exchange, docs/emulator.md).
@@ -53,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--testbed", metavar="T.toml", default=str(DEFAULT_TESTBED),
                         help="testbed description (default: config/testbed.toml)")
     parser.add_argument("--truth-log", metavar="FILE", help="write the truth log (JSON lines)")
-    parser.add_argument("--no-camera", action="store_true", help="no camera at all")
+    parser.add_argument("--no-camera", action="store_true",
+                        help="no camera (the HTTP server still offers /truth and /place)")
     parser.add_argument("--camera-port", type=int, default=0, metavar="PORT",
                         help="HTTP port of the camera on 127.0.0.1 (default: a free one)")
     parser.add_argument("--camera-fps", type=float, default=None, metavar="FPS",

@@ -128,14 +128,16 @@ class Realtime:
             self._print(f"LINK {url}")
         if self.opts.camera and self.world.camera is not None:
             self.source = FrameSource(self._render, self.opts.camera_fps)
-            self.camserver = CameraServer(self.source, self._truth, self._place,
-                                          self.opts.camera_port)
+        self.camserver = CameraServer(self.source, self._truth, self._place,
+                                      self.opts.camera_port)
+        if self.source is not None:
             self._print(f"CAMERA {self.camserver.url}")
             if url.startswith("zenoh://"):
                 prefix, listen, connect = _zenoh_endpoints(url)
                 self.zcam = ZenohCamera(self.source, prefix, connect=listen + connect,
                                         listen=[])
                 self._print(f"CAMERA-ZENOH {self.zcam.key}")
+        self._print(f"HTTP {self.camserver.base}")
         threading.Thread(target=self._reader, name="radio-rx", daemon=True).start()
         self.t0 = time.monotonic()
         self._print("READY")

@@ -138,6 +138,7 @@ def test_pty_process_adc_rate_commands_camera(floor_toml: Path, tmp_path: Path) 
         assert lines["PTY"].startswith("/dev/")
         cam = lines["CAMERA"]
         assert cam.startswith("http://127.0.0.1:") and cam.endswith("/stream.mjpg")
+        assert cam == lines["HTTP"] + "/stream.mjpg"
         start = _truth(cam)
         tr = open_transport(lines["PTY"])
         try:
@@ -234,6 +235,13 @@ def test_speedup_scales_time(floor_toml: Path) -> None:
     with sim("--link", "socket://127.0.0.1:0", "--arena", str(ARENA), "--floor",
              str(floor_toml), "--start", "70,20,90", "--speedup", "4", "--no-camera") \
             as (_proc, lines):
+        assert "CAMERA" not in lines
+        http = lines["HTTP"]
+        try:
+            urllib.request.urlopen(http + "/stream.mjpg", timeout=10)
+            raise AssertionError("a stream without a camera")
+        except urllib.error.HTTPError as e:
+            assert e.code == 404
         host, port = lines["SOCKET"].split(":")
         tr = open_transport(f"socket://{host}:{port}")
         dec = StreamDecoder()
@@ -251,6 +259,9 @@ def test_speedup_scales_time(floor_toml: Path) -> None:
                         pts.append((now, fr.msg.t0_ms))
         finally:
             tr.close()
+        with urllib.request.urlopen(http + "/truth", timeout=10) as r:
+            truth = json.load(r)
+        assert truth["t_ms"] > 10_000 and truth["mode"] == "IDLE"
     assert hello                       # repeated until contact, so a late client sees one
     assert len(pts) > 50 and pts[-1][0] - pts[0][0] > 2.5
     ratio = float(np.polyfit([p[0] for p in pts], [p[1] / 1000 for p in pts], 1)[0])
