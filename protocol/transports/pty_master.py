@@ -3,6 +3,9 @@
 The other side opens ``transport.slave_path`` as a serial port (``open_transport(path)``).
 Closing this transport closes the master, which the slave side sees as LinkLost. The master
 keeps its own slave descriptor open, so it does not see EIO before a peer has opened the slave.
+The master is non-blocking: when nobody reads the slave and the pty's buffer is full, ``write``
+waits up to ``write_timeout_s`` and then drops the rest (counted in ``dropped_bytes``), as a
+radio does when nobody listens; the peer's decoder resynchronizes on the next frame.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import contextlib
 import errno
 import os
 import select
+import time
 import tty
 
 from protocol.errors import LinkLost, UsageError
@@ -22,11 +26,14 @@ class PtyMasterTransport(Transport):
 
     datagram = False
 
-    def __init__(self, url: str = "pty://") -> None:
+    def __init__(self, url: str = "pty://", write_timeout_s: float = 0.5) -> None:
         self.url = url
         self.master_fd, self._slave_fd = os.openpty()
         tty.setraw(self._slave_fd)
+        os.set_blocking(self.master_fd, False)
         self.slave_path = os.ttyname(self._slave_fd)
+        self.write_timeout_s = write_timeout_s
+        self.dropped_bytes = 0
         self._closed = False
 
     def read(self, timeout_s: float) -> bytes:
@@ -37,6 +44,8 @@ class PtyMasterTransport(Transport):
             if not r:
                 return b""
             data = os.read(self.master_fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
         except OSError as e:
             if e.errno == errno.EINTR:
                 return b""
@@ -49,12 +58,22 @@ class PtyMasterTransport(Transport):
         if self._closed:
             raise UsageError(f"{self.url}: write after close")
         view = memoryview(data)
-        try:
-            while view:
-                n = os.write(self.master_fd, view)
+        fd = self.master_fd
+        deadline: float | None = None
+        while view:
+            try:
+                n = os.write(fd, view)
                 view = view[n:]
-        except OSError as e:
-            raise LinkLost(f"{self.url} ({self.slave_path}): {e}") from None
+            except (BlockingIOError, InterruptedError):
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + self.write_timeout_s
+                if now >= deadline:
+                    self.dropped_bytes += len(view)
+                    return
+                select.select([], [fd], [], deadline - now)
+            except OSError as e:
+                raise LinkLost(f"{self.url} ({self.slave_path}): {e}") from None
 
     def close(self) -> None:
         if self._closed:

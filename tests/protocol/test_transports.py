@@ -11,7 +11,7 @@ import uuid
 
 import pytest
 
-from protocol.codec import DatagramDecoder, Encoder
+from protocol.codec import DatagramDecoder, Encoder, StreamDecoder
 from protocol.errors import LinkLost, UsageError
 from protocol.messages import Ping, Pong
 from protocol.transports import open_transport
@@ -162,3 +162,25 @@ def test_free_port_helper_gives_a_bindable_port():
     p = free_port()
     with socket.socket() as s:
         s.bind(("127.0.0.1", p))
+
+
+def test_pty_master_drops_instead_of_blocking_when_nobody_reads():
+    master = open_transport("pty://", role="car")
+    try:
+        master.write_timeout_s = 0.05  # type: ignore[attr-defined]
+        chunk = Encoder().encode(Ping(1, 2), 0) * 1000
+        for _ in range(20):  # ~400 kB into a pty nobody reads: must return, not hang
+            master.write(chunk)
+        assert master.dropped_bytes > 0  # type: ignore[attr-defined]
+        # a reader that comes later still finds intact frames after the buffered bytes
+        slave = open_transport(master.slave_path)  # type: ignore[attr-defined]
+        dec = StreamDecoder()
+        got = []
+        while not got:
+            data = slave.read(5.0)
+            assert data
+            got = dec.feed(data, 0)
+        assert got[0].msg == Ping(1, 2)
+        slave.close()
+    finally:
+        master.close()
