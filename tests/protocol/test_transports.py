@@ -11,7 +11,7 @@ import uuid
 
 import pytest
 
-from protocol.codec import DatagramDecoder, Encoder, StreamDecoder
+from protocol.codec import DatagramDecoder, Encoder, Frame, StreamDecoder
 from protocol.errors import LinkLost, UsageError
 from protocol.messages import Ping, Pong
 from protocol.transports import open_transport
@@ -175,7 +175,7 @@ def test_pty_master_drops_instead_of_blocking_when_nobody_reads():
         # a reader that comes later still finds intact frames after the buffered bytes
         slave = open_transport(master.slave_path)  # type: ignore[attr-defined]
         dec = StreamDecoder()
-        got = []
+        got: list[Frame] = []
         while not got:
             data = slave.read(5.0)
             assert data
