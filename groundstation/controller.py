@@ -93,8 +93,11 @@ class ControllerSettings:
     """Stop when the newest pose is older than this, s."""
     check_horizon: float = 0.5
     """Look-ahead time of the collision check, s."""
-    clearance_min: float = 2.2
-    """Smallest allowed clearance of the car's reference point along the checked arc, cm."""
+    clearance_min: float = 4.0
+    """Smallest allowed clearance of the car's reference point along the checked arc, cm
+    (the car's corners are sqrt(3.5^2 + 1.9^2) = 4 cm from it)."""
+    bumper_clearance: float = 2.0
+    """Smallest allowed clearance of the leading bumper's centre, cm (half width 1.9)."""
     car_length: float = 7.0
     """Length of the car, cm; half of it extends the checked arc beyond the reference point."""
     dwell: float = 1.0
@@ -299,6 +302,7 @@ class Controller:
         self._travel = 0.0                      # total measured travel, cm
         self._blocked_since: float | None = None
         self._recovering = False
+        self._recovery_k = 0.0
         self.dwell: Dwell | None = None
         self.last_clearance = math.inf
 
@@ -348,13 +352,24 @@ class Controller:
 
     # ---------------------------------------------------------------- helpers
     def arc_clear(self, pose: Pose, curvature: float, speed: float) -> float:
-        """Smallest clearance along the arc driven over ``check_horizon`` at ``speed``, extended
-        by half the car's length in the direction of travel (``inf`` when stopped)."""
+        """Safety margin of the arc driven over ``check_horizon`` at ``speed`` (``inf`` when
+        stopped): the smallest of the reference point's clearance minus ``clearance_min``
+        and the leading bumper's clearance minus ``bumper_clearance`` (the bumper's centre is
+        half the car's length ahead of, or behind when reversing, the reference point),
+        plus ``clearance_min`` so that the result compares against ``clearance_min``."""
         if speed == 0.0:
             return math.inf
-        length = abs(speed) * self.s.check_horizon + 0.5 * self.s.car_length
+        length = abs(speed) * self.s.check_horizon
         pts = arc_points(pose.x, pose.y, pose.theta, curvature, math.copysign(length, speed))
-        return float(np.min(self.clearance(pts[:, 0], pts[:, 1])))
+        n = len(pts)
+        s_ = np.linspace(0.0, math.copysign(length, speed), n)
+        th = pose.theta + curvature * s_
+        off = math.copysign(0.5 * self.s.car_length, speed)
+        bx = pts[:, 0] + off * np.cos(th)
+        by = pts[:, 1] + off * np.sin(th)
+        c_ref = float(np.min(self.clearance(pts[:, 0], pts[:, 1])))
+        c_bump = float(np.min(self.clearance(bx, by)))
+        return min(c_ref, c_bump - self.s.bumper_clearance + self.s.clearance_min)
 
     def _project(self, x: float, y: float) -> tuple[int, float, float]:
         """Closest path segment near the current index: (index, cross-track distance, along-track
@@ -471,7 +486,7 @@ class Controller:
                 self._replan_pending = True
                 return ControlOutput(0.0, 0.0, Mode.FOLLOW, replan=True,
                                      replan_reason="recovered")
-            out = self._safe(now, pose, 0.0, -self.s.maneuver_speed, Mode.FOLLOW)
+            out = self._safe(now, pose, self._recovery_k, -self.s.maneuver_speed, Mode.FOLLOW)
             if out.hold == "blocked":
                 self._recovering = False
             return out
@@ -510,11 +525,22 @@ class Controller:
         if out.hold == "blocked":
             if self._blocked_since is not None \
                     and now - self._blocked_since >= self.s.blocked_recovery_s:
-                back = self.arc_clear(pose, 0.0, -self.s.maneuver_speed)
-                if back >= self.s.clearance_min:
-                    self._recovering = True
-                    self._maneuver_done_dist = 0.0
-                    self._blocked_since = None
+                kmax = 1.0 / self.s.rho
+                for kb in (0.0, kmax, -kmax):
+                    if self.arc_clear(pose, kb, -self.s.maneuver_speed) >= self.s.clearance_min:
+                        self._recovering = True
+                        self._recovery_k = kb
+                        self._maneuver_done_dist = 0.0
+                        self._blocked_since = None
+                        break
+                else:
+                    # boxed in: ask for a new path now and then
+                    self._blocked_since = now
+                    if not self._replan_pending:
+                        self._replan_pending = True
+                        return ControlOutput(0.0, 0.0, Mode.FOLLOW, hold="blocked",
+                                             replan=True, replan_reason="blocked",
+                                             cross_track=xtrack)
             elif not self._replan_pending:
                 self._replan_pending = True
                 return ControlOutput(0.0, 0.0, Mode.FOLLOW, hold="blocked", replan=True,

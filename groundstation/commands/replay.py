@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import json
+from pathlib import Path
 from typing import Any
 
 
@@ -13,9 +14,29 @@ def register(sub: Any) -> None:
     p.add_argument("log", metavar="LOG.mcap")
     p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"])
     p.add_argument("--out", default=None, help="folder for the redrawn figures")
+    p.add_argument("--json", action="store_true", help="print the replay's summary as JSON")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    print("groundstation replay: not implemented yet", file=sys.stderr)
-    return 2
+    from groundstation.cli import CliError
+    from groundstation.mission.replay import replay
+    from groundstation.report import jsonable
+
+    if not Path(args.log).is_file():
+        raise CliError(f"{args.log}: file not found")
+    out = args.out or str(Path(args.log).with_suffix("")) + "-replay"
+    try:
+        summary = replay(args.log, algorithm=args.algorithm, out=out,
+                         say=(lambda s: None) if args.json else print)
+    except ValueError as exc:
+        raise CliError(str(exc).splitlines()[0]) from None
+    if args.json:
+        print(json.dumps(jsonable(summary), indent=2))
+    else:
+        est = summary["estimate"]
+        err = summary.get("error_cm")
+        print(f"replay: estimate ({est[0]:.2f}, {est[1]:.2f}) cm"
+              + (f", error {err:.2f} cm" if err is not None else "")
+              + f", {summary['stops']} stops; figures in {out}/")
+    return 0

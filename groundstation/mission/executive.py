@@ -269,7 +269,7 @@ class Executive:
             plan = planner.extract(prepared, start)
             back = None
             if plan is None and hasattr(planner, "backoff"):
-                back = planner.backoff(prepared, start, self.ctrl.s.clearance_min)
+                back = planner.backoff(prepared, start, self.ctrl.s.clearance_min + 0.2)
             return prepared, plan, back
 
         self.worker.submit("plan", job, tag=tgt, urgent=True)

@@ -55,7 +55,7 @@ class MissionSettings:
     target_clearance: float = 8.0
     """Targets are kept this far from obstacles and walls, cm (> the planner's inflation)."""
     controller: ControllerSettings = field(default_factory=lambda: ControllerSettings(
-        clearance_min=4.2, speed=10.0, dwell=1.0))
+        speed=10.0, dwell=1.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     max_time: float = 600.0
     """Mission time limit, s."""

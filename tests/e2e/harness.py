@@ -38,10 +38,11 @@ def prepare(folder: Path) -> Prepared:
 
 
 def emulator_args(prep: Prepared, truth: Path, *, start: tuple[float, float, float] = START,
-                  seed: int = 0, extra: list[str] | None = None) -> list[str]:
+                  seed: int = 0, extra: list[str] | None = None,
+                  speedup: float = SPEEDUP) -> list[str]:
     return ["--arena", str(ARENA), "--floor", str(prep.floor), "--start",
             f"{start[0]},{start[1]},{start[2]}", "--seed", str(seed), "--truth-log",
-            str(truth), "--speedup", str(SPEEDUP), *(extra or [])]
+            str(truth), "--speedup", str(speedup), *(extra or [])]
 
 
 def mission(prep: Prepared, emu: EmulatorProcess, log: Path, *, lines: list[str] | None = None,

@@ -1,0 +1,234 @@
+"""``groundstation replay``: re-run the estimator and the planner on a logged mission.
+
+The log carries what is needed to rebuild the ground station (the metadata record
+``groundstation``: the arena as the ground station saw it, the floor's print map, the car's
+calibration, the testbed, the algorithm), every received frame (``/link/rx``) and every pose
+(``/tracker/pose``), and the stops the mission made (``/mission/stop``).
+
+The replay decodes the ADC frames again, places each sample at the interpolated pose, runs the
+chosen strategy (the logged one by default, or another) on the samples along the path and on
+each logged stop's averaged measurement (recomputed from the samples in the stop's window),
+re-extracts the HJ path of every leg from the pose where it started, and redraws the figures.
+A replay cannot move the car: the path and the stops are those of the log, the decisions are
+the replayed strategy's (printed beside the logged ones).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.controller import Pose
+from groundstation.mission.executive import MissionRecord, StopRecord
+from groundstation.mission.timeline import CarClock, PoseHistory
+
+__all__ = ["read_metadata", "replay"]
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``groundstation`` metadata record of an MCAP log (also from a truncated file)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Metadata
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, validate_crcs=True).records:
+                if isinstance(rec, Metadata) and rec.name == "groundstation":
+                    out.update(rec.metadata)
+                    break
+        except (McapError, EOFError, ValueError, OSError):
+            pass
+    return out
+
+
+class _Samples:
+    """What :class:`~groundstation.mission.ground.LinkSide` feeds: ``on_adc``."""
+
+    def __init__(self) -> None:
+        self.batches: list[tuple[float, tuple[int, ...], float]] = []
+
+    def on_adc(self, t: float, adcs: Any, dt: float) -> None:
+        self.batches.append((t, tuple(adcs), dt))
+
+
+def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | None = None,
+           say: Callable[[str], None] = print) -> dict[str, Any]:
+    from calibration import load_calibration
+    from calibration.floormap import FloorMap
+    from calibration.model import SignalModel
+    from groundstation.arena import free_mask, load_arena
+    from groundstation.discovery import DiscoveryProblem, make_strategy
+    from groundstation.log import read_log
+    from groundstation.mission.ground import LinkSide
+    from groundstation.mission.planner import HJPlanner, PlannerSettings
+    from groundstation.mission.station import MissionSettings
+    from groundstation.poisson import PoissonSolver
+    from groundstation.report import write_report
+    from protocol.codec import DatagramDecoder, StreamDecoder
+
+    md = read_metadata(log)
+    need = ("arena_toml", "floor_toml", "cal_toml")
+    missing = [k for k in need if k not in md]
+    if missing:
+        raise ValueError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
+                         "missing); it was not written by groundstation sim/run/demo")
+    alg = algorithm or md.get("algorithm", "bayes")
+    contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
+                                     "/mission/target"])
+    settings = MissionSettings(algorithm=alg)
+    with tempfile.TemporaryDirectory(prefix="gs-replay-") as tmp:
+        arena_p = Path(tmp) / "arena.toml"
+        arena_p.write_text(md["arena_toml"])
+        cal_p = Path(tmp) / "cal.toml"
+        cal_p.write_text(md["cal_toml"])
+        arena = load_arena(arena_p)
+        cal = load_calibration(cal_p)
+    m = tomllib.loads(md["floor_toml"])["map"]
+    fmap = FloorMap(kind=str(m["kind"]), u_lo=float(m["u_lo"]), u_hi=float(m["u_hi"]),
+                    gray_lo=float(m.get("gray_lo", 0.0)), gray_hi=float(m.get("gray_hi", 255.0)))
+    model = SignalModel(cal, fmap)
+
+    # poses and samples, exactly as the live ground station placed them
+    poses = PoseHistory(keep_s=1e9)
+    record = MissionRecord()
+    for r in contents.topic("/tracker/pose"):
+        d = r.data
+        p = Pose(float(d["x"]), float(d["y"]), float(d["theta"]), float(d["t"]))
+        poses.add(p)
+        record.path.append((p.t, p.x, p.y, p.theta))
+    sink = _Samples()
+    side = LinkSide(sink, datagram=False)
+    side.car_clock = CarClock()
+    import base64
+
+    from protocol.messages import from_dict
+    n_frames = 0
+    for r in contents.topic("/link/rx"):
+        d = r.data
+        msg = None
+        if d.get("msg") is not None:
+            try:
+                msg = from_dict(d["msg"])
+            except ValueError:
+                msg = None
+        if msg is None:   # decode the raw bytes again
+            raw = base64.b64decode(d["raw_b64"])
+            dec = DatagramDecoder() if raw[:1] != b"\x00" else StreamDecoder()
+            frames = dec.feed(raw, int(float(d["t"]) * 1000))
+            if not frames:
+                continue
+            msg = frames[0].msg
+        side.handle(float(d["t"]), msg, b"", d.get("seq"))
+        n_frames += 1
+    samples: list[tuple[float, float, float, float, float, bool, float]] = []
+    for t0, adcs, dt in sink.batches:
+        us, sig, sat = model.u_from_adc(np.asarray(adcs, dtype=float))
+        for i, a in enumerate(adcs):
+            ts = t0 + i * dt
+            pp = poses.at(ts)
+            if pp is None:
+                continue
+            samples.append((ts, pp.x, pp.y, float(us[i]), float(sig[i]), bool(sat[i]),
+                            float(a)))
+    samples.sort()
+    record.samples = [(t, x, y, u, s, b) for t, x, y, u, s, b, _ in samples]
+    stops_logged = [r.data for r in contents.topic("/mission/stop")]
+    targets_logged = [(float(r.data["x"]), float(r.data["y"]), float(r.data["t"]))
+                      for r in contents.topic("/mission/target")]
+
+    # the strategy, re-run
+    h = settings.discovery_h
+    free = free_mask(arena, h)
+    reachable = free_mask(arena, h, inflation=settings.target_clearance)
+    start_md = json.loads(md.get("start", "null"))
+    first = poses.latest if not record.path else Pose(record.path[0][1], record.path[0][2],
+                                                       record.path[0][3], record.path[0][0])
+    start = ((float(start_md[0]), float(start_md[1]), math.radians(float(start_md[2])))
+             if start_md else ((first.x, first.y, first.theta) if first else
+                               (arena.width / 2, arena.height / 2, 0.0)))
+    planner = HJPlanner(arena, PlannerSettings())
+    problem = DiscoveryProblem(
+        free=free, h=h, green=PoissonSolver(free, h), start=start,
+        strength=settings.strength, reachable=reachable,
+        clearance_cm=settings.target_clearance, u_saturation=float(model.u_saturation),
+        u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))),
+        turning_radius=planner.s.rho, speed=settings.controller.speed,
+        travel_time=planner.travel_time(settings.controller.speed))  # type: ignore[arg-type]
+    strat = make_strategy(alg, problem)
+    decision = strat.first_target(start)
+    say(f"replay of {log}: {len(record.path)} poses, {n_frames} frames, {len(samples)} "
+        f"samples, {len(stops_logged)} stops; algorithm {alg}"
+        + ("" if alg == md.get("algorithm") else f" (logged: {md.get('algorithm')})"))
+    si = 0
+    decisions: list[str] = []
+    for k, st in enumerate(stops_logged):
+        t0s, t1s = float(st["t0"]), float(st["t1"])
+        while si < len(samples) and samples[si][0] < t0s:
+            t, x, y, u, s, b, _ = samples[si]
+            strat.observe_sample(x, y, u, s, b, t)
+            si += 1
+        inside = [q for q in samples if t0s <= q[0] <= t1s]
+        while si < len(samples) and samples[si][0] <= t1s:
+            si += 1
+        if not inside:
+            continue
+        arr = np.asarray([(q[1], q[2], q[3], q[4], q[5], q[6]) for q in inside])
+        n = len(arr)
+        x, y, u = float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean())
+        sig_u = float(np.sqrt(np.mean(arr[:, 3] ** 2)) / math.sqrt(n))
+        satf = float(arr[:, 4].mean())
+        ps = poses.at(t1s)
+        if ps is not None:
+            strat.observe_pose((ps.x, ps.y, ps.theta))
+        decision = strat.observe_stop(x, y, u, sig_u, satf >= 0.5, n)
+        kind = "done" if decision.done else ("target" if decision.target is not None
+                                             else "maneuver")
+        logged = st.get("decision")
+        decisions.append(kind)
+        record.stops.append(StopRecord(k + 1, t1s, x, y, u, sig_u, n, satf,
+                                       float(arr[:, 5].mean()),
+                                       kind, decision.target))
+        say(f"stop {k + 1} at ({x:.1f}, {y:.1f}): u = {u:.4g}: replayed {kind}"
+            + (f" ({decision.target[0]:.1f}, {decision.target[1]:.1f})"
+               if decision.target is not None else "")
+            + f"; logged {logged}"
+            + (f" ({st['target'][0]:.1f}, {st['target'][1]:.1f})" if st.get("target") else ""))
+    # the planner, re-run: each logged leg from the pose where it started
+    for tx, ty, t in targets_logged:
+        pl = poses.at(t, max_gap=1.0)
+        if pl is None:
+            continue
+        record.targets.append((tx, ty))
+        plan = planner.extract(planner.prepare((tx, ty)), (pl.x, pl.y, pl.theta))
+        if plan is not None:
+            record.planned.append(plan.poses)
+    est = strat.estimate()
+    travel = 0.0
+    if len(record.path) > 1:
+        pa = np.asarray(record.path)
+        travel = float(np.sum(np.hypot(np.diff(pa[:, 1]), np.diff(pa[:, 2]))))
+    summary: dict[str, Any] = {
+        "log": str(log), "algorithm": alg, "logged_algorithm": md.get("algorithm"),
+        "estimate": [float(est.position[0]), float(est.position[1])],
+        "strength_estimate": float(est.strength), "region_area_cm2": float(est.region_area),
+        "stops": len(record.stops), "samples_used": int(est.samples_used),
+        "travel_cm": travel, "decisions": decisions, "frames": n_frames,
+        "log_complete": contents.complete,
+    }
+    src = json.loads(md["true_source"]) if "true_source" in md else None
+    if src is not None:
+        summary["error_cm"] = float(math.hypot(est.position[0] - src[0],
+                                               est.position[1] - src[1]))
+    if out is not None:
+        write_report(out, summary=summary, record=record, arena=arena, estimate=est,
+                     source=src, h_field=h)
+    return summary

@@ -1,0 +1,211 @@
+"""End to end: ``firmware-sim`` as its own real-time process (``--speedup``), the ground station
+in this process over a real pty or Zenoh on 127.0.0.1, the camera through the emulator's MJPEG
+stream and the real tracker. Each test runs a whole (short) mission and checks it against the
+emulator's truth log."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from groundstation.log import read_log
+from groundstation.mission.emuproc import EmulatorProcess, free_port
+from tests.e2e.harness import (
+    ARENA,
+    START,
+    Prepared,
+    check_frames_against_truth,
+    emulator_args,
+    error_cm,
+    mission,
+    prepare,
+    truth_records,
+)
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+
+
+@pytest.fixture(scope="module")
+def prep(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
+    return prepare(tmp_path_factory.mktemp("e2e-prep"))
+
+
+def run_case(prep: Prepared, tmp: Path, link: str, extra: list[str] | None = None
+             ) -> tuple[dict[str, Any], Path, Path, list[str]]:
+    truth = tmp / "truth.jsonl"
+    log = tmp / "mission.mcap"
+    lines: list[str] = []
+    with open(tmp / "firmware-sim.err", "w") as err:
+        emu = EmulatorProcess(link, emulator_args(prep, truth, extra=extra)).start(stderr=err)
+        try:
+            s = mission(prep, emu, log, lines=lines)
+        finally:
+            emu.stop()
+    return s, truth, log, lines
+
+
+def end_record(truth: Path) -> dict[str, Any]:
+    ends = [r for r in truth_records(truth) if r.get("type") == "end"]
+    assert ends, "the emulator wrote no end record"
+    return ends[-1]
+
+
+def assert_mission_ok(s: dict[str, Any], truth: Path, lines: list[str]) -> None:
+    assert s["phase"] == "done", "\n".join(lines[-15:])
+    assert error_cm(s) <= 6.0, (s["estimate"], "\n".join(lines[-15:]))
+    assert end_record(truth)["collisions"] == 0
+
+
+def positions(truth: Path) -> list[tuple[float, float, float]]:
+    return [(r["t_ms"] / 1000.0, r["x"], r["y"]) for r in truth_records(truth)
+            if r.get("type") == "adc"]
+
+
+def moved(pos: list[tuple[float, float, float]], t0: float, t1: float) -> float:
+    seg = [(x, y) for t, x, y in pos if t0 <= t <= t1]
+    return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(seg))
+
+
+def test_mission_over_a_real_pty(prep: Prepared, tmp_path: Path) -> None:
+    s, truth, log, lines = run_case(prep, tmp_path, "pty")
+    assert_mission_ok(s, truth, lines)
+    logged, dropped, span = check_frames_against_truth(log, truth)
+    assert dropped == 0 and logged == span > 100
+
+
+def test_mission_over_zenoh(prep: Prepared, tmp_path: Path) -> None:
+    s, truth, log, lines = run_case(prep, tmp_path, "zenoh")
+    assert_mission_ok(s, truth, lines)
+    logged, dropped, span = check_frames_against_truth(log, truth)
+    assert dropped == 0 and logged == span > 100
+
+
+def test_30_percent_loss_with_100_ms_jitter(prep: Prepared, tmp_path: Path) -> None:
+    s, truth, log, lines = run_case(prep, tmp_path, "zenoh",
+                                    ["--loss", "0.3", "--jitter-ms", "100"])
+    assert_mission_ok(s, truth, lines)
+    _logged, dropped, span = check_frames_against_truth(log, truth)
+    assert 0.2 < dropped / span < 0.4
+
+
+def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
+                                                             tmp_path: Path) -> None:
+    t0, t1 = 6.0, 9.0
+    s, truth, log, lines = run_case(prep, tmp_path, "zenoh", ["--blackout", f"{t0}:{t1}"])
+    recs = truth_records(truth)
+    failsafe = [r["t_ms"] / 1000.0 for r in recs
+                if r.get("type") == "mode" and r.get("mode") == "FAILSAFE"
+                and t0 <= r["t_ms"] / 1000.0 <= t1]
+    assert failsafe, "the car never stopped during the blackout"
+    assert failsafe[0] - t0 <= 0.55
+    pos = positions(truth)
+    assert moved(pos, t0 + 0.55 + 0.3, t1) < 0.5        # held (0.3 s to brake)
+    driven_after = [r for r in recs if r.get("type") == "command" and r["t_ms"] / 1000 > t1
+                    and r["speed"] != 0.0]
+    assert driven_after, "the car never drove again after the blackout"
+    assert_mission_ok(s, truth, lines)
+    assert any("link degraded" in ln or "link lost" in ln for ln in lines)
+    check_frames_against_truth(log, truth)
+
+
+def test_tag_hidden_2_s_holds_and_resumes(prep: Prepared, tmp_path: Path) -> None:
+    t0, t1 = 6.0, 8.0
+    s, truth, _log, lines = run_case(prep, tmp_path, "zenoh", ["--occlude", f"{t0}:{t1}"])
+    recs = truth_records(truth)
+    # commands the car executed while the tag had been unseen for > 0.3 s (+ latency)
+    during = [r for r in recs if r.get("type") == "command"
+              and t0 + 0.5 <= r["t_ms"] / 1000.0 <= t1]
+    assert during and all(r["speed"] == 0.0 for r in during)
+    after = [r for r in recs if r.get("type") == "command" and r["t_ms"] / 1000.0 > t1
+             and r["speed"] != 0.0]
+    assert after, "the car never drove again after the tag came back"
+    assert any("stale-pose" in ln for ln in lines)
+    assert_mission_ok(s, truth, lines)
+
+
+def _last_pose(truth: Path) -> tuple[float, float, float]:
+    last = [r for r in truth_records(truth) if r.get("type") in ("adc", "frame")][-1]
+    return float(last["x"]), float(last["y"]), float(last["theta_deg"])
+
+
+def test_emulator_killed_and_restarted_mid_mission(prep: Prepared, tmp_path: Path) -> None:
+    port, cam_port = free_port(), free_port()
+    lines: list[str] = []
+    result: dict[str, Any] = {}
+    truth1, truth2 = tmp_path / "truth1.jsonl", tmp_path / "truth2.jsonl"
+    err = open(tmp_path / "firmware-sim.err", "w")  # noqa: SIM115
+    emu = EmulatorProcess("zenoh", emulator_args(prep, truth1, extra=[
+        "--camera-port", str(cam_port)]), port=port).start(stderr=err)
+    emu2: EmulatorProcess | None = None
+
+    def ground() -> None:
+        result.update(mission(prep, emu, tmp_path / "mission.mcap", lines=lines))
+
+    th = threading.Thread(target=ground, daemon=True)
+    th.start()
+    try:
+        deadline = time.monotonic() + 120
+        while not any("driving" in ln for ln in lines):
+            assert th.is_alive() and time.monotonic() < deadline, lines
+            time.sleep(0.05)
+        emu.kill()                       # a crash: no goodbye, no end record
+        x, y, thd = _last_pose(truth1)
+        emu2 = EmulatorProcess("zenoh", emulator_args(prep, truth2, start=(x, y, thd), extra=[
+            "--camera-port", str(cam_port), "--seed", "1"]), port=port).start(stderr=err)
+        th.join(timeout=300)
+        assert not th.is_alive()
+    finally:
+        if emu2 is not None:
+            emu2.stop()
+        emu.stop()
+        err.close()
+    assert any("peer_restarted" in ln or "link up" in ln for ln in lines[1:])
+    assert result["phase"] == "done", "\n".join(lines[-15:])
+    assert error_cm(result) <= 6.0
+    assert end_record(truth2)["collisions"] == 0
+    assert result["link"]["restarts"] >= 1
+
+
+def test_ground_station_sigkill_leaves_a_readable_log(prep: Prepared, tmp_path: Path) -> None:
+    truth = tmp_path / "truth.jsonl"
+    log = tmp_path / "gs.mcap"
+    with open(tmp_path / "firmware-sim.err", "w") as err:
+        emu = EmulatorProcess("zenoh", emulator_args(prep, truth, speedup=1.0)).start(
+            stderr=err)
+        try:
+            gs = subprocess.Popen(
+                [os.path.join(os.path.dirname(sys.executable), "groundstation"), "run", "--link",
+                 emu.ground_link, "--camera", emu.camera_url, "--arena", str(ARENA),
+                 "--calibration", str(prep.cal), "--floor", str(prep.floor), "--log",
+                 str(log), "--start", ",".join(str(v) for v in START)],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            assert gs.stdout is not None
+            seen: list[str] = []
+            for line in gs.stdout:       # synchronize on the mission's own progress
+                seen.append(line)
+                if "driving" in line:
+                    break
+            time.sleep(1.5)              # let it log while the car drives
+            t_kill = time.time_ns()
+            gs.send_signal(signal.SIGKILL)
+            gs.wait(timeout=30)
+            gs.stdout.close()
+        finally:
+            emu.stop()
+    contents = read_log(log)
+    assert not contents.complete        # cut off: no summary section
+    stamps = [r.log_time_ns for r in contents.records]
+    assert stamps, "nothing readable in the killed ground station's log"
+    assert any(r.topic == "/link/rx" for r in contents.records)
+    assert t_kill - max(stamps) <= 1_000_000_000, (t_kill - max(stamps)) / 1e9
