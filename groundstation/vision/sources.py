@@ -9,8 +9,8 @@
   through FFmpeg);
 - ``zenoh://KEY?mode=peer&connect=tcp/127.0.0.1:7447`` (or ``&listen=...``): JPEG (or PNG)
   images, one per Zenoh sample on key ``KEY`` (same query conventions as the protocol's Zenoh
-  transport: multicast scouting off; with neither ``listen`` nor ``connect`` a peer listens on
-  ``tcp/127.0.0.1:0``);
+  transport: multicast scouting off; a peer without ``listen`` listens on ``tcp/127.0.0.1:0``
+  so that publishers learnt through gossip can connect to it);
 - ``push://`` (or ``push://NAME``): frames handed in by the caller with
   :meth:`PushSource.push` (lockstep simulation, tests).
 
@@ -313,7 +313,10 @@ def _zenoh_config(q: dict[str, str]) -> Any:
         raise SourceError(f"zenoh camera: mode must be peer or client, got {mode!r}")
     listen = [e for e in q.get("listen", "").split(",") if e]
     connect = [e for e in q.get("connect", "").split(",") if e]
-    if not listen and not connect and mode == "peer":
+    if not listen and mode == "peer":
+        # Zenoh peers do not route for each other: the camera's publisher (another peer of the
+        # same session) must be able to connect to us directly, which gossip arranges only
+        # if we listen somewhere.
         listen = ["tcp/127.0.0.1:0"]
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
