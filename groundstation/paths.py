@@ -295,46 +295,79 @@ def extract_path(
     x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
     v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
     phi_e = extended_phi(vf)
-    poses = [(x, y, th)]
-    reached = False
-    if v0 < 0.5 * big:
-        max_steps = int((st.max_length_factor * v0 + 50.0) / ds) + 1
-        for _ in range(max_steps):
-            d = math.hypot(tgt[0] - x, tgt[1] - y)
-            if d <= st.tol:
-                reached = True
-                break
-            if d <= finish:
-                remaining = _tricubic(phi_e, vf.h, vf.dtheta, x, y, th, big)
-                cs = cs_to_point((x, y, th), tgt, rho)
-                if cs is not None and cs[0] <= remaining + max(1.0, 0.05 * remaining):
-                    seg = _sample_cs((x, y, th), tgt, rho, cs[1], cs[2], ds)
-                    if _free_at(vf.free, vf.h, seg[:, :2]):
-                        poses.extend(map(tuple, seg))
-                        reached = True
+
+    def integrate(ds: float, x: float, y: float, th: float, strict: bool
+                  ) -> tuple[list[tuple[float, float, float]], bool]:
+        poses: list[tuple[float, float, float]] = [(x, y, th)]
+        reached = False
+        if v0 < 0.5 * big:
+            max_steps = int((st.max_length_factor * v0 + 50.0) / ds) + 1
+            for _ in range(max_steps):
+                d = math.hypot(tgt[0] - x, tgt[1] - y)
+                if d <= st.tol:
+                    reached = True
+                    break
+                if d <= finish:
+                    remaining = _tricubic(phi_e, vf.h, vf.dtheta, x, y, th, big)
+                    cs = cs_to_point((x, y, th), tgt, rho)
+                    if cs is not None and cs[0] <= remaining + max(1.0, 0.05 * remaining):
+                        seg = _sample_cs((x, y, th), tgt, rho, cs[1], cs[2], ds)
+                        if _free_at(vf.free, vf.h, seg[:, :2]):
+                            poses.extend((float(q[0]), float(q[1]), float(q[2])) for q in seg)
+                            reached = True
+                            break
+                # moves whose end pose has a reached nearest node come first (the solver's own
+                # state constraint); among them, the least tricubic value of the barrier-extended
+                # phi. If no move of length ds qualifies, moves of ds/4 are tried; without any,
+                # the least extended value (grazing an obstacle).
+                best: tuple[float, float, float, float] | None = None
+                best_rank = 2
+                for step in (ds, 0.25 * ds):
+                    for u in (0, 1, -1):  # straight first: ties go straight (singular arcs)
+                        nx_, ny_, nt_ = _move(x, y, th, u, step, rho)
+                        nt_ %= 2 * math.pi
+                        val = _tricubic(phi_e, vf.h, vf.dtheta, nx_, ny_, nt_, big)
+                        ok = _trilinear_renorm(vf.phi, vf.h, vf.dtheta, nx_, ny_, nt_, big, True)
+                        rank = 0 if (ok < 0.5 * big or not strict) else 1
+                        if rank < best_rank or (rank == best_rank and best is not None
+                                                and val < best[0] - 1e-9):
+                            best = (val, nx_, ny_, nt_)
+                            best_rank = rank
+                    if best_rank == 0:
                         break
-            # moves whose end pose has a reached nearest node come first (the solver's own
-            # state constraint); among them, the least tricubic value of the barrier-extended
-            # phi. Without any, the least extended value (grazing an obstacle).
-            best = None
-            best_rank = 2
-            for u in (0, 1, -1):  # straight first: ties go straight (singular arcs)
-                nx_, ny_, nt_ = _move(x, y, th, u, ds, rho)
-                nt_ %= 2 * math.pi
-                val = _tricubic(phi_e, vf.h, vf.dtheta, nx_, ny_, nt_, big)
-                ok = _trilinear_renorm(vf.phi, vf.h, vf.dtheta, nx_, ny_, nt_, big, True)
-                rank = 0 if ok < 0.5 * big else 1
-                if rank < best_rank or (rank == best_rank and best is not None
-                                        and val < best[0] - 1e-9):
-                    best = (val, nx_, ny_, nt_)
-                    best_rank = rank
-            assert best is not None
-            if best[0] >= 0.5 * big:
+                assert best is not None
+                if best[0] >= 0.5 * big:
+                    break
+                _, x, y, th = best
+                poses.append((x, y, th))
+            else:
+                reached = math.hypot(tgt[0] - x, tgt[1] - y) <= st.tol
+        return poses, reached
+
+    # Attempts, first success wins: step h with the solver's state constraint first, then
+    # h/4, then h/4 on the barrier alone (measured: each of them alone fails somewhere on the
+    # test arenas, at convex corners). A success must not collide (see ``valid``).
+    def valid(ps: list[tuple[float, float, float]]) -> bool:
+        """With ``clearance``: every pose keeps a positive clearance. Without: no pose lies in
+        a cell whose four nodes are all non-free (grazing the mask's rim is allowed)."""
+        q = np.array(ps, dtype=float)
+        if clearance is not None and callable(clearance):
+            return bool(np.asarray(clearance(q[:, :2]), dtype=float).min() > 0.0)
+        ny, nx = vf.free.shape
+        j = np.clip(np.floor(q[:, 0] / vf.h).astype(int), 0, nx - 2)
+        i = np.clip(np.floor(q[:, 1] / vf.h).astype(int), 0, ny - 2)
+        f = vf.free
+        return bool((f[i, j] | f[i + 1, j] | f[i, j + 1] | f[i + 1, j + 1]).all())
+
+    poses, reached = integrate(ds, x, y, th, True)
+    if v0 < 0.5 * big and not (reached and valid(poses)):
+        for step_, strict_ in ((0.25 * ds, True), (0.25 * ds, False)):
+            poses2, reached2 = integrate(step_, x, y, th, strict_)
+            if reached2 and valid(poses2):
+                poses, reached = poses2, reached2
                 break
-            _, x, y, th = best
-            poses.append((x, y, th))
         else:
-            reached = math.hypot(tgt[0] - x, tgt[1] - y) <= st.tol
+            reached = reached and valid(poses)
     arr = np.array(poses, dtype=float)
     length = float(_arc_lengths(arr, rho).sum()) if len(arr) > 1 else 0.0
     if clearance is not None and callable(clearance):

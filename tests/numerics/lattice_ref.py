@@ -116,7 +116,7 @@ def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_
         for u in (-1, 0, 1):
             ok = True
             for q in range(1, nsub + 1):
-                px, py, pt = _move(x, y, th, u, step * q / nsub, rho)
+                px, py, _pt = _move(x, y, th, u, step * q / nsub, rho)
                 if not _ok(clear, res, margin, px, py):
                     ok = False
                     break
