@@ -27,13 +27,16 @@ ROOT = Path(__file__).resolve().parents[1]
 RUNS = 5
 
 
-def _median_time(fn: Callable[[], object], runs: int = RUNS) -> float:
-    times = []
+def _median_time(fn: Callable[[], object], runs: int = RUNS) -> tuple[float, float]:
+    """(median wall time, median CPU time of this process) of ``runs`` calls, in s. On a
+    shared machine the CPU time is the better measure of one core's throughput."""
+    wall, cpu = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def _status_frames(n: int, rng: random.Random) -> list[Message]:
@@ -125,12 +128,16 @@ def bench_throughput() -> list[str]:
         "",
         f"{n} frames per run, median of {RUNS} runs; target >= 100k frames/s.",
         "",
-        "| what | frame bytes | frames/s | time per frame | ratio to length-prefixed |",
-        "|---|---|---|---|---|",
+        "Frames per CPU-second of this process (time.process_time: the measure of one core on "
+        "a shared machine) and per wall-clock second; the ratio compares CPU times.",
+        "",
+        "| what | frame bytes | frames / CPU-s | CPU time per frame | frames / wall-s | "
+        "ratio to length-prefixed |",
+        "|---|---|---|---|---|---|",
     ]
-    for what, ln, t in rows:
-        out.append(f"| {what} | {ln:.1f} | {n / t:,.0f} | {t / n * 1e6:.2f} µs | "
-                   f"{t / t_lp:.2f} |")
+    for what, ln, (wall, cpu) in rows:
+        out.append(f"| {what} | {ln:.1f} | {n / cpu:,.0f} | {cpu / n * 1e6:.2f} µs | "
+                   f"{n / wall:,.0f} | {cpu / t_lp[1]:.2f} |")
     return out
 
 
