@@ -186,7 +186,10 @@ class LinkManager:
         self.boot_id = (settings.boot_id if settings.boot_id is not None
                         else random.SystemRandom().getrandbits(32))
         self._tx_lock = threading.Lock()
-        self._encoder = Encoder(settings.key)
+        # signing timestamps = wall-clock ms (start-up wall time + monotonic), so that they
+        # keep increasing across restarts of the ground station (docs/protocol.md, signing)
+        base = clock.wall_ns() // 1_000_000 - int(clock.monotonic() * 1000.0)
+        self._encoder = Encoder(settings.key, timestamp_base_ms=max(base, 0))
         self._transport: Transport | None = None
         self._decoder: StreamDecoder | DatagramDecoder | None = None
         self._base = dict.fromkeys(_COUNTERS, 0)   # counts of decoders already retired

@@ -294,3 +294,32 @@ def test_zenoh_peer_coming_back() -> None:
         link.close()
         for c in cars:
             c.tr.close()
+
+
+def test_signed_link_and_rejected_unsigned_frames() -> None:
+    key = bytes(range(32))
+    clock = VirtualClock()
+    url = f"memory://{uuid.uuid4().hex}"
+    link = LinkManager(url, clock, LinkSettings(key=key))
+    car = Car(open_transport(url, role="car"), boot_id=9)
+    car.enc = Encoder(key, timestamp_base_ms=1 << 32)
+    car.dec = StreamDecoder(key)
+    car.hello()
+    _run_virtual(clock, link, car, 1.0, every=lambda now: car.send(_status(1)))
+    link.poll(0.0)
+    assert link.state is LinkState.UP and link.snapshot().pongs >= 3
+    assert car.dec.stats.rejected == 0 and car.dec.stats.frames > 0   # ours verify
+    before = link.snapshot()
+    unsigned = Encoder()
+    for _ in range(3):
+        car.tr.write(unsigned.encode(_status(2), 0))
+    link.poll(0.0)
+    snap = link.snapshot()
+    assert snap.frames == before.frames and snap.rejected == before.rejected + 3
+    # our signing timestamps are wall-clock ms, so they keep increasing across restarts
+    link.send(Ping(nonce=1, t_ms=0))
+    frames = car.dec.feed(car.tr.read(0.0), 0)
+    assert frames and frames[-1].timestamp is not None
+    assert frames[-1].timestamp == pytest.approx(clock.wall_ns() / 1e6, abs=2)
+    link.close()
+    car.tr.close()
