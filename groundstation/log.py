@@ -331,6 +331,22 @@ class LogWriter:
         """A sent frame (a command, a ping): its bytes and the message."""
         self._frame("/link/tx", raw, msg, t, seq, extra)
 
+    def record_rx(self, rx: Any) -> None:
+        """``LinkManager(on_frame=log.record_rx)``: an :class:`groundstation.link.RxFrame`."""
+        self.log_rx(rx.frame.raw, rx.frame.msg, t=rx.t, seq=rx.frame.seq)
+
+    def record_tx(self, tx: Any) -> None:
+        """``LinkManager(on_tx=log.record_tx)``: a :class:`groundstation.link.TxFrame`."""
+        self.log_tx(tx.raw, tx.msg, t=tx.t, seq=tx.seq)
+
+    def record_event(self, event: Any) -> None:
+        """``LinkManager(on_event=log.record_event)``: a link event as a ``/log`` line
+        (warning for ``degraded``/``lost``/``transport_lost``, info otherwise)."""
+        level = "warning" if event.kind in ("degraded", "lost", "transport_lost",
+                                            "open_failed") else "info"
+        text = f"link {event.kind}" + (f": {event.detail}" if event.detail else "")
+        self.log_text(text, level=level, name="link")
+
     def log_link_stats(self, stats: Any, **extra: Any) -> None:
         """A link statistics snapshot (a dataclass or mapping)."""
         d = to_jsonable(stats)

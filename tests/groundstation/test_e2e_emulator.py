@@ -97,11 +97,14 @@ class Ground:
         self.log = LogWriter(log_path, self.clock)
         self.events: list[LinkEvent] = []
         log = self.log
-        self.link = LinkManager(
-            link_url, self.clock, LinkSettings(reconnect_s=0.2),
-            on_frame=lambda rx: log.log_rx(rx.raw, rx.msg, t=rx.t, seq=rx.frame.seq),
-            on_tx=lambda tx: log.log_tx(tx.raw, tx.msg, t=tx.t, seq=tx.seq),
-            on_event=self.events.append)
+
+        def on_event(ev: LinkEvent) -> None:
+            self.events.append(ev)
+            log.record_event(ev)
+
+        self.link = LinkManager(link_url, self.clock, LinkSettings(reconnect_s=0.2),
+                                on_frame=log.record_rx, on_tx=log.record_tx,
+                                on_event=on_event)
         self.tracker = TagTracker(load_testbed())
         self.camera: object | None = None
         self.poses: list[tuple[CameraFrame, tuple[float, float, float]]] = []
@@ -221,6 +224,8 @@ def test_zenoh_link_camera_and_emulator_restart(tmp_path: Path, floor_toml: Path
     assert len(log.topic("/link/rx")) == snap.frames
     assert len(log.topic("/link/tx")) == snap.tx_frames
     assert len(log.topic("/pose")) == len(ground.poses)
+    assert [r.data["message"].split(":")[0] for r in log.topic("/log")] == [
+        f"link {e.kind}" for e in ground.events]
     truth1, truth2 = _truth(tmp_path / "truth1.jsonl"), _truth(tmp_path / "truth2.jsonl")
     assert any(r["type"] == "command" for r in truth1)      # our commands drove the car
     # poses against the truth, frame by frame (the Zenoh attachment is the emulator's time)
