@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -20,6 +21,45 @@ def register(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
+def parse_point(text: str, flag: str) -> tuple[float, float]:
+    """'X,Y' -> (x, y); raises CliError naming the flag."""
+    from groundstation.cli import CliError
+
+    parts = text.split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        vals = []
+    if len(vals) != 2 or not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{flag}: expected X,Y in cm, got {text!r}")
+    return vals[0], vals[1]
+
+
 def run(args: argparse.Namespace) -> int:
-    print("groundstation arena: not implemented yet", file=sys.stderr)
-    return 2
+    from groundstation.arena import ArenaError, is_free_point, load_arena
+    from groundstation.cli import CliError
+    from groundstation.floor import FloorSettings, render_floor, write_floor_files
+
+    try:
+        arena = load_arena(args.arena)
+    except ArenaError as exc:
+        raise CliError(str(exc)) from exc
+    src = parse_point(args.source, "--source")
+    if not is_free_point(arena, src):
+        raise CliError(f"--source: ({src[0]:g}, {src[1]:g}) is outside the arena or inside an "
+                       f"obstacle of {args.arena}")
+    if not (args.strength > 0 and math.isfinite(args.strength)):
+        raise CliError("--strength: must be finite and > 0")
+    settings = FloorSettings()
+    if args.dpi is not None:
+        if not (args.dpi > 0 and math.isfinite(args.dpi)):
+            raise CliError("--dpi: must be finite and > 0")
+        settings = FloorSettings(px_per_cm=args.dpi / 2.54)
+    if not str(args.out).lower().endswith(".png"):
+        raise CliError(f"--out: must name a .png file, got {args.out!r}")
+    image = render_floor(arena, src, args.strength, settings)
+    toml_path = write_floor_files(args.out, image, arena.name)
+    rows, cols = image.gray.shape
+    print(f"wrote {args.out} ({cols} x {rows} px) and {toml_path}; map {image.map.kind} "
+          f"u_lo={image.map.u_lo:.4g} u_hi={image.map.u_hi:.4g}", file=sys.stderr)
+    return 0

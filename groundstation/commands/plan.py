@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from typing import Any
+
+#: Half of the car's width (config/testbed.toml [car] half_width), cm: the planner keeps the
+#: car's reference point this far from obstacles and walls, plus h/2 for the solver's state
+#: constraint, which is lenient by about half a grid cell (docs/numerics.md).
+CAR_HALF_WIDTH = 1.9
 
 
 def register(sub: Any) -> None:
@@ -20,6 +27,85 @@ def register(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
+def _floats(text: str, n: int, flag: str, what: str) -> list[float]:
+    from groundstation.cli import CliError
+
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{flag}: expected {what}, got {text!r}")
+    return vals
+
+
 def run(args: argparse.Namespace) -> int:
-    print("groundstation plan: not implemented yet", file=sys.stderr)
-    return 2
+    import functools
+
+    import numpy as np
+
+    from groundstation.arena import ArenaError, clearance_at, inflate, is_free_point, load_arena
+    from groundstation.cli import CliError
+    from groundstation.hj import SCHEMES, HJSettings, solve_value_function
+    from groundstation.paths import extract_path
+
+    try:
+        arena = load_arena(args.arena)
+    except ArenaError as exc:
+        raise CliError(str(exc)) from exc
+    tx, ty = _floats(args.target, 2, "--target", "X,Y in cm")
+    if not is_free_point(arena, (tx, ty)):
+        raise CliError(f"--target: ({tx:g}, {ty:g}) is outside the arena or inside an obstacle "
+                       f"of {args.arena}")
+    starts = []
+    for s in args.start:
+        sx, sy, sdeg = _floats(s, 3, "--start", "X,Y,THETA_DEG")
+        if not is_free_point(arena, (sx, sy)):
+            raise CliError(f"--start: ({sx:g}, {sy:g}) is outside the arena or inside an "
+                           f"obstacle of {args.arena}")
+        starts.append((sx, sy, sdeg))
+    h, dth = _floats(args.grid, 2, "--grid", "H,DTHETA_DEG")
+    scheme = args.scheme or "semi-lagrangian"
+    if scheme not in SCHEMES:
+        raise CliError(f"--scheme: must be one of {', '.join(SCHEMES)}, got {scheme!r}")
+    if not (args.rho > 0 and math.isfinite(args.rho)):
+        raise CliError("--rho: must be finite and > 0")
+    if not h > 0 or h > min(arena.size) / 4:
+        raise CliError(f"--grid: H must be > 0 and at most a quarter of the arena, got {h:g}")
+    try:
+        settings = HJSettings(rho=args.rho, dtheta_deg=dth, scheme=scheme)
+    except ValueError as exc:
+        raise CliError(f"--grid: {exc}") from exc
+    free = inflate(arena, h, CAR_HALF_WIDTH + 0.5 * h)
+    try:
+        vf = solve_value_function(free, h, (tx, ty), settings)
+    except ValueError as exc:
+        raise CliError(f"--target: {exc} (closer than {CAR_HALF_WIDTH:g} cm to an obstacle "
+                       "or wall?)") from exc
+    cl = functools.partial(clearance_at, arena)
+    results = []
+    for sx, sy, sdeg in starts:
+        p = extract_path(vf, (sx, sy, math.radians(sdeg)), clearance=cl)
+        reachable = p.value < 0.5 * vf.big
+        path = [[round(float(q[0]), 4), round(float(q[1]), 4),
+                 round(math.degrees(float(q[2])) % 360.0, 3)] for q in p.poses]
+        results.append({
+            "start": [sx, sy, sdeg],
+            "value": round(p.value, 4) if reachable else None,
+            "path": path,
+            "path_length": round(p.length, 4),
+            "min_clearance": round(p.min_clearance, 4) if np.isfinite(p.min_clearance) else None,
+            "reached": bool(p.reached),
+        })
+    out = {"solve_s": round(vf.solve_s, 4), "passes": vf.passes, "grid": [h, dth],
+           "scheme": scheme, "rho": args.rho, "target": [tx, ty], "results": results}
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"solve {vf.solve_s:.3f} s, {vf.passes} passes, {scheme}, grid {h:g} cm x {dth:g} deg")
+        for r in results:
+            v = "unreachable" if r["value"] is None else f"{r['value']:.2f} cm"
+            print(f"start {r['start']}: value {v}, path {r['path_length']:.2f} cm, "
+                  f"min clearance {r['min_clearance']}, reached {r['reached']}")
+    return 0
