@@ -96,7 +96,7 @@ def render_floor(arena: Arena, source: tuple[float, float], strength: float = 1.
     fmap = choose_log_map(u_grid[free], u_ring, gray_ring=st.gray_ring, lo_quantile=st.lo_quantile)
     gray = np.rint(fmap.gray_from_u(u)).astype(np.uint8)
     # contours: the obstacle pixels that have a non-obstacle pixel within contour_cm
-    band = max(int(math.ceil(st.contour_cm * st.px_per_cm)), 1)
+    band = max(math.ceil(st.contour_cm * st.px_per_cm), 1)
     near_out = np.zeros_like(inside)
     outside = ~inside
     for di in range(-band, band + 1):
