@@ -202,6 +202,8 @@ class RunResult:
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     final: Estimate | None = None
     decisions: list[Decision] = field(default_factory=list)
+    strategy: Any = None
+    stop_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -410,6 +412,8 @@ def run_harness(
         path=path,
         final=est,
         decisions=decisions,
+        strategy=strat,
+        stop_points=np.array([[m["x"], m["y"]] for m in meas]).reshape(-1, 2),
     )
 
 

@@ -9,6 +9,16 @@ noise on u, plus a relative model error. Saturated readings are right-censored
 (``ln u >= ln u_saturation``: likelihood ``Phi((ln c + ln G - ln u_sat) / tau)``); readings at
 or below the floor's darkest print ``u_floor`` are left-censored the same way.
 
+Censoring is Tobit-style at fixed thresholds: every reading at or above the level
+``censor_gray_hi`` print levels below saturation (saturated or not) counts only as
+``u >= that level``, every reading at or below ``censor_gray_lo`` levels above the darkest
+print as ``u <= that level``. Near the flat top of the sensor curve the inverse is steep and
+skewed and the noisier readings are cut off as saturated, so keeping the rest would bias them
+low (measured on the harness: -0.6 in ln u at 15 gray levels below the knee, sigma = 12 ADC);
+a threshold on the reading itself keeps the kept ones unbiased. Consecutive samples within
+``bin_cm`` are merged into one measurement (their sensor noise averages, the model errors --
+constant, print quantization, optional distance-growing -- do not).
+
 Inference. With ``l = ln c`` the uncensored log-likelihood is quadratic in l for every x, so
 three running sums carry all of it: ``W = sum w_i``, ``S1(x) = sum w_i a_i(x)``,
 ``S2(x) = sum w_i a_i(x)^2`` with ``w_i = 1/tau_i^2`` and ``a_i(x) = ln u_i - ln G(z_i, x)``.
@@ -184,6 +194,8 @@ class Bayes:
         self._queue: list[tuple[float, float, float, float, bool]] = []
         self._obs: list[tuple[float, float, float, float]] = []  # x, y, ln u, weight
         self._refined: tuple[float, float, float, float] | None = None
+        self._quant = self._quantization()
+        self._lc_hi, self._lc_lo = self._censor_levels()
         self._since_check = 0
         # candidates and their rows
         step = max(1, round(s.candidate_spacing / self.h))
@@ -268,9 +280,78 @@ class Bayes:
         return g
 
     # -- data -------------------------------------------------------------------------------
-    def _tau(self, u: float, sigma_u: float) -> float:
-        rel = float(sigma_u) / max(abs(float(u)), _TINY)
-        return math.sqrt(rel * rel + self.settings.model_error**2)
+    def _quantization(self) -> float:
+        """Std of the floor print's gray quantization in ln u: one gray level spans
+        ``ln(u_saturation / u_floor) / print_levels`` (uniform error, / sqrt 12)."""
+        usat, ufl = self.problem.u_saturation, self.problem.u_floor
+        if self.settings.print_levels is None or usat is None or ufl is None or not usat > ufl:
+            return 0.0
+        return math.log(usat / ufl) / self.settings.print_levels / math.sqrt(12.0)
+
+    def _censor_levels(self) -> tuple[float | None, float | None]:
+        """ln u thresholds of the right and left censoring: ``censor_gray_hi`` print levels
+        below the saturation level and ``censor_gray_lo`` above the darkest print."""
+        s = self.settings
+        usat, ufl = self.problem.u_saturation, self.problem.u_floor
+        hi = math.log(usat) if usat is not None else None
+        lo = math.log(ufl) if ufl is not None else None
+        if hi is not None and lo is not None and s.print_levels and hi > lo:
+            step = (hi - lo) / s.print_levels
+            return hi - s.censor_gray_hi * step, lo + s.censor_gray_lo * step
+        return hi, lo
+
+    def _tau(self, u: float, rel2: float, n: int = 1) -> float:
+        """Relative noise of the mean of ``n`` readings near ``u`` with mean squared relative
+        sigma ``rel2``: measurement noise (averages down), plus model errors that do not:
+        a constant one, the print's quantization, and one growing with ln(u_saturation / u)
+        (the discretization error of G compounds with the distance, e.g. along corridors)."""
+        s = self.settings
+        ref = self.problem.u_saturation
+        far = math.log(ref / u) if (ref is not None and u > 0 and u < ref) else 0.0
+        return math.sqrt(
+            rel2 / n + s.model_error**2 + self._quant**2 + (s.model_error_log * far) ** 2
+        )
+
+    def _flush_censored(self, b: list[tuple[float, float, float, float, int]]) -> None:
+        """Add one binned censored measurement: samples (x, y, ln u, rel^2, side) within
+        ``bin_cm``, all censored on the same side (+1: above ``_lc_hi``, -1: below
+        ``_lc_lo``); like a binned uncensored one, its noise averages, its model error not."""
+        if not b:
+            return
+        arr = np.array([r[:4] for r in b])
+        n, side = len(b), b[0][4]
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        level = self._lc_hi if side > 0 else self._lc_lo
+        if level is None:
+            level = float(arr[:, 2].mean())
+        tau = self._tau(math.exp(level), float(arr[:, 3].mean()), n)
+        lng = np.log(np.maximum(self.green_row(x, y), _TINY))
+        if side > 0:
+            self.Lc += log_ndtr((self.l_mid[:, None] + lng[None, :] - level) / tau)
+        else:
+            self.Lc += log_ndtr((level - self.l_mid[:, None] - lng[None, :]) / tau)
+        self.n_censored += 1
+
+    def _flush_bin(self, b: list[tuple[float, float, float, float]]) -> None:
+        """Add one binned measurement: samples (x, y, ln u, rel^2) taken within ``bin_cm``."""
+        if not b:
+            return
+        arr = np.array(b)
+        n = len(b)
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        lu = float(arr[:, 2].mean())
+        tau = self._tau(math.exp(lu), float(arr[:, 3].mean()), n)
+        corners = [(k, w) for k, w in self._lattice_corners(x, y) if w > 0]
+        self._ensure_rows([k for k, _ in corners])
+        if not any(self._rows[k].any() for k, _ in corners):
+            return
+        w = 1.0 / (tau * tau)
+        rows = np.stack([self._rows[k] for k, _ in corners])
+        wts = np.array([wt for _, wt in corners])
+        _accumulate(rows, wts, lu, w, self.S1, self.S2)
+        self._obs.append((x, y, lu, w))
+        self.W += w
+        self.taus.append(math.sqrt(float(arr[:, 3].mean())))
 
     def _process(self) -> None:
         if not self._queue:
@@ -278,35 +359,39 @@ class Bayes:
         q, self._queue = self._queue, []
         keys = [k for (x, y, *_r) in q for k, w in self._lattice_corners(x, y) if w > 0]
         self._ensure_rows(keys)
-        usat = self.problem.u_saturation
-        ufl = self.problem.u_floor
+        open_bin: list[tuple[float, float, float, float]] = []
+        cens_bin: list[tuple[float, float, float, float, int]] = []
         for x, y, u, sigma_u, sat in q:
             corners = [(k, w) for k, w in self._lattice_corners(x, y) if w > 0]
             if not u > 0 or not any(self._rows[k].any() for k, _ in corners):
                 continue
-            tau = self._tau(u, sigma_u)
             lu = math.log(u)
-            low = ufl is not None and u <= ufl * (1 + 1e-9)
-            if not sat and not low:
-                w = 1.0 / (tau * tau)
-                rows = np.stack([self._rows[k] for k, _ in corners])
-                wts = np.array([wt for _, wt in corners])
-                _accumulate(rows, wts, lu, w, self.S1, self.S2)
-                self._obs.append((x, y, lu, w))
-                self.W += w
-                self.taus.append(tau)
-                self.samples_used += 1
-                continue
-            lng = np.log(np.maximum(self.green_row(x, y), _TINY))
-            if sat:
-                ls = math.log(usat) if usat is not None else lu
-                self.Lc += log_ndtr((self.l_mid[:, None] + lng[None, :] - ls) / tau)
-                self.n_censored += 1
-            else:
-                assert ufl is not None
-                self.Lc += log_ndtr((math.log(ufl) - self.l_mid[:, None] - lng[None, :]) / tau)
-                self.n_censored += 1
+            rel = float(sigma_u) / u
+            # Tobit censoring at fixed thresholds below the saturation level and above the
+            # darkest print (a threshold on the reading itself keeps the kept readings
+            # unbiased; near the flat top of the sensor curve they would not be otherwise)
+            sat = bool(sat) or (self._lc_hi is not None and lu >= self._lc_hi)
+            low = not sat and self._lc_lo is not None and lu <= self._lc_lo
             self.samples_used += 1
+            if not sat and not low:
+                if (
+                    open_bin
+                    and math.hypot(x - open_bin[0][0], y - open_bin[0][1]) > self.settings.bin_cm
+                ):
+                    self._flush_bin(open_bin)
+                    open_bin = []
+                open_bin.append((x, y, lu, rel * rel))
+                continue
+            side = 1 if sat else -1
+            if cens_bin and (
+                cens_bin[0][4] != side
+                or math.hypot(x - cens_bin[0][0], y - cens_bin[0][1]) > self.settings.bin_cm
+            ):
+                self._flush_censored(cens_bin)
+                cens_bin = []
+            cens_bin.append((x, y, lu, rel * rel, side))
+        self._flush_bin(open_bin)
+        self._flush_censored(cens_bin)
         self._post = None
         self._refined = None
 
@@ -536,9 +621,8 @@ class Bayes:
         tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
         sd = math.sqrt(tau_s**2 / s.stop_samples + s.model_error**2 + lvar)
         means = self.cand_lng[:, top].astype(float) + lmean[None, :]
-        usat, ufl = self.problem.u_saturation, self.problem.u_floor
-        hi = math.log(usat) if usat is not None else math.inf
-        lo = math.log(ufl) if ufl is not None else -math.inf
+        hi = self._lc_hi if self._lc_hi is not None else math.inf
+        lo = self._lc_lo if self._lc_lo is not None else -math.inf
         return mutual_information(means, w, sd, lo, hi)
 
     def travel_times(self) -> np.ndarray:

@@ -78,6 +78,16 @@ class BayesSettings:
             (log-uniform prior).
         n_strength: number of log-spaced strength values on that range.
         model_error: relative model error added in quadrature to each sample's sigma_u.
+        censor_gray_hi: readings at or above the level this many print levels below the
+            saturation level are right-censored there (see ``bayes``).
+        censor_gray_lo: readings at or below the level this many print levels above the
+            darkest print are left-censored there.
+        print_levels: gray levels between ``u_floor`` and ``u_saturation`` on the printed
+            floor (their quantization is a model error); None to ignore it.
+        bin_cm: consecutive uncensored samples within this distance are merged into one
+            measurement (their sensor noise averages, the model errors do not).
+        model_error_log: a further relative model error of ``model_error_log *
+            ln(u_saturation / u)`` (grows with the distance from the source).
         area_tol: A_epsilon, cm^2: stop when the ``credible`` region is smaller.
         credible: mass of the highest-posterior-density region (0.95).
         candidate_spacing: spacing of the candidate measurement points, cm.
@@ -106,6 +116,11 @@ class BayesSettings:
     strength_range: tuple[float, float] = (0.25, 4.0)
     n_strength: int = 48
     model_error: float = 0.03
+    model_error_log: float = 0.0
+    censor_gray_hi: float = 30.0
+    censor_gray_lo: float = 5.0
+    print_levels: float | None = 183.0
+    bin_cm: float = 2.0
     area_tol: float = 12.0
     credible: float = 0.95
     candidate_spacing: float = 8.0
