@@ -14,10 +14,10 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from groundstation.discovery.reciprocity import Reciprocity, region_area  # noqa: E402
+from groundstation.discovery.reciprocity import Reciprocity, region_area
 
 __all__ = ["fig4_reciprocity", "fig5_gradient", "fig_posterior", "fig_scorecard"]
 

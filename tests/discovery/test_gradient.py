@@ -16,7 +16,9 @@ from tests.discovery.reference import DenseGreen, box_mask
 def test_plane_gradient_is_exact_for_a_plane() -> None:
     pts = np.array([[10.0, 10.0], [7.0, 9.5], [9.0, 14.0]])
     vals = 2.0 + 0.3 * pts[:, 0] - 0.7 * pts[:, 1]
-    np.testing.assert_allclose(plane_gradient(pts, vals), [0.3, -0.7], rtol=1e-12)
+    g = plane_gradient(pts, vals)
+    assert g is not None
+    np.testing.assert_allclose(g, np.array([0.3, -0.7]), rtol=1e-12)
     assert plane_gradient(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), vals) is None
 
 
@@ -34,13 +36,13 @@ def test_six_actions_and_arcs() -> None:
     )
 
 
-def _strategy(**kw: float) -> Gradient:
+def _strategy(d: float = 15.0) -> Gradient:
     free = box_mask(40, 40)
     green = DenseGreen(box_mask(5, 5), 1.0)  # unused by Algorithm 2
     prob = DiscoveryProblem(
         free=free, h=2.0, green=green, start=(20.0, 20.0, 0.0), u_saturation=1.0, clearance_cm=4.0
     )
-    s = make_strategy("gradient", prob, GradientSettings(i_min=0.1, step=4.0, probe=3.0, **kw))
+    s = make_strategy("gradient", prob, GradientSettings(i_min=0.1, step=4.0, probe=3.0, d=d))
     assert isinstance(s, Gradient)
     return s
 
