@@ -410,6 +410,14 @@ class LinkManager:
         if self._reopen_on_loss():
             self._drop_transport()
             self._next_open = now + self.settings.reconnect_s
+        else:
+            # a kept (Zenoh) transport: the peer's session ended, the next one is a new peer
+            # (fresh sequence tracking and signing replay state, as after a reopen)
+            tr = self._transport
+            self._retire_decoder()
+            if tr is not None:
+                self._decoder = (DatagramDecoder(self.settings.key) if tr.datagram
+                                 else StreamDecoder(self.settings.key))
         self._update_state(now)
 
     def _send_hello(self) -> None:

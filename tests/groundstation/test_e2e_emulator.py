@@ -91,7 +91,8 @@ def _truth(path: Path) -> list[dict[str, object]]:
 class Ground:
     """Link + camera + tracker + log, driving the car on a gentle arc when the link is up."""
 
-    def __init__(self, link_url: str, log_path: Path, speed: float = 6.0) -> None:
+    def __init__(self, link_url: str, log_path: Path, speed: float = 6.0,
+                 key: bytes | None = None) -> None:
         self.speed = speed
         self.clock = RealClock()
         self.log = LogWriter(log_path, self.clock)
@@ -102,7 +103,7 @@ class Ground:
             self.events.append(ev)
             log.record_event(ev)
 
-        self.link = LinkManager(link_url, self.clock, LinkSettings(reconnect_s=0.2),
+        self.link = LinkManager(link_url, self.clock, LinkSettings(reconnect_s=0.2, key=key),
                                 on_frame=log.record_rx, on_tx=log.record_tx,
                                 on_event=on_event)
         self.tracker = TagTracker(load_testbed())
@@ -179,16 +180,22 @@ def _check_poses(poses: list[tuple[CameraFrame, tuple[float, float, float]]],
 
 
 @pytest.mark.timeout(180)
-def test_zenoh_link_camera_and_emulator_restart(tmp_path: Path, floor_toml: Path) -> None:
+def test_zenoh_signed_link_camera_and_emulator_restart(tmp_path: Path, floor_toml: Path
+                                                       ) -> None:
+    """A signed Zenoh link; the emulator process is stopped and a new one started (its
+    signing timestamps start again from 0: accepted on the new connection)."""
     port = _free_port()
     prefix = f"gs-e2e-{uuid.uuid4().hex[:8]}"
     link_url = f"zenoh://{prefix}?mode=peer&listen=tcp/127.0.0.1:{port}"
     emu_url = f"zenoh://{prefix}?mode=peer&connect=tcp/127.0.0.1:{port}"
-    ground = Ground(link_url, tmp_path / "gs.mcap")
+    key = bytes(range(100, 132))
+    (tmp_path / "key").write_bytes(key)
+    ground = Ground(link_url, tmp_path / "gs.mcap", key=key)   # a signed link
     emus: list[Emulator] = []
 
     def start(n: int) -> Emulator:
-        e = Emulator(["--link", emu_url, "--arena", str(ARENA), "--floor", str(floor_toml),
+        e = Emulator(["--link", emu_url, "--key", str(tmp_path / "key"),
+                      "--arena", str(ARENA), "--floor", str(floor_toml),
                       "--start", "40,30,60", "--camera-fps", "15", "--seed", str(n),
                       "--truth-log", str(tmp_path / f"truth{n}.jsonl")],
                      tmp_path / f"emu{n}.err")
