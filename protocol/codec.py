@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hmac
 import zlib
+from collections.abc import Callable
 from typing import NamedTuple
 
 from protocol.errors import ProtocolError, UsageError
@@ -53,6 +54,10 @@ _HELLO_TYPE = Hello.TYPE
 _SIZES: dict[int, frozenset[int]] = {
     t: frozenset(k for k in range(MAX_BODY) if payload_size_ok(c, k)) for t, c in BY_TYPE.items()
 }
+_SPECS: dict[int, tuple[bytes, frozenset[int], Callable[[bytes], Message]]] = {
+    t: (_SEEDS[t], _SIZES[t], c.from_payload) for t, c in BY_TYPE.items()
+}
+"""Per type byte: (schema seed, allowed payload lengths, payload parser), one lookup per frame."""
 _crc32 = zlib.crc32
 _tuple_new = tuple.__new__
 
@@ -209,10 +214,11 @@ class _Core:
             return
         tbyte = body[1]
         t = tbyte & 0x7F
-        seed = _SEEDS.get(t)
-        if seed is None:
+        spec = _SPECS.get(t)
+        if spec is None:
             stats.reject("malformed", f"unknown type: byte 1 = 0x{tbyte:02x}")
             return
+        seed, sizes, parse = spec
         end = n - CRC_SIZE
         if _crc32(seed, _crc32(body[:end])) != int.from_bytes(body[end:], "little"):
             stats.reject("crc_errors", f"crc mismatch: type 0x{t:02x}, {n} bytes")
@@ -238,14 +244,12 @@ class _Core:
         elif key is not None:
             stats.reject("unsigned", f"unsigned frame on a signed link: type 0x{t:02x}")
             return
-        cls = BY_TYPE[t]
-        payload = body[HEADER_SIZE:end]
-        if end - HEADER_SIZE not in _SIZES[t]:
-            stats.reject("malformed", f"length: {cls.__name__} payload of "
+        if end - HEADER_SIZE not in sizes:
+            stats.reject("malformed", f"length: {BY_TYPE[t].__name__} payload of "
                                       f"{end - HEADER_SIZE} bytes")
             return
         try:
-            msg = cls.from_payload(payload)
+            msg = parse(body[HEADER_SIZE:end])
         except UsageError as e:
             stats.reject("malformed", f"field: {e}")
             return
@@ -306,14 +310,34 @@ class StreamDecoder(_Core):
             process = self._process
             reject = self.stats.reject
             for chunk in parts:
-                if not chunk:
+                n = len(chunk)
+                if not n:
                     continue
-                if len(chunk) > MAX_ENCODED:
-                    reject("malformed", f"oversize: {len(chunk)} bytes without 0x00")
+                if n > MAX_ENCODED:
+                    reject("malformed", f"oversize: {n} bytes without 0x00")
                     continue
-                body = cobs_decode(chunk)
+                # cobs_decode(chunk), inlined: walk the chain of codes, zero them in a copy
+                i = chunk[0]
+                if i == n:
+                    body: bytes | None = chunk[1:]
+                elif i == 0xFF:
+                    body = _cobs_decode_slow(chunk)
+                else:
+                    buf2 = bytearray(chunk)
+                    while i < n:
+                        c = buf2[i]
+                        if c == 0xFF:
+                            break
+                        buf2[i] = 0
+                        i += c
+                    if i == n:
+                        body = bytes(buf2[1:])
+                    elif i < n:
+                        body = _cobs_decode_slow(chunk)
+                    else:
+                        body = None
                 if body is None:
-                    reject("malformed", f"cobs: invalid block code in {len(chunk)} bytes")
+                    reject("malformed", f"cobs: invalid block code in {n} bytes")
                     continue
                 process(body, b"\x00" + chunk + b"\x00", now, out)
         if len(rest) > MAX_ENCODED:
