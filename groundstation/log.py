@@ -201,6 +201,33 @@ def to_jsonable(obj: Any) -> Any:
     return repr(obj)
 
 
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _message_dict(msg: Any) -> Any:
+    """A protocol message (a flat frozen dataclass) as a JSON dict, fast: enums by name,
+    tuples as lists, bytes as base64; anything else through :func:`to_jsonable`."""
+    cls = type(msg)
+    names = _FIELDS.get(cls)
+    if names is None:
+        if not (dataclasses.is_dataclass(msg) and not isinstance(msg, type)):
+            return to_jsonable(msg)
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(msg))
+    out: dict[str, Any] = {}
+    for name in names:
+        v = getattr(msg, name)
+        if isinstance(v, enum.Enum):
+            v = v.name
+        elif isinstance(v, float):
+            if not math.isfinite(v):
+                v = None
+        elif not isinstance(v, int | str | tuple) or (
+                isinstance(v, tuple) and not all(type(x) is int for x in v)):
+            v = to_jsonable(v)
+        out[name] = v
+    return out
+
+
 def _stamp(wall_ns: int) -> dict[str, int]:
     sec, nsec = divmod(int(wall_ns), 1_000_000_000)
     return {"sec": max(sec, 0), "nsec": nsec}
@@ -269,8 +296,15 @@ class LogWriter:
             self._sequence[topic] = 0
 
     def write(self, topic: str, data: Mapping[str, Any], *, wall_ns: int | None = None) -> None:
-        """Write one JSON message on a registered topic, stamped ``wall_ns`` (default: now)."""
-        payload = json.dumps(to_jsonable(data), separators=(",", ":")).encode()
+        """Write one JSON message on a registered topic, stamped ``wall_ns`` (default: now).
+        ``data`` may hold dataclasses, enums, bytes, numpy values (see :func:`to_jsonable`)."""
+        self._write(topic, to_jsonable(data), wall_ns)
+
+    def _write(self, topic: str, data: Any, wall_ns: int | None) -> None:
+        try:
+            payload = json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
+        except (ValueError, TypeError):   # a NaN or an odd value slipped through: convert
+            payload = json.dumps(to_jsonable(data), separators=(",", ":")).encode()
         with self._lock:
             if self._closed:
                 raise ValueError("write to a closed LogWriter")
@@ -296,30 +330,30 @@ class LogWriter:
         """A tracker pose on ``/pose`` (foxglove.PoseInFrame) and ``/tracker/pose`` (cm)."""
         wall = self.wall_ns_of(pose.t)
         half = 0.5 * float(pose.theta)
-        self.write("/pose", {
+        self._write("/pose", {
             "timestamp": _stamp(wall),
             "frame_id": FLOOR_FRAME,
             "pose": {
                 "position": {"x": float(pose.x) / 100.0, "y": float(pose.y) / 100.0, "z": 0.0},
                 "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
             },
-        }, wall_ns=wall)
-        self.write("/tracker/pose", {"t": float(pose.t), "x": float(pose.x),
-                                     "y": float(pose.y), "theta": float(pose.theta), **extra},
-                   wall_ns=wall)
+        }, wall)
+        self._write("/tracker/pose", {"t": float(pose.t), "x": float(pose.x),
+                                      "y": float(pose.y), "theta": float(pose.theta),
+                                      **(to_jsonable(extra) if extra else {})}, wall)
 
     def _frame(self, topic: str, raw: bytes, msg: Any, t: float | None, seq: int | None,
                extra: Mapping[str, Any]) -> None:
-        t_now = self.clock.monotonic() if t is None else t
-        self.write(topic, {
+        t_now = self.clock.monotonic() if t is None else float(t)
+        self._write(topic, {
             "t": t_now,
             "seq": seq,
             "type": None if msg is None else type(msg).__name__,
             "raw_b64": base64.b64encode(bytes(raw)).decode("ascii"),
             "len": len(raw),
-            "msg": None if msg is None else to_jsonable(msg),
-            **extra,
-        }, wall_ns=self.wall_ns_of(t_now))
+            "msg": None if msg is None else _message_dict(msg),
+            **(to_jsonable(extra) if extra else {}),
+        }, self.wall_ns_of(t_now))
 
     def log_rx(self, raw: bytes, msg: Any, *, t: float | None = None, seq: int | None = None,
                **extra: Any) -> None:

@@ -127,6 +127,20 @@ def test_stock_reader_gets_nothing_from_a_truncated_log_but_read_log_does(tmp_pa
     assert len(got.records) >= 30
 
 
+def test_odd_values_still_give_valid_json(tmp_path: Path) -> None:
+    clock = VirtualClock()
+    path = tmp_path / "odd.mcap"
+    with LogWriter(path, clock) as log:
+        log.log_pose(_Pose(t=0.0, x=float("nan"), y=1.0, theta=0.0), note=b"\x01")
+        log.log_rx(b"\x00\x01", None, seq=None, extra={"k": float("inf")})
+    got = read_log(path)
+    assert got.complete
+    assert got.topic("/tracker/pose")[0].data["x"] is None
+    assert got.topic("/tracker/pose")[0].data["note"] == "AQ=="
+    rx = got.topic("/link/rx")[0].data
+    assert rx["msg"] is None and rx["type"] is None and rx["extra"] == {"k": None}
+
+
 def test_to_jsonable() -> None:
     import numpy as np
 
