@@ -55,6 +55,7 @@ __all__ = [
     "PoseLike",
     "iter_log",
     "read_log",
+    "repair_log",
     "to_jsonable",
 ]
 
@@ -526,3 +527,33 @@ def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogConten
     records = tuple(_iter(path, set(topics) if topics is not None else None, status))
     return LogContents(records=records, complete=bool(status["complete"]),
                        error=status["error"])
+
+
+def repair_log(src: str | Path, dst: str | Path) -> int:
+    """Copy what is readable of a (possibly truncated) log into a new, complete and indexed
+    MCAP at ``dst`` (same schemas, channels, times and sequence numbers), for tools that need
+    the summary section. Returns the number of messages copied."""
+    n = 0
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="groundstation repair_log")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        reader = StreamReader(f, validate_crcs=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema) and rec.id not in schema_ids:
+                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding,
+                                                                rec.data)
+                elif isinstance(rec, Channel) and rec.id not in channel_ids:
+                    channel_ids[rec.id] = writer.register_channel(
+                        rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                        rec.metadata)
+                elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
+                                       rec.publish_time, rec.sequence)
+                    n += 1
+        except (McapError, EOFError, ValueError, OSError):
+            pass
+        writer.finish()
+    return n

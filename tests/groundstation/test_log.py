@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 
 from groundstation.clock import VirtualClock
-from groundstation.log import LogWriter, read_log, to_jsonable
+from groundstation.log import LogWriter, read_log, repair_log, to_jsonable
 from protocol.codec import Encoder
 from protocol.messages import AdcBatch, Command, Mode, Status
 
@@ -125,6 +125,14 @@ def test_stock_reader_gets_nothing_from_a_truncated_log_but_read_log_does(tmp_pa
     assert not got.complete
     assert [r.data["i"] for r in got.records] == list(range(len(got.records)))
     assert len(got.records) >= 30
+    # repaired: a complete file the stock indexed reader opens, same messages and times
+    fixed = tmp_path / "fixed.mcap"
+    assert repair_log(truncated, fixed) == len(got.records)
+    with open(fixed, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    assert [json.loads(m.data)["i"] for _, _, m in msgs] == [r.data["i"] for r in got.records]
+    assert [m.log_time for _, _, m in msgs] == [r.log_time_ns for r in got.records]
+    assert {s.name for s, _, _ in msgs if s is not None} == {"groundstation.EstimatorSummary"}
 
 
 def test_odd_values_still_give_valid_json(tmp_path: Path) -> None:
