@@ -1,0 +1,216 @@
+"""Numerical core: HJ value function, Poisson factor/solve, and the hj_reachability peer.
+
+``python -m benchmarks --only numerics --out /tmp/x.md`` runs this section alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+ARENA = ROOT / "arenas" / "paper-like.toml"
+TARGET = (70.21, 70.21)
+MARGIN = 1.9 + 0.5  # the plan CLI's inflation at h = 1
+
+
+T = TypeVar("T")
+
+
+def _median_time(fn: Callable[[], T], n: int) -> tuple[float, T]:
+    ts = []
+    out = fn()  # warm-up run, not timed
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), out
+
+
+def _one_core() -> set[int] | None:
+    """Pin this process to one core (returns the previous affinity)."""
+    try:
+        prev = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(prev)})
+        return prev
+    except (AttributeError, OSError):
+        return None
+
+
+def _jit_compile_s() -> float:
+    """Compile time of the kernels in a fresh process with an empty numba cache."""
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        code = ("import time; t=time.perf_counter(); import groundstation.paths, groundstation.hj as h;"
+                " h.warm_up(); print(time.perf_counter()-t)")
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                           timeout=600, cwd=ROOT, check=True)
+        return float(r.stdout.strip().splitlines()[-1])
+
+
+def _peer(timeout_s: float) -> dict[str, float] | str:
+    """hj_reachability on the same grid, one core, in a subprocess."""
+    try:
+        import hj_reachability  # noqa: F401
+    except ImportError:
+        return "hj_reachability is not installed (pip install -e '.[bench]')"
+    env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
+               "intra_op_parallelism_threads=1", JAX_PLATFORMS="cpu", OMP_NUM_THREADS="1")
+    code = "from benchmarks.bench_numerics import _peer_main; _peer_main()"
+    try:
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, timeout=timeout_s, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return f"did not finish within {timeout_s:.0f} s"
+    if r.returncode != 0:
+        tail = (r.stderr.strip().splitlines() or ["?"])[-1]
+        return f"failed: {tail}"
+    return dict(json.loads(r.stdout.strip().splitlines()[-1]))
+
+
+def _peer_main() -> None:
+    """Reach-avoid tube with hj_reachability to convergence; prints JSON timings."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    from groundstation.arena import clearance, load_arena
+
+    rho = 15.0
+    arena = load_arena(ARENA)
+
+    class Car(hj.ControlAndDisturbanceAffineDynamics):  # type: ignore[misc,unused-ignore]
+        def __init__(self) -> None:
+            super().__init__("min", "max", hj.sets.Box(jnp.array([-1.0 / rho]), jnp.array([1.0 / rho])),
+                             hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+
+        def open_loop_dynamics(self, state: Any, time: Any) -> Any:
+            return jnp.array([jnp.cos(state[2]), jnp.sin(state[2]), 0.0])
+
+        def control_jacobian(self, state: Any, time: Any) -> Any:
+            return jnp.array([[0.0], [0.0], [1.0]])
+
+        def disturbance_jacobian(self, state: Any, time: Any) -> Any:
+            return jnp.zeros((3, 1))
+
+    n, nth = 141, 72
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.array([0.0, 0.0, 0.0]), jnp.array([140.0, 140.0, 2 * np.pi])),
+        (n, n, nth + 1), periodic_dims=2)
+    # grid axes are (x, y, theta); our arrays are (y, x)
+    cl = clearance(arena, 1.0).T  # (x, y)
+    X, Y = np.meshgrid(np.arange(n) * 1.0, np.arange(n) * 1.0, indexing="ij")
+    target = np.hypot(X - TARGET[0], Y - TARGET[1]) - 2.0
+    obstacle = MARGIN - cl
+    tv = jnp.asarray(np.repeat(target[:, :, None], grid.shape[2], axis=2))
+    ov = jnp.asarray(np.repeat(obstacle[:, :, None], grid.shape[2], axis=2))
+    settings = hj.SolverSettings.with_accuracy(
+        "low", value_postprocessor=lambda t, v: jnp.maximum(jnp.minimum(v, tv), ov))
+    dyn = Car()
+    values = jnp.maximum(tv, ov)
+    tte = np.full(grid.shape, np.inf)
+    t0 = time.perf_counter()
+    t = 0.0
+    chunk = 5.0
+    inside = np.asarray(values) <= 0
+    tte[inside] = 0.0
+    stalls = 0
+    while t < 600.0:
+        values = hj.step(settings, dyn, grid, -t, values, -(t + chunk))
+        t += chunk
+        now = np.asarray(values) <= 0
+        new = now & ~inside
+        tte[new] = t
+        inside = now
+        stalls = stalls + 1 if not new.any() else 0
+        if stalls >= 3:
+            break
+    dt = time.perf_counter() - t0
+    k = round(math.radians(45.0) / (2 * np.pi / nth))
+    print(json.dumps({"seconds": dt, "horizon": t, "tte_15_15_45": float(tte[15, 15, k])}))
+
+
+def _poisson_times(cls: Any, settings: Any, free: np.ndarray, h: float) -> tuple[float, float]:
+    tf, solver = _median_time(lambda: cls(free, h, settings), 3)
+    ts, _ = _median_time(lambda: solver.solve(TARGET), 10)
+    return tf, ts
+
+
+def run() -> str:
+    from groundstation.arena import free_mask, inflate, load_arena
+    from groundstation.hj import HJSettings, solve_value_function, warm_up
+    from groundstation.paths import extract_path
+    from groundstation.poisson import PoissonSettings, PoissonSolver
+
+    rows: list[tuple[str, str, str, str, str]] = []
+    jit = _jit_compile_s()
+    prev = _one_core()
+    try:
+        warm_up()
+        arena = load_arena(ARENA)
+        free = inflate(arena, 1.0, MARGIN)
+        grid = "141 x 141 x 72"
+        t_sl, vf_sl = _median_time(lambda: solve_value_function(free, 1.0, TARGET, HJSettings()), 5)
+        t_up, vf_up = _median_time(
+            lambda: solve_value_function(free, 1.0, TARGET, HJSettings(scheme="upwind")), 3)
+        sl_passes = vf_sl.passes
+        up_passes = vf_up.passes
+        rows.append((f"HJ semi-Lagrangian, paper-like, warm, 1 core ({sl_passes} passes)", grid,
+                     f"{t_sl * 1e3:.0f} ms", f"upwind {t_up * 1e3:.0f} ms ({up_passes} passes)",
+                     f"{t_up / t_sl:.2f}x faster"))
+        rows.append(("HJ kernels JIT compile (fresh cache, both schemes)", "tiny", f"{jit:.1f} s",
+                     "-", "-"))
+        start = (15.0, 15.0, math.radians(45.0))
+        t_path, p = _median_time(lambda: extract_path(vf_sl, start), 5)
+        rows.append(("path (16)-(17) from (15, 15, 45 deg)", grid, f"{t_path * 1e3:.1f} ms",
+                     "-", f"length {p.length:.1f} cm"))
+        for h, n in ((1.0, 141), (0.25, 561)):
+            fm = free_mask(arena, h)
+            res = {spec: _poisson_times(PoissonSolver, PoissonSettings(permc_spec=spec), fm, h)
+                   for spec in ("MMD_AT_PLUS_A", "COLAMD")}
+            (tf, ts), (bf, bs) = res["MMD_AT_PLUS_A"], res["COLAMD"]
+            rows.append(("Poisson factor (SuperLU, MMD_AT_PLUS_A)", f"{n} x {n}",
+                         f"{tf * 1e3:.0f} ms", f"COLAMD {bf * 1e3:.0f} ms", f"{bf / tf:.2f}x"))
+            rows.append(("Poisson solve (one point source)", f"{n} x {n}", f"{ts * 1e3:.2f} ms",
+                         f"COLAMD {bs * 1e3:.2f} ms", f"{bs / ts:.2f}x"))
+    finally:
+        if prev is not None:
+            os.sched_setaffinity(0, prev)
+    peer = _peer(timeout_s=900.0)
+    if isinstance(peer, dict):
+        rows.append(("peer: hj_reachability (JAX CPU, 1 core) reach-avoid tube to convergence",
+                     grid, f"{peer['seconds']:.1f} s", f"ours {t_sl * 1e3:.0f} ms",
+                     f"{peer['seconds'] / t_sl:.0f}x slower"))
+        ours = float(vf_sl.value_at(np.array([start]))[0])
+        peer_note = (f"hj_reachability's time to reach from (15, 15, 45 deg), at the 5 s "
+                     f"granularity of its tube: {peer['tte_15_15_45']:.0f}; ours {ours:.1f} cm.")
+    else:
+        rows.append(("peer: hj_reachability", grid, "-", "-", peer))
+        peer_note = ""
+    lines = [
+        "## Numerical core (HJ value function, Poisson)",
+        "",
+        "Paper-like arena (obstacles inflated by 1.9 + 0.5 cm), target (70.21, 70.21), "
+        "rho = 15 cm, 1 cm x 5 deg, solver tolerance 0.01 cm. HJ and Poisson timings pinned "
+        "to one core; HJ times include the viability pass and exclude JIT compilation.",
+        "",
+        "| what | grid | median | baseline (same run) | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows]
+    if peer_note:
+        lines += ["", peer_note]
+    return "\n".join(lines)
