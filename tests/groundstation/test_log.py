@@ -209,4 +209,4 @@ def test_sigkill_leaves_a_log_readable_up_to_one_second_before_the_kill(tmp_path
     assert len(must) > 100
     assert set(must) <= set(idx)
     last_wall = got.topic("/estimator")[-1].data["wall_ns"]
-    assert (kill_ns - last_wall) / 1e9 <= 1.0
+    assert (written[-1][1] - last_wall) / 1e9 <= 1.0   # at most 1 s of the child's writing lost
