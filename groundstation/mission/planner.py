@@ -33,9 +33,12 @@ class PlannerSettings:
     """Heading spacing, degrees."""
     rho: float = 15.0
     """Minimum turning radius used for planning, cm (the car's limit, or a bit more)."""
-    inflation: float = 5.5
+    inflation: float = 6.0
     """Clearance the tag centre keeps from obstacles and walls, cm (the car's corner is at
     sqrt(3.5^2 + 1.9^2) = 4 cm from it)."""
+    min_passage_nodes: int = 3
+    """Passages of the inflated free region narrower than this many nodes are closed (a
+    morphological opening): the car cannot follow a path through a one-node slot."""
     ds: float = 0.5
     """Path step, cm."""
     probe: float = 2.0
@@ -44,17 +47,34 @@ class PlannerSettings:
     """Value functions kept (LRU)."""
 
 
+def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
+    """phi at ``poses`` (m, 3): trilinear, or the nearest node's value where the trilinear
+    stencil touches an unreached node (a narrow passage one or two nodes wide, where the
+    interpolation alone would close the way)."""
+    v = vf.value_at(poses)
+    bad = ~(v < 0.5 * vf.big)
+    if np.any(bad):
+        nt, ny, nx = vf.phi.shape
+        q = poses[bad]
+        k = np.round(q[:, 2] / vf.dtheta).astype(np.int64) % nt
+        i = np.clip(np.round(q[:, 1] / vf.h).astype(np.int64), 0, ny - 1)
+        j = np.clip(np.round(q[:, 0] / vf.h).astype(np.int64), 0, nx - 1)
+        v = v.copy()
+        v[bad] = vf.phi[k, i, j]
+    return v
+
+
 def trace_path(vf: ValueFunction, pose: tuple[float, float, float], rho: float,
                ds: float = 0.5, probe: float = 2.0, max_factor: float = 3.0) -> np.ndarray | None:
     """The optimal path (n, 3) from ``pose`` to ``vf.target``, or None if unreachable."""
     x, y, th = pose
     big = 0.5 * vf.big
-    phi0 = float(vf.value_at(np.array([[x, y, th]]))[0])
+    phi0 = float(_values(vf, np.array([[x, y, th]]))[0])
     if not phi0 < big:
         return None
     tx, ty = vf.target
     r_t = max(vf.target_radius, 1.0)
-    ks = np.array([-1.0 / rho, 0.0, 1.0 / rho])
+    ks = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) / rho
     pts = [(x, y, th)]
     n_max = int(max_factor * phi0 / ds) + 50
     for _ in range(n_max):
@@ -65,22 +85,25 @@ def trace_path(vf: ValueFunction, pose: tuple[float, float, float], rho: float,
             n = int(max(0.0, along) / ds)
             pts.extend((x + (i + 1) * ds * c, y + (i + 1) * ds * sn, th) for i in range(n))
             return np.array(pts)
-        # candidate poses after `probe` cm with each control
-        cand = np.empty((3, 3))
-        for i, k in enumerate(ks):
-            if k == 0.0:
-                cand[i] = (x + probe * math.cos(th), y + probe * math.sin(th), th)
-            else:
-                t2 = th + k * probe
-                cand[i] = (x + (math.sin(t2) - math.sin(th)) / k,
-                           y - (math.cos(t2) - math.cos(th)) / k, t2)
-        vals = vf.value_at(cand)
-        # prefer straight on ties (less chatter)
-        vals[1] -= 1e-9
-        j = int(np.argmin(vals))
-        if not vals[j] < big:
+        k = math.nan
+        # compare the controls' arcs of `probe` cm; closer looks where the passage is narrow
+        for pr in (probe, 0.5 * probe, ds):
+            cand = np.empty((len(ks), 3))
+            for i, kk in enumerate(ks):
+                if kk == 0.0:
+                    cand[i] = (x + pr * math.cos(th), y + pr * math.sin(th), th)
+                else:
+                    t2 = th + kk * pr
+                    cand[i] = (x + (math.sin(t2) - math.sin(th)) / kk,
+                               y - (math.cos(t2) - math.cos(th)) / kk, t2)
+            vals = _values(vf, cand)
+            vals[2] -= 1e-9           # prefer straight on ties (less chatter)
+            j = int(np.argmin(vals))
+            if vals[j] < big:
+                k = float(ks[j])
+                break
+        if math.isnan(k):
             return None
-        k = float(ks[j])
         if k == 0.0:
             x, y = x + ds * math.cos(th), y + ds * math.sin(th)
         else:
@@ -97,7 +120,14 @@ class HJPlanner:
     def __init__(self, arena: Arena, settings: PlannerSettings = PlannerSettings()) -> None:
         self.arena = arena
         self.s = settings
-        self.free = inflate(arena, settings.h, settings.inflation)
+        free = inflate(arena, settings.h, settings.inflation)
+        if settings.min_passage_nodes > 1:
+            from scipy.ndimage import binary_opening
+
+            r = settings.min_passage_nodes // 2
+            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+            free = binary_opening(free, structure=(xx * xx + yy * yy) <= r * r + r)
+        self.free = free
         self.hj = HJSettings(rho=settings.rho, dtheta_deg=settings.dtheta_deg)
         self._cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
         self._lock = threading.Lock()
@@ -136,12 +166,32 @@ class HJPlanner:
 
     def extract(self, prepared: ValueFunction, pose: tuple[float, float, float]
                 ) -> PathPlan | None:
-        p = trace_path(prepared, pose, self.s.rho, self.s.ds, self.s.probe)
+        """The optimal path from ``pose``: :func:`groundstation.paths.extract_path` (the
+        numerics' integrator of (16)-(17)), falling back to :func:`trace_path`."""
+        p: np.ndarray | None = None
+        try:
+            from groundstation.paths import extract_path
+
+            res = extract_path(prepared, pose, clearance=self._clearance)
+            if res.reached and len(res.poses) >= 2:
+                p = np.asarray(res.poses, dtype=float)
+                if math.hypot(p[0, 0] - pose[0], p[0, 1] - pose[1]) > 1e-6:
+                    p = np.vstack([np.asarray(pose, dtype=float)[None, :], p])
+        except ImportError:   # pragma: no cover - older trees
+            p = None
+        if p is None:
+            p = trace_path(prepared, pose, self.s.rho, self.s.ds, self.s.probe)
         if p is None or len(p) < 2:
             return None
         seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
         clr = clearance_at(self.arena, p[:, :2])
         return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target)
+
+    def _clearance(self, pts: np.ndarray) -> np.ndarray:
+        """Clearance beyond the planner's inflation less 1.5 cm (> 0: the tag centre may be
+        there; the controller still keeps 4 cm)."""
+        return (clearance_at(self.arena, np.asarray(pts, dtype=float)[:, :2])
+                - (self.s.inflation - 1.5))
 
     def backoff(self, prepared: ValueFunction, pose: tuple[float, float, float],
                 clearance_min: float = 4.2) -> tuple[float, float] | None:

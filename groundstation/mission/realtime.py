@@ -41,6 +41,10 @@ class RealtimeOptions:
     """Give up when no pose and no frame arrived within this time, s."""
     stop_repeats: int = 5
     """Stop commands sent on exit."""
+    camera_latency_s: float = 0.045
+    """Time from a frame's exposure to its arrival at the ground station, wall s (encoding,
+    transmission, decoding); poses are dated back by it. Measured on the emulator's MJPEG
+    stream: ~45 ms (pose stamps vs. the truth log)."""
 
 
 class _Camera(threading.Thread):
@@ -143,6 +147,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         lm.send(Command(cmd_id[0], k, v))
         ex.record.commands += 1
 
+    cam_latency = options.camera_latency_s * speedup   # in the ground station's clock
     t_start = clock.monotonic()
     next_cmd = t_start
     next_stats = t_start
@@ -158,7 +163,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     p = poses.get_nowait()
                 except queue.Empty:
                     break
-                ex.on_pose(Pose(p.x, p.y, p.theta, p.t))
+                ex.on_pose(Pose(p.x, p.y, p.theta, p.t - cam_latency))
                 if log is not None:
                     log.log_pose(p)
             now = clock.monotonic()

@@ -51,6 +51,7 @@ def run_case(prep: Prepared, tmp: Path, link: str, extra: list[str] | None = Non
             s = mission(prep, emu, log, lines=lines)
         finally:
             emu.stop()
+            (tmp / "mission.txt").write_text("\n".join(lines) + "\n")
     return s, truth, log, lines
 
 
