@@ -30,13 +30,14 @@ N_FRAMES = 40
 
 
 def _median_time(f: Callable[[], None], n: int, runs: int = RUNS) -> float:
-    """Median over ``runs`` of the mean time per call over ``n`` calls, seconds."""
+    """Median time per call (seconds) over ``runs`` x ``n`` timed calls: robust to the load
+    bursts of a shared machine."""
     out = []
     for _ in range(runs):
-        t0 = time.perf_counter()
         for _ in range(n):
+            t0 = time.perf_counter()
             f()
-        out.append((time.perf_counter() - t0) / n)
+            out.append(time.perf_counter() - t0)
     return statistics.median(out)
 
 
@@ -194,8 +195,8 @@ def run() -> str:
         "",
         f"Tracker on the emulator's camera frames ({N_FRAMES} frames of a drive; full frame = "
         "corner markers + tag with a fresh homography; region of interest = the tag only, "
-        "around the last pose). Median of "
-        f"{RUNS} runs of the mean time per call.",
+        "around the last pose). Median of the per-call times over "
+        f"{RUNS} runs (the log row: median of {RUNS} batches of 2000 frames).",
         "",
         "| what | size | median | baseline | baseline median | ratio |",
         "|---|---|---|---|---|---|",
