@@ -404,13 +404,14 @@ class LinkManager:
     def _on_transport_lost(self, now: float, detail: str) -> None:
         if self._transport is None:
             return
-        if not self._transport_lost:
+        first = not self._transport_lost
+        if first:
             self._emit(now, "transport_lost", detail)
         self._transport_lost = True
         if self._reopen_on_loss():
             self._drop_transport()
             self._next_open = now + self.settings.reconnect_s
-        else:
+        elif first:
             # a kept (Zenoh) transport: the peer's session ended, the next one is a new peer
             # (fresh sequence tracking and signing replay state, as after a reopen)
             tr = self._transport
