@@ -319,6 +319,22 @@ class LinkManager:
             since_rx_s=None if self._last_rx is None else now - self._last_rx,
             peer_boot_id=self.peer_boot_id, counts_by_type=dict(self._by_type))
 
+    def retarget(self, url: str) -> None:
+        """Use ``url`` from now on (a restarted emulator's new pty path, another radio): the
+        current transport is closed and the new one opened at once (then retried every
+        ``reconnect_s``). Statistics carry on."""
+        if self._closed:
+            raise ValueError("retarget on a closed LinkManager")
+        now = self.clock.monotonic()
+        self.url = url
+        if self._transport is not None:
+            self._drop_transport()
+            self._emit(now, "transport_lost", f"retarget to {url}")
+        self._transport_lost = False
+        self._next_open = now
+        self._try_open(now)
+        self._update_state(now)
+
     def close(self) -> None:
         """Close the transport; the manager stays closed."""
         if self._closed:

@@ -241,8 +241,25 @@ def test_serial_unplug_and_replug_reconnects(tmp_path: Path) -> None:
     assert _until(lambda: link.state is LinkState.UP, step2, 20)
     assert link.snapshot().reconnects == 1
     assert any(isinstance(m, Hello) for m in car2.received)   # we said hello again
-    link.close()
+    # a restarted emulator process comes up on another pty: retarget the link there
+    master3 = open_transport("pty://", role="car")
+    car3 = Car(master3, boot_id=6)
     master2.close()
+    link.retarget(master3.slave_path)  # type: ignore[attr-defined]
+    car3.hello()
+
+    def step3() -> None:
+        link.poll(0.01)
+        car3.service()
+        if time.monotonic() - last[0] > 0.05:
+            last[0] = time.monotonic()
+            car3.send(_status(3))
+
+    assert _until(lambda: link.state is LinkState.UP and link.peer_boot_id == 6, step3, 20)
+    assert link.snapshot().reconnects == 2 and link.snapshot().restarts == 1
+    assert link.url == master3.slave_path  # type: ignore[attr-defined]
+    link.close()
+    master3.close()
 
 
 def _free_port() -> int:
