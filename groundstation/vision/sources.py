@@ -351,8 +351,10 @@ class ZenohImageSource(_LiveSource):
 
     _ALLOWED = frozenset({"mode", "listen", "connect"})
 
-    def __init__(self, url: str, clock: Clock, *, stall_s: float = 2.0) -> None:
-        super().__init__(url, clock, reconnect_s=0.0, stall_s=stall_s)
+    def __init__(self, url: str, clock: Clock, *, stall_s: float = 2.0,
+                 reconnect_s: float = 0.0) -> None:
+        # reconnect_s is accepted for a uniform open_source() but unused: Zenoh reconnects
+        super().__init__(url, clock, reconnect_s=reconnect_s, stall_s=stall_s)
         import zenoh
 
         rest = url.split("://", 1)[1]
@@ -415,7 +417,7 @@ def open_source(url: str, clock: Clock | None = None, **kwargs: Any) -> FrameSou
             raise SourceError(f"{url}: device index must be a number")
         return VideoCaptureSource(int(idx), clk, url=u, live=True, **kwargs)
     if scheme == "push":
-        return PushSource(u, clk)
+        return PushSource(u, clk, maxlen=int(kwargs.get("maxlen", 0)))
     if scheme == "zenoh":
         return ZenohImageSource(u, clk, **kwargs)
     if scheme in ("http", "https", "rtsp", "rtmp", "udp", "tcp"):
