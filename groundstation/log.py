@@ -8,6 +8,7 @@ topic                  schema                  one message per
 =====================  ======================  ================================================
 ``/pose``              ``foxglove.PoseInFrame`` accepted tracker pose (metres, quaternion)
 ``/tracker/pose``      ``groundstation.Pose``   accepted tracker pose (cm, rad, tracker details)
+``/tracker/frame``     ``groundstation.TrackFrame`` every camera frame: tracker status, region
 ``/link/rx``           ``groundstation.Frame``  received frame: raw bytes (base64) and decoded
 ``/link/tx``           ``groundstation.Frame``  sent frame (commands, pings): raw and decoded
 ``/link/stats``        ``groundstation.LinkStats`` link statistics snapshot
@@ -142,6 +143,21 @@ LINK_STATS_SCHEMA: dict[str, Any] = {
     "additionalProperties": True,
 }
 
+TRACK_SCHEMA: dict[str, Any] = {
+    "title": "groundstation.TrackFrame",
+    "description": "What the tracker made of one camera frame",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "capture time, s, ground-station clock"},
+        "status": {"type": "string", "description": "roi, full, lost, rejected, no_homography"},
+        "markers_seen": {"type": "integer"},
+        "homography_updated": {"type": "boolean"},
+        "roi": {"type": ["array", "null"], "description": "[x0, y0, x1, y1] px"},
+        "candidate": {"type": ["object", "null"], "description": "a rejected pose"},
+    },
+    "additionalProperties": True,
+}
+
 ESTIMATOR_SCHEMA: dict[str, Any] = {
     "title": "groundstation.EstimatorSummary",
     "type": "object",
@@ -152,6 +168,7 @@ ESTIMATOR_SCHEMA: dict[str, Any] = {
 _STANDARD_CHANNELS: dict[str, dict[str, Any]] = {
     "/pose": POSE_IN_FRAME_SCHEMA,
     "/tracker/pose": POSE_SCHEMA,
+    "/tracker/frame": TRACK_SCHEMA,
     "/link/rx": FRAME_SCHEMA,
     "/link/tx": FRAME_SCHEMA,
     "/link/stats": LINK_STATS_SCHEMA,
@@ -342,6 +359,23 @@ class LogWriter:
         self._write("/tracker/pose", {"t": float(pose.t), "x": float(pose.x),
                                       "y": float(pose.y), "theta": float(pose.theta),
                                       **(to_jsonable(extra) if extra else {})}, wall)
+
+    def log_track(self, result: Any, **extra: Any) -> None:
+        """One tracker result (:class:`groundstation.vision.tracker.TrackResult`): every frame
+        on ``/tracker/frame`` (status, region, rejected candidate), and its pose, if any, on
+        ``/pose`` and ``/tracker/pose`` (with the status)."""
+        cand = result.candidate
+        self._write("/tracker/frame", {
+            "t": float(result.t), "status": str(result.status),
+            "markers_seen": int(result.markers_seen),
+            "homography_updated": bool(result.homography_updated),
+            "roi": None if result.roi is None else [int(v) for v in result.roi],
+            "candidate": None if cand is None else {"x": float(cand.x), "y": float(cand.y),
+                                                    "theta": float(cand.theta)},
+            **(to_jsonable(extra) if extra else {}),
+        }, self.wall_ns_of(float(result.t)))
+        if result.pose is not None:
+            self.log_pose(result.pose, status=str(result.status), **extra)
 
     def _frame(self, topic: str, raw: bytes, msg: Any, t: float | None, seq: int | None,
                extra: Mapping[str, Any]) -> None:

@@ -135,6 +135,27 @@ def test_stock_reader_gets_nothing_from_a_truncated_log_but_read_log_does(tmp_pa
     assert {s.name for s, _, _ in msgs if s is not None} == {"groundstation.EstimatorSummary"}
 
 
+def test_tracker_results_are_logged_frame_by_frame(tmp_path: Path) -> None:
+    from groundstation.vision.tracker import Pose, TrackResult
+
+    clock = VirtualClock(start=1.0)
+    path = tmp_path / "track.mcap"
+    with LogWriter(path, clock) as log:
+        log.log_track(TrackResult(t=1.0, status="full", pose=Pose(1.0, 10.0, 20.0, 0.5),
+                                  homography_updated=True, markers_seen=5))
+        log.log_track(TrackResult(t=1.1, status="lost", roi=(1, 2, 30, 40), markers_seen=0))
+        log.log_track(TrackResult(t=1.2, status="rejected",
+                                  candidate=Pose(1.2, 90.0, 20.0, 0.5), markers_seen=5))
+    got = read_log(path)
+    frames = [r.data for r in got.topic("/tracker/frame")]
+    assert [f["status"] for f in frames] == ["full", "lost", "rejected"]
+    assert frames[1]["roi"] == [1, 2, 30, 40] and frames[2]["candidate"]["x"] == 90.0
+    assert [r.data["status"] for r in got.topic("/tracker/pose")] == ["full"]
+    assert len(got.topic("/pose")) == 1
+    assert got.topic("/tracker/frame")[1].log_time_ns - got.topic("/tracker/frame")[0].log_time_ns \
+        == 100_000_000
+
+
 def test_odd_values_still_give_valid_json(tmp_path: Path) -> None:
     clock = VirtualClock()
     path = tmp_path / "odd.mcap"
