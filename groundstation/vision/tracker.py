@@ -101,6 +101,10 @@ class Detection:
     ids: np.ndarray
     corners: np.ndarray
 
+    def all(self, marker_id: int) -> list[np.ndarray]:
+        """Every detection of ``marker_id`` (a printed copy or a reflection adds more)."""
+        return [self.corners[int(i)] for i in np.flatnonzero(self.ids == marker_id)]
+
     def get(self, marker_id: int) -> np.ndarray | None:
         hit = np.flatnonzero(self.ids == marker_id)
         return None if hit.size == 0 else self.corners[int(hit[0])]
@@ -403,6 +407,20 @@ class TagTracker:
         x, y, theta, _ = fit_pose(pts, tag.size)
         return Pose(t=t, x=x, y=y, theta=theta)
 
+    def _choose(self, det: Detection, t: float) -> tuple[Pose | None, Pose | None]:
+        """(the plausible tag pose nearest the last one or None, the first candidate or
+        None when the tag is not in ``det``)."""
+        poses = [self._pose_from(c, t) for c in det.all(self.testbed.roof_tag.id)]
+        if not poses:
+            return None, None
+        ok = [p for p in poses if self._plausible(p)]
+        if not ok:
+            return None, poses[0]
+        last = self._state.last
+        if last is None or len(ok) == 1:
+            return ok[0], ok[0]
+        return min(ok, key=lambda p: math.hypot(p.x - last.x, p.y - last.y)), ok[0]
+
     def _plausible(self, pose: Pose) -> bool:
         last = self._state.last
         if last is None:
@@ -428,7 +446,6 @@ class TagTracker:
         """Track the tag in one frame captured at clock time ``t``."""
         gray = _gray(image)
         st, s = self._state, self.settings
-        tag_id = self.testbed.roof_tag.id
         roi: tuple[int, int, int, int] | None = None
         last = st.last
         refresh_due = t - st.H_time >= s.homography_refresh
@@ -439,15 +456,12 @@ class TagTracker:
             if x1 - x0 >= 8 and y1 - y0 >= 8:
                 crop = gray[y0:y1, x0:x1]
                 det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
-                corners = det.get(tag_id)
-                if corners is None:
+                if not det.all(self.testbed.roof_tag.id):
                     det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
-                    corners = det.get(tag_id)
-                if corners is not None:
-                    pose = self._pose_from(corners, t)
-                    if self._plausible(pose):
-                        return self._finish(TrackResult(t=t, status="roi", pose=pose, roi=roi,
-                                                        markers_seen=len(det.ids)))
+                pose, _ = self._choose(det, t)
+                if pose is not None:
+                    return self._finish(TrackResult(t=t, status="roi", pose=pose, roi=roi,
+                                                    markers_seen=len(det.ids)))
         # full frame: corner markers and tag
         det = detect_markers(self.fast_detector, gray, (0, 0), self.calibration)
         if not self._expected <= set(det.ids.tolist()):
@@ -462,13 +476,12 @@ class TagTracker:
         if st.H is None:
             return self._finish(TrackResult(t=t, status="no_homography", roi=roi,
                                             markers_seen=len(det.ids)))
-        corners = det.get(tag_id)
-        if corners is None:
+        pose, candidate = self._choose(det, t)
+        if candidate is None:
             return self._finish(TrackResult(t=t, status="lost", homography_updated=updated,
                                             roi=roi, markers_seen=len(det.ids)))
-        pose = self._pose_from(corners, t)
-        if not self._plausible(pose):
-            return self._finish(TrackResult(t=t, status="rejected", candidate=pose,
+        if pose is None:
+            return self._finish(TrackResult(t=t, status="rejected", candidate=candidate,
                                             homography_updated=updated, roi=roi,
                                             markers_seen=len(det.ids)))
         return self._finish(TrackResult(t=t, status="full", pose=pose,

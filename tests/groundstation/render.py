@@ -110,8 +110,8 @@ def _marker_quad_3d(center: tuple[float, float], size: float, theta: float, z: f
 
 def render(testbed: Testbed, camera: Camera, pose: tuple[float, float, float] | None, *,
            background: int = 160, noise: float = 0.0, blur: float = 0.0,
-           rng: np.random.Generator | None = None, hide_corners: tuple[int, ...] = ()
-           ) -> np.ndarray:
+           rng: np.random.Generator | None = None, hide_corners: tuple[int, ...] = (),
+           extra_tags: tuple[tuple[float, float, float], ...] = ()) -> np.ndarray:
     """A gray frame of the corner markers and (if ``pose`` = (x, y, theta rad)) the roof tag.
 
     Each marker is warped through the projection of its 3D corners (exact for an
@@ -124,10 +124,9 @@ def render(testbed: Testbed, camera: Camera, pose: tuple[float, float, float] | 
             continue
         quad = camera.project(_marker_quad_3d(m.center, m.size, 0.0, 0.0))
         _paste(frame, marker_template(testbed, m.id), quad)
-    if pose is not None:
-        tag = testbed.roof_tag
-        quad = camera.project(_marker_quad_3d((pose[0], pose[1]), tag.size, pose[2],
-                                              tag.height))
+    tag = testbed.roof_tag
+    for p in ((pose,) if pose is not None else ()) + tuple(extra_tags):
+        quad = camera.project(_marker_quad_3d((p[0], p[1]), tag.size, p[2], tag.height))
         _paste(frame, marker_template(testbed, tag.id), quad)
     if blur > 0:
         frame = cv2.GaussianBlur(frame, (0, 0), blur)

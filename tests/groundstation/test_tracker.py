@@ -228,3 +228,21 @@ def test_thorough_detector_takes_over_when_the_fast_one_misses() -> None:
     res = tr.process(render(TESTBED, cam, (50.3, 79.8, -0.69), noise=2.0), 1 / 30)
     assert res.status == "roi" and res.pose is not None
     assert _err((res.pose.x, res.pose.y, res.pose.theta), 50.3, 79.8, -0.69)[0] < 0.1
+
+
+def test_a_second_copy_of_the_tag_does_not_capture_the_track() -> None:
+    """Another tag with the car's id (a spare, a printout) far away: the tracker keeps the
+    copy consistent with the car's motion, in full frame and in the region of interest."""
+    cam = overhead_camera(TESTBED)
+    spare = ((110.0, 110.0, 2.0),)
+    tr = TagTracker(TESTBED)
+    x, y, th = 30.0, 40.0, 0.2
+    res = tr.process(render(TESTBED, cam, (x, y, th)), 0.0)
+    assert res.pose is not None and abs(res.pose.x - x) < 0.1
+    for i in range(1, 8):
+        x += 0.5
+        t = i / 30 if i < 5 else 5.0 + i   # the last frames: too old for the ROI
+        res = tr.process(render(TESTBED, cam, (x, y, th), extra_tags=spare), t)
+        assert res.pose is not None, res.status
+        assert math.hypot(res.pose.x - x, res.pose.y - y) < 0.1
+    assert tr.counts["roi"] >= 3 and tr.counts["full"] >= 2
