@@ -351,7 +351,8 @@ class Controller:
         return self.dwell
 
     # ---------------------------------------------------------------- helpers
-    def arc_clear(self, pose: Pose, curvature: float, speed: float) -> float:
+    def arc_clear(self, pose: Pose, curvature: float, speed: float,
+                  horizon: float | None = None) -> float:
         """Safety margin of the arc driven over ``check_horizon`` at ``speed`` (``inf`` when
         stopped): the smallest of the reference point's clearance minus ``clearance_min``
         and the leading bumper's clearance minus ``bumper_clearance`` (the bumper's centre is
@@ -359,7 +360,7 @@ class Controller:
         plus ``clearance_min`` so that the result compares against ``clearance_min``."""
         if speed == 0.0:
             return math.inf
-        length = abs(speed) * self.s.check_horizon
+        length = abs(speed) * (self.s.check_horizon if horizon is None else horizon)
         pts = arc_points(pose.x, pose.y, pose.theta, curvature, math.copysign(length, speed))
         n = len(pts)
         s_ = np.linspace(0.0, math.copysign(length, speed), n)
@@ -421,9 +422,14 @@ class Controller:
 
     def _safe(self, now: float, pose: Pose, k: float, v: float, mode: Mode,
               **events: object) -> ControlOutput:
-        """Apply the arc check to a wanted (k, v): full speed, else half, else stop."""
+        """Apply the arc check to a wanted (k, v): full speed, else half, else stop.
+
+        The checked arc starts at the pose's capture time: it spans ``check_horizon`` (the
+        car may execute a command that long before its watchdog stops it) plus the pose's
+        age, during which the car has already moved on the previous command."""
+        horizon = self.s.check_horizon + max(0.0, now - pose.t)
         for f in (1.0, 0.5):
-            c = self.arc_clear(pose, k, v * f)
+            c = self.arc_clear(pose, k, v * f, horizon)
             if c >= self.s.clearance_min:
                 self._blocked_since = None
                 self.last_clearance = c
@@ -433,8 +439,13 @@ class Controller:
         return ControlOutput(0.0, 0.0, mode, hold="blocked", **events)  # type: ignore[arg-type]
 
     # ---------------------------------------------------------------- the tick
-    def update(self, now: float, pose: Pose | None, link_ok: bool = True) -> ControlOutput:
-        """One control tick at time ``now`` with the newest pose (or None) and link health."""
+    def update(self, now: float, pose: Pose | None, link_ok: bool = True,
+               pose_latency: float = 0.0) -> ControlOutput:
+        """One control tick at time ``now`` with the newest pose (or None) and link health.
+
+        ``pose.t`` is the capture time; ``pose_latency`` how much earlier than its arrival
+        that is (staleness counts from the arrival: the tag is "unseen" when no frame arrived
+        for ``pose_timeout``)."""
         if pose is not None:
             if self._last_pos is not None:
                 step = math.hypot(pose.x - self._last_pos[0], pose.y - self._last_pos[1])
@@ -449,7 +460,7 @@ class Controller:
             return ControlOutput(0.0, 0.0, mode, dwell_done=done)
         if mode is Mode.IDLE:
             return ControlOutput(0.0, 0.0, mode)
-        if pose is None or now - pose.t > self.s.pose_timeout:
+        if pose is None or now - pose.t - pose_latency > self.s.pose_timeout:
             return ControlOutput(0.0, 0.0, mode, hold="stale-pose")
         if not link_ok:
             return ControlOutput(0.0, 0.0, mode, hold="link")

@@ -63,10 +63,17 @@ def draw_mission(path: str | Path, *, arena: Any, record: Any, estimate: Any,
     field = getattr(estimate, "field", None) if estimate is not None else None
     if field is not None:
         f = np.asarray(field, dtype=float)
+        label = "P_M"
+        if getattr(estimate, "field_kind", "") == "posterior":
+            # the posterior is sharply peaked: show it on a log scale (6 decades)
+            fmax = float(np.nanmax(f)) if np.isfinite(np.nanmax(f)) and np.nanmax(f) > 0 else 1.0
+            f = np.log10(np.clip(f / fmax, 1e-6, None))
+            label = "log10 posterior / max"
         ny, nx = f.shape
-        ax.imshow(f, origin="lower", extent=(-h_field / 2, (nx - 0.5) * h_field,
+        im = ax.imshow(f, origin="lower", extent=(-h_field / 2, (nx - 0.5) * h_field,
                                              -h_field / 2, (ny - 0.5) * h_field),
                   cmap="viridis", alpha=0.85, zorder=1)
+        fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, label=label)
         region = getattr(estimate, "region", None)
         if region is not None and np.any(region):
             xs = np.arange(nx) * h_field

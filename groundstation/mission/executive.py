@@ -143,6 +143,8 @@ class Executive:
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
         self._pending_samples: list[tuple[float, float, float, float, bool, float]] = []
+        #: capture-to-arrival delay of the poses (s, this clock); set by the driver
+        self.pose_latency = 0.0
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
@@ -388,14 +390,15 @@ class Executive:
             return (0.0, 0.0)
         pose = self.poses.latest
         if self.phase == "wait-pose":
-            if pose is not None and now - pose.t <= self.ctrl.s.pose_timeout and link_ok:
+            if pose is not None and now - pose.t - self.pose_latency <= self.ctrl.s.pose_timeout \
+                    and link_ok:
                 strat = self.strategy
                 p = self._pose_tuple(pose)
                 self.worker.submit("first", lambda: strat.first_target(p))
                 self._set_phase(now, "decide", f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
                                 f"{math.degrees(pose.theta):.0f} deg")
             return (0.0, 0.0)
-        out = self.ctrl.update(now, pose, link_ok)
+        out = self.ctrl.update(now, pose, link_ok, self.pose_latency)
         self._last_out = out
         if out.hold != self._last_hold:
             if out.hold:

@@ -148,6 +148,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         ex.record.commands += 1
 
     cam_latency = options.camera_latency_s * speedup   # in the ground station's clock
+    ex.pose_latency = cam_latency
     t_start = clock.monotonic()
     next_cmd = t_start
     next_stats = t_start
