@@ -467,3 +467,116 @@ def scorecard(
 def with_settings(s: HarnessSettings, **kw: Any) -> HarnessSettings:
     """``dataclasses.replace`` for harness settings."""
     return replace(s, **kw)
+
+
+# -- the scorecard proper (harness or whole lockstep missions) ---------------------------
+
+#: Scorecard success: estimate within this many cm (the Bayesian acceptance is 5 cm).
+SUCCESS_CM = 5.0
+
+
+def scorecard_arenas(folder: str | Path = "arenas") -> list[Path]:
+    """The scorecard's arenas: ``paper-like.toml`` and every ``score-*.toml`` in ``folder``."""
+    f = Path(folder)
+    out = [f / "paper-like.toml"] if (f / "paper-like.toml").exists() else []
+    return out + sorted(f.glob("score-*.toml"))
+
+
+def mission_available() -> bool:
+    """Is the mission engineer's whole-mission ``groundstation.mission.simulate`` there?"""
+    try:
+        from groundstation.mission import simulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_one(arena: str | Path, algorithm: str, seed: int, engine: str = "harness",
+            world: World | None = None, say: Any = None) -> dict[str, Any]:
+    """One scorecard run as a row dict (arena, algorithm, seed, error_cm, stops, travel_cm,
+    collisions, min_clearance_cm, strength_estimate, wall_s, engine)."""
+    start = arena_start(arena)
+    if engine == "mission":
+        from groundstation.arena import load_arena as _load
+        from groundstation.mission import simulate
+
+        a = _load(arena)
+        assert a.source is not None, f"{arena} has no [source]"
+        src = (float(a.source.position[0]), float(a.source.position[1]))
+        res = simulate(arena=arena, source=src, start=(start[0], start[1], math.degrees(start[2])),
+                       algorithm=algorithm, strength=float(a.source.strength), seed=seed,
+                       say=say or (lambda _m: None))
+        return {
+            "arena": a.name, "algorithm": algorithm, "seed": seed, "engine": engine,
+            "error_cm": float(res["error_cm"]), "stops": int(res.get("stops", 0)),
+            "travel_cm": float(res.get("travel_cm", math.nan)),
+            "collisions": int(res.get("collisions", 0)),
+            "min_clearance_cm": float(res.get("min_clearance_cm", math.nan)),
+            "strength_estimate": float(res.get("strength_estimate") or math.nan),
+            "wall_s": float(res.get("wall_s", math.nan)),
+            "phase": str(res.get("phase", "")),
+        }
+    w = world or build_world(arena)
+    r = run_harness(w, algorithm, start, seed)
+    return {
+        "arena": r.arena, "algorithm": algorithm, "seed": seed, "engine": engine,
+        "error_cm": r.error_cm, "stops": r.stops, "travel_cm": r.travel_cm,
+        "collisions": r.collisions, "min_clearance_cm": r.min_clearance_cm,
+        "strength_estimate": r.strength_estimate, "wall_s": r.wall_s, "phase": r.reason,
+    }
+
+
+def run_scorecard(arenas: Sequence[str | Path], seeds: int, algorithms: Sequence[str],
+                  engine: str = "harness", say: Any = None) -> list[dict[str, Any]]:
+    """arenas x seeds x algorithms; rows as :func:`run_one`."""
+    rows = []
+    for a in arenas:
+        world = build_world(a) if engine == "harness" else None
+        for alg in algorithms:
+            for seed in range(seeds):
+                row = run_one(a, alg, seed, engine, world)
+                rows.append(row)
+                if say is not None:
+                    say(f"{row['arena']} {alg} seed {seed}: error {row['error_cm']:.2f} cm, "
+                        f"{row['stops']} stops, travel {row['travel_cm']:.0f} cm")
+    return rows
+
+
+def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (arena, algorithm) and per algorithm over all arenas ("all"): success rate
+    (<= SUCCESS_CM), fraction within 6 cm, median and 95th-percentile error, median stops
+    and travel, collisions."""
+    out = []
+    keys = list(dict.fromkeys((r["arena"], r["algorithm"]) for r in rows))
+    algs = list(dict.fromkeys(r["algorithm"] for r in rows))
+    for arena, alg in [*keys, *[("all", a) for a in algs]]:
+        sel = [r for r in rows if r["algorithm"] == alg and (arena == "all" or r["arena"] == arena)]
+        e = np.array([r["error_cm"] for r in sel])
+        out.append({
+            "arena": arena, "algorithm": alg, "runs": len(sel),
+            "success": float(np.mean(e <= SUCCESS_CM)), "within_6cm": float(np.mean(e <= 6.0)),
+            "median_error_cm": float(np.median(e)), "p95_error_cm": float(np.percentile(e, 95)),
+            "median_stops": float(np.median([r["stops"] for r in sel])),
+            "median_travel_cm": float(np.median([r["travel_cm"] for r in sel])),
+            "collisions": int(sum(r["collisions"] for r in sel)),
+        })
+    return out
+
+
+def scorecard_markdown(summary: Sequence[dict[str, Any]], engine: str, seeds: int) -> str:
+    """The scorecard table (Markdown)."""
+    what = ("whole lockstep missions (`groundstation sim`)" if engine == "mission" else
+            "the algorithm-level harness (groundstation/scorecard.py), NOT whole missions")
+    lines = [
+        f"Engine: {what}; {seeds} seeds per arena and algorithm; success = error <= "
+        f"{SUCCESS_CM:g} cm.", "",
+        "| arena | algorithm | runs | success | <= 6 cm | median error cm | p95 error cm | "
+        "median stops | median travel cm | collisions |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['arena']} | {s['algorithm']} | {s['runs']} | {s['success']:.0%} | "
+            f"{s['within_6cm']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
+            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} |")
+    return "\n".join(lines)

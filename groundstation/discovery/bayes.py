@@ -45,7 +45,7 @@ from collections import OrderedDict
 
 import numba
 import numpy as np
-from scipy.special import log_ndtr, logsumexp, ndtr
+from scipy.special import log_ndtr, ndtr
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
 from groundstation.discovery.common import Geodesic, bilinear, node_xy, reachable_mask
@@ -105,6 +105,67 @@ def _gauss_logpost(
         if d > -1e-16:
             d = -1e-16
         out[i] = -0.5 * r + lb + math.log1p(-math.exp(d))
+
+
+@numba.njit(cache=False)
+def _censored_logpost(
+    s1: np.ndarray, s2: np.ndarray, W: float, edges: np.ndarray, lc: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Per node: log sum_j [Gaussian part integrated over l cell j] * exp(Lc[j]) (fused)."""
+    nl = edges.shape[0] - 1
+    sw = math.sqrt(W)
+    width = edges[1] - edges[0]
+    tmp = np.empty(nl)
+    for i in range(s1.shape[0]):
+        mu = s1[i] / W if W > 0 else 0.0
+        r = s2[i] - s1[i] * mu if W > 0 else 0.0
+        if r < 0.0:
+            r = 0.0
+        m = -1e300
+        for j in range(nl):
+            if W > 0:
+                za = (edges[j] - mu) * sw
+                zb = (edges[j + 1] - mu) * sw
+                if zb < 0.0:
+                    la, lb = _log_ndtr_scalar(za), _log_ndtr_scalar(zb)
+                else:
+                    la, lb = _log_ndtr_scalar(-zb), _log_ndtr_scalar(-za)
+                d = la - lb
+                if d > -1e-16:
+                    d = -1e-16
+                lm = lb + math.log1p(-math.exp(d))
+            else:
+                lm = math.log(width)
+            v = -0.5 * r + lm + lc[j, i]
+            tmp[j] = v
+            if v > m:
+                m = v
+        acc = 0.0
+        for j in range(nl):
+            acc += math.exp(tmp[j] - m)
+        out[i] = m + math.log(acc)
+
+
+@numba.njit(cache=False)
+def _censored_update(
+    rows: np.ndarray,
+    wts: np.ndarray,
+    l_mid: np.ndarray,
+    level: float,
+    tau: float,
+    side: int,
+    lc: np.ndarray,
+) -> None:  # pragma: no cover
+    """Lc[j, i] += log Phi(side * (l_j + ln g_i - level) / tau), g = sum_k wts[k] rows[k]."""
+    for i in range(rows.shape[1]):
+        g = 0.0
+        for k in range(rows.shape[0]):
+            g += wts[k] * rows[k, i]
+        if g < 1e-300:
+            g = 1e-300
+        lg = math.log(g)
+        for j in range(l_mid.shape[0]):
+            lc[j, i] += _log_ndtr_scalar(side * (l_mid[j] + lg - level) / tau)
 
 
 def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
@@ -193,6 +254,8 @@ class Bayes:
         self._rows: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._queue: list[tuple[float, float, float, float, bool]] = []
         self._obs: list[tuple[float, float, float, float]] = []  # x, y, ln u, weight
+        self._pending: list[tuple[float, float, float, float, int]] = []
+        self._cens_obs: list[tuple[float, float, float, float, float]] = []
         self._refined: tuple[float, float, float, float] | None = None
         self._quant = self._quantization()
         self._lc_hi, self._lc_lo = self._censor_levels()
@@ -325,12 +388,7 @@ class Bayes:
         if level is None:
             level = float(arr[:, 2].mean())
         tau = self._tau(math.exp(level), float(arr[:, 3].mean()), n)
-        lng = np.log(np.maximum(self.green_row(x, y), _TINY))
-        if side > 0:
-            self.Lc += log_ndtr((self.l_mid[:, None] + lng[None, :] - level) / tau)
-        else:
-            self.Lc += log_ndtr((level - self.l_mid[:, None] - lng[None, :]) / tau)
-        self.n_censored += 1
+        self._pending.append((x, y, float(level), tau, int(side)))
 
     def _flush_bin(self, b: list[tuple[float, float, float, float]]) -> None:
         """Add one binned measurement: samples (x, y, ln u, rel^2) taken within ``bin_cm``."""
@@ -341,29 +399,42 @@ class Bayes:
         x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
         lu = float(arr[:, 2].mean())
         tau = self._tau(math.exp(lu), float(arr[:, 3].mean()), n)
-        corners = [(k, w) for k, w in self._lattice_corners(x, y) if w > 0]
-        self._ensure_rows([k for k, _ in corners])
-        if not any(self._rows[k].any() for k, _ in corners):
-            return
-        w = 1.0 / (tau * tau)
-        rows = np.stack([self._rows[k] for k, _ in corners])
-        wts = np.array([wt for _, wt in corners])
-        _accumulate(rows, wts, lu, w, self.S1, self.S2)
-        self._obs.append((x, y, lu, w))
-        self.W += w
+        self._pending.append((x, y, lu, tau, 0))
         self.taus.append(math.sqrt(float(arr[:, 3].mean())))
+
+    def _apply_pending(self) -> None:
+        """Solve G(z, .) exactly at every pending bin's point (one batched solve) and add
+        the bins: side 0 uncensored (ln u, tau), +1/-1 censored at that level."""
+        pend, self._pending = self._pending, []
+        if not pend:
+            return
+        pts = np.array([[p[0], p[1]] for p in pend])
+        ok = self._point_free(pts)
+        pend = [p for p, k in zip(pend, ok, strict=True) if k]
+        if not pend:
+            return
+        rows = self._solve(pts[ok])
+        one = np.ones(1)
+        for (x, y, level, tau, side), row in zip(pend, rows, strict=True):
+            r2 = row[None, :]
+            if side == 0:
+                w = 1.0 / (tau * tau)
+                _accumulate(r2, one, level, w, self.S1, self.S2)
+                self._obs.append((x, y, level, w))
+                self.W += w
+            else:
+                _censored_update(r2, one, self.l_mid, level, tau, side, self.Lc)
+                self._cens_obs.append((x, y, level, tau, float(side)))
+                self.n_censored += 1
 
     def _process(self) -> None:
         if not self._queue:
             return
         q, self._queue = self._queue, []
-        keys = [k for (x, y, *_r) in q for k, w in self._lattice_corners(x, y) if w > 0]
-        self._ensure_rows(keys)
         open_bin: list[tuple[float, float, float, float]] = []
         cens_bin: list[tuple[float, float, float, float, int]] = []
         for x, y, u, sigma_u, sat in q:
-            corners = [(k, w) for k, w in self._lattice_corners(x, y) if w > 0]
-            if not u > 0 or not any(self._rows[k].any() for k, _ in corners):
+            if not u > 0 or not self._point_free(np.array([[x, y]]))[0]:
                 continue
             lu = math.log(u)
             rel = float(sigma_u) / u
@@ -392,6 +463,7 @@ class Bayes:
             cens_bin.append((x, y, lu, rel * rel, side))
         self._flush_bin(open_bin)
         self._flush_censored(cens_bin)
+        self._apply_pending()
         self._post = None
         self._refined = None
 
@@ -472,7 +544,9 @@ class Bayes:
         self._process()
         if self.n_censored == 0:
             return self._gauss_part()[0]
-        return np.asarray(logsumexp(self._cell_logmass() + self.Lc, axis=0))
+        out = np.empty(self.n)
+        _censored_logpost(self.S1, self.S2, self.W, self.l_edges, self.Lc, out)
+        return out
 
     def posterior(self) -> np.ndarray:
         """Normalized posterior over the free nodes (n,)."""
@@ -530,9 +604,10 @@ class Bayes:
 
         The posterior lives on the nodes; a source between nodes is fitted by its nearest
         node with a biased strength. Around the most probable node, candidate positions on two
-        nested 7 x 7 patterns (spacing h/3, then h/12) are scored by the weighted residual of
-        the uncensored readings, ``min_l sum w_i (ln u_i - l - ln G(z_i, x))^2``, with G(., x)
-        from one solve per candidate (reciprocity); the best gives position and strength.
+        nested 7 x 7 patterns (spacing h/3, then h/12) are scored by the log-likelihood of all
+        bins (uncensored: ``-1/2 sum w_i (ln u_i - l - ln G(z_i, x))^2``; censored: ``sum
+        log Phi``), maximized over l, with G(., x) from one solve per candidate (reciprocity);
+        the best gives position and strength.
         """
         self._process()
         if self._refined is not None:
@@ -545,19 +620,12 @@ class Bayes:
             return self._refined
         obs = np.array(self._obs)
         zs, lu, w = obs[:, :2], obs[:, 2], obs[:, 3]
-        best = (math.inf, cx, cy, 0.0)
+        cens = np.array(self._cens_obs).reshape(-1, 5)  # x, y, level, tau, side
+        best = (-math.inf, cx, cy, 0.0)
         for step in (self.h / 3.0, self.h / 12.0):
             offs = np.arange(-3, 4) * step
-            pts = np.array(
-                [
-                    [
-                        best[1] + dx if math.isfinite(best[0]) else cx + dx,
-                        best[2] + dy if math.isfinite(best[0]) else cy + dy,
-                    ]
-                    for dy in offs
-                    for dx in offs
-                ]
-            )
+            bx, by = best[1], best[2]
+            pts = np.array([[bx + dx, by + dy] for dy in offs for dx in offs])
             pts = pts[self._point_free(pts)]
             if not len(pts):
                 break
@@ -572,10 +640,16 @@ class Bayes:
                 if np.any(g <= 0):
                     continue
                 a = lu - np.log(g)
-                ell = min(max(float(w @ a) / self.W, self.l_lo), self.l_hi)
-                r = float(w @ (a - ell) ** 2)
-                if r < best[0]:
-                    best = (r, float(q[0]), float(q[1]), ell)
+                ell0 = float(w @ a) / self.W
+                ells = np.clip(ell0 + np.linspace(-0.5, 0.5, 41), self.l_lo, self.l_hi)
+                ll = -0.5 * (float(w @ (a - ell0) ** 2) + self.W * (ells - ell0) ** 2)
+                if len(cens):
+                    gc = np.log(np.maximum(bilinear(f, self.h, cens[:, :2]), _TINY))
+                    zc = cens[:, 4][None, :] * (ells[:, None] + gc[None, :] - cens[:, 2][None, :])
+                    ll = ll + log_ndtr(zc / cens[:, 3][None, :]).sum(axis=1)
+                j = int(np.argmax(ll))
+                if ll[j] > best[0]:
+                    best = (float(ll[j]), float(q[0]), float(q[1]), float(ells[j]))
         if not math.isfinite(best[0]):
             self._refined = (cx, cy, math.exp(0.5 * (self.l_lo + self.l_hi)), math.nan)
         else:

@@ -114,7 +114,7 @@ class BayesSettings:
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
-    n_strength: int = 48
+    n_strength: int = 32
     model_error: float = 0.03
     model_error_log: float = 0.0
     censor_gray_hi: float = 30.0
@@ -126,7 +126,7 @@ class BayesSettings:
     candidate_spacing: float = 8.0
     stop_time_s: float = 1.0
     n_hypotheses: int = 300
-    check_every: int = 15
+    check_every: int = 30
     max_stops: int = 12
     min_target_distance: float = 8.0
     sample_lattice: float | None = 2.0

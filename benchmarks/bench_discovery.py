@@ -1,0 +1,131 @@
+"""Discovery: estimator update per sample, decision times, and the scorecard (harness).
+
+Times are medians of several runs on the paper-like arena at a 1 cm grid; the baseline is one
+Poisson solve (one adjoint problem (3)) measured in the same run. The scorecard below runs on
+the algorithm-level harness (``groundstation/scorecard.py``); whole lockstep missions are
+``groundstation bench-discovery --engine mission``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.discovery import BayesSettings, make_strategy
+from groundstation.scorecard import (
+    HarnessSettings,
+    _geodesic_path,
+    build_world,
+    run_scorecard,
+    scorecard_arenas,
+    scorecard_markdown,
+    summary_rows,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _median_time(fn: Callable[[], object], repeats: int = 5) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def _timings() -> list[tuple[str, str, float, float]]:
+    w = build_world(ROOT / "arenas" / "paper-like.toml", HarnessSettings(h=1.0))
+    start = (15.0, 15.0, math.radians(45.0))
+    pts = _geodesic_path(w, (15.0, 15.0), (84.0, 60.0))
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    sd = np.arange(0.5, cum[-1], 0.5)
+    path = np.stack([np.interp(sd, cum, pts[:, 0]), np.interp(sd, cum, pts[:, 1])], axis=1)
+    rng = np.random.default_rng(0)
+    u = w.u_true(path) * np.exp(rng.normal(0, 0.08, len(path)))
+    su = 0.08 * u
+    baseline = _median_time(lambda: w.solver.solve((70.0, 70.0)), 9)
+
+    def feed() -> None:
+        b = make_strategy("bayes", w.problem(start), BayesSettings())
+        b._process()  # type: ignore[attr-defined]
+        t0 = time.perf_counter()
+        for k in range(len(path)):
+            b.observe_sample(float(path[k, 0]), float(path[k, 1]), float(u[k]), float(su[k]),
+                             False, k / 30)
+        b._process()  # type: ignore[attr-defined]
+        per.append((time.perf_counter() - t0) / len(path))
+        holder.append(b)
+
+    per: list[float] = []
+    holder: list[object] = []
+    feed()  # warm-up (numba compilation)
+    per.clear()
+    for _ in range(3):
+        feed()
+    b = holder[-1]
+    t_sample = statistics.median(per)
+    def post() -> None:
+        b._post = None  # type: ignore[attr-defined]
+        b.region_area()  # type: ignore[attr-defined]
+
+    t_post = _median_time(post)
+    t_decide = _median_time(lambda: b.next_target(), 3)  # type: ignore[attr-defined]
+    t_init = _median_time(lambda: make_strategy("bayes", w.problem(start), BayesSettings()), 3)
+    r = make_strategy("reciprocity", w.problem(start))
+    zs = [(15.0 + 12 * k, 15.0) for k in range(5)]
+
+    def stops() -> None:
+        for z in zs:
+            r.observe_stop(z[0], z[1], float(w.u_true(np.array([z]))[0]), 1e-4, False, 15)
+
+    t_rec = _median_time(stops, 3) / len(zs)
+    n = len(path)
+    return [
+        ("Poisson solve, one adjoint (3) (baseline)", "141 x 141, h = 1 cm", baseline, 1.0),
+        (f"Bayes: update per sample (amortized over {n} path samples)", "h = 1 cm, lattice 2 cm",
+         t_sample, t_sample / baseline),
+        ("Bayes: posterior + 95 % region (stopping rule)", "h = 1 cm", t_post, t_post / baseline),
+        ("Bayes: next-target decision (info gain + travel time)", "h = 1 cm", t_decide,
+         t_decide / baseline),
+        ("Bayes: construction (candidate Green's functions)", "h = 1 cm", t_init, t_init / baseline),
+        ("Algorithm 1: one stop (solve, (7), (8), area, next point)", "h = 1 cm", t_rec,
+         t_rec / baseline),
+    ]
+
+
+def run() -> str:
+    rows = _timings()
+    lines = [
+        "## Source discovery",
+        "",
+        "Estimator and decision times on the paper-like arena (median of several runs; ratio "
+        "to one Poisson solve measured in the same run). Target: <= 2 ms per sample at 1 cm.",
+        "",
+        "| what | grid | median | ratio to baseline |",
+        "|---|---|---|---|",
+    ]
+    for what, grid, t, ratio in rows:
+        lines.append(f"| {what} | {grid} | {t * 1e3:.2f} ms | {ratio:.2f} |")
+    seeds = int(os.environ.get("DISCOVERY_SEEDS", "10"))
+    arenas = scorecard_arenas(ROOT / "arenas")
+    res = run_scorecard(arenas, seeds, ("reciprocity", "gradient", "bayes"), "harness")
+    summary = summary_rows(res)
+    try:
+        from groundstation.figures_discovery import fig_scorecard
+
+        fig_scorecard([s for s in summary if s["arena"] != "all"],
+                      ROOT / "docs" / "discovery-scorecard.png")
+        fig_note = "Figure: `docs/discovery-scorecard.png`."
+    except Exception as exc:  # the table matters more than the figure
+        fig_note = f"(figure not written: {exc})"
+    lines += ["", "### Discovery scorecard", "", scorecard_markdown(summary, "harness", seeds),
+              "", fig_note]
+    return "\n".join(lines)
