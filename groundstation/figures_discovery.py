@@ -221,3 +221,31 @@ def _save(fig: Any, out: str | Path) -> Path:
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+def write_example_figures(arena: str | Path, out: str | Path, seed: int = 0) -> list[Path]:
+    """Run the three strategies once on the harness from the arena's documented start and
+    write ``discovery-fig4-reciprocity.png``, ``discovery-fig5-gradient.png`` and
+    ``discovery-posterior-bayes.png`` into ``out``."""
+    from groundstation.scorecard import arena_start, build_world, run_harness
+
+    w = build_world(arena)
+    st = arena_start(arena)
+    o = Path(out)
+    return [
+        fig4_reciprocity(
+            run_harness(w, "reciprocity", st, seed),
+            o / "discovery-fig4-reciprocity.png",
+            source=w.source,
+        ),
+        fig5_gradient(
+            run_harness(w, "gradient", st, seed),
+            w.truth,
+            w.truth_h,
+            o / "discovery-fig5-gradient.png",
+            source=w.source,
+        ),
+        fig_posterior(
+            run_harness(w, "bayes", st, seed), o / "discovery-posterior-bayes.png", source=w.source
+        ),
+    ]

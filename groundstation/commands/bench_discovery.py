@@ -26,7 +26,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.figures_discovery import fig_scorecard
+    from groundstation.figures_discovery import fig_scorecard, write_example_figures
     from groundstation.scorecard import (
         mission_available,
         run_scorecard,
@@ -56,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
     (out / "discovery-scorecard.json").write_text(json.dumps({"engine": engine, "runs": rows},
                                                              indent=1), encoding="utf-8")
     fig_scorecard([s for s in summary if s["arena"] != "all"], out / "discovery-scorecard.png")
+    figs = write_example_figures(arenas[0], out)
+    print("figures: " + ", ".join(str(f) for f in figs), file=sys.stderr)
     print(md)
     print(f"wrote {out / 'discovery-scorecard.md'}, .json and .png", file=sys.stderr)
     return 0
