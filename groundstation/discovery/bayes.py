@@ -116,20 +116,25 @@ def _censored_logpost(
     sw = math.sqrt(W)
     width = edges[1] - edges[0]
     tmp = np.empty(nl)
+    lo = np.empty(nl + 1)  # log Phi(z_e) at the cell edges
+    hi = np.empty(nl + 1)  # log Phi(-z_e)
     for i in range(s1.shape[0]):
         mu = s1[i] / W if W > 0 else 0.0
         r = s2[i] - s1[i] * mu if W > 0 else 0.0
         if r < 0.0:
             r = 0.0
+        if W > 0:
+            for e in range(nl + 1):
+                z = (edges[e] - mu) * sw
+                lo[e] = _log_ndtr_scalar(z)
+                hi[e] = _log_ndtr_scalar(-z)
         m = -1e300
         for j in range(nl):
             if W > 0:
-                za = (edges[j] - mu) * sw
-                zb = (edges[j + 1] - mu) * sw
-                if zb < 0.0:
-                    la, lb = _log_ndtr_scalar(za), _log_ndtr_scalar(zb)
+                if (edges[j + 1] - mu) < 0.0:
+                    la, lb = lo[j], lo[j + 1]
                 else:
-                    la, lb = _log_ndtr_scalar(-zb), _log_ndtr_scalar(-za)
+                    la, lb = hi[j + 1], hi[j]
                 d = la - lb
                 if d > -1e-16:
                     d = -1e-16
