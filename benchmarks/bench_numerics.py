@@ -128,15 +128,19 @@ def _peer_main() -> None:
     inside = np.asarray(values) <= 0
     tte[inside] = 0.0
     stalls = 0
-    while t < 600.0:
-        values = hj.step(settings, dyn, grid, -t, values, -(t + chunk))
+    total = inside.size
+    while t < 400.0:
+        values = hj.step(settings, dyn, grid, -t, values, -(t + chunk), progress_bar=False)
         t += chunk
         now = np.asarray(values) <= 0
         new = now & ~inside
         tte[new] = t
         inside = now
-        stalls = stalls + 1 if not new.any() else 0
-        if stalls >= 3:
+        # converged when the reached set grows by < 1e-4 of the grid per chunk, twice (the
+        # level-set front keeps creeping into the unreachable region by numerical diffusion;
+        # measured: it never stops growing completely before a 600 s horizon)
+        stalls = stalls + 1 if new.sum() < 1e-4 * total else 0
+        if stalls >= 2:
             break
     dt = time.perf_counter() - t0
     k = round(math.radians(45.0) / (2 * np.pi / nth))
