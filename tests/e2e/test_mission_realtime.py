@@ -183,6 +183,7 @@ def test_ground_station_sigkill_leaves_a_readable_log(prep: Prepared, tmp_path: 
     with open(tmp_path / "firmware-sim.err", "w") as err:
         emu = EmulatorProcess("zenoh", emulator_args(prep, truth, speedup=1.0)).start(
             stderr=err)
+        gs = None
         try:
             gs = subprocess.Popen(
                 [os.path.join(os.path.dirname(sys.executable), "groundstation"), "run", "--link",
@@ -193,16 +194,28 @@ def test_ground_station_sigkill_leaves_a_readable_log(prep: Prepared, tmp_path: 
                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
             assert gs.stdout is not None
             seen: list[str] = []
-            for line in gs.stdout:       # synchronize on the mission's own progress
-                seen.append(line)
-                if "driving" in line:
-                    break
-            time.sleep(1.5)              # let it log while the car drives
+            started = threading.Event()
+
+            def reader() -> None:
+                assert gs.stdout is not None
+                for line in gs.stdout:
+                    seen.append(line)
+                    if "stop 1 at" in line:     # the first measurement is done
+                        started.set()
+
+            rt = threading.Thread(target=reader, daemon=True)
+            rt.start()
+            # synchronize on the mission's own progress
+            assert started.wait(120), "".join(seen[-10:])
+            assert gs.poll() is None, "".join(seen[-10:])
             t_kill = time.time_ns()
             gs.send_signal(signal.SIGKILL)
             gs.wait(timeout=30)
+            rt.join(timeout=10)
             gs.stdout.close()
         finally:
+            if gs is not None and gs.poll() is None:
+                gs.kill()
             emu.stop()
     contents = read_log(log)
     assert not contents.complete        # cut off: no summary section
