@@ -16,22 +16,32 @@ with nonnegative weights summing to 1, so both are monotone and converge from ab
 ``"semi-lagrangian"`` (default): exact motion. Straight: travel until the next grid line
     (``tau = h / max(|cos|, |sin|)``), linear interpolation on that line. Turning: follow the
     exact arc of length ``rho * dtheta``, which lands on the neighbouring theta plane, and
-    interpolate bilinearly there. Measured ~1 % against the exact free-space value.
+    interpolate bilinearly there. Measured: median error 0.42 cm (0.7 %) against the exact
+    free-space value at 1 cm x 5 deg, rho = 15 cm.
 ``"upwind"``: the paper's monotone upwind finite differences of (13) (one-sided differences
     in x, y and theta downstream of the motion). First order with strong numerical diffusion
-    in theta when rho is large (~15 % at rho = 20 cm, 1 cm x 5 deg); kept for comparison.
+    in theta when rho is large (measured ~30 % at rho = 20 cm, 1 cm x 5 deg); kept for
+    comparison.
 
 Sweeps: every pass visits every theta plane (alternately ascending and descending, so that
-right and left turns propagate all around the circle in one pass), and each plane in the
-raster order adapted to its heading (x descending when cos(theta) > 0, y descending when
-sin(theta) > 0), so that straight motion is resolved in one sweep. Passes repeat until no
-value changes by more than ``tol``.
+right and left turns propagate all around the circle in one pass); each plane is swept line
+by line across its dominant direction of motion, in the direction of motion (so straight
+motion is resolved in one sweep; the nodes of a line do not depend on each other). Passes
+repeat until no value changes by more than ``tol`` (0.01 cm; ~19 passes on the paper-like
+arena).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
 ``phi = |x - x_t|`` (the remaining straight distance), the others are solved for like any
 node, so ``phi`` approximates the travel to the *point* rather than to the disk's rim.
-Unreached nodes (and all non-free nodes) hold the large finite value ``settings.big``.
+
+Obstacles (state constraints): non-free nodes hold +inf in the kernel. A candidate move
+counts when the node nearest to its foot is viable and interpolates over its viable terms
+(renormalized); nodes from which no move qualifies are removed first by a worklist pass
+(``_viability``: heading into a wall too closely) and hold +inf too. This rule is lenient by
+about h/2 (the foot's cell may overlap the obstacle), so callers inflate the obstacles by an
+extra h/2. Unreached nodes (and all non-free nodes) hold the large finite value
+``settings.big`` in the result.
 
 Pure: numpy and numba; the kernel is compiled with ``cache=True`` (first call in a fresh
 environment compiles, see :func:`warm_up`).
