@@ -10,9 +10,16 @@ chooses "straight" on singular arcs where ``phi_theta`` vanishes, so that the pa
 chatter. Near obstacles, where the 4 x 4 x 4 cubic stencil touches unreached nodes, the
 interpolation falls back to trilinear.
 
+Near the unreachable region (obstacles, and poses that cannot avoid them) the follower is
+kept on the solver's reachable set: moves whose end lies nearest to a reached node are
+preferred, and phi is extended by a barrier (:func:`extended_phi`) over the first unreached
+layers so that its gradient pushes away from them. The path is integrated with step h
+first; if it does not arrive, with h/4, then with h/4 on the barrier alone; an arrival must
+keep a positive clearance (see ``extract_path``).
+
 Terminal phase: the value function is solved for a small disk around the target. Once within
-``finish_radius`` of the target the exact shortest forward path to the point (turn, then
-straight: CS) is tried from the current pose; if it is collision-free on the free mask and
+``finish_radius`` (2 rho) of the target the exact shortest forward path to the point (turn,
+then straight: CS) is tried from the current pose; if it is collision-free on the free mask and
 not longer than the remaining value plus a slack, it is appended and the path ends on the
 target exactly. Otherwise the characteristics are followed until within ``tol``.
 
