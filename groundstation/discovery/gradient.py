@@ -137,18 +137,22 @@ class Gradient:
                 self.explore_points.append((x, y))
                 return self._explore()
             self._probe = [(x, y, u)]
+            k = 1.0 / self.problem.turning_radius
+            first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
+            if first is None:  # no room to back up: explore instead
+                self.explore_points.append((x, y))
+                return self._explore()
             self.state = "probe2"
-            prim = Primitive(0.0, -1, s.probe)
-            self._pending = prim
-            return Decision(done=False, maneuver=(prim,), reason="z_k,2: a little in reverse")
+            self._pending = first
+            return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
         if self.state == "probe2":
             self._probe.append((x, y, u))
             k = 1.0 / self.problem.turning_radius
-            prim = Primitive(k, 1, s.probe)
-            for c in (k, -k, 0.0):
-                prim = Primitive(c, 1, s.probe)
-                if primitive_free(self.reachable, self.h, self.pose, prim):
-                    break
+            side = self._first_free([Primitive(c, d, s.probe) for d in (1, -1) for c in (k, -k)])
+            if side is None:  # boxed in: explore instead
+                self.explore_points.append(self._probe[0][:2])
+                return self._explore()
+            prim = side
             self.state = "probe3"
             self._pending = prim
             return Decision(done=False, maneuver=(prim,), reason="z_k,3: forward and to the side")
@@ -169,6 +173,13 @@ class Gradient:
             self._pending = step
             return Decision(done=False, maneuver=(step,), reason="bang-bang step up the gradient")
         raise RuntimeError(f"observe_stop in state {self.state!r}")
+
+    def _first_free(self, prims: list[Primitive]) -> Primitive | None:
+        """The first of ``prims`` whose arc from the current pose stays reachable."""
+        for p in prims:
+            if primitive_free(self.reachable, self.h, self.pose, p):
+                return p
+        return None
 
     def _best_action(self, g: np.ndarray) -> Primitive | None:
         """The bang-bang action whose displacement is nearest in direction to ``g``."""

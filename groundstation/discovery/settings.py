@@ -116,12 +116,12 @@ class BayesSettings:
     strength_range: tuple[float, float] = (0.25, 4.0)
     n_strength: int = 32
     model_error: float = 0.03
-    model_error_log: float = 0.0
+    model_error_log: float = 0.04
     censor_gray_hi: float = 30.0
     censor_gray_lo: float = 5.0
     print_levels: float | None = 183.0
     bin_cm: float = 2.0
-    area_tol: float = 12.0
+    area_tol: float = 16.0
     credible: float = 0.95
     candidate_spacing: float = 8.0
     stop_time_s: float = 1.0

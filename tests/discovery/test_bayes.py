@@ -90,7 +90,7 @@ def test_posterior_matches_brute_force_with_censoring(world: tuple[np.ndarray, D
     u = green.field(SOURCE, 1.3)
     z_sat = (25.0, 28.0)
     u_sat = 0.8 * sample(u, H, z_sat)
-    b = _bayes(free, green, u_sat=u_sat, model_error=0.0, n_strength=400)
+    b = _bayes(free, green, u_sat=u_sat, model_error=0.0, model_error_log=0.0, n_strength=400)
     obs = []
     for x, y in [(8.0, 30.0), (36.0, 8.0), (40.0, 36.0), (20.0, 14.0)]:
         uz = sample(u, H, (x, y)) * 1.03

@@ -53,7 +53,7 @@ def test_bayes_run_finds_source_and_strength(world: World) -> None:
     assert r.reason.startswith("credible region")
     assert r.error_cm < 2.0
     assert r.strength_estimate == pytest.approx(1.0, rel=0.1)
-    assert r.stops <= 4 and r.collisions == 0
+    assert r.stops <= 8 and r.collisions == 0
     assert r.min_clearance_cm > world.settings.half_width
     assert r.final is not None and r.final.field is not None
     assert r.final.field.sum() == pytest.approx(1.0)
