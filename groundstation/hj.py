@@ -161,6 +161,8 @@ class ValueFunction:
 
 #: Each control a in (right, straight, left) of plane k: up to NT terms (plane, di, dj, w).
 NT = 4
+#: Rows per block when a plane is swept column by column (cache blocking).
+BLOCK = 16
 
 
 def _stencils(ntheta: int, h: float, rho: float, scheme: str):
@@ -437,34 +439,39 @@ def _gauss_seidel(phi, active, tau, off, tw, cs, sn, pad, strict, tol, max_passe
             else:
                 inner0 = i_lo * s_inner
             base = k * plane
-            for oo in range(n_outer):
-                line = base + (o_first + o_step * oo) * o_mult + inner0
-                for q in range(n_inner):
-                    idx = line + q * s_inner
-                    c = act[idx]
-                    if c == 0:
-                        continue
-                    old = f[idx]
-                    if c == 1:
-                        v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
-                              + w02 * f[idx + o02] + w03 * f[idx + o03])
-                        v1 = (t1 + w10 * f[idx + o10] + w11 * f[idx + o11]
-                              + w12 * f[idx + o12] + w13 * f[idx + o13])
-                        v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
-                              + w22 * f[idx + o22] + w23 * f[idx + o23])
-                    else:
-                        v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
-                                             strict)
-                        v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13,
-                                             strict)
-                        v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
-                                             strict)
-                    best = min(v0, v1, v2)
-                    if best < old:
-                        f[idx] = best
-                        d = old - best
-                        if d > change:
-                            change = d
+            # lines across x (columns) are strided in memory: process them in blocks of
+            # BLOCK rows so that the working set of the three planes stays in cache
+            bsize = BLOCK if o_mult == 1 else n_inner
+            for b0 in range(0, n_inner, bsize):
+                b1 = min(b0 + bsize, n_inner)
+                for oo in range(n_outer):
+                    line = base + (o_first + o_step * oo) * o_mult + inner0
+                    for q in range(b0, b1):
+                        idx = line + q * s_inner
+                        c = act[idx]
+                        if c == 0:
+                            continue
+                        old = f[idx]
+                        if c == 1:
+                            v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
+                                  + w02 * f[idx + o02] + w03 * f[idx + o03])
+                            v1 = (t1 + w10 * f[idx + o10] + w11 * f[idx + o11]
+                                  + w12 * f[idx + o12] + w13 * f[idx + o13])
+                            v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
+                                  + w22 * f[idx + o22] + w23 * f[idx + o23])
+                        else:
+                            v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
+                                                 strict)
+                            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13,
+                                                 strict)
+                            v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
+                                                 strict)
+                        best = min(v0, v1, v2)
+                        if best < old:
+                            f[idx] = best
+                            d = old - best
+                            if d > change:
+                                change = d
         if change <= tol:
             return p + 1, change
     return p + 1, change
