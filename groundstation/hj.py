@@ -49,6 +49,7 @@ environment compiles, see :func:`warm_up`).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -165,9 +166,11 @@ NT = 4
 BLOCK = 16
 
 
+@functools.lru_cache(maxsize=16)
 def _stencils(ntheta: int, h: float, rho: float, scheme: str):
     """Per plane and control: cost tau (ntheta, 3), term planes (ntheta, 3, NT), term offsets
-    di, dj (ntheta, 3, NT) in nodes, weights (ntheta, 3, NT) summing to 1."""
+    di, dj (ntheta, 3, NT) in nodes, weights (ntheta, 3, NT) summing to 1. Cached: callers
+    must not modify the arrays."""
     dth = 2 * np.pi / ntheta
     tau = np.zeros((ntheta, 3))
     tk = np.zeros((ntheta, 3, NT), dtype=np.int64)
@@ -308,19 +311,19 @@ def _viability(f, fixed, off, tk, strict):
     count = np.zeros(n, dtype=np.int32)
     stack = np.empty(n, dtype=np.int64)
     top = 0
-    for idx in range(n):
-        if v[idx] == np.inf or fx[idx]:
-            continue
-        k = idx // plane
-        c = 0
-        for a in range(3):
-            for m in range(mterms):
-                if v[idx + off[k, a, m]] < np.inf:
-                    c += 1
-        count[idx] = c
-        if c == 0:
-            stack[top] = idx
-            top += 1
+    for k in range(ntheta):
+        for idx in range(k * plane, (k + 1) * plane):
+            if v[idx] == np.inf or fx[idx]:
+                continue
+            c = 0
+            for a in range(3):
+                for m in range(mterms):
+                    if v[idx + off[k, a, m]] < np.inf:
+                        c += 1
+            count[idx] = c
+            if c == 0:
+                stack[top] = idx
+                top += 1
     for q in range(top):  # mark only after all counts are taken (no double decrement)
         v[stack[q]] = np.inf
     removed = top
@@ -356,14 +359,14 @@ def _classify(f, active, off):
     v = f.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
     plane = nyp * nxp
-    for idx in range(v.size):
-        if act[idx] != 1:
-            continue
-        k = idx // plane
-        for a in range(3):
-            for m in range(4):
-                if v[idx + off[k, a, m]] == np.inf:
-                    act[idx] = 2
+    for k in range(ntheta):
+        for idx in range(k * plane, (k + 1) * plane):
+            if act[idx] != 1:
+                continue
+            for a in range(3):
+                for m in range(4):
+                    if v[idx + off[k, a, m]] == np.inf:
+                        act[idx] = 2
 
 
 @njit(cache=True)
@@ -528,14 +531,24 @@ def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, 
     few (node, heading) pairs at 1 cm x 5 deg and the scheme does not converge (measured:
     errors of 50 % in free space)."""
     ny, nx = free.shape
-    X, Y = np.meshgrid(np.arange(nx) * h, np.arange(ny) * h)
+    fixed = np.zeros((ntheta, ny, nx), dtype=bool)
+    g = np.zeros((ntheta, ny, nx))
+    # only the disk's bounding box
+    j0 = max(math.floor((target[0] - r_t) / h), 0)
+    j1 = min(math.ceil((target[0] + r_t) / h), nx - 1)
+    i0 = max(math.floor((target[1] - r_t) / h), 0)
+    i1 = min(math.ceil((target[1] + r_t) / h), ny - 1)
+    if j1 < j0 or i1 < i0:
+        return fixed, g
+    X, Y = np.meshgrid(np.arange(j0, j1 + 1) * h, np.arange(i0, i1 + 1) * h)
     dx, dy = target[0] - X, target[1] - Y
     d = np.hypot(dx, dy)
-    disk = (d <= r_t) & free
+    disk = (d <= r_t) & free[i0:i1 + 1, j0:j1 + 1]
     th = np.arange(ntheta) * (2 * np.pi / ntheta)
     facing = (np.cos(th)[:, None, None] * dx[None] + np.sin(th)[:, None, None] * dy[None]) >= 0.0
-    fixed = disk[None] & (facing | (d[None] < 1e-9))
-    return fixed, np.broadcast_to(d, fixed.shape)
+    fixed[:, i0:i1 + 1, j0:j1 + 1] = disk[None] & (facing | (d[None] < 1e-9))
+    g[:, i0:i1 + 1, j0:j1 + 1] = d[None]
+    return fixed, g
 
 
 def solve_value_function(
