@@ -491,8 +491,14 @@ def mission_available() -> bool:
     return True
 
 
-def run_one(arena: str | Path, algorithm: str, seed: int, engine: str = "harness",
-            world: World | None = None, say: Any = None) -> dict[str, Any]:
+def run_one(
+    arena: str | Path,
+    algorithm: str,
+    seed: int,
+    engine: str = "harness",
+    world: World | None = None,
+    say: Any = None,
+) -> dict[str, Any]:
     """One scorecard run as a row dict (arena, algorithm, seed, error_cm, stops, travel_cm,
     collisions, min_clearance_cm, strength_estimate, wall_s, engine)."""
     start = arena_start(arena)
@@ -503,12 +509,22 @@ def run_one(arena: str | Path, algorithm: str, seed: int, engine: str = "harness
         a = _load(arena)
         assert a.source is not None, f"{arena} has no [source]"
         src = (float(a.source.position[0]), float(a.source.position[1]))
-        res = simulate(arena=arena, source=src, start=(start[0], start[1], math.degrees(start[2])),
-                       algorithm=algorithm, strength=float(a.source.strength), seed=seed,
-                       say=say or (lambda _m: None))
+        res = simulate(
+            arena=arena,
+            source=src,
+            start=(start[0], start[1], math.degrees(start[2])),
+            algorithm=algorithm,
+            strength=float(a.source.strength),
+            seed=seed,
+            say=say or (lambda _m: None),
+        )
         return {
-            "arena": a.name, "algorithm": algorithm, "seed": seed, "engine": engine,
-            "error_cm": float(res["error_cm"]), "stops": int(res.get("stops", 0)),
+            "arena": a.name,
+            "algorithm": algorithm,
+            "seed": seed,
+            "engine": engine,
+            "error_cm": float(res["error_cm"]),
+            "stops": int(res.get("stops", 0)),
             "travel_cm": float(res.get("travel_cm", math.nan)),
             "collisions": int(res.get("collisions", 0)),
             "min_clearance_cm": float(res.get("min_clearance_cm", math.nan)),
@@ -519,15 +535,28 @@ def run_one(arena: str | Path, algorithm: str, seed: int, engine: str = "harness
     w = world or build_world(arena)
     r = run_harness(w, algorithm, start, seed)
     return {
-        "arena": r.arena, "algorithm": algorithm, "seed": seed, "engine": engine,
-        "error_cm": r.error_cm, "stops": r.stops, "travel_cm": r.travel_cm,
-        "collisions": r.collisions, "min_clearance_cm": r.min_clearance_cm,
-        "strength_estimate": r.strength_estimate, "wall_s": r.wall_s, "phase": r.reason,
+        "arena": r.arena,
+        "algorithm": algorithm,
+        "seed": seed,
+        "engine": engine,
+        "error_cm": r.error_cm,
+        "stops": r.stops,
+        "travel_cm": r.travel_cm,
+        "collisions": r.collisions,
+        "min_clearance_cm": r.min_clearance_cm,
+        "strength_estimate": r.strength_estimate,
+        "wall_s": r.wall_s,
+        "phase": r.reason,
     }
 
 
-def run_scorecard(arenas: Sequence[str | Path], seeds: int, algorithms: Sequence[str],
-                  engine: str = "harness", say: Any = None) -> list[dict[str, Any]]:
+def run_scorecard(
+    arenas: Sequence[str | Path],
+    seeds: int,
+    algorithms: Sequence[str],
+    engine: str = "harness",
+    say: Any = None,
+) -> list[dict[str, Any]]:
     """arenas x seeds x algorithms; rows as :func:`run_one`."""
     rows = []
     for a in arenas:
@@ -537,8 +566,10 @@ def run_scorecard(arenas: Sequence[str | Path], seeds: int, algorithms: Sequence
                 row = run_one(a, alg, seed, engine, world)
                 rows.append(row)
                 if say is not None:
-                    say(f"{row['arena']} {alg} seed {seed}: error {row['error_cm']:.2f} cm, "
-                        f"{row['stops']} stops, travel {row['travel_cm']:.0f} cm")
+                    say(
+                        f"{row['arena']} {alg} seed {seed}: error {row['error_cm']:.2f} cm, "
+                        f"{row['stops']} stops, travel {row['travel_cm']:.0f} cm"
+                    )
     return rows
 
 
@@ -552,24 +583,34 @@ def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for arena, alg in [*keys, *[("all", a) for a in algs]]:
         sel = [r for r in rows if r["algorithm"] == alg and (arena == "all" or r["arena"] == arena)]
         e = np.array([r["error_cm"] for r in sel])
-        out.append({
-            "arena": arena, "algorithm": alg, "runs": len(sel),
-            "success": float(np.mean(e <= SUCCESS_CM)), "within_6cm": float(np.mean(e <= 6.0)),
-            "median_error_cm": float(np.median(e)), "p95_error_cm": float(np.percentile(e, 95)),
-            "median_stops": float(np.median([r["stops"] for r in sel])),
-            "median_travel_cm": float(np.median([r["travel_cm"] for r in sel])),
-            "collisions": int(sum(r["collisions"] for r in sel)),
-        })
+        out.append(
+            {
+                "arena": arena,
+                "algorithm": alg,
+                "runs": len(sel),
+                "success": float(np.mean(e <= SUCCESS_CM)),
+                "within_6cm": float(np.mean(e <= 6.0)),
+                "median_error_cm": float(np.median(e)),
+                "p95_error_cm": float(np.percentile(e, 95)),
+                "median_stops": float(np.median([r["stops"] for r in sel])),
+                "median_travel_cm": float(np.median([r["travel_cm"] for r in sel])),
+                "collisions": int(sum(r["collisions"] for r in sel)),
+            }
+        )
     return out
 
 
 def scorecard_markdown(summary: Sequence[dict[str, Any]], engine: str, seeds: int) -> str:
     """The scorecard table (Markdown)."""
-    what = ("whole lockstep missions (`groundstation sim`)" if engine == "mission" else
-            "the algorithm-level harness (groundstation/scorecard.py), NOT whole missions")
+    what = (
+        "whole lockstep missions (`groundstation sim`)"
+        if engine == "mission"
+        else "the algorithm-level harness (groundstation/scorecard.py), NOT whole missions"
+    )
     lines = [
         f"Engine: {what}; {seeds} seeds per arena and algorithm; success = error <= "
-        f"{SUCCESS_CM:g} cm.", "",
+        f"{SUCCESS_CM:g} cm.",
+        "",
         "| arena | algorithm | runs | success | <= 6 cm | median error cm | p95 error cm | "
         "median stops | median travel cm | collisions |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -578,5 +619,38 @@ def scorecard_markdown(summary: Sequence[dict[str, Any]], engine: str, seeds: in
         lines.append(
             f"| {s['arena']} | {s['algorithm']} | {s['runs']} | {s['success']:.0%} | "
             f"{s['within_6cm']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
-            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} |")
+            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} |"
+        )
     return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m groundstation.scorecard --arena A.toml --algorithm NAME --seeds N``: one
+    arena and algorithm on the harness, from the arena's documented start; prints the runs
+    and the summary."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m groundstation.scorecard", description=main.__doc__)
+    p.add_argument("--arena", default="arenas/paper-like.toml")
+    p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--h", type=float, default=1.0)
+    a = p.parse_args(argv)
+    w = build_world(a.arena, HarnessSettings(h=a.h))
+    st = arena_start(a.arena)
+    rs = []
+    for seed in range(a.seeds):
+        r = run_harness(w, a.algorithm, st, seed)
+        rs.append(r)
+        print(
+            f"seed {seed}: error {r.error_cm:.2f} cm, {r.stops} stops, travel "
+            f"{r.travel_cm:.0f} cm, strength {r.strength_estimate:.3f}, {r.reason}"
+        )
+    s = summarize(rs)
+    ok10 = float(np.mean([r.error_cm <= 6.0 and r.stops <= 10 for r in rs]))
+    print({k: round(v, 3) for k, v in s.items()} | {"within_6cm_in_10_stops": round(ok10, 3)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
