@@ -1,6 +1,6 @@
 """Numerical core: HJ value function, Poisson factor/solve, and the hj_reachability peer.
 
-``python -m benchmarks --only numerics --out /tmp/x.md`` runs this section alone.
+``python -m benchmarks --only numerics --out numerics.md`` runs this section alone.
 """
 
 from __future__ import annotations
