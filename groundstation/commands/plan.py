@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
 
     from groundstation.arena import ArenaError, clearance_at, inflate, is_free_point, load_arena
     from groundstation.cli import CliError
-    from groundstation.hj import SCHEMES, HJSettings, solve_value_function
+    from groundstation.hj import SCHEMES, HJSettings, solve_value_function, warm_up
     from groundstation.paths import extract_path
 
     try:
@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(f"--grid: {exc}") from exc
     free = inflate(arena, h, CAR_HALF_WIDTH + 0.5 * h)
+    jit_s = warm_up()  # compile or load the kernels, so that solve_s is the solve alone
     try:
         vf = solve_value_function(free, h, (tx, ty), settings)
     except ValueError as exc:
@@ -97,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
             "min_clearance": round(p.min_clearance, 4) if np.isfinite(p.min_clearance) else None,
             "reached": bool(p.reached),
         })
-    out = {"solve_s": round(vf.solve_s, 4), "passes": vf.passes, "grid": [h, dth],
+    out = {"solve_s": round(vf.solve_s, 4), "jit_s": round(jit_s, 3), "passes": vf.passes,
+           "grid": [h, dth],
            "scheme": scheme, "rho": args.rho, "target": [tx, ty], "results": results}
     if args.json:
         json.dump(out, sys.stdout)
