@@ -58,8 +58,9 @@ def _timings() -> list[tuple[str, str, float, float]]:
         b._process()  # type: ignore[attr-defined]
         t0 = time.perf_counter()
         for k in range(len(path)):
-            b.observe_sample(float(path[k, 0]), float(path[k, 1]), float(u[k]), float(su[k]),
-                             False, k / 30)
+            b.observe_sample(
+                float(path[k, 0]), float(path[k, 1]), float(u[k]), float(su[k]), False, k / 30
+            )
         b._process()  # type: ignore[attr-defined]
         per.append((time.perf_counter() - t0) / len(path))
         holder.append(b)
@@ -72,6 +73,7 @@ def _timings() -> list[tuple[str, str, float, float]]:
         feed()
     b = holder[-1]
     t_sample = statistics.median(per)
+
     def post() -> None:
         b._post = None  # type: ignore[attr-defined]
         b.region_area()  # type: ignore[attr-defined]
@@ -90,14 +92,31 @@ def _timings() -> list[tuple[str, str, float, float]]:
     n = len(path)
     return [
         ("Poisson solve, one adjoint (3) (baseline)", "141 x 141, h = 1 cm", baseline, 1.0),
-        (f"Bayes: update per sample (amortized over {n} path samples)", "h = 1 cm, lattice 2 cm",
-         t_sample, t_sample / baseline),
+        (
+            f"Bayes: update per sample (amortized over {n} path samples)",
+            "h = 1 cm, 2 cm bins",
+            t_sample,
+            t_sample / baseline,
+        ),
         ("Bayes: posterior + 95 % region (stopping rule)", "h = 1 cm", t_post, t_post / baseline),
-        ("Bayes: next-target decision (info gain + travel time)", "h = 1 cm", t_decide,
-         t_decide / baseline),
-        ("Bayes: construction (candidate Green's functions)", "h = 1 cm", t_init, t_init / baseline),
-        ("Algorithm 1: one stop (solve, (7), (8), area, next point)", "h = 1 cm", t_rec,
-         t_rec / baseline),
+        (
+            "Bayes: next-target decision (info gain + travel time)",
+            "h = 1 cm",
+            t_decide,
+            t_decide / baseline,
+        ),
+        (
+            "Bayes: construction (candidate Green's functions)",
+            "h = 1 cm",
+            t_init,
+            t_init / baseline,
+        ),
+        (
+            "Algorithm 1: one stop (solve, (7), (8), area, next point)",
+            "h = 1 cm",
+            t_rec,
+            t_rec / baseline,
+        ),
     ]
 
 
@@ -121,11 +140,18 @@ def run() -> str:
     try:
         from groundstation.figures_discovery import fig_scorecard
 
-        fig_scorecard([s for s in summary if s["arena"] != "all"],
-                      ROOT / "docs" / "discovery-scorecard.png")
+        fig_scorecard(
+            [s for s in summary if s["arena"] != "all"], ROOT / "docs" / "discovery-scorecard.png"
+        )
         fig_note = "Figure: `docs/discovery-scorecard.png`."
     except Exception as exc:  # the table matters more than the figure
         fig_note = f"(figure not written: {exc})"
-    lines += ["", "### Discovery scorecard", "", scorecard_markdown(summary, "harness", seeds),
-              "", fig_note]
+    lines += [
+        "",
+        "### Discovery scorecard",
+        "",
+        scorecard_markdown(summary, "harness", seeds),
+        "",
+        fig_note,
+    ]
     return "\n".join(lines)
