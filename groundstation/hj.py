@@ -370,15 +370,17 @@ def _classify(f, active, off):
 
 
 @njit(cache=True)
-def _gauss_seidel(phi, active, tau, off, tw, cs, sn, pad, strict, tol, max_passes):
+def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
     reached. ``active`` is 0 for nodes not updated (inf, target), 1 where every stencil term
     is viable (fast update), 2 near obstacles (:func:`_candidate_slow`). ``off`` (ntheta, 3,
     NT) are flat index offsets (plane and node) of the stencil terms relative to the node
-    updated, ``tw`` their weights (all > 0, summing to 1). Returns (passes, max change in the
-    last pass)."""
+    updated, ``tw`` their weights (all > 0, summing to 1). The straight move has at most two
+    distinct terms: ``sw`` (ntheta, 2) their merged weights, the first at ``off[k, 1, 0]``,
+    the second at ``soff`` (ntheta,), used by the fast update. Returns (passes, max change in
+    the last pass)."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
@@ -412,6 +414,9 @@ def _gauss_seidel(phi, active, tau, off, tw, cs, sn, pad, strict, tol, max_passe
             w11 = tw[k, 1, 1]
             w12 = tw[k, 1, 2]
             w13 = tw[k, 1, 3]
+            u10 = sw[k, 0]
+            u11 = sw[k, 1]
+            q11 = soff[k]
             w20 = tw[k, 2, 0]
             w21 = tw[k, 2, 1]
             w22 = tw[k, 2, 2]
@@ -458,8 +463,7 @@ def _gauss_seidel(phi, active, tau, off, tw, cs, sn, pad, strict, tol, max_passe
                         if c == 1:
                             v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
                                   + w02 * f[idx + o02] + w03 * f[idx + o03])
-                            v1 = (t1 + w10 * f[idx + o10] + w11 * f[idx + o11]
-                                  + w12 * f[idx + o12] + w13 * f[idx + o13])
+                            v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
                             v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
                                   + w22 * f[idx + o22] + w23 * f[idx + o23])
                         else:
@@ -597,7 +601,16 @@ def solve_value_function(
     active = np.where(np.isfinite(phi_p) & ~fixed_p, 1, 0).astype(np.uint8)
     _classify(phi_p, active, off)
     t1 = time.perf_counter()
-    passes, change = _gauss_seidel(phi_p, active, tau, off, tw, cs, sn, pad, strict,
+    # the straight move's (at most) two distinct terms, merged, for the fast update
+    sw = np.zeros((ntheta, 2))
+    soff = np.zeros(ntheta, dtype=np.int64)
+    for k in range(ntheta):
+        o0 = off[k, 1, 0]
+        sw[k, 0] = tw[k, 1][off[k, 1] == o0].sum()
+        others = off[k, 1][off[k, 1] != o0]
+        soff[k] = others[0] if others.size else o0
+        sw[k, 1] = 1.0 - sw[k, 0]
+    passes, change = _gauss_seidel(phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
                                    float(st.tol), int(st.max_passes))
     t2 = time.perf_counter()
     dt = t2 - t0
