@@ -105,7 +105,7 @@ class Executive:
     ``say`` prints progress lines; ``log`` (optional) is a :class:`groundstation.log.LogWriter`.
     """
 
-    def __init__(self, *, controller: Controller, strategy: Any, planner: PathPlanner,
+    def __init__(self, *, controller: Controller, strategy: Any, planner: PathPlanner | None,
                  model: SampleModel, worker: Worker,
                  say: Callable[[str], None] = print, log: Any = None,
                  max_time: float = 900.0, sensor_offset: tuple[float, float] = (0.0, 0.0),
@@ -114,6 +114,10 @@ class Executive:
         self.ctrl = controller
         self.strategy = strategy
         self.planner = planner
+        if getattr(worker, "brain", None) is None and strategy is not None:
+            from groundstation.mission.brain import Brain
+
+            worker.brain = Brain(strategy, planner)
         self.model = model
         self.worker = worker
         self.say = say
@@ -219,7 +223,8 @@ class Executive:
             self.t_end = now
             self.ctrl.idle()
             self._finish_reason = d.reason
-            est = self.strategy.estimate()
+            est = self.last_estimate if self.last_estimate is not None else \
+                self.worker.call("estimate")
             self._set_phase(now, "done", f"done ({d.reason}): estimate "
                             f"({est.position[0]:.1f}, {est.position[1]:.1f}) cm")
             return
@@ -248,33 +253,15 @@ class Executive:
         if not self._pending_samples:
             return
         batch, self._pending_samples = self._pending_samples, []
-        strat = self.strategy
-
-        def job() -> int:
-            for x, y, u, s, sat, ts in batch:
-                strat.observe_sample(x, y, u, s, sat, ts)
-            return len(batch)
-
-        self.worker.submit("sample", job)
+        self.worker.submit("sample", "samples", (batch,))
 
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
         self._set_phase(now, "plan", note)
         self.ctrl.idle()
-        planner = self.planner
-
-        def job() -> tuple[Any, PathPlan | None, tuple[float, float] | None]:
-            prepared = planner.prepare(tgt)
-            latest = self.poses.latest
-            if latest is None:
-                return prepared, None, None
-            start = self._pose_tuple(latest)
-            plan = planner.extract(prepared, start)
-            back = None
-            if plan is None and hasattr(planner, "backoff"):
-                back = planner.backoff(prepared, start, self.ctrl.s.clearance_min + 0.2)
-            return prepared, plan, back
-
-        self.worker.submit("plan", job, tag=tgt, urgent=True)
+        latest = self.poses.latest
+        start = None if latest is None else self._pose_tuple(latest)
+        self.worker.submit("plan", "plan", (tgt, start, self.ctrl.s.clearance_min + 0.2),
+                           tag=tgt, urgent=True)
 
     def _start_dwell(self, now: float) -> None:
         self._dwell = self.ctrl.start_dwell(now)
@@ -292,20 +279,14 @@ class Executive:
             return
         self._stop_index += 1
         idx = self._stop_index
-        strat = self.strategy
         self._set_phase(now, "decide", f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
                         f"u = {res.u:.4g} +- {res.sigma:.2g} ({res.n} samples"
                         + (f", {100 * res.saturated:.0f} % saturated" if res.saturated else "")
                         + ")")
-
-        def job() -> Any:
-            if pose is not None:
-                strat.observe_pose(self._pose_tuple(pose))
-            d = strat.observe_stop(res.x, res.y, res.u, res.sigma, res.saturated >= 0.5, res.n)
-            return d, strat.estimate()
-
         self._flush_samples()
-        self.worker.submit("stop", job, tag=(idx, res))
+        self.worker.submit("stop", "stop", (res.x, res.y, res.u, res.sigma, res.saturated >= 0.5,
+                                            res.n, None if pose is None
+                                            else self._pose_tuple(pose)), tag=(idx, res))
 
     def _handle(self, now: float, r: JobResult) -> None:
         if r.error is not None:
@@ -314,10 +295,9 @@ class Executive:
             self._fail(now, f"{r.kind}: {type(r.error).__name__}: {r.error}")
             return
         if r.kind == "first" or r.kind == "stop":
-            d = r.value
+            d, est = r.value
+            self.last_estimate = est
             if r.kind == "stop":
-                d, est = r.value
-                self.last_estimate = est
                 idx, res = r.tag
                 self.record.stops.append(StopRecord(
                     idx, now, res.x, res.y, res.u, res.sigma, res.n, res.saturated, res.adc,
@@ -333,7 +313,7 @@ class Executive:
                         "target": self.record.stops[-1].target})
             self._apply_decision(now, d)
         elif r.kind == "plan":
-            prepared, plan, back = r.value
+            prepared, plan, back = r.value   # prepared: the target whose value function is ready
             if r.tag != self._target or self.phase != "plan":
                 return
             self._prepared = prepared
@@ -370,7 +350,7 @@ class Executive:
         self.log.log_estimator({
             "t": now, "x": est.position[0], "y": est.position[1], "strength": est.strength,
             "region_area": est.region_area, "stops": est.stops, "samples_used": est.samples_used,
-            "algorithm": getattr(self.strategy, "name", ""),
+            "algorithm": self.worker.name,
         })
 
     # ------------------------------------------------------------------------ the tick
@@ -392,9 +372,7 @@ class Executive:
         if self.phase == "wait-pose":
             if pose is not None and now - pose.t - self.pose_latency <= self.ctrl.s.pose_timeout \
                     and link_ok:
-                strat = self.strategy
-                p = self._pose_tuple(pose)
-                self.worker.submit("first", lambda: strat.first_target(p))
+                self.worker.submit("first", "first", (self._pose_tuple(pose),))
                 self._set_phase(now, "decide", f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
                                 f"{math.degrees(pose.theta):.0f} deg")
             return (0.0, 0.0)
@@ -414,9 +392,7 @@ class Executive:
                     and pose is not None:
                 self._extracting = True
                 self.record.replans.append((now, pose.x, pose.y, out.replan_reason))
-                prepared, planner = self._prepared, self.planner
-                start = self._pose_tuple(pose)
-                self.worker.submit("extract", lambda: planner.extract(prepared, start),
+                self.worker.submit("extract", "extract", (self._prepared, self._pose_tuple(pose)),
                                    tag=self._target, urgent=True)
             elif out.replan:
                 self.ctrl.replan_failed()
@@ -437,12 +413,13 @@ class Executive:
 
     # ------------------------------------------------------------------------ summary
     def summary(self) -> dict[str, Any]:
-        est = self.strategy.estimate()
+        est = self.worker.call("estimate")
+        self.last_estimate = est
         t0 = self.t0 or 0.0
         t1 = self.t_end if self.t_end is not None else (self.record.path[-1][0]
                                                         if self.record.path else t0)
         return {
-            "algorithm": getattr(self.strategy, "name", ""),
+            "algorithm": self.worker.name,
             "phase": self.phase,
             "error": self.error,
             "finish_reason": self._finish_reason,

@@ -41,6 +41,9 @@ class RealtimeOptions:
     """Give up when no pose and no frame arrived within this time, s."""
     stop_repeats: int = 5
     """Stop commands sent on exit."""
+    process_worker: bool = True
+    """Run strategy and planner in a child process (no GIL contention with the control
+    loop); False: a thread, as in lockstep."""
     camera_latency_s: float = 0.045
     """Time from a frame's exposure to its arrival at the ground station, wall s (encoding,
     transmission, decoding); poses are dated back by it. Measured on the emulator's MJPEG
@@ -106,7 +109,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         if log_path is not None else None
     station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                             testbed_path=testbed, start=start, settings=settings, say=say,
-                            log=log)
+                            log=log, process_worker=options.process_worker)
     ex = station.executive
     side = LinkSide(ex, datagram=False, log=log)
     got_adc = [False]
@@ -196,14 +199,16 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         source.close()
         snap = lm.snapshot()
         lm.close()
+        s: dict[str, Any] = {}
+        with contextlib.suppress(Exception):
+            s = ex.summary()
         station.close()
         sys.setswitchinterval(old_switch)
         if log is not None:
             log.log_link_stats(snap)
             with contextlib.suppress(Exception):
-                ex.log_event("/mission/summary", ex.summary())
+                ex.log_event("/mission/summary", s)
             log.close()
-    s = ex.summary()
     lat = sorted(latency)
 
     def q(p: float) -> float | None:

@@ -270,9 +270,10 @@ def _run_lockstep(args: list[str], station: Any, link: LinkSide, clock: VirtualC
                 tx = link.command(kc, vc, now)
             final = sim.quit()
             collisions = int(final.get("collisions", collisions))
+        s = ex.summary()
+        hj_solves = int(worker.call("stats")["hj_solves"])
     finally:
         station.close()
-    s = ex.summary()
     s.update({
         "collisions": collisions,
         "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
@@ -282,6 +283,6 @@ def _run_lockstep(args: list[str], station: Any, link: LinkSide, clock: VirtualC
         "frames_by_type": dict(link.rx_by_type),
         "tracker_lost_frames": lost_frames,
         "virtual_s": t_prev / 1000.0,
-        "hj_solves": station.planner.solves,
+        "hj_solves": hj_solves,
     })
     return s

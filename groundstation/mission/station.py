@@ -68,7 +68,7 @@ class Station:
     arena: Arena
     executive: Executive
     worker: Worker
-    planner: HJPlanner
+    planner: HJPlanner | None
     model: Any
     floormap: Any
     tracker: Any
@@ -79,12 +79,10 @@ class Station:
         self.worker.close()
 
 
-def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,
-                  testbed_path: str | Path, start: tuple[float, float, float] | None,
-                  settings: MissionSettings, say: Callable[[str], None] = print,
-                  log: Any = None) -> Station:
-    """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
-    strategies' prior uses it; None: the arena's centre)."""
+def build_brain(spec: Any) -> Any:
+    """The strategy and the planner (a :class:`~groundstation.mission.brain.Brain`) from a
+    :class:`~groundstation.mission.brain.BrainSpec`: the same in this process and in the
+    planning child process."""
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
@@ -96,50 +94,72 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
         make_strategy,
     )
     from groundstation.hj import warm_up
+    from groundstation.mission.brain import Brain
     from groundstation.poisson import PoissonSolver
-    from groundstation.vision.testbed import load_testbed
-    from groundstation.vision.tracker import TagTracker
 
     warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
-    arena = load_arena(arena_path)
-    arena = dataclasses.replace(arena, source=None)   # the ground station never knows it
-    spec = load_floor(floor_path)
-    cal = load_calibration(cal_path)
-    model = SignalModel(cal, spec.map)
-    testbed = load_testbed(testbed_path)
-    tracker = TagTracker(testbed)
-    ps = dataclasses.replace(settings.planner, rho=max(settings.planner.rho,
-                                                       testbed.min_turning_radius))
+    settings: MissionSettings = spec.settings
+    arena = dataclasses.replace(load_arena(spec.arena_path), source=None)
+    fmap = load_floor(spec.floor_path).map
+    model = SignalModel(load_calibration(spec.cal_path), fmap)
+    ps = settings.planner
     planner = HJPlanner(arena, ps)
     h = settings.discovery_h
     free = free_mask(arena, h)
     reachable = free_mask(arena, h, inflation=settings.target_clearance)
-    green = PoissonSolver(free, h)
-    if start is None:
-        start = (arena.width / 2, arena.height / 2, 0.0)
+    start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
     cs = settings.controller
-    u_sat = float(model.u_saturation)
-    u_floor = float(spec.map.u_from_gray(np.asarray(spec.map.gray_lo)))
     problem = DiscoveryProblem(
-        free=free, h=h, green=green, start=start, strength=settings.strength,
-        reachable=reachable, clearance_cm=settings.target_clearance, u_saturation=u_sat,
-        u_floor=u_floor, turning_radius=ps.rho, speed=cs.speed,
-        travel_time=planner.travel_time(cs.speed))  # type: ignore[arg-type]
+        free=free, h=h, green=PoissonSolver(free, h), start=start, strength=settings.strength,
+        reachable=reachable, clearance_cm=settings.target_clearance,
+        u_saturation=float(model.u_saturation),
+        u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))), turning_radius=ps.rho,
+        speed=cs.speed, travel_time=planner.travel_time(cs.speed))  # type: ignore[arg-type]
     strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
                       "bayes": BayesSettings}
     if settings.algorithm not in strat_settings:
         raise InputError(f"--algorithm {settings.algorithm!r}: choose one of "
                          f"{', '.join(strat_settings)}")
-    strategy = make_strategy(settings.algorithm, problem)
+    return Brain(make_strategy(settings.algorithm, problem), planner)
+
+
+def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,
+                  testbed_path: str | Path, start: tuple[float, float, float] | None,
+                  settings: MissionSettings, say: Callable[[str], None] = print,
+                  log: Any = None, process_worker: bool = False) -> Station:
+    """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
+    strategies' prior uses it; None: the arena's centre). ``process_worker``: run strategy and
+    planner in a child process (real time) instead of a thread (lockstep)."""
+    from calibration import load_calibration
+    from calibration.floormap import load_floor
+    from calibration.model import SignalModel
+    from groundstation.controller import ClearanceMap
+    from groundstation.mission.brain import BrainSpec, ProcessWorker
+    from groundstation.vision.testbed import load_testbed
+    from groundstation.vision.tracker import TagTracker
+
+    arena = dataclasses.replace(load_arena(arena_path), source=None)
+    spec = load_floor(floor_path)
+    model = SignalModel(load_calibration(cal_path), spec.map)
+    testbed = load_testbed(testbed_path)
+    tracker = TagTracker(testbed)
+    settings = dataclasses.replace(settings, planner=dataclasses.replace(
+        settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
+    bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
+    worker: Any
+    planner: Any = None
+    if process_worker:
+        worker = ProcessWorker(bspec)
+    else:
+        brain = build_brain(bspec)
+        planner = brain.planner
+        worker = Worker(brain=brain)
 
     def clearance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return clearance_at(arena, np.stack([np.ravel(x), np.ravel(y)], axis=1))
 
-    from groundstation.controller import ClearanceMap
-    cmap = ClearanceMap(clearance_at_grid(arena, 1.0), 1.0)
-    ctrl = Controller(cs, cmap)
-    worker = Worker()
-    ex = Executive(controller=ctrl, strategy=strategy, planner=planner, model=model,
+    ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
+    ex = Executive(controller=ctrl, strategy=None, planner=None, model=model,
                    worker=worker, say=say, log=log, max_time=settings.max_time,
                    clearance=clearance)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)

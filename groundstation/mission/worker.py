@@ -12,6 +12,7 @@ clock simply waits for the plan and every run is identical.
 
 from __future__ import annotations
 
+import functools
 import queue
 import threading
 import time
@@ -31,7 +32,8 @@ class JobResult:
 
 
 class Worker:
-    def __init__(self, name: str = "planner") -> None:
+    def __init__(self, name: str = "planner", brain: Any = None) -> None:
+        self.brain = brain
         self._jobs: queue.PriorityQueue[tuple[int, int, Any]] = queue.PriorityQueue()
         self._n = 0
         self.busy_s: dict[str, float] = {}
@@ -42,13 +44,28 @@ class Worker:
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, kind: str, fn: Callable[[], Any], tag: Any = None,
-               urgent: bool = False) -> None:
+    def submit(self, kind: str, fn: Callable[[], Any] | str, args: tuple[Any, ...] = (),
+               tag: Any = None, urgent: bool = False) -> None:
+        """Queue ``fn()`` (a callable), or ``brain.fn(*args)`` when ``fn`` is a method name."""
+        if isinstance(fn, str):
+            fn = functools.partial(self._call_brain, fn, args)
         with self._lock:
             self._pending += 1
             self._n += 1
             n = self._n
         self._jobs.put((0 if urgent else 1, n, (kind, fn, tag)))
+
+    def _call_brain(self, method: str, args: tuple[Any, ...]) -> Any:
+        return getattr(self.brain, method)(*args)
+
+    def call(self, method: str, *args: Any) -> Any:
+        """``brain.method(*args)`` now, after the queued jobs (never concurrently with them)."""
+        self.wait_idle()
+        return getattr(self.brain, method)(*args)
+
+    @property
+    def name(self) -> str:
+        return str(getattr(self.brain, "name", ""))
 
     @property
     def pending(self) -> int:

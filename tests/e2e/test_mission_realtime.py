@@ -55,6 +55,41 @@ def run_case(prep: Prepared, tmp: Path, link: str, extra: list[str] | None = Non
     return s, truth, log, lines
 
 
+def run_case_ground_first(prep: Prepared, tmp: Path, extra: list[str]
+                          ) -> tuple[dict[str, Any], Path, Path, list[str]]:
+    """Zenoh, with the ground station started first (fixed ports; it connects when the
+    emulator comes up), so that the emulator's clock, on which the fault windows are
+    scheduled, starts when the ground station is ready."""
+    truth = tmp / "truth.jsonl"
+    log = tmp / "mission.mcap"
+    lines: list[str] = []
+    port, cam_port = free_port(), free_port()
+    emu = EmulatorProcess("zenoh", emulator_args(prep, truth, extra=[
+        "--camera-port", str(cam_port), *extra]), port=port)
+    emu.ground_link = f"zenoh://{emu.prefix}?mode=peer&connect=tcp/127.0.0.1:{port}"
+    emu.camera_url = f"http://127.0.0.1:{cam_port}/stream.mjpg"
+    result: dict[str, Any] = {}
+    th = threading.Thread(target=lambda: result.update(mission(prep, emu, log, lines=lines)),
+                          daemon=True)
+    th.start()
+    err = open(tmp / "firmware-sim.err", "w")  # noqa: SIM115
+    try:
+        deadline = time.monotonic() + 120
+        while not any("waiting for the first pose" in ln for ln in lines):
+            assert th.is_alive() and time.monotonic() < deadline, lines
+            time.sleep(0.02)
+        link, cam = emu.ground_link, emu.camera_url
+        emu.start(stderr=err)
+        assert (emu.ground_link, emu.camera_url) == (link, cam)
+        th.join(timeout=300)
+        assert not th.is_alive()
+    finally:
+        emu.stop()
+        err.close()
+        (tmp / "mission.txt").write_text("\n".join(lines) + "\n")
+    return result, truth, log, lines
+
+
 def end_record(truth: Path) -> dict[str, Any]:
     ends = [r for r in truth_records(truth) if r.get("type") == "end"]
     assert ends, "the emulator wrote no end record"
@@ -102,7 +137,7 @@ def test_30_percent_loss_with_100_ms_jitter(prep: Prepared, tmp_path: Path) -> N
 def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
                                                              tmp_path: Path) -> None:
     t0, t1 = 6.0, 9.0
-    s, truth, log, lines = run_case(prep, tmp_path, "zenoh", ["--blackout", f"{t0}:{t1}"])
+    s, truth, log, lines = run_case_ground_first(prep, tmp_path, ["--blackout", f"{t0}:{t1}"])
     recs = truth_records(truth)
     failsafe = [r["t_ms"] / 1000.0 for r in recs
                 if r.get("type") == "mode" and r.get("mode") == "FAILSAFE"
@@ -120,16 +155,26 @@ def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
 
 
 def test_tag_hidden_2_s_holds_and_resumes(prep: Prepared, tmp_path: Path) -> None:
-    t0, t1 = 6.0, 8.0
-    s, truth, _log, lines = run_case(prep, tmp_path, "zenoh", ["--occlude", f"{t0}:{t1}"])
+    # 2 s occlusions every 8 s, so that some fall while the car drives whatever the
+    # mission's pace on a loaded machine
+    windows = [(6.0 + 8.0 * i, 8.0 + 8.0 * i) for i in range(6)]
+    extra = [a for t0, t1 in windows for a in ("--occlude", f"{t0}:{t1}")]
+    s, truth, _log, lines = run_case_ground_first(prep, tmp_path, extra)
     recs = truth_records(truth)
-    # commands the car executed while the tag had been unseen for > 0.3 s (+ latency)
-    during = [r for r in recs if r.get("type") == "command"
-              and t0 + 0.5 <= r["t_ms"] / 1000.0 <= t1]
-    assert during and all(r["speed"] == 0.0 for r in during)
-    after = [r for r in recs if r.get("type") == "command" and r["t_ms"] / 1000.0 > t1
-             and r["speed"] != 0.0]
-    assert after, "the car never drove again after the tag came back"
+    cmds = [r for r in recs if r.get("type") == "command"]
+    t_end = max(r["t_ms"] for r in recs) / 1000.0
+    driving_hidden = 0
+    for t0, t1 in windows:
+        if t1 > t_end:
+            break
+        # every command the car executed once the tag had been unseen for > 0.3 s (+ latency)
+        during = [r for r in cmds if t0 + 0.5 <= r["t_ms"] / 1000.0 <= t1]
+        assert all(r["speed"] == 0.0 for r in during), (t0, during[:3])
+        before = [r for r in cmds if t0 - 0.5 <= r["t_ms"] / 1000.0 < t0]
+        after = [r for r in cmds if t1 < r["t_ms"] / 1000.0 and r["speed"] != 0.0]
+        if any(r["speed"] != 0.0 for r in before) and after:
+            driving_hidden += 1     # driving when the tag disappeared, driving again after
+    assert driving_hidden >= 1, "no occlusion fell while the car was driving"
     assert any("stale-pose" in ln for ln in lines)
     assert_mission_ok(s, truth, lines)
 
