@@ -32,7 +32,8 @@ class VehicleParams:
     max_speed: float = 15.0            # cm/s; |v| <= max_speed
     half_width: float = 1.9            # cm
     length: float = 7.0                # cm
-    tau_speed: float = 0.15            # s, motor/drive-train first-order lag
+    tau_speed: float = 0.15            # s, motor/drive-train first-order lag (speeding up)
+    tau_brake: float = 0.025           # s, lag when slowing down (the motor driver brakes)
     tau_steer: float = 0.08            # s, steering servo first-order lag
     heading_noise: float = 0.01        # rad / sqrt(s) at full speed (scales with |v|)
     speed_noise: float = 0.02          # relative speed noise, white
@@ -189,7 +190,9 @@ class Vehicle:
         """Advance ``dt`` seconds under the commanded speed (cm/s) and curvature (1/cm)."""
         p, st = self.p, self.state
         v_cmd, k_cmd = self.saturate(speed_cmd, curvature_cmd)
-        st.v += (v_cmd - st.v) * (1.0 - math.exp(-dt / p.tau_speed))
+        slowing = abs(v_cmd) < abs(st.v) or v_cmd * st.v < 0.0
+        tau_v = p.tau_brake if slowing else p.tau_speed
+        st.v += (v_cmd - st.v) * (1.0 - math.exp(-dt / tau_v))
         st.kappa += (k_cmd - st.kappa) * (1.0 - math.exp(-dt / p.tau_steer))
         if abs(st.v) < STICTION_SPEED and v_cmd == 0.0:
             st.v = 0.0

@@ -66,7 +66,9 @@ def test_watchdog_gaps_like_ardupilot(floor_toml: Path) -> None:
     # 0.6 s gap: failsafe within 0.55 s of the last valid command
     last_cmd = w.t_ms
     g.command(0.02, 8.0)
-    g.step(600)
+    g.step(550)
+    held_at = w.pose()           # 0.55 s after the last valid command
+    g.step(50)
     t_fail, mode = _modes(w)[-1]
     assert mode == "FAILSAFE"
     print(f"watchdog: failsafe {t_fail - last_cmd} ms after the last valid command")
@@ -77,6 +79,9 @@ def test_watchdog_gaps_like_ardupilot(floor_toml: Path) -> None:
     # the car is held: it comes to rest and stays
     g.step(1000)
     parked = w.pose()
+    # held within 0.55 s: from then on the braking car moves less than 2 mm
+    print(f"watchdog: moved {10 * math.dist(held_at[:2], parked[:2]):.2f} mm after 0.55 s")
+    assert math.dist(held_at[:2], parked[:2]) < 0.2
     g.step(2000)
     assert math.dist(parked[:2], w.pose()[:2]) < 1e-9 and w.vehicle.state.v == 0.0
     # resume only on a fresh command: repeating the last id does nothing
