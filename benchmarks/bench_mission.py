@@ -18,8 +18,10 @@ from pathlib import Path
 
 
 def _cpu() -> float:
+    """CPU time of this process and of its waited-for children (the ground station's planning
+    process is waited for when the mission ends; the emulator only after the measurement)."""
     t = os.times()
-    return t.user + t.system
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def run() -> str:
@@ -54,7 +56,8 @@ def run() -> str:
         rows.append(f"| ADC-in to command-out, p50 (target -) | {lat['p50']:.2f} ms |")
         rows.append(f"| ADC-in to command-out, p99 (target <= 5 ms) | {lat['p99']:.2f} ms |")
         rows.append(f"| ADC packets measured | {lat['n']} |")
-        rows.append(f"| ground-station CPU share (of one core) during the mission | "
+        rows.append(f"| ground-station CPU share (of one core; control + camera + planning "
+                    f"process) during the mission | "
                     f"{100 * cpu / wall:.0f} % ({cpu:.1f} s CPU in {wall:.1f} s) |")
         rows.append(f"| tracker time per frame, median | {s['track_ms_median']:.2f} ms |")
         rows.append(f"| real-time mission: phase, stops, error | {s['phase']}, {s['stops']}, "
