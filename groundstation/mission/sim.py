@@ -39,11 +39,8 @@ SUCCESS_CM = 6.0
 
 def render_floor(arena: str | Path, source: tuple[float, float], strength: float,
                  folder: Path) -> Path:
-    """``groundstation arena render`` into ``folder``; returns the floor.toml path.
-
-    While that command is not available, an interim print of the same recipe is made here
-    (Poisson solve of (1) on a 0.5 cm grid, the log map of :func:`calibration.floormap.
-    choose_log_map` with the saturation gray on a 5 cm circle, 10 px/cm)."""
+    """``groundstation arena render`` into ``folder`` (as one prints the real floor); returns
+    the floor.toml path."""
     import contextlib
     import io
 
@@ -53,45 +50,13 @@ def render_floor(arena: str | Path, source: tuple[float, float], strength: float
     png = folder / "floor.png"
     toml = folder / "floor.toml"
     err = io.StringIO()
-    with contextlib.redirect_stderr(err):
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         rc = gs_main(["arena", "render", "--arena", str(arena),
                       "--source", f"{source[0]},{source[1]}", "--strength", str(strength),
                       "--out", str(png)])
-    if rc == 0 and toml.exists():
-        return toml
-    if "not implemented" not in err.getvalue():
+    if rc != 0 or not toml.exists():
         raise RuntimeError(f"groundstation arena render failed (status {rc}): "
                            f"{err.getvalue().strip()}")
-    return _interim_render(arena, source, strength, png, toml)
-
-
-def _interim_render(arena_path: str | Path, source: tuple[float, float], strength: float,
-                    png: Path, toml: Path) -> Path:
-    import cv2
-    from scipy.ndimage import map_coordinates
-
-    from calibration.floormap import FloorSpec, choose_log_map, write_floor
-    from groundstation.arena import free_mask, load_arena
-    from groundstation.poisson import PoissonSolver
-
-    a = load_arena(arena_path)
-    h = 0.5
-    free = free_mask(a, h)
-    u = strength * PoissonSolver(free, h).solve(source)
-    ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
-    ring = np.stack([source[0] + 5 * np.cos(ang), source[1] + 5 * np.sin(ang)], axis=1)
-    u_ring = float(np.mean(map_coordinates(u, [ring[:, 1] / h, ring[:, 0] / h], order=1)))
-    fmap = choose_log_map(u[free], u_ring)
-    px = 10
-    wpx, hpx = round(a.width * px), round(a.height * px)
-    xs = (np.arange(wpx) + 0.5) / px
-    ys = a.height - (np.arange(hpx) + 0.5) / px
-    X, Y = np.meshgrid(xs, ys)
-    uu = map_coordinates(u, [Y / h, X / h], order=1, mode="nearest")
-    gray = np.clip(np.round(fmap.gray_from_u(uu)), 0, 255).astype(np.uint8)
-    cv2.imwrite(str(png), gray)
-    write_floor(toml, FloorSpec(image=png, arena=a.name, size=(a.width, a.height),
-                                pixels=(wpx, hpx), map=fmap))
     return toml
 
 
