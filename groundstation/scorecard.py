@@ -12,7 +12,9 @@ discovery strategies, not a replacement for the whole mission (``groundstation s
   :class:`calibration.model.SignalModel` built from that curve (a perfect calibration);
 * travel: to a target along the 8-connected geodesic on the reachable mask, shortened by
   line-of-sight (the turning radius is ignored); maneuvers along their exact arcs; samples
-  every ``speed / rate_hz`` cm; ``stop_samples`` samples averaged (in ADC) at every stop;
+  every ``speed / rate_hz`` cm; a ``done`` answer to a sample ends the leg there (the
+  contract allows it; travel counts to that point and no stop is taken); ``stop_samples``
+  samples averaged (in ADC) at every stop;
   optional Gaussian noise on the reported positions.
 
 :func:`scorecard` runs arenas x seeds x algorithms and summarizes them.
@@ -34,6 +36,7 @@ from calibration.floormap import FloorMap, choose_log_map
 from calibration.model import Calibration, SignalModel
 from groundstation.arena import Arena, clearance, free_mask, load_arena
 from groundstation.discovery import (
+    AdcModel,
     BayesSettings,
     Decision,
     DiscoveryProblem,
@@ -80,6 +83,7 @@ class HarnessSettings:
     half_width: float = 1.9
     max_decisions: int = 200
     success_cm: float = 5.0
+    adc_model: bool = True
 
 
 def fig3_adc(gray: np.ndarray, s: HarnessSettings) -> np.ndarray:
@@ -124,8 +128,19 @@ class World:
     reachable: np.ndarray
     geodesic: Geodesic
 
+    def adc_model(self) -> AdcModel:
+        """The sensor through the floor as the ground station knows it (the calibration
+        curve composed with the floor map), for ``DiscoveryProblem.adc_model``."""
+        cal, fmap = self.signal.calibration, self.floormap
+        return AdcModel(
+            adc_mean=lambda u: cal.adc_from_gray(fmap.gray_from_u(np.asarray(u, dtype=float))),
+            sigma_adc=float(cal.sigma_adc),
+            adc_saturation=float(cal.adc_at_range_max),
+        )
+
     def problem(self, start: tuple[float, float, float], strength: float = 1.0) -> DiscoveryProblem:
-        """The strategy's view: free mask, solver, start, assumed strength, censoring."""
+        """The strategy's view: free mask, solver, start, assumed strength, censoring, and
+        (``settings.adc_model``) the sensor's ADC model."""
         return DiscoveryProblem(
             free=self.free,
             h=self.settings.h,
@@ -136,6 +151,7 @@ class World:
             clearance_cm=self.settings.clearance_cm,
             u_saturation=self.signal.u_saturation,
             u_floor=self.floormap.u_lo,
+            adc_model=self.adc_model() if self.settings.adc_model else None,
         )
 
     def u_true(self, pts: np.ndarray) -> np.ndarray:
@@ -282,7 +298,16 @@ class _Car:
                 float(rep[k, 0]), float(rep[k, 1]), float(u[k]), float(su[k]), bool(sat[k]), self.t
             )
             if d is not None and d.done and self.early is None:
+                # the contract lets the mission stop at once: the leg ends here
                 self.early = d
+                self.path.extend(map(tuple, pts[1:][cum[1:] < sd[k]]))
+                self.path.append((float(q[k, 0]), float(q[k, 1])))
+                self.travel += float(sd[k])
+                prev = np.array(self.path[-2])
+                step = q[k] - prev
+                th = math.atan2(step[1], step[0]) if np.hypot(*step) > 1e-9 else self.pose[2]
+                self.pose = (float(q[k, 0]), float(q[k, 1]), th)
+                return
         self.path.extend(map(tuple, pts[1:]))
         self.travel += total
         last = pts[-1] - pts[-2]

@@ -5,6 +5,7 @@ mode, as pure strategy objects (see :mod:`groundstation.discovery.api` for the c
 from __future__ import annotations
 
 from groundstation.discovery.api import (
+    AdcModel,
     Decision,
     DiscoveryProblem,
     Estimate,
@@ -17,6 +18,7 @@ from groundstation.discovery.settings import BayesSettings, GradientSettings, Re
 
 __all__ = [
     "ALGORITHMS",
+    "AdcModel",
     "BayesSettings",
     "Decision",
     "DiscoveryProblem",

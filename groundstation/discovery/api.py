@@ -25,6 +25,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 __all__ = [
+    "AdcModel",
     "Decision",
     "DiscoveryProblem",
     "Estimate",
@@ -58,6 +59,26 @@ TravelTime = Callable[[tuple[float, float, float], np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
+class AdcModel:
+    """The sensor seen through the floor: optional, lets the Bayesian mode weigh readings
+    near the sensor's flat top by their raw ADC likelihood instead of censoring them.
+
+    Attributes:
+        adc_mean: ``adc_mean(u)`` for an array of u (units of u) returns the mean ADC reading
+            over a floor printed for that u (the floor's u -> gray map composed with the
+            calibration curve, e.g. ``cal.adc_from_gray(floormap.gray_from_u(u))``); it must
+            be monotone in u.
+        sigma_adc: the ADC noise of one reading (counts).
+        adc_saturation: the ADC value at the working range's upper end; readings beyond it
+            are the ``saturated`` ones (``cal.adc_at_range_max``).
+    """
+
+    adc_mean: Callable[[np.ndarray], np.ndarray]
+    sigma_adc: float
+    adc_saturation: float
+
+
+@dataclass(frozen=True)
 class DiscoveryProblem:
     """What a strategy knows about the world before the first measurement.
 
@@ -81,6 +102,8 @@ class DiscoveryProblem:
         turning_radius: the car's minimum turning radius rho, cm.
         speed: the car's cruising speed, cm/s (for travel-time estimates).
         travel_time: optional travel-time oracle (see :data:`TravelTime`).
+        adc_model: optional :class:`AdcModel` (None: readings are used through u alone and
+            those near saturation are censored).
     """
 
     free: np.ndarray
@@ -95,6 +118,7 @@ class DiscoveryProblem:
     turning_radius: float = 15.0
     speed: float = 15.0
     travel_time: TravelTime | None = field(default=None, compare=False)
+    adc_model: AdcModel | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

@@ -173,6 +173,61 @@ def _censored_update(
             lc[j, i] += _log_ndtr_scalar(side * (l_mid[j] + lg - level) / tau)
 
 
+@numba.njit(cache=False)
+def _interp_uniform(x: float, x0: float, dx: float, tab: np.ndarray) -> float:  # pragma: no cover
+    """Linear interpolation on a uniform table starting at x0 with step dx (held at the ends)."""
+    t = (x - x0) / dx
+    if t <= 0.0:
+        return tab[0]
+    n = tab.shape[0]
+    if t >= n - 1:
+        return tab[n - 1]
+    k = int(t)
+    f = t - k
+    return tab[k] * (1.0 - f) + tab[k + 1] * f
+
+
+@numba.njit(cache=False)
+def _adc_update(
+    rows: np.ndarray,
+    l_mid: np.ndarray,
+    x0: float,
+    dx: float,
+    tab: np.ndarray,
+    slope: np.ndarray,
+    n_u: int,
+    mean_adc: float,
+    k_sat: int,
+    sigma: float,
+    adc_sat: float,
+    model_rel: float,
+    lc: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Lc[j, i] += the ADC-space log-likelihood of one bin (``n_u`` unsaturated readings of
+    mean ``mean_adc``, ``k_sat`` saturated ones) under source node i with ln c = l_mid[j]:
+    predicted ADC f = tab(l + ln G), variance sigma^2 / n_u + (f' model_rel)^2 for the mean,
+    ``log Phi((f - adc_sat) / sqrt(sigma^2 + (f' model_rel)^2))`` per saturated reading."""
+    s2 = sigma * sigma
+    for i in range(rows.shape[1]):
+        g = rows[0, i]
+        if g < 1e-300:
+            g = 1e-300
+        lg = math.log(g)
+        for j in range(l_mid.shape[0]):
+            x = l_mid[j] + lg
+            f = _interp_uniform(x, x0, dx, tab)
+            sl = _interp_uniform(x, x0, dx, slope) * model_rel
+            sm2 = sl * sl
+            ll = 0.0
+            if n_u > 0:
+                v = s2 / n_u + sm2
+                r = mean_adc - f
+                ll += -0.5 * r * r / v - 0.5 * math.log(v)
+            if k_sat > 0:
+                ll += k_sat * _log_ndtr_scalar((f - adc_sat) / math.sqrt(s2 + sm2))
+            lc[j, i] += ll
+
+
 def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
     """Highest-density region of a normalized probability vector ``p`` (n,): the smallest set
     of entries whose total reaches ``mass``; (n,) bool."""
@@ -185,14 +240,20 @@ def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
 
 
 def mutual_information(
-    means: np.ndarray, weights: np.ndarray, sd: float, lo: float, hi: float, max_bins: int = 80
+    means: np.ndarray,
+    weights: np.ndarray,
+    sd: float | np.ndarray,
+    lo: float,
+    hi: float,
+    max_bins: int = 80,
 ) -> np.ndarray:
     """Expected information gain (nats) of one reading per candidate.
 
     Args:
         means: (m, K) predicted ln u of K hypotheses at m candidates.
         weights: (K,) hypothesis probabilities (sum 1).
-        sd: predictive standard deviation of ln u given a hypothesis.
+        sd: predictive standard deviation of the reading given a hypothesis: a number, or
+            (m, K) per candidate and hypothesis.
         lo, hi: censoring limits of ln u (-inf/inf for none): outcomes below lo (above hi)
             fall into one bin.
         max_bins: cap on the number of outcome bins per candidate.
@@ -203,15 +264,17 @@ def mutual_information(
     m, _ = means.shape
     out = np.zeros(m)
     w = weights / weights.sum()
+    sds = np.broadcast_to(np.asarray(sd, dtype=float), means.shape)
     for c in range(m):
         mu = means[c]
-        a = max(float(mu.min()) - 4 * sd, lo)
-        b = min(float(mu.max()) + 4 * sd, hi)
+        sdc = sds[c]
+        a = max(float((mu - 4 * sdc).min()), lo)
+        b = min(float((mu + 4 * sdc).max()), hi)
         if not b > a:
             continue
-        nb = int(min(max_bins, max(2, math.ceil((b - a) / (0.5 * sd)))))
+        nb = int(min(max_bins, max(2, math.ceil((b - a) / (0.5 * float(sdc.min()))))))
         edges = np.linspace(a, b, nb + 1)
-        cdf = ndtr((edges[None, :] - mu[:, None]) / sd)  # (K, nb+1)
+        cdf = ndtr((edges[None, :] - mu[:, None]) / sdc[:, None])  # (K, nb+1)
         pk = np.diff(cdf, axis=1)
         pk = np.concatenate([cdf[:, :1], pk, 1.0 - cdf[:, -1:]], axis=1)  # tails as bins
         pk = np.maximum(pk, 0.0)
@@ -264,6 +327,14 @@ class Bayes:
         self._refined: tuple[float, float, float, float] | None = None
         self._quant = self._quantization()
         self._lc_hi, self._lc_lo = self._censor_levels()
+        self._adc = self._adc_table()
+        self.area_tol = (
+            float(s.area_tol)
+            if s.area_tol is not None
+            else (30.0 if self._adc is not None else 16.0)
+        )
+        self._pending_adc: list[tuple[float, float, int, float, int]] = []
+        self._adc_obs: list[tuple[float, float, int, float, int]] = []
         self._since_check = 0
         # candidates and their rows
         step = max(1, round(s.candidate_spacing / self.h))
@@ -368,6 +439,61 @@ class Bayes:
             return hi - s.censor_gray_hi * step, lo + s.censor_gray_lo * step
         return hi, lo
 
+    def _adc_table(self) -> tuple[float, float, np.ndarray, np.ndarray, float, float, float] | None:
+        """(x0, dx, adc(ln u), d adc / d ln u, sigma_adc, adc_saturation, model_rel) of the
+        problem's :class:`AdcModel` on a uniform ln u table, in the direction in which the
+        ADC grows with u (so saturated means above ``adc_saturation``); None without one."""
+        am, usat = self.problem.adc_model, self.problem.u_saturation
+        if am is None or usat is None:
+            return None
+        hi = math.log(usat)
+        lo = math.log(self.problem.u_floor) if self.problem.u_floor else hi - 12.0
+        lo = min(lo, hi - 1.0)
+        dx = 0.005
+        grid = np.arange(lo - 1.0, hi + 8.0 + dx, dx)
+        tab = np.asarray(am.adc_mean(np.exp(grid)), dtype=float)
+        sign = 1.0 if tab[-1] >= tab[0] else -1.0
+        self._adc_sign = sign
+        tab = sign * tab
+        slope = np.gradient(tab, dx)
+        model_rel = math.sqrt(self.settings.model_error**2 + self._quant**2)
+        return (
+            float(grid[0]),
+            dx,
+            np.ascontiguousarray(tab),
+            np.ascontiguousarray(slope),
+            float(am.sigma_adc),
+            sign * float(am.adc_saturation),
+            model_rel,
+        )
+
+    def _adc_loglik(self, lg: np.ndarray, ells: np.ndarray) -> np.ndarray:
+        """(L,) summed ADC log-likelihood of the ADC bins for ln G at their points ``lg``
+        (B,) and ln c = ``ells`` (L,) (numpy twin of ``_adc_update``, for ``refine``)."""
+        assert self._adc is not None
+        x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+        ob = np.array([[o[2], o[3], o[4]] for o in self._adc_obs], dtype=float)
+        grid = x0 + dx * np.arange(tab.size)
+        x = ells[:, None] + lg[None, :]
+        f = np.interp(x, grid, tab)
+        sm2 = (np.interp(x, grid, slope) * model_rel) ** 2
+        n_u, mean, k = ob[:, 0], ob[:, 1], ob[:, 2]
+        v = sigma * sigma / np.maximum(n_u, 1.0) + sm2
+        ll = np.where(n_u > 0, -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v), 0.0)
+        ll = ll + k * log_ndtr((f - adc_sat) / np.sqrt(sigma * sigma + sm2))
+        return np.asarray(ll.sum(axis=1))
+
+    def _flush_adc(self, b: list[tuple[float, float, float]]) -> None:
+        """Add one ADC bin: samples (x, y, adc or nan when saturated) within ``bin_cm``."""
+        if not b:
+            return
+        arr = np.array(b, dtype=float)
+        sat = np.isnan(arr[:, 2])
+        n_u = int((~sat).sum())
+        mean = float(arr[~sat, 2].mean()) if n_u else 0.0
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        self._pending_adc.append((x, y, n_u, mean, int(sat.sum())))
+
     def _tau(self, u: float, rel2: float, n: int = 1) -> float:
         """Relative noise of the mean of ``n`` readings near ``u`` with mean squared relative
         sigma ``rel2``: measurement noise (averages down), plus model errors that do not:
@@ -410,6 +536,7 @@ class Bayes:
     def _apply_pending(self) -> None:
         """Solve G(z, .) exactly at every pending bin's point (one batched solve) and add
         the bins: side 0 uncensored (ln u, tau), +1/-1 censored at that level."""
+        self._apply_pending_adc()
         pend, self._pending = self._pending, []
         if not pend:
             return
@@ -432,13 +559,47 @@ class Bayes:
                 self._cens_obs.append((x, y, level, tau, float(side)))
                 self.n_censored += 1
 
+    def _apply_pending_adc(self) -> None:
+        """Solve G(z, .) at every pending ADC bin's point and add its ADC log-likelihood."""
+        pend, self._pending_adc = self._pending_adc, []
+        if not pend or self._adc is None:
+            return
+        pts = np.array([[p[0], p[1]] for p in pend])
+        ok = self._point_free(pts)
+        pend = [p for p, k in zip(pend, ok, strict=True) if k]
+        if not pend:
+            return
+        rows = self._solve(pts[ok])
+        x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+        for (x, y, n_u, mean, k_sat), row in zip(pend, rows, strict=True):
+            _adc_update(
+                row[None, :],
+                self.l_mid,
+                x0,
+                dx,
+                tab,
+                slope,
+                n_u,
+                mean,
+                k_sat,
+                sigma,
+                adc_sat,
+                model_rel,
+                self.Lc,
+            )
+            self._adc_obs.append((x, y, n_u, mean, k_sat))
+            self.n_censored += 1
+
     def _process(self) -> None:
         if not self._queue:
             return
         q, self._queue = self._queue, []
         open_bin: list[tuple[float, float, float, float]] = []
         cens_bin: list[tuple[float, float, float, float, int]] = []
-        for x, y, u, sigma_u, sat in q:
+        adc_bin: list[tuple[float, float, float]] = []
+        am = self.problem.adc_model if self._adc is not None else None
+        for x, y, u, sigma_u, saturated in q:
+            sat = saturated
             if not u > 0 or not self._point_free(np.array([[x, y]]))[0]:
                 continue
             lu = math.log(u)
@@ -449,6 +610,22 @@ class Bayes:
             sat = bool(sat) or (self._lc_hi is not None and lu >= self._lc_hi)
             low = not sat and self._lc_lo is not None and lu <= self._lc_lo
             self.samples_used += 1
+            if sat and am is not None:
+                # near the flat top: the reading's own ADC likelihood (saturated: censored
+                # in ADC at the working range's end), not a censored u
+                adc = (
+                    math.nan
+                    if saturated
+                    else self._adc_sign * float(np.asarray(am.adc_mean(np.array([u])))[0])
+                )
+                if (
+                    adc_bin
+                    and math.hypot(x - adc_bin[0][0], y - adc_bin[0][1]) > self.settings.bin_cm
+                ):
+                    self._flush_adc(adc_bin)
+                    adc_bin = []
+                adc_bin.append((x, y, adc))
+                continue
             if not sat and not low:
                 if (
                     open_bin
@@ -468,6 +645,7 @@ class Bayes:
             cens_bin.append((x, y, lu, rel * rel, side))
         self._flush_bin(open_bin)
         self._flush_censored(cens_bin)
+        self._flush_adc(adc_bin)
         self._apply_pending()
         self._post = None
         self._refined = None
@@ -485,7 +663,7 @@ class Bayes:
         if self._since_check >= self.settings.check_every and not self.done:
             self._since_check = 0
             self._process()
-            if self.region_area() < self.settings.area_tol:
+            if self.region_area() < self.area_tol:
                 self.done = True
                 self.last_reason = "credible region small (mid-leg)"
                 return Decision(done=True, reason=self.last_reason)
@@ -648,6 +826,10 @@ class Bayes:
                 ell0 = float(w @ a) / self.W
                 ells = np.clip(ell0 + np.linspace(-0.5, 0.5, 41), self.l_lo, self.l_hi)
                 ll = -0.5 * (float(w @ (a - ell0) ** 2) + self.W * (ells - ell0) ** 2)
+                if self._adc_obs:
+                    adc_pts = np.array([[o[0], o[1]] for o in self._adc_obs])
+                    ga = np.log(np.maximum(bilinear(f, self.h, adc_pts), _TINY))
+                    ll = ll + self._adc_loglik(ga, ells)
                 if len(cens):
                     gc = np.log(np.maximum(bilinear(f, self.h, cens[:, :2]), _TINY))
                     zc = cens[:, 4][None, :] * (ells[:, None] + gc[None, :] - cens[:, 2][None, :])
@@ -667,7 +849,7 @@ class Bayes:
         if self.done:
             return Decision(done=True, reason=self.last_reason)
         area = self.region_area()
-        if area < s.area_tol:
+        if area < self.area_tol:
             self.done = True
             self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
             return Decision(done=True, reason=self.last_reason)
@@ -700,6 +882,16 @@ class Bayes:
         tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
         sd = math.sqrt(tau_s**2 / s.stop_samples + s.model_error**2 + lvar)
         means = self.cand_lng[:, top].astype(float) + lmean[None, :]
+        if self._adc is not None:
+            # the reading in ADC space (the flat top says less, but not nothing)
+            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+            grid = x0 + dx * np.arange(tab.size)
+            f = np.interp(means, grid, tab)
+            sl = np.interp(means, grid, slope)
+            sd_adc = np.sqrt(
+                sigma * sigma / s.stop_samples + sl * sl * (model_rel * model_rel + lvar)
+            )
+            return mutual_information(f, w, sd_adc, -math.inf, adc_sat)
         hi = self._lc_hi if self._lc_hi is not None else math.inf
         lo = self._lc_lo if self._lc_lo is not None else -math.inf
         return mutual_information(means, w, sd, lo, hi)

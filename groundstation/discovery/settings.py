@@ -32,7 +32,7 @@ class ReciprocitySettings:
 
     epsilon: float = 0.8
     area_tol: float = 25.0
-    d: float = 10.0
+    d: float = 15.0
     sigma: float | None = None
     sigma_scale: float = 1.0
     sigma_rel_floor: float = 0.1
@@ -88,7 +88,10 @@ class BayesSettings:
             measurement (their sensor noise averages, the model errors do not).
         model_error_log: a further relative model error of ``model_error_log *
             ln(u_saturation / u)`` (grows with the distance from the source).
-        area_tol: A_epsilon, cm^2: stop when the ``credible`` region is smaller.
+        area_tol: A_epsilon, cm^2: stop when the ``credible`` region is smaller; None:
+            30 cm^2 when the problem has an ``adc_model`` (readings near the source are then
+            weighed, not censored, and the region is honest at that size), else 16 cm^2
+            (harness sweeps, ``docs/discovery.md``).
         credible: mass of the highest-posterior-density region (0.95).
         candidate_spacing: spacing of the candidate measurement points, cm.
         stop_time_s: time charged for a stop's measurement, s (added to the travel time).
@@ -121,12 +124,12 @@ class BayesSettings:
     censor_gray_lo: float = 5.0
     print_levels: float | None = 183.0
     bin_cm: float = 2.0
-    area_tol: float = 16.0
+    area_tol: float | None = None
     credible: float = 0.95
     candidate_spacing: float = 8.0
     stop_time_s: float = 1.0
     n_hypotheses: int = 300
-    check_every: int = 30
+    check_every: int = 10
     max_stops: int = 12
     min_target_distance: float = 8.0
     sample_lattice: float | None = 2.0

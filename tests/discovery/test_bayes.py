@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.special import log_ndtr
 
-from groundstation.discovery import BayesSettings, DiscoveryProblem, make_strategy
+from groundstation.discovery import AdcModel, BayesSettings, DiscoveryProblem, make_strategy
 from groundstation.discovery.bayes import Bayes, hpd_region, mutual_information
 from tests.discovery.reference import DenseGreen, box_mask, sample
 
@@ -167,3 +168,80 @@ def test_decides_a_reachable_target_and_stops(world: tuple[np.ndarray, DenseGree
             break
     else:
         pytest.fail("the credible region never got below 40 cm2")
+
+
+def _adc_curve(u_sat: float) -> AdcModel:
+    """A flat-topped sensor seen through the floor: ADC = 100 + 700 (1 - exp(-2 u / u_sat))."""
+    return AdcModel(
+        adc_mean=lambda u: 100.0 + 700.0 * (1.0 - np.exp(-2.0 * np.asarray(u) / u_sat)),
+        sigma_adc=12.0,
+        adc_saturation=100.0 + 700.0 * (1.0 - math.exp(-2.0)),
+    )
+
+
+def test_adc_likelihood_matches_brute_force(world: tuple[np.ndarray, DenseGreen]) -> None:
+    """Readings at or above the censoring level enter through their ADC likelihood (the
+    unsaturated ones as Gaussian ADC readings, the saturated ones censored in ADC); the
+    posterior equals quadrature over ln c of that likelihood times the ln u one of the
+    others."""
+    free, green = world
+    u = green.field(SOURCE, 1.3)
+    z_hi = [(25.0, 28.0), (30.0, 22.0)]
+    u_sat = 1.1 * max(sample(u, H, z) for z in z_hi)
+    am = _adc_curve(u_sat)
+    s = BayesSettings(
+        sample_lattice=None,
+        model_error=0.0,
+        model_error_log=0.0,
+        n_strength=400,
+        print_levels=None,
+    )
+    prob = DiscoveryProblem(
+        free=free,
+        h=H,
+        green=green,
+        start=(6.0, 6.0, 0.0),
+        clearance_cm=2.5,
+        u_saturation=u_sat,
+        adc_model=am,
+    )
+    b = make_strategy("bayes", prob, s)
+    assert isinstance(b, Bayes)
+    low = [(8.0, 30.0), (36.0, 8.0), (40.0, 36.0), (20.0, 14.0)]
+    for x, y in low:
+        uz = sample(u, H, (x, y)) * 1.03
+        b.observe_sample(x, y, uz, 0.1 * uz, False, 0.0)
+    # print_levels=None: the censoring level is u_sat itself; at z_hi[0] a reading 2 %
+    # above it (not saturated in ADC terms here, as a test of the branch) and a saturated
+    # one at z_hi[1]; ADC of the first: its mean curve value
+    ua = 1.02 * u_sat
+    b.observe_sample(*z_hi[0], ua, 0.1 * ua, False, 0.0)
+    b.observe_sample(*z_hi[1], u_sat, 0.1 * u_sat, True, 0.0)
+    p = b.posterior()
+    assert b.n_censored == 2 and len(b._adc_obs) == 2
+    # brute force
+    ls = np.linspace(b.l_lo, b.l_hi, 4001)
+    lp = np.zeros((ls.size, int(free.sum())))
+    for x, y in low:
+        g = green.solve_many(np.array([[x, y]]))[0][free]
+        uz = sample(u, H, (x, y)) * 1.03
+        lp += -0.5 * ((math.log(uz) - ls[:, None] - np.log(g)[None, :]) / 0.1) ** 2
+    a_obs = float(am.adc_mean(np.array([ua]))[0])
+    g0 = green.solve_many(np.array([z_hi[0]]))[0][free]
+    f0 = am.adc_mean(np.exp(ls[:, None]) * g0[None, :])
+    lp += -0.5 * ((a_obs - f0) / 12.0) ** 2
+    g1 = green.solve_many(np.array([z_hi[1]]))[0][free]
+    f1 = am.adc_mean(np.exp(ls[:, None]) * g1[None, :])
+    lp += log_ndtr((f1 - am.adc_saturation) / 12.0)
+    ref = np.exp(lp - lp.max()).sum(axis=0)
+    ref /= ref.sum()
+    np.testing.assert_allclose(p, ref, atol=3e-3 * ref.max())
+    # and the same data without the ADC model differ (the reading above u_sat is censored)
+    b2 = make_strategy("bayes", replace(prob, adc_model=None), s)
+    assert isinstance(b2, Bayes)
+    for x, y in low:
+        uz = sample(u, H, (x, y)) * 1.03
+        b2.observe_sample(x, y, uz, 0.1 * uz, False, 0.0)
+    b2.observe_sample(*z_hi[0], ua, 0.1 * ua, False, 0.0)
+    b2.observe_sample(*z_hi[1], u_sat, 0.1 * u_sat, True, 0.0)
+    assert np.abs(b2.posterior() - ref).max() > 10 * np.abs(p - ref).max()

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.discovery import ReciprocitySettings
 from groundstation.scorecard import (
     HarnessSettings,
     World,
@@ -61,7 +62,11 @@ def test_bayes_run_finds_source_and_strength(world: World) -> None:
 
 
 def test_reciprocity_and_gradient_runs(world: World) -> None:
-    r = run_harness(world, "reciprocity", START, seed=0)
+    # d = 10 cm on this 2 cm test grid (the default d = 15 cm is tuned on the 1 cm grid and
+    # stops after two stops here, where A_eps is four nodes)
+    r = run_harness(
+        world, "reciprocity", START, seed=0, strategy_settings=ReciprocitySettings(d=10.0)
+    )
     assert r.reason.startswith("area") and r.error_cm < 2.0 and r.stops <= 10
     g = run_harness(world, "gradient", START, seed=0)
     assert g.reason.startswith("I = ") and g.error_cm < 6.0 and g.collisions == 0
