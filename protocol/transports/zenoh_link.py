@@ -38,6 +38,14 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str], lease_ms: int
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("transport/link/tx/lease", str(lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
+    # Drop congestion control stays (a stale command is worth nothing), but with room to
+    # breathe: Zenoh's defaults (2 batches per priority, drop after 1 ms) lost ~0.5 % of the
+    # 30 Hz frames on a loaded 2-core machine when the TX thread was scheduled late. 16 batches
+    # and a 20 ms wait (under one ADC period) lose none there; a peer that really cannot keep up
+    # still sees drops instead of a blocked sender.
+    conf.insert_json5("transport/link/tx/queue/size/real_time", "16")
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                      "20000")   # microseconds
     return conf
 
 
