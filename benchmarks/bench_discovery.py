@@ -22,6 +22,7 @@ from groundstation.scorecard import (
     HarnessSettings,
     _geodesic_path,
     build_world,
+    fig3_adc,
     run_scorecard,
     scorecard_arenas,
     scorecard_markdown,
@@ -78,6 +79,33 @@ def _timings() -> list[tuple[str, str, float, float]]:
         b._post = None  # type: ignore[attr-defined]
         b.region_area()  # type: ignore[attr-defined]
 
+    # near the source: readings at or above the censoring level enter through the ADC
+    # likelihood (one l-cell row per 2 cm bin); a circle of radius 6 cm around the source
+    ang = np.linspace(0.0, 2 * math.pi, 76)[:-1]
+    ring = np.stack([70.21 + 6.0 * np.cos(ang), 70.21 + 6.0 * np.sin(ang)], axis=1)
+    adc_true = np.clip(
+        np.rint(fig3_adc(np.rint(w.floormap.gray_from_u(w.u_true(ring))), w.settings)), 0, 1023
+    )
+    ur, sur, satr = w.signal.u_from_adc(adc_true + rng.normal(0, 12.0, len(ring)))
+    near: list[float] = []
+
+    def feed_near() -> None:
+        b2 = make_strategy("bayes", w.problem(start), BayesSettings())
+        b2._process()  # type: ignore[attr-defined]
+        t0 = time.perf_counter()
+        for k in range(len(ring)):
+            b2.observe_sample(
+                float(ring[k, 0]), float(ring[k, 1]), float(ur[k]), float(sur[k]), bool(satr[k]), k
+            )
+        b2._process()  # type: ignore[attr-defined]
+        near.append((time.perf_counter() - t0) / len(ring))
+
+    feed_near()
+    near.clear()
+    for _ in range(3):
+        feed_near()
+    t_near = statistics.median(near)
+
     t_post = _median_time(post)
     t_decide = _median_time(lambda: b.next_target(), 3)  # type: ignore[attr-defined]
     t_init = _median_time(lambda: make_strategy("bayes", w.problem(start), BayesSettings()), 3)
@@ -97,6 +125,13 @@ def _timings() -> list[tuple[str, str, float, float]]:
             "h = 1 cm, 2 cm bins",
             t_sample,
             t_sample / baseline,
+        ),
+        (
+            f"Bayes: update per sample near the source (ADC likelihood, {len(ring)} samples "
+            "on a 6 cm circle)",
+            "h = 1 cm, 2 cm bins",
+            t_near,
+            t_near / baseline,
         ),
         ("Bayes: posterior + 95 % region (stopping rule)", "h = 1 cm", t_post, t_post / baseline),
         (

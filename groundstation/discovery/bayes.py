@@ -910,6 +910,24 @@ class Bayes:
             dist + 0.5 * self.problem.turning_radius * turn
         ) / self.problem.speed + s.stop_time_s
 
+    def path_information(self, ig: np.ndarray) -> np.ndarray:
+        """(m,) for each candidate target: the summed information gain ``ig`` of the other
+        candidates within ``path_width`` of the straight leg from the car to it (the samples
+        along the leg enter the posterior too, so a leg through informative ground is worth
+        more than its end point alone)."""
+        s = self.settings
+        p0 = np.array(self.pose[:2], dtype=float)
+        d = self.cand_xy - p0[None, :]  # (m, 2) leg vectors
+        L2 = np.maximum(np.sum(d * d, axis=1), 1e-9)
+        r = self.cand_xy - p0[None, :]  # (m, 2) other candidates relative to the car
+        t = (r @ d.T) / L2[None, :]  # (others, targets): projection on each leg
+        inside = (t > 0.0) & (t < 1.0)
+        px = p0[0] + t * d[None, :, 0]
+        py = p0[1] + t * d[None, :, 1]
+        dist2 = (self.cand_xy[:, 0, None] - px) ** 2 + (self.cand_xy[:, 1, None] - py) ** 2
+        near = inside & (dist2 <= s.path_width**2)
+        return np.asarray(ig @ near, dtype=float)
+
     def next_target(self) -> tuple[tuple[float, float] | None, str]:
         """The candidate with the largest information gain per second, and why."""
         s = self.settings
@@ -918,6 +936,7 @@ class Bayes:
         ig = self.information_gain()
         tt = self.travel_times()
         x, y, _ = self.pose
+        ig = ig + s.path_gain * self.path_information(ig)
         near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
         rate = np.where(np.isfinite(tt) & ~near, ig / tt**s.time_exponent, -np.inf)
         if not np.isfinite(rate).any():

@@ -112,6 +112,10 @@ class BayesSettings:
             larger values prefer short legs).
         refine: refine the estimate below the grid (see ``Bayes.refine``; about 100 solves,
             once per ``estimate()``).
+        path_gain: weight of the information gain of the candidates a leg passes within
+            ``path_width`` cm of (straight line from the car), added to its end point's (0:
+            only the end point counts).
+        path_width: see ``path_gain``, cm.
         first_stop: measure at the start before the first decision when no sample has been
             observed yet (the prior alone cannot tell where to go).
     """
@@ -141,3 +145,5 @@ class BayesSettings:
     first_stop: bool = True
     refine: bool = True
     time_exponent: float = 1.0
+    path_gain: float = 0.5
+    path_width: float = 4.0

@@ -245,3 +245,17 @@ def test_adc_likelihood_matches_brute_force(world: tuple[np.ndarray, DenseGreen]
     b2.observe_sample(*z_hi[0], ua, 0.1 * ua, False, 0.0)
     b2.observe_sample(*z_hi[1], u_sat, 0.1 * u_sat, True, 0.0)
     assert np.abs(b2.posterior() - ref).max() > 10 * np.abs(p - ref).max()
+
+
+def test_path_information_counts_candidates_along_the_leg(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    free, green = world
+    b = _bayes(free, green)
+    b.pose = (0.0, 0.0, 0.0)
+    b.cand_xy = np.array([[10.0, 0.0], [20.0, 0.0], [10.0, 3.0], [10.0, 5.0], [-5.0, 0.0]])
+    ig = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    got = b.path_information(ig)
+    # to (20, 0): passes (10, 0) and (10, 3) (within 4 cm), not (10, 5) nor the one behind;
+    # to (10, 3): (10, 0) is 2.9 cm off the leg; to (10, 5): (10, 3) 1.8 cm, (10, 0) 4.5 cm
+    assert got.tolist() == [0.0, 5.0, 1.0, 4.0, 0.0]
