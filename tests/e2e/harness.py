@@ -77,17 +77,10 @@ def logged_rx_seqs(log: Path) -> list[int]:
     return [int(r.data["seq"]) for r in contents.topic("/link/rx")]
 
 
-def check_frames_against_truth(log: Path, truth: Path, *, transport_loss: float = 0.0
-                               ) -> tuple[int, int, int]:
+def check_frames_against_truth(log: Path, truth: Path) -> tuple[int, int, int]:
     """Every frame the car sent between the first and the last frame the ground station
     logged is in the log exactly once, unless the fault injector dropped it (then it is not).
-    Returns (logged, dropped in that span, span length).
-
-    ``transport_loss`` > 0 (Zenoh) tolerates frames lost by the transport itself (its
-    publishers use drop-on-congestion, which loses a sample now and then on a starved
-    machine) up to that fraction of the span, provided that each of them is one the ground
-    station's own link statistics counted as lost: the log still misses nothing that the
-    ground station received."""
+    Returns (logged, dropped in that span, span length)."""
     seqs = logged_rx_seqs(log)
     assert seqs, "no received frame in the log"
     assert len(seqs) == len(set(seqs)), "a frame was logged twice"
@@ -98,12 +91,6 @@ def check_frames_against_truth(log: Path, truth: Path, *, transport_loss: float 
     assert not dropped & set(seqs), "a frame the emulator dropped was logged"
     span = hi - lo + 1
     missing = set(range(lo, hi + 1)) - set(seqs) - dropped
-    if missing and transport_loss > 0:
-        stats = read_log(log, topics=["/link/stats"]).topic("/link/stats")
-        counted_lost = int(stats[-1].data["lost"]) if stats else 0
-        assert len(missing) == counted_lost - len(dropped), (len(missing), counted_lost)
-        assert len(missing) <= transport_loss * span, (len(missing), span)
-        return len(seqs), len(dropped), span - len(missing)
     assert not missing, f"{len(missing)} frames sent and not dropped are missing from the log"
     assert len(seqs) + len(dropped) == span
     return len(seqs), len(dropped), span

@@ -122,7 +122,7 @@ def test_mission_over_a_real_pty(prep: Prepared, tmp_path: Path) -> None:
 def test_mission_over_zenoh(prep: Prepared, tmp_path: Path) -> None:
     s, truth, log, lines = run_case(prep, tmp_path, "zenoh")
     assert_mission_ok(s, truth, lines)
-    logged, dropped, span = check_frames_against_truth(log, truth, transport_loss=0.005)
+    logged, dropped, span = check_frames_against_truth(log, truth)
     assert dropped == 0 and logged == span > 100
 
 
@@ -130,7 +130,7 @@ def test_30_percent_loss_with_100_ms_jitter(prep: Prepared, tmp_path: Path) -> N
     s, truth, log, lines = run_case(prep, tmp_path, "zenoh",
                                     ["--loss", "0.3", "--jitter-ms", "100"])
     assert_mission_ok(s, truth, lines)
-    _logged, dropped, span = check_frames_against_truth(log, truth, transport_loss=0.005)
+    _logged, dropped, span = check_frames_against_truth(log, truth)
     assert 0.2 < dropped / span < 0.4
 
 
@@ -151,7 +151,7 @@ def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
     assert driven_after, "the car never drove again after the blackout"
     assert_mission_ok(s, truth, lines)
     assert any("link degraded" in ln or "link lost" in ln for ln in lines)
-    check_frames_against_truth(log, truth, transport_loss=0.005)
+    check_frames_against_truth(log, truth)
 
 
 def test_tag_hidden_2_s_holds_and_resumes(prep: Prepared, tmp_path: Path) -> None:
