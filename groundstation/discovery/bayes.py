@@ -188,44 +188,18 @@ def _interp_uniform(x: float, x0: float, dx: float, tab: np.ndarray) -> float:  
 
 
 @numba.njit(cache=False)
-def _adc_update(
-    rows: np.ndarray,
-    l_mid: np.ndarray,
-    x0: float,
-    dx: float,
-    tab: np.ndarray,
-    slope: np.ndarray,
-    n_u: int,
-    mean_adc: float,
-    k_sat: int,
-    sigma: float,
-    adc_sat: float,
-    model_rel: float,
-    lc: np.ndarray,
+def _table_update(
+    rows: np.ndarray, l_mid: np.ndarray, x0: float, dx: float, lltab: np.ndarray, lc: np.ndarray
 ) -> None:  # pragma: no cover - compiled
-    """Lc[j, i] += the ADC-space log-likelihood of one bin (``n_u`` unsaturated readings of
-    mean ``mean_adc``, ``k_sat`` saturated ones) under source node i with ln c = l_mid[j]:
-    predicted ADC f = tab(l + ln G), variance sigma^2 / n_u + (f' model_rel)^2 for the mean,
-    ``log Phi((f - adc_sat) / sqrt(sigma^2 + (f' model_rel)^2))`` per saturated reading."""
-    s2 = sigma * sigma
+    """Lc[j, i] += lltab(l_mid[j] + ln G_i): a bin's log-likelihood that depends on the
+    source only through x = ln(c G(z, x)), tabulated on a uniform x grid (x0, dx)."""
     for i in range(rows.shape[1]):
         g = rows[0, i]
         if g < 1e-300:
             g = 1e-300
         lg = math.log(g)
         for j in range(l_mid.shape[0]):
-            x = l_mid[j] + lg
-            f = _interp_uniform(x, x0, dx, tab)
-            sl = _interp_uniform(x, x0, dx, slope) * model_rel
-            sm2 = sl * sl
-            ll = 0.0
-            if n_u > 0:
-                v = s2 / n_u + sm2
-                r = mean_adc - f
-                ll += -0.5 * r * r / v - 0.5 * math.log(v)
-            if k_sat > 0:
-                ll += k_sat * _log_ndtr_scalar((f - adc_sat) / math.sqrt(s2 + sm2))
-            lc[j, i] += ll
+            lc[j, i] += _interp_uniform(l_mid[j] + lg, x0, dx, lltab)
 
 
 def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
@@ -467,12 +441,35 @@ class Bayes:
             model_rel,
         )
 
-    def _adc_loglik(self, lg: np.ndarray, ells: np.ndarray) -> np.ndarray:
-        """(L,) summed ADC log-likelihood of the ADC bins for ln G at their points ``lg``
-        (B,) and ln c = ``ells`` (L,) (numpy twin of ``_adc_update``, for ``refine``)."""
+    def _adc_loglik(
+        self,
+        lg: np.ndarray,
+        ells: np.ndarray,
+        bins: list[tuple[float, float, int, float, int]] | None = None,
+    ) -> np.ndarray:
+        """ADC log-likelihood of the ADC bins (default: all observed ones) for ln G at their
+        points ``lg`` (B,) and ln c = ``ells`` (L,), summed over the bins: (L,). With one bin,
+        ``lg`` may be any grid of ln G values; then ``[0]`` is the (B,) table over it.
+
+        A bin of ``n_u`` unsaturated readings of mean ADC ``a`` and ``k`` saturated ones under
+        x = l + ln G: predicted ADC f = tab(x), ``-(a - f)^2 / 2v - ln(v) / 2`` with
+        ``v = sigma^2 / n_u + (f' model_rel)^2``, plus ``k log Phi((f - adc_sat) /
+        sqrt(sigma^2 + (f' model_rel)^2))``."""
         assert self._adc is not None
         x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
-        ob = np.array([[o[2], o[3], o[4]] for o in self._adc_obs], dtype=float)
+        obs = self._adc_obs if bins is None else bins
+        ob = np.array([[o[2], o[3], o[4]] for o in obs], dtype=float)
+        if bins is not None and len(bins) == 1:
+            # tabulation: one bin over a grid of ln G values
+            x = ells[:, None] + lg[None, :]
+            f = np.interp(x, x0 + dx * np.arange(tab.size), tab)
+            sm2 = (np.interp(x, x0 + dx * np.arange(tab.size), slope) * model_rel) ** 2
+            n_u, mean, k = ob[0]
+            v = sigma * sigma / max(n_u, 1.0) + sm2
+            ll = -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v) if n_u > 0 else np.zeros_like(f)
+            if k > 0:
+                ll = ll + k * log_ndtr((f - adc_sat) / np.sqrt(sigma * sigma + sm2))
+            return np.asarray(ll)
         grid = x0 + dx * np.arange(tab.size)
         x = ells[:, None] + lg[None, :]
         f = np.interp(x, grid, tab)
@@ -570,24 +567,16 @@ class Bayes:
         if not pend:
             return
         rows = self._solve(pts[ok])
-        x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+        x0, dx, tab = self._adc[0], self._adc[1], self._adc[2]
+        grid = x0 + dx * np.arange(tab.size)
         for (x, y, n_u, mean, k_sat), row in zip(pend, rows, strict=True):
-            _adc_update(
-                row[None, :],
-                self.l_mid,
-                x0,
-                dx,
-                tab,
-                slope,
-                n_u,
-                mean,
-                k_sat,
-                sigma,
-                adc_sat,
-                model_rel,
-                self.Lc,
-            )
             self._adc_obs.append((x, y, n_u, mean, k_sat))
+            # the bin's ADC log-likelihood as a function of x = ln(c G) on the table's grid,
+            # then one interpolation per node and strength cell
+            lltab = np.ascontiguousarray(
+                self._adc_loglik(grid, np.zeros(1), [self._adc_obs[-1]])[0]
+            )
+            _table_update(row[None, :], self.l_mid, x0, dx, lltab, self.Lc)
             self.n_censored += 1
 
     def _process(self) -> None:

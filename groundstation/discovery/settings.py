@@ -133,7 +133,7 @@ class BayesSettings:
     candidate_spacing: float = 8.0
     stop_time_s: float = 1.0
     n_hypotheses: int = 300
-    check_every: int = 10
+    check_every: int = 30
     max_stops: int = 12
     min_target_distance: float = 8.0
     sample_lattice: float | None = 2.0
