@@ -302,6 +302,11 @@ class Bayes:
         self._quant = self._quantization()
         self._lc_hi, self._lc_lo = self._censor_levels()
         self._adc = self._adc_table()
+        self.path_gain = (
+            float(s.path_gain)
+            if s.path_gain is not None
+            else (0.5 if self._adc is not None else 0.0)
+        )
         self.area_tol = (
             float(s.area_tol)
             if s.area_tol is not None
@@ -925,7 +930,8 @@ class Bayes:
         ig = self.information_gain()
         tt = self.travel_times()
         x, y, _ = self.pose
-        ig = ig + s.path_gain * self.path_information(ig)
+        if self.path_gain > 0:
+            ig = ig + self.path_gain * self.path_information(ig)
         near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
         rate = np.where(np.isfinite(tt) & ~near, ig / tt**s.time_exponent, -np.inf)
         if not np.isfinite(rate).any():

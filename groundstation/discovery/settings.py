@@ -114,7 +114,9 @@ class BayesSettings:
             once per ``estimate()``).
         path_gain: weight of the information gain of the candidates a leg passes within
             ``path_width`` cm of (straight line from the car), added to its end point's (0:
-            only the end point counts).
+            only the end point counts); None: 0.5 with an ``adc_model``, else 0 (without it
+            the readings passing by the source are censored and long legs only cost: harness,
+            4 seeds x 5 arenas, median 2.15 -> 3.57 cm, travel 243 -> 371 cm).
         path_width: see ``path_gain``, cm.
         first_stop: measure at the start before the first decision when no sample has been
             observed yet (the prior alone cannot tell where to go).
@@ -145,5 +147,5 @@ class BayesSettings:
     first_stop: bool = True
     refine: bool = True
     time_exponent: float = 1.0
-    path_gain: float = 0.5
+    path_gain: float | None = None
     path_width: float = 4.0
