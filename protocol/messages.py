@@ -334,71 +334,57 @@ class Status(Message):
 
 
 @dataclass(frozen=True, slots=True)
-class Ping(Message):
-    """Latency probe, ground -> car. nonce: u32 chosen by the sender; t_ms: sender's clock (u32 ms)."""
+class _Echo(Message):
+    """The layout Ping and Pong share: nonce u32, t_ms u32."""
 
     nonce: int
     t_ms: int
 
-    TYPE: ClassVar[int] = 0x05
-    SCHEMA: ClassVar[str] = "Ping u32:nonce u32:t_ms"
     FORMAT: ClassVar[struct.Struct] = struct.Struct("<II")
 
     def __post_init__(self) -> None:
-        _int("Ping", "nonce", self.nonce, 0, U32)
-        _int("Ping", "t_ms", self.t_ms, 0, U32)
+        name = type(self).__name__
+        _int(name, "nonce", self.nonce, 0, U32)
+        _int(name, "t_ms", self.t_ms, 0, U32)
 
     def payload(self) -> bytes:
         return self.FORMAT.pack(self.nonce, self.t_ms)
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Message:
-        nonce, t = _PING.unpack(payload)
+        nonce, t = _ECHO.unpack(payload)
         m = _new(cls)
-        a, b = _SET_PING if cls is Ping else _SET_PONG
+        a, b = _SET_ECHO
         a(m, nonce)
         b(m, t)
         return m
 
 
 @dataclass(frozen=True, slots=True)
-class Pong(Message):
-    """Answer to :class:`Ping`, car -> ground: the same nonce and t_ms, echoed unchanged."""
+class Ping(_Echo):
+    """Latency probe, ground -> car. nonce: u32 chosen by the sender; t_ms: sender's clock (u32 ms)."""
 
-    nonce: int
-    t_ms: int
+    TYPE: ClassVar[int] = 0x05
+    SCHEMA: ClassVar[str] = "Ping u32:nonce u32:t_ms"
+
+
+@dataclass(frozen=True, slots=True)
+class Pong(_Echo):
+    """Answer to :class:`Ping`, car -> ground: the same nonce and t_ms, echoed unchanged."""
 
     TYPE: ClassVar[int] = 0x06
     SCHEMA: ClassVar[str] = "Pong u32:nonce u32:t_ms"
-    FORMAT: ClassVar[struct.Struct] = struct.Struct("<II")
-
-    def __post_init__(self) -> None:
-        _int("Pong", "nonce", self.nonce, 0, U32)
-        _int("Pong", "t_ms", self.t_ms, 0, U32)
-
-    def payload(self) -> bytes:
-        return self.FORMAT.pack(self.nonce, self.t_ms)
-
-    @classmethod
-    def from_payload(cls, payload: bytes) -> Message:
-        nonce, t = _PING.unpack(payload)
-        m = _new(cls)
-        a, b = _SET_PING if cls is Ping else _SET_PONG
-        a(m, nonce)
-        b(m, t)
-        return m
 
 
 _HELLO = Hello.FORMAT
 _STATUS = Status.FORMAT
-_PING = Ping.FORMAT
+_ECHO = _Echo.FORMAT
 _MODES = tuple(Mode)
 _SET_HELLO = _setters(Hello)
 _SET_ADC = _setters(AdcBatch)
 _SET_COMMAND = _setters(Command)
 _SET_STATUS = _setters(Status)
-_SET_PING = _setters(Ping)
-_SET_PONG = _setters(Pong)
+_SET_ECHO = _setters(_Echo)
 _SAMPLES = [struct.Struct(f"<{n}H") for n in range(MAX_SAMPLES + 1)]
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, AdcBatch, Command, Status, Ping, Pong)
