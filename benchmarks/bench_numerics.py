@@ -183,13 +183,22 @@ def run() -> str:
                      "-", f"length {p.length:.1f} cm"))
         for h, n in ((1.0, 141), (0.25, 561)):
             fm = free_mask(arena, h)
-            res = {spec: _poisson_times(PoissonSolver, PoissonSettings(permc_spec=spec), fm, h)
-                   for spec in ("MMD_AT_PLUS_A", "COLAMD")}
-            (tf, ts), (bf, bs) = res["MMD_AT_PLUS_A"], res["COLAMD"]
+            res = {name: _poisson_times(PoissonSolver, st, fm, h) for name, st in (
+                ("capacitance", PoissonSettings(backend="capacitance")),
+                ("MMD_AT_PLUS_A", PoissonSettings(backend="superlu", permc_spec="MMD_AT_PLUS_A")),
+                ("COLAMD", PoissonSettings(backend="superlu", permc_spec="COLAMD")))}
+            (cf, cs), (tf, ts), (bf, bs) = (res["capacitance"], res["MMD_AT_PLUS_A"],
+                                            res["COLAMD"])
+            rows.append(("Poisson factor (capacitance matrix + DST, the default)", f"{n} x {n}",
+                         f"{cf * 1e3:.0f} ms", f"SuperLU MMD_AT_PLUS_A {tf * 1e3:.0f} ms",
+                         f"{tf / cf:.2f}x"))
+            rows.append(("Poisson solve, one point source (capacitance + DST)", f"{n} x {n}",
+                         f"{cs * 1e3:.2f} ms", f"SuperLU MMD_AT_PLUS_A {ts * 1e3:.2f} ms",
+                         f"{ts / cs:.2f}x"))
             rows.append(("Poisson factor (SuperLU, MMD_AT_PLUS_A)", f"{n} x {n}",
                          f"{tf * 1e3:.0f} ms", f"COLAMD {bf * 1e3:.0f} ms", f"{bf / tf:.2f}x"))
-            rows.append(("Poisson solve (one point source)", f"{n} x {n}", f"{ts * 1e3:.2f} ms",
-                         f"COLAMD {bs * 1e3:.2f} ms", f"{bs / ts:.2f}x"))
+            rows.append(("Poisson solve (SuperLU, MMD_AT_PLUS_A)", f"{n} x {n}",
+                         f"{ts * 1e3:.2f} ms", f"COLAMD {bs * 1e3:.2f} ms", f"{bs / ts:.2f}x"))
     finally:
         if prev is not None:
             os.sched_setaffinity(0, prev)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from groundstation.arena import Arena, Grid, free_mask, load_arena
-from groundstation.poisson import PoissonSolver, sample
+from groundstation.poisson import PoissonSettings, PoissonSolver, sample
 from tests.numerics.greens import green_disk, green_square
 
 L = 140.0
@@ -97,3 +97,98 @@ def test_point_off_the_free_region_is_rejected() -> None:
     s = PoissonSolver(free_mask(arena, 2.0), 2.0)
     with pytest.raises(ValueError, match="free region"):
         s.solve((104.0, 34.0))  # inside the round post
+
+
+# -- the capacitance-matrix backend against the sparse direct baseline -----------------------
+
+def _masks() -> dict[str, tuple[np.ndarray, float]]:
+    rng = np.random.default_rng(7)
+    out = {
+        "paper-like": (free_mask(load_arena("arenas/paper-like.toml"), 1.0), 1.0),
+        "maze": (free_mask(load_arena("arenas/score-maze.toml"), 2.0), 2.0),
+    }
+    # wider than tall (the solver transposes), free nodes on the grid's edge, random posts
+    wide = np.ones((23, 61), dtype=bool)
+    for _ in range(12):
+        i, j = rng.integers(0, 23), rng.integers(0, 61)
+        wide[max(i - 2, 0):i + 2, max(j - 3, 0):j + 1] = False
+    out["wide-edge"] = (wide, 1.0)
+    # taller than 3 bands of B rows, with a hole: exercises the band centres
+    tall = np.zeros((170, 13), dtype=bool)
+    tall[1:-1, 1:-1] = True
+    tall[20:150:7, 4:9] = False
+    out["tall"] = (tall, 0.5)
+    # 900 x 3 free strip: unscaled 1-D factors exp(a M / 2) would overflow (a M / 2 ~ 740)
+    strip = np.zeros((902, 5), dtype=bool)
+    strip[1:-1, 1:-1] = True
+    strip[450, 2] = False
+    out["strip"] = (strip, 1.0)
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper-like", "maze", "wide-edge", "tall", "strip"])
+def test_capacitance_backend_equals_superlu(name: str) -> None:
+    free, h = _masks()[name]
+    cap = PoissonSolver(free, h, PoissonSettings(backend="capacitance"))
+    ref = PoissonSolver(free, h, PoissonSettings(backend="superlu"))
+    assert (cap.backend, ref.backend) == ("capacitance", "superlu")
+    fi, fj = np.nonzero(free)
+    rng = np.random.default_rng(3)
+    pick = rng.choice(fi.size, 6, replace=False)
+    pts = np.c_[fj[pick], fi[pick]] * h + rng.uniform(0, 0.4 * h, size=(6, 2))
+    pts = np.array([p for p in pts if cap.delta(p).sum() > 0])
+    G, R = cap.solve_many(pts, strength=2.5), ref.solve_many(pts, strength=2.5)
+    assert np.abs(G - R).max() <= 1e-11 * np.abs(R).max()
+    assert np.all(G[:, ~free] == 0.0)
+    # the discrete equation A u = b holds at every free node
+    for k, p in enumerate(pts):
+        res = cap.matrix @ G[k][free] - 2.5 * cap.delta(p)
+        assert np.abs(res).max() <= 1e-11
+    # a general right-hand side takes the two-solve path
+    f = np.where(free, rng.normal(size=free.shape), 0.0)
+    uc, ur = cap.solve_rhs(f), ref.solve_rhs(f)
+    assert np.abs(uc - ur).max() <= 1e-11 * np.abs(ur).max()
+
+
+def test_rectangle_green_matches_the_dense_inverse_across_bands() -> None:
+    # a 5-wide strip 130 rows tall (several bands of 40 rows), the 1-D factors about centres
+    # on either side of the source, against the dense matrix's inverse
+    from groundstation.poisson import _RectangleGreen
+
+    ny, nx = 130, 5
+    N = ny * nx
+    A = 4.0 * np.eye(N)
+    for r in range(ny):
+        for c in range(nx):
+            k = r * nx + c
+            if c + 1 < nx:
+                A[k, k + 1] = A[k + 1, k] = -1.0
+            if r + 1 < ny:
+                A[k, k + nx] = A[k + nx, k] = -1.0
+    Ginv = np.linalg.inv(A)
+    g = _RectangleGreen(ny, nx)
+    ph = g.phi(np.arange(nx))
+    for r_src, c_src in ((0, 0), (64, 2), (129, 4), (41, 1)):
+        for cen in (float(r_src), 40.0, 100.0):
+            rows = np.arange(ny)
+            lo = rows <= r_src
+            val = np.empty(ny * nx)
+            # p(y_<) q(y_>) in both orders, all columns
+            for c in range(nx):
+                below = (ph[c] * ph[c_src] * g.p(rows, cen) * g.q(np.array([r_src]), cen)).sum(1)
+                above = (ph[c] * ph[c_src] * g.q(rows, cen) * g.p(np.array([r_src]), cen)).sum(1)
+                val[rows * nx + c] = np.where(lo, below, above)
+            ref = Ginv[:, r_src * nx + c_src]
+            assert np.isfinite(val).all()
+            assert np.abs(val - ref).max() <= 1e-13 * np.abs(ref).max()
+
+
+def test_auto_falls_back_and_strict_capacitance_says_why() -> None:
+    free, h = _masks()["maze"]
+    s = PoissonSolver(free, h, PoissonSettings(max_capacitance=10))
+    assert s.backend == "superlu"
+    with pytest.raises(ValueError, match="max_capacitance 10"):
+        PoissonSolver(free, h, PoissonSettings(backend="capacitance", max_capacitance=10))
+    with pytest.raises(ValueError, match="backend must be one of"):
+        PoissonSolver(free, h, PoissonSettings(backend="cholmod"))
+    assert PoissonSolver(free, h).backend == "capacitance"
