@@ -485,20 +485,27 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
 
 
 @njit(cache=True)
-def _trilinear(phi, h, dth, x, y, th, big):
-    ntheta, ny, nx = phi.shape
+def _cell(shape, h, dth, x, y, th):
+    """The (x, y, theta) grid cell of a pose: (inside, i0, j0, k0, tx, ty, tt), the lower
+    corner's indices and the fractions within the cell (theta periodic)."""
+    ntheta, ny, nx = shape
     fx = x / h
     fy = y / h
     if fx < 0.0 or fy < 0.0 or fx > nx - 1 or fy > ny - 1:
-        return big
+        return False, 0, 0, 0, 0.0, 0.0, 0.0
     j0 = min(int(fx), nx - 2)
     i0 = min(int(fy), ny - 2)
-    tx = fx - j0
-    ty = fy - i0
     ft = (th / dth) % ntheta
     k0 = int(ft) % ntheta
-    tt = ft - int(ft)
-    k1 = (k0 + 1) % ntheta
+    return True, i0, j0, k0, fx - j0, fy - i0, ft - int(ft)
+
+
+@njit(cache=True)
+def _trilinear(phi, h, dth, x, y, th, big):
+    inside, i0, j0, k0, tx, ty, tt = _cell(phi.shape, h, dth, x, y, th)
+    if not inside:
+        return big
+    k1 = (k0 + 1) % phi.shape[0]
     v = 0.0
     for dk in range(2):
         kk = k0 if dk == 0 else k1

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from groundstation.hj import ValueFunction, _trilinear
+from groundstation.hj import ValueFunction, _cell, _trilinear
 
 __all__ = ["Path", "PathSettings", "cs_to_point", "extract_path", "value_cubic"]
 
@@ -89,18 +89,10 @@ class Path:
 def _trilinear_renorm(phi, h, dth, x, y, th, big, strict=True):
     """Trilinear interpolation renormalized over the reached nodes of the cell; ``big`` when
     none is reached or (``strict``) when the node nearest to the point is unreached."""
-    ntheta, ny, nx = phi.shape
-    fx = x / h
-    fy = y / h
-    if fx < 0.0 or fy < 0.0 or fx > nx - 1 or fy > ny - 1:
+    inside, i0, j0, k0, tx, ty, tt = _cell(phi.shape, h, dth, x, y, th)
+    if not inside:
         return big
-    j0 = min(int(fx), nx - 2)
-    i0 = min(int(fy), ny - 2)
-    tx = fx - j0
-    ty = fy - i0
-    ft = (th / dth) % ntheta
-    k0 = int(ft) % ntheta
-    tt = ft - int(ft)
+    ntheta = phi.shape[0]
     kn = (k0 + 1) % ntheta if tt >= 0.5 else k0
     jn = j0 + 1 if tx >= 0.5 else j0
     iN = i0 + 1 if ty >= 0.5 else i0
