@@ -1,89 +1,100 @@
-"""The ground station's side of the radio link as the mission uses it, sans I/O: bytes in
-(:meth:`LinkSide.feed`), commands out (:meth:`LinkSide.command`), both logged.
+"""The ground station's side of the radio link as the mission uses it: a thin adapter over
+:class:`groundstation.link.LinkManager`.
 
-Shared by every driver (lockstep, real time), so ``sim`` and ``run`` decode, time-stamp, log
-and answer exactly the same way.
+All link logic (decoding, signing, sequence and loss statistics, Hello / Ping heartbeats, the
+0.5 s warning and 1.5 s loss thresholds, reconnection after a pty close, an emulator restart or
+a Zenoh peer's return) lives in the link manager, once. What this module adds is what only the
+mission knows:
+
+- the car's clock (ms since its boot) mapped to the ground clock (s) by a
+  :class:`~groundstation.mission.timeline.CarClock`, so that ADC samples are dated in the ground
+  station's time line and handed to the executive's ``on_adc(t, samples, dt)``;
+- the last ``Status`` the car sent;
+- fresh ``Command`` ids (a new id every period: each is a new decision, so the firmware drives
+  again at once after a watchdog stop);
+- the MCAP log of every valid received frame (``/link/rx``) and every sent frame
+  (``/link/tx``), written *after* the frame's effect (the command goes out first).
+
+Every driver uses it the same way: the real-time loop (:mod:`~groundstation.mission.realtime`,
+any transport URL) and the lockstep simulation (:mod:`~groundstation.mission.sim`, over an
+in-memory ``memory://`` pair whose car end the simulation feeds with the emulator's radio bytes).
+Replay (:mod:`~groundstation.mission.replay`) has no link at all and calls :meth:`LinkSide.handle`
+with logged messages.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
+from groundstation.clock import Clock
+from groundstation.link import LinkEvent, LinkManager, LinkSettings, RxFrame, TxFrame
 from groundstation.mission.timeline import CarClock
-from protocol.codec import DatagramDecoder, Encoder, StreamDecoder
-from protocol.messages import AdcBatch, Command, Hello, Ping, Pong, Status
+from protocol.messages import AdcBatch, Command, Hello, Message, Status
+from protocol.transports import Transport
 
-__all__ = ["LinkHealth", "LinkSide"]
-
-
-@dataclass(frozen=True)
-class LinkHealth:
-    """``ok`` is False when nothing valid arrived for ``warn_s`` (the controller holds);
-    ``lost`` after ``lost_s``."""
-
-    ok: bool
-    lost: bool
-    silence_s: float
+__all__ = ["LinkSide"]
 
 
 class LinkSide:
-    """Decodes what the car sends, feeds the executive, encodes the commands.
+    """The executive's link: frames in (ADC batches dated on the ground clock), commands out.
 
-    ``executive`` gets ``on_adc(t_ground, samples, dt)``; ``log`` is an optional
-    :class:`groundstation.log.LogWriter` (every valid received frame raw and decoded on
-    ``/link/rx``, every sent frame on ``/link/tx``).
+    ``executive`` gets ``on_adc(t_ground_s, samples, dt_s)``. With ``url`` (and ``clock``) the
+    side opens a :class:`~groundstation.link.LinkManager` on it (``self.link``; ``settings``,
+    ``on_event`` and ``opener`` are passed through) and is its frame and transmit callback;
+    without ``url`` there is no link and frames come only through :meth:`handle` (replay).
+    ``log`` is an optional :class:`groundstation.log.LogWriter`; ``on_adc_frame`` (optional)
+    sees every received ``AdcBatch`` frame after the executive did (the real-time loop uses it
+    to send the next command at once and to measure the latency).
+
+    Threads: :meth:`command` may be called from any thread (the link manager serializes
+    writes); :meth:`poll` and :meth:`handle` from one thread at a time.
     """
 
-    def __init__(self, executive: Any, *, datagram: bool, key: bytes | None = None,
-                 log: Any = None, warn_s: float = 0.5, lost_s: float = 1.5) -> None:
+    def __init__(self, executive: Any, url: str | None = None, clock: Clock | None = None,
+                 settings: LinkSettings | None = None, *, log: Any = None,
+                 on_event: Callable[[LinkEvent], None] | None = None,
+                 on_adc_frame: Callable[[RxFrame], None] | None = None,
+                 opener: Callable[[str], Transport] | None = None) -> None:
         self.executive = executive
-        self.datagram = datagram
-        self.decoder: StreamDecoder | DatagramDecoder = (DatagramDecoder(key) if datagram
-                                                          else StreamDecoder(key))
-        self.encoder = Encoder(key)
         self.log = log
-        self.warn_s = warn_s
-        self.lost_s = lost_s
+        self.on_adc_frame = on_adc_frame
         self.car_clock = CarClock()
-        self.last_rx: float | None = None
-        self.boot_id: int | None = None
         self.status: Status | None = None
-        self.restarts = 0
-        self.rx_frames = 0
-        self.rx_by_type: dict[str, int] = {}
         self.command_id = 0
         self.last_command: Command | None = None
-        self.pongs: list[tuple[float, float]] = []   # (t_rx, rtt_s)
-        self._ping_nonce = 0
-        self._ping_sent: dict[int, float] = {}
-        self.adc_rx_times: list[tuple[float, int]] = []  # (t_rx, last sample car ms) for latency
+        self._clock_boot_id: int | None = None   # the boot the car clock's offset belongs to
+        #: clock time (s) right after the last Command was written, before it was logged
+        self.command_sent_at: float | None = None
+        self.link: LinkManager | None = None
+        if url is not None:
+            if clock is None:
+                raise ValueError("LinkSide with a url needs a clock")
+            self.link = LinkManager(url, clock, settings or LinkSettings(), on_frame=self._on_frame,
+                                    on_tx=self._on_tx, on_event=on_event, opener=opener)
 
-    def _ms(self, now: float) -> int:
-        return max(0, round(now * 1000.0))
+    # -- the link manager's callbacks ------------------------------------------------------
 
-    def reset_decoder(self) -> None:
-        """A new connection (reconnect): start a fresh stream decoder."""
-        key = getattr(self.decoder, "key", None)
-        self.decoder = DatagramDecoder(key) if self.datagram else StreamDecoder(key)
-
-    def feed(self, data: bytes, now: float) -> int:
-        """Bytes (or one datagram) received at ``now``; returns the number of valid frames."""
-        if not data:
-            return 0
-        frames = self.decoder.feed(data, self._ms(now))
-        for f in frames:
-            self.handle(now, f.msg, f.raw, f.seq)
-        return len(frames)
-
-    def handle(self, now: float, m: Any, raw: bytes, seq: int | None) -> None:
-        """One valid frame received at ``now`` (from :meth:`feed` or a link manager)."""
-        name = type(m).__name__
-        self.rx_frames += 1
-        self.rx_by_type[name] = self.rx_by_type.get(name, 0) + 1
-        self.last_rx = now
+    def _on_frame(self, rx: RxFrame) -> None:
+        msg = rx.frame.msg
+        self.handle(rx.t, msg)
         if self.log is not None:
-            self.log.log_rx(raw, m, t=now, seq=seq)
+            self.log.log_rx(rx.frame.raw, msg, t=rx.t, seq=rx.frame.seq)
+        if self.on_adc_frame is not None and isinstance(msg, AdcBatch):
+            self.on_adc_frame(rx)
+
+    def _on_tx(self, tx: TxFrame) -> None:
+        if isinstance(tx.msg, Command) and self.link is not None:
+            self.command_sent_at = self.link.clock.monotonic()
+        if self.log is not None:
+            self.log.log_tx(tx.raw, tx.msg, t=tx.t, seq=tx.seq)
+
+    # -- what the mission does with a frame ------------------------------------------------
+
+    def handle(self, now: float, m: Message) -> None:
+        """One valid frame received at ground-clock time ``now`` (s): date ADC samples on the
+        ground clock and give them to the executive; keep the last Status. A Hello with a new
+        ``boot_id`` starts the car clock's offset anew (the link manager counts the restart)."""
         if isinstance(m, AdcBatch):
             dt = m.period_us / 1e6
             last_ms = m.t0_ms + (len(m.samples) - 1) * m.period_us / 1000.0
@@ -92,54 +103,38 @@ class LinkSide:
             if t0 is not None:
                 self.executive.on_adc(t0, m.samples, dt)
         elif isinstance(m, Hello):
-            if self.boot_id is not None and m.boot_id != self.boot_id:
-                self.restarts += 1
+            if self._clock_boot_id is not None and m.boot_id != self._clock_boot_id:
                 self.car_clock.reset()
-            self.boot_id = m.boot_id
+            self._clock_boot_id = m.boot_id
         elif isinstance(m, Status):
             self.status = m
             self.car_clock.observe(m.uptime_ms, now)
-        elif isinstance(m, Pong):
-            t_sent = self._ping_sent.pop(m.nonce, None)
-            if t_sent is not None:
-                self.pongs.append((now, now - t_sent))
 
-    def health(self, now: float) -> LinkHealth:
-        if self.last_rx is None:
-            return LinkHealth(False, False, float("inf"))
-        s = now - self.last_rx
-        return LinkHealth(s < self.warn_s, s >= self.lost_s, s)
+    # -- the link --------------------------------------------------------------------------
 
-    def _encode(self, msg: Any, now: float) -> bytes:
-        ms = self._ms(now)
-        return (self.encoder.encode_datagram(msg, ms) if self.datagram
-                else self.encoder.encode(msg, ms))
+    def _need_link(self) -> LinkManager:
+        if self.link is None:
+            raise ValueError("this LinkSide has no link (it was made without a url)")
+        return self.link
 
-    def command(self, curvature: float, speed: float, now: float) -> bytes:
-        """The bytes of a fresh Command (a new id every period: each is a new decision, so the
-        firmware drives again at once after a watchdog stop)."""
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Read and handle what the link has (waiting up to ``timeout_s`` s), then run the
+        link's timers; returns the number of valid frames received."""
+        return len(self._need_link().poll(timeout_s))
+
+    @property
+    def healthy(self) -> bool:
+        """The link manager's state is ``up`` (a valid frame within 0.5 s): safe to drive."""
+        return self._need_link().healthy
+
+    def command(self, curvature: float, speed: float) -> bool:
+        """Send a fresh Command (curvature 1/cm, speed cm/s) now; False if the link could not
+        write it (counted by the link manager)."""
         self.command_id = (self.command_id + 1) & 0xFFFF_FFFF
         cmd = Command(self.command_id, curvature, speed)
         self.last_command = cmd
-        raw = self._encode(cmd, now)
-        if self.log is not None:
-            self.log.log_tx(raw, cmd, t=now, seq=None)
-        return raw
+        return self._need_link().send(cmd)
 
-    def ping(self, now: float) -> bytes:
-        self._ping_nonce = (self._ping_nonce + 1) & 0xFFFF_FFFF
-        self._ping_sent[self._ping_nonce] = now
-        if len(self._ping_sent) > 64:
-            self._ping_sent.pop(next(iter(self._ping_sent)))
-        msg = Ping(self._ping_nonce, self._ms(now) & 0xFFFF_FFFF)
-        raw = self._encode(msg, now)
-        if self.log is not None:
-            self.log.log_tx(raw, msg, t=now)
-        return raw
-
-    def hello(self, now: float, boot_id: int) -> bytes:
-        msg = Hello(1, 0, boot_id & 0xFFFF_FFFF)
-        raw = self._encode(msg, now)
-        if self.log is not None:
-            self.log.log_tx(raw, msg, t=now)
-        return raw
+    def close(self) -> None:
+        if self.link is not None:
+            self.link.close()

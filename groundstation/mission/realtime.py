@@ -92,10 +92,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     speeds, timeouts and dwell times keep their meaning."""
     import sys
 
-    from groundstation.link import LinkManager, LinkSettings
+    from groundstation.link import LinkSettings
     from groundstation.log import LogWriter
     from groundstation.vision.sources import open_source
-    from protocol.messages import AdcBatch, Command
 
     # The control loop shares the interpreter with the camera and planning threads: a short
     # GIL switch interval bounds how long a received ADC packet waits for the loop (~1 ms
@@ -111,21 +110,14 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                             testbed_path=testbed, start=start, settings=settings, say=say,
                             log=log, process_worker=options.process_worker)
     ex = station.executive
-    side = LinkSide(ex, datagram=False, log=log)
     got_adc = [False]
     rx_t: list[float] = []
     latency: list[float] = []
     events: list[str] = []
 
-    def on_frame(rx: Any) -> None:
-        side.handle(rx.t, rx.msg, rx.raw, rx.frame.seq)
-        if isinstance(rx.msg, AdcBatch):
-            got_adc[0] = True
-            rx_t.append(time.perf_counter())
-
-    def on_tx(tx: Any) -> None:
-        if log is not None:
-            log.log_tx(tx.raw, tx.msg, t=tx.t, seq=tx.seq)
+    def on_adc_frame(rx: Any) -> None:
+        got_adc[0] = True
+        rx_t.append(rx.t)     # when the link manager read it (clock s)
 
     def on_event(ev: Any) -> None:
         events.append(ev.kind)
@@ -137,18 +129,18 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             log.log_text(f"link {ev.kind} {ev.detail}".strip(),
                          level="warning" if ev.kind in ("degraded", "lost") else "info")
 
-    lm = LinkManager(link_url, clock, LinkSettings(key=key), on_frame=on_frame, on_tx=on_tx,
-                     on_event=on_event)
+    side = LinkSide(ex, link_url, clock, LinkSettings(key=key), log=log, on_event=on_event,
+                    on_adc_frame=on_adc_frame)
+    lm = side.link
+    assert lm is not None
     source = open_source(camera_url, clock)
     poses: queue.Queue[Any] = queue.Queue()
     cam = _Camera(source, station.tracker, poses)
     cam.start()
-    cmd_id = [0]
 
-    def send(k: float, v: float) -> None:
-        cmd_id[0] = (cmd_id[0] + 1) & 0xFFFF_FFFF
-        lm.send(Command(cmd_id[0], k, v))
+    def send(k: float, v: float) -> bool:
         ex.record.commands += 1
+        return side.command(k, v)
 
     cam_latency = options.camera_latency_s * speedup   # in the ground station's clock
     ex.pose_latency = cam_latency
@@ -161,7 +153,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 ex._fail(clock.monotonic(), "stopped by the operator")
                 break
             now = clock.monotonic()
-            lm.poll(max(0.0, min(next_cmd - now, 0.02)))
+            side.poll(max(0.0, min(next_cmd - now, 0.02)))
             while True:
                 try:
                     p = poses.get_nowait()
@@ -172,11 +164,12 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     log.log_pose(p)
             now = clock.monotonic()
             if got_adc[0] or now >= next_cmd:
-                k, v = ex.tick(now, link_ok=lm.healthy)
-                send(k, v)
+                k, v = ex.tick(now, link_ok=side.healthy)
+                sent = send(k, v)
                 if got_adc[0] and rx_t:
-                    t_done = time.perf_counter()
-                    latency.extend(t_done - t for t in rx_t)
+                    t_done = side.command_sent_at
+                    if sent and t_done is not None:     # read -> written, wall s
+                        latency.extend((t_done - t) / speedup for t in rx_t)
                     rx_t.clear()
                 got_adc[0] = False
                 next_cmd = now + options.period_s
@@ -193,12 +186,12 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         for _ in range(options.stop_repeats):
             with contextlib.suppress(Exception):   # the stop must be attempted every time
                 send(0.0, 0.0)
-            lm.poll(0.01)
+            side.poll(0.01)
         cam.stop.set()
         cam.join(timeout=2.0)
         source.close()
         snap = lm.snapshot()
-        lm.close()
+        side.close()
         s: dict[str, Any] = {}
         with contextlib.suppress(Exception):
             s = ex.summary()

@@ -27,7 +27,7 @@ import numpy as np
 
 from groundstation.controller import Pose
 from groundstation.mission.executive import MissionRecord, StopRecord
-from groundstation.mission.timeline import CarClock, PoseHistory
+from groundstation.mission.timeline import PoseHistory
 
 __all__ = ["read_metadata", "replay"]
 
@@ -106,8 +106,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
         poses.add(p)
         record.path.append((p.t, p.x, p.y, p.theta))
     sink = _Samples()
-    side = LinkSide(sink, datagram=False)
-    side.car_clock = CarClock()
+    side = LinkSide(sink)        # no link: the logged frames are handed in one by one
     import base64
 
     from protocol.messages import from_dict
@@ -127,7 +126,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
             if not frames:
                 continue
             msg = frames[0].msg
-        side.handle(float(d["t"]), msg, b"", d.get("seq"))
+        side.handle(float(d["t"]), msg)
         n_frames += 1
     samples: list[tuple[float, float, float, float, float, bool, float]] = []
     for t0, adcs, dt in sink.batches:

@@ -16,6 +16,7 @@ the floor and, at the end, to score the estimate.
 
 from __future__ import annotations
 
+import itertools
 import math
 import tempfile
 import time
@@ -34,6 +35,7 @@ __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
 
 DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
 STEPS_PER_S = 30
+_LOCKSTEP_IDS = itertools.count()
 SUCCESS_CM = 6.0
 
 
@@ -145,13 +147,11 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
                                 testbed_path=testbed,
                                 start=(x0, y0, math.radians(th0)), settings=st_settings,
                                 say=say, log=log)
-        ex = station.executive
-        link = LinkSide(ex, datagram=False, log=log)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:
             args += ["--faults", str(faults)]
-        result = _run_lockstep(args, station, link, clock, log, frame_every)
+        result = _run_lockstep(args, station, clock, log, frame_every)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         station.executive.log_event("/mission/summary", result)
@@ -174,12 +174,19 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     return result
 
 
-def _run_lockstep(args: list[str], station: Any, link: LinkSide, clock: VirtualClock,
+def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
                   log: Any, frame_every: int) -> dict[str, Any]:
+    """The lockstep loop. The ground station's link is the same
+    :class:`~groundstation.mission.ground.LinkSide` (and link manager) as in real time, over an
+    in-memory pair: each step the car's radio bytes are written into the pair's car end, the
+    link is polled at the step's time, and whatever the link wrote (the command, and the
+    heartbeats and Hellos the link manager sends by itself) goes back to the car with the next
+    step."""
     import cv2
 
     from groundstation.arena import clearance_at
     from groundstation.lockstep_client import LockstepClient
+    from protocol.transports import open_transport
 
     ex = station.executive
     tracker = station.tracker
@@ -191,8 +198,14 @@ def _run_lockstep(args: list[str], station: Any, link: LinkSide, clock: VirtualC
     k = 0
     t_prev = 0
     lost_frames = 0
+    url = f"memory://lockstep-{id(station):x}-{next(_LOCKSTEP_IDS)}"
+    car_end = open_transport(url, role="car")
+    link = LinkSide(ex, url, clock, log=log)
+    lm = link.link
+    assert lm is not None
     try:
         with LockstepClient(args) as sim:
+            tx = car_end.read(0.0)          # the link's first Hello
             stopping = 0
             while True:
                 k += 1
@@ -220,32 +233,38 @@ def _run_lockstep(args: list[str], station: Any, link: LinkSide, clock: VirtualC
                                 log.log_pose(p)
                         else:
                             lost_frames += 1
-                link.feed(st.radio, now)
+                if st.radio:
+                    car_end.write(st.radio)
+                link.poll(0.0)
                 worker.wait_idle()
                 if ex.finished:
                     stopping += 1
-                    tx = link.command(0.0, 0.0, now)
+                    link.command(0.0, 0.0)
+                    tx = car_end.read(0.0)
                     if stopping > STEPS_PER_S // 2:
                         break
                     continue
-                health = link.health(now)
-                kc, vc = ex.tick(now, link_ok=health.ok)
+                kc, vc = ex.tick(now, link_ok=link.healthy)
                 ex.record.commands += 1
                 worker.wait_idle()
-                tx = link.command(kc, vc, now)
+                link.command(kc, vc)
+                tx = car_end.read(0.0)
             final = sim.quit()
             collisions = int(final.get("collisions", collisions))
         s = ex.summary()
         hj_solves = int(worker.call("stats")["hj_solves"])
+        snap = lm.snapshot()
     finally:
+        link.close()
+        car_end.close()
         station.close()
     s.update({
         "collisions": collisions,
         "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
         "travel_cm": _truth_travel(truth_pts),
         "travel_cm_tracked": s["travel_cm"],
-        "frames_rx": link.rx_frames,
-        "frames_by_type": dict(link.rx_by_type),
+        "frames_rx": snap.frames,
+        "frames_by_type": dict(snap.counts_by_type),
         "tracker_lost_frames": lost_frames,
         "virtual_s": t_prev / 1000.0,
         "hj_solves": hj_solves,
