@@ -45,13 +45,15 @@ from collections import OrderedDict
 
 import numba
 import numpy as np
+import scipy.sparse.csgraph as csgraph
+from scipy.spatial import cKDTree
 from scipy.special import log_ndtr, ndtr
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
 from groundstation.discovery.common import Geodesic, bilinear, node_xy, reachable_mask
 from groundstation.discovery.settings import BayesSettings
 
-__all__ = ["Bayes", "hpd_region", "mutual_information"]
+__all__ = ["Bayes", "hpd_region", "mutual_information", "pairwise_information"]
 
 _TINY = 1e-300
 #: right-hand sides per call of the factored solver (SuperLU's per-RHS cost is lowest for
@@ -259,6 +261,33 @@ def mutual_information(
     return out
 
 
+def pairwise_information(means: np.ndarray, precision: np.ndarray, weights: np.ndarray) -> float:
+    """Expected information gain (nats) of a vector of Gaussian readings about K hypotheses:
+    the pairwise-distance lower bound of Kolchinsky & Tracey (2017) with the Bhattacharyya
+    distance, ``-sum_i w_i ln sum_j w_j exp(-D_ij / 8)``, ``D_ij = sum_p precision_p
+    (means[p, i] - means[p, j])^2``.
+
+    Args:
+        means: (P, K) predicted readings at P points under K hypotheses.
+        precision: (P,) inverse variance of each reading (the same under every hypothesis).
+        weights: (K,) hypothesis probabilities (sum 1).
+
+    Returns:
+        The estimate, in [0, H(weights)]; it never decreases when a reading is added.
+    """
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    a = np.asarray(means, dtype=float) * np.sqrt(np.asarray(precision, dtype=float))[:, None]
+    sq = np.einsum("pk,pk->k", a, a)
+    d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (a.T @ a), 0.0)
+    np.fill_diagonal(d2, 0.0)
+    with np.errstate(divide="ignore"):
+        z = np.log(w)[None, :] - d2 / 8.0
+    zm = z.max(axis=1)
+    lse = zm + np.log(np.exp(z - zm[:, None]).sum(axis=1))
+    return max(0.0, -float(w @ lse))
+
+
 class Bayes:
     """The Bayesian mode as a strategy (see :mod:`groundstation.discovery.api`)."""
 
@@ -302,11 +331,6 @@ class Bayes:
         self._quant = self._quantization()
         self._lc_hi, self._lc_lo = self._censor_levels()
         self._adc = self._adc_table()
-        self.path_gain = (
-            float(s.path_gain)
-            if s.path_gain is not None
-            else (0.5 if self._adc is not None else 0.0)
-        )
         self.area_tol = (
             float(s.area_tol)
             if s.area_tol is not None
@@ -315,6 +339,7 @@ class Bayes:
         self._pending_adc: list[tuple[float, float, int, float, int]] = []
         self._adc_obs: list[tuple[float, float, int, float, int]] = []
         self._since_check = 0
+        self._last_area = math.inf  # the region's area at the last check
         # candidates and their rows
         step = max(1, round(s.candidate_spacing / self.h))
         cand = np.zeros(self.shape, dtype=bool)
@@ -329,6 +354,20 @@ class Bayes:
         else:
             self.cand_lng = np.zeros((0, self.n), dtype=np.float32)
         self.geo = Geodesic(self.reachable, self.h)
+        # every reachable node's nearest candidate (the cell a leg's samples there fall in)
+        gi, gj = np.nonzero(self.geo.mask)
+        if self.cand_xy.shape[0]:
+            self._cell_of = cKDTree(self.cand_xy).query(np.stack([gj, gi], 1) * self.h)[1]
+        else:
+            self._cell_of = np.zeros(gi.size, dtype=np.int64)
+        self._cand_node = (
+            self.geo.index[
+                np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64),
+                np.rint(self.cand_xy[:, 0] / self.h).astype(np.int64),
+            ]
+            if self.cand_xy.shape[0]
+            else np.zeros(0, dtype=np.int64)
+        )
         self.pose = problem.start
         self.stops: list[tuple[float, float, float]] = []
         self.path_pts: list[tuple[float, float]] = []
@@ -654,10 +693,14 @@ class Bayes:
         self.path_pts.append((float(x), float(y)))
         self._stop_hits += 1
         self._since_check += 1
-        if self._since_check >= self.settings.check_every and not self.done:
+        s = self.settings
+        near = self._last_area < s.near_factor * self.area_tol
+        every = s.check_every_near if near else s.check_every
+        if self._since_check >= every and not self.done:
             self._since_check = 0
             self._process()
-            if self.region_area() < self.area_tol:
+            self._last_area = self.region_area()
+            if self._last_area < self.area_tol:
                 self.done = True
                 self.last_reason = "credible region small (mid-leg)"
                 return Decision(done=True, reason=self.last_reason)
@@ -843,6 +886,7 @@ class Bayes:
         if self.done:
             return Decision(done=True, reason=self.last_reason)
         area = self.region_area()
+        self._last_area = area
         if area < self.area_tol:
             self.done = True
             self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
@@ -904,38 +948,124 @@ class Bayes:
             dist + 0.5 * self.problem.turning_radius * turn
         ) / self.problem.speed + s.stop_time_s
 
-    def path_information(self, ig: np.ndarray) -> np.ndarray:
-        """(m,) for each candidate target: the summed information gain ``ig`` of the other
-        candidates within ``path_width`` of the straight leg from the car to it (the samples
-        along the leg enter the posterior too, so a leg through informative ground is worth
-        more than its end point alone)."""
+    def hypotheses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior's representative hypotheses for planning: ``n_hypotheses``
+        systematic draws from the posterior over the nodes (duplicates merged), so that a
+        broad posterior (a ring after one reading) is represented across its whole extent
+        rather than by its heaviest few nodes. Returns (node indices (K,), weights (K,))."""
+        p = self.posterior()
+        k = min(self.settings.n_hypotheses, self.n)
+        c = np.cumsum(p)
+        idx = np.searchsorted(c, (np.arange(k) + 0.5) / k * c[-1])
+        nodes, count = np.unique(np.minimum(idx, self.n - 1), return_counts=True)
+        return nodes, count / count.sum()
+
+    def legs(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """The leg from the car to every candidate along the 8-connected geodesic on the
+        reachable mask: (distances (m,) cm, per candidate (cells (P,), lengths (P,) cm)),
+        where the cells are the candidates whose lattice cells the leg crosses (the end's
+        own cell included) and the lengths how far the leg runs in each."""
+        g = self.geo
+        k = g.nearest_node(self.pose[:2])
+        dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
+        fi, fj = np.nonzero(g.mask)
+        hop = math.hypot(fj[k] * self.h - self.pose[0], fi[k] * self.h - self.pose[1])
+        out: list[tuple[np.ndarray, np.ndarray]] = []
+        cell_of = self._cell_of
+        for node in self._cand_node:
+            chain: list[int] = []
+            v = int(node)
+            while v >= 0 and len(chain) < 100000:
+                chain.append(v)
+                if v == k:
+                    break
+                v = int(pred[v])
+            if node < 0 or not np.isfinite(dist[node]) or v != k:
+                out.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
+                continue
+            ch = np.array(chain, dtype=np.int64)
+            step = np.zeros(ch.size)
+            step[:-1] = dist[ch[:-1]] - dist[ch[1:]]  # each node's step from its predecessor
+            step[-1] = hop
+            cells, inv = np.unique(cell_of[ch], return_inverse=True)
+            out.append((cells, np.bincount(inv, weights=step, minlength=cells.size)))
+        d = np.where(self._cand_node >= 0, dist[np.maximum(self._cand_node, 0)] + hop, np.inf)
+        return d, out
+
+    def leg_information(
+        self, legs: list[tuple[np.ndarray, np.ndarray]] | None = None
+    ) -> np.ndarray:
+        """Expected information gain (nats) of each candidate's whole leg (m,): the samples
+        taken on the way and the stop at its end, jointly.
+
+        The readings of a leg given a hypothesis (node, its fitted ln c) are Gaussian with
+        the predicted means at the cells the leg crosses (in ADC with an ``adc_model``,
+        clipped at the saturation level, else in ln u clipped at the censoring levels) and a
+        diagonal covariance: per cell the posterior's own bins (``bin_cm`` long, each the mean
+        of ``bin_cm / (speed / sample_rate_hz)`` samples plus a model error that does not
+        average) and, at the end, a stop of ``stop_samples`` samples. The mutual information
+        between the hypothesis mixture and that vector has no closed form; we use the
+        pairwise-distance estimate of Kolchinsky & Tracey (2017), a lower bound with the
+        Bhattacharyya distance: ``-sum_i w_i ln sum_j w_j exp(-D_ij / 8)``, ``D_ij`` the
+        squared Mahalanobis distance between the two hypotheses' predictions. Unlike a sum
+        of per-point gains it saturates at the hypotheses' entropy: a long leg through
+        ground that repeats what is known is worth little more than a short one, so the
+        time it costs counts in full."""
         s = self.settings
-        p0 = np.array(self.pose[:2], dtype=float)
-        d = self.cand_xy - p0[None, :]  # (m, 2) leg vectors
-        L2 = np.maximum(np.sum(d * d, axis=1), 1e-9)
-        r = self.cand_xy - p0[None, :]  # (m, 2) other candidates relative to the car
-        t = (r @ d.T) / L2[None, :]  # (others, targets): projection on each leg
-        inside = (t > 0.0) & (t < 1.0)
-        px = p0[0] + t * d[None, :, 0]
-        py = p0[1] + t * d[None, :, 1]
-        dist2 = (self.cand_xy[:, 0, None] - px) ** 2 + (self.cand_xy[:, 1, None] - py) ** 2
-        near = inside & (dist2 <= s.path_width**2)
-        return np.asarray(ig @ near, dtype=float)
+        m = self.cand_xy.shape[0]
+        if legs is None:
+            legs = self.legs()[1]
+        hyp, w = self.hypotheses()
+        if self.W > 0:
+            lmean = self._gauss_part()[1][hyp]
+            lvar = 1.0 / self.W
+        else:
+            lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
+            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
+        means = self.cand_lng[:, hyp].astype(float) + lmean[None, :]  # (m, K) ln u
+        n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
+        if self._adc is not None:
+            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+            grid = x0 + dx * np.arange(tab.size)
+            f = np.minimum(np.interp(means, grid, tab), adc_sat)
+            sl2 = w @ (np.interp(means, grid, slope) ** 2).T  # (m,) mean squared slope
+            var_model = sl2 * (model_rel**2 + lvar)
+            var_move = sigma * sigma / n_bin + var_model  # one bin while driving
+            var_stop = sigma * sigma / s.stop_samples + var_model
+        else:
+            tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
+            hi = self._lc_hi if self._lc_hi is not None else math.inf
+            lo = self._lc_lo if self._lc_lo is not None else -math.inf
+            f = np.clip(means, lo, hi)
+            var_model = np.full(m, s.model_error**2 + lvar)
+            var_move = tau_s**2 / n_bin + var_model
+            var_stop = tau_s**2 / s.stop_samples + var_model
+        out = np.zeros(m)
+        for c in range(m):
+            cells, length = legs[c]
+            if s.leg_samples and cells.size:
+                prec = (length / s.bin_cm) / var_move[cells]
+                cells = np.append(cells, c)
+                prec = np.append(prec, 1.0 / var_stop[c])
+            else:
+                cells, prec = np.array([c]), np.array([1.0 / var_stop[c]])
+            out[c] = pairwise_information(f[cells], prec, w)
+        return out
 
     def next_target(self) -> tuple[tuple[float, float] | None, str]:
-        """The candidate with the largest information gain per second, and why."""
+        """The candidate whose leg (samples on the way and the stop at its end) has the
+        largest expected information gain per second, and why."""
         s = self.settings
         if self.cand_xy.shape[0] == 0:
             return None, "no candidate targets"
-        ig = self.information_gain()
         tt = self.travel_times()
         x, y, _ = self.pose
-        if self.path_gain > 0:
-            ig = ig + self.path_gain * self.path_information(ig)
         near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
-        rate = np.where(np.isfinite(tt) & ~near, ig / tt**s.time_exponent, -np.inf)
-        if not np.isfinite(rate).any():
+        ok = np.isfinite(tt) & ~near
+        if not ok.any():
             return None, "no reachable candidate"
+        ig = self.leg_information()
+        rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
         if self.problem.travel_time is not None:
             best = np.argsort(rate)[::-1][: s.rerank]
             best = best[np.isfinite(rate[best])]

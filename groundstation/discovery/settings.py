@@ -97,6 +97,10 @@ class BayesSettings:
         stop_time_s: time charged for a stop's measurement, s (added to the travel time).
         n_hypotheses: posterior nodes used for the expected information gain.
         check_every: evaluate the stopping rule every this many samples (mid-leg).
+        check_every_near: ... every this many samples once the last evaluated region was
+            smaller than ``near_factor * area_tol`` (the check costs ~40 ms; it is worth
+            running often only when it may end the search).
+        near_factor: see ``check_every_near``.
         max_stops: give up after this many stops.
         min_target_distance: cm; candidates closer than this to the car are not targets.
         sample_lattice: cm; Green's function rows G(z, .) for samples are computed at the
@@ -112,12 +116,10 @@ class BayesSettings:
             larger values prefer short legs).
         refine: refine the estimate below the grid (see ``Bayes.refine``; about 100 solves,
             once per ``estimate()``).
-        path_gain: weight of the information gain of the candidates a leg passes within
-            ``path_width`` cm of (straight line from the car), added to its end point's (0:
-            only the end point counts); None: 0.5 with an ``adc_model``, else 0 (without it
-            the readings passing by the source are censored and long legs only cost: harness,
-            4 seeds x 5 arenas, median 2.15 -> 3.57 cm, travel 243 -> 371 cm).
-        path_width: see ``path_gain``, cm.
+        leg_samples: the information of a leg counts the samples taken on the way, jointly
+            with the stop at its end (False: the stop alone).
+        sample_rate_hz: samples per second while driving (the firmware's 30 Hz), for the
+            information of a leg.
         first_stop: measure at the start before the first decision when no sample has been
             observed yet (the prior alone cannot tell where to go).
     """
@@ -133,9 +135,11 @@ class BayesSettings:
     area_tol: float | None = None
     credible: float = 0.95
     candidate_spacing: float = 8.0
-    stop_time_s: float = 1.0
+    stop_time_s: float = 2.0
     n_hypotheses: int = 300
     check_every: int = 30
+    check_every_near: int = 10
+    near_factor: float = 3.0
     max_stops: int = 12
     min_target_distance: float = 8.0
     sample_lattice: float | None = 2.0
@@ -147,5 +151,5 @@ class BayesSettings:
     first_stop: bool = True
     refine: bool = True
     time_exponent: float = 1.0
-    path_gain: float | None = None
-    path_width: float = 4.0
+    leg_samples: bool = True
+    sample_rate_hz: float = 30.0

@@ -46,10 +46,19 @@ class Brain:
         d = self.strategy.first_target(pose)
         return d, self.strategy.estimate()
 
-    def samples(self, batch: list[tuple[float, float, float, float, bool, float]]) -> int:
+    def samples(
+        self, batch: list[tuple[float, float, float, float, bool, float]]
+    ) -> tuple[Any, Any] | None:
+        """Feed calibrated samples to the strategy. When it answers ``done`` to one of them
+        (the Bayesian mode's stopping rule holds mid-leg), returns ``(that decision, the
+        estimate)`` so that the executive can end the leg there; else None. The rest of the
+        batch is still fed (it only refines the estimate)."""
+        done = None
         for x, y, u, s, sat, ts in batch:
-            self.strategy.observe_sample(x, y, u, s, sat, ts)
-        return len(batch)
+            d = self.strategy.observe_sample(x, y, u, s, sat, ts)
+            if done is None and d is not None and d.done:
+                done = d
+        return None if done is None else (done, self.strategy.estimate())
 
     def stop(self, x: float, y: float, u: float, sigma: float, saturated: bool, n: int,
              pose: tuple[float, float, float] | None) -> tuple[Any, Any]:

@@ -11,7 +11,12 @@ import pytest
 from scipy.special import log_ndtr
 
 from groundstation.discovery import AdcModel, BayesSettings, DiscoveryProblem, make_strategy
-from groundstation.discovery.bayes import Bayes, hpd_region, mutual_information
+from groundstation.discovery.bayes import (
+    Bayes,
+    hpd_region,
+    mutual_information,
+    pairwise_information,
+)
 from tests.discovery.reference import DenseGreen, box_mask, sample
 
 H = 2.0
@@ -247,15 +252,47 @@ def test_adc_likelihood_matches_brute_force(world: tuple[np.ndarray, DenseGreen]
     assert np.abs(b2.posterior() - ref).max() > 10 * np.abs(p - ref).max()
 
 
-def test_path_information_counts_candidates_along_the_leg(
+def test_pairwise_information_bounds_and_monotone() -> None:
+    w = np.array([0.5, 0.3, 0.2])
+    h = float(-(w * np.log(w)).sum())
+    far = np.array([[0.0, 100.0, 200.0]])
+    assert pairwise_information(far, np.ones(1), w) == pytest.approx(h, rel=1e-9)
+    assert pairwise_information(np.zeros((4, 3)), np.ones(4), w) == pytest.approx(0.0, abs=1e-12)
+    # one reading: below the exact (binned) mutual information, and not far below it
+    means = np.array([[0.0, 1.0, 2.5]])
+    exact = mutual_information(means.T.reshape(1, 3), w, 1.0, -math.inf, math.inf, 400)[0]
+    est = pairwise_information(means, np.ones(1), w)
+    assert 0.5 * exact < est <= exact
+    # more readings never decrease it, and it saturates at the entropy (not a sum of gains)
+    rng = np.random.default_rng(0)
+    m = rng.normal(0.0, 0.5, (20, 3))
+    vals = [pairwise_information(m[:k], np.ones(k), w) for k in range(1, 21)]
+    assert all(b >= a - 1e-12 for a, b in itertools.pairwise(vals))
+    assert vals[-1] <= h + 1e-12 and sum(vals) > 3 * h
+
+
+def test_leg_information_counts_the_samples_on_the_way(
     world: tuple[np.ndarray, DenseGreen],
 ) -> None:
     free, green = world
+    u = green.field(SOURCE)
     b = _bayes(free, green)
-    b.pose = (0.0, 0.0, 0.0)
-    b.cand_xy = np.array([[10.0, 0.0], [20.0, 0.0], [10.0, 3.0], [10.0, 5.0], [-5.0, 0.0]])
-    ig = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
-    got = b.path_information(ig)
-    # to (20, 0): passes (10, 0) and (10, 3) (within 4 cm), not (10, 5) nor the one behind;
-    # to (10, 3): (10, 0) is 2.9 cm off the leg; to (10, 5): (10, 3) 1.8 cm, (10, 0) 4.5 cm
-    assert got.tolist() == [0.0, 5.0, 1.0, 4.0, 0.0]
+    b.first_target((6.0, 6.0, 0.0))
+    b.observe_stop(6.0, 6.0, sample(u, H, (6.0, 6.0)), 0.02 * sample(u, H, (6.0, 6.0)), False, 15)
+    stop_only = _bayes(free, green, leg_samples=False)
+    stop_only.first_target((6.0, 6.0, 0.0))
+    stop_only.observe_stop(
+        6.0, 6.0, sample(u, H, (6.0, 6.0)), 0.02 * sample(u, H, (6.0, 6.0)), False, 15
+    )
+    dist, legs = b.legs()
+    leg, end = b.leg_information(legs), stop_only.leg_information()
+    _, wts = b.hypotheses()
+    ent = float(-(wts * np.log(wts)).sum())
+    assert np.all(leg >= end - 1e-9) and np.all(leg <= ent + 1e-9)
+    far = int(np.argmax(dist))
+    assert leg[far] > end[far] + 0.1  # the longest leg gathers much on its way
+    # each leg crosses the cells along it: its end's cell and the start's
+    start_cell = int(np.argmin(np.hypot(*(b.cand_xy - np.array([6.0, 6.0])).T)))
+    for c, (cells, length) in enumerate(legs):
+        assert c in cells and start_cell in cells
+        assert length.sum() == pytest.approx(dist[c])
