@@ -25,15 +25,25 @@ crash (SIGKILL, power loss of the process) holds everything written up to ~``flu
 before the cut. Such a file has no summary section and ends in the middle of a record; the
 stock time-ordered reader returns nothing from it. :func:`read_log` reads records in file order
 without time ordering and stops cleanly at the first incomplete record.
+
+Off the hot path: with ``background_write=True`` (the real-time mission) a call such as
+:meth:`LogWriter.log_rx` only puts the record's fields on a queue (a few microseconds, no lock
+shared with file I/O); a writer thread wakes every 50 ms, builds the JSON of what was queued,
+adds it to the MCAP chunk, compresses and flushes, so that a control loop never waits for the
+log and is not made to share the interpreter with the writer the moment it logs. Records keep the order of the calls;
+:meth:`LogWriter.flush` and :meth:`LogWriter.close` first wait until the queue is written.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
 import enum
 import json
 import math
+import os
+import queue
 import threading
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -258,13 +268,17 @@ class LogWriter:
     (``clock.wall_ns()``); a record about an earlier event (a pose captured at clock time
     ``t``) is stamped at that event's time. ``background_flush`` (default: on for a
     :class:`~groundstation.clock.RealClock`) starts a daemon thread that applies the flush
-    deadline even when nothing is written.
+    deadline even when nothing is written. ``background_write`` makes that thread the writer:
+    every ``log_*``/``write`` call only enqueues (see the module docstring); ``writer_nice``
+    (>= 0) lowers that thread's scheduling priority by this niceness (Linux: per thread,
+    permitted without privileges), so that it yields the CPU to the control loop.
     """
 
     def __init__(self, output: str | Path | IO[bytes], clock: Clock | None = None, *,
                  flush_interval_s: float = 0.5, compression: str = "zstd",
                  background_flush: bool | None = None,
-                 metadata: Mapping[str, str] | None = None) -> None:
+                 metadata: Mapping[str, str] | None = None, background_write: bool = False,
+                 writer_nice: int = 0) -> None:
         if flush_interval_s <= 0:
             raise ValueError("flush_interval_s must be > 0")
         self.clock: Clock = clock if clock is not None else RealClock()
@@ -292,9 +306,19 @@ class LogWriter:
         self._writer.flush()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._queue: queue.Queue[Any] | None = None
+        self.writer_nice = int(writer_nice)
+        #: the writer thread writes what was enqueued every this many seconds (wall clock)
+        self.batch_s = min(0.05, self.flush_interval_s / 4)
+        self.write_errors = 0
         if background_flush is None:
             background_flush = isinstance(self.clock, RealClock)
-        if background_flush:
+        if background_write:
+            self._queue = queue.Queue()
+            self._thread = threading.Thread(target=self._writer_loop, name="mcap-writer",
+                                            daemon=True)
+            self._thread.start()
+        elif background_flush:
             self._thread = threading.Thread(target=self._flush_loop, name="mcap-flush",
                                             daemon=True)
             self._thread.start()
@@ -319,6 +343,19 @@ class LogWriter:
         self._write(topic, to_jsonable(data), wall_ns)
 
     def _write(self, topic: str, data: Any, wall_ns: int | None) -> None:
+        """Write ``data`` (JSON values, or a zero-argument callable that returns them: built
+        in the writer thread with ``background_write``) on ``topic``."""
+        q = self._queue
+        if q is None:
+            self._write_now(topic, data() if callable(data) else data, wall_ns)
+            return
+        if self._closed:
+            raise ValueError("write to a closed LogWriter")
+        if topic not in self._channels:
+            raise KeyError(f"topic {topic!r} is not registered")
+        q.put((topic, data, self.clock.wall_ns() if wall_ns is None else int(wall_ns)))
+
+    def _write_now(self, topic: str, data: Any, wall_ns: int | None) -> None:
         try:
             payload = json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
         except (ValueError, TypeError):   # a NaN or an odd value slipped through: convert
@@ -346,19 +383,24 @@ class LogWriter:
 
     def log_pose(self, pose: PoseLike, **extra: Any) -> None:
         """A tracker pose on ``/pose`` (foxglove.PoseInFrame) and ``/tracker/pose`` (cm)."""
-        wall = self.wall_ns_of(pose.t)
-        half = 0.5 * float(pose.theta)
-        self._write("/pose", {
-            "timestamp": _stamp(wall),
-            "frame_id": FLOOR_FRAME,
-            "pose": {
-                "position": {"x": float(pose.x) / 100.0, "y": float(pose.y) / 100.0, "z": 0.0},
-                "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
-            },
-        }, wall)
-        self._write("/tracker/pose", {"t": float(pose.t), "x": float(pose.x),
-                                      "y": float(pose.y), "theta": float(pose.theta),
-                                      **(to_jsonable(extra) if extra else {})}, wall)
+        t, x, y, theta = float(pose.t), float(pose.x), float(pose.y), float(pose.theta)
+        wall = self.wall_ns_of(t)
+
+        def in_frame() -> dict[str, Any]:
+            half = 0.5 * theta
+            return {
+                "timestamp": _stamp(wall),
+                "frame_id": FLOOR_FRAME,
+                "pose": {
+                    "position": {"x": x / 100.0, "y": y / 100.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half),
+                                    "w": math.cos(half)},
+                },
+            }
+
+        self._write("/pose", in_frame, wall)
+        self._write("/tracker/pose", lambda: {"t": t, "x": x, "y": y, "theta": theta,
+                                              **(to_jsonable(extra) if extra else {})}, wall)
 
     def log_track(self, result: Any, **extra: Any) -> None:
         """One tracker result (:class:`groundstation.vision.tracker.TrackResult`): every frame
@@ -380,15 +422,20 @@ class LogWriter:
     def _frame(self, topic: str, raw: bytes, msg: Any, t: float | None, seq: int | None,
                extra: Mapping[str, Any]) -> None:
         t_now = self.clock.monotonic() if t is None else float(t)
-        self._write(topic, {
-            "t": t_now,
-            "seq": seq,
-            "type": None if msg is None else type(msg).__name__,
-            "raw_b64": base64.b64encode(bytes(raw)).decode("ascii"),
-            "len": len(raw),
-            "msg": None if msg is None else _message_dict(msg),
-            **(to_jsonable(extra) if extra else {}),
-        }, self.wall_ns_of(t_now))
+        raw = bytes(raw)
+
+        def build() -> dict[str, Any]:
+            return {
+                "t": t_now,
+                "seq": seq,
+                "type": None if msg is None else type(msg).__name__,
+                "raw_b64": base64.b64encode(raw).decode("ascii"),
+                "len": len(raw),
+                "msg": None if msg is None else _message_dict(msg),
+                **(to_jsonable(extra) if extra else {}),
+            }
+
+        self._write(topic, build, self.wall_ns_of(t_now))
 
     def log_rx(self, raw: bytes, msg: Any, *, t: float | None = None, seq: int | None = None,
                **extra: Any) -> None:
@@ -459,7 +506,10 @@ class LogWriter:
                 self._maybe_flush_locked()
 
     def flush(self) -> None:
-        """Close the chunk in progress and hand everything to the operating system now."""
+        """Close the chunk in progress and hand everything to the operating system now
+        (with ``background_write``: everything enqueued so far)."""
+        if self._queue is not None and not self._closed:
+            self._queue.join()
         with self._lock:
             if not self._closed:
                 self._flush_locked(self.clock.monotonic())
@@ -467,6 +517,31 @@ class LogWriter:
     def _flush_loop(self) -> None:
         period = min(0.1, self.flush_interval_s / 4)
         while not self._stop.wait(period):
+            self.maybe_flush()
+
+    def _writer_loop(self) -> None:
+        q = self._queue
+        assert q is not None
+        if self.writer_nice > 0:
+            with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.writer_nice)
+        # Batches on a timer instead of waking on every record: a record enqueued by the
+        # control loop must not wake this thread to contend for the GIL right then.
+        while True:
+            stopping = self._stop.wait(self.batch_s)
+            while True:
+                try:
+                    topic, data, stamp = q.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    self._write_now(topic, data() if callable(data) else data, stamp)
+                except (ValueError, TypeError, KeyError):
+                    self.write_errors += 1      # a bad record must not end the log
+                finally:
+                    q.task_done()
+            if stopping:
+                return
             self.maybe_flush()
 
     def close(self) -> None:

@@ -149,14 +149,24 @@ class Executive:
         self._pending_samples: list[tuple[float, float, float, float, bool, float]] = []
         #: capture-to-arrival delay of the poses (s, this clock); set by the driver
         self.pose_latency = 0.0
+        self._clearance_done = 0      # poses of record.path whose clearance is counted
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
         self.poses.add(pose)
         self.record.path.append((pose.t, pose.x, pose.y, pose.theta))
-        if self.clearance is not None:
-            c = float(self.clearance(np.array([pose.x]), np.array([pose.y]))[0])
-            self.record.min_clearance = min(self.record.min_clearance, c)
+
+    def catch_up(self) -> None:
+        """Bookkeeping that need not delay a command (call it after the command is sent):
+        the true-geometry clearance (cm) of the poses received since the last call, into
+        ``record.min_clearance``. :meth:`summary` calls it too."""
+        path = self.record.path
+        todo = path[self._clearance_done:]
+        self._clearance_done = len(path)
+        if self.clearance is None or not todo:
+            return
+        c = self.clearance(np.array([p[1] for p in todo]), np.array([p[2] for p in todo]))
+        self.record.min_clearance = min(self.record.min_clearance, float(np.min(c)))
 
     def on_adc(self, t: float, adcs: list[int] | tuple[int, ...], dt: float) -> None:
         """ADC samples ``adcs`` taken at ``t, t + dt, ...`` (ground clock, s)."""
@@ -413,6 +423,7 @@ class Executive:
 
     # ------------------------------------------------------------------------ summary
     def summary(self) -> dict[str, Any]:
+        self.catch_up()
         est = self.worker.call("estimate")
         self.last_estimate = est
         t0 = self.t0 or 0.0

@@ -2,10 +2,21 @@
 (device, HTTP/RTSP stream, Zenoh), on the real clock. ``groundstation run`` and ``demo``.
 
 Threads: the camera thread reads frames and runs the tracker (poses go to the control loop
-through a queue); the planning worker (see :mod:`~groundstation.mission.worker`); the control
-loop (the caller's thread) polls the link, feeds the executive and sends a command after every
-ADC packet and at least every ``period_s``, so that a reading's effect leaves within a
-millisecond or two of its arrival and the car's 0.5 s watchdog is always fed.
+through a queue); the planning worker (a child process at nice 10, see
+:mod:`~groundstation.mission.brain`); the MCAP log's writer thread; the control loop (the
+caller's thread) polls the link, feeds the executive and sends a command after every ADC
+packet and at least every ``period_s``, so that a reading's effect leaves within a millisecond
+or two of its arrival and the car's 0.5 s watchdog is always fed.
+
+The path from an ADC frame's read to the next command's write is kept short: the log calls on
+it only enqueue (the writer thread builds the JSON and compresses, batched every 50 ms, so it
+does not wake up to contend for the GIL at that moment), the true-geometry clearance of the
+poses is computed once a second, vectorized, after a command went out
+(:meth:`Executive.catch_up`), and the camera and writer threads run at a lower priority
+(``RealtimeOptions.camera_nice``, ``writer_nice``; per thread on Linux, no privileges needed).
+What is left on a shared 2-core machine is mostly the control thread waiting for a CPU: in the
+slowest 1 % of cases ~3.5-4.5 ms of run-queue wait (``/proc/thread-self/schedstat``) while no
+other thread of the ground station was working.
 
 On every exit path (mission done, failure, Ctrl-C, an exception) the car is sent stop
 commands before the link closes.
@@ -15,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import queue
 import threading
 import time
@@ -44,6 +56,14 @@ class RealtimeOptions:
     process_worker: bool = True
     """Run strategy and planner in a child process (no GIL contention with the control
     loop); False: a thread, as in lockstep."""
+    writer_nice: int = 10
+    """Niceness added to the MCAP log's writer thread (Linux: that thread only, permitted
+    without privileges; 0 = none): it only has to keep up on average."""
+    camera_nice: int = 5
+    """Niceness added to the camera/tracker thread (Linux: that thread only; 0 = none), so
+    that on a busy machine the control loop wins the CPU. Measured over 7 interleaved pairs of
+    missions on a shared 2-core machine: ADC-to-command p99 4.7 ms mean with 5-10/10, 6.3 ms
+    without."""
     camera_latency_s: float = 0.045
     """Time from a frame's exposure to its arrival at the ground station, wall s (encoding,
     transmission, decoding); poses are dated back by it. Measured on the emulator's MJPEG
@@ -51,8 +71,9 @@ class RealtimeOptions:
 
 
 class _Camera(threading.Thread):
-    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any]) -> None:
+    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0) -> None:
         super().__init__(name="camera", daemon=True)
+        self.nice = nice
         self.source = source
         self.tracker = tracker
         self.out = out
@@ -62,6 +83,9 @@ class _Camera(threading.Thread):
         self.track_s: list[float] = []
 
     def run(self) -> None:
+        if self.nice > 0:
+            with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
         while not self.stop.is_set():
             f = self.source.read(0.1)
             if f is None:
@@ -104,7 +128,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
     md = {"mode": "run", "algorithm": settings.algorithm, **(metadata or {}),
           "link": link_url, "camera": camera_url, "speedup": str(speedup)}
-    log = LogWriter(log_path, clock, background_flush=True, metadata=md) \
+    # the log is written by its own thread: the control loop only enqueues records
+    log = LogWriter(log_path, clock, background_flush=True, metadata=md,
+                    background_write=True, writer_nice=options.writer_nice) \
         if log_path is not None else None
     station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                             testbed_path=testbed, start=start, settings=settings, say=say,
@@ -135,7 +161,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     assert lm is not None
     source = open_source(camera_url, clock)
     poses: queue.Queue[Any] = queue.Queue()
-    cam = _Camera(source, station.tracker, poses)
+    cam = _Camera(source, station.tracker, poses, nice=options.camera_nice)
     cam.start()
 
     def send(k: float, v: float) -> bool:
@@ -175,6 +201,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 next_cmd = now + options.period_s
             if now >= next_stats:
                 next_stats = now + options.stats_every_s
+                ex.catch_up()     # once a second, vectorized, after a command went out
                 if log is not None:
                     log.log_link_stats(lm.snapshot())
                 if ex.phase == "wait-pose" and now - t_start > options.first_pose_timeout_s:

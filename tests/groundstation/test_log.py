@@ -231,3 +231,50 @@ def test_sigkill_leaves_a_log_readable_up_to_one_second_before_the_kill(tmp_path
     assert set(must) <= set(idx)
     last_wall = got.topic("/estimator")[-1].data["wall_ns"]
     assert (written[-1][1] - last_wall) / 1e9 <= 1.0   # at most 1 s of the child's writing lost
+
+
+def test_background_writer_keeps_order_and_never_blocks_the_caller(tmp_path: Path) -> None:
+    """With ``background_write`` a log call only enqueues: it returns while another thread
+    holds the writer's lock (as during a chunk's compression), the records keep the order of
+    the calls, ``flush`` makes all of them readable from the open file, ``close`` completes it."""
+    import threading
+
+    clock = VirtualClock()
+    path = tmp_path / "bg.mcap"
+    log = LogWriter(path, clock, background_write=True, writer_nice=5)
+    enc = Encoder()
+    held, release = threading.Event(), threading.Event()
+
+    def hold_lock() -> None:
+        with log._lock:
+            held.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=hold_lock, daemon=True)
+    holder.start()
+    assert held.wait(10)
+    done = threading.Event()
+
+    def calls() -> None:
+        for i in range(200):
+            cmd = Command(command_id=i, curvature=0.0, speed=1.0)
+            log.log_tx(enc.encode(cmd, i), cmd, t=i * 0.01, seq=i)
+            log.log_pose(_Pose(t=i * 0.01, x=float(i), y=2.0, theta=0.1))
+        done.set()
+
+    caller = threading.Thread(target=calls, daemon=True)
+    caller.start()
+    assert done.wait(10), "a log call waited for the writer's lock"
+    release.set()
+    holder.join(10)
+    log.flush()
+    got = read_log(path)        # the open file: no summary yet
+    assert not got.complete
+    assert [r.data["seq"] for r in got.topic("/link/tx")] == list(range(200))
+    assert [r.data["x"] for r in got.topic("/tracker/pose")] == [float(i) for i in range(200)]
+    log.close()
+    done_log = read_log(path)
+    assert done_log.complete and len(done_log.topic("/pose")) == 200
+    assert log.write_errors == 0
+    with pytest.raises(ValueError):
+        log.log_text("after close")
