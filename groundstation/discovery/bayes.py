@@ -46,7 +46,6 @@ from collections import OrderedDict
 import numba
 import numpy as np
 import scipy.sparse.csgraph as csgraph
-from scipy.spatial import cKDTree
 from scipy.special import log_ndtr, ndtr
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
@@ -277,15 +276,19 @@ def pairwise_information(means: np.ndarray, precision: np.ndarray, weights: np.n
     """
     w = np.asarray(weights, dtype=float)
     w = w / w.sum()
-    a = np.asarray(means, dtype=float) * np.sqrt(np.asarray(precision, dtype=float))[:, None]
+    mu = np.asarray(means, dtype=float)
+    a = (mu - (mu @ w)[:, None]) * np.sqrt(np.asarray(precision, dtype=float))[:, None]
     sq = np.einsum("pk,pk->k", a, a)
-    d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (a.T @ a), 0.0)
-    np.fill_diagonal(d2, 0.0)
-    with np.errstate(divide="ignore"):
-        z = np.log(w)[None, :] - d2 / 8.0
-    zm = z.max(axis=1)
-    lse = zm + np.log(np.exp(z - zm[:, None]).sum(axis=1))
-    return max(0.0, -float(w @ lse))
+    e = a.T @ a  # becomes exp(-D_ij / 8) in place
+    e *= -2.0
+    e += sq[:, None]
+    e += sq[None, :]
+    np.maximum(e, 0.0, out=e)
+    e *= -0.125
+    np.exp(e, out=e)
+    np.fill_diagonal(e, 1.0)
+    # the j = i term alone is w_i > 0, so the sum needs no shift against underflow
+    return max(0.0, -float(w @ np.log(e @ w)))
 
 
 class Bayes:
@@ -354,12 +357,8 @@ class Bayes:
         else:
             self.cand_lng = np.zeros((0, self.n), dtype=np.float32)
         self.geo = Geodesic(self.reachable, self.h)
-        # every reachable node's nearest candidate (the cell a leg's samples there fall in)
-        gi, gj = np.nonzero(self.geo.mask)
-        if self.cand_xy.shape[0]:
-            self._cell_of = cKDTree(self.cand_xy).query(np.stack([gj, gi], 1) * self.h)[1]
-        else:
-            self._cell_of = np.zeros(gi.size, dtype=np.int64)
+        self._geo_ij = np.nonzero(self.geo.mask)
+        self._hrows: OrderedDict[int, np.ndarray] = OrderedDict()  # hypotheses' fields
         self._cand_node = (
             self.geo.index[
                 np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64),
@@ -962,20 +961,20 @@ class Bayes:
 
     def legs(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
         """The leg from the car to every candidate along the 8-connected geodesic on the
-        reachable mask: (distances (m,) cm, per candidate (cells (P,), lengths (P,) cm)),
-        where the cells are the candidates whose lattice cells the leg crosses (the end's
-        own cell included) and the lengths how far the leg runs in each."""
-        g = self.geo
+        reachable mask, cut into the posterior's ``bin_cm`` bins: (distances (m,) cm, per
+        candidate (nodes (P,), bins (P,))), the nodes (indices into the reachable nodes,
+        ``geo.mask`` order, from the car to the candidate) one per bin, and how many bins
+        each stands for (its share of the leg's length / ``bin_cm``)."""
+        g, s = self.geo, self.settings
         k = g.nearest_node(self.pose[:2])
         dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
-        fi, fj = np.nonzero(g.mask)
+        fi, fj = self._geo_ij
         hop = math.hypot(fj[k] * self.h - self.pose[0], fi[k] * self.h - self.pose[1])
         out: list[tuple[np.ndarray, np.ndarray]] = []
-        cell_of = self._cell_of
         for node in self._cand_node:
             chain: list[int] = []
             v = int(node)
-            while v >= 0 and len(chain) < 100000:
+            while v >= 0:
                 chain.append(v)
                 if v == k:
                     break
@@ -983,14 +982,33 @@ class Bayes:
             if node < 0 or not np.isfinite(dist[node]) or v != k:
                 out.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
                 continue
-            ch = np.array(chain, dtype=np.int64)
-            step = np.zeros(ch.size)
-            step[:-1] = dist[ch[:-1]] - dist[ch[1:]]  # each node's step from its predecessor
-            step[-1] = hop
-            cells, inv = np.unique(cell_of[ch], return_inverse=True)
-            out.append((cells, np.bincount(inv, weights=step, minlength=cells.size)))
+            ch = np.array(chain[::-1], dtype=np.int64)  # from the car to the candidate
+            step = np.empty(ch.size)
+            step[0] = hop
+            step[1:] = dist[ch[1:]] - dist[ch[:-1]]  # each node's step from its predecessor
+            b = np.floor((dist[ch] + hop) / s.bin_cm).astype(np.int64)
+            first = np.concatenate([[True], b[1:] != b[:-1]])
+            bins = np.add.reduceat(step, np.flatnonzero(first)) / s.bin_cm
+            out.append((ch[first], bins))
         d = np.where(self._cand_node >= 0, dist[np.maximum(self._cand_node, 0)] + hop, np.inf)
         return d, out
+
+    def _hypothesis_rows(self, hyp: np.ndarray) -> np.ndarray:
+        """G(x_k, .) at the reachable nodes for hypothesis nodes ``hyp`` (free-node indices):
+        (K, n_reach) float32, one solve per node not seen before (by reciprocity, the
+        reading at any point z of a leg under hypothesis x_k is ``c G(x_k, z)``; cached)."""
+        missing = [int(k) for k in hyp if int(k) not in self._hrows]
+        fi, fj = self._geo_ij
+        for a in range(0, len(missing), SOLVE_CHUNK):
+            ks = missing[a : a + SOLVE_CHUNK]
+            fields = self.problem.green.solve_many(self.nodes[ks])
+            for k, f in zip(ks, fields, strict=True):
+                self._hrows[k] = np.asarray(f[fi, fj], dtype=np.float32)
+        for k in hyp:
+            self._hrows.move_to_end(int(k))
+        while len(self._hrows) > max(self.settings.row_cache, 2 * len(hyp)):
+            self._hrows.popitem(last=False)
+        return np.stack([self._hrows[int(k)] for k in hyp])
 
     def leg_information(
         self, legs: list[tuple[np.ndarray, np.ndarray]] | None = None
@@ -998,19 +1016,17 @@ class Bayes:
         """Expected information gain (nats) of each candidate's whole leg (m,): the samples
         taken on the way and the stop at its end, jointly.
 
-        The readings of a leg given a hypothesis (node, its fitted ln c) are Gaussian with
-        the predicted means at the cells the leg crosses (in ADC with an ``adc_model``,
-        clipped at the saturation level, else in ln u clipped at the censoring levels) and a
-        diagonal covariance: per cell the posterior's own bins (``bin_cm`` long, each the mean
-        of ``bin_cm / (speed / sample_rate_hz)`` samples plus a model error that does not
-        average) and, at the end, a stop of ``stop_samples`` samples. The mutual information
-        between the hypothesis mixture and that vector has no closed form; we use the
-        pairwise-distance estimate of Kolchinsky & Tracey (2017), a lower bound with the
-        Bhattacharyya distance: ``-sum_i w_i ln sum_j w_j exp(-D_ij / 8)``, ``D_ij`` the
-        squared Mahalanobis distance between the two hypotheses' predictions. Unlike a sum
-        of per-point gains it saturates at the hypotheses' entropy: a long leg through
-        ground that repeats what is known is worth little more than a short one, so the
-        time it costs counts in full."""
+        The readings of a leg given a hypothesis (a node x, its fitted ln c) are Gaussian:
+        one per ``bin_cm`` bin of the leg (the posterior's own bins, each the mean of
+        ``bin_cm / (speed / sample_rate_hz)`` samples, plus a model error that does not
+        average) and, at the end, the stop's mean of ``stop_samples`` samples; their means
+        are ``c G(x, z)`` at the leg's nodes z (exact fields of the hypotheses, by
+        reciprocity), in ADC with an ``adc_model`` (clipped at the saturation level, the
+        variance from the curve's slope), else in ln u (clipped at the censoring levels).
+        The mutual information between the hypothesis mixture and that vector has no closed
+        form; :func:`pairwise_information` bounds it from below. Unlike a sum of per-point
+        gains it saturates at the hypotheses' entropy: a long leg through ground that
+        repeats what is known is worth little more than a short one, so its time counts."""
         s = self.settings
         m = self.cand_xy.shape[0]
         if legs is None:
@@ -1022,34 +1038,41 @@ class Bayes:
         else:
             lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
             lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
-        means = self.cand_lng[:, hyp].astype(float) + lmean[None, :]  # (m, K) ln u
+        ends = self._cand_node
+        used = np.unique(np.concatenate([ends[ends >= 0], *[nd for nd, _ in legs]]))
+        pos = np.full(self._geo_ij[0].size, -1, dtype=np.int64)  # reachable node -> row
+        pos[used] = np.arange(used.size)
+        rows = self._hypothesis_rows(hyp)[:, used]  # (K, nodes on the legs)
+        lng = np.log(np.maximum(rows, _TINY)).T + lmean[None, :]  # (nodes, K) ln u
         n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
         if self._adc is not None:
             x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
             grid = x0 + dx * np.arange(tab.size)
-            f = np.minimum(np.interp(means, grid, tab), adc_sat)
-            sl2 = w @ (np.interp(means, grid, slope) ** 2).T  # (m,) mean squared slope
-            var_model = sl2 * (model_rel**2 + lvar)
-            var_move = sigma * sigma / n_bin + var_model  # one bin while driving
-            var_stop = sigma * sigma / s.stop_samples + var_model
+            f = np.minimum(np.interp(lng, grid, tab), adc_sat)
+            var_model = (np.interp(lng, grid, slope) ** 2 @ w) * (model_rel**2 + lvar)
+            noise = sigma * sigma
         else:
             tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
             hi = self._lc_hi if self._lc_hi is not None else math.inf
             lo = self._lc_lo if self._lc_lo is not None else -math.inf
-            f = np.clip(means, lo, hi)
-            var_model = np.full(m, s.model_error**2 + lvar)
-            var_move = tau_s**2 / n_bin + var_model
-            var_stop = tau_s**2 / s.stop_samples + var_model
+            f = np.clip(lng, lo, hi)
+            var_model = np.full(lng.shape[0], s.model_error**2 + lvar)
+            noise = tau_s**2
+        var_move = noise / n_bin + var_model  # one bin while driving, per node
+        var_stop = noise / s.stop_samples + var_model
         out = np.zeros(m)
         for c in range(m):
-            cells, length = legs[c]
-            if s.leg_samples and cells.size:
-                prec = (length / s.bin_cm) / var_move[cells]
-                cells = np.append(cells, c)
-                prec = np.append(prec, 1.0 / var_stop[c])
+            end = int(self._cand_node[c])
+            if end < 0:
+                continue
+            nodes, bins = legs[c]
+            end, nodes = int(pos[end]), pos[nodes]
+            if s.leg_samples and nodes.size:
+                pts = np.append(nodes, end)
+                prec = np.append(bins / var_move[nodes], 1.0 / var_stop[end])
             else:
-                cells, prec = np.array([c]), np.array([1.0 / var_stop[c]])
-            out[c] = pairwise_information(f[cells], prec, w)
+                pts, prec = np.array([end]), np.array([1.0 / var_stop[end]])
+            out[c] = pairwise_information(f[pts], prec, w)
         return out
 
     def next_target(self) -> tuple[tuple[float, float] | None, str]:

@@ -291,8 +291,9 @@ def test_leg_information_counts_the_samples_on_the_way(
     assert np.all(leg >= end - 1e-9) and np.all(leg <= ent + 1e-9)
     far = int(np.argmax(dist))
     assert leg[far] > end[far] + 0.1  # the longest leg gathers much on its way
-    # each leg crosses the cells along it: its end's cell and the start's
-    start_cell = int(np.argmin(np.hypot(*(b.cand_xy - np.array([6.0, 6.0])).T)))
-    for c, (cells, length) in enumerate(legs):
-        assert c in cells and start_cell in cells
-        assert length.sum() == pytest.approx(dist[c])
+    # each leg runs from the car's node to its candidate's, one node per bin_cm bin
+    k = b.geo.nearest_node((6.0, 6.0))
+    for c, (nodes, bins) in enumerate(legs):
+        assert nodes[0] == k and nodes[-1] == b._cand_node[c]
+        assert bins.sum() * b.settings.bin_cm == pytest.approx(dist[c])
+        assert bins.max() <= (b.settings.bin_cm + H * math.sqrt(2)) / b.settings.bin_cm + 1e-9
