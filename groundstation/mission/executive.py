@@ -64,7 +64,14 @@ class PathPlanner(Protocol):
 
 
 class SampleModel(Protocol):
+    """Readings (ADC counts) to ``(u, sigma_u, saturated)`` arrays of the same shape; a
+    reading's values depend on that reading alone (the executive tabulates the 10-bit range)."""
+
     def u_from_adc(self, adc: Any) -> tuple[Any, Any, Any]: ...
+
+
+#: ADC counts the executive tabulates (10-bit readings, 0..1023)
+ADC_COUNTS = 1024
 
 
 @dataclass(frozen=True)
@@ -150,6 +157,7 @@ class Executive:
         #: capture-to-arrival delay of the poses (s, this clock); set by the driver
         self.pose_latency = 0.0
         self._clearance_done = 0      # poses of record.path whose clearance is counted
+        self._adc_table: tuple[list[float], list[float], list[bool]] | None = None
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
@@ -172,7 +180,7 @@ class Executive:
         """ADC samples ``adcs`` taken at ``t, t + dt, ...`` (ground clock, s)."""
         if not adcs:
             return
-        us, sigmas, sats = self.model.u_from_adc(np.asarray(adcs, dtype=np.float64))
+        us, sigmas, sats = self._calibrated(adcs)
         for i, adc in enumerate(adcs):
             ts = t + i * dt
             p = self.poses.at(ts)
@@ -188,6 +196,21 @@ class Executive:
                 continue
             if self.phase in ("drive", "maneuver", "plan", "decide"):
                 self._pending_samples.append((x, y, u, s, sat, ts))
+
+    def _calibrated(self, adcs: list[int] | tuple[int, ...]) -> tuple[Any, Any, Any]:
+        """``model.u_from_adc`` of the readings: looked up in a table of all 10-bit counts
+        (built on first use; the same values, ~2 us instead of ~0.3 ms of small-array numpy
+        for a batch), through the model for anything else."""
+        if all(type(a) is int and 0 <= a < ADC_COUNTS for a in adcs):
+            tab = self._adc_table
+            if tab is None:
+                u, s, sat = self.model.u_from_adc(np.arange(ADC_COUNTS, dtype=np.float64))
+                tab = self._adc_table = (np.asarray(u, dtype=np.float64).tolist(),
+                                         np.asarray(s, dtype=np.float64).tolist(),
+                                         np.asarray(sat, dtype=bool).tolist())
+            tu, ts, tsat = tab
+            return [tu[a] for a in adcs], [ts[a] for a in adcs], [tsat[a] for a in adcs]
+        return self.model.u_from_adc(np.asarray(adcs, dtype=np.float64))
 
     # ------------------------------------------------------------------------ helpers
     def log_event(self, topic: str, data: dict[str, Any]) -> None:

@@ -116,3 +116,30 @@ def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> N
     assert s["travel_cm"] > 20.0
     assert s["min_clearance_cm"] > 0.0
     assert any("stop 1 at" in ln for ln in lines)
+
+
+def test_adc_table_gives_the_models_values_for_every_count() -> None:
+    """The executive's table of the 10-bit counts holds exactly what the model computes for a
+    batch (a fitted calibration curve and a log print map), and other readings go to the
+    model."""
+    from calibration.floormap import FloorMap
+    from calibration.model import SignalModel, fit_calibration
+    from tests.calibration.synth import draw
+
+    model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
+    ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
+        np.full((8, 8), 50.0), 20.0)), strategy=None, planner=None, model=model,
+        worker=Worker(brain=None))
+    rng = np.random.default_rng(1)
+    saturated = 0
+    for _ in range(300):
+        adcs = tuple(int(a) for a in rng.integers(0, 1024, int(rng.integers(1, 9))))
+        got = ex._calibrated(adcs)
+        want = model.u_from_adc(np.asarray(adcs, dtype=np.float64))
+        saturated += int(np.sum(want[2]))
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(np.asarray(g), np.asarray(w))
+    assert 0 < saturated < 300 * 4          # both sides of the working range were drawn
+    odd = (1030, 5)          # outside the 10-bit range: the model decides
+    want = model.u_from_adc(np.asarray(odd, dtype=np.float64))
+    assert np.array_equal(np.asarray(ex._calibrated(odd)[0]), want[0])
