@@ -109,47 +109,79 @@ def _gauss_logpost(
 
 
 @numba.njit(cache=False)
+def _cell_logmass(mu: float, sw: float, e0: float, e1: float) -> float:  # pragma: no cover
+    """log of the N(mu, 1/sw^2) mass on [e0, e1] (up to the Gaussian's constant)."""
+    if (e1 - mu) < 0.0:
+        la, lb = _log_ndtr_scalar((e0 - mu) * sw), _log_ndtr_scalar((e1 - mu) * sw)
+    else:
+        la, lb = _log_ndtr_scalar(-(e1 - mu) * sw), _log_ndtr_scalar(-(e0 - mu) * sw)
+    d = la - lb
+    if d > -1e-16:
+        d = -1e-16
+    return lb + math.log1p(-math.exp(d))
+
+
+@numba.njit(cache=False)
 def _censored_logpost(
     s1: np.ndarray, s2: np.ndarray, W: float, edges: np.ndarray, lc: np.ndarray, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
-    """Per node: log sum_j [Gaussian part integrated over l cell j] * exp(Lc[j]) (fused)."""
+    """Per node: log sum_j [Gaussian part integrated over l cell j] * exp(Lc[j]) (fused).
+
+    A cell's Gaussian mass is at most ``0.5 exp(-a^2 / 2)``, ``a`` the distance in sd from
+    the mean to the cell's nearer edge (1 inside it): cells whose bound with their Lc lies
+    more than 40 below the best cell's exact term are left out (relative error < 32 e^-40),
+    so most nodes cost a few normal tails instead of one per cell edge."""
     nl = edges.shape[0] - 1
-    sw = math.sqrt(W)
+    sw = math.sqrt(W) if W > 0 else 0.0
     width = edges[1] - edges[0]
+    ub = np.empty(nl)
     tmp = np.empty(nl)
-    lo = np.empty(nl + 1)  # log Phi(z_e) at the cell edges
-    hi = np.empty(nl + 1)  # log Phi(-z_e)
     for i in range(s1.shape[0]):
         mu = s1[i] / W if W > 0 else 0.0
         r = s2[i] - s1[i] * mu if W > 0 else 0.0
         if r < 0.0:
             r = 0.0
-        if W > 0:
-            for e in range(nl + 1):
-                z = (edges[e] - mu) * sw
-                lo[e] = _log_ndtr_scalar(z)
-                hi[e] = _log_ndtr_scalar(-z)
-        m = -1e300
+        if W <= 0:
+            m = -1e300
+            for j in range(nl):
+                v = math.log(width) + lc[j, i]
+                tmp[j] = v
+                if v > m:
+                    m = v
+            acc = 0.0
+            for j in range(nl):
+                acc += math.exp(tmp[j] - m)
+            out[i] = -0.5 * r + m + math.log(acc)
+            continue
+        jb = 0
         for j in range(nl):
-            if W > 0:
-                if (edges[j + 1] - mu) < 0.0:
-                    la, lb = lo[j], lo[j + 1]
-                else:
-                    la, lb = hi[j + 1], hi[j]
-                d = la - lb
-                if d > -1e-16:
-                    d = -1e-16
-                lm = lb + math.log1p(-math.exp(d))
+            if mu < edges[j]:
+                a = (edges[j] - mu) * sw
+            elif mu > edges[j + 1]:
+                a = (mu - edges[j + 1]) * sw
             else:
-                lm = math.log(width)
-            v = -0.5 * r + lm + lc[j, i]
-            tmp[j] = v
-            if v > m:
-                m = v
+                a = 0.0
+            ub[j] = (-0.6931471805599453 - 0.5 * a * a if a > 0.0 else 0.0) + lc[j, i]
+            if ub[j] > ub[jb]:
+                jb = j
+        m = _cell_logmass(mu, sw, edges[jb], edges[jb + 1]) + lc[jb, i]
+        cut = m - 40.0
+        for j in range(nl):
+            if j == jb:
+                tmp[j] = m
+            elif ub[j] > cut:
+                tmp[j] = _cell_logmass(mu, sw, edges[j], edges[j + 1]) + lc[j, i]
+            else:
+                tmp[j] = -1e300
+        mm = m
+        for j in range(nl):
+            if tmp[j] > mm:
+                mm = tmp[j]
         acc = 0.0
         for j in range(nl):
-            acc += math.exp(tmp[j] - m)
-        out[i] = m + math.log(acc)
+            if tmp[j] > -1e299:
+                acc += math.exp(tmp[j] - mm)
+        out[i] = -0.5 * r + mm + math.log(acc)
 
 
 @numba.njit(cache=False)

@@ -136,7 +136,7 @@ class BayesSettings:
     credible: float = 0.95
     candidate_spacing: float = 8.0
     stop_time_s: float = 2.0
-    n_hypotheses: int = 300
+    n_hypotheses: int = 150
     check_every: int = 30
     check_every_near: int = 10
     near_factor: float = 3.0
