@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.ndimage as ndi
 from scipy.special import logsumexp
 
 from groundstation.discovery.api import Decision, DiscoveryProblem, Estimate
@@ -71,6 +72,7 @@ class Reciprocity:
         self.pm = np.zeros(self.free.shape)
         self.area = math.inf
         self.region = np.zeros(self.free.shape, dtype=bool)
+        self.pieces = 0  # connected pieces of the region
         self.next_point: tuple[float, float] | None = None
         self.samples = 0
         self.pose = problem.start
@@ -115,7 +117,8 @@ class Reciprocity:
         m = len(self.points)
         self.pm = self._psum / m
         self.area, self.region = region_area(self.pm, s.epsilon, self.free, self.h)
-        if 0.0 < self.area < s.area_tol:
+        self.pieces = int(ndi.label(self.region, structure=np.ones((3, 3)))[1])
+        if 0.0 < self.area < s.area_tol and (self.pieces == 1 or not s.connected):
             self.next_point = None
             return Decision(done=True, reason=f"area {self.area:.1f} cm2 < A_eps after {m} stops")
         if m >= s.max_measurements:

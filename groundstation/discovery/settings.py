@@ -28,6 +28,10 @@ class ReciprocitySettings:
         tie_break: ``"pm"``: the largest P_M (log space); ``"spread"``: the largest summed
             distance to the earlier points; ``"heading"``: the smallest turn from the car's
             heading.
+        connected: the area test passes only when ``{P_M >= epsilon}`` is one connected
+            piece (8-connected); two pieces are two possible locations (two level sets
+            crossing twice), so another measurement is taken (False: the area alone, as the
+            paper's test reads).
     """
 
     epsilon: float = 0.8
@@ -39,6 +43,7 @@ class ReciprocitySettings:
     max_measurements: int = 30
     tie_tol: float = 1.5
     tie_break: str = "pm"
+    connected: bool = True
 
 
 @dataclass(frozen=True)

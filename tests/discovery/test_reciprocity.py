@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -137,3 +138,39 @@ def test_noise_free_run_finds_the_source(world: tuple[np.ndarray, DenseGreen]) -
     assert math.hypot(est.position[0] - SOURCE[0], est.position[1] - SOURCE[1]) <= H
     assert est.field_kind == "P_M" and est.field is not None
     assert 0 < est.region_area < 12.0
+
+
+def test_two_pieces_are_two_locations_not_one() -> None:
+    """The whole-mission failure on the paper-like arena: two stops near the start (readings
+    2-3 % high, as a mission's were) give level sets that cross twice; both spots are small,
+    so the area alone passes and argmax P_M may pick the mirror spot ~24 cm off. With
+    ``connected`` the test needs one piece: the run measures on and lands at the source."""
+    from groundstation.scorecard import arena_start, build_world
+
+    root = Path(__file__).resolve().parents[2]
+    arena = root / "arenas" / "paper-like.toml"
+    w = build_world(arena)
+    start = arena_start(arena)
+    bias = (1.032, 1.02)
+    zs = [(15.0, 15.0), (9.0, 31.9)]
+    plain = make_strategy("reciprocity", w.problem(start), ReciprocitySettings(connected=False))
+    strat = make_strategy("reciprocity", w.problem(start), ReciprocitySettings())
+    assert isinstance(plain, Reciprocity) and isinstance(strat, Reciprocity)
+    for z, b in zip(zs, bias, strict=True):
+        uz = float(w.u_true(np.array([z]))[0]) * b
+        dp = plain.observe_stop(z[0], z[1], uz, 0.01 * uz, False, 30)
+        d = strat.observe_stop(z[0], z[1], uz, 0.01 * uz, False, 30)
+    assert dp.done and 0 < plain.area < plain.settings.area_tol
+    assert strat.pieces == 2 and strat.area == plain.area and d.target is not None
+    est = plain.estimate().position
+    assert math.hypot(est[0] - w.source[0], est[1] - w.source[1]) > 15.0  # the mirror spot
+    for _ in range(8):
+        assert d.target is not None
+        z = d.target
+        uz = float(w.u_true(np.array([z]))[0]) * 1.02
+        d = strat.observe_stop(z[0], z[1], uz, 0.01 * uz, False, 30)
+        if d.done:
+            break
+    assert d.done and strat.pieces == 1 and len(strat.points) <= 10
+    est = strat.estimate().position
+    assert math.hypot(est[0] - w.source[0], est[1] - w.source[1]) < 3.0
