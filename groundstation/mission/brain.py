@@ -175,8 +175,13 @@ class ProcessWorker:
         self.max_s: dict[str, float] = {}
         self.brain: Any = None
         self._dead = False
+        # jobs are pickled and written by a sender thread: a write blocks while the pipe is
+        # full (the child busy with a long decision), and that must never be the control loop
+        self._tx: queue.Queue[Any] = queue.Queue()
         threading.Thread(target=self._reader, name="brain-rx", daemon=True).start()
-        _send(self._out, spec)
+        self._sender = threading.Thread(target=self._writer, name="brain-tx", daemon=True)
+        self._sender.start()
+        self._tx.put(spec)
         try:
             _kind, name, err, _, _ = self._results.get(timeout=timeout_s)
         except queue.Empty:
@@ -202,16 +207,29 @@ class ProcessWorker:
         with self._lock:
             return self._pending
 
+    def _writer(self) -> None:
+        """Send queued items in order; ``None`` ends the stream (and closes the child's stdin)."""
+        while True:
+            item = self._tx.get()
+            with self._send_lock:
+                try:
+                    _send(self._out, item)
+                    if item is None:
+                        self._out.close()
+                        return
+                except (BrokenPipeError, OSError, ValueError):
+                    if item is None:
+                        return
+                    kind, tag = (item[0], item[3]) if isinstance(item, tuple) else ("spec", None)
+                    self._results.put((kind, None, "the planning process ended", tag, 0.0))
+
     def submit(self, kind: str, method: str, args: tuple[Any, ...] = (), tag: Any = None,
                urgent: bool = False) -> None:
+        """Queue ``brain.method(*args)`` in the child; returns at once (the sender thread
+        writes it). One stream: the child is one thread; urgent jobs are rare and short."""
         with self._lock:
             self._pending += 1
-        # one stream: the child is one thread; urgent jobs are rare and short
-        with self._send_lock:
-            try:
-                _send(self._out, (kind, method, args, tag))
-            except (BrokenPipeError, OSError):
-                self._results.put((kind, None, "the planning process ended", tag, 0.0))
+        self._tx.put((kind, method, args, tag))
 
     def _drain(self, timeout: float | None = None) -> None:
         first = True
@@ -271,9 +289,11 @@ class ProcessWorker:
             self._drain(timeout=0.05)
 
     def close(self) -> None:
-        with contextlib.suppress(OSError, ValueError), self._send_lock:
-            _send(self._out, None)
-            self._out.close()
+        self._tx.put(None)
+        self._sender.join(timeout=5.0)
+        if self._sender.is_alive():  # the child stopped reading: its end makes the write fail
+            self.proc.kill()
+            self._sender.join(timeout=5.0)
         try:
             self.proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
