@@ -141,7 +141,7 @@ def _timings() -> list[tuple[str, str, float, float]]:
             t_decide / baseline,
         ),
         (
-            "Bayes: construction (candidate Green's functions)",
+            "Bayes: construction (reachable mask, candidates, geodesic graph)",
             "h = 1 cm",
             t_init,
             t_init / baseline,

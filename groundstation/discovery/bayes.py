@@ -28,10 +28,12 @@ each cell exactly). One update costs O(n) for the n free nodes, plus one Green's
 row per new sample-lattice node: rows G(z, .) are computed on a lattice of spacing
 ``sample_lattice`` (bilinear in z; cached, batched).
 
-Decisions. The next target maximizes expected information gain per second: the mutual
-information between the position/strength hypotheses (the posterior's heaviest nodes) and a
-stop's reading at each candidate (a lattice of ``candidate_spacing`` over the reachable
-region; outcome bins include the censored ends), divided by the travel time (8-connected
+Decisions. The next target maximizes expected information gain per second: for each
+candidate (a lattice of ``candidate_spacing`` over the reachable region) the mutual
+information between the position/strength hypotheses (systematic draws from the posterior)
+and the readings of the whole leg to it -- one per ``bin_cm`` bin along the geodesic, and the
+stop at its end -- predicted from the hypotheses' own fields (reciprocity) and bounded by the
+pairwise estimate of :func:`pairwise_information`, divided by the travel time (8-connected
 geodesic distance on the reachable mask plus a turning penalty rho * |heading change| / 2,
 over the speed, plus ``stop_time_s``), re-ranked by ``problem.travel_time`` (e.g. the HJ value
 function) for the best few when it is given. Stop when the ``credible`` highest-posterior-
@@ -375,7 +377,7 @@ class Bayes:
         self._adc_obs: list[tuple[float, float, int, float, int]] = []
         self._since_check = 0
         self._last_area = math.inf  # the region's area at the last check
-        # candidates and their rows
+        # candidate targets
         step = max(1, round(s.candidate_spacing / self.h))
         cand = np.zeros(self.shape, dtype=bool)
         off = step // 2
@@ -383,11 +385,6 @@ class Bayes:
         cand &= self.reachable
         ci, cj = np.nonzero(cand)
         self.cand_xy = np.stack([cj * self.h, ci * self.h], axis=1)
-        if self.cand_xy.shape[0]:
-            rows = self._solve(self.cand_xy)
-            self.cand_lng = np.log(np.maximum(rows, _TINY)).astype(np.float32)
-        else:
-            self.cand_lng = np.zeros((0, self.n), dtype=np.float32)
         self.geo = Geodesic(self.reachable, self.h)
         self._geo_ij = np.nonzero(self.geo.mask)
         self._hrows: OrderedDict[int, np.ndarray] = OrderedDict()  # hypotheses' fields
@@ -934,36 +931,6 @@ class Bayes:
             self.last_reason = why
             return Decision(done=True, reason=why)
         return Decision(done=False, target=tgt, reason=why)
-
-    def information_gain(self) -> np.ndarray:
-        """Expected information gain (nats) of a stop at each candidate (m,)."""
-        s = self.settings
-        p = self.posterior()
-        k = min(s.n_hypotheses, self.n)
-        top = np.argpartition(p, -k)[-k:]
-        w = p[top] / p[top].sum()
-        if self.W > 0:
-            lmean = self._gauss_part()[1][top]
-            lvar = 1.0 / self.W
-        else:
-            lmean = np.full(k, 0.5 * (self.l_lo + self.l_hi))
-            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
-        tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
-        sd = math.sqrt(tau_s**2 / s.stop_samples + s.model_error**2 + lvar)
-        means = self.cand_lng[:, top].astype(float) + lmean[None, :]
-        if self._adc is not None:
-            # the reading in ADC space (the flat top says less, but not nothing)
-            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
-            grid = x0 + dx * np.arange(tab.size)
-            f = np.interp(means, grid, tab)
-            sl = np.interp(means, grid, slope)
-            sd_adc = np.sqrt(
-                sigma * sigma / s.stop_samples + sl * sl * (model_rel * model_rel + lvar)
-            )
-            return mutual_information(f, w, sd_adc, -math.inf, adc_sat)
-        hi = self._lc_hi if self._lc_hi is not None else math.inf
-        lo = self._lc_lo if self._lc_lo is not None else -math.inf
-        return mutual_information(means, w, sd, lo, hi)
 
     def travel_times(self) -> np.ndarray:
         """Proxy travel time (s) from the current pose to each candidate (m,)."""

@@ -100,7 +100,8 @@ class BayesSettings:
         credible: mass of the highest-posterior-density region (0.95).
         candidate_spacing: spacing of the candidate measurement points, cm.
         stop_time_s: time charged for a stop's measurement, s (added to the travel time).
-        n_hypotheses: posterior nodes used for the expected information gain.
+        n_hypotheses: systematic draws from the posterior (duplicates merged) that stand
+            for it in the expected information gain of a leg.
         check_every: evaluate the stopping rule every this many samples (mid-leg).
         check_every_near: ... every this many samples once the last evaluated region was
             smaller than ``near_factor * area_tol`` (the check costs ~40 ms; it is worth
