@@ -175,10 +175,10 @@ def run() -> str:
     try:
         from groundstation.figures_discovery import fig_scorecard
 
-        fig_scorecard(
-            [s for s in summary if s["arena"] != "all"], ROOT / "docs" / "discovery-scorecard.png"
-        )
-        fig_note = "Figure: `docs/discovery-scorecard.png`."
+        fig_dir = Path(os.environ.get("BENCH_OUT_DIR", str(ROOT / "docs")))
+        fig_scorecard([s for s in summary if s["arena"] != "all"],
+                      fig_dir / "discovery-scorecard.png")
+        fig_note = "Figure: `discovery-scorecard.png`, beside this file."
     except Exception as exc:  # the table matters more than the figure
         fig_note = f"(figure not written: {exc})"
     lines += [
