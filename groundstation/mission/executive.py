@@ -345,6 +345,15 @@ class Executive:
                         "decision": self.record.stops[-1].decision,
                         "target": self.record.stops[-1].target})
             self._apply_decision(now, d)
+        elif r.kind == "sample":
+            # the strategy found the source mid-leg (a sample job returns (decision,
+            # estimate) only then): end the leg here; a stop at its end would only add travel
+            if r.value is not None and self.phase in ("plan", "drive", "maneuver"):
+                d, est = r.value
+                self.last_estimate = est
+                self._primitives = []
+                self._say(now, f"mid-leg: {d.reason}")
+                self._apply_decision(now, d)
         elif r.kind == "plan":
             prepared, plan, back = r.value   # prepared: the target whose value function is ready
             if r.tag != self._target or self.phase != "plan":

@@ -12,7 +12,7 @@ import pytest
 
 from groundstation.arena import Arena, free_mask
 from groundstation.controller import ClearanceMap, Controller, ControllerSettings, Pose, arc_points
-from groundstation.discovery import DiscoveryProblem, make_strategy
+from groundstation.discovery import Decision, DiscoveryProblem, Estimate, make_strategy
 from groundstation.mission.executive import Executive, PathPlan
 from groundstation.mission.worker import Worker
 from groundstation.poisson import PoissonSolver, sample
@@ -73,28 +73,17 @@ def world() -> tuple[np.ndarray, PoissonSolver, np.ndarray]:
     return free, solver, u
 
 
-@pytest.mark.parametrize("algorithm", ["gradient"])
-def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> None:
-    free, solver, u_true = world
+def _drive(ex: Executive, ctrl: Controller, worker: Worker, u_true: np.ndarray,
+           start: tuple[float, float, float], t_max: float = 900.0) -> float:
+    """The car (first-order speed lag, exact arcs) and its sensor around ``ex`` until it is
+    finished; returns the virtual time."""
     rng = np.random.default_rng(1)
-    start = (50.0, 50.0, math.radians(45.0))
-    problem = DiscoveryProblem(free=free, h=H, green=solver, start=start, strength=1.0,
-                               speed=10.0, u_saturation=(1023 - 100) / 1500.0)
-    strategy = make_strategy(algorithm, problem)
-    clearance = ClearanceMap.from_free_mask(free, H)
-    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
-    worker = Worker()
-    lines: list[str] = []
-    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
-                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
-                   clearance=clearance)
     x, y, th = start
     v_act = 0.0
     k, v = 0.0, 0.0
     t = 0.0
     try:
-        while not ex.finished and t < 900.0:
-            # the car: first-order speed lag, exact arcs
+        while not ex.finished and t < t_max:
             v_act += (v - v_act) * min(1.0, DT / 0.1)
             p = arc_points(x, y, th, k, v_act * DT, step=0.2)[-1]
             x, y, th = float(p[0]), float(p[1]), th + k * v_act * DT
@@ -108,6 +97,24 @@ def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> N
             assert abs(k) <= 1 / 15 + 1e-9 and abs(v) <= ctrl.s.speed + 1e-9
     finally:
         worker.close()
+    return t
+
+
+@pytest.mark.parametrize("algorithm", ["gradient"])
+def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> None:
+    free, solver, u_true = world
+    start = (50.0, 50.0, math.radians(45.0))
+    problem = DiscoveryProblem(free=free, h=H, green=solver, start=start, strength=1.0,
+                               speed=10.0, u_saturation=(1023 - 100) / 1500.0)
+    strategy = make_strategy(algorithm, problem)
+    clearance = ClearanceMap.from_free_mask(free, H)
+    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
+    worker = Worker()
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
+                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
+                   clearance=clearance)
+    _drive(ex, ctrl, worker, u_true, start)
     s = ex.summary()
     assert ex.phase == "done", "\n".join(lines[:40])
     err = math.hypot(s["estimate"][0] - SOURCE[0], s["estimate"][1] - SOURCE[1])
@@ -116,6 +123,61 @@ def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> N
     assert s["travel_cm"] > 20.0
     assert s["min_clearance_cm"] > 0.0
     assert any("stop 1 at" in ln for ln in lines)
+
+
+class MidLegStrategy:
+    """Measures at the start, sends the car 70 cm away, and says ``done`` on the 40th sample
+    of that leg (what the Bayesian mode does when its region gets small on the way)."""
+
+    name = "scripted"
+
+    def __init__(self) -> None:
+        self.stops = 0
+        self.leg_samples = 0
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        return Decision(done=False, maneuver=(), reason="measure at the start")
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        pass
+
+    def observe_stop(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                     n: int) -> Decision:
+        self.stops += 1
+        return Decision(done=False, target=(100.0, 100.0), reason="far target")
+
+    def observe_sample(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                       t: float) -> Decision | None:
+        if self.stops == 0:
+            return None
+        self.leg_samples += 1
+        return Decision(done=True, reason="region small mid-leg") \
+            if self.leg_samples >= 40 else None
+
+    def estimate(self) -> Estimate:
+        return Estimate(position=SOURCE, strength=1.0, region_area=1.0, stops=self.stops,
+                        samples_used=self.leg_samples)
+
+
+def test_a_mid_leg_done_ends_the_leg_there(world) -> None:
+    free, _solver, u_true = world
+    start = (50.0, 50.0, math.radians(45.0))
+    clearance = ClearanceMap.from_free_mask(free, H)
+    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
+    worker = Worker()
+    lines: list[str] = []
+    strategy = MidLegStrategy()
+    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
+                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
+                   clearance=clearance)
+    _drive(ex, ctrl, worker, u_true, start)
+    s = ex.summary()
+    assert ex.phase == "done", "\n".join(lines)
+    assert any("mid-leg: region small mid-leg" in ln for ln in lines), "\n".join(lines)
+    # one stop (the start), no stop at the leg's end, and the car stopped well short of it
+    assert s["stops"] == 1 and strategy.stops == 1
+    assert 40 <= strategy.leg_samples < 80
+    assert 5.0 < s["travel_cm"] < 0.5 * math.hypot(100.0 - 50.0, 100.0 - 50.0)
 
 
 def test_adc_table_gives_the_models_values_for_every_count() -> None:
