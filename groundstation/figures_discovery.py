@@ -184,32 +184,31 @@ def fig_posterior(result: Any, out: str | Path, source: tuple[float, float] | No
 
 
 def fig_scorecard(rows: Sequence[dict[str, Any]], out: str | Path) -> Path:
-    """Bars of median error and success rate per arena and algorithm; ``rows`` have keys
-    arena, algorithm, median_error_cm, success."""
+    """Bars per arena and algorithm of median error, success rate, median stops and median
+    travel; ``rows`` have keys arena, algorithm, median_error_cm, success, and (optional)
+    median_stops, median_travel_cm."""
     arenas = list(dict.fromkeys(r["arena"] for r in rows))
     algs = list(dict.fromkeys(r["algorithm"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    panels = [("median_error_cm", "median error (cm)"), ("success", "success rate (<= 5 cm)")]
+    panels += [(k, t) for k, t in (("median_stops", "median stops"),
+                                   ("median_travel_cm", "median travel (cm)"))
+               if any(k in r for r in rows)]
+    nr = 2 if len(panels) > 2 else 1
+    fig, axs = plt.subplots(nr, 2, figsize=(11, 4 * nr), squeeze=False)
+    axes = list(axs.ravel())[:len(panels)]
     w = 0.8 / max(1, len(algs))
     for k, alg in enumerate(algs):
-        e = [
-            next(
-                (r["median_error_cm"] for r in rows if r["arena"] == a and r["algorithm"] == alg),
-                np.nan,
-            )
-            for a in arenas
-        ]
-        s = [
-            next((r["success"] for r in rows if r["arena"] == a and r["algorithm"] == alg), np.nan)
-            for a in arenas
-        ]
         xs = np.arange(len(arenas)) + k * w
-        axes[0].bar(xs, e, w, label=alg)
-        axes[1].bar(xs, s, w, label=alg)
-    for ax, t in zip(axes, ("median error (cm)", "success rate (<= 5 cm)"), strict=True):
+        for ax, (key, _t) in zip(axes, panels, strict=True):
+            vals = [next((r.get(key, np.nan) for r in rows
+                          if r["arena"] == a and r["algorithm"] == alg), np.nan) for a in arenas]
+            ax.bar(xs, vals, w, label=alg)
+    for ax, (key, t) in zip(axes, panels, strict=True):
         ax.set_xticks(np.arange(len(arenas)) + 0.4 - w / 2)
         ax.set_xticklabels(arenas, rotation=20, fontsize=8)
         ax.set_title(t)
-    axes[0].set_yscale("log")
+        if key in ("median_error_cm", "median_stops"):
+            ax.set_yscale("log")
     axes[1].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, out)
