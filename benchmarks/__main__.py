@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                    if m.name.startswith("bench_"))
     if args.only:
         names = [n for n in names if n in args.only or n.removeprefix("bench_") in args.only]
-    # figures go beside the table (bench modules read this; `--out /tmp/x.md` leaves docs/ alone)
+    # figures go beside the table (bench modules read this; `--out out/x.md` leaves docs/ alone)
     os.environ["BENCH_OUT_DIR"] = str(Path(args.out).resolve().parent)
     sections = []
     for name in names:
