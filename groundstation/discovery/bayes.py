@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from typing import Any
 
 import numba
 import numpy as np
@@ -602,19 +603,24 @@ class Bayes:
         self._pending.append((x, y, lu, tau, 0))
         self.taus.append(math.sqrt(float(arr[:, 3].mean())))
 
+    def _solve_pending(self, pend: list[Any]) -> tuple[list[Any], np.ndarray]:
+        """The pending bins (tuples starting with x, y cm) whose point is free, and their
+        Green's function rows (one batched solve): (kept bins, (k, n))."""
+        if not pend:
+            return [], np.zeros((0, self.n))
+        pts = np.array([[p[0], p[1]] for p in pend])
+        ok = self._point_free(pts)
+        kept = [p for p, k in zip(pend, ok, strict=True) if k]
+        if not kept:
+            return [], np.zeros((0, self.n))
+        return kept, self._solve(pts[ok])
+
     def _apply_pending(self) -> None:
         """Solve G(z, .) exactly at every pending bin's point (one batched solve) and add
         the bins: side 0 uncensored (ln u, tau), +1/-1 censored at that level."""
         self._apply_pending_adc()
-        pend, self._pending = self._pending, []
-        if not pend:
-            return
-        pts = np.array([[p[0], p[1]] for p in pend])
-        ok = self._point_free(pts)
-        pend = [p for p, k in zip(pend, ok, strict=True) if k]
-        if not pend:
-            return
-        rows = self._solve(pts[ok])
+        pend, rows = self._solve_pending(self._pending)
+        self._pending = []
         one = np.ones(1)
         for (x, y, level, tau, side), row in zip(pend, rows, strict=True):
             r2 = row[None, :]
@@ -631,14 +637,9 @@ class Bayes:
     def _apply_pending_adc(self) -> None:
         """Solve G(z, .) at every pending ADC bin's point and add its ADC log-likelihood."""
         pend, self._pending_adc = self._pending_adc, []
-        if not pend or self._adc is None:
+        if self._adc is None:
             return
-        pts = np.array([[p[0], p[1]] for p in pend])
-        ok = self._point_free(pts)
-        pend = [p for p, k in zip(pend, ok, strict=True) if k]
-        if not pend:
-            return
-        rows = self._solve(pts[ok])
+        pend, rows = self._solve_pending(pend)
         x0, dx, tab = self._adc[0], self._adc[1], self._adc[2]
         grid = x0 + dx * np.arange(tab.size)
         for (x, y, n_u, mean, k_sat), row in zip(pend, rows, strict=True):
