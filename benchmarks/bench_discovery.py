@@ -14,6 +14,7 @@ import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,30 +55,31 @@ def _timings() -> list[tuple[str, str, float, float]]:
     su = 0.08 * u
     baseline = _median_time(lambda: w.solver.solve((70.0, 70.0)), 9)
 
-    def feed() -> None:
-        b = make_strategy("bayes", w.problem(start), BayesSettings())
-        b._process()  # type: ignore[attr-defined]
-        t0 = time.perf_counter()
-        for k in range(len(path)):
-            b.observe_sample(
-                float(path[k, 0]), float(path[k, 1]), float(u[k]), float(su[k]), False, k / 30
-            )
-        b._process()  # type: ignore[attr-defined]
-        per.append((time.perf_counter() - t0) / len(path))
-        holder.append(b)
+    def per_sample(xy: np.ndarray, us: np.ndarray, sus: np.ndarray, sats: np.ndarray,
+                   ts: np.ndarray) -> tuple[float, Any]:
+        """Median over 3 runs (after a warm-up for numba) of the time per sample to feed
+        these samples to a fresh Bayes strategy and fold them in; and the last strategy."""
+        per: list[float] = []
+        last: Any = None
+        for rep in range(4):
+            strat = make_strategy("bayes", w.problem(start), BayesSettings())
+            strat._process()  # type: ignore[attr-defined]
+            t0 = time.perf_counter()
+            for k in range(len(xy)):
+                strat.observe_sample(float(xy[k, 0]), float(xy[k, 1]), float(us[k]),
+                                     float(sus[k]), bool(sats[k]), float(ts[k]))
+            strat._process()  # type: ignore[attr-defined]
+            if rep:
+                per.append((time.perf_counter() - t0) / len(xy))
+            last = strat
+        return statistics.median(per), last
 
-    per: list[float] = []
-    holder: list[object] = []
-    feed()  # warm-up (numba compilation)
-    per.clear()
-    for _ in range(3):
-        feed()
-    b = holder[-1]
-    t_sample = statistics.median(per)
+    t_sample, b = per_sample(path, u, su, np.zeros(len(path), dtype=bool),
+                             np.arange(len(path)) / 30)
 
     def post() -> None:
-        b._post = None  # type: ignore[attr-defined]
-        b.region_area()  # type: ignore[attr-defined]
+        b._post = None
+        b.region_area()
 
     # near the source: readings at or above the censoring level enter through the ADC
     # likelihood (one l-cell row per 2 cm bin); a circle of radius 6 cm around the source
@@ -87,27 +89,11 @@ def _timings() -> list[tuple[str, str, float, float]]:
         np.rint(fig3_adc(np.rint(w.floormap.gray_from_u(w.u_true(ring))), w.settings)), 0, 1023
     )
     ur, sur, satr = w.signal.u_from_adc(adc_true + rng.normal(0, 12.0, len(ring)))
-    near: list[float] = []
-
-    def feed_near() -> None:
-        b2 = make_strategy("bayes", w.problem(start), BayesSettings())
-        b2._process()  # type: ignore[attr-defined]
-        t0 = time.perf_counter()
-        for k in range(len(ring)):
-            b2.observe_sample(
-                float(ring[k, 0]), float(ring[k, 1]), float(ur[k]), float(sur[k]), bool(satr[k]), k
-            )
-        b2._process()  # type: ignore[attr-defined]
-        near.append((time.perf_counter() - t0) / len(ring))
-
-    feed_near()
-    near.clear()
-    for _ in range(3):
-        feed_near()
-    t_near = statistics.median(near)
+    t_near, _ = per_sample(ring, np.asarray(ur), np.asarray(sur), np.asarray(satr),
+                           np.arange(len(ring), dtype=float))
 
     t_post = _median_time(post)
-    t_decide = _median_time(lambda: b.next_target(), 3)  # type: ignore[attr-defined]
+    t_decide = _median_time(lambda: b.next_target(), 3)
     t_init = _median_time(lambda: make_strategy("bayes", w.problem(start), BayesSettings()), 3)
     r = make_strategy("reciprocity", w.problem(start))
     zs = [(15.0 + 12 * k, 15.0) for k in range(5)]
