@@ -70,7 +70,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     from groundstation.log import read_log
     from groundstation.mission.ground import LinkSide
     from groundstation.mission.planner import HJPlanner, PlannerSettings
-    from groundstation.mission.station import MissionSettings, adc_model_for
+    from groundstation.mission.station import MissionSettings
     from groundstation.poisson import PoissonSolver
     from groundstation.report import write_report
     from protocol.codec import DatagramDecoder, StreamDecoder
@@ -161,8 +161,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
         clearance_cm=settings.target_clearance, u_saturation=float(model.u_saturation),
         u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))),
         turning_radius=planner.s.rho, speed=settings.controller.speed,
-        travel_time=planner.travel_time(settings.controller.speed),  # type: ignore[arg-type]
-        adc_model=adc_model_for(model))
+        travel_time=planner.travel_time(settings.controller.speed))  # type: ignore[arg-type]
     strat = make_strategy(alg, problem)
     decision = strat.first_target(start)
     say(f"replay of {log}: {len(record.path)} poses, {n_frames} frames, {len(samples)} "

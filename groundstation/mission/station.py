@@ -79,23 +79,6 @@ class Station:
         self.worker.close()
 
 
-def adc_model_for(model: Any) -> Any:
-    """The sensor as the Bayesian mode sees it (:class:`groundstation.discovery.AdcModel`):
-    the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
-    the ADC level where the working range ends. Built from the calibration file, never from
-    the emulator's hidden curve."""
-    from groundstation.discovery import AdcModel
-
-    cal, fmap = model.calibration, model.floormap
-
-    def adc_mean(u: np.ndarray) -> np.ndarray:
-        return np.asarray(cal.adc_from_gray(fmap.gray_from_u(np.asarray(u, dtype=float))),
-                          dtype=float)
-
-    return AdcModel(adc_mean=adc_mean, sigma_adc=float(cal.sigma_adc),
-                    adc_saturation=float(cal.adc_at_range_max))
-
-
 def build_brain(spec: Any) -> Any:
     """The strategy and the planner (a :class:`~groundstation.mission.brain.Brain`) from a
     :class:`~groundstation.mission.brain.BrainSpec`: the same in this process and in the
@@ -131,8 +114,7 @@ def build_brain(spec: Any) -> Any:
         reachable=reachable, clearance_cm=settings.target_clearance,
         u_saturation=float(model.u_saturation),
         u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))), turning_radius=ps.rho,
-        speed=cs.speed, travel_time=planner.travel_time(cs.speed),  # type: ignore[arg-type]
-        adc_model=adc_model_for(model))
+        speed=cs.speed, travel_time=planner.travel_time(cs.speed))  # type: ignore[arg-type]
     strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
                       "bayes": BayesSettings}
     if settings.algorithm not in strat_settings:
