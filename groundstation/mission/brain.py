@@ -167,7 +167,6 @@ class ProcessWorker:
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._out = self.proc.stdin
         self._results: queue.Queue[Any] = queue.Queue()
-        self._send_lock = threading.Lock()
         self._pending = 0
         self._lock = threading.Lock()
         self._ready: list[JobResult] = []
@@ -208,20 +207,20 @@ class ProcessWorker:
             return self._pending
 
     def _writer(self) -> None:
-        """Send queued items in order; ``None`` ends the stream (and closes the child's stdin)."""
+        """Send queued items in order; ``None`` ends the stream (and closes the child's stdin).
+        The only writer of the pipe, so it needs no lock."""
         while True:
             item = self._tx.get()
-            with self._send_lock:
-                try:
-                    _send(self._out, item)
-                    if item is None:
-                        self._out.close()
-                        return
-                except (BrokenPipeError, OSError, ValueError):
-                    if item is None:
-                        return
-                    kind, tag = (item[0], item[3]) if isinstance(item, tuple) else ("spec", None)
-                    self._results.put((kind, None, "the planning process ended", tag, 0.0))
+            try:
+                _send(self._out, item)
+                if item is None:
+                    self._out.close()
+                    return
+            except (BrokenPipeError, OSError, ValueError):
+                if item is None:
+                    return
+                kind, tag = (item[0], item[3]) if isinstance(item, tuple) else ("spec", None)
+                self._results.put((kind, None, "the planning process ended", tag, 0.0))
 
     def submit(self, kind: str, method: str, args: tuple[Any, ...] = (), tag: Any = None,
                urgent: bool = False) -> None:
