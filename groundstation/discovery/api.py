@@ -95,6 +95,10 @@ class DiscoveryProblem:
             ``clearance_cm``.
         clearance_cm: erosion of ``free`` used when ``reachable`` is None, cm (car half
             length plus a margin).
+        drivable: (ny, nx) bool, where the car's reference point can drive on the way to a
+            target (the planner's inflated free space, usually wider than ``reachable``, which
+            keeps stops away from walls); the Bayesian mode's legs and geodesic distances run
+            on it. ``None``: ``reachable``.
         u_saturation: the calibrated signal at and above which readings are censored
             (``saturated=True``), units of u; ``None`` if the sensor never saturates.
         u_floor: the signal at and below which the floor prints its darkest gray (readings
@@ -113,6 +117,7 @@ class DiscoveryProblem:
     strength: float = 1.0
     reachable: np.ndarray | None = None
     clearance_cm: float = 6.0
+    drivable: np.ndarray | None = None
     u_saturation: float | None = None
     u_floor: float | None = None
     turning_radius: float = 15.0

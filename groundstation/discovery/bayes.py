@@ -386,7 +386,14 @@ class Bayes:
         cand &= self.reachable
         ci, cj = np.nonzero(cand)
         self.cand_xy = np.stack([cj * self.h, ci * self.h], axis=1)
-        self.geo = Geodesic(self.reachable, self.h)
+        # legs run where the car can drive (candidates, a subset, are where it may stop)
+        drive = self.reachable.copy()
+        if problem.drivable is not None:
+            dm = np.asarray(problem.drivable, dtype=bool)
+            if dm.shape != self.shape:
+                raise ValueError(f"drivable has shape {dm.shape}, free {self.shape}")
+            drive |= dm & self.free
+        self.geo = Geodesic(drive, self.h)
         self._geo_ij = np.nonzero(self.geo.mask)
         self._hrows: OrderedDict[int, np.ndarray] = OrderedDict()  # hypotheses' fields
         self._cand_node = (
@@ -1090,11 +1097,22 @@ class Bayes:
         ig = self.leg_information()
         rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
         if self.problem.travel_time is not None:
-            best = np.argsort(rate)[::-1][: s.rerank]
-            best = best[np.isfinite(rate[best])]
-            t2 = np.asarray(self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float)
-            r2 = ig[best] / (t2 + s.stop_time_s) ** s.time_exponent
-            b = int(best[int(np.argmax(np.where(np.isfinite(r2), r2, -np.inf)))])
+            # re-rank the best few by the planner's travel time; targets it cannot reach
+            # (inf) drop out, and the next few are tried
+            order = np.argsort(rate)[::-1]
+            order = order[np.isfinite(rate[order])]
+            b = int(order[0])
+            for k0 in range(0, order.size, s.rerank):
+                best = order[k0 : k0 + s.rerank]
+                t2 = np.asarray(
+                    self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float
+                )
+                if not np.isfinite(t2).any():
+                    continue
+                r2 = np.where(np.isfinite(t2), ig[best] / (t2 + s.stop_time_s) ** s.time_exponent,
+                              -np.inf)
+                b = int(best[int(np.argmax(r2))])
+                break
         else:
             b = int(np.argmax(rate))
         tx, ty = self.cand_xy[b]

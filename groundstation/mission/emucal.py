@@ -26,7 +26,7 @@ from protocol.messages import AdcBatch
 __all__ = ["emulator_calibration"]
 
 #: Readings kept per patch (after settling).
-SAMPLES_PER_PATCH = 60
+SAMPLES_PER_PATCH = 600
 #: Gray levels of the strip: every 8 levels and the two ends.
 LEVELS = "0:255:8"
 EMPTY_ARENA = 'name = "calibration-strip"\nsize = [140.0, 140.0]\n'

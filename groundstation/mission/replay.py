@@ -65,13 +65,12 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     from calibration import load_calibration
     from calibration.floormap import FloorMap
     from calibration.model import SignalModel
-    from groundstation.arena import free_mask, load_arena
-    from groundstation.discovery import DiscoveryProblem, make_strategy
+    from groundstation.arena import load_arena
+    from groundstation.discovery import make_strategy
     from groundstation.log import read_log
     from groundstation.mission.ground import LinkSide
-    from groundstation.mission.planner import HJPlanner, PlannerSettings
-    from groundstation.mission.station import MissionSettings
-    from groundstation.poisson import PoissonSolver
+    from groundstation.mission.planner import HJPlanner
+    from groundstation.mission.station import MissionSettings, discovery_problem
     from groundstation.report import write_report
     from protocol.codec import DatagramDecoder, StreamDecoder
 
@@ -146,22 +145,14 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
 
     # the strategy, re-run
     h = settings.discovery_h
-    free = free_mask(arena, h)
-    reachable = free_mask(arena, h, inflation=settings.target_clearance)
     start_md = json.loads(md.get("start", "null"))
     first = poses.latest if not record.path else Pose(record.path[0][1], record.path[0][2],
                                                        record.path[0][3], record.path[0][0])
     start = ((float(start_md[0]), float(start_md[1]), math.radians(float(start_md[2])))
              if start_md else ((first.x, first.y, first.theta) if first else
                                (arena.width / 2, arena.height / 2, 0.0)))
-    planner = HJPlanner(arena, PlannerSettings())
-    problem = DiscoveryProblem(
-        free=free, h=h, green=PoissonSolver(free, h), start=start,
-        strength=settings.strength, reachable=reachable,
-        clearance_cm=settings.target_clearance, u_saturation=float(model.u_saturation),
-        u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))),
-        turning_radius=planner.s.rho, speed=settings.controller.speed,
-        travel_time=planner.travel_time(settings.controller.speed))  # type: ignore[arg-type]
+    planner = HJPlanner(arena, settings.planner)
+    problem = discovery_problem(arena, settings, model, planner, start)
     strat = make_strategy(alg, problem)
     decision = strat.first_target(start)
     say(f"replay of {log}: {len(record.path)} poses, {n_frames} frames, {len(samples)} "

@@ -79,6 +79,47 @@ class Station:
         self.worker.close()
 
 
+def adc_model_for(model: Any) -> Any:
+    """The sensor as the Bayesian mode sees it (:class:`groundstation.discovery.AdcModel`):
+    the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
+    the ADC level where the working range ends. Built from the calibration file, never from
+    the emulator's hidden curve."""
+    from groundstation.discovery import AdcModel
+
+    cal, fmap = model.calibration, model.floormap
+
+    def adc_mean(u: np.ndarray) -> np.ndarray:
+        return np.asarray(cal.adc_from_gray(fmap.gray_from_u(np.asarray(u, dtype=float))),
+                          dtype=float)
+
+    return AdcModel(adc_mean=adc_mean, sigma_adc=float(cal.sigma_adc),
+                    adc_saturation=float(cal.adc_at_range_max))
+
+
+def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, planner: Any,
+                      start: tuple[float, float, float]) -> Any:
+    """The :class:`~groundstation.discovery.DiscoveryProblem` of a mission: the Green's
+    functions on the ``discovery_h`` grid, targets ``target_clearance`` from the walls, legs
+    wherever the planner can drive (its inflation), the calibrated sensor (``model``, a
+    :class:`calibration.model.SignalModel`) and the planner's travel times."""
+    from groundstation.discovery import DiscoveryProblem
+    from groundstation.poisson import PoissonSolver
+
+    h = settings.discovery_h
+    free = free_mask(arena, h)
+    fmap = model.floormap
+    speed = settings.controller.speed
+    return DiscoveryProblem(
+        free=free, h=h, green=PoissonSolver(free, h), start=start, strength=settings.strength,
+        reachable=free_mask(arena, h, inflation=settings.target_clearance),
+        clearance_cm=settings.target_clearance,
+        drivable=free_mask(arena, h, inflation=planner.s.inflation),
+        u_saturation=float(model.u_saturation),
+        u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))),
+        turning_radius=planner.s.rho, speed=speed,
+        travel_time=planner.travel_time(speed), adc_model=adc_model_for(model))
+
+
 def build_brain(spec: Any) -> Any:
     """The strategy and the planner (a :class:`~groundstation.mission.brain.Brain`) from a
     :class:`~groundstation.mission.brain.BrainSpec`: the same in this process and in the
@@ -88,33 +129,20 @@ def build_brain(spec: Any) -> Any:
     from calibration.model import SignalModel
     from groundstation.discovery import (
         BayesSettings,
-        DiscoveryProblem,
         GradientSettings,
         ReciprocitySettings,
         make_strategy,
     )
     from groundstation.hj import warm_up
     from groundstation.mission.brain import Brain
-    from groundstation.poisson import PoissonSolver
 
     warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
     settings: MissionSettings = spec.settings
     arena = dataclasses.replace(load_arena(spec.arena_path), source=None)
-    fmap = load_floor(spec.floor_path).map
-    model = SignalModel(load_calibration(spec.cal_path), fmap)
-    ps = settings.planner
-    planner = HJPlanner(arena, ps)
-    h = settings.discovery_h
-    free = free_mask(arena, h)
-    reachable = free_mask(arena, h, inflation=settings.target_clearance)
+    model = SignalModel(load_calibration(spec.cal_path), load_floor(spec.floor_path).map)
+    planner = HJPlanner(arena, settings.planner)
     start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
-    cs = settings.controller
-    problem = DiscoveryProblem(
-        free=free, h=h, green=PoissonSolver(free, h), start=start, strength=settings.strength,
-        reachable=reachable, clearance_cm=settings.target_clearance,
-        u_saturation=float(model.u_saturation),
-        u_floor=float(fmap.u_from_gray(np.asarray(fmap.gray_lo))), turning_radius=ps.rho,
-        speed=cs.speed, travel_time=planner.travel_time(cs.speed))  # type: ignore[arg-type]
+    problem = discovery_problem(arena, settings, model, planner, start)
     strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
                       "bayes": BayesSettings}
     if settings.algorithm not in strat_settings:
