@@ -73,6 +73,9 @@ class Brain:
         if pose is None:
             return target, None, None
         plan = self.planner.extract(prepared, pose)
+        if plan is not None and hasattr(self.planner, "traps") and self.planner.traps(target,
+                                                                                   plan):
+            return target, None, None    # it would leave the car stuck there: not a target
         back = None
         if plan is None and hasattr(self.planner, "backoff"):
             back = self.planner.backoff(prepared, pose, clearance_min)

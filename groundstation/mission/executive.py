@@ -360,7 +360,7 @@ class Executive:
                 return
             self._prepared = prepared
             if plan is None or len(plan.poses) < 2:
-                if self._backed_off < 2 and back is not None:
+                if self._backed_off < 3 and back is not None:
                     # Facing an obstacle too closely: reverse out, then plan again.
                     self._backed_off += 1
                     self._set_phase(now, "maneuver", "no forward path from this pose; "
@@ -369,7 +369,8 @@ class Executive:
                     self._replan_after_maneuver = True
                     self.ctrl.maneuver(Maneuver(back[0], -1, back[1]))
                     return
-                self._say(now, "target unreachable from here; measuring where the car is")
+                self._say(now, "target unreachable from here (or a dead end the car could not "
+                          "leave); measuring where the car is")
                 self._start_dwell(now)
                 return
             self._backed_off = 0

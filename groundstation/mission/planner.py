@@ -133,6 +133,9 @@ class HJPlanner:
         self._lock = threading.Lock()
         self.solves = 0
         self.solve_s = 0.0
+        #: where the car can always be driven back to (the start); see :meth:`traps`
+        self.home: tuple[float, float] | None = None
+        self._traps: set[tuple[float, float]] = set()
 
     def snap(self, target: tuple[float, float]) -> tuple[float, float]:
         """The free node (inflated mask) nearest to ``target``."""
@@ -194,17 +197,38 @@ class HJPlanner:
                 - (self.s.inflation - 1.5))
 
     def backoff(self, prepared: ValueFunction, pose: tuple[float, float, float],
-                clearance_min: float = 4.2) -> tuple[float, float] | None:
+                clearance_min: float = 4.2, two_stage: bool = True
+                ) -> tuple[float, float] | None:
         """When no forward path exists from ``pose`` (the car faces an obstacle too closely):
         the reverse arc (curvature, distance cm) after which one does, the cheapest in reverse
-        distance plus remaining value, whose swept points keep ``clearance_min``; None if no
-        reverse arc of up to 30 cm helps."""
+        distance plus remaining value, whose swept points keep ``clearance_min``. If no arc of
+        up to 60 cm helps and ``two_stage``: the straight reverse (0, distance) after which
+        such an arc exists (nose-in in a pocket too narrow to turn in: out straight, then
+        round). None if neither helps."""
+        from groundstation.controller import arc_points
+
+        one = self._backoff_arc(prepared, pose, clearance_min)
+        if one is not None or not two_stage:
+            return one
+        for d in np.arange(4.0, 60.1, 4.0):
+            pts = arc_points(pose[0], pose[1], pose[2], 0.0, -float(d) - 7.5, step=1.0)
+            if float(clearance_at(self.arena, pts).min()) < clearance_min:
+                break
+            x1 = pose[0] - float(d) * math.cos(pose[2])
+            y1 = pose[1] - float(d) * math.sin(pose[2])
+            if self._backoff_arc(prepared, (x1, y1, pose[2]), clearance_min) is not None:
+                return (0.0, float(d))
+        return None
+
+    def _backoff_arc(self, prepared: ValueFunction, pose: tuple[float, float, float],
+                     clearance_min: float) -> tuple[float, float] | None:
+        """:meth:`backoff`'s one-arc search."""
         from groundstation.controller import arc_points
 
         best: tuple[float, float, float] | None = None
         big = 0.5 * prepared.big
         for k in (0.0, 1.0 / self.s.rho, -1.0 / self.s.rho):
-            for d in np.arange(4.0, 30.1, 2.0):
+            for d in np.arange(4.0, 60.1, 2.0):
                 pts = arc_points(pose[0], pose[1], pose[2], k, -float(d) - 7.5, step=1.0)
                 if float(clearance_at(self.arena, pts).min()) < clearance_min:
                     break
@@ -225,6 +249,25 @@ class HJPlanner:
                     break
         return None if best is None else (best[1], best[2])
 
+    def traps(self, target: tuple[float, float], plan: PathPlan) -> bool:
+        """Whether arriving at ``target`` along ``plan`` leaves the car with no way out: from
+        the plan's last pose neither a forward path to :attr:`home` nor a reverse arc after
+        which one exists (e.g. nose-in at the back of a pocket too narrow to turn in). Such
+        targets are remembered: :meth:`travel_time` reports them unreachable afterwards. False
+        when no ``home`` is set."""
+        if self.home is None:
+            return False
+        end = tuple(float(v) for v in plan.poses[-1][:3])
+        home = self.prepare(self.home)
+        pose = (end[0], end[1], end[2])
+        if float(home.value_at(np.array([pose]))[0]) < 0.5 * home.big:
+            return False
+        if self.backoff(home, pose) is not None:
+            return False
+        with self._lock:
+            self._traps.add((round(target[0], 1), round(target[1], 1)))
+        return True
+
     def travel_time(self, speed: float) -> object:
         """A :data:`groundstation.discovery.TravelTime` oracle reading the cached value
         functions: seconds at ``speed`` (inf when unreachable); unsolved targets fall back to
@@ -232,8 +275,11 @@ class HJPlanner:
         def tt(pose: tuple[float, float, float], targets: np.ndarray) -> np.ndarray:
             out = np.empty(len(targets))
             for i, (tx, ty) in enumerate(np.asarray(targets, dtype=float)):
-                vf = self._cache.get((round(tx, 1), round(ty, 1)))
-                if vf is None:
+                key = (round(tx, 1), round(ty, 1))
+                vf = self._cache.get(key)
+                if key in self._traps:
+                    out[i] = math.inf
+                elif vf is None:
                     out[i] = math.hypot(tx - pose[0], ty - pose[1]) / speed
                 else:
                     v = float(vf.value_at(np.array([pose]))[0])

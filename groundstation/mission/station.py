@@ -142,6 +142,7 @@ def build_brain(spec: Any) -> Any:
     model = SignalModel(load_calibration(spec.cal_path), load_floor(spec.floor_path).map)
     planner = HJPlanner(arena, settings.planner)
     start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
+    planner.home = (float(start[0]), float(start[1]))
     problem = discovery_problem(arena, settings, model, planner, start)
     strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
                       "bayes": BayesSettings}

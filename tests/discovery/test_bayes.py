@@ -297,3 +297,62 @@ def test_leg_information_counts_the_samples_on_the_way(
         assert nodes[0] == k and nodes[-1] == b._cand_node[c]
         assert bins.sum() * b.settings.bin_cm == pytest.approx(dist[c])
         assert bins.max() <= (b.settings.bin_cm + H * math.sqrt(2)) / b.settings.bin_cm + 1e-9
+
+
+def test_rerank_skips_targets_the_planner_cannot_reach(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    """Candidates the travel-time oracle calls unreachable (inf) are never chosen, even when
+    all of the first ``rerank`` are: the next few are tried."""
+    free, green = world
+    u = green.field(SOURCE)
+    blocked: set[tuple[float, float]] = set()
+
+    def tt(pose: tuple[float, float, float], targets: np.ndarray) -> np.ndarray:
+        return np.array([math.inf if (float(x), float(y)) in blocked
+                         else math.hypot(x - pose[0], y - pose[1]) / 15.0
+                         for x, y in targets])
+
+    def decide() -> tuple[float, float]:
+        s = BayesSettings(sample_lattice=None, candidate_spacing=8.0, rerank=3)
+        prob = DiscoveryProblem(free=free, h=H, green=green, start=(6.0, 6.0, 0.0),
+                                clearance_cm=2.5, travel_time=tt)
+        b = make_strategy("bayes", prob, s)
+        b.first_target((6.0, 6.0, 0.0))
+        d = b.observe_stop(6.0, 6.0, sample(u, H, (6.0, 6.0)), 0.01, False, 15)
+        assert d.target is not None
+        return (float(d.target[0]), float(d.target[1]))
+
+    first = decide()
+    blocked.add(first)
+    second = decide()
+    assert second != first
+    # block the first three choices at once (a whole re-rank batch): a fourth is taken
+    blocked.add(second)
+    third = decide()
+    assert third not in (first, second)
+    blocked.add(third)
+    fourth = decide()
+    assert fourth not in blocked
+
+
+def test_legs_run_on_the_drivable_space(world: tuple[np.ndarray, DenseGreen]) -> None:
+    """With ``drivable`` wider than ``reachable``, candidates behind a gap that only the
+    drivable space passes get finite travel times (the maze's slots): legs run where the car
+    can drive, stops stay where it may stop."""
+    free, green = world
+    # reachable: the left half only (a wall of unreachable columns at j = 10..13)
+    reach = free.copy()
+    reach[:, 10:14] = False
+    prob = DiscoveryProblem(free=free, h=H, green=green, start=(6.0, 6.0, 0.0),
+                            reachable=reach)
+    b = make_strategy("bayes", prob, BayesSettings(sample_lattice=None, candidate_spacing=4.0))
+    right = b.cand_xy[:, 0] > 14 * H
+    assert right.any()
+    assert not np.isfinite(b.travel_times()[right]).any()
+    prob2 = replace(prob, drivable=free)
+    b2 = make_strategy("bayes", prob2, BayesSettings(sample_lattice=None, candidate_spacing=4.0))
+    assert np.array_equal(b2.cand_xy, b.cand_xy)        # the same stops ...
+    assert np.isfinite(b2.travel_times()[right]).all()  # ... now reached through the gap
+    with pytest.raises(ValueError, match="drivable has shape"):
+        make_strategy("bayes", replace(prob, drivable=free[:-1]), BayesSettings())

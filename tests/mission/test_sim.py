@@ -49,3 +49,24 @@ def test_sim_cli_finds_the_source_and_reports_the_json_fields(tmp_path: Path) ->
     rep = json.loads(rp.stdout)
     assert rep["stops"] == res["stops"] and rep["frames"] > 100
     assert (tmp_path / "replay" / "mission.png").exists()
+
+
+def test_the_emulated_cars_calibration_is_accurate_where_missions_read(tmp_path: Path) -> None:
+    """The cal.toml that ``sim``, ``demo`` and the e2e tests make for the emulated car (through
+    ``calibrate strip/fit`` on the car's radioed readings): inverted at the emulator's true
+    mean ADC it returns the true gray within 0.3 gray levels RMS over grays 100-175 (where
+    mission readings near the source lie; one gray level is ~8 % of u on a log floor). With
+    60 readings per patch the knots' noise gave 0.63 RMS (1.2 max) and a strength estimate
+    biased by 20-35 %."""
+    import numpy as np
+
+    from calibration import load_calibration
+    from firmware_sim.sensor import SensorParams, true_adc
+    from groundstation.mission.emucal import emulator_calibration
+    from groundstation.mission.sim import DEFAULT_TESTBED
+
+    cal = load_calibration(emulator_calibration(tmp_path, DEFAULT_TESTBED, say=lambda s: None))
+    g = np.linspace(100.0, 175.0, 301)
+    err = cal.gray_from_adc(true_adc(g, SensorParams()))[0] - g
+    assert float(np.sqrt(np.mean(err**2))) < 0.3
+    assert float(np.abs(err).max()) < 0.8
