@@ -475,6 +475,7 @@ class Executive:
             "samples_seen": self._samples_seen,
             "travel_cm": float(self.ctrl.travel),
             "travel_s": float(t1 - t0),
+            "t_end": float(t1),
             "replans": len(self.record.replans),
             "holds": len(self.record.holds),
             "commands": self.record.commands,

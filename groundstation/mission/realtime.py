@@ -126,8 +126,16 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
-    md = {"mode": "run", "algorithm": settings.algorithm, **(metadata or {}),
-          "link": link_url, "camera": camera_url, "speedup": str(speedup)}
+    from groundstation.mission.sim import mission_metadata
+
+    # the files' texts, so that ``groundstation replay`` can rebuild the ground station from
+    # the log alone (start in degrees, as on the command line)
+    md = mission_metadata(
+        mode="run", algorithm=settings.algorithm, arena=arena, floor=floor,
+        calibration=calibration, testbed=testbed,
+        start=None if start is None else (start[0], start[1], math.degrees(start[2])))
+    md.update(metadata or {})
+    md.update({"link": link_url, "camera": camera_url, "speedup": str(speedup)})
     # the log is written by its own thread: the control loop only enqueues records
     log = LogWriter(log_path, clock, background_flush=True, metadata=md,
                     background_write=True, writer_nice=options.writer_nice) \

@@ -192,6 +192,14 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
                if decision.target is not None else "")
             + f"; logged {logged}"
             + (f" ({st['target'][0]:.1f}, {st['target'][1]:.1f})" if st.get("target") else ""))
+    # the samples after the last stop (the last leg, often ended mid-leg by the stopping
+    # rule), up to the mission's end when the log says when that was
+    summaries = [r.data for r in contents.topic("/mission/summary")]
+    t_end = float(summaries[-1].get("t_end", math.inf)) if summaries else math.inf
+    while si < len(samples) and samples[si][0] <= t_end:
+        t, x, y, u, s, b, _ = samples[si]
+        strat.observe_sample(x, y, u, s, b, t)
+        si += 1
     # the planner, re-run: each logged leg from the pose where it started
     for tx, ty, t in targets_logged:
         pl = poses.at(t, max_gap=1.0)
