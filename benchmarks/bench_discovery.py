@@ -2,8 +2,9 @@
 
 Times are medians of several runs on the paper-like arena at a 1 cm grid; the baseline is one
 Poisson solve (one adjoint problem (3)) measured in the same run. The scorecard below runs on
-the algorithm-level harness (``groundstation/scorecard.py``); whole lockstep missions are
-``groundstation bench-discovery --engine mission``.
+the algorithm-level harness (``groundstation/scorecard.py``), then the Bayesian mode again in
+whole lockstep missions (``groundstation bench-discovery --engine mission``;
+``DISCOVERY_MISSION_SEEDS`` seeds, default 2, 0 to skip).
 """
 
 from __future__ import annotations
@@ -175,4 +176,15 @@ def run() -> str:
         "",
         fig_note,
     ]
+    # the same arenas in whole lockstep missions (emulated car, camera, tracker, calibration,
+    # HJ planner, controller): the Bayesian mode only, a few seeds (~25 s a mission)
+    mseeds = int(os.environ.get("DISCOVERY_MISSION_SEEDS", "2"))
+    if mseeds > 0:
+        mres = run_scorecard(arenas, mseeds, ("bayes",), "mission")
+        lines += [
+            "",
+            "### Discovery scorecard, whole missions (Bayesian mode)",
+            "",
+            scorecard_markdown(summary_rows(mres), "mission", mseeds),
+        ]
     return "\n".join(lines)
