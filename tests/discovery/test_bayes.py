@@ -347,11 +347,13 @@ def test_legs_run_on_the_drivable_space(world: tuple[np.ndarray, DenseGreen]) ->
     prob = DiscoveryProblem(free=free, h=H, green=green, start=(6.0, 6.0, 0.0),
                             reachable=reach)
     b = make_strategy("bayes", prob, BayesSettings(sample_lattice=None, candidate_spacing=4.0))
+    assert isinstance(b, Bayes)
     right = b.cand_xy[:, 0] > 14 * H
     assert right.any()
     assert not np.isfinite(b.travel_times()[right]).any()
     prob2 = replace(prob, drivable=free)
     b2 = make_strategy("bayes", prob2, BayesSettings(sample_lattice=None, candidate_spacing=4.0))
+    assert isinstance(b2, Bayes)
     assert np.array_equal(b2.cand_xy, b.cand_xy)        # the same stops ...
     assert np.isfinite(b2.travel_times()[right]).all()  # ... now reached through the gap
     with pytest.raises(ValueError, match="drivable has shape"):
