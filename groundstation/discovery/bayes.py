@@ -407,7 +407,7 @@ class Bayes:
         self.pose = problem.start
         self.stops: list[tuple[float, float, float]] = []
         self.path_pts: list[tuple[float, float]] = []
-        self._stop_hits = 0
+        self._leg_start = 0  # index into path_pts of the first sample since the last decision
         self.done = False
         self._post: np.ndarray | None = None
         self.last_reason = ""
@@ -727,7 +727,6 @@ class Bayes:
     ) -> Decision | None:
         self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
         self.path_pts.append((float(x), float(y)))
-        self._stop_hits += 1
         self._since_check += 1
         s = self.settings
         near = self._last_area < s.near_factor * self.area_tol
@@ -747,9 +746,14 @@ class Bayes:
     ) -> Decision:
         self.stops.append((float(x), float(y), float(u)))
         self.pose = (float(x), float(y), self.pose[2])
-        # samples taken at the stop already came through observe_sample: count the average
-        # only when they did not (a mission that feeds the stop's mean alone).
-        if self._stop_hits < max(1, n_samples // 2):
+        # when the samples taken at the stop already came through observe_sample (the
+        # harness), the average would count them twice; count it only when they did not (the
+        # mission feeds the stop's mean alone): fewer than half of them were observed within
+        # bin_cm of the stop since the last decision (the leg's own samples do not count)
+        r2 = max(self.settings.bin_cm, 2.0) ** 2
+        at_stop = sum(1 for px, py in self.path_pts[self._leg_start :]
+                      if (px - x) ** 2 + (py - y) ** 2 <= r2)
+        if at_stop < max(1, n_samples // 2):
             n = max(1, int(n_samples))
             # the stop's sigma_u is already a standard error; model error still applies
             self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
@@ -931,7 +935,7 @@ class Bayes:
             self.done = True
             self.last_reason = f"budget: {len(self.stops)} stops"
             return Decision(done=True, reason=self.last_reason)
-        self._stop_hits = 0
+        self._leg_start = len(self.path_pts)
         self._since_check = 0
         tgt, why = self.next_target()
         if tgt is None:

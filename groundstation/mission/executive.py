@@ -287,6 +287,12 @@ class Executive:
             return
         batch, self._pending_samples = self._pending_samples, []
         self.worker.submit("sample", "samples", (batch,))
+        if self.log is not None:   # exactly what the strategy got, for a faithful replay
+            self.log_event("/mission/samples", {
+                "t": batch[-1][5], "stops_before": self._stop_index,
+                "ts": [b[5] for b in batch], "x": [b[0] for b in batch],
+                "y": [b[1] for b in batch], "u": [b[2] for b in batch],
+                "sigma": [b[3] for b in batch], "saturated": [b[4] for b in batch]})
 
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
         self._set_phase(now, "plan", note)
@@ -310,13 +316,13 @@ class Executive:
             self._say(now, "no samples at this stop; measuring again")
             self._start_dwell(now)
             return
+        self._flush_samples()      # the strategy gets the samples before the stop
         self._stop_index += 1
         idx = self._stop_index
         self._set_phase(now, "decide", f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
                         f"u = {res.u:.4g} +- {res.sigma:.2g} ({res.n} samples"
                         + (f", {100 * res.saturated:.0f} % saturated" if res.saturated else "")
                         + ")")
-        self._flush_samples()
         self.worker.submit("stop", "stop", (res.x, res.y, res.u, res.sigma, res.saturated >= 0.5,
                                             res.n, None if pose is None
                                             else self._pose_tuple(pose)), tag=(idx, res))
@@ -475,7 +481,6 @@ class Executive:
             "samples_seen": self._samples_seen,
             "travel_cm": float(self.ctrl.travel),
             "travel_s": float(t1 - t0),
-            "t_end": float(t1),
             "replans": len(self.record.replans),
             "holds": len(self.record.holds),
             "commands": self.record.commands,

@@ -82,7 +82,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
                          "missing); it was not written by groundstation sim/run/demo")
     alg = algorithm or md.get("algorithm", "bayes")
     contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
-                                     "/mission/target"])
+                                     "/mission/target", "/mission/samples"])
     settings = MissionSettings(algorithm=alg)
     with tempfile.TemporaryDirectory(prefix="gs-replay-") as tmp:
         arena_p = Path(tmp) / "arena.toml"
@@ -154,32 +154,33 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     planner = HJPlanner(arena, settings.planner)
     problem = discovery_problem(arena, settings, model, planner, start)
     strat = make_strategy(alg, problem)
-    decision = strat.first_target(start)
+    strat.first_target(start)
+    strat.estimate()          # the live worker's "first" job answers with the estimate too
     say(f"replay of {log}: {len(record.path)} poses, {n_frames} frames, {len(samples)} "
         f"samples, {len(stops_logged)} stops; algorithm {alg}"
         + ("" if alg == md.get("algorithm") else f" (logged: {md.get('algorithm')})"))
-    si = 0
     decisions: list[str] = []
-    for k, st in enumerate(stops_logged):
+
+    def stop(k: int, st: dict[str, Any], live: bool) -> None:
+        """Replay stop ``k`` (0-based): its measurement as the live dwell averaged it when
+        ``live`` and the log has it, else averaged again from the rebuilt samples."""
         t0s, t1s = float(st["t0"]), float(st["t1"])
-        while si < len(samples) and samples[si][0] < t0s:
-            t, x, y, u, s, b, _ = samples[si]
-            strat.observe_sample(x, y, u, s, b, t)
-            si += 1
         inside = [q for q in samples if t0s <= q[0] <= t1s]
-        while si < len(samples) and samples[si][0] <= t1s:
-            si += 1
         if not inside:
-            continue
+            return
         arr = np.asarray([(q[1], q[2], q[3], q[4], q[5], q[6]) for q in inside])
         n = len(arr)
         x, y, u = float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean())
         sig_u = float(np.sqrt(np.mean(arr[:, 3] ** 2)) / math.sqrt(n))
         satf = float(arr[:, 4].mean())
+        if live and all(key in st for key in ("x", "y", "u", "sigma", "n", "saturated")):
+            x, y, u, sig_u = float(st["x"]), float(st["y"]), float(st["u"]), float(st["sigma"])
+            n, satf = int(st["n"]), float(st["saturated"])
         ps = poses.at(t1s)
         if ps is not None:
             strat.observe_pose((ps.x, ps.y, ps.theta))
         decision = strat.observe_stop(x, y, u, sig_u, satf >= 0.5, n)
+        strat.estimate()      # as the live "stop" job does
         kind = "done" if decision.done else ("target" if decision.target is not None
                                              else "maneuver")
         logged = st.get("decision")
@@ -192,14 +193,46 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
                if decision.target is not None else "")
             + f"; logged {logged}"
             + (f" ({st['target'][0]:.1f}, {st['target'][1]:.1f})" if st.get("target") else ""))
-    # the samples after the last stop (the last leg, often ended mid-leg by the stopping
-    # rule), up to the mission's end when the log says when that was
-    summaries = [r.data for r in contents.topic("/mission/summary")]
-    t_end = float(summaries[-1].get("t_end", math.inf)) if summaries else math.inf
-    while si < len(samples) and samples[si][0] <= t_end:
-        t, x, y, u, s, b, _ = samples[si]
-        strat.observe_sample(x, y, u, s, b, t)
-        si += 1
+
+    batches = [r.data for r in contents.topic("/mission/samples")]
+    if batches and all("stops_before" in d for d in batches):
+        # the samples exactly as the live strategy got them (placed on the poses known then,
+        # only while driving or planning), in the same order relative to the stops, batch by
+        # batch (its binning follows the batches)
+        applied = 0
+        for d in batches:
+            while applied < min(int(d["stops_before"]), len(stops_logged)):
+                stop(applied, stops_logged[applied], True)
+                applied += 1
+            done = False
+            for t, x, y, u, sg, sa in zip(d["ts"], d["x"], d["y"], d["u"], d["sigma"],
+                                           d["saturated"], strict=True):
+                dd = strat.observe_sample(float(x), float(y), float(u), float(sg), bool(sa),
+                                          float(t))
+                done = done or (dd is not None and dd.done)
+            if done:
+                strat.estimate()      # as the live worker did when the rule held mid-leg
+        while applied < len(stops_logged):
+            stop(applied, stops_logged[applied], True)
+            applied += 1
+    else:
+        # older logs: the samples rebuilt from the frames and the poses, stop by stop
+        si = 0
+        for k, st in enumerate(stops_logged):
+            t0s, t1s = float(st["t0"]), float(st["t1"])
+            while si < len(samples) and samples[si][0] < t0s:
+                t, x, y, u, sg, b, _ = samples[si]
+                strat.observe_sample(x, y, u, sg, b, t)
+                si += 1
+            while si < len(samples) and samples[si][0] <= t1s:
+                si += 1
+            stop(k, st, False)
+        # the samples after the last stop (the last leg, often ended mid-leg by the stopping
+        # rule)
+        while si < len(samples):
+            t, x, y, u, sg, b, _ = samples[si]
+            strat.observe_sample(x, y, u, sg, b, t)
+            si += 1
     # the planner, re-run: each logged leg from the pose where it started
     for tx, ty, t in targets_logged:
         pl = poses.at(t, max_gap=1.0)

@@ -358,3 +358,35 @@ def test_legs_run_on_the_drivable_space(world: tuple[np.ndarray, DenseGreen]) ->
     assert np.isfinite(b2.travel_times()[right]).all()  # ... now reached through the gap
     with pytest.raises(ValueError, match="drivable has shape"):
         make_strategy("bayes", replace(prob, drivable=free[:-1]), BayesSettings())
+
+
+def test_a_stops_mean_counts_unless_its_samples_came_one_by_one(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    """The mission feeds the leg's samples one by one and the stop as its mean; the harness
+    feeds the stop's samples one by one too. The mean must count in the first case (it was
+    dropped whenever the leg had >= n/2 samples) and not twice in the second."""
+    free, green = world
+    u = green.field(SOURCE)
+    leg = _path(40)[:30]
+    end = (float(leg[-1, 0]) + 6.0, float(leg[-1, 1]))     # the stop, 6 cm past the leg
+
+    def run(stop_samples_one_by_one: bool) -> int:
+        """samples_used gained from the stop (its samples and/or its mean)."""
+        b = _bayes(free, green)
+        b.first_target((6.0, 6.0, 0.0))
+        b.observe_stop(6.0, 6.0, sample(u, H, (6.0, 6.0)), 0.01, False, 1)
+        for k, (x, y) in enumerate(leg):
+            b.observe_sample(x, y, sample(u, H, (x, y)), 0.02, False, k)
+        b.estimate()                                # processes the queue
+        before = b.samples_used
+        uz = sample(u, H, end)
+        if stop_samples_one_by_one:
+            for k in range(30):
+                b.observe_sample(end[0], end[1], uz, 0.05 * uz, False, 100 + k)
+        b.observe_stop(end[0], end[1], uz, 0.01 * uz, False, 30)
+        b.estimate()
+        return b.samples_used - before
+
+    assert run(False) == 30          # the mean counted, as 30 samples (was 0: dropped)
+    assert run(True) == 30           # the 30 samples, and not the mean again

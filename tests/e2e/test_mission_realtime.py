@@ -118,15 +118,17 @@ def test_mission_over_a_real_pty(prep: Prepared, tmp_path: Path) -> None:
     logged, dropped, span = check_frames_against_truth(log, truth)
     assert dropped == 0 and logged == span > 100
     # the log of a real-time mission is enough to replay it (files embedded, arena without
-    # its source), and the replayed strategy, fed the same samples up to the mission's end,
-    # comes to the live estimate (it once dropped the last leg's samples: 3.9 cm apart)
+    # its source), and the replayed strategy, fed the samples and stops the live one got in
+    # the same order (the log's /mission/samples), comes to the same estimate (it once
+    # dropped the last leg's samples: 3.9 cm apart; then placed them anew: 0-1.6 cm)
     from groundstation.mission.replay import read_metadata, replay
 
     md = read_metadata(log)
     assert md["mode"] == "run" and "[source]" not in md["arena_toml"]
     rep = replay(log, say=lambda _s: None)
     assert rep["stops"] == len([ln for ln in lines if "] stop " in ln])
-    assert math.dist(rep["estimate"], s["estimate"]) <= 1.5
+    assert rep["samples_used"] == s["samples_used"]
+    assert rep["estimate"] == pytest.approx(s["estimate"], abs=1e-6)
 
 
 def test_mission_over_zenoh(prep: Prepared, tmp_path: Path) -> None:
