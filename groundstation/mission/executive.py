@@ -18,6 +18,7 @@ Phases: ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> `
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -154,6 +155,12 @@ class Executive:
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
         self._pending_samples: list[tuple[float, float, float, float, bool, float]] = []
+        #: samples newer than the newest pose, waiting for one after them (ts, u, s, sat, adc)
+        self._unplaced: collections.deque[tuple[float, float, float, bool, int]] = \
+            collections.deque()
+        #: a sample at most this much newer than every pose (s) waits for the next one; one
+        #: newer still has no pose (the tag unseen) and is dropped
+        self.poses_wait_s = 0.3
         #: capture-to-arrival delay of the poses (s, this clock); set by the driver
         self.pose_latency = 0.0
         self._clearance_done = 0      # poses of record.path whose clearance is counted
@@ -163,6 +170,8 @@ class Executive:
     def on_pose(self, pose: Pose) -> None:
         self.poses.add(pose)
         self.record.path.append((pose.t, pose.x, pose.y, pose.theta))
+        while self._unplaced and self._unplaced[0][0] <= pose.t:
+            self._place(*self._unplaced.popleft())
 
     def catch_up(self) -> None:
         """Bookkeeping that need not delay a command (call it after the command is sent):
@@ -183,19 +192,29 @@ class Executive:
         us, sigmas, sats = self._calibrated(adcs)
         for i, adc in enumerate(adcs):
             ts = t + i * dt
-            p = self.poses.at(ts)
-            if p is None:
+            latest = self.poses.latest
+            if latest is not None and latest.t < ts <= latest.t + self.poses_wait_s:
+                # taken after the newest pose (the camera lags the radio): placed when a pose
+                # after it arrives; the newest pose would put it behind a moving car
+                self._unplaced.append((ts, float(us[i]), float(sigmas[i]), bool(sats[i]), adc))
                 continue
-            fx, fy = self.sensor_offset
-            x = p.x + fx * math.cos(p.theta) - fy * math.sin(p.theta)
-            y = p.y + fx * math.sin(p.theta) + fy * math.cos(p.theta)
-            u, s, sat = float(us[i]), float(sigmas[i]), bool(sats[i])
-            self.record.samples.append((ts, x, y, u, s, sat))
-            self._samples_seen += 1
-            if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
-                continue
-            if self.phase in ("drive", "maneuver", "plan", "decide"):
-                self._pending_samples.append((x, y, u, s, sat, ts))
+            self._place(ts, float(us[i]), float(sigmas[i]), bool(sats[i]), adc)
+
+    def _place(self, ts: float, u: float, s: float, sat: bool, adc: int) -> None:
+        """One calibrated sample taken at ``ts``: at the pose then (interpolated; dropped when
+        no pose lies within the history's gap), to the stop being measured or the strategy."""
+        p = self.poses.at(ts)
+        if p is None:
+            return
+        fx, fy = self.sensor_offset
+        x = p.x + fx * math.cos(p.theta) - fy * math.sin(p.theta)
+        y = p.y + fx * math.sin(p.theta) + fy * math.cos(p.theta)
+        self.record.samples.append((ts, x, y, u, s, sat))
+        self._samples_seen += 1
+        if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
+            return
+        if self.phase in ("drive", "maneuver", "plan", "decide"):
+            self._pending_samples.append((x, y, u, s, sat, ts))
 
     def _calibrated(self, adcs: list[int] | tuple[int, ...]) -> tuple[Any, Any, Any]:
         """``model.u_from_adc`` of the readings: looked up in a table of all 10-bit counts

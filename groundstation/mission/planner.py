@@ -251,15 +251,15 @@ class HJPlanner:
 
     def traps(self, target: tuple[float, float], plan: PathPlan) -> bool:
         """Whether arriving at ``target`` along ``plan`` leaves the car with no way out: from
-        the plan's last pose neither a forward path to :attr:`home` nor a reverse arc after
-        which one exists (e.g. nose-in at the back of a pocket too narrow to turn in). Such
-        targets are remembered: :meth:`travel_time` reports them unreachable afterwards. False
-        when no ``home`` is set."""
+        the plan's last pose neither a forward path to :attr:`home` nor a reverse maneuver
+        (:meth:`backoff`) after which one exists (e.g. nose up across a pocket too narrow to
+        turn in). Such targets are remembered: :meth:`travel_time` reports them unreachable
+        afterwards. False when no ``home`` is set."""
         if self.home is None:
             return False
-        end = tuple(float(v) for v in plan.poses[-1][:3])
+        e = plan.poses[-1]
+        pose = (float(e[0]), float(e[1]), float(e[2]))
         home = self.prepare(self.home)
-        pose = (end[0], end[1], end[2])
         if float(home.value_at(np.array([pose]))[0]) < 0.5 * home.big:
             return False
         if self.backoff(home, pose) is not None:

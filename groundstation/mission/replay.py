@@ -166,16 +166,19 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
         ``live`` and the log has it, else averaged again from the rebuilt samples."""
         t0s, t1s = float(st["t0"]), float(st["t1"])
         inside = [q for q in samples if t0s <= q[0] <= t1s]
-        if not inside:
+        logged = live and all(key in st for key in ("x", "y", "u", "sigma", "n", "saturated"))
+        if not inside and not logged:
             return
-        arr = np.asarray([(q[1], q[2], q[3], q[4], q[5], q[6]) for q in inside])
-        n = len(arr)
-        x, y, u = float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean())
-        sig_u = float(np.sqrt(np.mean(arr[:, 3] ** 2)) / math.sqrt(n))
-        satf = float(arr[:, 4].mean())
-        if live and all(key in st for key in ("x", "y", "u", "sigma", "n", "saturated")):
+        adc = float(np.mean([q[6] for q in inside])) if inside else math.nan
+        if logged:
             x, y, u, sig_u = float(st["x"]), float(st["y"]), float(st["u"]), float(st["sigma"])
             n, satf = int(st["n"]), float(st["saturated"])
+        else:
+            arr = np.asarray([(q[1], q[2], q[3], q[4], q[5]) for q in inside])
+            n = len(arr)
+            x, y, u = float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean())
+            sig_u = float(np.sqrt(np.mean(arr[:, 3] ** 2)) / math.sqrt(n))
+            satf = float(arr[:, 4].mean())
         ps = poses.at(t1s)
         if ps is not None:
             strat.observe_pose((ps.x, ps.y, ps.theta))
@@ -183,15 +186,14 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
         strat.estimate()      # as the live "stop" job does
         kind = "done" if decision.done else ("target" if decision.target is not None
                                              else "maneuver")
-        logged = st.get("decision")
+        logged_kind = st.get("decision")
         decisions.append(kind)
-        record.stops.append(StopRecord(k + 1, t1s, x, y, u, sig_u, n, satf,
-                                       float(arr[:, 5].mean()),
+        record.stops.append(StopRecord(k + 1, t1s, x, y, u, sig_u, n, satf, adc,
                                        kind, decision.target))
         say(f"stop {k + 1} at ({x:.1f}, {y:.1f}): u = {u:.4g}: replayed {kind}"
             + (f" ({decision.target[0]:.1f}, {decision.target[1]:.1f})"
                if decision.target is not None else "")
-            + f"; logged {logged}"
+            + f"; logged {logged_kind}"
             + (f" ({st['target'][0]:.1f}, {st['target'][1]:.1f})" if st.get("target") else ""))
 
     batches = [r.data for r in contents.topic("/mission/samples")]

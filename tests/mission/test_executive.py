@@ -205,3 +205,25 @@ def test_adc_table_gives_the_models_values_for_every_count() -> None:
     odd = (1030, 5)          # outside the 10-bit range: the model decides
     want = model.u_from_adc(np.asarray(odd, dtype=np.float64))
     assert np.array_equal(np.asarray(ex._calibrated(odd)[0]), want[0])
+
+
+def test_a_sample_newer_than_every_pose_waits_for_the_next_one() -> None:
+    """The camera lags the radio: a sample taken after the newest pose is placed by
+    interpolation once a pose after it arrives, not at the newest pose (behind a moving car);
+    one newer than every pose by more than ``poses_wait_s`` has no pose and is dropped."""
+    from calibration.floormap import FloorMap
+    from calibration.model import SignalModel, fit_calibration
+    from tests.calibration.synth import draw
+
+    model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
+    ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
+        np.full((8, 8), 50.0), 20.0)), strategy=None, planner=None, model=model,
+        worker=Worker(brain=None))
+    ex.on_pose(Pose(10.0, 20.0, 0.0, 1.0))           # the car drives +x at 10 cm/s
+    ex.on_adc(1.05, (500, 501), 0.05)                # taken at 1.05 and 1.10 s
+    assert ex.record.samples == []                   # no pose after them yet
+    ex.on_pose(Pose(11.0, 20.0, 0.0, 1.1))
+    xs = [round(s[1], 9) for s in ex.record.samples]
+    assert xs == [10.5, 11.0]                        # interpolated (was 10.0, 10.0)
+    ex.on_adc(1.5, (502,), 0.05)                     # 0.4 s past the newest pose
+    assert len(ex.record.samples) == 2
