@@ -533,17 +533,17 @@ class Bayes:
 
         A bin of ``n_u`` unsaturated readings of mean ADC ``a`` and ``k`` saturated ones under
         x = l + ln G: predicted ADC f = tab(x), ``-(a - f)^2 / 2v - ln(v) / 2`` with
-        ``v = sigma^2 / n_u + (f' model_rel)^2``, plus ``k log Phi((f - adc_sat) /
-        sqrt(sigma^2 + (f' model_rel)^2))``."""
+        ``v = sigma^2 / n_u + f'^2 rel2(x)``, plus ``k log Phi((f - adc_sat) /
+        sqrt(sigma^2 + f'^2 rel2(x)))``, rel2 from :meth:`_adc_rel2`."""
         assert self._adc is not None
-        x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+        x0, dx, tab, slope, sigma, adc_sat, _ = self._adc
         obs = self._adc_obs if bins is None else bins
         ob = np.array([[o[2], o[3], o[4]] for o in obs], dtype=float)
         if bins is not None and len(bins) == 1:
             # tabulation: one bin over a grid of ln G values
             x = ells[:, None] + lg[None, :]
             f = np.interp(x, x0 + dx * np.arange(tab.size), tab)
-            sm2 = (np.interp(x, x0 + dx * np.arange(tab.size), slope) * model_rel) ** 2
+            sm2 = np.interp(x, x0 + dx * np.arange(tab.size), slope) ** 2 * self._adc_rel2(x)
             n_u, mean, k = ob[0]
             v = sigma * sigma / max(n_u, 1.0) + sm2
             ll = -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v) if n_u > 0 else np.zeros_like(f)
@@ -553,12 +553,23 @@ class Bayes:
         grid = x0 + dx * np.arange(tab.size)
         x = ells[:, None] + lg[None, :]
         f = np.interp(x, grid, tab)
-        sm2 = (np.interp(x, grid, slope) * model_rel) ** 2
+        sm2 = np.interp(x, grid, slope) ** 2 * self._adc_rel2(x)
         n_u, mean, k = ob[:, 0], ob[:, 1], ob[:, 2]
         v = sigma * sigma / np.maximum(n_u, 1.0) + sm2
         ll = np.where(n_u > 0, -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v), 0.0)
         ll = ll + k * log_ndtr((f - adc_sat) / np.sqrt(sigma * sigma + sm2))
         return np.asarray(ll.sum(axis=1))
+
+    def _adc_rel2(self, x: np.ndarray) -> np.ndarray:
+        """Squared relative model error of an ADC bin whose predicted ln u is ``x`` (any
+        shape): the constant and quantization terms and, as in :meth:`_tau`, the one growing
+        with ln(u_saturation / u) (without it bins far below the flat top were 3x more
+        certain in ADC space than the same readings in u)."""
+        assert self._adc is not None
+        model_rel = self._adc[6]
+        usat = self.problem.u_saturation
+        far = np.maximum(0.0, math.log(usat) - x) if usat else np.zeros_like(x)
+        return np.asarray(model_rel**2 + (self.settings.model_error_log * far) ** 2)
 
     def _flush_adc(self, b: list[tuple[float, float, float]]) -> None:
         """Add one ADC bin: samples (x, y, adc or nan when saturated) within ``bin_cm``."""

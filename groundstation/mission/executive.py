@@ -213,7 +213,10 @@ class Executive:
         self._samples_seen += 1
         if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
             return
-        if self.phase in ("drive", "maneuver", "plan", "decide"):
+        # only while the car moves: standing (deciding, planning) it repeats the stop it just
+        # measured, and the strategy would take each of its batches as a new place's reading
+        # (in real time, seconds of them at every stop made the posterior overconfident there)
+        if self.phase in ("drive", "maneuver"):
             self._pending_samples.append((x, y, u, s, sat, ts))
 
     def _calibrated(self, adcs: list[int] | tuple[int, ...]) -> tuple[Any, Any, Any]:
