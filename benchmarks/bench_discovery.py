@@ -2,7 +2,7 @@
 
 Times are medians of several runs on the paper-like arena at a 1 cm grid; the baseline is one
 Poisson solve (one adjoint problem (3)) measured in the same run. The scorecard below runs on
-the algorithm-level harness (``groundstation/scorecard.py``), then the Bayesian mode again in
+the algorithm-level harness (``groundstation/eval/scorecard.py``), then the Bayesian mode again in
 whole lockstep missions (``groundstation bench-discovery --engine mission``;
 ``DISCOVERY_MISSION_SEEDS`` seeds, default 2, 0 to skip).
 """
@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.discovery import BayesSettings, make_strategy
-from groundstation.scorecard import (
+from groundstation.eval.scorecard import (
     HarnessSettings,
     _geodesic_path,
     build_world,
@@ -30,6 +29,7 @@ from groundstation.scorecard import (
     scorecard_markdown,
     summary_rows,
 )
+from groundstation.planning.discovery import BayesSettings, make_strategy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -160,7 +160,7 @@ def run() -> str:
     res = run_scorecard(arenas, seeds, ("reciprocity", "gradient", "bayes"), "harness")
     summary = summary_rows(res)
     try:
-        from groundstation.figures_discovery import fig_scorecard
+        from groundstation.eval.figures_discovery import fig_scorecard
 
         fig_dir = Path(os.environ.get("BENCH_OUT_DIR", str(ROOT / "docs")))
         fig_scorecard([s for s in summary if s["arena"] != "all"],

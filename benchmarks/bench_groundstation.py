@@ -17,8 +17,8 @@ from firmware_sim.camera import Camera
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
 from groundstation.clock import VirtualClock
-from groundstation.link import LinkManager
-from groundstation.log import LogWriter
+from groundstation.io.link import LinkManager
+from groundstation.io.log import LogWriter
 from groundstation.vision.testbed import load_testbed
 from groundstation.vision.tracker import TagTracker, detect_markers, make_detector
 from protocol.codec import Encoder, StreamDecoder

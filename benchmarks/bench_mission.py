@@ -25,10 +25,10 @@ def _cpu() -> float:
 
 
 def run() -> str:
-    from groundstation.mission.emuproc import EmulatorProcess
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, simulate
     from groundstation.mission.realtime import run_mission
-    from groundstation.mission.sim import DEFAULT_TESTBED, simulate
     from groundstation.mission.station import MissionSettings
+    from groundstation.sim.emuproc import EmulatorProcess
     from tests.e2e.harness import ARENA, SOURCE, START, emulator_args, prepare
 
     rows: list[str] = []

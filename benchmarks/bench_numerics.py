@@ -53,7 +53,7 @@ def _jit_compile_s() -> float:
     """Compile time of the kernels in a fresh process with an empty numba cache."""
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, NUMBA_CACHE_DIR=d)
-        code = ("import time; t=time.perf_counter(); import groundstation.paths, groundstation.hj as h;"
+        code = ("import time; t=time.perf_counter(); import groundstation.planning.paths, groundstation.planning.hj as h;"
                 " h.warm_up(); print(time.perf_counter()-t)")
         r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                            timeout=600, cwd=ROOT, check=True)
@@ -87,7 +87,7 @@ def _peer_main() -> None:
     import hj_reachability as hj
     import jax.numpy as jnp
 
-    from groundstation.arena import clearance, load_arena
+    from groundstation.planning.arena import clearance, load_arena
 
     rho = 15.0
     arena = load_arena(ARENA)
@@ -154,10 +154,10 @@ def _poisson_times(cls: Any, settings: Any, free: np.ndarray, h: float) -> tuple
 
 
 def run() -> str:
-    from groundstation.arena import free_mask, inflate, load_arena
-    from groundstation.hj import HJSettings, solve_value_function, warm_up
-    from groundstation.paths import extract_path
-    from groundstation.poisson import PoissonSettings, PoissonSolver
+    from groundstation.planning.arena import free_mask, inflate, load_arena
+    from groundstation.planning.hj import HJSettings, solve_value_function, warm_up
+    from groundstation.planning.paths import extract_path
+    from groundstation.planning.poisson import PoissonSettings, PoissonSolver
 
     rows: list[tuple[str, str, str, str, str]] = []
     jit = _jit_compile_s()

@@ -75,8 +75,8 @@ def test_layering_contracts_are_kept() -> None:
         ("firmware_sim/__init__.py", "import groundstation", "never import each other"),
         ("groundstation/__init__.py", "import firmware_sim", "never import each other"),
         ("calibration/__init__.py", "import groundstation", "calibration uses protocol only"),
-        ("groundstation/hj.py", "import cv2", "numerical planners are pure"),
-        ("groundstation/poisson.py", "import protocol", "numerical planners are pure"),
+        ("groundstation/planning/hj.py", "import cv2", "numerical planners are pure"),
+        ("groundstation/planning/poisson.py", "import protocol", "numerical planners are pure"),
     ],
 )
 def test_a_forbidden_import_breaks_a_contract(

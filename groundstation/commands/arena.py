@@ -36,9 +36,9 @@ def parse_point(text: str, flag: str) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.arena import ArenaError, is_free_point, load_arena
     from groundstation.cli import CliError
-    from groundstation.floor import FloorSettings, render_floor, write_floor_files
+    from groundstation.planning.arena import ArenaError, is_free_point, load_arena
+    from groundstation.planning.floor import FloorSettings, render_floor, write_floor_files
 
     try:
         arena = load_arena(args.arena)

@@ -26,8 +26,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.figures_discovery import fig_scorecard, write_example_figures
-    from groundstation.scorecard import (
+    from groundstation.eval.figures_discovery import fig_scorecard, write_example_figures
+    from groundstation.eval.scorecard import (
         mission_available,
         run_scorecard,
         scorecard_arenas,

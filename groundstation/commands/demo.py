@@ -56,12 +56,12 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
              say: Any = None) -> dict[str, Any]:
     """Render the floor, calibrate the emulated car (cached), start ``firmware-sim`` as its own
     process, run the mission over the link and the emulator's camera stream, write the report."""
-    from groundstation.mission.emucal import emulator_calibration
-    from groundstation.mission.emuproc import EmulatorProcess
+    from groundstation.eval.report import jsonable, write_report
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, mission_metadata, render_floor
     from groundstation.mission.realtime import run_mission
-    from groundstation.mission.sim import DEFAULT_TESTBED, mission_metadata, render_floor
     from groundstation.mission.station import MissionSettings
-    from groundstation.report import jsonable, write_report
+    from groundstation.sim.emucal import emulator_calibration
+    from groundstation.sim.emuproc import EmulatorProcess
 
     def _say(s: str) -> None:
         print(s, flush=True)

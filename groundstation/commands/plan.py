@@ -44,10 +44,16 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from groundstation.arena import ArenaError, clearance_at, inflate, is_free_point, load_arena
     from groundstation.cli import CliError
-    from groundstation.hj import SCHEMES, HJSettings, solve_value_function, warm_up
-    from groundstation.paths import extract_path
+    from groundstation.planning.arena import (
+        ArenaError,
+        clearance_at,
+        inflate,
+        is_free_point,
+        load_arena,
+    )
+    from groundstation.planning.hj import SCHEMES, HJSettings, solve_value_function, warm_up
+    from groundstation.planning.paths import extract_path
 
     try:
         arena = load_arena(args.arena)

@@ -20,8 +20,8 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from groundstation.cli import CliError
+    from groundstation.eval.report import jsonable
     from groundstation.mission.replay import replay
-    from groundstation.report import jsonable
 
     if not Path(args.log).is_file():
         raise CliError(f"{args.log}: file not found")

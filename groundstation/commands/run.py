@@ -51,7 +51,7 @@ def read_key(path: str) -> bytes:
 
 def run(args: argparse.Namespace) -> int:
     from groundstation.cli import CliError
-    from groundstation.mission.sim import DEFAULT_TESTBED
+    from groundstation.mission.lockstep import DEFAULT_TESTBED
     from groundstation.mission.station import InputError, MissionSettings, parse_pose
 
     testbed = args.testbed or str(DEFAULT_TESTBED)
@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
-    from groundstation.arena import ArenaError
     from groundstation.mission.realtime import run_mission
+    from groundstation.planning.arena import ArenaError
 
     stop = threading.Event()
 
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
     if args.report:
-        from groundstation.report import write_report
+        from groundstation.eval.report import write_report
         write_report(args.report, summary=summary, record=record, arena=station.arena,
                      estimate=station.executive.last_estimate)
     est = summary["estimate"]

@@ -53,9 +53,9 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"{flag} {path}: file not found")
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError(f"--strength {args.strength}: must be > 0")
-    from groundstation.arena import ArenaError
-    from groundstation.lockstep_client import LockstepError
-    from groundstation.mission.sim import simulate
+    from groundstation.mission.lockstep import simulate
+    from groundstation.planning.arena import ArenaError
+    from groundstation.sim.lockstep import LockstepError
 
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     try:

@@ -4,7 +4,7 @@
   planner, controller), driven by a clock from outside;
 - :mod:`~groundstation.mission.ground`: the link's bytes <-> the executive, logged;
 - :mod:`~groundstation.mission.worker`: the planning thread;
-- :mod:`~groundstation.mission.sim`: ``simulate(...)``, a whole mission in lockstep with
+- :mod:`~groundstation.mission.lockstep`: ``simulate(...)``, a whole mission in lockstep with
   ``firmware-sim --lockstep`` on a virtual clock (``groundstation sim``);
 - :mod:`~groundstation.mission.realtime`: the same mission against a live link and camera
   (``groundstation run`` and ``demo``).
@@ -18,7 +18,7 @@ __all__ = ["simulate"]
 
 
 def simulate(**kwargs: Any) -> dict[str, Any]:
-    """A whole mission in lockstep with the emulator; see :func:`groundstation.mission.sim.simulate`."""
-    from groundstation.mission.sim import simulate as _simulate
+    """A whole mission in lockstep with the emulator; see :func:`groundstation.mission.lockstep.simulate`."""
+    from groundstation.mission.lockstep import simulate as _simulate
 
     return _simulate(**kwargs)

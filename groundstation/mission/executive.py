@@ -26,7 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from groundstation.controller import (
+from groundstation.control.controller import (
     Controller,
     ControlOutput,
     Dwell,
@@ -53,7 +53,7 @@ class PathPlan:
 
 
 class PathPlanner(Protocol):
-    """The HJ planner as the executive uses it (see :mod:`groundstation.mission.planner`)."""
+    """The HJ planner as the executive uses it (see :mod:`groundstation.planning.planner`)."""
 
     def prepare(self, target: tuple[float, float]) -> Any:
         """Solve (or fetch) the value function of ``target`` (slow)."""
@@ -107,10 +107,10 @@ class MissionRecord:
 
 
 class Executive:
-    """See the module docstring. ``strategy`` follows :class:`groundstation.discovery.Strategy`.
+    """See the module docstring. ``strategy`` follows :class:`groundstation.planning.discovery.Strategy`.
 
     ``clearance(x, y)`` gives the true-geometry clearance (for ``min_clearance``);
-    ``say`` prints progress lines; ``log`` (optional) is a :class:`groundstation.log.LogWriter`.
+    ``say`` prints progress lines; ``log`` (optional) is a :class:`groundstation.io.log.LogWriter`.
     """
 
     def __init__(self, *, controller: Controller, strategy: Any, planner: PathPlanner | None,

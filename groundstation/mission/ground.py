@@ -1,5 +1,5 @@
 """The ground station's side of the radio link as the mission uses it: a thin adapter over
-:class:`groundstation.link.LinkManager`.
+:class:`groundstation.io.link.LinkManager`.
 
 All link logic (decoding, signing, sequence and loss statistics, Hello / Ping heartbeats, the
 0.5 s warning and 1.5 s loss thresholds, reconnection after a pty close, an emulator restart or
@@ -16,7 +16,7 @@ mission knows:
   (``/link/tx``), written *after* the frame's effect (the command goes out first).
 
 Every driver uses it the same way: the real-time loop (:mod:`~groundstation.mission.realtime`,
-any transport URL) and the lockstep simulation (:mod:`~groundstation.mission.sim`, over an
+any transport URL) and the lockstep simulation (:mod:`~groundstation.mission.lockstep`, over an
 in-memory ``memory://`` pair whose car end the simulation feeds with the emulator's radio bytes).
 Replay (:mod:`~groundstation.mission.replay`) has no link at all and calls :meth:`LinkSide.handle`
 with logged messages.
@@ -28,7 +28,7 @@ from collections.abc import Callable
 from typing import Any
 
 from groundstation.clock import Clock
-from groundstation.link import LinkEvent, LinkManager, LinkSettings, RxFrame, TxFrame
+from groundstation.io.link import LinkEvent, LinkManager, LinkSettings, RxFrame, TxFrame
 from groundstation.mission.timeline import CarClock
 from protocol.messages import AdcBatch, Command, Hello, Message, Status
 from protocol.transports import Transport
@@ -40,10 +40,10 @@ class LinkSide:
     """The executive's link: frames in (ADC batches dated on the ground clock), commands out.
 
     ``executive`` gets ``on_adc(t_ground_s, samples, dt_s)``. With ``url`` (and ``clock``) the
-    side opens a :class:`~groundstation.link.LinkManager` on it (``self.link``; ``settings``,
+    side opens a :class:`~groundstation.io.link.LinkManager` on it (``self.link``; ``settings``,
     ``on_event`` and ``opener`` are passed through) and is its frame and transmit callback;
     without ``url`` there is no link and frames come only through :meth:`handle` (replay).
-    ``log`` is an optional :class:`groundstation.log.LogWriter`; ``on_adc_frame`` (optional)
+    ``log`` is an optional :class:`groundstation.io.log.LogWriter`; ``on_adc_frame`` (optional)
     sees every received ``AdcBatch`` frame after the executive did (the real-time loop uses it
     to send the next command at once and to measure the latency).
 

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.clock import RealClock, VirtualClock
-from groundstation.controller import Pose
+from groundstation.control.controller import Pose
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
 
@@ -116,8 +116,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     speeds, timeouts and dwell times keep their meaning."""
     import sys
 
-    from groundstation.link import LinkSettings
-    from groundstation.log import LogWriter
+    from groundstation.io.link import LinkSettings
+    from groundstation.io.log import LogWriter
     from groundstation.vision.sources import open_source
 
     # The control loop shares the interpreter with the camera and planning threads: a short
@@ -126,7 +126,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
-    from groundstation.mission.sim import mission_metadata
+    from groundstation.mission.lockstep import mission_metadata
 
     # the files' texts, so that ``groundstation replay`` can rebuild the ground station from
     # the log alone (start in degrees, as on the command line)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.controller import Pose
+from groundstation.control.controller import Pose
 from groundstation.mission.executive import MissionRecord, StopRecord
 from groundstation.mission.timeline import PoseHistory
 
@@ -65,13 +65,13 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     from calibration import load_calibration
     from calibration.floormap import FloorMap
     from calibration.model import SignalModel
-    from groundstation.arena import load_arena
-    from groundstation.discovery import make_strategy
-    from groundstation.log import read_log
+    from groundstation.eval.report import write_report
+    from groundstation.io.log import read_log
     from groundstation.mission.ground import LinkSide
-    from groundstation.mission.planner import HJPlanner
     from groundstation.mission.station import MissionSettings, discovery_problem
-    from groundstation.report import write_report
+    from groundstation.planning.arena import load_arena
+    from groundstation.planning.discovery import make_strategy
+    from groundstation.planning.planner import HJPlanner
     from protocol.codec import DatagramDecoder, StreamDecoder
 
     md = read_metadata(log)

@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.arena import Arena, clearance_at, free_mask, load_arena
-from groundstation.controller import Controller, ControllerSettings
+from groundstation.control.controller import Controller, ControllerSettings
 from groundstation.mission.executive import Executive
-from groundstation.mission.planner import HJPlanner, PlannerSettings
 from groundstation.mission.worker import Worker
+from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
+from groundstation.planning.planner import HJPlanner, PlannerSettings
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
 
@@ -82,11 +82,11 @@ class Station:
 
 
 def adc_model_for(model: Any) -> Any:
-    """The sensor as the Bayesian mode sees it (:class:`groundstation.discovery.AdcModel`):
+    """The sensor as the Bayesian mode sees it (:class:`groundstation.planning.discovery.AdcModel`):
     the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
     the ADC level where the working range ends. Built from the calibration file, never from
     the emulator's hidden curve."""
-    from groundstation.discovery import AdcModel
+    from groundstation.planning.discovery import AdcModel
 
     cal, fmap = model.calibration, model.floormap
 
@@ -100,12 +100,12 @@ def adc_model_for(model: Any) -> Any:
 
 def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, planner: Any,
                       start: tuple[float, float, float]) -> Any:
-    """The :class:`~groundstation.discovery.DiscoveryProblem` of a mission: the Green's
+    """The :class:`~groundstation.planning.discovery.DiscoveryProblem` of a mission: the Green's
     functions on the ``discovery_h`` grid, targets ``target_clearance`` from the walls, legs
     wherever the planner can drive (its inflation), the calibrated sensor (``model``, a
     :class:`calibration.model.SignalModel`) and the planner's travel times."""
-    from groundstation.discovery import DiscoveryProblem
-    from groundstation.poisson import PoissonSolver
+    from groundstation.planning.discovery import DiscoveryProblem
+    from groundstation.planning.poisson import PoissonSolver
 
     h = settings.discovery_h
     free = free_mask(arena, h)
@@ -129,14 +129,14 @@ def build_brain(spec: Any) -> Any:
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.discovery import (
+    from groundstation.mission.brain import Brain
+    from groundstation.planning.discovery import (
         BayesSettings,
         GradientSettings,
         ReciprocitySettings,
         make_strategy,
     )
-    from groundstation.hj import warm_up
-    from groundstation.mission.brain import Brain
+    from groundstation.planning.hj import warm_up
 
     warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
     settings: MissionSettings = spec.settings
@@ -164,7 +164,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.controller import ClearanceMap
+    from groundstation.control.controller import ClearanceMap
     from groundstation.mission.brain import BrainSpec, ProcessWorker
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
@@ -197,6 +197,6 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
 
 
 def clearance_at_grid(arena: Arena, h: float) -> np.ndarray:
-    from groundstation.arena import clearance as clearance_grid
+    from groundstation.planning.arena import clearance as clearance_grid
 
     return clearance_grid(arena, h)

@@ -9,7 +9,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
-from groundstation.controller import Pose
+from groundstation.control.controller import Pose
 
 __all__ = ["CarClock", "PoseHistory"]
 

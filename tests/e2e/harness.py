@@ -10,12 +10,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from groundstation.log import read_log
-from groundstation.mission.emucal import emulator_calibration
-from groundstation.mission.emuproc import EmulatorProcess
+from groundstation.io.log import read_log
+from groundstation.mission.lockstep import DEFAULT_TESTBED, render_floor
 from groundstation.mission.realtime import run_mission
-from groundstation.mission.sim import DEFAULT_TESTBED, render_floor
 from groundstation.mission.station import MissionSettings
+from groundstation.sim.emucal import emulator_calibration
+from groundstation.sim.emuproc import EmulatorProcess
 
 ROOT = Path(__file__).resolve().parents[2]
 ARENA = ROOT / "arenas" / "paper-like.toml"

@@ -18,8 +18,8 @@ from typing import Any
 
 import pytest
 
-from groundstation.log import read_log
-from groundstation.mission.emuproc import EmulatorProcess, free_port
+from groundstation.io.log import read_log
+from groundstation.sim.emuproc import EmulatorProcess, free_port
 from tests.e2e.harness import (
     ARENA,
     START,

@@ -10,12 +10,18 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.arena import Arena, free_mask
-from groundstation.controller import ClearanceMap, Controller, ControllerSettings, Pose, arc_points
-from groundstation.discovery import Decision, DiscoveryProblem, Estimate, make_strategy
+from groundstation.control.controller import (
+    ClearanceMap,
+    Controller,
+    ControllerSettings,
+    Pose,
+    arc_points,
+)
 from groundstation.mission.executive import Executive, PathPlan
 from groundstation.mission.worker import Worker
-from groundstation.poisson import PoissonSolver, sample
+from groundstation.planning.arena import Arena, free_mask
+from groundstation.planning.discovery import Decision, DiscoveryProblem, Estimate, make_strategy
+from groundstation.planning.poisson import PoissonSolver, sample
 
 H = 2.0
 SOURCE = (80.0, 70.0)

@@ -1,0 +1,686 @@
+"""The discovery scorecard and its fast algorithm-level harness.
+
+The harness (:func:`build_world`, :func:`run_harness`) is for developing and tuning the
+discovery strategies, not a replacement for the whole mission (``groundstation sim``):
+
+* truth: the Poisson solution of (1) for the arena's ``[source]`` (on the strategy's grid, or
+  on a grid ``truth_refine`` times finer, so that the strategy's model is not the truth);
+* the floor: the renderer's log u <-> gray map (``calibration.floormap.choose_log_map`` with
+  gray 185 on the 5 cm ring around the source); gray quantized to integers as printed;
+* the sensor: a Fig. 3-like curve (ADC rises with gray, flat above gray 185), Gaussian ADC
+  noise (``sigma_adc``), 10-bit rounding; the ground station's side is the project's
+  :class:`calibration.model.SignalModel` built from that curve (a perfect calibration);
+* travel: to a target along the 8-connected geodesic on the reachable mask, shortened by
+  line-of-sight (the turning radius is ignored); maneuvers along their exact arcs; samples
+  every ``speed / rate_hz`` cm; a ``done`` answer to a sample ends the leg there (the
+  contract allows it; travel counts to that point and no stop is taken); ``stop_samples``
+  samples averaged (in ADC) at every stop;
+  optional Gaussian noise on the reported positions.
+
+:func:`scorecard` runs arenas x seeds x algorithms and summarizes them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse.csgraph as csgraph
+
+from calibration.floormap import FloorMap, choose_log_map
+from calibration.model import Calibration, SignalModel
+from groundstation.planning.arena import Arena, clearance, free_mask, load_arena
+from groundstation.planning.discovery import (
+    AdcModel,
+    BayesSettings,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+    GradientSettings,
+    ReciprocitySettings,
+    make_strategy,
+)
+from groundstation.planning.discovery.common import (
+    Geodesic,
+    bilinear,
+    integrate_primitive,
+    primitive_points,
+)
+from groundstation.planning.poisson import PoissonSolver
+
+__all__ = [
+    "HarnessSettings",
+    "RunResult",
+    "World",
+    "build_world",
+    "fig3_adc",
+    "run_harness",
+    "scorecard",
+    "summarize",
+]
+
+ADC_MAX = 1023.0
+
+
+@dataclass(frozen=True)
+class HarnessSettings:
+    """Harness settings (lengths cm, times s, ADC counts)."""
+
+    h: float = 1.0
+    truth_refine: int = 2
+    sigma_adc: float = 12.0
+    speed: float = 15.0
+    rate_hz: float = 30.0
+    stop_samples: int = 15
+    stop_time_s: float = 1.0
+    pose_noise: float = 0.3
+    ring_cm: float = 5.0
+    knee_gray: float = 185.0
+    adc_dark: float = 92.0
+    adc_bright: float = 870.0
+    exponent: float = 1.5
+    clearance_cm: float = 6.0
+    half_width: float = 1.9
+    max_decisions: int = 200
+    success_cm: float = 5.0
+    adc_model: bool = True
+
+
+def fig3_adc(gray: np.ndarray, s: HarnessSettings) -> np.ndarray:
+    """The harness's Fig. 3-like mean ADC for gray (any shape): rises from ``adc_dark`` at
+    black to ``adc_bright`` at ``knee_gray``, ``1 - (1 - g/knee)^exponent`` in between,
+    flat above."""
+    r = np.clip(1.0 - np.asarray(gray, dtype=float) / s.knee_gray, 0.0, 1.0)
+    return s.adc_dark + (s.adc_bright - s.adc_dark) * (1.0 - r**s.exponent)
+
+
+def _calibration(s: HarnessSettings) -> Calibration:
+    g = np.linspace(0.0, 255.0, 256)
+    a = fig3_adc(g, s)
+    slope = np.gradient(a, g)
+    thr = 0.1 * float(slope.max())
+    rng_max = float(g[slope >= thr].max())
+    return Calibration(
+        knots_gray=tuple(g),
+        knots_adc=tuple(a),
+        range_min_gray=0.0,
+        range_max_gray=rng_max,
+        sigma_adc=s.sigma_adc,
+        slope_threshold=thr,
+    )
+
+
+@dataclass
+class World:
+    """Everything the harness knows: truth (never shown to the strategy) and the problem."""
+
+    arena: Arena
+    settings: HarnessSettings
+    source: tuple[float, float]
+    strength: float
+    free: np.ndarray
+    solver: PoissonSolver
+    truth: np.ndarray
+    truth_h: float
+    floormap: FloorMap
+    signal: SignalModel
+    clearance: np.ndarray
+    reachable: np.ndarray
+    geodesic: Geodesic
+
+    def adc_model(self) -> AdcModel:
+        """The sensor through the floor as the ground station knows it (the calibration
+        curve composed with the floor map), for ``DiscoveryProblem.adc_model``."""
+        cal, fmap = self.signal.calibration, self.floormap
+        return AdcModel(
+            adc_mean=lambda u: cal.adc_from_gray(fmap.gray_from_u(np.asarray(u, dtype=float))),
+            sigma_adc=float(cal.sigma_adc),
+            adc_saturation=float(cal.adc_at_range_max),
+        )
+
+    def problem(self, start: tuple[float, float, float], strength: float = 1.0) -> DiscoveryProblem:
+        """The strategy's view: free mask, solver, start, assumed strength, censoring, and
+        (``settings.adc_model``) the sensor's ADC model."""
+        return DiscoveryProblem(
+            free=self.free,
+            h=self.settings.h,
+            green=self.solver,
+            start=start,
+            strength=strength,
+            reachable=self.reachable,
+            clearance_cm=self.settings.clearance_cm,
+            u_saturation=self.signal.u_saturation,
+            u_floor=self.floormap.u_lo,
+            adc_model=self.adc_model() if self.settings.adc_model else None,
+        )
+
+    def u_true(self, pts: np.ndarray) -> np.ndarray:
+        """True signal at points (m, 2) cm -> (m,)."""
+        return np.asarray(bilinear(self.truth, self.truth_h, pts), dtype=float)
+
+
+def build_world(
+    arena: Arena | str | Path,
+    settings: HarnessSettings | None = None,
+    source: tuple[float, float] | None = None,
+    strength: float | None = None,
+) -> World:
+    """Solve the truth and build the floor map and sensor for ``arena``'s (or the given)
+    source."""
+    s = settings or HarnessSettings()
+    a = arena if isinstance(arena, Arena) else load_arena(arena)
+    if source is None:
+        if a.source is None:
+            raise ValueError("the arena has no [source]; pass source=")
+        source = (float(a.source.position[0]), float(a.source.position[1]))
+    c = float(strength if strength is not None else (a.source.strength if a.source else 1.0))
+    free = free_mask(a, s.h)
+    solver = PoissonSolver(free, s.h)
+    if s.truth_refine > 1:
+        th = s.h / s.truth_refine
+        tsolver = PoissonSolver(free_mask(a, th), th)
+        truth = tsolver.solve(source, strength=c)
+    else:
+        th = s.h
+        truth = solver.solve(source, strength=c)
+    ang = np.linspace(0, 2 * np.pi, 73)[:-1]
+    ring = np.stack([source[0] + s.ring_cm * np.cos(ang), source[1] + s.ring_cm * np.sin(ang)], 1)
+    u_ring = float(np.mean(bilinear(truth, th, ring)))
+    fmap = choose_log_map(truth[truth > 0], u_ring)
+    signal = SignalModel(_calibration(s), fmap)
+    clr = clearance(a, s.h)
+    reach = free & (clr > s.clearance_cm)
+    return World(
+        a, s, source, c, free, solver, truth, th, fmap, signal, clr, reach, Geodesic(reach, s.h)
+    )
+
+
+@dataclass
+class RunResult:
+    """One harness run (the fields of ``groundstation sim --json`` plus the trace)."""
+
+    arena: str
+    algorithm: str
+    seed: int
+    estimate: tuple[float, float]
+    error_cm: float
+    stops: int
+    samples_used: int
+    travel_cm: float
+    travel_s: float
+    collisions: int
+    min_clearance_cm: float
+    success: bool
+    wall_s: float
+    strength_estimate: float
+    reason: str
+    measurements: list[dict[str, float]] = field(default_factory=list)
+    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    final: Estimate | None = None
+    decisions: list[Decision] = field(default_factory=list)
+    strategy: Any = None
+    stop_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "arena": self.arena,
+            "algorithm": self.algorithm,
+            "seed": self.seed,
+            "estimate": list(self.estimate),
+            "error_cm": self.error_cm,
+            "stops": self.stops,
+            "samples_used": self.samples_used,
+            "travel_cm": self.travel_cm,
+            "travel_s": self.travel_s,
+            "collisions": self.collisions,
+            "min_clearance_cm": self.min_clearance_cm,
+            "success": self.success,
+            "wall_s": self.wall_s,
+            "strength_estimate": self.strength_estimate,
+            "measurements": self.measurements,
+            "reason": self.reason,
+        }
+
+
+class _Car:
+    """The harness's car: moves along polylines/arcs, samples the sensor, records."""
+
+    def __init__(
+        self,
+        world: World,
+        pose: tuple[float, float, float],
+        rng: np.random.Generator,
+        strategy: Any,
+    ):
+        self.w = world
+        self.s = world.settings
+        self.pose = pose
+        self.rng = rng
+        self.strat = strategy
+        self.path: list[tuple[float, float]] = [pose[:2]]
+        self.travel = 0.0
+        self.t = 0.0
+        self.early: Decision | None = None
+        self.n_samples = 0
+
+    def _adc(self, pts: np.ndarray) -> np.ndarray:
+        u = self.w.u_true(pts)
+        gray = np.rint(self.w.floormap.gray_from_u(u))
+        adc = fig3_adc(gray, self.s) + self.rng.normal(0.0, self.s.sigma_adc, len(pts))
+        return np.clip(np.rint(adc), 0.0, ADC_MAX)
+
+    def _reported(self, pts: np.ndarray) -> np.ndarray:
+        if self.s.pose_noise > 0:
+            return pts + self.rng.normal(0.0, self.s.pose_noise, pts.shape)
+        return pts
+
+    def drive(self, pts: np.ndarray) -> None:
+        """Drive along the polyline ``pts`` (m, 2), sampling every speed/rate cm."""
+        if len(pts) < 2:
+            return
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        total = float(seg.sum())
+        if total <= 0:
+            return
+        ds = self.s.speed / self.s.rate_hz
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        sd = np.arange(ds, total + 1e-9, ds)
+        xs = np.interp(sd, cum, pts[:, 0])
+        ys = np.interp(sd, cum, pts[:, 1])
+        q = np.stack([xs, ys], axis=1)
+        adc = self._adc(q)
+        u, su, sat = self.w.signal.u_from_adc(adc)
+        rep = self._reported(q)
+        for k in range(len(q)):
+            self.t += 1.0 / self.s.rate_hz
+            self.n_samples += 1
+            d = self.strat.observe_sample(
+                float(rep[k, 0]), float(rep[k, 1]), float(u[k]), float(su[k]), bool(sat[k]), self.t
+            )
+            if d is not None and d.done and self.early is None:
+                # the contract lets the mission stop at once: the leg ends here
+                self.early = d
+                self.path.extend(map(tuple, pts[1:][cum[1:] < sd[k]]))
+                self.path.append((float(q[k, 0]), float(q[k, 1])))
+                self.travel += float(sd[k])
+                prev = np.array(self.path[-2])
+                step = q[k] - prev
+                th = math.atan2(step[1], step[0]) if np.hypot(*step) > 1e-9 else self.pose[2]
+                self.pose = (float(q[k, 0]), float(q[k, 1]), th)
+                return
+        self.path.extend(map(tuple, pts[1:]))
+        self.travel += total
+        last = pts[-1] - pts[-2]
+        th = math.atan2(last[1], last[0]) if np.hypot(*last) > 1e-9 else self.pose[2]
+        self.pose = (float(pts[-1, 0]), float(pts[-1, 1]), th)
+
+    def stop(self) -> tuple[float, float, float, float, bool, int]:
+        n = self.s.stop_samples
+        p = np.repeat(np.array([self.pose[:2]]), n, axis=0)
+        adc = self._adc(p)
+        u, su, sat = self.w.signal.u_from_adc(adc)
+        rep = self._reported(p)
+        for k in range(n):
+            self.t += 1.0 / self.s.rate_hz
+            self.n_samples += 1
+            self.strat.observe_sample(
+                float(rep[k, 0]), float(rep[k, 1]), float(u[k]), float(su[k]), bool(sat[k]), self.t
+            )
+        um, sm, satm = self.w.signal.u_from_adc(np.array([adc.mean()]))
+        self.t += max(0.0, self.s.stop_time_s - n / self.s.rate_hz)
+        rx, ry = rep.mean(axis=0)
+        return float(rx), float(ry), float(um[0]), float(sm[0]) / math.sqrt(n), bool(satm[0]), n
+
+
+def _geodesic_path(world: World, a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
+    g = world.geodesic
+    ka, kb = g.nearest_node(a), g.nearest_node(b)
+    _, pred = csgraph.dijkstra(g.graph, directed=False, indices=ka, return_predecessors=True)
+    fi, fj = np.nonzero(g.mask)
+    if ka != kb and pred[kb] < 0:
+        raise RuntimeError(f"target {b} unreachable from {a}")
+    chain = [kb]
+    while chain[-1] != ka:
+        chain.append(int(pred[chain[-1]]))
+    chain.reverse()
+    nodes = np.stack([fj[chain] * g.h, fi[chain] * g.h], axis=1)
+    pts = np.vstack([[a], nodes, [b]])
+    # line-of-sight shortening on the reachable mask
+    out = [pts[0]]
+    i = 0
+    while i < len(pts) - 1:
+        j = len(pts) - 1
+        while j > i + 1 and not _visible(world, pts[i], pts[j]):
+            j -= 1
+        out.append(pts[j])
+        i = j
+    return np.array(out)
+
+
+def _visible(world: World, p: np.ndarray, q: np.ndarray) -> bool:
+    n = max(2, int(np.hypot(*(q - p)) / (0.5 * world.settings.h)) + 1)
+    t = np.linspace(0, 1, n)[:, None]
+    pts = p[None, :] * (1 - t) + q[None, :] * t
+    h = world.settings.h
+    i = np.rint(pts[:, 1] / h).astype(int)
+    j = np.rint(pts[:, 0] / h).astype(int)
+    return bool(np.all(world.reachable[i, j]))
+
+
+def run_harness(
+    world: World,
+    algorithm: str,
+    start: tuple[float, float, float],
+    seed: int = 0,
+    strategy_settings: ReciprocitySettings | GradientSettings | BayesSettings | None = None,
+    assumed_strength: float = 1.0,
+) -> RunResult:
+    """One discovery run on the harness; ``start`` = (x, y, theta rad)."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    strat = make_strategy(algorithm, world.problem(start, assumed_strength), strategy_settings)
+    car = _Car(world, start, rng, strat)
+    d = strat.first_target(start)
+    decisions = [d]
+    meas: list[dict[str, float]] = []
+    reason = ""
+    for _ in range(world.settings.max_decisions):
+        if d.done:
+            reason = d.reason
+            break
+        if d.target is not None:
+            pts = _geodesic_path(world, car.pose[:2], d.target)
+            car.drive(pts)
+        elif d.maneuver:
+            for prim in d.maneuver:
+                pts = primitive_points(car.pose, prim)
+                end = integrate_primitive(car.pose, prim)
+                car.drive(pts)
+                car.pose = end
+        if car.early is not None:
+            d = car.early
+            decisions.append(d)
+            reason = d.reason
+            break
+        strat.observe_pose(car.pose)
+        x, y, u, su, sat, n = car.stop()
+        meas.append({"x": x, "y": y, "u": u, "sigma_u": su, "saturated": float(sat)})
+        d = strat.observe_stop(x, y, u, su, sat, n)
+        decisions.append(d)
+    else:
+        reason = "harness: decision budget"
+    est = strat.estimate()
+    err = math.hypot(est.position[0] - world.source[0], est.position[1] - world.source[1])
+    path = np.array(car.path)
+    clr = bilinear(world.clearance, world.settings.h, path) if len(path) else np.array([np.inf])
+    min_clr = float(clr.min())
+    collisions = int(
+        np.sum(np.diff(np.concatenate([[0], (clr <= world.settings.half_width).astype(int)])) == 1)
+    )
+    return RunResult(
+        arena=world.arena.name,
+        algorithm=algorithm,
+        seed=seed,
+        estimate=est.position,
+        error_cm=err,
+        stops=est.stops,
+        samples_used=est.samples_used,
+        travel_cm=car.travel,
+        travel_s=car.t,
+        collisions=collisions,
+        min_clearance_cm=min_clr,
+        success=err <= world.settings.success_cm,
+        wall_s=time.perf_counter() - t0,
+        strength_estimate=est.strength,
+        reason=reason,
+        measurements=meas,
+        path=path,
+        final=est,
+        decisions=decisions,
+        strategy=strat,
+        stop_points=np.array([[m["x"], m["y"]] for m in meas]).reshape(-1, 2),
+    )
+
+
+def arena_start(path: str | Path) -> tuple[float, float, float]:
+    """The documented start pose of a scorecard arena: a ``# start = [x, y, theta_deg]``
+    comment line in the file (the paper-like arena: (15, 15, 45 deg))."""
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        t = line.strip().lstrip("#").strip()
+        if t.startswith("start") and "=" in t:
+            vals = t.split("=", 1)[1].strip().strip("[]").split(",")
+            x, y, th = (float(v) for v in vals[:3])
+            return (x, y, math.radians(th))
+    return (15.0, 15.0, math.radians(45.0))
+
+
+def summarize(results: Sequence[RunResult]) -> dict[str, float]:
+    """Success rate, median/95th-percentile error, median stops/travel over ``results``."""
+    e = np.array([r.error_cm for r in results])
+    return {
+        "runs": float(len(results)),
+        "success": float(np.mean([r.success for r in results])) if results else math.nan,
+        "within_6cm": float(np.mean(e <= 6.0)) if results else math.nan,
+        "median_error_cm": float(np.median(e)) if results else math.nan,
+        "p95_error_cm": float(np.percentile(e, 95)) if results else math.nan,
+        "median_stops": float(np.median([r.stops for r in results])) if results else math.nan,
+        "median_travel_cm": float(np.median([r.travel_cm for r in results]))
+        if results
+        else math.nan,
+        "collisions": float(sum(r.collisions for r in results)),
+    }
+
+
+def scorecard(
+    arenas: Sequence[str | Path],
+    seeds: int = 10,
+    algorithms: Sequence[str] = ("reciprocity", "gradient", "bayes"),
+    settings: HarnessSettings | None = None,
+) -> list[RunResult]:
+    """arenas x seeds x algorithms on the harness; each arena's start from its file."""
+    s = settings or HarnessSettings()
+    out: list[RunResult] = []
+    for a in arenas:
+        world = build_world(a, s)
+        start = arena_start(a)
+        for alg in algorithms:
+            for seed in range(seeds):
+                out.append(run_harness(world, alg, start, seed))
+    return out
+
+
+def with_settings(s: HarnessSettings, **kw: Any) -> HarnessSettings:
+    """``dataclasses.replace`` for harness settings."""
+    return replace(s, **kw)
+
+
+# -- the scorecard proper (harness or whole lockstep missions) ---------------------------
+
+#: Scorecard success: estimate within this many cm (the Bayesian acceptance is 5 cm).
+SUCCESS_CM = 5.0
+
+
+def scorecard_arenas(folder: str | Path = "arenas") -> list[Path]:
+    """The scorecard's arenas: ``paper-like.toml`` and every ``score-*.toml`` in ``folder``."""
+    f = Path(folder)
+    out = [f / "paper-like.toml"] if (f / "paper-like.toml").exists() else []
+    return out + sorted(f.glob("score-*.toml"))
+
+
+def mission_available() -> bool:
+    """Is the mission engineer's whole-mission ``groundstation.mission.simulate`` there?"""
+    try:
+        from groundstation.mission import simulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_one(
+    arena: str | Path,
+    algorithm: str,
+    seed: int,
+    engine: str = "harness",
+    world: World | None = None,
+    say: Any = None,
+) -> dict[str, Any]:
+    """One scorecard run as a row dict (arena, algorithm, seed, error_cm, stops, travel_cm,
+    collisions, min_clearance_cm, strength_estimate, wall_s, engine)."""
+    start = arena_start(arena)
+    if engine == "mission":
+        from groundstation.mission import simulate
+        from groundstation.planning.arena import load_arena as _load
+
+        a = _load(arena)
+        assert a.source is not None, f"{arena} has no [source]"
+        src = (float(a.source.position[0]), float(a.source.position[1]))
+        res = simulate(
+            arena=arena,
+            source=src,
+            start=(start[0], start[1], math.degrees(start[2])),
+            algorithm=algorithm,
+            strength=float(a.source.strength),
+            seed=seed,
+            say=say or (lambda _m: None),
+        )
+        return {
+            "arena": a.name,
+            "algorithm": algorithm,
+            "seed": seed,
+            "engine": engine,
+            "error_cm": float(res["error_cm"]),
+            "stops": int(res.get("stops", 0)),
+            "travel_cm": float(res.get("travel_cm", math.nan)),
+            "collisions": int(res.get("collisions", 0)),
+            "min_clearance_cm": float(res.get("min_clearance_cm", math.nan)),
+            "strength_estimate": float(res.get("strength_estimate") or math.nan),
+            "wall_s": float(res.get("wall_s", math.nan)),
+            "phase": str(res.get("phase", "")),
+        }
+    w = world or build_world(arena)
+    r = run_harness(w, algorithm, start, seed)
+    return {
+        "arena": r.arena,
+        "algorithm": algorithm,
+        "seed": seed,
+        "engine": engine,
+        "error_cm": r.error_cm,
+        "stops": r.stops,
+        "travel_cm": r.travel_cm,
+        "collisions": r.collisions,
+        "min_clearance_cm": r.min_clearance_cm,
+        "strength_estimate": r.strength_estimate,
+        "wall_s": r.wall_s,
+        "phase": r.reason,
+    }
+
+
+def run_scorecard(
+    arenas: Sequence[str | Path],
+    seeds: int,
+    algorithms: Sequence[str],
+    engine: str = "harness",
+    say: Any = None,
+) -> list[dict[str, Any]]:
+    """arenas x seeds x algorithms; rows as :func:`run_one`."""
+    rows = []
+    for a in arenas:
+        world = build_world(a) if engine == "harness" else None
+        for alg in algorithms:
+            for seed in range(seeds):
+                row = run_one(a, alg, seed, engine, world)
+                rows.append(row)
+                if say is not None:
+                    say(
+                        f"{row['arena']} {alg} seed {seed}: error {row['error_cm']:.2f} cm, "
+                        f"{row['stops']} stops, travel {row['travel_cm']:.0f} cm"
+                    )
+    return rows
+
+
+def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (arena, algorithm) and per algorithm over all arenas ("all"): success rate
+    (<= SUCCESS_CM), fraction within 6 cm, median and 95th-percentile error, median stops
+    and travel, collisions."""
+    out = []
+    keys = list(dict.fromkeys((r["arena"], r["algorithm"]) for r in rows))
+    algs = list(dict.fromkeys(r["algorithm"] for r in rows))
+    for arena, alg in [*keys, *[("all", a) for a in algs]]:
+        sel = [r for r in rows if r["algorithm"] == alg and (arena == "all" or r["arena"] == arena)]
+        e = np.array([r["error_cm"] for r in sel])
+        out.append(
+            {
+                "arena": arena,
+                "algorithm": alg,
+                "runs": len(sel),
+                "success": float(np.mean(e <= SUCCESS_CM)),
+                "within_6cm": float(np.mean(e <= 6.0)),
+                "median_error_cm": float(np.median(e)),
+                "p95_error_cm": float(np.percentile(e, 95)),
+                "median_stops": float(np.median([r["stops"] for r in sel])),
+                "median_travel_cm": float(np.median([r["travel_cm"] for r in sel])),
+                "collisions": int(sum(r["collisions"] for r in sel)),
+            }
+        )
+    return out
+
+
+def scorecard_markdown(summary: Sequence[dict[str, Any]], engine: str, seeds: int) -> str:
+    """The scorecard table (Markdown)."""
+    what = (
+        "whole lockstep missions (`groundstation sim`)"
+        if engine == "mission"
+        else "the algorithm-level harness (groundstation/eval/scorecard.py), NOT whole missions"
+    )
+    lines = [
+        f"Engine: {what}; {seeds} seeds per arena and algorithm; success = error <= "
+        f"{SUCCESS_CM:g} cm.",
+        "",
+        "| arena | algorithm | runs | success | <= 6 cm | median error cm | p95 error cm | "
+        "median stops | median travel cm | collisions |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['arena']} | {s['algorithm']} | {s['runs']} | {s['success']:.0%} | "
+            f"{s['within_6cm']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
+            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m groundstation.eval.scorecard --arena A.toml --algorithm NAME --seeds N``: one
+    arena and algorithm on the harness, from the arena's documented start; prints the runs
+    and the summary."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m groundstation.eval.scorecard", description=main.__doc__)
+    p.add_argument("--arena", default="arenas/paper-like.toml")
+    p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--h", type=float, default=1.0)
+    a = p.parse_args(argv)
+    w = build_world(a.arena, HarnessSettings(h=a.h))
+    st = arena_start(a.arena)
+    rs = []
+    for seed in range(a.seeds):
+        r = run_harness(w, a.algorithm, st, seed)
+        rs.append(r)
+        print(
+            f"seed {seed}: error {r.error_cm:.2f} cm, {r.stops} stops, travel "
+            f"{r.travel_cm:.0f} cm, strength {r.strength_estimate:.3f}, {r.reason}"
+        )
+    s = summarize(rs)
+    ok10 = float(np.mean([r.error_cm <= 6.0 and r.stops <= 10 for r in rs]))
+    print({k: round(v, 3) for k, v in s.items()} | {"within_6cm_in_10_stops": round(ok10, 3)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,272 @@
+"""``simulate(...)``: a whole mission in lockstep with ``firmware-sim --lockstep``.
+
+1. the floor is rendered (``groundstation arena render``) into a work folder from the arena
+   and the true source, as one prints the real floor;
+2. the emulated car's cal.toml is made by calibration (see :mod:`~groundstation.sim.emucal`);
+3. ``firmware-sim --lockstep`` starts as a subprocess; each step of 1/30 s sends the last
+   command's bytes, advances the world, and brings back the bytes the car radioed and the
+   camera frame (JPEG), which the ground station's tracker reads;
+4. the same executive as ``run`` works on a virtual clock that jumps to the world's time; it
+   waits for the planning worker before each tick, so a value function costs no virtual time
+   and every run is identical.
+
+The ground station gets the arena without its source; the true source is used only to render
+the floor and, at the end, to score the estimate.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.clock import VirtualClock
+from groundstation.control.controller import Pose
+from groundstation.mission.ground import LinkSide
+from groundstation.mission.station import InputError, MissionSettings, build_station
+
+__all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
+
+DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+STEPS_PER_S = 30
+_LOCKSTEP_IDS = itertools.count()
+SUCCESS_CM = 6.0
+
+
+def render_floor(arena: str | Path, source: tuple[float, float], strength: float,
+                 folder: Path) -> Path:
+    """``groundstation arena render`` into ``folder`` (as one prints the real floor); returns
+    the floor.toml path."""
+    import contextlib
+    import io
+
+    from groundstation.cli import main as gs_main
+
+    folder.mkdir(parents=True, exist_ok=True)
+    png = folder / "floor.png"
+    toml = folder / "floor.toml"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = gs_main(["arena", "render", "--arena", str(arena),
+                      "--source", f"{source[0]},{source[1]}", "--strength", str(strength),
+                      "--out", str(png)])
+    if rc != 0 or not toml.exists():
+        raise RuntimeError(f"groundstation arena render failed (status {rc}): "
+                           f"{err.getvalue().strip()}")
+    return toml
+
+
+def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str | Path,
+                     calibration: str | Path, testbed: str | Path,
+                     start: tuple[float, float, float] | None,
+                     source: tuple[float, float] | None = None) -> dict[str, str]:
+    """What ``groundstation replay`` needs to rebuild the ground station from the log alone:
+    the files' texts (the arena without its ``[source]`` table, as the ground station saw it)."""
+    import json as _json
+
+    lines = Path(arena).read_text().splitlines()
+    kept: list[str] = []
+    skip = False
+    for ln in lines:
+        st = ln.strip()
+        if st.startswith("["):
+            skip = st == "[source]"
+        if not skip:
+            kept.append(ln)
+    md = {"mode": mode, "algorithm": algorithm, "arena_toml": "\n".join(kept) + "\n",
+          "floor_toml": Path(floor).read_text(), "cal_toml": Path(calibration).read_text(),
+          "testbed_toml": Path(testbed).read_text(),
+          "start": _json.dumps(list(start) if start is not None else None)}
+    if source is not None:
+        md["true_source"] = _json.dumps(list(source))
+    return md
+
+
+def _truth_travel(points: list[tuple[float, float]]) -> float:
+    if len(points) < 2:
+        return 0.0
+    a = np.asarray(points)
+    return float(np.sum(np.hypot(np.diff(a[:, 0]), np.diff(a[:, 1]))))
+
+
+def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[float, float, float],
+             algorithm: str = "bayes", strength: float = 1.0, seed: int = 0,
+             faults: str | Path | None = None, work: str | Path | None = None,
+             log_path: str | Path | None = None, testbed: str | Path = DEFAULT_TESTBED,
+             settings: MissionSettings | None = None, say: Callable[[str], None] = print,
+             cache: str | Path | None = None, frame_every: int = 1,
+             emulator_args: list[str] | None = None,
+             report: str | Path | None = None) -> dict[str, Any]:
+    """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
+
+    ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
+    (a temporary folder when None); ``cache`` keeps the emulated car's calibration (default:
+    a folder in the system's temporary directory).
+    """
+    from groundstation.planning.arena import clearance_at, load_arena
+    from groundstation.sim.emucal import emulator_calibration
+
+    wall0 = time.perf_counter()
+    st_settings = settings or MissionSettings(algorithm=algorithm)
+    if st_settings.algorithm != algorithm:
+        import dataclasses
+        st_settings = dataclasses.replace(st_settings, algorithm=algorithm)
+    true_arena = load_arena(arena)
+    if not (0 <= source[0] <= true_arena.width and 0 <= source[1] <= true_arena.height):
+        raise InputError(f"--source {source[0]},{source[1]}: outside the arena")
+    if clearance_at(true_arena, np.array([source]))[0] <= 0:
+        raise InputError(f"--source {source[0]},{source[1]}: inside an obstacle of {arena}")
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    if work is None:
+        tmp = tempfile.TemporaryDirectory(prefix="gs-sim-")
+        work_dir = Path(tmp.name)
+    else:
+        work_dir = Path(work)
+        work_dir.mkdir(parents=True, exist_ok=True)
+    cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
+    log = None
+    try:
+        floor = render_floor(arena, source, strength, work_dir / "floor")
+        extra = list(emulator_args or [])
+        cal = emulator_calibration(cache_dir, testbed, emulator_args=[
+            a for a in extra if a.startswith("--adc-noise") or a[:1].isdigit()], say=say)
+        clock = VirtualClock()
+        if log_path is not None:
+            from groundstation.io.log import LogWriter
+            log = LogWriter(log_path, clock, metadata=mission_metadata(
+                mode="sim", algorithm=algorithm, arena=arena, floor=floor, calibration=cal,
+                testbed=testbed, start=start, source=source))
+        x0, y0, th0 = start
+        station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
+                                testbed_path=testbed,
+                                start=(x0, y0, math.radians(th0)), settings=st_settings,
+                                say=say, log=log)
+        args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
+                "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
+        if faults is not None:
+            args += ["--faults", str(faults)]
+        result = _run_lockstep(args, station, clock, log, frame_every)
+        est = result["estimate"]
+        result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
+        station.executive.log_event("/mission/summary", result)
+        if report is not None:
+            from groundstation.eval.report import write_report
+            write_report(report, summary=result, record=station.executive.record,
+                         arena=station.arena, estimate=station.executive.last_estimate,
+                         source=source, h_field=st_settings.discovery_h)
+    finally:
+        if log is not None:
+            log.close()
+        if tmp is not None:
+            tmp.cleanup()
+    result["source"] = [float(source[0]), float(source[1])]
+    result["strength"] = float(strength)
+    result["success"] = bool(result["phase"] == "done" and result["error_cm"] <= SUCCESS_CM
+                             and result["collisions"] == 0)
+    result["wall_s"] = time.perf_counter() - wall0
+    result["seed"] = seed
+    return result
+
+
+def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
+                  log: Any, frame_every: int) -> dict[str, Any]:
+    """The lockstep loop. The ground station's link is the same
+    :class:`~groundstation.mission.ground.LinkSide` (and link manager) as in real time, over an
+    in-memory pair: each step the car's radio bytes are written into the pair's car end, the
+    link is polled at the step's time, and whatever the link wrote (the command, and the
+    heartbeats and Hellos the link manager sends by itself) goes back to the car with the next
+    step."""
+    import cv2
+
+    from groundstation.planning.arena import clearance_at
+    from groundstation.sim.lockstep import LockstepClient
+    from protocol.transports import open_transport
+
+    ex = station.executive
+    tracker = station.tracker
+    worker = station.worker
+    truth_pts: list[tuple[float, float]] = []
+    min_clear = math.inf
+    collisions = 0
+    tx = b""
+    k = 0
+    t_prev = 0
+    lost_frames = 0
+    url = f"memory://lockstep-{id(station):x}-{next(_LOCKSTEP_IDS)}"
+    car_end = open_transport(url, role="car")
+    link = LinkSide(ex, url, clock, log=log)
+    lm = link.link
+    assert lm is not None
+    try:
+        with LockstepClient(args) as sim:
+            tx = car_end.read(0.0)          # the link's first Hello
+            stopping = 0
+            while True:
+                k += 1
+                t_next = round(k * 1000 / STEPS_PER_S)
+                want_frame = (k % frame_every) == 0
+                st = sim.step(t_next - t_prev, tx, frame=want_frame, truth=True)
+                t_prev = t_next
+                now = st.t_ms / 1000.0
+                if now > clock.monotonic():
+                    clock.jump_to(now)
+                if st.truth is not None:
+                    tr = st.truth
+                    truth_pts.append((float(tr["x"]), float(tr["y"])))
+                    c = float(clearance_at(station.arena, np.array([[tr["x"], tr["y"]]]))[0])
+                    min_clear = min(min_clear, c)
+                    collisions = int(tr["collisions"])
+                if st.jpeg:
+                    img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+                    if img is not None:
+                        res = tracker.process(img, now)
+                        if res.pose is not None:
+                            p = res.pose
+                            ex.on_pose(Pose(p.x, p.y, p.theta, p.t))
+                            if log is not None:
+                                log.log_pose(p)
+                        else:
+                            lost_frames += 1
+                if st.radio:
+                    car_end.write(st.radio)
+                link.poll(0.0)
+                worker.wait_idle()
+                if ex.finished:
+                    stopping += 1
+                    link.command(0.0, 0.0)
+                    tx = car_end.read(0.0)
+                    if stopping > STEPS_PER_S // 2:
+                        break
+                    continue
+                kc, vc = ex.tick(now, link_ok=link.healthy)
+                ex.record.commands += 1
+                worker.wait_idle()
+                link.command(kc, vc)
+                tx = car_end.read(0.0)
+            final = sim.quit()
+            collisions = int(final.get("collisions", collisions))
+        s = ex.summary()
+        hj_solves = int(worker.call("stats")["hj_solves"])
+        snap = lm.snapshot()
+    finally:
+        link.close()
+        car_end.close()
+        station.close()
+    s.update({
+        "collisions": collisions,
+        "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
+        "travel_cm": _truth_travel(truth_pts),
+        "travel_cm_tracked": s["travel_cm"],
+        "frames_rx": snap.frames,
+        "frames_by_type": dict(snap.counts_by_type),
+        "tracker_lost_frames": lost_frames,
+        "virtual_s": t_prev / 1000.0,
+        "hj_solves": hj_solves,
+    })
+    return s

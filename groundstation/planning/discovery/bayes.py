@@ -1,0 +1,1159 @@
+"""Our Bayesian, information-driven mode.
+
+Model. The source S is one of the free nodes x of the grid (uniform prior); its strength c is
+unknown with a log-uniform prior on ``strength_range`` times the problem's strength. A reading
+at z is ``ln u = ln c + ln G(z, x) + e``, ``e ~ N(0, tau^2)``, with
+``tau^2 = (sigma_u / u)^2 + model_error^2``: the calibration's sigma_u (which grows where the
+sensor curve flattens) relative to u, since the log floor map makes gray noise a relative
+noise on u, plus a relative model error. Saturated readings are right-censored
+(``ln u >= ln u_saturation``: likelihood ``Phi((ln c + ln G - ln u_sat) / tau)``); readings at
+or below the floor's darkest print ``u_floor`` are left-censored the same way.
+
+Censoring is Tobit-style at fixed thresholds: every reading at or above the level
+``censor_gray_hi`` print levels below saturation (saturated or not) counts only as
+``u >= that level``, every reading at or below ``censor_gray_lo`` levels above the darkest
+print as ``u <= that level``. Near the flat top of the sensor curve the inverse is steep and
+skewed and the noisier readings are cut off as saturated, so keeping the rest would bias them
+low (measured on the harness: -0.6 in ln u at 15 gray levels below the knee, sigma = 12 ADC);
+a threshold on the reading itself keeps the kept ones unbiased. Consecutive samples within
+``bin_cm`` are merged into one measurement (their sensor noise averages, the model errors --
+constant, print quantization, optional distance-growing -- do not).
+
+Inference. With ``l = ln c`` the uncensored log-likelihood is quadratic in l for every x, so
+three running sums carry all of it: ``W = sum w_i``, ``S1(x) = sum w_i a_i(x)``,
+``S2(x) = sum w_i a_i(x)^2`` with ``w_i = 1/tau_i^2`` and ``a_i(x) = ln u_i - ln G(z_i, x)``.
+The prior on l is integrated analytically (a truncated Gaussian). Censored readings are
+accumulated on a grid of l values (``n_strength`` cells, the Gaussian part integrated over
+each cell exactly). One update costs O(n) for the n free nodes, plus one Green's function
+row per new sample-lattice node: rows G(z, .) are computed on a lattice of spacing
+``sample_lattice`` (bilinear in z; cached, batched).
+
+Decisions. The next target maximizes expected information gain per second: for each
+candidate (a lattice of ``candidate_spacing`` over the reachable region) the mutual
+information between the position/strength hypotheses (systematic draws from the posterior)
+and the readings of the whole leg to it -- one per ``bin_cm`` bin along the geodesic, and the
+stop at its end -- predicted from the hypotheses' own fields (reciprocity) and bounded by the
+pairwise estimate of :func:`pairwise_information`, divided by the travel time (8-connected
+geodesic distance on the reachable mask plus a turning penalty rho * |heading change| / 2,
+over the speed, plus ``stop_time_s``), re-ranked by ``problem.travel_time`` (e.g. the HJ value
+function) for the best few when it is given. Stop when the ``credible`` highest-posterior-
+density region is smaller than ``area_tol``; the check runs mid-leg too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from typing import Any
+
+import numba
+import numpy as np
+import scipy.sparse.csgraph as csgraph
+from scipy.special import log_ndtr, ndtr
+
+from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
+from groundstation.planning.discovery.common import Geodesic, bilinear, node_xy, reachable_mask
+from groundstation.planning.discovery.settings import BayesSettings
+
+__all__ = ["Bayes", "hpd_region", "mutual_information", "pairwise_information"]
+
+_TINY = 1e-300
+#: right-hand sides per call of the factored solver (SuperLU's per-RHS cost is lowest for
+#: small blocks: measured 0.85 ms per RHS in blocks of 4 vs 7.6 ms in blocks of 64, 1 cm grid)
+SOLVE_CHUNK = 4
+
+
+@numba.njit(cache=False, fastmath=False)
+def _accumulate(
+    rows: np.ndarray, wts: np.ndarray, lu: float, w: float, s1: np.ndarray, s2: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """S1 += w a, S2 += w a^2 with a = lu - ln(sum_k wts[k] rows[k]) over the n nodes."""
+    n = s1.shape[0]
+    for i in range(n):
+        g = 0.0
+        for k in range(rows.shape[0]):
+            g += wts[k] * rows[k, i]
+        if g < 1e-300:
+            g = 1e-300
+        a = lu - math.log(g)
+        s1[i] += w * a
+        s2[i] += w * a * a
+
+
+@numba.njit(cache=False)
+def _log_ndtr_scalar(z: float) -> float:  # pragma: no cover - compiled
+    if z > -20.0:
+        return math.log(0.5 * math.erfc(-z / math.sqrt(2.0)))
+    # asymptotic expansion for the far lower tail
+    return -0.5 * z * z - math.log(-z) - 0.5 * math.log(2.0 * math.pi)
+
+
+@numba.njit(cache=False)
+def _gauss_logpost(
+    s1: np.ndarray, s2: np.ndarray, W: float, l_lo: float, l_hi: float, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """-0.5 (S2 - S1^2/W) + log(Phi(zb) - Phi(za)) per node (the l prior integrated)."""
+    sw = math.sqrt(W)
+    for i in range(s1.shape[0]):
+        mu = s1[i] / W
+        r = s2[i] - s1[i] * mu
+        if r < 0.0:
+            r = 0.0
+        za = (l_lo - mu) * sw
+        zb = (l_hi - mu) * sw
+        if zb < 0.0:
+            la, lb = _log_ndtr_scalar(za), _log_ndtr_scalar(zb)
+        else:
+            la, lb = _log_ndtr_scalar(-zb), _log_ndtr_scalar(-za)
+        d = la - lb
+        if d > -1e-16:
+            d = -1e-16
+        out[i] = -0.5 * r + lb + math.log1p(-math.exp(d))
+
+
+@numba.njit(cache=False)
+def _cell_logmass(mu: float, sw: float, e0: float, e1: float) -> float:  # pragma: no cover
+    """log of the N(mu, 1/sw^2) mass on [e0, e1] (up to the Gaussian's constant)."""
+    if (e1 - mu) < 0.0:
+        la, lb = _log_ndtr_scalar((e0 - mu) * sw), _log_ndtr_scalar((e1 - mu) * sw)
+    else:
+        la, lb = _log_ndtr_scalar(-(e1 - mu) * sw), _log_ndtr_scalar(-(e0 - mu) * sw)
+    d = la - lb
+    if d > -1e-16:
+        d = -1e-16
+    return lb + math.log1p(-math.exp(d))
+
+
+@numba.njit(cache=False)
+def _censored_logpost(
+    s1: np.ndarray, s2: np.ndarray, W: float, edges: np.ndarray, lc: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Per node: log sum_j [Gaussian part integrated over l cell j] * exp(Lc[j]) (fused).
+
+    A cell's Gaussian mass is at most ``0.5 exp(-a^2 / 2)``, ``a`` the distance in sd from
+    the mean to the cell's nearer edge (1 inside it): cells whose bound with their Lc lies
+    more than 40 below the best cell's exact term are left out (relative error < 32 e^-40),
+    so most nodes cost a few normal tails instead of one per cell edge."""
+    nl = edges.shape[0] - 1
+    sw = math.sqrt(W) if W > 0 else 0.0
+    width = edges[1] - edges[0]
+    ub = np.empty(nl)
+    tmp = np.empty(nl)
+    for i in range(s1.shape[0]):
+        mu = s1[i] / W if W > 0 else 0.0
+        r = s2[i] - s1[i] * mu if W > 0 else 0.0
+        if r < 0.0:
+            r = 0.0
+        if W <= 0:
+            m = -1e300
+            for j in range(nl):
+                v = math.log(width) + lc[j, i]
+                tmp[j] = v
+                if v > m:
+                    m = v
+            acc = 0.0
+            for j in range(nl):
+                acc += math.exp(tmp[j] - m)
+            out[i] = -0.5 * r + m + math.log(acc)
+            continue
+        jb = 0
+        for j in range(nl):
+            if mu < edges[j]:
+                a = (edges[j] - mu) * sw
+            elif mu > edges[j + 1]:
+                a = (mu - edges[j + 1]) * sw
+            else:
+                a = 0.0
+            ub[j] = (-0.6931471805599453 - 0.5 * a * a if a > 0.0 else 0.0) + lc[j, i]
+            if ub[j] > ub[jb]:
+                jb = j
+        m = _cell_logmass(mu, sw, edges[jb], edges[jb + 1]) + lc[jb, i]
+        cut = m - 40.0
+        for j in range(nl):
+            if j == jb:
+                tmp[j] = m
+            elif ub[j] > cut:
+                tmp[j] = _cell_logmass(mu, sw, edges[j], edges[j + 1]) + lc[j, i]
+            else:
+                tmp[j] = -1e300
+        mm = m
+        for j in range(nl):
+            if tmp[j] > mm:
+                mm = tmp[j]
+        acc = 0.0
+        for j in range(nl):
+            if tmp[j] > -1e299:
+                acc += math.exp(tmp[j] - mm)
+        out[i] = -0.5 * r + mm + math.log(acc)
+
+
+@numba.njit(cache=False)
+def _censored_update(
+    rows: np.ndarray,
+    wts: np.ndarray,
+    l_mid: np.ndarray,
+    level: float,
+    tau: float,
+    side: int,
+    lc: np.ndarray,
+) -> None:  # pragma: no cover
+    """Lc[j, i] += log Phi(side * (l_j + ln g_i - level) / tau), g = sum_k wts[k] rows[k]."""
+    for i in range(rows.shape[1]):
+        g = 0.0
+        for k in range(rows.shape[0]):
+            g += wts[k] * rows[k, i]
+        if g < 1e-300:
+            g = 1e-300
+        lg = math.log(g)
+        for j in range(l_mid.shape[0]):
+            lc[j, i] += _log_ndtr_scalar(side * (l_mid[j] + lg - level) / tau)
+
+
+@numba.njit(cache=False)
+def _interp_uniform(x: float, x0: float, dx: float, tab: np.ndarray) -> float:  # pragma: no cover
+    """Linear interpolation on a uniform table starting at x0 with step dx (held at the ends)."""
+    t = (x - x0) / dx
+    if t <= 0.0:
+        return tab[0]
+    n = tab.shape[0]
+    if t >= n - 1:
+        return tab[n - 1]
+    k = int(t)
+    f = t - k
+    return tab[k] * (1.0 - f) + tab[k + 1] * f
+
+
+@numba.njit(cache=False)
+def _table_update(
+    rows: np.ndarray, l_mid: np.ndarray, x0: float, dx: float, lltab: np.ndarray, lc: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Lc[j, i] += lltab(l_mid[j] + ln G_i): a bin's log-likelihood that depends on the
+    source only through x = ln(c G(z, x)), tabulated on a uniform x grid (x0, dx)."""
+    for i in range(rows.shape[1]):
+        g = rows[0, i]
+        if g < 1e-300:
+            g = 1e-300
+        lg = math.log(g)
+        for j in range(l_mid.shape[0]):
+            lc[j, i] += _interp_uniform(l_mid[j] + lg, x0, dx, lltab)
+
+
+def hpd_region(p: np.ndarray, mass: float) -> np.ndarray:
+    """Highest-density region of a normalized probability vector ``p`` (n,): the smallest set
+    of entries whose total reaches ``mass``; (n,) bool."""
+    order = np.argsort(p)[::-1]
+    c = np.cumsum(p[order])
+    k = int(np.searchsorted(c, mass * c[-1])) + 1
+    out = np.zeros(p.shape, dtype=bool)
+    out[order[: min(k, p.size)]] = True
+    return out
+
+
+def mutual_information(
+    means: np.ndarray,
+    weights: np.ndarray,
+    sd: float | np.ndarray,
+    lo: float,
+    hi: float,
+    max_bins: int = 80,
+) -> np.ndarray:
+    """Expected information gain (nats) of one reading per candidate.
+
+    Args:
+        means: (m, K) predicted ln u of K hypotheses at m candidates.
+        weights: (K,) hypothesis probabilities (sum 1).
+        sd: predictive standard deviation of the reading given a hypothesis: a number, or
+            (m, K) per candidate and hypothesis.
+        lo, hi: censoring limits of ln u (-inf/inf for none): outcomes below lo (above hi)
+            fall into one bin.
+        max_bins: cap on the number of outcome bins per candidate.
+
+    Returns:
+        (m,) mutual information between the hypothesis and the binned outcome.
+    """
+    m, _ = means.shape
+    out = np.zeros(m)
+    w = weights / weights.sum()
+    sds = np.broadcast_to(np.asarray(sd, dtype=float), means.shape)
+    for c in range(m):
+        mu = means[c]
+        sdc = sds[c]
+        a = max(float((mu - 4 * sdc).min()), lo)
+        b = min(float((mu + 4 * sdc).max()), hi)
+        if not b > a:
+            continue
+        nb = int(min(max_bins, max(2, math.ceil((b - a) / (0.5 * float(sdc.min()))))))
+        edges = np.linspace(a, b, nb + 1)
+        cdf = ndtr((edges[None, :] - mu[:, None]) / sdc[:, None])  # (K, nb+1)
+        pk = np.diff(cdf, axis=1)
+        pk = np.concatenate([cdf[:, :1], pk, 1.0 - cdf[:, -1:]], axis=1)  # tails as bins
+        pk = np.maximum(pk, 0.0)
+        pb = w @ pk
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(pk > 0, pk * (np.log(pk + _TINY) - np.log(pb[None, :] + _TINY)), 0.0)
+        out[c] = float(w @ t.sum(axis=1))
+    return out
+
+
+def pairwise_information(means: np.ndarray, precision: np.ndarray, weights: np.ndarray) -> float:
+    """Expected information gain (nats) of a vector of Gaussian readings about K hypotheses:
+    the pairwise-distance lower bound of Kolchinsky & Tracey (2017) with the Bhattacharyya
+    distance, ``-sum_i w_i ln sum_j w_j exp(-D_ij / 8)``, ``D_ij = sum_p precision_p
+    (means[p, i] - means[p, j])^2``.
+
+    Args:
+        means: (P, K) predicted readings at P points under K hypotheses.
+        precision: (P,) inverse variance of each reading (the same under every hypothesis).
+        weights: (K,) hypothesis probabilities (sum 1).
+
+    Returns:
+        The estimate, in [0, H(weights)]; it never decreases when a reading is added.
+    """
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    mu = np.asarray(means, dtype=float)
+    a = (mu - (mu @ w)[:, None]) * np.sqrt(np.asarray(precision, dtype=float))[:, None]
+    sq = np.einsum("pk,pk->k", a, a)
+    e = a.T @ a  # becomes exp(-D_ij / 8) in place
+    e *= -2.0
+    e += sq[:, None]
+    e += sq[None, :]
+    np.maximum(e, 0.0, out=e)
+    e *= -0.125
+    np.exp(e, out=e)
+    np.fill_diagonal(e, 1.0)
+    # the j = i term alone is w_i > 0, so the sum needs no shift against underflow
+    return max(0.0, -float(w @ np.log(e @ w)))
+
+
+class Bayes:
+    """The Bayesian mode as a strategy (see :mod:`groundstation.planning.discovery.api`)."""
+
+    name = "bayes"
+
+    def __init__(self, problem: DiscoveryProblem, settings: BayesSettings):
+        self.problem = problem
+        self.settings = settings
+        s = settings
+        self.h = float(problem.h)
+        self.free = np.asarray(problem.free, dtype=bool)
+        self.shape = self.free.shape
+        self.reachable = reachable_mask(problem)
+        X, Y = node_xy(self.shape, self.h)
+        self.X, self.Y = X, Y
+        self.fi, self.fj = np.nonzero(self.free)
+        self.nodes = np.stack([self.fj * self.h, self.fi * self.h], axis=1)  # (n, 2)
+        self.n = self.fi.size
+        c0 = math.log(problem.strength)
+        self.l_lo = c0 + math.log(s.strength_range[0])
+        self.l_hi = c0 + math.log(s.strength_range[1])
+        # strength cells for censored readings and for the strength estimate
+        self.l_edges = np.linspace(self.l_lo, self.l_hi, s.n_strength + 1)
+        self.l_mid = 0.5 * (self.l_edges[1:] + self.l_edges[:-1])
+        # running sums
+        self.W = 0.0
+        self.S1 = np.zeros(self.n)
+        self.S2 = np.zeros(self.n)
+        self.Lc = np.zeros((s.n_strength, self.n))  # censored log-likelihood per strength cell
+        self.n_censored = 0
+        self.samples_used = 0
+        self.taus: list[float] = []
+        # Green's rows on the sample lattice
+        self.lattice = float(s.sample_lattice) if s.sample_lattice else self.h
+        self._rows: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._queue: list[tuple[float, float, float, float, bool]] = []
+        self._obs: list[tuple[float, float, float, float]] = []  # x, y, ln u, weight
+        self._pending: list[tuple[float, float, float, float, int]] = []
+        self._cens_obs: list[tuple[float, float, float, float, float]] = []
+        self._refined: tuple[float, float, float, float] | None = None
+        self._quant = self._quantization()
+        self._lc_hi, self._lc_lo = self._censor_levels()
+        self._adc = self._adc_table()
+        self.area_tol = (
+            float(s.area_tol)
+            if s.area_tol is not None
+            else (30.0 if self._adc is not None else 16.0)
+        )
+        self._pending_adc: list[tuple[float, float, int, float, int]] = []
+        self._adc_obs: list[tuple[float, float, int, float, int]] = []
+        self._since_check = 0
+        self._last_area = math.inf  # the region's area at the last check
+        # candidate targets
+        step = max(1, round(s.candidate_spacing / self.h))
+        cand = np.zeros(self.shape, dtype=bool)
+        off = step // 2
+        cand[off::step, off::step] = True
+        cand &= self.reachable
+        ci, cj = np.nonzero(cand)
+        self.cand_xy = np.stack([cj * self.h, ci * self.h], axis=1)
+        # legs run where the car can drive (candidates, a subset, are where it may stop)
+        drive = self.reachable.copy()
+        if problem.drivable is not None:
+            dm = np.asarray(problem.drivable, dtype=bool)
+            if dm.shape != self.shape:
+                raise ValueError(f"drivable has shape {dm.shape}, free {self.shape}")
+            drive |= dm & self.free
+        self.geo = Geodesic(drive, self.h)
+        self._geo_ij = np.nonzero(self.geo.mask)
+        self._hrows: OrderedDict[int, np.ndarray] = OrderedDict()  # hypotheses' fields
+        self._cand_node = (
+            self.geo.index[
+                np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64),
+                np.rint(self.cand_xy[:, 0] / self.h).astype(np.int64),
+            ]
+            if self.cand_xy.shape[0]
+            else np.zeros(0, dtype=np.int64)
+        )
+        self.pose = problem.start
+        self.stops: list[tuple[float, float, float]] = []
+        self.path_pts: list[tuple[float, float]] = []
+        self._leg_start = 0  # index into path_pts of the first sample since the last decision
+        self.done = False
+        self._post: np.ndarray | None = None
+        self.last_reason = ""
+
+    # -- Green's rows -----------------------------------------------------------------------
+    def _solve(self, pts: np.ndarray) -> np.ndarray:
+        """G(p, .) on the free nodes for points (m, 2): (m, n) float32, solved in blocks."""
+        out = np.zeros((len(pts), self.n), dtype=np.float32)
+        for a in range(0, len(pts), SOLVE_CHUNK):
+            out[a : a + SOLVE_CHUNK] = self.problem.green.solve_many(pts[a : a + SOLVE_CHUNK])[
+                :, self.free
+            ]
+        return out
+
+    def _lattice_corners(self, x: float, y: float) -> list[tuple[tuple[int, int], float]]:
+        L = self.lattice
+        fx, fy = x / L, y / L
+        j0, i0 = math.floor(fx), math.floor(fy)
+        tx, ty = fx - j0, fy - i0
+        return [
+            ((i0, j0), (1 - tx) * (1 - ty)),
+            ((i0, j0 + 1), tx * (1 - ty)),
+            ((i0 + 1, j0), (1 - tx) * ty),
+            ((i0 + 1, j0 + 1), tx * ty),
+        ]
+
+    def _ensure_rows(self, keys: list[tuple[int, int]]) -> None:
+        missing = [k for k in dict.fromkeys(keys) if k not in self._rows]
+        if missing:
+            L = self.lattice
+            pts = np.array([[k[1] * L, k[0] * L] for k in missing], dtype=float)
+            ok = self._point_free(pts)
+            rows = np.zeros((len(missing), self.n), dtype=np.float32)
+            if ok.any():
+                rows[ok] = self._solve(pts[ok])
+            for k, r in zip(missing, rows, strict=True):
+                self._rows[k] = r
+        for k in keys:
+            self._rows.move_to_end(k)
+        while len(self._rows) > self.settings.row_cache:
+            self._rows.popitem(last=False)
+
+    def _point_free(self, pts: np.ndarray) -> np.ndarray:
+        ny, nx = self.shape
+        j = np.clip(np.rint(pts[:, 0] / self.h).astype(np.int64), 0, nx - 1)
+        i = np.clip(np.rint(pts[:, 1] / self.h).astype(np.int64), 0, ny - 1)
+        inside = (
+            (pts[:, 0] >= 0)
+            & (pts[:, 1] >= 0)
+            & (pts[:, 0] <= (nx - 1) * self.h)
+            & (pts[:, 1] <= (ny - 1) * self.h)
+        )
+        return inside & self.free[i, j]
+
+    def green_row(self, x: float, y: float) -> np.ndarray:
+        """G((x, y), .) on the free nodes (n,), bilinear on the sample lattice."""
+        corners = self._lattice_corners(x, y)
+        self._ensure_rows([k for k, _ in corners])
+        g = np.zeros(self.n)
+        for k, w in corners:
+            if w > 0:
+                g += w * self._rows[k]
+        return g
+
+    # -- data -------------------------------------------------------------------------------
+    def _quantization(self) -> float:
+        """Std of the floor print's gray quantization in ln u: one gray level spans
+        ``ln(u_saturation / u_floor) / print_levels`` (uniform error, / sqrt 12)."""
+        usat, ufl = self.problem.u_saturation, self.problem.u_floor
+        if self.settings.print_levels is None or usat is None or ufl is None or not usat > ufl:
+            return 0.0
+        return math.log(usat / ufl) / self.settings.print_levels / math.sqrt(12.0)
+
+    def _censor_levels(self) -> tuple[float | None, float | None]:
+        """ln u thresholds of the right and left censoring: ``censor_gray_hi`` print levels
+        below the saturation level and ``censor_gray_lo`` above the darkest print."""
+        s = self.settings
+        usat, ufl = self.problem.u_saturation, self.problem.u_floor
+        hi = math.log(usat) if usat is not None else None
+        lo = math.log(ufl) if ufl is not None else None
+        if hi is not None and lo is not None and s.print_levels and hi > lo:
+            step = (hi - lo) / s.print_levels
+            return hi - s.censor_gray_hi * step, lo + s.censor_gray_lo * step
+        return hi, lo
+
+    def _adc_table(self) -> tuple[float, float, np.ndarray, np.ndarray, float, float, float] | None:
+        """(x0, dx, adc(ln u), d adc / d ln u, sigma_adc, adc_saturation, model_rel) of the
+        problem's :class:`AdcModel` on a uniform ln u table, in the direction in which the
+        ADC grows with u (so saturated means above ``adc_saturation``); None without one."""
+        am, usat = self.problem.adc_model, self.problem.u_saturation
+        if am is None or usat is None:
+            return None
+        hi = math.log(usat)
+        lo = math.log(self.problem.u_floor) if self.problem.u_floor else hi - 12.0
+        lo = min(lo, hi - 1.0)
+        dx = 0.005
+        grid = np.arange(lo - 1.0, hi + 8.0 + dx, dx)
+        tab = np.asarray(am.adc_mean(np.exp(grid)), dtype=float)
+        sign = 1.0 if tab[-1] >= tab[0] else -1.0
+        self._adc_sign = sign
+        tab = sign * tab
+        slope = np.gradient(tab, dx)
+        model_rel = math.sqrt(self.settings.model_error**2 + self._quant**2)
+        return (
+            float(grid[0]),
+            dx,
+            np.ascontiguousarray(tab),
+            np.ascontiguousarray(slope),
+            float(am.sigma_adc),
+            sign * float(am.adc_saturation),
+            model_rel,
+        )
+
+    def _adc_loglik(
+        self,
+        lg: np.ndarray,
+        ells: np.ndarray,
+        bins: list[tuple[float, float, int, float, int]] | None = None,
+    ) -> np.ndarray:
+        """ADC log-likelihood of the ADC bins (default: all observed ones) for ln G at their
+        points ``lg`` (B,) and ln c = ``ells`` (L,), summed over the bins: (L,). With one bin,
+        ``lg`` may be any grid of ln G values; then ``[0]`` is the (B,) table over it.
+
+        A bin of ``n_u`` unsaturated readings of mean ADC ``a`` and ``k`` saturated ones under
+        x = l + ln G: predicted ADC f = tab(x), ``-(a - f)^2 / 2v - ln(v) / 2`` with
+        ``v = sigma^2 / n_u + f'^2 rel2(x)``, plus ``k log Phi((f - adc_sat) /
+        sqrt(sigma^2 + f'^2 rel2(x)))``, rel2 from :meth:`_adc_rel2`."""
+        assert self._adc is not None
+        x0, dx, tab, slope, sigma, adc_sat, _ = self._adc
+        obs = self._adc_obs if bins is None else bins
+        ob = np.array([[o[2], o[3], o[4]] for o in obs], dtype=float)
+        if bins is not None and len(bins) == 1:
+            # tabulation: one bin over a grid of ln G values
+            x = ells[:, None] + lg[None, :]
+            f = np.interp(x, x0 + dx * np.arange(tab.size), tab)
+            sm2 = np.interp(x, x0 + dx * np.arange(tab.size), slope) ** 2 * self._adc_rel2(x)
+            n_u, mean, k = ob[0]
+            v = sigma * sigma / max(n_u, 1.0) + sm2
+            ll = -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v) if n_u > 0 else np.zeros_like(f)
+            if k > 0:
+                ll = ll + k * log_ndtr((f - adc_sat) / np.sqrt(sigma * sigma + sm2))
+            return np.asarray(ll)
+        grid = x0 + dx * np.arange(tab.size)
+        x = ells[:, None] + lg[None, :]
+        f = np.interp(x, grid, tab)
+        sm2 = np.interp(x, grid, slope) ** 2 * self._adc_rel2(x)
+        n_u, mean, k = ob[:, 0], ob[:, 1], ob[:, 2]
+        v = sigma * sigma / np.maximum(n_u, 1.0) + sm2
+        ll = np.where(n_u > 0, -0.5 * (mean - f) ** 2 / v - 0.5 * np.log(v), 0.0)
+        ll = ll + k * log_ndtr((f - adc_sat) / np.sqrt(sigma * sigma + sm2))
+        return np.asarray(ll.sum(axis=1))
+
+    def _adc_rel2(self, x: np.ndarray) -> np.ndarray:
+        """Squared relative model error of an ADC bin whose predicted ln u is ``x`` (any
+        shape): the constant and quantization terms and, as in :meth:`_tau`, the one growing
+        with ln(u_saturation / u) (without it bins far below the flat top were 3x more
+        certain in ADC space than the same readings in u)."""
+        assert self._adc is not None
+        model_rel = self._adc[6]
+        usat = self.problem.u_saturation
+        far = np.maximum(0.0, math.log(usat) - x) if usat else np.zeros_like(x)
+        return np.asarray(model_rel**2 + (self.settings.model_error_log * far) ** 2)
+
+    def _flush_adc(self, b: list[tuple[float, float, float]]) -> None:
+        """Add one ADC bin: samples (x, y, adc or nan when saturated) within ``bin_cm``."""
+        if not b:
+            return
+        arr = np.array(b, dtype=float)
+        sat = np.isnan(arr[:, 2])
+        n_u = int((~sat).sum())
+        mean = float(arr[~sat, 2].mean()) if n_u else 0.0
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        self._pending_adc.append((x, y, n_u, mean, int(sat.sum())))
+
+    def _tau(self, u: float, rel2: float, n: int = 1) -> float:
+        """Relative noise of the mean of ``n`` readings near ``u`` with mean squared relative
+        sigma ``rel2``: measurement noise (averages down), plus model errors that do not:
+        a constant one, the print's quantization, and one growing with ln(u_saturation / u)
+        (the discretization error of G compounds with the distance, e.g. along corridors)."""
+        s = self.settings
+        ref = self.problem.u_saturation
+        far = math.log(ref / u) if (ref is not None and u > 0 and u < ref) else 0.0
+        return math.sqrt(
+            rel2 / n + s.model_error**2 + self._quant**2 + (s.model_error_log * far) ** 2
+        )
+
+    def _flush_censored(self, b: list[tuple[float, float, float, float, int]]) -> None:
+        """Add one binned censored measurement: samples (x, y, ln u, rel^2, side) within
+        ``bin_cm``, all censored on the same side (+1: above ``_lc_hi``, -1: below
+        ``_lc_lo``); like a binned uncensored one, its noise averages, its model error not."""
+        if not b:
+            return
+        arr = np.array([r[:4] for r in b])
+        n, side = len(b), b[0][4]
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        level = self._lc_hi if side > 0 else self._lc_lo
+        if level is None:
+            level = float(arr[:, 2].mean())
+        tau = self._tau(math.exp(level), float(arr[:, 3].mean()), n)
+        self._pending.append((x, y, float(level), tau, int(side)))
+
+    def _flush_bin(self, b: list[tuple[float, float, float, float]]) -> None:
+        """Add one binned measurement: samples (x, y, ln u, rel^2) taken within ``bin_cm``."""
+        if not b:
+            return
+        arr = np.array(b)
+        n = len(b)
+        x, y = float(arr[:, 0].mean()), float(arr[:, 1].mean())
+        lu = float(arr[:, 2].mean())
+        tau = self._tau(math.exp(lu), float(arr[:, 3].mean()), n)
+        self._pending.append((x, y, lu, tau, 0))
+        self.taus.append(math.sqrt(float(arr[:, 3].mean())))
+
+    def _solve_pending(self, pend: list[Any]) -> tuple[list[Any], np.ndarray]:
+        """The pending bins (tuples starting with x, y cm) whose point is free, and their
+        Green's function rows (one batched solve): (kept bins, (k, n))."""
+        if not pend:
+            return [], np.zeros((0, self.n))
+        pts = np.array([[p[0], p[1]] for p in pend])
+        ok = self._point_free(pts)
+        kept = [p for p, k in zip(pend, ok, strict=True) if k]
+        if not kept:
+            return [], np.zeros((0, self.n))
+        return kept, self._solve(pts[ok])
+
+    def _apply_pending(self) -> None:
+        """Solve G(z, .) exactly at every pending bin's point (one batched solve) and add
+        the bins: side 0 uncensored (ln u, tau), +1/-1 censored at that level."""
+        self._apply_pending_adc()
+        pend, rows = self._solve_pending(self._pending)
+        self._pending = []
+        one = np.ones(1)
+        for (x, y, level, tau, side), row in zip(pend, rows, strict=True):
+            r2 = row[None, :]
+            if side == 0:
+                w = 1.0 / (tau * tau)
+                _accumulate(r2, one, level, w, self.S1, self.S2)
+                self._obs.append((x, y, level, w))
+                self.W += w
+            else:
+                _censored_update(r2, one, self.l_mid, level, tau, side, self.Lc)
+                self._cens_obs.append((x, y, level, tau, float(side)))
+                self.n_censored += 1
+
+    def _apply_pending_adc(self) -> None:
+        """Solve G(z, .) at every pending ADC bin's point and add its ADC log-likelihood."""
+        pend, self._pending_adc = self._pending_adc, []
+        if self._adc is None:
+            return
+        pend, rows = self._solve_pending(pend)
+        x0, dx, tab = self._adc[0], self._adc[1], self._adc[2]
+        grid = x0 + dx * np.arange(tab.size)
+        for (x, y, n_u, mean, k_sat), row in zip(pend, rows, strict=True):
+            self._adc_obs.append((x, y, n_u, mean, k_sat))
+            # the bin's ADC log-likelihood as a function of x = ln(c G) on the table's grid,
+            # then one interpolation per node and strength cell
+            lltab = np.ascontiguousarray(
+                self._adc_loglik(grid, np.zeros(1), [self._adc_obs[-1]])[0]
+            )
+            _table_update(row[None, :], self.l_mid, x0, dx, lltab, self.Lc)
+            self.n_censored += 1
+
+    def _process(self) -> None:
+        if not self._queue:
+            return
+        q, self._queue = self._queue, []
+        open_bin: list[tuple[float, float, float, float]] = []
+        cens_bin: list[tuple[float, float, float, float, int]] = []
+        adc_bin: list[tuple[float, float, float]] = []
+        am = self.problem.adc_model if self._adc is not None else None
+        for x, y, u, sigma_u, saturated in q:
+            sat = saturated
+            if not u > 0 or not self._point_free(np.array([[x, y]]))[0]:
+                continue
+            lu = math.log(u)
+            rel = float(sigma_u) / u
+            # Tobit censoring at fixed thresholds below the saturation level and above the
+            # darkest print (a threshold on the reading itself keeps the kept readings
+            # unbiased; near the flat top of the sensor curve they would not be otherwise)
+            sat = bool(sat) or (self._lc_hi is not None and lu >= self._lc_hi)
+            low = not sat and self._lc_lo is not None and lu <= self._lc_lo
+            self.samples_used += 1
+            if sat and am is not None:
+                # near the flat top: the reading's own ADC likelihood (saturated: censored
+                # in ADC at the working range's end), not a censored u
+                adc = (
+                    math.nan
+                    if saturated
+                    else self._adc_sign * float(np.asarray(am.adc_mean(np.array([u])))[0])
+                )
+                if (
+                    adc_bin
+                    and math.hypot(x - adc_bin[0][0], y - adc_bin[0][1]) > self.settings.bin_cm
+                ):
+                    self._flush_adc(adc_bin)
+                    adc_bin = []
+                adc_bin.append((x, y, adc))
+                continue
+            if not sat and not low:
+                if (
+                    open_bin
+                    and math.hypot(x - open_bin[0][0], y - open_bin[0][1]) > self.settings.bin_cm
+                ):
+                    self._flush_bin(open_bin)
+                    open_bin = []
+                open_bin.append((x, y, lu, rel * rel))
+                continue
+            side = 1 if sat else -1
+            if cens_bin and (
+                cens_bin[0][4] != side
+                or math.hypot(x - cens_bin[0][0], y - cens_bin[0][1]) > self.settings.bin_cm
+            ):
+                self._flush_censored(cens_bin)
+                cens_bin = []
+            cens_bin.append((x, y, lu, rel * rel, side))
+        self._flush_bin(open_bin)
+        self._flush_censored(cens_bin)
+        self._flush_adc(adc_bin)
+        self._apply_pending()
+        self._post = None
+        self._refined = None
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        self.pose = pose
+
+    def observe_sample(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, t_s: float
+    ) -> Decision | None:
+        self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
+        self.path_pts.append((float(x), float(y)))
+        self._since_check += 1
+        s = self.settings
+        near = self._last_area < s.near_factor * self.area_tol
+        every = s.check_every_near if near else s.check_every
+        if self._since_check >= every and not self.done:
+            self._since_check = 0
+            self._process()
+            self._last_area = self.region_area()
+            if self._last_area < self.area_tol:
+                self.done = True
+                self.last_reason = "credible region small (mid-leg)"
+                return Decision(done=True, reason=self.last_reason)
+        return None
+
+    def observe_stop(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, n_samples: int
+    ) -> Decision:
+        self.stops.append((float(x), float(y), float(u)))
+        self.pose = (float(x), float(y), self.pose[2])
+        # when the samples taken at the stop already came through observe_sample (the
+        # harness), the average would count them twice; count it only when they did not (the
+        # mission feeds the stop's mean alone): fewer than half of them were observed within
+        # bin_cm of the stop since the last decision (the leg's own samples do not count)
+        r2 = max(self.settings.bin_cm, 2.0) ** 2
+        at_stop = sum(1 for px, py in self.path_pts[self._leg_start :]
+                      if (px - x) ** 2 + (py - y) ** 2 <= r2)
+        if at_stop < max(1, n_samples // 2):
+            n = max(1, int(n_samples))
+            # the stop's sigma_u is already a standard error; model error still applies
+            self._queue.append((float(x), float(y), float(u), float(sigma_u), bool(saturated)))
+            self.samples_used += n - 1
+        self._process()
+        return self._decide()
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        """Measure at the start when nothing was observed yet (``first_stop``), else decide."""
+        self.pose = pose
+        self._process()
+        if self.settings.first_stop and self.samples_used == 0:
+            return Decision(done=False, maneuver=(), reason="measure at the start")
+        return self._decide()
+
+    # -- posterior --------------------------------------------------------------------------
+    def _gauss_part(self) -> tuple[np.ndarray, np.ndarray]:
+        """(log marginal over l of the uncensored part per node, posterior mean of l)."""
+        if self.W <= 0:
+            return np.zeros(self.n), np.full(self.n, 0.5 * (self.l_lo + self.l_hi))
+        out = np.empty(self.n)
+        _gauss_logpost(self.S1, self.S2, self.W, self.l_lo, self.l_hi, out)
+        return out, np.clip(self.S1 / self.W, self.l_lo, self.l_hi)
+
+    def _cell_logmass(self) -> np.ndarray:
+        """(n_strength, n): log of the uncensored likelihood integrated over each l cell
+        (up to a constant), for the censored combination and the strength estimate."""
+        if self.W <= 0:
+            return np.zeros((self.settings.n_strength, self.n))
+        W = self.W
+        mu = self.S1 / W
+        resid = np.maximum(self.S2 - self.S1 * mu, 0.0)
+        z = (self.l_edges[:, None] - mu[None, :]) * math.sqrt(W)
+        c = ndtr(z)
+        mass = np.diff(c, axis=0)
+        # far tails: fall back to the density at the cell centre times its width
+        dens = -0.5 * ((self.l_mid[:, None] - mu[None, :]) ** 2) * W
+        width = self.l_edges[1] - self.l_edges[0]
+        lm = np.where(
+            mass > 1e-280,
+            np.log(np.maximum(mass, 1e-300)),
+            dens + math.log(width * math.sqrt(W / (2 * math.pi))),
+        )
+        return -0.5 * resid[None, :] + lm
+
+    def log_posterior(self) -> np.ndarray:
+        """Unnormalized log posterior over the free nodes (n,), strength integrated out."""
+        self._process()
+        if self.n_censored == 0:
+            return self._gauss_part()[0]
+        out = np.empty(self.n)
+        _censored_logpost(self.S1, self.S2, self.W, self.l_edges, self.Lc, out)
+        return out
+
+    def posterior(self) -> np.ndarray:
+        """Normalized posterior over the free nodes (n,)."""
+        self._process()
+        if self._post is None:
+            lp = self.log_posterior()
+            p = np.exp(lp - lp.max())
+            self._post = p / p.sum()
+        return self._post
+
+    def posterior_grid(self) -> np.ndarray:
+        """The position posterior on the grid (ny, nx), 0 off the free region, sums to 1."""
+        out = np.zeros(self.shape)
+        out[self.fi, self.fj] = self.posterior()
+        return out
+
+    def region_area(self) -> float:
+        """Area (cm^2) of the ``credible`` highest-posterior-density region."""
+        p = self.posterior()
+        return float(hpd_region(p, self.settings.credible).sum()) * self.h * self.h
+
+    def strength_posterior(self) -> tuple[float, float]:
+        """Posterior mean and standard deviation of c."""
+        p = self.posterior()
+        top = p > p.max() * 1e-6
+        lm = self._cell_logmass()[:, top] + self.Lc[:, top]
+        lm = lm - lm.max(axis=0, keepdims=True)
+        q = np.exp(lm)
+        q /= q.sum(axis=0, keepdims=True)
+        if self.n_censored == 0 and self.W > 0:
+            lmean = self._gauss_part()[1][top]
+            lvar = np.full(lmean.shape, 1.0 / self.W)
+        else:
+            lmean = q.T @ self.l_mid
+            lvar = q.T @ (self.l_mid**2) - lmean**2
+        cm = np.exp(lmean + 0.5 * lvar)
+        c2 = np.exp(2 * lmean + 2 * lvar)
+        w = p[top] / p[top].sum()
+        mean = float(w @ cm)
+        var = float(w @ c2) - mean * mean
+        return mean, math.sqrt(max(var, 0.0))
+
+    def point_estimate(self) -> tuple[float, float]:
+        """The posterior mean over the nodes within ``estimate_radius`` of the MAP node."""
+        p = self.posterior()
+        k = int(np.argmax(p))
+        d2 = np.sum((self.nodes - self.nodes[k]) ** 2, axis=1)
+        near = d2 <= self.settings.estimate_radius**2
+        w = p[near] / p[near].sum()
+        xy = w @ self.nodes[near]
+        return float(xy[0]), float(xy[1])
+
+    def refine(self) -> tuple[float, float, float, float]:
+        """Sub-grid refinement of the estimate: (x, y, c, sd of ln c).
+
+        The posterior lives on the nodes; a source between nodes is fitted by its nearest
+        node with a biased strength. Around the most probable node, candidate positions on two
+        nested 7 x 7 patterns (spacing h/3, then h/12) are scored by the log-likelihood of all
+        bins (uncensored: ``-1/2 sum w_i (ln u_i - l - ln G(z_i, x))^2``; censored: ``sum
+        log Phi``), maximized over l, with G(., x) from one solve per candidate (reciprocity);
+        the best gives position and strength.
+        """
+        self._process()
+        if self._refined is not None:
+            return self._refined
+        p = self.posterior()
+        k = int(np.argmax(p))
+        cx, cy = float(self.nodes[k, 0]), float(self.nodes[k, 1])
+        if not self._obs or self.W <= 0:
+            self._refined = (cx, cy, math.exp(0.5 * (self.l_lo + self.l_hi)), math.nan)
+            return self._refined
+        obs = np.array(self._obs)
+        zs, lu, w = obs[:, :2], obs[:, 2], obs[:, 3]
+        cens = np.array(self._cens_obs).reshape(-1, 5)  # x, y, level, tau, side
+        best = (-math.inf, cx, cy, 0.0)
+        for step in (self.h / 3.0, self.h / 12.0):
+            offs = np.arange(-3, 4) * step
+            bx, by = best[1], best[2]
+            pts = np.array([[bx + dx, by + dy] for dy in offs for dx in offs])
+            pts = pts[self._point_free(pts)]
+            if not len(pts):
+                break
+            fields = np.concatenate(
+                [
+                    self.problem.green.solve_many(pts[a : a + SOLVE_CHUNK])
+                    for a in range(0, len(pts), SOLVE_CHUNK)
+                ]
+            )
+            for q, f in zip(pts, fields, strict=True):
+                g = bilinear(f, self.h, zs)
+                if np.any(g <= 0):
+                    continue
+                a = lu - np.log(g)
+                ell0 = float(w @ a) / self.W
+                ells = np.clip(ell0 + np.linspace(-0.5, 0.5, 41), self.l_lo, self.l_hi)
+                ll = -0.5 * (float(w @ (a - ell0) ** 2) + self.W * (ells - ell0) ** 2)
+                if self._adc_obs:
+                    adc_pts = np.array([[o[0], o[1]] for o in self._adc_obs])
+                    ga = np.log(np.maximum(bilinear(f, self.h, adc_pts), _TINY))
+                    ll = ll + self._adc_loglik(ga, ells)
+                if len(cens):
+                    gc = np.log(np.maximum(bilinear(f, self.h, cens[:, :2]), _TINY))
+                    zc = cens[:, 4][None, :] * (ells[:, None] + gc[None, :] - cens[:, 2][None, :])
+                    ll = ll + log_ndtr(zc / cens[:, 3][None, :]).sum(axis=1)
+                j = int(np.argmax(ll))
+                if ll[j] > best[0]:
+                    best = (float(ll[j]), float(q[0]), float(q[1]), float(ells[j]))
+        if not math.isfinite(best[0]):
+            self._refined = (cx, cy, math.exp(0.5 * (self.l_lo + self.l_hi)), math.nan)
+        else:
+            self._refined = (best[1], best[2], math.exp(best[3]), 1.0 / math.sqrt(self.W))
+        return self._refined
+
+    # -- decisions --------------------------------------------------------------------------
+    def _decide(self) -> Decision:
+        s = self.settings
+        if self.done:
+            return Decision(done=True, reason=self.last_reason)
+        area = self.region_area()
+        self._last_area = area
+        if area < self.area_tol:
+            self.done = True
+            self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
+            return Decision(done=True, reason=self.last_reason)
+        if len(self.stops) >= s.max_stops:
+            self.done = True
+            self.last_reason = f"budget: {len(self.stops)} stops"
+            return Decision(done=True, reason=self.last_reason)
+        self._leg_start = len(self.path_pts)
+        self._since_check = 0
+        tgt, why = self.next_target()
+        if tgt is None:
+            self.done = True
+            self.last_reason = why
+            return Decision(done=True, reason=why)
+        return Decision(done=False, target=tgt, reason=why)
+
+    def travel_times(self) -> np.ndarray:
+        """Proxy travel time (s) from the current pose to each candidate (m,)."""
+        s = self.settings
+        x, y, th = self.pose
+        geo = self.geo.from_point((x, y))
+        ci = np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64)
+        cj = np.rint(self.cand_xy[:, 0] / self.h).astype(np.int64)
+        dist = geo[ci, cj]
+        bearing = np.arctan2(self.cand_xy[:, 1] - y, self.cand_xy[:, 0] - x)
+        turn = np.abs((bearing - th + np.pi) % (2 * np.pi) - np.pi)
+        return (
+            dist + 0.5 * self.problem.turning_radius * turn
+        ) / self.problem.speed + s.stop_time_s
+
+    def hypotheses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior's representative hypotheses for planning: ``n_hypotheses``
+        systematic draws from the posterior over the nodes (duplicates merged), so that a
+        broad posterior (a ring after one reading) is represented across its whole extent
+        rather than by its heaviest few nodes. Returns (node indices (K,), weights (K,))."""
+        p = self.posterior()
+        k = min(self.settings.n_hypotheses, self.n)
+        c = np.cumsum(p)
+        idx = np.searchsorted(c, (np.arange(k) + 0.5) / k * c[-1])
+        nodes, count = np.unique(np.minimum(idx, self.n - 1), return_counts=True)
+        return nodes, count / count.sum()
+
+    def legs(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """The leg from the car to every candidate along the 8-connected geodesic on the
+        reachable mask, cut into the posterior's ``bin_cm`` bins: (distances (m,) cm, per
+        candidate (nodes (P,), bins (P,))), the nodes (indices into the reachable nodes,
+        ``geo.mask`` order, from the car to the candidate) one per bin, and how many bins
+        each stands for (its share of the leg's length / ``bin_cm``)."""
+        g, s = self.geo, self.settings
+        k = g.nearest_node(self.pose[:2])
+        dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
+        fi, fj = self._geo_ij
+        hop = math.hypot(fj[k] * self.h - self.pose[0], fi[k] * self.h - self.pose[1])
+        out: list[tuple[np.ndarray, np.ndarray]] = []
+        for node in self._cand_node:
+            chain: list[int] = []
+            v = int(node)
+            while v >= 0:
+                chain.append(v)
+                if v == k:
+                    break
+                v = int(pred[v])
+            if node < 0 or not np.isfinite(dist[node]) or v != k:
+                out.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
+                continue
+            ch = np.array(chain[::-1], dtype=np.int64)  # from the car to the candidate
+            step = np.empty(ch.size)
+            step[0] = hop
+            step[1:] = dist[ch[1:]] - dist[ch[:-1]]  # each node's step from its predecessor
+            b = np.floor((dist[ch] + hop) / s.bin_cm).astype(np.int64)
+            first = np.concatenate([[True], b[1:] != b[:-1]])
+            bins = np.add.reduceat(step, np.flatnonzero(first)) / s.bin_cm
+            out.append((ch[first], bins))
+        d = np.where(self._cand_node >= 0, dist[np.maximum(self._cand_node, 0)] + hop, np.inf)
+        return d, out
+
+    def _hypothesis_rows(self, hyp: np.ndarray) -> np.ndarray:
+        """G(x_k, .) at the reachable nodes for hypothesis nodes ``hyp`` (free-node indices):
+        (K, n_reach) float32, one solve per node not seen before (by reciprocity, the
+        reading at any point z of a leg under hypothesis x_k is ``c G(x_k, z)``; cached)."""
+        missing = [int(k) for k in hyp if int(k) not in self._hrows]
+        fi, fj = self._geo_ij
+        for a in range(0, len(missing), SOLVE_CHUNK):
+            ks = missing[a : a + SOLVE_CHUNK]
+            fields = self.problem.green.solve_many(self.nodes[ks])
+            for k, f in zip(ks, fields, strict=True):
+                self._hrows[k] = np.asarray(f[fi, fj], dtype=np.float32)
+        for k in hyp:
+            self._hrows.move_to_end(int(k))
+        while len(self._hrows) > max(self.settings.row_cache, 2 * len(hyp)):
+            self._hrows.popitem(last=False)
+        return np.stack([self._hrows[int(k)] for k in hyp])
+
+    def leg_information(
+        self, legs: list[tuple[np.ndarray, np.ndarray]] | None = None
+    ) -> np.ndarray:
+        """Expected information gain (nats) of each candidate's whole leg (m,): the samples
+        taken on the way and the stop at its end, jointly.
+
+        The readings of a leg given a hypothesis (a node x, its fitted ln c) are Gaussian:
+        one per ``bin_cm`` bin of the leg (the posterior's own bins, each the mean of
+        ``bin_cm / (speed / sample_rate_hz)`` samples, plus a model error that does not
+        average) and, at the end, the stop's mean of ``stop_samples`` samples; their means
+        are ``c G(x, z)`` at the leg's nodes z (exact fields of the hypotheses, by
+        reciprocity), in ADC with an ``adc_model`` (clipped at the saturation level, the
+        variance from the curve's slope), else in ln u (clipped at the censoring levels).
+        The mutual information between the hypothesis mixture and that vector has no closed
+        form; :func:`pairwise_information` bounds it from below. Unlike a sum of per-point
+        gains it saturates at the hypotheses' entropy: a long leg through ground that
+        repeats what is known is worth little more than a short one, so its time counts."""
+        s = self.settings
+        m = self.cand_xy.shape[0]
+        if legs is None:
+            legs = self.legs()[1]
+        hyp, w = self.hypotheses()
+        if self.W > 0:
+            lmean = self._gauss_part()[1][hyp]
+            lvar = 1.0 / self.W
+        else:
+            lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
+            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
+        ends = self._cand_node
+        used = np.unique(np.concatenate([ends[ends >= 0], *[nd for nd, _ in legs]]))
+        pos = np.full(self._geo_ij[0].size, -1, dtype=np.int64)  # reachable node -> row
+        pos[used] = np.arange(used.size)
+        rows = self._hypothesis_rows(hyp)[:, used]  # (K, nodes on the legs)
+        lng = np.log(np.maximum(rows, _TINY)).T + lmean[None, :]  # (nodes, K) ln u
+        n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
+        if self._adc is not None:
+            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+            grid = x0 + dx * np.arange(tab.size)
+            f = np.minimum(np.interp(lng, grid, tab), adc_sat)
+            var_model = (np.interp(lng, grid, slope) ** 2 @ w) * (model_rel**2 + lvar)
+            noise = sigma * sigma
+        else:
+            tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
+            hi = self._lc_hi if self._lc_hi is not None else math.inf
+            lo = self._lc_lo if self._lc_lo is not None else -math.inf
+            f = np.clip(lng, lo, hi)
+            var_model = np.full(lng.shape[0], s.model_error**2 + lvar)
+            noise = tau_s**2
+        var_move = noise / n_bin + var_model  # one bin while driving, per node
+        var_stop = noise / s.stop_samples + var_model
+        out = np.zeros(m)
+        for c in range(m):
+            end = int(self._cand_node[c])
+            if end < 0:
+                continue
+            nodes, bins = legs[c]
+            end, nodes = int(pos[end]), pos[nodes]
+            if s.leg_samples and nodes.size:
+                pts = np.append(nodes, end)
+                prec = np.append(bins / var_move[nodes], 1.0 / var_stop[end])
+            else:
+                pts, prec = np.array([end]), np.array([1.0 / var_stop[end]])
+            out[c] = pairwise_information(f[pts], prec, w)
+        return out
+
+    def next_target(self) -> tuple[tuple[float, float] | None, str]:
+        """The candidate whose leg (samples on the way and the stop at its end) has the
+        largest expected information gain per second, and why."""
+        s = self.settings
+        if self.cand_xy.shape[0] == 0:
+            return None, "no candidate targets"
+        tt = self.travel_times()
+        x, y, _ = self.pose
+        near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
+        ok = np.isfinite(tt) & ~near
+        if not ok.any():
+            return None, "no reachable candidate"
+        ig = self.leg_information()
+        rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
+        if self.problem.travel_time is not None:
+            # re-rank the best few by the planner's travel time; targets it cannot reach
+            # (inf) drop out, and the next few are tried
+            order = np.argsort(rate)[::-1]
+            order = order[np.isfinite(rate[order])]
+            b = int(order[0])
+            for k0 in range(0, order.size, s.rerank):
+                best = order[k0 : k0 + s.rerank]
+                t2 = np.asarray(
+                    self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float
+                )
+                if not np.isfinite(t2).any():
+                    continue
+                r2 = np.where(np.isfinite(t2), ig[best] / (t2 + s.stop_time_s) ** s.time_exponent,
+                              -np.inf)
+                b = int(best[int(np.argmax(r2))])
+                break
+        else:
+            b = int(np.argmax(rate))
+        tx, ty = self.cand_xy[b]
+        return (float(tx), float(ty)), f"max info gain/s: {ig[b]:.2f} nats in {tt[b]:.1f} s"
+
+    def estimate(self) -> Estimate:
+        self._process()
+        c, c_sd = self.strength_posterior()
+        position = self.point_estimate()
+        if self.settings.refine:
+            rx, ry, rc, rsd = self.refine()
+            position = (rx, ry)
+            if math.isfinite(rsd):
+                c, c_sd = rc, math.hypot(c_sd, rc * rsd)
+        p = self.posterior()
+        region = hpd_region(p, self.settings.credible)
+        rg = np.zeros(self.shape, dtype=bool)
+        rg[self.fi, self.fj] = region
+        return Estimate(
+            position=position,
+            strength=c,
+            region_area=float(region.sum()) * self.h * self.h,
+            stops=len(self.stops),
+            samples_used=self.samples_used,
+            field=self.posterior_grid(),
+            field_kind="posterior",
+            strength_std=c_sd,
+            region=rg,
+        )

@@ -1,0 +1,234 @@
+"""Algorithm 2 of the paper: gradient ascent with bang-bang steering, as written.
+
+States (each ends with a stop measurement):
+
+* ``explore``: while the reading ``I_{k,1} < I_min``, the next z_{k+1,1} is the reachable node
+  nearest to z_k at least ``d`` from every earlier exploration point (ties within 1.5 cm
+  broken by the smallest turn from the current heading);
+* ``probe``: at a strong enough z_{k,1}, two local samples: "a little in reverse" (straight,
+  ``probe`` cm) to z_{k,2}, then "a little forward and to the side" (full lock, ``probe`` cm,
+  to the side that stays reachable) to z_{k,3}; the plane through the three readings gives
+  the linear gradient approximation;
+* ``step``: of the six bang-bang actions (full left, straight, full right; forward and
+  reverse; ``step`` cm each), the one whose displacement points nearest to the gradient
+  (among those that stay reachable); its end point is z_{k+1,1}.
+
+Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is that point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate, Primitive
+from groundstation.planning.discovery.common import (
+    integrate_primitive,
+    node_xy,
+    primitive_free,
+    reachable_mask,
+)
+from groundstation.planning.discovery.settings import GradientSettings
+
+__all__ = ["Gradient", "bang_bang_actions", "plane_gradient"]
+
+
+def plane_gradient(points: np.ndarray, values: np.ndarray) -> np.ndarray | None:
+    """Gradient (2,) of the plane through three points (3, 2) cm with ``values`` (3,) (units
+    of u per cm); None when the points are (nearly) collinear."""
+    p = np.asarray(points, dtype=float)
+    a = p[1:] - p[0]
+    b = np.asarray(values, dtype=float)[1:] - float(values[0])
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    if abs(det) < 1e-6 * max(1e-12, float(np.sum(a * a))):
+        return None
+    return np.asarray(np.linalg.solve(a, b), dtype=float)
+
+
+def bang_bang_actions(turning_radius: float, step: float) -> tuple[Primitive, ...]:
+    """The six actions of the bang-bang principle: curvature -1/rho, 0, +1/rho, forward and
+    reverse, each ``step`` cm."""
+    k = 1.0 / turning_radius
+    return tuple(Primitive(c, s, step) for s in (1, -1) for c in (k, 0.0, -k))
+
+
+class Gradient:
+    """Algorithm 2 as a strategy (see :mod:`groundstation.planning.discovery.api`)."""
+
+    name = "gradient"
+
+    def __init__(self, problem: DiscoveryProblem, settings: GradientSettings):
+        self.problem = problem
+        self.settings = settings
+        self.h = float(problem.h)
+        self.free = np.asarray(problem.free, dtype=bool)
+        self.reachable = reachable_mask(problem)
+        self.X, self.Y = node_xy(self.free.shape, self.h)
+        s = settings
+        usat = problem.u_saturation
+        if s.i_max is not None:
+            self.i_max = float(s.i_max)
+        elif usat is not None:
+            self.i_max = float(usat)
+        else:
+            self.i_max = s.i_max_fallback * problem.strength
+        if s.i_min is not None:
+            self.i_min = float(s.i_min)
+        else:
+            self.i_min = s.i_min_fraction * (usat if usat is not None else self.i_max)
+        self.pose = problem.start
+        self.state = "start"
+        self.explore_points: list[tuple[float, float]] = []
+        self.stops: list[tuple[float, float, float, str]] = []  # x, y, u, state
+        self.gradients: list[tuple[float, float, float, float]] = []  # x, y, gx, gy
+        self._probe: list[tuple[float, float, float]] = []
+        self._pending: Primitive | None = None
+        self.final: tuple[float, float] | None = None
+        self.samples = 0
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        self.pose = pose
+        self.state = "measure1"
+        return Decision(done=False, maneuver=(), reason="z_1,1: measure at the start")
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        self.pose = pose
+        self._pending = None
+
+    def observe_sample(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, t_s: float
+    ) -> Decision | None:
+        """Algorithm 2 uses only the stops; samples along the path are ignored."""
+        return None
+
+    def _update_pose(self, x: float, y: float) -> None:
+        """Dead-reckon the heading of a maneuver the mission did not report a pose for."""
+        if self._pending is not None:
+            th = integrate_primitive(self.pose, self._pending)[2]
+            self.pose = (x, y, th)
+            self._pending = None
+        else:
+            px, py, th = self.pose
+            if math.hypot(x - px, y - py) > 1.0 and self.state == "explore":
+                th = math.atan2(y - py, x - px)
+            self.pose = (x, y, th)
+
+    def observe_stop(
+        self, x: float, y: float, u: float, sigma_u: float, saturated: bool, n_samples: int
+    ) -> Decision:
+        s = self.settings
+        x, y, u = float(x), float(y), float(u)
+        self.samples += int(n_samples)
+        self._update_pose(x, y)
+        self.stops.append((x, y, u, self.state))
+        if len(self.stops) >= s.max_stops:
+            self.final = (x, y)
+            return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
+        if self.state in ("measure1", "explore", "step"):
+            if u >= self.i_max or (
+                saturated
+                and self.problem.u_saturation is not None
+                and self.i_max >= self.problem.u_saturation
+            ):
+                self.final = (x, y)
+                return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
+            if u < self.i_min:
+                self.explore_points.append((x, y))
+                return self._explore()
+            self._probe = [(x, y, u)]
+            k = 1.0 / self.problem.turning_radius
+            first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
+            if first is None:  # no room to back up: explore instead
+                self.explore_points.append((x, y))
+                return self._explore()
+            self.state = "probe2"
+            self._pending = first
+            return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
+        if self.state == "probe2":
+            self._probe.append((x, y, u))
+            k = 1.0 / self.problem.turning_radius
+            side = self._first_free([Primitive(c, d, s.probe) for d in (1, -1) for c in (k, -k)])
+            if side is None:  # boxed in: explore instead
+                self.explore_points.append(self._probe[0][:2])
+                return self._explore()
+            prim = side
+            self.state = "probe3"
+            self._pending = prim
+            return Decision(done=False, maneuver=(prim,), reason="z_k,3: forward and to the side")
+        if self.state == "probe3":
+            self._probe.append((x, y, u))
+            pts = np.array([p[:2] for p in self._probe])
+            vals = np.array([p[2] for p in self._probe])
+            g = plane_gradient(pts, vals)
+            x1, y1 = self._probe[0][:2]
+            if g is None or not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
+                g = np.array([math.cos(self.pose[2]), math.sin(self.pose[2])])
+            self.gradients.append((x1, y1, float(g[0]), float(g[1])))
+            step = self._best_action(g)
+            if step is None:
+                self.final = (x, y)
+                return Decision(done=True, reason="no bang-bang action stays reachable")
+            self.state = "step"
+            self._pending = step
+            return Decision(done=False, maneuver=(step,), reason="bang-bang step up the gradient")
+        raise RuntimeError(f"observe_stop in state {self.state!r}")
+
+    def _first_free(self, prims: list[Primitive]) -> Primitive | None:
+        """The first of ``prims`` whose arc from the current pose stays reachable."""
+        for p in prims:
+            if primitive_free(self.reachable, self.h, self.pose, p):
+                return p
+        return None
+
+    def _best_action(self, g: np.ndarray) -> Primitive | None:
+        """The bang-bang action whose displacement is nearest in direction to ``g``."""
+        gdir = math.atan2(float(g[1]), float(g[0]))
+        best: tuple[float, Primitive] | None = None
+        for prim in bang_bang_actions(self.problem.turning_radius, self.settings.step):
+            if not primitive_free(self.reachable, self.h, self.pose, prim):
+                continue
+            ex, ey, _ = integrate_primitive(self.pose, prim)
+            ang = math.atan2(ey - self.pose[1], ex - self.pose[0])
+            dev = abs((ang - gdir + math.pi) % (2 * math.pi) - math.pi)
+            if best is None or dev < best[0]:
+                best = (dev, prim)
+        return None if best is None else best[1]
+
+    def _explore(self) -> Decision:
+        s = self.settings
+        self.state = "explore"
+        x, y, th = self.pose
+        far = np.ones(self.free.shape, dtype=bool)
+        for p in self.explore_points:
+            far &= (self.X - p[0]) ** 2 + (self.Y - p[1]) ** 2 >= s.d * s.d
+        cand = self.reachable & far
+        if not cand.any():
+            self.final = (x, y)
+            return Decision(done=True, reason="nothing left to explore")
+        dist = np.hypot(self.X - x, self.Y - y)
+        dmin = float(dist[cand].min())
+        ties = cand & (dist <= dmin + 1.5)
+        turn = np.abs((np.arctan2(self.Y - y, self.X - x) - th + np.pi) % (2 * np.pi) - np.pi)
+        score = np.where(ties, -turn, -np.inf)
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        return Decision(
+            done=False,
+            target=(float(self.X[i, j]), float(self.Y[i, j])),
+            reason="explore: weak signal",
+        )
+
+    def estimate(self) -> Estimate:
+        pos = (
+            self.final
+            if self.final is not None
+            else ((self.stops[-1][0], self.stops[-1][1]) if self.stops else self.pose[:2])
+        )
+        n_stops = len(self.stops)
+        return Estimate(
+            position=(float(pos[0]), float(pos[1])),
+            strength=float(self.problem.strength),
+            region_area=math.nan,
+            stops=n_stops,
+            samples_used=self.samples,
+        )

@@ -1,0 +1,409 @@
+"""Optimal paths (16)-(17): follow the characteristics of the value function from a start pose.
+
+From the start pose the car drives forward with an arc-length step ``ds``; at each step the
+steering is ``theta' = -sign(phi_theta) / rho`` (16), where ``phi`` and ``phi_theta`` come from
+the cubic (Catmull-Rom, tricubic) interpolant of the grid values. The sign is evaluated as
+the best of the three bang-bang/straight moves over the step: the move (exact arc or
+segment of length ``ds``) whose end pose has the least interpolated ``phi``. This is (16) with
+``sign(phi_theta)`` taken from a centred difference of the interpolant over the step, and it
+chooses "straight" on singular arcs where ``phi_theta`` vanishes, so that the path does not
+chatter. Near obstacles, where the 4 x 4 x 4 cubic stencil touches unreached nodes, the
+interpolation falls back to trilinear.
+
+Near the unreachable region (obstacles, and poses that cannot avoid them) the follower is
+kept on the solver's reachable set: moves whose end lies nearest to a reached node are
+preferred, and phi is extended by a barrier (:func:`extended_phi`) over the first unreached
+layers so that its gradient pushes away from them. The path is integrated with step h
+first; if it does not arrive, with h/4, then with h/4 on the barrier alone; an arrival must
+keep a positive clearance (see ``extract_path``).
+
+Terminal phase: the value function is solved for a small disk around the target. Once within
+``finish_radius`` (2 rho) of the target the exact shortest forward path to the point (turn,
+then straight: CS) is tried from the current pose; if it is collision-free on the free mask and
+not longer than the remaining value plus a slack, it is appended and the path ends on the
+target exactly. Otherwise the characteristics are followed until within ``tol``.
+
+Poses are (x cm, y cm, theta rad). Pure: numpy and numba.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from groundstation.planning.hj import ValueFunction, _cell, _trilinear
+
+__all__ = ["Path", "PathSettings", "cs_to_point", "extract_path", "value_cubic"]
+
+
+@dataclass(frozen=True)
+class PathSettings:
+    """Settings of the path integration.
+
+    Attributes:
+        step: arc-length step ds, cm; ``None`` = the grid spacing h (measured: steps of h
+            follow the solver's reachable set past convex obstacle corners, steps of h/4
+            slid off it there).
+        tol: the path has reached the target when within this distance, cm.
+        finish_radius: distance from the target within which the exact CS completion is
+            tried, cm; ``None`` = 2 rho.
+        max_length_factor: give up after this many times phi(start) (plus 50 cm).
+    """
+
+    step: float | None = None
+    tol: float = 1.0
+    finish_radius: float | None = None
+    max_length_factor: float = 3.0
+
+    def __post_init__(self) -> None:
+        if (self.step is not None and not self.step > 0) or not self.tol > 0:
+            raise ValueError("step and tol must be > 0")
+
+
+@dataclass(frozen=True)
+class Path:
+    """A path from a start pose.
+
+    Attributes:
+        poses: (N, 3) float: x cm, y cm, theta rad, spaced ``step`` cm along the path (the
+            exact CS completion, if used, is sampled at about the same spacing).
+        length: arc length, cm.
+        value: phi at the start pose (trilinear), cm; ``big`` if unreached.
+        min_clearance: least clearance along the poses, cm (exact geometric distance when an
+            arena was given, else the distance to the nearest non-free node), ``inf`` if the
+            path has no poses.
+        reached: whether the path ends within ``tol`` of the target.
+    """
+
+    poses: np.ndarray
+    length: float
+    value: float
+    min_clearance: float
+    reached: bool
+
+
+@njit(cache=True)
+def _trilinear_renorm(phi, h, dth, x, y, th, big, strict=True):
+    """Trilinear interpolation renormalized over the reached nodes of the cell; ``big`` when
+    none is reached or (``strict``) when the node nearest to the point is unreached."""
+    inside, i0, j0, k0, tx, ty, tt = _cell(phi.shape, h, dth, x, y, th)
+    if not inside:
+        return big
+    ntheta = phi.shape[0]
+    kn = (k0 + 1) % ntheta if tt >= 0.5 else k0
+    jn = j0 + 1 if tx >= 0.5 else j0
+    iN = i0 + 1 if ty >= 0.5 else i0
+    if strict and phi[kn, iN, jn] >= 0.5 * big:
+        return big
+    num = 0.0
+    den = 0.0
+    for dk in range(2):
+        kk = k0 if dk == 0 else (k0 + 1) % ntheta
+        wk = 1.0 - tt if dk == 0 else tt
+        for di in range(2):
+            wi = 1.0 - ty if di == 0 else ty
+            for dj in range(2):
+                wj = 1.0 - tx if dj == 0 else tx
+                val = phi[kk, i0 + di, j0 + dj]
+                if val < 0.5 * big:
+                    w = wk * wi * wj
+                    num += w * val
+                    den += w
+    if den <= 0.0:
+        return big
+    return num / den
+
+
+@njit(cache=True)
+def _cr_weights(t):  # Catmull-Rom weights for nodes -1, 0, 1, 2
+    t2 = t * t
+    t3 = t2 * t
+    return (0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
+            0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2))
+
+
+@njit(cache=True)
+def _tricubic(phi, h, dth, x, y, th, big):
+    """Tricubic Catmull-Rom interpolation of phi (ntheta, ny, nx), theta periodic; falls
+    back to trilinear where the 64-node stencil leaves the grid or touches unreached nodes."""
+    ntheta, ny, nx = phi.shape
+    fx = x / h
+    fy = y / h
+    j0 = int(math.floor(fx))  # noqa: RUF046 (numba)
+    i0 = int(math.floor(fy))  # noqa: RUF046 (numba)
+    if j0 < 1 or i0 < 1 or j0 + 2 > nx - 1 or i0 + 2 > ny - 1:
+        return _trilinear(phi, h, dth, x, y, th, big)
+    tx = fx - j0
+    ty = fy - i0
+    ft = th / dth
+    k0 = int(math.floor(ft))  # noqa: RUF046 (numba)
+    tt = ft - k0
+    wx = _cr_weights(tx)
+    wy = _cr_weights(ty)
+    wt = _cr_weights(tt)
+    v = 0.0
+    for a in range(4):
+        kk = (k0 - 1 + a) % ntheta
+        for b in range(4):
+            ii = i0 - 1 + b
+            for c in range(4):
+                val = phi[kk, ii, j0 - 1 + c]
+                if val >= 0.5 * big:
+                    return _trilinear(phi, h, dth, x, y, th, big)
+                v += wt[a] * wy[b] * wx[c] * val
+    return v
+
+
+def value_cubic(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
+    """phi at poses (m, 3) by tricubic interpolation (trilinear near unreached nodes): (m,)."""
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    return np.array([_tricubic(vf.phi, vf.h, vf.dtheta, q[0], q[1], q[2], vf.big) for q in p])
+
+
+_EXT_CACHE: dict[int, tuple[ValueFunction, np.ndarray]] = {}
+
+
+def extended_phi(vf: ValueFunction, penalty: float | None = None, layers: int = 3) -> np.ndarray:
+    """phi (ntheta, ny, nx) with a barrier: each of the first ``layers`` layers of unreached
+    nodes around the reached set gets the least reached neighbour value (in x, y or theta)
+    plus ``penalty`` (default 5 h), so that the interpolated value rises steeply into the
+    region from which the target cannot be reached and a path following it is pushed away
+    from there instead of sliding in. Cached per value function (read-only result)."""
+    key = id(vf)
+    hit = _EXT_CACHE.get(key)
+    if hit is not None and hit[0] is vf:
+        return hit[1]
+    pen = 5.0 * vf.h if penalty is None else penalty
+    big = vf.big
+    phi = np.array(vf.phi, dtype=float)
+    for _ in range(layers):
+        reached = phi < 0.5 * big
+        best = np.full(phi.shape, np.inf)
+        for axis in (0, 1, 2):
+            for shift in (1, -1):
+                if axis == 0:
+                    nb = np.roll(phi, shift, axis=0)
+                    ok = np.roll(reached, shift, axis=0)
+                else:
+                    nb = np.full(phi.shape, big)
+                    ok = np.zeros(phi.shape, dtype=bool)
+                    src = [slice(None)] * 3
+                    dst = [slice(None)] * 3
+                    if shift == 1:
+                        src[axis], dst[axis] = slice(0, -1), slice(1, None)
+                    else:
+                        src[axis], dst[axis] = slice(1, None), slice(0, -1)
+                    nb[tuple(dst)] = phi[tuple(src)]
+                    ok[tuple(dst)] = reached[tuple(src)]
+                best = np.where(ok & (nb < best), nb, best)
+        grow = ~reached & np.isfinite(best)
+        phi[grow] = best[grow] + pen
+    phi.setflags(write=False)
+    if len(_EXT_CACHE) > 8:
+        _EXT_CACHE.clear()
+    _EXT_CACHE[key] = (vf, phi)
+    return phi
+
+
+def _move(x: float, y: float, th: float, u: int, ds: float, rho: float) -> tuple[float, float, float]:
+    """Exact motion over arc length ds with steering u in {-1, 0, 1} (right, straight, left)."""
+    if u == 0:
+        return x + ds * math.cos(th), y + ds * math.sin(th), th
+    th2 = th + u * ds / rho
+    return (x + u * rho * (math.sin(th2) - math.sin(th)),
+            y - u * rho * (math.cos(th2) - math.cos(th)), th2)
+
+
+def cs_to_point(pose: tuple[float, float, float], target: tuple[float, float], rho: float
+                ) -> tuple[float, int, float] | None:
+    """The shorter CS path (turn at radius rho, then straight) from ``pose`` to the point.
+
+    Returns (length cm, turn side +1 left / -1 right, turned angle rad), or None if the target
+    lies inside both turning circles."""
+    x, y, th = pose
+    dx, dy = target[0] - x, target[1] - y
+    lx = math.cos(th) * dx + math.sin(th) * dy
+    ly = -math.sin(th) * dx + math.cos(th) * dy
+    best: tuple[float, int, float] | None = None
+    for side in (1, -1):
+        yy = side * ly
+        dc = math.hypot(lx, yy - rho)
+        if dc < rho:
+            continue
+        straight = math.sqrt(max(dc * dc - rho * rho, 0.0))
+        psi = math.atan2(yy - rho, lx) - math.acos(min(rho / dc, 1.0))
+        alpha = (psi + math.pi / 2) % (2 * math.pi)
+        length = rho * alpha + straight
+        if best is None or length < best[0]:
+            best = (length, side, alpha)
+    return best
+
+
+def _sample_cs(pose: tuple[float, float, float], target: tuple[float, float], rho: float,
+               side: int, alpha: float, ds: float) -> np.ndarray:
+    """Poses (n, 3) along the CS path every ~ds cm, ending exactly on the target."""
+    x, y, th = pose
+    out = []
+    n_arc = max(math.ceil(rho * alpha / ds), 1) if alpha > 1e-12 else 0
+    for q in range(1, n_arc + 1):
+        out.append(_move(x, y, th, side, rho * alpha * q / n_arc, rho))
+    if n_arc:
+        x, y, th = out[-1]
+    d = math.hypot(target[0] - x, target[1] - y)
+    n_s = max(math.ceil(d / ds), 1)
+    for q in range(1, n_s + 1):
+        out.append((x + d * q / n_s * math.cos(th), y + d * q / n_s * math.sin(th), th))
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def _free_at(free: np.ndarray, h: float, pts: np.ndarray) -> bool:
+    """All points (n, 2) have their 4 surrounding grid nodes free."""
+    ny, nx = free.shape
+    fx, fy = pts[:, 0] / h, pts[:, 1] / h
+    j0, i0 = np.floor(fx).astype(int), np.floor(fy).astype(int)
+    if (j0 < 0).any() or (i0 < 0).any() or (j0 + 1 >= nx).any() or (i0 + 1 >= ny).any():
+        return False
+    return bool((free[i0, j0] & free[i0 + 1, j0] & free[i0, j0 + 1] & free[i0 + 1, j0 + 1]).all())
+
+
+def extract_path(
+    vf: ValueFunction,
+    start: tuple[float, float, float],
+    settings: PathSettings | None = None,
+    clearance: object | None = None,
+) -> Path:
+    """The optimal path from ``start`` = (x cm, y cm, theta rad) to ``vf.target``.
+
+    Args:
+        vf: a solved value function.
+        start: start pose.
+        settings: integration settings.
+        clearance: optional callable ``points (n, 2) -> clearance (n,)`` cm (e.g.
+            ``functools.partial(groundstation.planning.arena.clearance_at, arena)``) for the exact
+            minimum clearance; without it the distance to the nearest non-free node is used.
+    """
+    st = settings or PathSettings()
+    rho = vf.settings.rho
+    ds = st.step if st.step is not None else vf.h
+    tgt = vf.target
+    big = vf.big
+    finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
+    x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
+    v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
+    phi_e = extended_phi(vf)
+
+    def integrate(ds: float, x: float, y: float, th: float, strict: bool
+                  ) -> tuple[list[tuple[float, float, float]], bool]:
+        poses: list[tuple[float, float, float]] = [(x, y, th)]
+        reached = False
+        if v0 < 0.5 * big:
+            max_steps = int((st.max_length_factor * v0 + 50.0) / ds) + 1
+            for _ in range(max_steps):
+                d = math.hypot(tgt[0] - x, tgt[1] - y)
+                if d <= st.tol:
+                    reached = True
+                    break
+                if d <= finish:
+                    remaining = _tricubic(phi_e, vf.h, vf.dtheta, x, y, th, big)
+                    cs = cs_to_point((x, y, th), tgt, rho)
+                    if cs is not None and cs[0] <= remaining + max(1.0, 0.05 * remaining):
+                        seg = _sample_cs((x, y, th), tgt, rho, cs[1], cs[2], ds)
+                        if _free_at(vf.free, vf.h, seg[:, :2]):
+                            poses.extend((float(q[0]), float(q[1]), float(q[2])) for q in seg)
+                            reached = True
+                            break
+                # moves whose end pose has a reached nearest node come first (the solver's own
+                # state constraint); among them, the least tricubic value of the barrier-extended
+                # phi. If no move of length ds qualifies, moves of ds/4 are tried; without any,
+                # the least extended value (grazing an obstacle).
+                best: tuple[float, float, float, float] | None = None
+                best_rank = 2
+                for step in (ds, 0.25 * ds):
+                    for u in (0, 1, -1):  # straight first: ties go straight (singular arcs)
+                        nx_, ny_, nt_ = _move(x, y, th, u, step, rho)
+                        nt_ %= 2 * math.pi
+                        val = _tricubic(phi_e, vf.h, vf.dtheta, nx_, ny_, nt_, big)
+                        ok = _trilinear_renorm(vf.phi, vf.h, vf.dtheta, nx_, ny_, nt_, big, True)
+                        rank = 0 if (ok < 0.5 * big or not strict) else 1
+                        if rank < best_rank or (rank == best_rank and best is not None
+                                                and val < best[0] - 1e-9):
+                            best = (val, nx_, ny_, nt_)
+                            best_rank = rank
+                    if best_rank == 0:
+                        break
+                assert best is not None
+                if best[0] >= 0.5 * big:
+                    break
+                _, x, y, th = best
+                poses.append((x, y, th))
+            else:
+                reached = math.hypot(tgt[0] - x, tgt[1] - y) <= st.tol
+        return poses, reached
+
+    # Attempts, first success wins: step h with the solver's state constraint first, then
+    # h/4, then h/4 on the barrier alone (measured: each of them alone fails somewhere on the
+    # test arenas, at convex corners). A success must not collide (see ``valid``).
+    def valid(ps: list[tuple[float, float, float]]) -> bool:
+        """With ``clearance``: every pose keeps a positive clearance. Without: no pose lies in
+        a cell whose four nodes are all non-free (grazing the mask's rim is allowed)."""
+        q = np.array(ps, dtype=float)
+        if clearance is not None and callable(clearance):
+            return bool(np.asarray(clearance(q[:, :2]), dtype=float).min() > 0.0)
+        ny, nx = vf.free.shape
+        j = np.clip(np.floor(q[:, 0] / vf.h).astype(int), 0, nx - 2)
+        i = np.clip(np.floor(q[:, 1] / vf.h).astype(int), 0, ny - 2)
+        f = vf.free
+        return bool((f[i, j] | f[i + 1, j] | f[i, j + 1] | f[i + 1, j + 1]).all())
+
+    poses, reached = integrate(ds, x, y, th, True)
+    if v0 < 0.5 * big and not (reached and valid(poses)):
+        for step_, strict_ in ((0.25 * ds, True), (0.25 * ds, False)):
+            poses2, reached2 = integrate(step_, x, y, th, strict_)
+            if reached2 and valid(poses2):
+                poses, reached = poses2, reached2
+                break
+        else:
+            reached = reached and valid(poses)
+    arr = np.array(poses, dtype=float)
+    length = float(_arc_lengths(arr, rho).sum()) if len(arr) > 1 else 0.0
+    if clearance is not None and callable(clearance):
+        cl = np.asarray(clearance(arr[:, :2]), dtype=float)
+        min_cl = float(cl.min()) if cl.size else math.inf
+    else:
+        min_cl = _grid_clearance(vf.free, vf.h, arr[:, :2])
+    return Path(poses=arr, length=length, value=v0, min_clearance=min_cl, reached=reached)
+
+
+def _arc_lengths(poses: np.ndarray, rho: float) -> np.ndarray:
+    """Length of each step between consecutive poses: chord for straight steps, arc for turns
+    (recovered from the chord and the heading change)."""
+    chord = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    dth = np.abs((np.diff(poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        arc = np.where(dth > 1e-12, chord * (dth / 2) / np.sin(dth / 2), chord)
+    return np.asarray(arc)
+
+
+def _grid_clearance(free: np.ndarray, h: float, pts: np.ndarray) -> float:
+    """Distance from the points (n, 2) to the nearest non-free node, cm (brute force over
+    the non-free nodes near the points' bounding box)."""
+    if len(pts) == 0:
+        return math.inf
+    ny, nx = free.shape
+    lo = np.maximum(np.floor(pts.min(axis=0) / h).astype(int) - 20, 0)
+    hi = np.minimum(np.ceil(pts.max(axis=0) / h).astype(int) + 20, [nx - 1, ny - 1])
+    sub = ~free[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+    ii, jj = np.nonzero(sub)
+    if ii.size == 0:
+        return 20.0 * h
+    ox = (jj + lo[0]) * h
+    oy = (ii + lo[1]) * h
+    best = math.inf
+    for q in range(0, len(pts), 256):
+        p = pts[q:q + 256]
+        d2 = (p[:, 0:1] - ox[None]) ** 2 + (p[:, 1:2] - oy[None]) ** 2
+        best = min(best, float(np.sqrt(d2.min())))
+    return best

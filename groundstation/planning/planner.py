@@ -1,0 +1,288 @@
+"""The HJ planner as the mission uses it: value functions (cached per target) and optimal paths
+from the car's current pose.
+
+The value function is :func:`groundstation.planning.hj.solve_value_function` on the free mask inflated
+by the car's footprint (``inflation`` cm, from the tag centre). Paths follow the
+characteristics (16)-(17): from the pose, each step of ``ds`` cm takes the control
+(right, straight, left at curvature ``1/rho``) whose arc of ``probe`` cm lands on the lowest
+value, which is the bang-bang rule ``theta' = -sign(phi_theta) / rho`` evaluated on the
+interpolated value function, until the pose lies within the target disk.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.mission.executive import PathPlan
+from groundstation.planning.arena import Arena, clearance_at, inflate
+from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
+
+__all__ = ["HJPlanner", "PlannerSettings", "trace_path"]
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    h: float = 2.0
+    """Grid spacing of the value function, cm."""
+    dtheta_deg: float = 10.0
+    """Heading spacing, degrees."""
+    rho: float = 15.0
+    """Minimum turning radius used for planning, cm (the car's limit, or a bit more)."""
+    inflation: float = 6.0
+    """Clearance the tag centre keeps from obstacles and walls, cm (the car's corner is at
+    sqrt(3.5^2 + 1.9^2) = 4 cm from it)."""
+    min_passage_nodes: int = 3
+    """Passages of the inflated free region narrower than this many nodes are closed (a
+    morphological opening): the car cannot follow a path through a one-node slot."""
+    ds: float = 0.5
+    """Path step, cm."""
+    probe: float = 2.0
+    """Arc length over which the three controls are compared, cm."""
+    cache: int = 32
+    """Value functions kept (LRU)."""
+
+
+def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
+    """phi at ``poses`` (m, 3): trilinear, or the nearest node's value where the trilinear
+    stencil touches an unreached node (a narrow passage one or two nodes wide, where the
+    interpolation alone would close the way)."""
+    v = vf.value_at(poses)
+    bad = ~(v < 0.5 * vf.big)
+    if np.any(bad):
+        nt, ny, nx = vf.phi.shape
+        q = poses[bad]
+        k = np.round(q[:, 2] / vf.dtheta).astype(np.int64) % nt
+        i = np.clip(np.round(q[:, 1] / vf.h).astype(np.int64), 0, ny - 1)
+        j = np.clip(np.round(q[:, 0] / vf.h).astype(np.int64), 0, nx - 1)
+        v = v.copy()
+        v[bad] = vf.phi[k, i, j]
+    return v
+
+
+def trace_path(vf: ValueFunction, pose: tuple[float, float, float], rho: float,
+               ds: float = 0.5, probe: float = 2.0, max_factor: float = 3.0) -> np.ndarray | None:
+    """The optimal path (n, 3) from ``pose`` to ``vf.target``, or None if unreachable."""
+    x, y, th = pose
+    big = 0.5 * vf.big
+    phi0 = float(_values(vf, np.array([[x, y, th]]))[0])
+    if not phi0 < big:
+        return None
+    tx, ty = vf.target
+    r_t = max(vf.target_radius, 1.0)
+    ks = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) / rho
+    pts = [(x, y, th)]
+    n_max = int(max_factor * phi0 / ds) + 50
+    for _ in range(n_max):
+        if math.hypot(tx - x, ty - y) <= r_t:
+            # inside the target disk: go on straight while that brings the car closer
+            c, sn = math.cos(th), math.sin(th)
+            along = (tx - x) * c + (ty - y) * sn
+            n = int(max(0.0, along) / ds)
+            pts.extend((x + (i + 1) * ds * c, y + (i + 1) * ds * sn, th) for i in range(n))
+            return np.array(pts)
+        k = math.nan
+        # compare the controls' arcs of `probe` cm; closer looks where the passage is narrow
+        for pr in (probe, 0.5 * probe, ds):
+            cand = np.empty((len(ks), 3))
+            for i, kk in enumerate(ks):
+                if kk == 0.0:
+                    cand[i] = (x + pr * math.cos(th), y + pr * math.sin(th), th)
+                else:
+                    t2 = th + kk * pr
+                    cand[i] = (x + (math.sin(t2) - math.sin(th)) / kk,
+                               y - (math.cos(t2) - math.cos(th)) / kk, t2)
+            vals = _values(vf, cand)
+            vals[2] -= 1e-9           # prefer straight on ties (less chatter)
+            j = int(np.argmin(vals))
+            if vals[j] < big:
+                k = float(ks[j])
+                break
+        if math.isnan(k):
+            return None
+        if k == 0.0:
+            x, y = x + ds * math.cos(th), y + ds * math.sin(th)
+        else:
+            t2 = th + k * ds
+            x, y = x + (math.sin(t2) - math.sin(th)) / k, y - (math.cos(t2) - math.cos(th)) / k
+            th = t2
+        pts.append((x, y, th))
+    return None
+
+
+class HJPlanner:
+    """Thread-safe value-function cache and path extraction (see the module docstring)."""
+
+    def __init__(self, arena: Arena, settings: PlannerSettings = PlannerSettings()) -> None:
+        self.arena = arena
+        self.s = settings
+        free = inflate(arena, settings.h, settings.inflation)
+        if settings.min_passage_nodes > 1:
+            from scipy.ndimage import binary_opening
+
+            r = settings.min_passage_nodes // 2
+            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+            free = binary_opening(free, structure=(xx * xx + yy * yy) <= r * r + r)
+        self.free = free
+        self.hj = HJSettings(rho=settings.rho, dtheta_deg=settings.dtheta_deg)
+        self._cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
+        self._lock = threading.Lock()
+        self.solves = 0
+        self.solve_s = 0.0
+        #: where the car can always be driven back to (the start); see :meth:`traps`
+        self.home: tuple[float, float] | None = None
+        self._traps: set[tuple[float, float]] = set()
+
+    def snap(self, target: tuple[float, float]) -> tuple[float, float]:
+        """The free node (inflated mask) nearest to ``target``."""
+        h = self.s.h
+        ny, nx = self.free.shape
+        X, Y = np.meshgrid(np.arange(nx) * h, np.arange(ny) * h)
+        d = np.where(self.free, np.hypot(X - target[0], Y - target[1]), np.inf)
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        return (float(X[i, j]), float(Y[i, j]))
+
+    def prepare(self, target: tuple[float, float]) -> ValueFunction:
+        key = (round(target[0], 1), round(target[1], 1))
+        with self._lock:
+            vf = self._cache.get(key)
+            if vf is not None:
+                self._cache.move_to_end(key)
+                return vf
+        goal = target
+        try:
+            vf = solve_value_function(self.free, self.s.h, goal, self.hj)
+        except ValueError:
+            goal = self.snap(target)      # the target lies too close to an obstacle
+            vf = solve_value_function(self.free, self.s.h, goal, self.hj)
+        with self._lock:
+            self.solves += 1
+            self.solve_s += vf.solve_s
+            self._cache[key] = vf
+            while len(self._cache) > self.s.cache:
+                self._cache.popitem(last=False)
+        return vf
+
+    def extract(self, prepared: ValueFunction, pose: tuple[float, float, float]
+                ) -> PathPlan | None:
+        """The optimal path from ``pose``: :func:`groundstation.planning.paths.extract_path` (the
+        numerics' integrator of (16)-(17)), falling back to :func:`trace_path`."""
+        p: np.ndarray | None = None
+        try:
+            from groundstation.planning.paths import extract_path
+
+            res = extract_path(prepared, pose, clearance=self._clearance)
+            if res.reached and len(res.poses) >= 2:
+                p = np.asarray(res.poses, dtype=float)
+                if math.hypot(p[0, 0] - pose[0], p[0, 1] - pose[1]) > 1e-6:
+                    p = np.vstack([np.asarray(pose, dtype=float)[None, :], p])
+        except ImportError:   # pragma: no cover - older trees
+            p = None
+        if p is None:
+            p = trace_path(prepared, pose, self.s.rho, self.s.ds, self.s.probe)
+        if p is None or len(p) < 2:
+            return None
+        seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
+        clr = clearance_at(self.arena, p[:, :2])
+        return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target)
+
+    def _clearance(self, pts: np.ndarray) -> np.ndarray:
+        """Clearance beyond the planner's inflation less 1.5 cm (> 0: the tag centre may be
+        there; the controller still keeps 4 cm)."""
+        return (clearance_at(self.arena, np.asarray(pts, dtype=float)[:, :2])
+                - (self.s.inflation - 1.5))
+
+    def backoff(self, prepared: ValueFunction, pose: tuple[float, float, float],
+                clearance_min: float = 4.2, two_stage: bool = True
+                ) -> tuple[float, float] | None:
+        """When no forward path exists from ``pose`` (the car faces an obstacle too closely):
+        the reverse arc (curvature, distance cm) after which one does, the cheapest in reverse
+        distance plus remaining value, whose swept points keep ``clearance_min``. If no arc of
+        up to 60 cm helps and ``two_stage``: the straight reverse (0, distance) after which
+        such an arc exists (nose-in in a pocket too narrow to turn in: out straight, then
+        round). None if neither helps."""
+        from groundstation.control.controller import arc_points
+
+        one = self._backoff_arc(prepared, pose, clearance_min)
+        if one is not None or not two_stage:
+            return one
+        for d in np.arange(4.0, 60.1, 4.0):
+            pts = arc_points(pose[0], pose[1], pose[2], 0.0, -float(d) - 7.5, step=1.0)
+            if float(clearance_at(self.arena, pts).min()) < clearance_min:
+                break
+            x1 = pose[0] - float(d) * math.cos(pose[2])
+            y1 = pose[1] - float(d) * math.sin(pose[2])
+            if self._backoff_arc(prepared, (x1, y1, pose[2]), clearance_min) is not None:
+                return (0.0, float(d))
+        return None
+
+    def _backoff_arc(self, prepared: ValueFunction, pose: tuple[float, float, float],
+                     clearance_min: float) -> tuple[float, float] | None:
+        """:meth:`backoff`'s one-arc search."""
+        from groundstation.control.controller import arc_points
+
+        best: tuple[float, float, float] | None = None
+        big = 0.5 * prepared.big
+        for k in (0.0, 1.0 / self.s.rho, -1.0 / self.s.rho):
+            for d in np.arange(4.0, 60.1, 2.0):
+                pts = arc_points(pose[0], pose[1], pose[2], k, -float(d) - 7.5, step=1.0)
+                if float(clearance_at(self.arena, pts).min()) < clearance_min:
+                    break
+                # reachable at d and still a little beyond (the car stops imprecisely)
+                ok = True
+                v = 0.0
+                for dd in (float(d), float(d) + 2.0, float(d) + 4.0):
+                    end = arc_points(pose[0], pose[1], pose[2], k, -dd)[-1]
+                    th = pose[2] - k * dd
+                    v = float(prepared.value_at(np.array([[end[0], end[1], th]]))[0])
+                    if not v < big:
+                        ok = False
+                        break
+                if ok:
+                    cost = float(d) + v
+                    if best is None or cost < best[0]:
+                        best = (cost, k, float(d) + 2.0)
+                    break
+        return None if best is None else (best[1], best[2])
+
+    def traps(self, target: tuple[float, float], plan: PathPlan) -> bool:
+        """Whether arriving at ``target`` along ``plan`` leaves the car with no way out: from
+        the plan's last pose neither a forward path to :attr:`home` nor a reverse maneuver
+        (:meth:`backoff`) after which one exists (e.g. nose up across a pocket too narrow to
+        turn in). Such targets are remembered: :meth:`travel_time` reports them unreachable
+        afterwards. False when no ``home`` is set."""
+        if self.home is None:
+            return False
+        e = plan.poses[-1]
+        pose = (float(e[0]), float(e[1]), float(e[2]))
+        home = self.prepare(self.home)
+        if float(home.value_at(np.array([pose]))[0]) < 0.5 * home.big:
+            return False
+        if self.backoff(home, pose) is not None:
+            return False
+        with self._lock:
+            self._traps.add((round(target[0], 1), round(target[1], 1)))
+        return True
+
+    def travel_time(self, speed: float) -> object:
+        """A :data:`groundstation.planning.discovery.TravelTime` oracle reading the cached value
+        functions: seconds at ``speed`` (inf when unreachable); unsolved targets fall back to
+        a straight-line estimate."""
+        def tt(pose: tuple[float, float, float], targets: np.ndarray) -> np.ndarray:
+            out = np.empty(len(targets))
+            for i, (tx, ty) in enumerate(np.asarray(targets, dtype=float)):
+                key = (round(tx, 1), round(ty, 1))
+                vf = self._cache.get(key)
+                if key in self._traps:
+                    out[i] = math.inf
+                elif vf is None:
+                    out[i] = math.hypot(tx - pose[0], ty - pose[1]) / speed
+                else:
+                    v = float(vf.value_at(np.array([pose]))[0])
+                    out[i] = v / speed if v < 0.5 * vf.big else math.inf
+            return out
+        return tt
