@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from groundstation.errors import GroundStationError, UsageError
+
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = (
     "demo",
@@ -22,8 +24,8 @@ COMMANDS = (
 )
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
+#: A bad flag or flag value (exit status 2); the commands raise it.
+CliError = UsageError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,8 +46,27 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args))
-    except CliError as exc:
-        print(f"groundstation {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except GroundStationError as exc:
+        return _report(args.command, exc, exc.exit_status)
+    except Exception as exc:
+        if _is_input_error(exc):
+            return _report(args.command, exc, 2)
+        raise
     except KeyboardInterrupt:
         return 130
+
+
+def _is_input_error(exc: BaseException) -> bool:
+    """The input errors of the packages the ground station builds on (bad cal.toml or
+    floor.toml, a bad link URL): reported like the ground station's own."""
+    from calibration.errors import CalibrationError
+    from calibration.floormap import FloorFileError
+    from protocol.errors import UsageError as LinkUsageError
+
+    return isinstance(exc, CalibrationError | FloorFileError | LinkUsageError)
+
+
+def _report(command: str, exc: BaseException, status: int) -> int:
+    lines = str(exc).strip().splitlines() or [type(exc).__name__]
+    print(f"groundstation {command}: error: {lines[0]}", file=sys.stderr)
+    return status

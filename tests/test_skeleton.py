@@ -75,8 +75,23 @@ def test_layering_contracts_are_kept() -> None:
         ("firmware_sim/__init__.py", "import groundstation", "never import each other"),
         ("groundstation/__init__.py", "import firmware_sim", "never import each other"),
         ("calibration/__init__.py", "import groundstation", "calibration uses protocol only"),
-        ("groundstation/planning/hj.py", "import cv2", "numerical planners are pure"),
-        ("groundstation/planning/poisson.py", "import protocol", "numerical planners are pure"),
+        ("groundstation/planning/hj.py", "import cv2", "planning package is pure"),
+        ("groundstation/planning/poisson.py", "import protocol", "planning package is pure"),
+        ("groundstation/planning/floor.py", "import matplotlib", "planning package is pure"),
+        # upward imports, at module level and inside a function, break the layers contract
+        ("groundstation/planning/hj.py", "import groundstation.mission", "groundstation's layers"),
+        ("groundstation/planning/discovery/bayes.py",
+         "def _f() -> None:\n    import groundstation.control.controller",
+         "groundstation's layers"),
+        ("groundstation/geometry.py", "import groundstation.planning.arena",
+         "groundstation's layers"),
+        ("groundstation/mission/executive.py", "import groundstation.eval.report",
+         "groundstation's layers"),
+        ("groundstation/io/link.py", "import groundstation.commands.run",
+         "groundstation's layers"),
+        # siblings of one layer are independent of each other
+        ("groundstation/control/controller.py", "import groundstation.vision.tracker",
+         "groundstation's layers"),
     ],
 )
 def test_a_forbidden_import_breaks_a_contract(

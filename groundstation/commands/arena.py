@@ -23,7 +23,7 @@ def register(sub: Any) -> None:
 
 def parse_point(text: str, flag: str) -> tuple[float, float]:
     """'X,Y' -> (x, y); raises CliError naming the flag."""
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     parts = text.split(",")
     try:
@@ -36,9 +36,10 @@ def parse_point(text: str, flag: str) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
+    from groundstation.io.floorfile import write_floor_files
     from groundstation.planning.arena import ArenaError, is_free_point, load_arena
-    from groundstation.planning.floor import FloorSettings, render_floor, write_floor_files
+    from groundstation.planning.floor import FloorSettings, render_floor
 
     try:
         arena = load_arena(args.arena)

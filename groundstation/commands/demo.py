@@ -10,7 +10,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-PAPER_ARENA = Path(__file__).resolve().parents[2] / "arenas" / "paper-like.toml"
+from groundstation import resources
+
+PAPER_ARENA = resources.arena("paper-like")
 PAPER_SOURCE = (70.21, 70.21)
 PAPER_START = (15.0, 15.0, 45.0)
 
@@ -30,7 +32,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     if not (args.speedup > 0 and math.isfinite(args.speedup)):
         raise CliError(f"--speedup {args.speedup}: must be > 0")
@@ -73,7 +75,8 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
     floor = render_floor(arena, source, 1.0, out / "floor")
     cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=say)
     truth = out / "truth.jsonl"
-    emu_args = ["--arena", str(arena), "--floor", str(floor), "--start",
+    emu_args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(DEFAULT_TESTBED),
+                "--start",
                 f"{start[0]},{start[1]},{start[2]}", "--seed", str(seed),
                 "--truth-log", str(truth), "--speedup", str(speedup)]
     if faults is not None:

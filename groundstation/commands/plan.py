@@ -28,7 +28,7 @@ def register(sub: Any) -> None:
 
 
 def _floats(text: str, n: int, flag: str, what: str) -> list[float]:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     try:
         vals = [float(v) for v in text.split(",")]
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
     from groundstation.planning.arena import (
         ArenaError,
         clearance_at,

@@ -32,7 +32,7 @@ def register(sub: Any) -> None:
 
 
 def read_key(path: str) -> bytes:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     try:
         raw = Path(path).read_bytes()
@@ -50,7 +50,7 @@ def read_key(path: str) -> bytes:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
     from groundstation.mission.lockstep import DEFAULT_TESTBED
     from groundstation.mission.station import InputError, MissionSettings, parse_pose
 
@@ -68,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
     from groundstation.mission.realtime import run_mission
-    from groundstation.planning.arena import ArenaError
 
     stop = threading.Event()
 
@@ -84,8 +83,6 @@ def run(args: argparse.Namespace) -> int:
             settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
             say=lambda s: print(s, flush=True))
-    except (InputError, ArenaError, ValueError) as exc:
-        raise CliError(str(exc).splitlines()[0]) from None
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -40,7 +41,7 @@ def _jsonable(v: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
     from groundstation.mission.station import InputError, parse_pose, parse_xy
 
     try:
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"{flag} {path}: file not found")
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError(f"--strength {args.strength}: must be > 0")
+    from groundstation.eval.report import write_mission_report
     from groundstation.mission.lockstep import simulate
     from groundstation.planning.arena import ArenaError
     from groundstation.sim.lockstep import LockstepError
@@ -62,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         result = simulate(arena=args.arena, source=source, start=start,
                           algorithm=args.algorithm, strength=args.strength, seed=args.seed,
                           faults=args.faults, work=args.work, log_path=args.log, say=say,
-                          report=args.report)
+                          report=None if not args.report else functools.partial(
+                              write_mission_report, args.report))
     except (InputError, ArenaError) as exc:
         raise CliError(str(exc)) from None
     except LockstepError as exc:

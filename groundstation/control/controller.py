@@ -33,8 +33,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from groundstation.geometry import Pose, arc_points, wrap_angle
+
 __all__ = [
-    "ClearanceMap",
     "ControlOutput",
     "Controller",
     "ControllerSettings",
@@ -42,19 +43,7 @@ __all__ = [
     "DwellResult",
     "Maneuver",
     "Mode",
-    "Pose",
-    "arc_points",
 ]
-
-
-@dataclass(frozen=True, slots=True)
-class Pose:
-    """Pose of the car's reference point: x, y in cm, theta in rad (CCW from +x), t in s."""
-
-    x: float
-    y: float
-    theta: float
-    t: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,75 +136,6 @@ class ControlOutput:
     cross_track: float = 0.0
 
 
-# --------------------------------------------------------------------------- clearance
-class ClearanceMap:
-    """Distance to the nearest obstacle or wall, cm, looked up at arbitrary floor points.
-
-    ``clearance[iy, ix]`` is the value at ``(x0 + ix * h, y0 + iy * h)`` (row 0 at the bottom);
-    points outside the grid have clearance 0. Built from a free mask with
-    :meth:`from_free_mask` (exact Euclidean distance transform).
-    """
-
-    def __init__(self, clearance: np.ndarray, h: float, origin: tuple[float, float] = (0.0, 0.0)
-                 ) -> None:
-        if clearance.ndim != 2:
-            raise ValueError("clearance must be a 2-D array [ny, nx]")
-        self.clearance = np.ascontiguousarray(clearance, dtype=np.float64)
-        self.h = float(h)
-        self.origin = (float(origin[0]), float(origin[1]))
-
-    @classmethod
-    def from_free_mask(cls, free: np.ndarray, h: float,
-                       origin: tuple[float, float] = (0.0, 0.0)) -> ClearanceMap:
-        """``free[iy, ix]`` True where the floor is free (nodes at ``origin + (ix, iy) * h``).
-        The grid's outer border counts as wall."""
-        from scipy.ndimage import distance_transform_edt
-
-        padded = np.zeros((free.shape[0] + 2, free.shape[1] + 2), dtype=bool)
-        padded[1:-1, 1:-1] = free
-        dist = distance_transform_edt(padded) * h
-        # Distance to the nearest non-free node minus half a cell: the wall lies between nodes.
-        clr = np.maximum(dist[1:-1, 1:-1] - 0.5 * h, 0.0)
-        clr[~free] = 0.0
-        return cls(clr, h, origin)
-
-    def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Bilinear clearance at points ``(x, y)`` (same-shape arrays), cm."""
-        c = self.clearance
-        ny, nx = c.shape
-        fx = (np.asarray(x, dtype=np.float64) - self.origin[0]) / self.h
-        fy = (np.asarray(y, dtype=np.float64) - self.origin[1]) / self.h
-        inside = (fx >= 0) & (fy >= 0) & (fx <= nx - 1) & (fy <= ny - 1)
-        fx = np.clip(fx, 0, nx - 1)
-        fy = np.clip(fy, 0, ny - 1)
-        ix = np.minimum(fx.astype(np.int64), nx - 2) if nx > 1 else np.zeros_like(fx, np.int64)
-        iy = np.minimum(fy.astype(np.int64), ny - 2) if ny > 1 else np.zeros_like(fy, np.int64)
-        ax = fx - ix
-        ay = fy - iy
-        ix1 = np.minimum(ix + 1, nx - 1)
-        iy1 = np.minimum(iy + 1, ny - 1)
-        v = ((1 - ax) * (1 - ay) * c[iy, ix] + ax * (1 - ay) * c[iy, ix1]
-             + (1 - ax) * ay * c[iy1, ix] + ax * ay * c[iy1, ix1])
-        return np.where(inside, v, 0.0)
-
-
-def arc_points(x: float, y: float, theta: float, curvature: float, length: float,
-               step: float = 1.0) -> np.ndarray:
-    """Points ``[n, 2]`` along the arc of signed ``length`` (negative = reverse) from the pose,
-    at most ``step`` apart, the start included."""
-    n = max(1, math.ceil(abs(length) / step))
-    s = np.linspace(0.0, length, n + 1)
-    k = curvature
-    if abs(k) < 1e-9:
-        px = x + s * math.cos(theta)
-        py = y + s * math.sin(theta)
-    else:
-        th = theta + k * s
-        px = x + (np.sin(th) - math.sin(theta)) / k
-        py = y - (np.cos(th) - math.cos(theta)) / k
-    return np.stack([px, py], axis=1)
-
-
 # --------------------------------------------------------------------------------- dwell
 @dataclass(frozen=True, slots=True)
 class DwellResult:
@@ -275,10 +195,6 @@ class Dwell:
 
 
 # ---------------------------------------------------------------------------- controller
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 class Controller:
     """Pure-logic path follower; see the module docstring.
 
@@ -414,7 +330,7 @@ class Controller:
         kmax = 1.0 / self.s.rho
         if dist < 1e-6:
             return 0.0
-        alpha = _wrap(math.atan2(dy, dx) - pose.theta)
+        alpha = wrap_angle(math.atan2(dy, dx) - pose.theta)
         if abs(alpha) > math.pi / 2:
             return math.copysign(kmax, alpha)
         k = 2.0 * math.sin(alpha) / dist

@@ -18,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["draw_mission", "draw_signal", "jsonable", "write_report"]
+from groundstation.mission.contracts import MissionReport
+
+__all__ = ["draw_mission", "draw_signal", "jsonable", "write_mission_report", "write_report"]
 
 
 def jsonable(v: Any) -> Any:
@@ -158,3 +160,10 @@ def write_report(folder: str | Path, *, summary: dict[str, Any], record: Any, ar
                               h_field=h_field))
     files.append(draw_signal(out / "signal.png", record=record))
     return files
+
+
+def write_mission_report(folder: str | Path, report: MissionReport) -> list[Path]:
+    """:func:`write_report` of a :class:`~groundstation.mission.contracts.MissionReport`."""
+    return write_report(folder, summary=report.summary, record=report.record,
+                        arena=report.arena, estimate=report.estimate, source=report.source,
+                        h_field=report.h_field)

@@ -34,6 +34,7 @@ import scipy.sparse.csgraph as csgraph
 
 from calibration.floormap import FloorMap, choose_log_map
 from calibration.model import Calibration, SignalModel
+from groundstation import resources
 from groundstation.planning.arena import Arena, clearance, free_mask, load_arena
 from groundstation.planning.discovery import (
     AdcModel,
@@ -505,9 +506,10 @@ def with_settings(s: HarnessSettings, **kw: Any) -> HarnessSettings:
 SUCCESS_CM = 5.0
 
 
-def scorecard_arenas(folder: str | Path = "arenas") -> list[Path]:
-    """The scorecard's arenas: ``paper-like.toml`` and every ``score-*.toml`` in ``folder``."""
-    f = Path(folder)
+def scorecard_arenas(folder: str | Path | None = None) -> list[Path]:
+    """The scorecard's arenas: ``paper-like.toml`` and every ``score-*.toml`` in ``folder``
+    (default: the arenas the package ships)."""
+    f = Path(folder) if folder is not None else resources.arena("paper-like").parent
     out = [f / "paper-like.toml"] if (f / "paper-like.toml").exists() else []
     return out + sorted(f.glob("score-*.toml"))
 
@@ -661,7 +663,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="python -m groundstation.eval.scorecard", description=main.__doc__)
-    p.add_argument("--arena", default="arenas/paper-like.toml")
+    p.add_argument("--arena", default=str(resources.arena("paper-like")))
     p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--h", type=float, default=1.0)

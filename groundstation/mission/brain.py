@@ -9,8 +9,7 @@ Two workers run a brain:
   the estimator's Python work never holds this process's GIL while an ADC packet waits for its
   command. The child builds its own brain from the same files and settings.
 
-Every call and result is a plain picklable value: poses as tuples, decisions, estimates and
-paths as frozen dataclasses.
+Every job and result is a frozen, picklable dataclass of :mod:`~groundstation.mission.contracts`.
 """
 
 from __future__ import annotations
@@ -23,73 +22,109 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from groundstation.mission.worker import JobResult
+from groundstation.mission.contracts import (
+    DecisionResult,
+    EstimateJob,
+    EstimateResult,
+    ExtractJob,
+    ExtractResult,
+    FirstJob,
+    Job,
+    JobResult,
+    PlacedSample,
+    PlanJob,
+    PlanResult,
+    Result,
+    SamplesJob,
+    SamplesResult,
+    StatsJob,
+    StatsResult,
+    StopJob,
+    XYTheta,
+)
+from groundstation.planning.discovery.api import Decision, Strategy
+from groundstation.planning.planner import PathPlan, PathPlanner
 
 __all__ = ["Brain", "BrainSpec", "ProcessWorker"]
 
 
 class Brain:
-    """Strategy + planner. Methods are the jobs the executive submits."""
+    """Strategy + planner: :meth:`run` answers the jobs the executive submits (one
+    :mod:`~groundstation.mission.contracts` dataclass each)."""
 
-    def __init__(self, strategy: Any, planner: Any) -> None:
+    def __init__(self, strategy: Strategy, planner: PathPlanner | None) -> None:
         self.strategy = strategy
         self.planner = planner
 
     @property
     def name(self) -> str:
-        return str(getattr(self.strategy, "name", ""))
+        return str(self.strategy.name)
 
-    def first(self, pose: tuple[float, float, float]) -> tuple[Any, Any]:
-        d = self.strategy.first_target(pose)
-        return d, self.strategy.estimate()
+    def run(self, job: Job) -> Result:
+        """The result of ``job`` (see each job's docstring)."""
+        match job:
+            case FirstJob(pose=pose):
+                return self._decided(self.strategy.first_target(pose))
+            case SamplesJob(batch=batch):
+                return self.samples(batch)
+            case StopJob():
+                return self.stop(job)
+            case PlanJob(target=target, pose=pose, clearance_min=clearance_min):
+                return self.plan(target, pose, clearance_min)
+            case ExtractJob(target=target, pose=pose):
+                return ExtractResult(self._planner().extract(self._planner().prepare(target),
+                                                             pose))
+            case EstimateJob():
+                return EstimateResult(self.strategy.estimate())
+            case StatsJob():
+                return StatsResult(hj_solves=int(self.planner.solves) if self.planner else 0,
+                                   hj_solve_s=float(self.planner.solve_s)
+                                   if self.planner else 0.0)
+        raise TypeError(f"not a mission job: {job!r}")
 
-    def samples(
-        self, batch: list[tuple[float, float, float, float, bool, float]]
-    ) -> tuple[Any, Any] | None:
+    def _planner(self) -> PathPlanner:
+        if self.planner is None:
+            raise RuntimeError("this brain has no planner")
+        return self.planner
+
+    def _decided(self, d: Decision) -> DecisionResult:
+        return DecisionResult(d, self.strategy.estimate())
+
+    def samples(self, batch: tuple[PlacedSample, ...]) -> SamplesResult:
         """Feed calibrated samples to the strategy. When it answers ``done`` to one of them
-        (the Bayesian mode's stopping rule holds mid-leg), returns ``(that decision, the
-        estimate)`` so that the executive can end the leg there; else None. The rest of the
-        batch is still fed (it only refines the estimate)."""
+        (the Bayesian mode's stopping rule holds mid-leg), the result carries that decision
+        and the estimate so that the executive can end the leg there. The rest of the batch
+        is still fed (it only refines the estimate)."""
         done = None
         for x, y, u, s, sat, ts in batch:
             d = self.strategy.observe_sample(x, y, u, s, sat, ts)
             if done is None and d is not None and d.done:
                 done = d
-        return None if done is None else (done, self.strategy.estimate())
+        return SamplesResult(None if done is None else self._decided(done))
 
-    def stop(self, x: float, y: float, u: float, sigma: float, saturated: bool, n: int,
-             pose: tuple[float, float, float] | None) -> tuple[Any, Any]:
-        if pose is not None:
-            self.strategy.observe_pose(pose)
-        d = self.strategy.observe_stop(x, y, u, sigma, saturated, n)
-        return d, self.strategy.estimate()
+    def stop(self, job: StopJob) -> DecisionResult:
+        if job.pose is not None:
+            self.strategy.observe_pose(job.pose)
+        d = self.strategy.observe_stop(job.x, job.y, job.u, job.sigma, job.saturated, job.n)
+        return self._decided(d)
 
-    def plan(self, target: tuple[float, float], pose: tuple[float, float, float] | None,
-             clearance_min: float) -> tuple[Any, Any, tuple[float, float] | None]:
-        prepared = self.planner.prepare(target)
+    def plan(self, target: tuple[float, float], pose: XYTheta | None,
+             clearance_min: float) -> PlanResult:
+        planner = self._planner()
+        prepared = planner.prepare(target)
         if pose is None:
-            return target, None, None
-        plan = self.planner.extract(prepared, pose)
-        if plan is not None and hasattr(self.planner, "traps") and self.planner.traps(target,
-                                                                                   plan):
-            return target, None, None    # it would leave the car stuck there: not a target
+            return PlanResult(target, None, None)
+        plan: PathPlan | None = planner.extract(prepared, pose)
+        if plan is not None and planner.traps(target, plan):
+            return PlanResult(target, None, None)  # it would leave the car stuck there
         back = None
-        if plan is None and hasattr(self.planner, "backoff"):
-            back = self.planner.backoff(prepared, pose, clearance_min)
-        return target, plan, back
-
-    def extract(self, target: tuple[float, float], pose: tuple[float, float, float]) -> Any:
-        return self.planner.extract(self.planner.prepare(target), pose)
-
-    def estimate(self) -> Any:
-        return self.strategy.estimate()
-
-    def stats(self) -> dict[str, Any]:
-        return {"hj_solves": int(getattr(self.planner, "solves", 0)),
-                "hj_solve_s": float(getattr(self.planner, "solve_s", 0.0))}
+        if plan is None:
+            back = planner.backoff(prepared, pose, clearance_min)
+        return PlanResult(target, plan, back)
 
 
 @dataclass(frozen=True)
@@ -121,78 +156,105 @@ def _recv(fh: Any) -> Any:
     return pickle.loads(data)
 
 
-def serve() -> None:   # pragma: no cover - runs in the child process
-    """The child's loop: a spec, then jobs on stdin; results on stdout (pickled frames)."""
+def serve_with(build: Callable[[BrainSpec], Brain]) -> None:   # pragma: no cover - child
+    """The child's loop (see :mod:`groundstation.mission.child`): a spec, then ``(job, tag)``
+    pairs on stdin; ``_Reply`` frames on stdout."""
     import os
-    import sys
 
     fin, fout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr     # stray prints must not corrupt the result stream
     with contextlib.suppress(OSError):
         os.nice(10)             # the control loop (and the camera) come first for the CPU
-    from groundstation.mission.station import build_brain
-
     spec = _recv(fin)
     try:
-        brain = build_brain(spec)
+        brain = build(spec)
     except BaseException as exc:
-        _send(fout, ("__init__", None, f"{type(exc).__name__}: {exc}", None, 0.0))
+        _send(fout, _Ready(None, f"{type(exc).__name__}: {exc}"))
         return
-    _send(fout, ("__init__", brain.name, None, None, 0.0))
+    _send(fout, _Ready(brain.name, None))
     while True:
         try:
-            job = _recv(fin)
+            item = _recv(fin)
         except EOFError:
             return
-        if job is None:
+        if item is None:
             return
-        kind, method, args, tag = job
+        job, tag = item
         t0 = time.perf_counter()
+        value: Result | None
         try:
-            value = getattr(brain, method)(*args)
+            value = brain.run(job)
             err = None
         except BaseException as exc:
             value, err = None, f"{type(exc).__name__}: {exc}"
-        _send(fout, (kind, value, err, tag, time.perf_counter() - t0))
+        _send(fout, _Reply(job, value, err, tag, time.perf_counter() - t0))
+
+
+@dataclass(frozen=True)
+class _Ready:
+    """The child's first frame: its brain's name, or why it could not build one."""
+
+    name: str | None
+    error: str | None
+
+
+@dataclass(frozen=True)
+class _Reply:
+    """One job's answer from the child (``job`` None: the child is gone)."""
+
+    job: Job | None
+    value: Result | None
+    error: str | None
+    tag: Any
+    dt: float
+
+
+#: The tag of :meth:`ProcessWorker.call`'s jobs.
+_CALL_TAG = "__call__"
 
 
 class ProcessWorker:
     """A :class:`~groundstation.mission.worker.Worker` whose jobs run in a child process.
 
     Same interface (``submit``, ``poll``, ``wait_idle``, ``pending``, ``call``, ``close``,
-    ``busy_s``, ``max_s``); urgent jobs go to a second queue that the child reads first.
+    ``busy_s``, ``max_s``); one stream of jobs: the child is one thread.
     """
 
     def __init__(self, spec: BrainSpec, timeout_s: float = 120.0) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from groundstation.mission.brain import serve; serve()"],
+            [sys.executable, "-m", "groundstation.mission.child"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._out = self.proc.stdin
-        self._results: queue.Queue[Any] = queue.Queue()
+        self._results: queue.Queue[_Reply | _Ready] = queue.Queue()
         self._pending = 0
         self._lock = threading.Lock()
         self._ready: list[JobResult] = []
         self.busy_s: dict[str, float] = {}
         self.max_s: dict[str, float] = {}
-        self.brain: Any = None
         self._dead = False
         # jobs are pickled and written by a sender thread: a write blocks while the pipe is
         # full (the child busy with a long decision), and that must never be the control loop
         self._tx: queue.Queue[Any] = queue.Queue()
-        threading.Thread(target=self._reader, name="brain-rx", daemon=True).start()
+        self._receiver = threading.Thread(target=self._reader, name="brain-rx", daemon=True)
+        self._receiver.start()
         self._sender = threading.Thread(target=self._writer, name="brain-tx", daemon=True)
         self._sender.start()
         self._tx.put(spec)
         try:
-            _kind, name, err, _, _ = self._results.get(timeout=timeout_s)
+            first = self._results.get(timeout=timeout_s)
         except queue.Empty:
             self.close()
             raise RuntimeError("the mission's planning process did not start") from None
-        if err is not None:
+        if not isinstance(first, _Ready) or first.error is not None:
             self.close()
-            raise RuntimeError(f"planning process: {err}")
-        self.name = str(name)
+            why = first.error if isinstance(first, _Ready | _Reply) else first
+            raise RuntimeError(f"planning process: {why}")
+        self._name = str(first.name)
+
+    @property
+    def name(self) -> str:
+        return self._name
 
     def _reader(self) -> None:
         fin = self.proc.stdout
@@ -200,7 +262,7 @@ class ProcessWorker:
             try:
                 item = _recv(fin)
             except (EOFError, OSError, ValueError):
-                self._results.put(("__dead__", None, "the planning process ended", None, 0.0))
+                self._results.put(_Reply(None, None, "the planning process ended", None, 0.0))
                 return
             self._results.put(item)
 
@@ -222,16 +284,16 @@ class ProcessWorker:
             except (BrokenPipeError, OSError, ValueError):
                 if item is None:
                     return
-                kind, tag = (item[0], item[3]) if isinstance(item, tuple) else ("spec", None)
-                self._results.put((kind, None, "the planning process ended", tag, 0.0))
+                if isinstance(item, tuple):
+                    job, tag = item
+                    self._results.put(_Reply(job, None, "the planning process ended", tag, 0.0))
 
-    def submit(self, kind: str, method: str, args: tuple[Any, ...] = (), tag: Any = None,
-               urgent: bool = False) -> None:
-        """Queue ``brain.method(*args)`` in the child; returns at once (the sender thread
-        writes it). One stream: the child is one thread; urgent jobs are rare and short."""
+    def submit(self, job: Job, tag: Any = None, urgent: bool = False) -> None:
+        """Queue ``job`` in the child; returns at once (the sender thread writes it). One
+        stream: the child is one thread; urgent jobs are rare and short."""
         with self._lock:
             self._pending += 1
-        self._tx.put((kind, method, args, tag))
+        self._tx.put((job, tag))
 
     def _drain(self, timeout: float | None = None) -> None:
         first = True
@@ -244,18 +306,20 @@ class ProcessWorker:
             except queue.Empty:
                 return
             first = False
-            kind, value, err, tag, dt = item
-            if kind == "__dead__":
+            if not isinstance(item, _Reply):
+                continue
+            if item.job is None:
                 if not self._dead:
                     self._dead = True
                     with self._lock:
                         self._pending += 1      # reported once, as a failed job
-                    self._ready.append(JobResult("brain", None, RuntimeError(err), None))
+                    self._ready.append(JobResult(None, None, RuntimeError(item.error), None))
                 continue
-            self.busy_s[kind] = self.busy_s.get(kind, 0.0) + dt
-            self.max_s[kind] = max(self.max_s.get(kind, 0.0), dt)
-            self._ready.append(JobResult(kind, value, None if err is None
-                                         else RuntimeError(err), tag))
+            kind = item.job.kind
+            self.busy_s[kind] = self.busy_s.get(kind, 0.0) + item.dt
+            self.max_s[kind] = max(self.max_s.get(kind, 0.0), item.dt)
+            self._ready.append(JobResult(item.job, item.value, None if item.error is None
+                                         else RuntimeError(item.error), item.tag))
 
     def poll(self) -> list[JobResult]:
         self._drain()
@@ -273,21 +337,22 @@ class ProcessWorker:
             self._drain(timeout=0.05 if left is None else min(0.05, left))
         return True
 
-    def call(self, method: str, *args: Any, timeout: float = 60.0) -> Any:
+    def call(self, job: Job, timeout: float = 60.0) -> Result:
         """Run one job now and wait for its result (other results are kept for poll)."""
-        self.submit("__call__", method, args)
+        self.submit(job, tag=_CALL_TAG)
         deadline = time.monotonic() + timeout
         while True:
             for i, r in enumerate(self._ready):
-                if r.kind == "__call__":
+                if r.tag == _CALL_TAG:
                     self._ready.pop(i)
                     with self._lock:
                         self._pending -= 1
                     if r.error is not None:
                         raise r.error
+                    assert r.value is not None
                     return r.value
             if time.monotonic() > deadline:
-                raise TimeoutError(f"planning process: {method} took over {timeout} s")
+                raise TimeoutError(f"planning process: {job.kind} took over {timeout} s")
             self._drain(timeout=0.05)
 
     def close(self) -> None:
@@ -301,5 +366,6 @@ class ProcessWorker:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        self._receiver.join(timeout=5.0)
         if self.proc.stdout is not None:
             self.proc.stdout.close()

@@ -12,8 +12,10 @@ Slow work (value functions, path extraction, discovery decisions) runs on a
 :class:`~groundstation.mission.worker.Worker` thread; the tick never waits for it, so commands
 keep flowing (a stop while no path is known yet).
 
-Phases: ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> ``dwell`` ->
-``decide`` ... -> ``done`` (or ``failed``).
+Phases (:class:`~groundstation.mission.contracts.Phase`, transitions in its ``TRANSITIONS``
+table): ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> ``dwell`` ->
+``decide`` ... -> ``done`` (or ``failed``). Jobs and their results are the typed dataclasses of
+:mod:`~groundstation.mission.contracts`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,6 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -33,35 +34,33 @@ from groundstation.control.controller import (
     DwellResult,
     Maneuver,
     Mode,
-    Pose,
+)
+from groundstation.geometry import Pose
+from groundstation.mission.contracts import (
+    TRANSITIONS,
+    DecisionResult,
+    EstimateJob,
+    EstimateResult,
+    ExtractJob,
+    ExtractResult,
+    FirstJob,
+    JobResult,
+    JobRunner,
+    MissionRecord,
+    Phase,
+    PhaseError,
+    PlacedSample,
+    PlanJob,
+    PlanResult,
+    SamplesJob,
+    SamplesResult,
+    StopJob,
+    StopRecord,
 )
 from groundstation.mission.timeline import PoseHistory
-from groundstation.mission.worker import JobResult, Worker
+from groundstation.planning.discovery.api import Decision, Estimate
 
-__all__ = ["Executive", "MissionRecord", "PathPlan", "PathPlanner", "SampleModel", "StopRecord"]
-
-
-@dataclass(frozen=True)
-class PathPlan:
-    """A path from a pose to a target: ``poses`` (n, 3) x cm, y cm, theta rad, ``length`` cm,
-    ``min_clearance`` cm."""
-
-    poses: np.ndarray
-    length: float
-    min_clearance: float
-    target: tuple[float, float]
-
-
-class PathPlanner(Protocol):
-    """The HJ planner as the executive uses it (see :mod:`groundstation.planning.planner`)."""
-
-    def prepare(self, target: tuple[float, float]) -> Any:
-        """Solve (or fetch) the value function of ``target`` (slow)."""
-        ...
-
-    def extract(self, prepared: Any, pose: tuple[float, float, float]) -> PathPlan | None:
-        """The optimal path from ``pose`` to the prepared target (None: unreachable)."""
-        ...
+__all__ = ["Executive", "SampleModel"]
 
 
 class SampleModel(Protocol):
@@ -75,57 +74,20 @@ class SampleModel(Protocol):
 ADC_COUNTS = 1024
 
 
-@dataclass(frozen=True)
-class StopRecord:
-    index: int
-    t: float
-    x: float
-    y: float
-    u: float
-    sigma: float
-    n: int
-    saturated: float
-    adc: float
-    decision: str
-    target: tuple[float, float] | None
-
-
-@dataclass
-class MissionRecord:
-    """Everything the report needs, appended as the mission runs."""
-
-    path: list[tuple[float, float, float, float]] = field(default_factory=list)   # t, x, y, th
-    samples: list[tuple[float, float, float, float, float, bool]] = field(default_factory=list)
-    stops: list[StopRecord] = field(default_factory=list)
-    replans: list[tuple[float, float, float, str]] = field(default_factory=list)  # t, x, y, why
-    targets: list[tuple[float, float]] = field(default_factory=list)
-    planned: list[np.ndarray] = field(default_factory=list)
-    holds: list[tuple[float, str]] = field(default_factory=list)
-    phases: list[tuple[float, str]] = field(default_factory=list)
-    commands: int = 0
-    min_clearance: float = math.inf
-
-
 class Executive:
-    """See the module docstring. ``strategy`` follows :class:`groundstation.planning.discovery.Strategy`.
+    """See the module docstring. ``worker`` runs the jobs (its brain holds the strategy and
+    the planner).
 
     ``clearance(x, y)`` gives the true-geometry clearance (for ``min_clearance``);
     ``say`` prints progress lines; ``log`` (optional) is a :class:`groundstation.io.log.LogWriter`.
     """
 
-    def __init__(self, *, controller: Controller, strategy: Any, planner: PathPlanner | None,
-                 model: SampleModel, worker: Worker,
+    def __init__(self, *, controller: Controller, model: SampleModel, worker: JobRunner,
                  say: Callable[[str], None] = print, log: Any = None,
                  max_time: float = 900.0, sensor_offset: tuple[float, float] = (0.0, 0.0),
                  clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
                  ) -> None:
         self.ctrl = controller
-        self.strategy = strategy
-        self.planner = planner
-        if getattr(worker, "brain", None) is None and strategy is not None:
-            from groundstation.mission.brain import Brain
-
-            worker.brain = Brain(strategy, planner)
         self.model = model
         self.worker = worker
         self.say = say
@@ -135,13 +97,13 @@ class Executive:
         self.clearance = clearance
         self.poses = PoseHistory()
         self.record = MissionRecord()
-        self.phase = "wait-pose"
+        self.phase = Phase.WAIT_POSE
         self.t0: float | None = None
         self.t_end: float | None = None
         self.error: str | None = None
-        self.decision: Any = None
+        self.decision: Decision | None = None
         self._target: tuple[float, float] | None = None
-        self._prepared: Any = None
+        self._prepared: tuple[float, float] | None = None
         self._extracting = False
         self._primitives: list[Maneuver] = []
         self._dwell: Dwell | None = None
@@ -150,11 +112,11 @@ class Executive:
         self._samples_seen = 0
         self._stop_index = 0
         self._finish_reason = ""
-        self.last_estimate: Any = None
+        self.last_estimate: Estimate | None = None
         self._backed_off = 0
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
-        self._pending_samples: list[tuple[float, float, float, float, bool, float]] = []
+        self._pending_samples: list[PlacedSample] = []
         #: samples newer than the newest pose, waiting for one after them (ts, u, s, sat, adc)
         self._unplaced: collections.deque[tuple[float, float, float, bool, int]] = \
             collections.deque()
@@ -216,7 +178,7 @@ class Executive:
         # only while the car moves: standing (deciding, planning) it repeats the stop it just
         # measured, and the strategy would take each of its batches as a new place's reading
         # (in real time, seconds of them at every stop made the posterior overconfident there)
-        if self.phase in ("drive", "maneuver"):
+        if self.phase in (Phase.DRIVE, Phase.MANEUVER):
             self._pending_samples.append((x, y, u, s, sat, ts))
 
     def _calibrated(self, adcs: list[int] | tuple[int, ...]) -> tuple[Any, Any, Any]:
@@ -243,9 +205,11 @@ class Executive:
                                   .title(), "type": "object", "additionalProperties": True})
         self.log.write(topic, data)
 
-    def _set_phase(self, now: float, phase: str, note: str = "") -> None:
+    def _set_phase(self, now: float, phase: Phase, note: str = "") -> None:
         if phase == self.phase:
             return
+        if phase not in TRANSITIONS[self.phase]:
+            raise PhaseError(f"executive: no transition from {self.phase} to {phase}")
         self.phase = phase
         self.record.phases.append((now, phase))
         if note:
@@ -265,22 +229,22 @@ class Executive:
         self.ctrl.idle()
         self._dwell = None
         self.t_end = now
-        self._set_phase(now, "failed", f"mission failed: {why}")
+        self._set_phase(now, Phase.FAILED, f"mission failed: {why}")
 
     @property
     def finished(self) -> bool:
-        return self.phase in ("done", "failed")
+        return self.phase in (Phase.DONE, Phase.FAILED)
 
     # ------------------------------------------------------------------------ decisions
-    def _apply_decision(self, now: float, d: Any) -> None:
+    def _apply_decision(self, now: float, d: Decision) -> None:
         self.decision = d
         if d.done:
             self.t_end = now
             self.ctrl.idle()
             self._finish_reason = d.reason
             est = self.last_estimate if self.last_estimate is not None else \
-                self.worker.call("estimate")
-            self._set_phase(now, "done", f"done ({d.reason}): estimate "
+                self._estimate()
+            self._set_phase(now, Phase.DONE, f"done ({d.reason}): estimate "
                             f"({est.position[0]:.1f}, {est.position[1]:.1f}) cm")
             return
         if d.target is not None:
@@ -294,12 +258,12 @@ class Executive:
                        + (f": {d.reason}" if d.reason else ""))
             return
         prims = [Maneuver(float(p.curvature), int(p.direction), float(p.distance))
-                 for p in d.maneuver]
+                 for p in d.maneuver or ()]
         self._primitives = prims
         if not prims:
             self._start_dwell(now)
             return
-        self._set_phase(now, "maneuver", f"maneuver: {len(prims)} primitive(s)"
+        self._set_phase(now, Phase.MANEUVER, f"maneuver: {len(prims)} primitive(s)"
                         + (f": {d.reason}" if d.reason else ""))
         self.ctrl.maneuver(self._primitives.pop(0))
 
@@ -308,7 +272,7 @@ class Executive:
         if not self._pending_samples:
             return
         batch, self._pending_samples = self._pending_samples, []
-        self.worker.submit("sample", "samples", (batch,))
+        self.worker.submit(SamplesJob(tuple(batch)))
         if self.log is not None:   # exactly what the strategy got, for a faithful replay
             self.log_event("/mission/samples", {
                 "t": batch[-1][5], "stops_before": self._stop_index,
@@ -317,16 +281,16 @@ class Executive:
                 "sigma": [b[3] for b in batch], "saturated": [b[4] for b in batch]})
 
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
-        self._set_phase(now, "plan", note)
+        self._set_phase(now, Phase.PLAN, note)
         self.ctrl.idle()
         latest = self.poses.latest
         start = None if latest is None else self._pose_tuple(latest)
-        self.worker.submit("plan", "plan", (tgt, start, self.ctrl.s.clearance_min + 0.2),
-                           tag=tgt, urgent=True)
+        self.worker.submit(PlanJob(tgt, start, self.ctrl.s.clearance_min + 0.2), tag=tgt,
+                           urgent=True)
 
     def _start_dwell(self, now: float) -> None:
         self._dwell = self.ctrl.start_dwell(now)
-        self._set_phase(now, "dwell")
+        self._set_phase(now, Phase.DWELL)
 
     def _finish_dwell(self, now: float) -> None:
         dw = self._dwell
@@ -341,24 +305,25 @@ class Executive:
         self._flush_samples()      # the strategy gets the samples before the stop
         self._stop_index += 1
         idx = self._stop_index
-        self._set_phase(now, "decide", f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
+        self._set_phase(now, Phase.DECIDE, f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
                         f"u = {res.u:.4g} +- {res.sigma:.2g} ({res.n} samples"
                         + (f", {100 * res.saturated:.0f} % saturated" if res.saturated else "")
                         + ")")
-        self.worker.submit("stop", "stop", (res.x, res.y, res.u, res.sigma, res.saturated >= 0.5,
-                                            res.n, None if pose is None
-                                            else self._pose_tuple(pose)), tag=(idx, res))
+        self.worker.submit(StopJob(res.x, res.y, res.u, res.sigma, res.saturated >= 0.5, res.n,
+                                   None if pose is None else self._pose_tuple(pose)),
+                           tag=(idx, res))
 
     def _handle(self, now: float, r: JobResult) -> None:
         if r.error is not None:
-            if r.kind == "sample":
+            if isinstance(r.job, SamplesJob):
                 return   # a sample the strategy could not use; it carries on
             self._fail(now, f"{r.kind}: {type(r.error).__name__}: {r.error}")
             return
-        if r.kind == "first" or r.kind == "stop":
-            d, est = r.value
+        job, value = r.job, r.value
+        if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob):
+            d, est = value.decision, value.estimate
             self.last_estimate = est
-            if r.kind == "stop":
+            if isinstance(job, StopJob):
                 idx, res = r.tag
                 self.record.stops.append(StopRecord(
                     idx, now, res.x, res.y, res.u, res.sigma, res.n, res.saturated, res.adc,
@@ -373,25 +338,27 @@ class Executive:
                         "decision": self.record.stops[-1].decision,
                         "target": self.record.stops[-1].target})
             self._apply_decision(now, d)
-        elif r.kind == "sample":
-            # the strategy found the source mid-leg (a sample job returns (decision,
-            # estimate) only then): end the leg here; a stop at its end would only add travel
-            if r.value is not None and self.phase in ("plan", "drive", "maneuver"):
-                d, est = r.value
+        elif isinstance(value, SamplesResult):
+            # the strategy found the source mid-leg (a sample job carries a decision only
+            # then): end the leg here; a stop at its end would only add travel
+            if value.found is not None and self.phase in (Phase.PLAN, Phase.DRIVE,
+                                                          Phase.MANEUVER):
+                d, est = value.found.decision, value.found.estimate
                 self.last_estimate = est
                 self._primitives = []
                 self._say(now, f"mid-leg: {d.reason}")
                 self._apply_decision(now, d)
-        elif r.kind == "plan":
-            prepared, plan, back = r.value   # prepared: the target whose value function is ready
-            if r.tag != self._target or self.phase != "plan":
+        elif isinstance(value, PlanResult):
+            # value.target: the target whose value function is ready
+            if r.tag != self._target or self.phase != Phase.PLAN:
                 return
-            self._prepared = prepared
+            self._prepared = value.target
+            plan, back = value.plan, value.backoff
             if plan is None or len(plan.poses) < 2:
                 if self._backed_off < 3 and back is not None:
                     # Facing an obstacle too closely: reverse out, then plan again.
                     self._backed_off += 1
-                    self._set_phase(now, "maneuver", "no forward path from this pose; "
+                    self._set_phase(now, Phase.MANEUVER, "no forward path from this pose; "
                                     f"reversing {back[1]:.0f} cm first")
                     self._primitives = []
                     self._replan_after_maneuver = True
@@ -404,12 +371,12 @@ class Executive:
             self._backed_off = 0
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
-            self._set_phase(now, "drive", f"driving {plan.length:.0f} cm "
+            self._set_phase(now, Phase.DRIVE, f"driving {plan.length:.0f} cm "
                             f"(min clearance {plan.min_clearance:.1f} cm)")
-        elif r.kind == "extract":
+        elif isinstance(value, ExtractResult):
             self._extracting = False
-            plan = r.value
-            if self.phase != "drive" or r.tag != self._target:
+            plan = value.plan
+            if self.phase != Phase.DRIVE or r.tag != self._target:
                 return
             if plan is None or len(plan.poses) < 2:
                 self.ctrl.replan_failed()
@@ -417,7 +384,12 @@ class Executive:
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
 
-    def _log_estimate(self, now: float, est: Any) -> None:
+    def _estimate(self) -> Estimate:
+        res = self.worker.call(EstimateJob())
+        assert isinstance(res, EstimateResult)
+        return res.estimate
+
+    def _log_estimate(self, now: float, est: Estimate) -> None:
         self.log.log_estimator({
             "t": now, "x": est.position[0], "y": est.position[1], "strength": est.strength,
             "region_area": est.region_area, "stops": est.stops, "samples_used": est.samples_used,
@@ -440,11 +412,11 @@ class Executive:
             self._fail(now, f"mission time limit {self.max_time:.0f} s reached")
             return (0.0, 0.0)
         pose = self.poses.latest
-        if self.phase == "wait-pose":
+        if self.phase == Phase.WAIT_POSE:
             if pose is not None and now - pose.t - self.pose_latency <= self.ctrl.s.pose_timeout \
                     and link_ok:
-                self.worker.submit("first", "first", (self._pose_tuple(pose),))
-                self._set_phase(now, "decide", f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
+                self.worker.submit(FirstJob(self._pose_tuple(pose)))
+                self._set_phase(now, Phase.DECIDE, f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
                                 f"{math.degrees(pose.theta):.0f} deg")
             return (0.0, 0.0)
         out = self.ctrl.update(now, pose, link_ok, self.pose_latency)
@@ -456,18 +428,18 @@ class Executive:
             elif self._last_hold:
                 self._say(now, "resuming")
             self._last_hold = out.hold
-        if self.phase == "drive":
+        if self.phase == Phase.DRIVE:
             if out.arrived:
                 self._start_dwell(now)
             elif out.replan and not self._extracting and self._prepared is not None \
                     and pose is not None:
                 self._extracting = True
                 self.record.replans.append((now, pose.x, pose.y, out.replan_reason))
-                self.worker.submit("extract", "extract", (self._prepared, self._pose_tuple(pose)),
+                self.worker.submit(ExtractJob(self._prepared, self._pose_tuple(pose)),
                                    tag=self._target, urgent=True)
             elif out.replan:
                 self.ctrl.replan_failed()
-        elif self.phase == "maneuver":
+        elif self.phase == Phase.MANEUVER:
             if out.maneuver_done:
                 if self._primitives:
                     self.ctrl.maneuver(self._primitives.pop(0))
@@ -476,7 +448,7 @@ class Executive:
                     self._plan(now, self._target, note="planning again")
                 else:
                     self._start_dwell(now)
-        elif self.phase == "dwell" and out.dwell_done:
+        elif self.phase == Phase.DWELL and out.dwell_done:
             self._finish_dwell(now)
         if self.ctrl.mode is Mode.DWELL or out.hold:
             return (0.0, 0.0)
@@ -485,14 +457,14 @@ class Executive:
     # ------------------------------------------------------------------------ summary
     def summary(self) -> dict[str, Any]:
         self.catch_up()
-        est = self.worker.call("estimate")
+        est = self._estimate()
         self.last_estimate = est
         t0 = self.t0 or 0.0
         t1 = self.t_end if self.t_end is not None else (self.record.path[-1][0]
                                                         if self.record.path else t0)
         return {
             "algorithm": self.worker.name,
-            "phase": self.phase,
+            "phase": str(self.phase),
             "error": self.error,
             "finish_reason": self._finish_reason,
             "estimate": [float(est.position[0]), float(est.position[1])],

@@ -26,14 +26,15 @@ from typing import Any
 
 import numpy as np
 
+from groundstation import resources
 from groundstation.clock import VirtualClock
-from groundstation.control.controller import Pose
+from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
 
-DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+DEFAULT_TESTBED = resources.testbed()
 STEPS_PER_S = 30
 _LOCKSTEP_IDS = itertools.count()
 SUCCESS_CM = 6.0
@@ -41,25 +42,17 @@ SUCCESS_CM = 6.0
 
 def render_floor(arena: str | Path, source: tuple[float, float], strength: float,
                  folder: Path) -> Path:
-    """``groundstation arena render`` into ``folder`` (as one prints the real floor); returns
-    the floor.toml path."""
-    import contextlib
-    import io
+    """The floor of ``arena`` with the true source, rendered into ``folder`` as
+    ``groundstation arena render`` does (as one prints the real floor); returns the floor.toml
+    path."""
+    from groundstation.io.floorfile import write_floor_files
+    from groundstation.planning.arena import load_arena
+    from groundstation.planning.floor import FloorSettings
+    from groundstation.planning.floor import render_floor as render
 
-    from groundstation.cli import main as gs_main
-
-    folder.mkdir(parents=True, exist_ok=True)
-    png = folder / "floor.png"
-    toml = folder / "floor.toml"
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        rc = gs_main(["arena", "render", "--arena", str(arena),
-                      "--source", f"{source[0]},{source[1]}", "--strength", str(strength),
-                      "--out", str(png)])
-    if rc != 0 or not toml.exists():
-        raise RuntimeError(f"groundstation arena render failed (status {rc}): "
-                           f"{err.getvalue().strip()}")
-    return toml
+    the_arena = load_arena(arena)
+    image = render(the_arena, (float(source[0]), float(source[1])), strength, FloorSettings())
+    return write_floor_files(folder / "floor.png", image, the_arena.name)
 
 
 def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str | Path,
@@ -102,12 +95,13 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              settings: MissionSettings | None = None, say: Callable[[str], None] = print,
              cache: str | Path | None = None, frame_every: int = 1,
              emulator_args: list[str] | None = None,
-             report: str | Path | None = None) -> dict[str, Any]:
+             report: Reporter | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
     (a temporary folder when None); ``cache`` keeps the emulated car's calibration (default:
-    a folder in the system's temporary directory).
+    a folder in the system's temporary directory). ``report`` is called with the
+    :class:`~groundstation.mission.contracts.MissionReport` once the mission has ended.
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
@@ -156,10 +150,9 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         station.executive.log_event("/mission/summary", result)
         if report is not None:
-            from groundstation.eval.report import write_report
-            write_report(report, summary=result, record=station.executive.record,
-                         arena=station.arena, estimate=station.executive.last_estimate,
-                         source=source, h_field=st_settings.discovery_h)
+            report(MissionReport(summary=result, record=station.executive.record,
+                                 arena=station.arena, estimate=station.executive.last_estimate,
+                                 source=source, h_field=st_settings.discovery_h))
     finally:
         if log is not None:
             log.close()
@@ -228,7 +221,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
                         res = tracker.process(img, now)
                         if res.pose is not None:
                             p = res.pose
-                            ex.on_pose(Pose(p.x, p.y, p.theta, p.t))
+                            ex.on_pose(p)
                             if log is not None:
                                 log.log_pose(p)
                         else:
@@ -252,7 +245,9 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
             final = sim.quit()
             collisions = int(final.get("collisions", collisions))
         s = ex.summary()
-        hj_solves = int(worker.call("stats")["hj_solves"])
+        stats = worker.call(StatsJob())
+        assert isinstance(stats, StatsResult)
+        hj_solves = stats.hj_solves
         snap = lm.snapshot()
     finally:
         link.close()

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.clock import RealClock, VirtualClock
-from groundstation.control.controller import Pose
+from groundstation.geometry import Pose
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
 
@@ -193,7 +193,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     p = poses.get_nowait()
                 except queue.Empty:
                     break
-                ex.on_pose(Pose(p.x, p.y, p.theta, p.t - cam_latency))
+                ex.on_pose(Pose(x=p.x, y=p.y, theta=p.theta, t=p.t - cam_latency))
                 if log is not None:
                     log.log_pose(p)
             now = clock.monotonic()

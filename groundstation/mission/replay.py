@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.control.controller import Pose
+from groundstation.errors import InputError
+from groundstation.geometry import Pose
+from groundstation.mission.contracts import MissionReport, Reporter
 from groundstation.mission.executive import MissionRecord, StopRecord
 from groundstation.mission.timeline import PoseHistory
 
@@ -60,12 +62,11 @@ class _Samples:
         self.batches.append((t, tuple(adcs), dt))
 
 
-def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | None = None,
+def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | None = None,
            say: Callable[[str], None] = print) -> dict[str, Any]:
     from calibration import load_calibration
     from calibration.floormap import FloorMap
     from calibration.model import SignalModel
-    from groundstation.eval.report import write_report
     from groundstation.io.log import read_log
     from groundstation.mission.ground import LinkSide
     from groundstation.mission.station import MissionSettings, discovery_problem
@@ -78,7 +79,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     need = ("arena_toml", "floor_toml", "cal_toml")
     missing = [k for k in need if k not in md]
     if missing:
-        raise ValueError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
+        raise InputError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
                          "missing); it was not written by groundstation sim/run/demo")
     alg = algorithm or md.get("algorithm", "bayes")
     contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
@@ -101,7 +102,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     record = MissionRecord()
     for r in contents.topic("/tracker/pose"):
         d = r.data
-        p = Pose(float(d["x"]), float(d["y"]), float(d["theta"]), float(d["t"]))
+        p = Pose(x=float(d["x"]), y=float(d["y"]), theta=float(d["theta"]), t=float(d["t"]))
         poses.add(p)
         record.path.append((p.t, p.x, p.y, p.theta))
     sink = _Samples()
@@ -146,8 +147,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     # the strategy, re-run
     h = settings.discovery_h
     start_md = json.loads(md.get("start", "null"))
-    first = poses.latest if not record.path else Pose(record.path[0][1], record.path[0][2],
-                                                       record.path[0][3], record.path[0][0])
+    first = poses.latest if not record.path else Pose(x=record.path[0][1], y=record.path[0][2], theta=record.path[0][3], t=record.path[0][0])
     start = ((float(start_md[0]), float(start_md[1]), math.radians(float(start_md[2])))
              if start_md else ((first.x, first.y, first.theta) if first else
                                (arena.width / 2, arena.height / 2, 0.0)))
@@ -261,7 +261,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     if src is not None:
         summary["error_cm"] = float(math.hypot(est.position[0] - src[0],
                                                est.position[1] - src[1]))
-    if out is not None:
-        write_report(out, summary=summary, record=record, arena=arena, estimate=est,
-                     source=src, h_field=h)
+    if report is not None:
+        report(MissionReport(summary=summary, record=record, arena=arena, estimate=est,
+                             source=src, h_field=h))
     return summary

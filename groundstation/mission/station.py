@@ -15,16 +15,13 @@ from typing import Any
 import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
+from groundstation.errors import InputError
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
 from groundstation.planning.planner import HJPlanner, PlannerSettings
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
-
-
-class InputError(ValueError):
-    """Bad user input: one line naming the file or flag."""
 
 
 def parse_xy(text: str, flag: str) -> tuple[float, float]:
@@ -164,7 +161,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.control.controller import ClearanceMap
+    from groundstation.geometry import ClearanceMap
     from groundstation.mission.brain import BrainSpec, ProcessWorker
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
@@ -190,9 +187,8 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
         return clearance_at(arena, np.stack([np.ravel(x), np.ravel(y)], axis=1))
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
-    ex = Executive(controller=ctrl, strategy=None, planner=None, model=model,
-                   worker=worker, say=say, log=log, max_time=settings.max_time,
-                   clearance=clearance)
+    ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
+                   max_time=settings.max_time, clearance=clearance)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 

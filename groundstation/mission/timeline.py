@@ -9,7 +9,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
-from groundstation.control.controller import Pose
+from groundstation.geometry import Pose
 
 __all__ = ["CarClock", "PoseHistory"]
 
@@ -80,4 +80,4 @@ class PoseHistory:
             return None
         f = (t - a.t) / (b.t - a.t)
         dth = (b.theta - a.theta + math.pi) % (2 * math.pi) - math.pi
-        return Pose(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.theta + f * dth, t)
+        return Pose(x=a.x + f * (b.x - a.x), y=a.y + f * (b.y - a.y), theta=a.theta + f * dth, t=t)

@@ -12,29 +12,25 @@ clock simply waits for the plan and every run is identical.
 
 from __future__ import annotations
 
-import functools
 import queue
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
+
+from groundstation.mission.brain import Brain
+from groundstation.mission.contracts import Job, JobResult, Result
 
 __all__ = ["JobResult", "Worker"]
 
 
-@dataclass(frozen=True)
-class JobResult:
-    kind: str
-    value: Any
-    error: BaseException | None = None
-    tag: Any = None
-
-
 class Worker:
-    def __init__(self, name: str = "planner", brain: Any = None) -> None:
+    """Runs a :class:`~groundstation.mission.brain.Brain`'s jobs on one thread (see the module
+    docstring); ``brain`` may be None for an executive that never submits."""
+
+    def __init__(self, name: str = "planner", brain: Brain | None = None) -> None:
         self.brain = brain
-        self._jobs: queue.PriorityQueue[tuple[int, int, Any]] = queue.PriorityQueue()
+        self._jobs: queue.PriorityQueue[tuple[int, int, tuple[Job, Any] | None]] = \
+            queue.PriorityQueue()
         self._n = 0
         self.busy_s: dict[str, float] = {}
         self.max_s: dict[str, float] = {}
@@ -44,28 +40,27 @@ class Worker:
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, kind: str, fn: Callable[[], Any] | str, args: tuple[Any, ...] = (),
-               tag: Any = None, urgent: bool = False) -> None:
-        """Queue ``fn()`` (a callable), or ``brain.fn(*args)`` when ``fn`` is a method name."""
-        if isinstance(fn, str):
-            fn = functools.partial(self._call_brain, fn, args)
+    def submit(self, job: Job, tag: Any = None, urgent: bool = False) -> None:
+        """Queue ``job`` (its result comes back from :meth:`poll` with ``tag``)."""
         with self._lock:
             self._pending += 1
             self._n += 1
             n = self._n
-        self._jobs.put((0 if urgent else 1, n, (kind, fn, tag)))
+        self._jobs.put((0 if urgent else 1, n, (job, tag)))
 
-    def _call_brain(self, method: str, args: tuple[Any, ...]) -> Any:
-        return getattr(self.brain, method)(*args)
+    def _run(self, job: Job) -> Result:
+        if self.brain is None:
+            raise RuntimeError(f"a {job.kind} job for a worker without a brain")
+        return self.brain.run(job)
 
-    def call(self, method: str, *args: Any) -> Any:
-        """``brain.method(*args)`` now, after the queued jobs (never concurrently with them)."""
+    def call(self, job: Job) -> Result:
+        """``job``'s result now, after the queued jobs (never concurrently with them)."""
         self.wait_idle()
-        return getattr(self.brain, method)(*args)
+        return self._run(job)
 
     @property
     def name(self) -> str:
-        return str(getattr(self.brain, "name", ""))
+        return "" if self.brain is None else self.brain.name
 
     @property
     def pending(self) -> int:
@@ -73,23 +68,20 @@ class Worker:
         with self._lock:
             return self._pending
 
-    def busy(self, kind: str | None = None) -> bool:
-        return self.pending > 0
-
     def _loop(self) -> None:
         while True:
-            _, _, job = self._jobs.get()
-            if job is None:
+            _, _, item = self._jobs.get()
+            if item is None:
                 return
-            kind, fn, tag = job
+            job, tag = item
             t0 = time.perf_counter()
             try:
-                res = JobResult(kind, fn(), None, tag)
+                res = JobResult(job, self._run(job), None, tag)
             except BaseException as exc:  # reported to the control loop, which stops the car
-                res = JobResult(kind, None, exc, tag)
+                res = JobResult(job, None, exc, tag)
             dt = time.perf_counter() - t0
-            self.busy_s[kind] = self.busy_s.get(kind, 0.0) + dt
-            self.max_s[kind] = max(self.max_s.get(kind, 0.0), dt)
+            self.busy_s[job.kind] = self.busy_s.get(job.kind, 0.0) + dt
+            self.max_s[job.kind] = max(self.max_s.get(job.kind, 0.0), dt)
             self._results.put(res)
             with self._lock:
                 self._lock.notify_all()

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.errors import InputError
+
 __all__ = [
     "Arena",
     "ArenaError",
@@ -40,7 +42,7 @@ __all__ = [
 ]
 
 
-class ArenaError(ValueError):
+class ArenaError(InputError):
     """An arena file that cannot be used; the message names the file and the field."""
 
 

@@ -1,8 +1,7 @@
 """Render the printed floor: solve (1) on the arena and map u to gray (lightest = strongest).
 
-``render_floor`` is pure (arrays in, arrays out); ``write_floor_files`` writes ``floor.png``
-(8-bit gray, pixel row 0 = the top edge y = H) and ``floor.toml`` beside it atomically (both
-go to temporary files first and are renamed only when both are complete).
+``render_floor`` is pure (arrays in, arrays out); :func:`groundstation.io.floorfile.
+write_floor_files` writes the image and its ``floor.toml``.
 
 The u <-> gray map is :func:`calibration.floormap.choose_log_map`: gray linear in log u,
 black at the 5 % quantile of u over the free floor, and the sensor's saturation gray 185 at
@@ -14,18 +13,15 @@ their interiors and the walls print black (u = 0).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from calibration.floormap import FloorMap, FloorSpec, choose_log_map, write_floor
+from calibration.floormap import FloorMap, choose_log_map
 from groundstation.planning.arena import Arena, free_mask, obstacle_distance
 from groundstation.planning.poisson import PoissonSolver, sample
 
-__all__ = ["FloorImage", "FloorSettings", "render_floor", "write_floor_files"]
+__all__ = ["FloorImage", "FloorSettings", "render_floor"]
 
 
 @dataclass(frozen=True)
@@ -107,32 +103,3 @@ def render_floor(arena: Arena, source: tuple[float, float], strength: float = 1.
     contour = inside & near_out
     gray[contour] = np.uint8(st.contour_gray)
     return FloorImage(gray=gray, u=u, map=fmap, size=(float(W), float(H)))
-
-
-def write_floor_files(out_png: str | os.PathLike[str], image: FloorImage, arena_name: str) -> Path:
-    """Write ``out_png`` and ``floor.toml`` beside it, atomically; returns the toml's path."""
-    import cv2  # only here: the renderer's only I/O
-
-    png = Path(out_png)
-    png.parent.mkdir(parents=True, exist_ok=True)
-    toml_path = png.parent / "floor.toml"
-    fd, tmp_png = tempfile.mkstemp(prefix=f".{png.stem}.", suffix=".png", dir=png.parent)
-    os.close(fd)
-    try:
-        if not cv2.imwrite(tmp_png, image.gray):
-            raise OSError(f"cannot write {png}")
-        rows, cols = image.gray.shape
-        spec = FloorSpec(image=png.resolve(), arena=arena_name, size=image.size,
-                         pixels=(int(cols), int(rows)), map=image.map)
-        tmp_toml = png.parent / f".floor.toml.{os.getpid()}.tmp"
-        write_floor(tmp_toml, spec)
-        for t in (tmp_png, tmp_toml):
-            os.chmod(t, 0o644)
-        os.replace(tmp_png, png)
-        os.replace(tmp_toml, toml_path)
-    except BaseException:
-        for t in (tmp_png, png.parent / f".floor.toml.{os.getpid()}.tmp"):
-            if os.path.exists(t):
-                os.unlink(t)
-        raise
-    return toml_path

@@ -15,14 +15,54 @@ import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
-from groundstation.mission.executive import PathPlan
+from groundstation.geometry import arc_points
 from groundstation.planning.arena import Arena, clearance_at, inflate
 from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
 
-__all__ = ["HJPlanner", "PlannerSettings", "trace_path"]
+__all__ = ["HJPlanner", "PathPlan", "PathPlanner", "PlannerSettings", "trace_path"]
+
+
+@dataclass(frozen=True)
+class PathPlan:
+    """A path from a pose to a target: ``poses`` (n, 3) x cm, y cm, theta rad, ``length`` cm,
+    ``min_clearance`` cm."""
+
+    poses: np.ndarray
+    length: float
+    min_clearance: float
+    target: tuple[float, float]
+
+
+class PathPlanner(Protocol):
+    """A planner as the mission uses it (:class:`HJPlanner` is the one there is)."""
+
+    solves: int
+    """Value functions solved so far."""
+    solve_s: float
+    """Time spent solving them, s."""
+
+    def prepare(self, target: tuple[float, float]) -> Any:
+        """Solve (or fetch) what paths to ``target`` need (slow; the HJ planner: its value
+        function)."""
+        ...
+
+    def extract(self, prepared: Any, pose: tuple[float, float, float]) -> PathPlan | None:
+        """The optimal path from ``pose`` to the prepared target (None: unreachable)."""
+        ...
+
+    def traps(self, target: tuple[float, float], plan: PathPlan) -> bool:
+        """Whether arriving at ``target`` along ``plan`` leaves the car stuck there."""
+        ...
+
+    def backoff(self, prepared: Any, pose: tuple[float, float, float],
+                clearance_min: float = 4.2, two_stage: bool = True
+                ) -> tuple[float, float] | None:
+        """The reverse (curvature 1/cm, distance cm) after which a forward path exists."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -205,8 +245,6 @@ class HJPlanner:
         up to 60 cm helps and ``two_stage``: the straight reverse (0, distance) after which
         such an arc exists (nose-in in a pocket too narrow to turn in: out straight, then
         round). None if neither helps."""
-        from groundstation.control.controller import arc_points
-
         one = self._backoff_arc(prepared, pose, clearance_min)
         if one is not None or not two_stage:
             return one
@@ -223,8 +261,6 @@ class HJPlanner:
     def _backoff_arc(self, prepared: ValueFunction, pose: tuple[float, float, float],
                      clearance_min: float) -> tuple[float, float] | None:
         """:meth:`backoff`'s one-arc search."""
-        from groundstation.control.controller import arc_points
-
         best: tuple[float, float, float] | None = None
         big = 0.5 * prepared.big
         for k in (0.0, 1.0 / self.s.rho, -1.0 / self.s.rho):

@@ -25,6 +25,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import IO, Any
 
+from groundstation.errors import EmulatorError
+
 __all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command"]
 
 STEP, PLACE, QUIT = 0x01, 0x02, 0x03
@@ -34,7 +36,7 @@ MAX_MESSAGE = 64 * 1024 * 1024
 VERSION = 1
 
 
-class LockstepError(RuntimeError):
+class LockstepError(EmulatorError):
     """The emulator refused a request, died, or sent something this client cannot read."""
 
 

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from groundstation.clock import Clock, RealClock
+from groundstation.errors import InputError
 
 __all__ = [
     "CameraFrame",
@@ -52,7 +53,7 @@ __all__ = [
 ]
 
 
-class SourceError(ValueError):
+class SourceError(InputError):
     """A malformed camera URL."""
 
 

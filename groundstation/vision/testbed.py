@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation import resources
+from groundstation.errors import InputError
+
 __all__ = [
     "DEFAULT_TESTBED",
     "CameraCalibration",
@@ -20,13 +23,18 @@ __all__ = [
     "CornerMarker",
     "RoofTag",
     "Testbed",
+    "TestbedError",
     "load_calibration",
     "load_testbed",
     "square_corners",
 ]
 
-#: ``config/testbed.toml`` of this repository.
-DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+class TestbedError(InputError):
+    """A ``testbed.toml`` or camera calibration file that cannot be used (names the file)."""
+
+
+#: ``config/testbed.toml`` as the package ships it.
+DEFAULT_TESTBED = resources.testbed()
 
 
 def square_corners(center: tuple[float, float], size: float, theta: float = 0.0) -> np.ndarray:
@@ -91,10 +99,15 @@ class Testbed:
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     """Read ``config/testbed.toml`` (format 1)."""
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported testbed format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported testbed format {doc.get('format')!r}")
     try:
         markers = tuple(
             CornerMarker(id=int(m["id"]), center=(float(m["center"][0]), float(m["center"][1])),
@@ -117,13 +130,13 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
             min_turning_radius=float(car["min_turning_radius"]),
         )
     except (KeyError, TypeError, IndexError) as exc:
-        raise ValueError(f"{path}: missing or malformed testbed field: {exc}") from exc
+        raise TestbedError(f"{path}: missing or malformed testbed field: {exc}") from exc
     if len(markers) < 4:
-        raise ValueError(f"{path}: need four corner markers, found {len(markers)}")
+        raise TestbedError(f"{path}: need four corner markers, found {len(markers)}")
     if testbed.roof_tag.id in {m.id for m in markers}:
-        raise ValueError(f"{path}: the roof tag id is also a corner marker id")
+        raise TestbedError(f"{path}: the roof tag id is also a corner marker id")
     if not 0.0 <= testbed.roof_tag.height < testbed.camera.height:
-        raise ValueError(f"{path}: the roof tag must be below the camera")
+        raise TestbedError(f"{path}: the roof tag must be below the camera")
     return testbed
 
 
@@ -178,17 +191,17 @@ def load_calibration(path: str | Path) -> CameraCalibration:
     with open(path, "rb") as f:
         doc = tomllib.load(f)
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported calibration format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
         K = np.asarray(doc["camera_matrix"], dtype=np.float64)
         D = np.asarray(doc["dist_coeffs"], dtype=np.float64).ravel()
         res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ValueError(f"{path}: malformed calibration: {exc}") from exc
+        raise TestbedError(f"{path}: malformed calibration: {exc}") from exc
     if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
-        raise ValueError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+        raise TestbedError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
                          "values")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"{path}: focal lengths must be positive")
+        raise TestbedError(f"{path}: focal lengths must be positive")
     return CameraCalibration(camera_matrix=tuple(tuple(float(v) for v in row) for row in K),
                              dist_coeffs=tuple(float(v) for v in D), resolution=res)

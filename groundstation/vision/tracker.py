@@ -33,11 +33,11 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from groundstation.geometry import Pose
 from groundstation.vision.testbed import CameraCalibration, Testbed, square_corners
 
 __all__ = [
     "Detection",
-    "Pose",
     "TagTracker",
     "TrackResult",
     "TrackerSettings",
@@ -50,17 +50,6 @@ __all__ = [
 ]
 
 Status = Literal["roi", "full", "lost", "rejected", "no_homography"]
-
-
-@dataclass(frozen=True)
-class Pose:
-    """The car's pose: capture time ``t`` (s, the source's clock), ``x``, ``y`` in cm in the
-    floor frame, ``theta`` in rad counter-clockwise from +x, in (-pi, pi]."""
-
-    t: float
-    x: float
-    y: float
-    theta: float
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import threading
 from urllib.parse import urlsplit
 
 from protocol.errors import LinkLost, UsageError
-from protocol.transports import Transport
+from protocol.transports.base import Transport
 
 _CLOSED = object()
 _lock = threading.Lock()

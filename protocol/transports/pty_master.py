@@ -18,7 +18,7 @@ import time
 import tty
 
 from protocol.errors import LinkLost, UsageError
-from protocol.transports import Transport
+from protocol.transports.base import Transport
 
 
 class PtyMasterTransport(Transport):

@@ -16,7 +16,7 @@ except ImportError:  # not a POSIX system
     PosixSerial = None
 
 from protocol.errors import LinkLost, UsageError
-from protocol.transports import Transport, _query, _strip_query
+from protocol.transports.base import Transport, _query, _strip_query
 
 DEFAULT_BAUD = 115200
 

@@ -14,7 +14,7 @@ import socket
 from urllib.parse import urlsplit
 
 from protocol.errors import LinkLost, UsageError
-from protocol.transports import Transport
+from protocol.transports.base import Transport
 
 
 class SocketListenTransport(Transport):

@@ -23,7 +23,7 @@ from typing import Any
 import zenoh
 
 from protocol.errors import LinkLost, UsageError
-from protocol.transports import Transport, _query
+from protocol.transports.base import Transport, _query
 
 _LOST = object()
 _ALLOWED = {"mode", "listen", "connect", "lease_ms"}

@@ -8,15 +8,13 @@ import numpy as np
 import pytest
 
 from groundstation.control.controller import (
-    ClearanceMap,
     Controller,
     ControllerSettings,
     Dwell,
     Maneuver,
     Mode,
-    Pose,
-    arc_points,
 )
+from groundstation.geometry import ClearanceMap, Pose, arc_points
 
 DT = 0.05
 
@@ -28,7 +26,7 @@ def open_floor(size: float = 140.0, h: float = 1.0) -> ClearanceMap:
 
 def drive(pose: Pose, k: float, v: float, dt: float = DT) -> Pose:
     p = arc_points(pose.x, pose.y, pose.theta, k, v * dt, step=0.1)[-1]
-    return Pose(float(p[0]), float(p[1]), pose.theta + k * v * dt, pose.t + dt)
+    return Pose(x=float(p[0]), y=float(p[1]), theta=pose.theta + k * v * dt, t=pose.t + dt)
 
 
 def test_clearance_map_of_open_floor_is_distance_to_the_wall() -> None:
@@ -74,7 +72,7 @@ def test_follows_an_l_shaped_path_and_arrives_at_its_end() -> None:
     leg2 = np.stack([np.full(41, 100.0), np.linspace(50, 90, 41)], axis=1)
     path = np.concatenate([leg1, turn, leg2])
     replans: list[Pose] = []
-    end, _, arrived = run_follow(ctrl, Pose(20.0, 30.0, 0.0, 0.0), path, replans=replans)
+    end, _, arrived = run_follow(ctrl, Pose(x=20.0, y=30.0, theta=0.0, t=0.0), path, replans=replans)
     assert arrived
     assert math.hypot(end.x - 100.0, end.y - 90.0) <= ctrl.s.overshoot_tolerance
     travelled = ctrl.travel
@@ -87,17 +85,17 @@ def test_strays_trigger_a_replan() -> None:
     ctrl = Controller(ControllerSettings(), open_floor())
     path = np.stack([np.linspace(20, 100, 81), np.full(81, 30.0)], axis=1)
     ctrl.follow(path)
-    out = ctrl.update(0.0, Pose(20.0, 30.0 + 4.0, 0.0, 0.0))
+    out = ctrl.update(0.0, Pose(x=20.0, y=30.0 + 4.0, theta=0.0, t=0.0))
     assert out.replan and out.replan_reason == "strayed"
     # asked once until a new path is given
-    assert not ctrl.update(0.05, Pose(20.5, 34.0, 0.0, 0.05)).replan
+    assert not ctrl.update(0.05, Pose(x=20.5, y=34.0, theta=0.0, t=0.05)).replan
 
 
 def test_stale_pose_and_degraded_link_stop_the_car() -> None:
     ctrl = Controller(ControllerSettings(), open_floor())
     path = np.stack([np.linspace(20, 100, 81), np.full(81, 30.0)], axis=1)
     ctrl.follow(path)
-    p = Pose(20.0, 30.0, 0.0, 10.0)
+    p = Pose(x=20.0, y=30.0, theta=0.0, t=10.0)
     assert ctrl.update(10.0, p).speed > 0
     assert ctrl.update(10.29, p).speed > 0
     out = ctrl.update(10.31, p)
@@ -113,7 +111,7 @@ def test_never_commands_an_arc_into_an_obstacle() -> None:
     clearance = ClearanceMap.from_free_mask(free, 1.0)
     ctrl = Controller(ControllerSettings(), clearance)
     path = np.stack([np.linspace(20, 120, 101), np.full(101, 30.0)], axis=1)  # through it
-    pose = Pose(20.0, 30.0, 0.0, 0.0)
+    pose = Pose(x=20.0, y=30.0, theta=0.0, t=0.0)
     ctrl.follow(path)
     held = 0
     for _ in range(600):
@@ -133,7 +131,7 @@ def test_never_commands_an_arc_into_an_obstacle() -> None:
 def test_maneuver_reverse_then_done() -> None:
     ctrl = Controller(ControllerSettings(), open_floor())
     ctrl.maneuver(Maneuver(curvature=0.0, direction=-1, distance=5.0))
-    pose = Pose(70.0, 70.0, 0.0, 0.0)
+    pose = Pose(x=70.0, y=70.0, theta=0.0, t=0.0)
     for _ in range(200):
         out = ctrl.update(pose.t, pose)
         if out.maneuver_done:

@@ -136,16 +136,17 @@ def test_stock_reader_gets_nothing_from_a_truncated_log_but_read_log_does(tmp_pa
 
 
 def test_tracker_results_are_logged_frame_by_frame(tmp_path: Path) -> None:
-    from groundstation.vision.tracker import Pose, TrackResult
+    from groundstation.geometry import Pose
+    from groundstation.vision.tracker import TrackResult
 
     clock = VirtualClock(start=1.0)
     path = tmp_path / "track.mcap"
     with LogWriter(path, clock) as log:
-        log.log_track(TrackResult(t=1.0, status="full", pose=Pose(1.0, 10.0, 20.0, 0.5),
+        log.log_track(TrackResult(t=1.0, status="full", pose=Pose(t=1.0, x=10.0, y=20.0, theta=0.5),
                                   homography_updated=True, markers_seen=5))
         log.log_track(TrackResult(t=1.1, status="lost", roi=(1, 2, 30, 40), markers_seen=0))
         log.log_track(TrackResult(t=1.2, status="rejected",
-                                  candidate=Pose(1.2, 90.0, 20.0, 0.5), markers_seen=5))
+                                  candidate=Pose(t=1.2, x=90.0, y=20.0, theta=0.5), markers_seen=5))
     got = read_log(path)
     frames = [r.data for r in got.topic("/tracker/frame")]
     assert [f["status"] for f in frames] == ["full", "lost", "rejected"]

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 
 from groundstation.control.controller import (
-    ClearanceMap,
     Controller,
     ControllerSettings,
-    Pose,
-    arc_points,
 )
-from groundstation.mission.executive import Executive, PathPlan
+from groundstation.geometry import ClearanceMap, Pose, arc_points
+from groundstation.mission.brain import Brain
+from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, free_mask
 from groundstation.planning.discovery import Decision, DiscoveryProblem, Estimate, make_strategy
+from groundstation.planning.planner import PathPlan
 from groundstation.planning.poisson import PoissonSolver, sample
 
 H = 2.0
@@ -44,9 +44,18 @@ class OpenFloorPlanner:
     turning circle, else turn towards it at full lock, then straight (a Dubins-like curve)."""
 
     rho = 15.0
+    solves = 0
+    solve_s = 0.0
 
     def prepare(self, target: tuple[float, float]) -> tuple[float, float]:
         return target
+
+    def traps(self, target: tuple[float, float], plan: PathPlan) -> bool:
+        return False
+
+    def backoff(self, prepared: tuple[float, float], pose: tuple[float, float, float],
+                clearance_min: float = 4.2, two_stage: bool = True) -> None:
+        return None
 
     def extract(self, prepared: tuple[float, float], pose: tuple[float, float, float]
                 ) -> PathPlan:
@@ -94,7 +103,7 @@ def _drive(ex: Executive, ctrl: Controller, worker: Worker, u_true: np.ndarray,
             p = arc_points(x, y, th, k, v_act * DT, step=0.2)[-1]
             x, y, th = float(p[0]), float(p[1]), th + k * v_act * DT
             t += DT
-            ex.on_pose(Pose(x, y, th, t))
+            ex.on_pose(Pose(x=x, y=y, theta=th, t=t))
             u = float(sample(u_true, H, np.array([[x, y]]))[0])
             adc = int(np.clip(round(100 + 1500 * u + rng.normal(0, 3.0)), 0, 1023))
             ex.on_adc(t, [adc], DT)
@@ -115,11 +124,10 @@ def test_mission_finds_the_source_on_a_virtual_clock(world, algorithm: str) -> N
     strategy = make_strategy(algorithm, problem)
     clearance = ClearanceMap.from_free_mask(free, H)
     ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
-    worker = Worker()
+    worker = Worker(brain=Brain(strategy, OpenFloorPlanner()))
     lines: list[str] = []
-    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
-                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
-                   clearance=clearance)
+    ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
+                   max_time=900.0, clearance=clearance)
     _drive(ex, ctrl, worker, u_true, start)
     s = ex.summary()
     assert ex.phase == "done", "\n".join(lines[:40])
@@ -170,12 +178,11 @@ def test_a_mid_leg_done_ends_the_leg_there(world) -> None:
     start = (50.0, 50.0, math.radians(45.0))
     clearance = ClearanceMap.from_free_mask(free, H)
     ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
-    worker = Worker()
-    lines: list[str] = []
     strategy = MidLegStrategy()
-    ex = Executive(controller=ctrl, strategy=strategy, planner=OpenFloorPlanner(),
-                   model=LinearSensor(), worker=worker, say=lines.append, max_time=900.0,
-                   clearance=clearance)
+    worker = Worker(brain=Brain(strategy, OpenFloorPlanner()))
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
+                   max_time=900.0, clearance=clearance)
     _drive(ex, ctrl, worker, u_true, start)
     s = ex.summary()
     assert ex.phase == "done", "\n".join(lines)
@@ -196,7 +203,7 @@ def test_adc_table_gives_the_models_values_for_every_count() -> None:
 
     model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
     ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
-        np.full((8, 8), 50.0), 20.0)), strategy=None, planner=None, model=model,
+        np.full((8, 8), 50.0), 20.0)), model=model,
         worker=Worker(brain=None))
     rng = np.random.default_rng(1)
     saturated = 0
@@ -223,12 +230,12 @@ def test_a_sample_newer_than_every_pose_waits_for_the_next_one() -> None:
 
     model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
     ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
-        np.full((8, 8), 50.0), 20.0)), strategy=None, planner=None, model=model,
+        np.full((8, 8), 50.0), 20.0)), model=model,
         worker=Worker(brain=None))
-    ex.on_pose(Pose(10.0, 20.0, 0.0, 1.0))           # the car drives +x at 10 cm/s
+    ex.on_pose(Pose(x=10.0, y=20.0, theta=0.0, t=1.0))           # the car drives +x at 10 cm/s
     ex.on_adc(1.05, (500, 501), 0.05)                # taken at 1.05 and 1.10 s
     assert ex.record.samples == []                   # no pose after them yet
-    ex.on_pose(Pose(11.0, 20.0, 0.0, 1.1))
+    ex.on_pose(Pose(x=11.0, y=20.0, theta=0.0, t=1.1))
     xs = [round(s[1], 9) for s in ex.record.samples]
     assert xs == [10.5, 11.0]                        # interpolated (was 10.0, 10.0)
     ex.on_adc(1.5, (502,), 0.05)                     # 0.4 s past the newest pose

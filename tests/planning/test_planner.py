@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.mission.executive import PathPlan
 from groundstation.planning.arena import load_arena
-from groundstation.planning.planner import HJPlanner, PlannerSettings
+from groundstation.planning.planner import HJPlanner, PathPlan, PlannerSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 
