@@ -16,6 +16,7 @@ import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
 from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
@@ -60,6 +61,21 @@ class MissionSettings:
     """Mission time limit, s."""
     strength: float = 1.0
     """The source strength the strategies assume (the Bayesian mode estimates it)."""
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car's geometry (testbed.toml ``[car]``); :meth:`for_car` hands it to the planner
+    and the controller, the planner's turning radius and inflation reach discovery."""
+
+    def for_car(self, car: CarGeometry) -> MissionSettings:
+        """These settings for ``car``: planner and controller turn no tighter than the car can,
+        the planner keeps the car's inflation, the controller its minimum clearance, speed
+        limit and length; the executive places samples at its sensor offset."""
+        planner = dataclasses.replace(self.planner, rho=max(self.planner.rho, car.turning_radius),
+                                      inflation=car.inflation)
+        ctrl = dataclasses.replace(
+            self.controller, rho=max(self.controller.rho, car.turning_radius),
+            clearance_min=car.min_clearance, speed=min(self.controller.speed, car.speed_limit),
+            car_length=car.length)
+        return dataclasses.replace(self, planner=planner, controller=ctrl, car=car)
 
 
 @dataclass
@@ -171,8 +187,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     model = SignalModel(load_calibration(cal_path), spec.map)
     testbed = load_testbed(testbed_path)
     tracker = TagTracker(testbed)
-    settings = dataclasses.replace(settings, planner=dataclasses.replace(
-        settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
+    settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
     worker: Any
     planner: Any = None
@@ -188,7 +203,8 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
     ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
-                   max_time=settings.max_time, clearance=clearance)
+                   max_time=settings.max_time, clearance=clearance,
+                   sensor_offset=settings.car.sensor_offset)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 

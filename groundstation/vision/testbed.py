@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from groundstation import resources
 from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
 
 __all__ = [
     "DEFAULT_TESTBED",
@@ -86,6 +87,8 @@ class Testbed:
     max_speed: float                # cm/s
     min_turning_radius: float       # cm
     floor_size: tuple[float, float] = (140.0, 140.0)
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car as planner, controller and discovery see it (``[car]``)."""
 
     @property
     def aruco_dictionary_id(self) -> int:
@@ -128,9 +131,20 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
                                    fps=float(cam["fps"])),
             max_speed=float(car["max_speed"]),
             min_turning_radius=float(car["min_turning_radius"]),
+            car=CarGeometry(
+                turning_radius=float(car["min_turning_radius"]),
+                speed_limit=float(car["max_speed"]),
+                half_width=float(car.get("half_width", 1.9)),
+                length=float(car.get("length", 7.0)),
+                sensor_offset=(float(car.get("sensor_offset", [0.0, 0.0])[0]),
+                               float(car.get("sensor_offset", [0.0, 0.0])[1])),
+                inflation=float(car.get("inflation", 6.0)),
+                min_clearance=float(car.get("min_clearance", 4.0))),
         )
     except (KeyError, TypeError, IndexError) as exc:
         raise TestbedError(f"{path}: missing or malformed testbed field: {exc}") from exc
+    except ValueError as exc:   # CarGeometry's checks name the field
+        raise TestbedError(f"{path}: [car]: {exc}") from exc
     if len(markers) < 4:
         raise TestbedError(f"{path}: need four corner markers, found {len(markers)}")
     if testbed.roof_tag.id in {m.id for m in markers}:
