@@ -1,6 +1,6 @@
-"""The ground station: arena, Poisson, HJ planner, paths, source discovery, vision, control,
-mission executive, MCAP logging and the ``groundstation`` CLI.
-
-The numerical planners (``arena``, ``poisson``, ``hj``, ``paths``, ``discovery``) are pure
-functions of arrays and settings; the mission executive composes them with I/O.
+"""The ground station, in layers (each imports only the ones below it; see
+``docs/architecture.md``): ``cli`` and ``commands``; ``eval`` (scorecard, figures, report);
+``mission`` (jobs, executive, drivers); ``sim``, ``io``, ``vision``, ``control``; ``planning``
+(arena, Poisson, floor, HJ, paths, the HJ planner, discovery: pure functions of arrays and
+settings); ``geometry``, ``clock``, ``errors``, ``resources``.
 """

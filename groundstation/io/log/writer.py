@@ -1,22 +1,4 @@
-"""MCAP logging of everything the ground station sees and does, in JSON that Foxglove opens.
-
-Every channel has a JSON schema (``jsonschema`` encoding, ``json`` messages). The standard
-channels (documented with their fields in ``docs/groundstation.md``):
-
-=====================  ======================  ================================================
-topic                  schema                  one message per
-=====================  ======================  ================================================
-``/pose``              ``foxglove.PoseInFrame`` accepted tracker pose (metres, quaternion)
-``/tracker/pose``      ``groundstation.Pose``   accepted tracker pose (cm, rad, tracker details)
-``/tracker/frame``     ``groundstation.TrackFrame`` every camera frame: tracker status, region
-``/link/rx``           ``groundstation.Frame``  received frame: raw bytes (base64) and decoded
-``/link/tx``           ``groundstation.Frame``  sent frame (commands, pings): raw and decoded
-``/link/stats``        ``groundstation.LinkStats`` link statistics snapshot
-``/estimator``         ``groundstation.EstimatorSummary`` estimator summary
-``/log``               ``foxglove.Log``         text event (mission phases, warnings)
-=====================  ======================  ================================================
-
-Other modules add channels with :meth:`LogWriter.register` and :meth:`LogWriter.write`.
+"""The MCAP log writer (:class:`LogWriter`); channels and schemas in :mod:`.schemas`.
 
 Crash safety: the writer closes the chunk in progress and flushes it to the operating system
 at least every ``flush_interval_s`` (default 0.5 s) of the injected clock, from the write path
@@ -38,227 +20,29 @@ from __future__ import annotations
 
 import base64
 import contextlib
-import dataclasses
-import enum
 import json
 import math
 import os
 import queue
 import threading
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Any
 
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from groundstation.clock import Clock, RealClock
+from groundstation.io.log.schemas import (
+    _STANDARD_CHANNELS,
+    FLOOR_FRAME,
+    LOG_LEVELS,
+    PoseLike,
+    _message_dict,
+    _stamp,
+    to_jsonable,
+)
 
-__all__ = [
-    "FOXGLOVE_LOG_SCHEMA",
-    "POSE_IN_FRAME_SCHEMA",
-    "LogContents",
-    "LogRecord",
-    "LogWriter",
-    "PoseLike",
-    "iter_log",
-    "read_log",
-    "repair_log",
-    "to_jsonable",
-]
-
-#: ``frame_id`` of the floor frame (origin at the floor's lower-left corner, z up).
-FLOOR_FRAME = "floor"
-
-_TIME = {
-    "type": "object",
-    "title": "time",
-    "properties": {
-        "sec": {"type": "integer", "minimum": 0},
-        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-    },
-}
-_VEC3 = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("x", "y", "z")},
-}
-_QUAT = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("x", "y", "z", "w")},
-}
-
-#: JSON schema of Foxglove's ``foxglove.PoseInFrame`` (what the 3D panel draws).
-POSE_IN_FRAME_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.PoseInFrame",
-    "description": "A timestamped pose for an object or reference frame in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "pose": {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}},
-    },
-}
-
-#: JSON schema of Foxglove's ``foxglove.Log`` (what the Log panel lists).
-FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Log",
-    "description": "A log message",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, "
-                  "4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0},
-    },
-}
-
-POSE_SCHEMA: dict[str, Any] = {
-    "title": "groundstation.Pose",
-    "description": "Roof-tag pose in the floor frame: cm and radians",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "capture time, s, ground-station clock"},
-        "x": {"type": "number", "description": "cm"},
-        "y": {"type": "number", "description": "cm"},
-        "theta": {"type": "number", "description": "rad, counter-clockwise from +x"},
-    },
-    "additionalProperties": True,
-}
-
-FRAME_SCHEMA: dict[str, Any] = {
-    "title": "groundstation.Frame",
-    "description": "One protocol frame: the bytes as on the wire and the decoded message",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "s, ground-station clock"},
-        "seq": {"type": ["integer", "null"]},
-        "type": {"type": ["string", "null"], "description": "message class name"},
-        "raw_b64": {"type": "string", "description": "frame bytes, base64"},
-        "len": {"type": "integer"},
-        "msg": {"type": ["object", "null"], "description": "decoded message fields"},
-    },
-    "additionalProperties": True,
-}
-
-LINK_STATS_SCHEMA: dict[str, Any] = {
-    "title": "groundstation.LinkStats",
-    "type": "object",
-    "properties": {"t": {"type": "number"}, "state": {"type": "string"}},
-    "additionalProperties": True,
-}
-
-TRACK_SCHEMA: dict[str, Any] = {
-    "title": "groundstation.TrackFrame",
-    "description": "What the tracker made of one camera frame",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "capture time, s, ground-station clock"},
-        "status": {"type": "string", "description": "roi, full, lost, rejected, no_homography"},
-        "markers_seen": {"type": "integer"},
-        "homography_updated": {"type": "boolean"},
-        "roi": {"type": ["array", "null"], "description": "[x0, y0, x1, y1] px"},
-        "candidate": {"type": ["object", "null"], "description": "a rejected pose"},
-    },
-    "additionalProperties": True,
-}
-
-ESTIMATOR_SCHEMA: dict[str, Any] = {
-    "title": "groundstation.EstimatorSummary",
-    "type": "object",
-    "properties": {"t": {"type": "number"}},
-    "additionalProperties": True,
-}
-
-_STANDARD_CHANNELS: dict[str, dict[str, Any]] = {
-    "/pose": POSE_IN_FRAME_SCHEMA,
-    "/tracker/pose": POSE_SCHEMA,
-    "/tracker/frame": TRACK_SCHEMA,
-    "/link/rx": FRAME_SCHEMA,
-    "/link/tx": FRAME_SCHEMA,
-    "/link/stats": LINK_STATS_SCHEMA,
-    "/estimator": ESTIMATOR_SCHEMA,
-    "/log": FOXGLOVE_LOG_SCHEMA,
-}
-
-#: foxglove.Log levels by name.
-LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
-
-
-class PoseLike(Protocol):
-    """Anything with a capture time ``t`` (s, clock time), ``x``, ``y`` (cm), ``theta`` (rad)."""
-
-    @property
-    def t(self) -> float: ...
-    @property
-    def x(self) -> float: ...
-    @property
-    def y(self) -> float: ...
-    @property
-    def theta(self) -> float: ...
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Turn a message (dataclasses, enums, bytes, tuples, numpy scalars) into JSON values.
-
-    Bytes become base64 strings; enums their name; non-finite floats ``None``.
-    """
-    if isinstance(obj, enum.Enum):
-        return obj.name
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, bytes | bytearray | memoryview):
-        return base64.b64encode(bytes(obj)).decode("ascii")
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, Mapping):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, Sequence | set | frozenset):
-        return [to_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):  # numpy arrays and scalars
-        return to_jsonable(obj.tolist())
-    if hasattr(obj, "__float__"):
-        return to_jsonable(float(obj))
-    return repr(obj)
-
-
-_FIELDS: dict[type, tuple[str, ...]] = {}
-
-
-def _message_dict(msg: Any) -> Any:
-    """A protocol message (a flat frozen dataclass) as a JSON dict, fast: enums by name,
-    tuples as lists, bytes as base64; anything else through :func:`to_jsonable`."""
-    cls = type(msg)
-    names = _FIELDS.get(cls)
-    if names is None:
-        if not (dataclasses.is_dataclass(msg) and not isinstance(msg, type)):
-            return to_jsonable(msg)
-        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(msg))
-    out: dict[str, Any] = {}
-    for name in names:
-        v = getattr(msg, name)
-        if isinstance(v, enum.Enum):
-            v = v.name
-        elif isinstance(v, float):
-            if not math.isfinite(v):
-                v = None
-        elif not isinstance(v, int | str | tuple) or (
-                isinstance(v, tuple) and not all(type(x) is int for x in v)):
-            v = to_jsonable(v)
-        out[name] = v
-    return out
-
-
-def _stamp(wall_ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(wall_ns), 1_000_000_000)
-    return {"sec": max(sec, 0), "nsec": nsec}
+__all__ = ["LogWriter"]
 
 
 class LogWriter:
@@ -564,105 +348,3 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# -- reading ---------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class LogRecord:
-    """One logged message, decoded from JSON."""
-
-    topic: str
-    schema: str
-    log_time_ns: int
-    sequence: int
-    data: Any
-
-
-@dataclass(frozen=True)
-class LogContents:
-    """What :func:`read_log` recovered: the records in file order, and whether the file ended
-    properly (``complete``; ``False`` for a log cut off by a crash, with ``error`` saying where
-    reading stopped)."""
-
-    records: tuple[LogRecord, ...]
-    complete: bool
-    error: str | None
-
-    def topic(self, name: str) -> list[LogRecord]:
-        return [r for r in self.records if r.topic == name]
-
-
-def _iter(path: str | Path, topics: set[str] | None, status: dict[str, Any]) -> Iterator[LogRecord]:
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        reader = StreamReader(f, validate_crcs=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
-                        continue
-                    if topics is not None and ch.topic not in topics:
-                        continue
-                    sc = schemas.get(ch.schema_id)
-                    yield LogRecord(topic=ch.topic, schema=sc.name if sc else "",
-                                    log_time_ns=rec.log_time, sequence=rec.sequence,
-                                    data=json.loads(rec.data))
-            status["complete"] = True
-        except (McapError, EOFError, ValueError, OSError) as exc:
-            # A truncated file ends inside a record (EndOfFile) or inside a compressed chunk.
-            status["error"] = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-
-
-def iter_log(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[LogRecord]:
-    """Yield the messages of an MCAP log in file order (not time order), stopping silently
-    at the end of what a crash left readable."""
-    yield from _iter(path, set(topics) if topics is not None else None, {})
-
-
-def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogContents:
-    """Read every message of a complete or truncated MCAP log, in file order.
-
-    A log cut off by a crash has no summary and ends mid-record; this reads the data section
-    sequentially (no time ordering, no index) and keeps every complete chunk.
-    """
-    status: dict[str, Any] = {"complete": False, "error": None}
-    records = tuple(_iter(path, set(topics) if topics is not None else None, status))
-    return LogContents(records=records, complete=bool(status["complete"]),
-                       error=status["error"])
-
-
-def repair_log(src: str | Path, dst: str | Path) -> int:
-    """Copy what is readable of a (possibly truncated) log into a new, complete and indexed
-    MCAP at ``dst`` (same schemas, channels, times and sequence numbers), for tools that need
-    the summary section. Returns the number of messages copied."""
-    n = 0
-    with open(src, "rb") as f, open(dst, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="groundstation repair_log")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        reader = StreamReader(f, validate_crcs=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Schema) and rec.id not in schema_ids:
-                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding,
-                                                                rec.data)
-                elif isinstance(rec, Channel) and rec.id not in channel_ids:
-                    channel_ids[rec.id] = writer.register_channel(
-                        rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
-                        rec.metadata)
-                elif isinstance(rec, Message) and rec.channel_id in channel_ids:
-                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
-                                       rec.publish_time, rec.sequence)
-                    n += 1
-        except (McapError, EOFError, ValueError, OSError):
-            pass
-        writer.finish()
-    return n
