@@ -5,7 +5,8 @@ From the start pose, every expansion drives one primitive of length ``step``: a 
 right arc (radius rho) or a straight segment, each exactly, collision-checked every 0.1 cm on
 a fine raster of the exact clearance. Each lattice cell (``cell`` cm, ``nth`` headings) is
 expanded once, by its cheapest arrival. Near the target, the exact CS shot to the point is
-tried (collision-checked the same way). The search is A* with the Euclidean heuristic and
+tried (collision-checked the same way), derived here from the tangent construction in world
+coordinates. The search is A* with the Euclidean heuristic and
 stops when the cheapest open f exceeds the best complete path: the result is a feasible path
 length, an upper bound that approaches the optimum as the lattice is refined. Shares no code
 with groundstation.planning.hj or groundstation.planning.paths.
@@ -42,49 +43,68 @@ def _ok(clear, res, margin, x, y):
 
 @njit(cache=True)
 def _move(x, y, th, u, s, rho):
+    """Drive ``s`` cm with steering ``u`` (-1 right, 0 straight, +1 left): a rotation of the
+    car's position about its turning centre (straight: a translation)."""
     if u == 0:
         return x + s * math.cos(th), y + s * math.sin(th), th
-    th2 = th + u * s / rho
-    return x + u * rho * (math.sin(th2) - math.sin(th)), y - u * rho * (math.cos(th2) - math.cos(th)), th2
+    cx = x - u * rho * math.sin(th)          # the centre lies rho to the side the car turns
+    cy = y + u * rho * math.cos(th)
+    phi = math.atan2(y - cy, x - cx) + u * s / rho
+    return cx + rho * math.cos(phi), cy + rho * math.sin(phi), th + u * s / rho
 
 
 @njit(cache=True)
 def _cs_shot(x, y, th, tx, ty, rho, clear, res, margin):
-    """Length of the shorter collision-free CS path to the point, or inf."""
-    dx = tx - x
-    dy = ty - y
-    lx = math.cos(th) * dx + math.sin(th) * dy
-    ly = -math.sin(th) * dx + math.cos(th) * dy
+    """Length of the shorter collision-free CS path (turn at radius rho, then straight) to the
+    point, or inf.
+
+    Derived here in world coordinates from the tangent construction: for each side the
+    turning circle's centre C, the two points P where a line from the target touches the
+    circle (angles atan2(T - C) +- acos(rho / |T - C|) about C), and of these the one where
+    the car, going round the circle in its turning sense, heads towards the target.
+    """
     best = np.inf
-    for side in (1, -1):
-        yy = side * ly
-        dc = math.hypot(lx, yy - rho)
-        if dc < rho:
+    for u in (1, -1):
+        cx = x - u * rho * math.sin(th)
+        cy = y + u * rho * math.cos(th)
+        d = math.hypot(tx - cx, ty - cy)
+        if d < rho:
             continue
-        straight = math.sqrt(max(dc * dc - rho * rho, 0.0))
-        psi = math.atan2(yy - rho, lx) - math.acos(min(rho / dc, 1.0))
-        alpha = (psi + math.pi / 2) % (2 * math.pi)
-        length = rho * alpha + straight
-        if length >= best:
-            continue
-        ok = True
-        n_arc = int(rho * alpha / 0.1) + 1
-        px, py, pt = x, y, th
-        for q in range(1, n_arc + 1):
-            px, py, pt = _move(x, y, th, side, rho * alpha * q / n_arc, rho)
-            if not _ok(clear, res, margin, px, py):
-                ok = False
-                break
-        if ok:
-            n_s = int(straight / 0.1) + 1
-            for q in range(1, n_s + 1):
-                sx = px + straight * q / n_s * math.cos(pt)
-                sy = py + straight * q / n_s * math.sin(pt)
-                if not _ok(clear, res, margin, sx, sy):
+        beta = math.acos(min(rho / d, 1.0))
+        to_t = math.atan2(ty - cy, tx - cx)
+        phi0 = math.atan2(y - cy, x - cx)
+        for sgn in (1.0, -1.0):
+            phi = to_t + sgn * beta
+            px = cx + rho * math.cos(phi)
+            py = cy + rho * math.sin(phi)
+            # heading on the circle at P in the turning sense: the radius turned by u * 90 deg
+            hx = -u * math.sin(phi)
+            hy = u * math.cos(phi)
+            if (tx - px) * hx + (ty - py) * hy < -1e-9:
+                continue
+            turned = (u * (phi - phi0)) % (2 * math.pi)
+            if turned > 2 * math.pi - 1e-9:
+                turned = 0.0
+            straight = math.hypot(tx - px, ty - py)
+            length = rho * turned + straight
+            if length >= best:
+                continue
+            ok = True
+            n_arc = int(rho * turned / 0.1) + 1
+            for q in range(1, n_arc + 1):
+                a = phi0 + u * turned * q / n_arc
+                if not _ok(clear, res, margin, cx + rho * math.cos(a), cy + rho * math.sin(a)):
                     ok = False
                     break
-        if ok:
-            best = length
+            if ok:
+                n_s = int(straight / 0.1) + 1
+                for q in range(1, n_s + 1):
+                    f = q / n_s
+                    if not _ok(clear, res, margin, px + f * (tx - px), py + f * (ty - py)):
+                        ok = False
+                        break
+            if ok:
+                best = length
     return best
 
 

@@ -103,3 +103,23 @@ def test_obstacle_arenas_against_lattice_search(name: str, target: tuple[float, 
         > 1.2 * dubins_point_length((sx, sy, math.radians(d)), target, RHO, 720)
         for sx, sy, d in starts
     )
+
+
+def test_the_references_cs_shot_agrees_with_cs_to_point() -> None:
+    """The lattice reference derives its final CS shot on its own (tangent construction in
+    world coordinates); on an open floor both give the same length."""
+    from groundstation.planning.paths import cs_to_point
+    from tests.planning.lattice_ref import _cs_shot
+
+    rng = np.random.default_rng(0)
+    open_floor = np.full((2, 2), 1e9)
+    for _ in range(500):
+        x, y, tx, ty = rng.uniform(-50.0, 50.0, 4)
+        th = float(rng.uniform(-np.pi, np.pi))
+        rho = float(rng.uniform(5.0, 20.0))
+        ref = _cs_shot(x, y, th, tx, ty, rho, open_floor, 1e6, 0.0)
+        cs = cs_to_point((x, y, th), (tx, ty), rho)
+        if cs is None:
+            assert ref == np.inf
+        else:
+            assert ref == pytest.approx(cs[0], abs=1e-9)
