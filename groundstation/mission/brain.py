@@ -220,7 +220,7 @@ class ProcessWorker:
     ``busy_s``, ``max_s``); one stream of jobs: the child is one thread.
     """
 
-    def __init__(self, spec: BrainSpec, timeout_s: float = 120.0) -> None:
+    def __init__(self, spec: BrainSpec, timeout_s: float = 600.0) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "groundstation.mission.child"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE)

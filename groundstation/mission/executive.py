@@ -183,8 +183,8 @@ class Executive:
 
     def _calibrated(self, adcs: list[int] | tuple[int, ...]) -> tuple[Any, Any, Any]:
         """``model.u_from_adc`` of the readings: looked up in a table of all 10-bit counts
-        (built on first use; the same values, ~2 us instead of ~0.3 ms of small-array numpy
-        for a batch), through the model for anything else."""
+        (built on first use; the same values, much faster than small-array numpy for a batch;
+        docs/mission.md), through the model for anything else."""
         if all(type(a) is int and 0 <= a < ADC_COUNTS for a in adcs):
             tab = self._adc_table
             if tab is None:

@@ -14,9 +14,8 @@ does not wake up to contend for the GIL at that moment), the true-geometry clear
 poses is computed once a second, vectorized, after a command went out
 (:meth:`Executive.catch_up`), and the camera and writer threads run at a lower priority
 (``RealtimeOptions.camera_nice``, ``writer_nice``; per thread on Linux, no privileges needed).
-What is left on a shared 2-core machine is mostly the control thread waiting for a CPU: in the
-slowest 1 % of cases ~3.5-4.5 ms of run-queue wait (``/proc/thread-self/schedstat``) while no
-other thread of the ground station was working.
+What is left on a shared machine is mostly the control thread waiting for a CPU (measurements:
+docs/mission.md, "Measurements behind the choices").
 
 On every exit path (mission done, failure, Ctrl-C, an exception) the car is sent stop
 commands before the link closes.
@@ -61,13 +60,11 @@ class RealtimeOptions:
     without privileges; 0 = none): it only has to keep up on average."""
     camera_nice: int = 5
     """Niceness added to the camera/tracker thread (Linux: that thread only; 0 = none), so
-    that on a busy machine the control loop wins the CPU. Measured over 7 interleaved pairs of
-    missions on a shared 2-core machine: ADC-to-command p99 4.7 ms mean with 5-10/10, 6.3 ms
-    without."""
+    that on a busy machine the control loop wins the CPU (see docs/mission.md)."""
     camera_latency_s: float = 0.045
     """Time from a frame's exposure to its arrival at the ground station, wall s (encoding,
-    transmission, decoding); poses are dated back by it. Measured on the emulator's MJPEG
-    stream: ~45 ms (pose stamps vs. the truth log)."""
+    transmission, decoding); poses are dated back by it (the emulator's MJPEG stream's, see
+    docs/mission.md)."""
 
 
 class _Camera(threading.Thread):

@@ -51,9 +51,8 @@ class MissionSettings:
     discovery_h: float = 1.0
     """Grid of the Poisson problem the discovery strategies work on, cm."""
     target_clearance: float = 7.0
-    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation).
-    8 cm kept every target in the scorecard's pocket at or in front of its source, so the car
-    never measured beyond it and the source's depth stayed ambiguous with its strength."""
+    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation;
+    why not more: docs/mission.md, "Measurements behind the choices")."""
     controller: ControllerSettings = field(default_factory=lambda: ControllerSettings(
         speed=10.0, dwell=1.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)

@@ -16,12 +16,10 @@ with nonnegative weights summing to 1, so both are monotone and converge from ab
 ``"semi-lagrangian"`` (default): exact motion. Straight: travel until the next grid line
     (``tau = h / max(|cos|, |sin|)``), linear interpolation on that line. Turning: follow the
     exact arc of length ``rho * dtheta``, which lands on the neighbouring theta plane, and
-    interpolate bilinearly there. Measured: median error 0.42 cm (0.7 %) against the exact
-    free-space value at 1 cm x 5 deg, rho = 15 cm.
+    interpolate bilinearly there (accuracy: docs/numerics.md).
 ``"upwind"``: the paper's monotone upwind finite differences of (13) (one-sided differences
     in x, y and theta downstream of the motion). First order with strong numerical diffusion
-    in theta when rho is large (measured ~30 % at rho = 20 cm, 1 cm x 5 deg); kept for
-    comparison.
+    in theta when rho is large; kept for comparison (see docs/numerics.md, "Measurements behind the choices").
 
 Sweeps: every pass visits every theta plane (alternately ascending and descending, so that
 right and left turns propagate all around the circle in one pass); each plane is swept line
@@ -539,8 +537,7 @@ def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, 
     Fixed: the free nodes within ``r_t`` of the target whose heading points into the
     target's half plane (and the target node for every heading), at ``phi = distance``.
     Requiring the exact CS value instead (the target outside a turning circle) leaves too
-    few (node, heading) pairs at 1 cm x 5 deg and the scheme does not converge (measured:
-    errors of 50 % in free space)."""
+    few (node, heading) pairs for the scheme to converge (see docs/numerics.md, "Measurements behind the choices")."""
     ny, nx = free.shape
     fixed = np.zeros((ntheta, ny, nx), dtype=bool)
     g = np.zeros((ntheta, ny, nx))

@@ -44,9 +44,8 @@ class PathSettings:
     """Settings of the path integration.
 
     Attributes:
-        step: arc-length step ds, cm; ``None`` = the grid spacing h (measured: steps of h
-            follow the solver's reachable set past convex obstacle corners, steps of h/4
-            slid off it there).
+        step: arc-length step ds, cm; ``None`` = the grid spacing h (why: docs/numerics.md,
+            "Measurements behind the choices").
         tol: the path has reached the target when within this distance, cm.
         finish_radius: distance from the target within which the exact CS completion is
             tried, cm; ``None`` = 2 rho.
@@ -344,8 +343,8 @@ def extract_path(
         return poses, reached
 
     # Attempts, first success wins: step h with the solver's state constraint first, then
-    # h/4, then h/4 on the barrier alone (measured: each of them alone fails somewhere on the
-    # test arenas, at convex corners). A success must not collide (see ``valid``).
+    # h/4, then h/4 on the barrier alone (why all three: docs/numerics.md). A success must
+    # not collide (see ``valid``).
     def valid(ps: list[tuple[float, float, float]]) -> bool:
         """With ``clearance``: every pose keeps a positive clearance. Without: no pose lies in
         a cell whose four nodes are all non-free (grazing the mask's rim is allowed)."""

@@ -62,8 +62,7 @@ class PoissonSettings:
 
     Attributes:
         backend: ``"auto"``, ``"capacitance"`` or ``"superlu"`` (see the module docstring).
-        permc_spec: SuperLU column ordering (``MMD_AT_PLUS_A`` measured ~2x faster than the
-            default ``COLAMD`` on these grids).
+        permc_spec: SuperLU column ordering (``MMD_AT_PLUS_A``; why: docs/numerics.md).
         symmetric_mode: SuperLU's symmetric mode with diagonal pivoting (A is SPD).
         max_capacitance: largest capacitance system |B| the ``"auto"`` backend accepts
             (memory 8 |B|^2 bytes; 6000 -> 288 MB).

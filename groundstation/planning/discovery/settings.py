@@ -104,8 +104,8 @@ class BayesSettings:
             for it in the expected information gain of a leg.
         check_every: evaluate the stopping rule every this many samples (mid-leg).
         check_every_near: ... every this many samples once the last evaluated region was
-            smaller than ``near_factor * area_tol`` (the check costs ~40 ms; it is worth
-            running often only when it may end the search).
+            smaller than ``near_factor * area_tol`` (the check is costly: it is worth
+            running often only when it may end the search; docs/discovery.md).
         near_factor: see ``check_every_near``.
         max_stops: give up after this many stops.
         min_target_distance: cm; candidates closer than this to the car are not targets.

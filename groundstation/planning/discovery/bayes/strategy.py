@@ -14,8 +14,7 @@ Censoring is Tobit-style at fixed thresholds: every reading at or above the leve
 ``u >= that level``, every reading at or below ``censor_gray_lo`` levels above the darkest
 print as ``u <= that level``. Near the flat top of the sensor curve the inverse is steep and
 skewed and the noisier readings are cut off as saturated, so keeping the rest would bias them
-low (measured on the harness: -0.6 in ln u at 15 gray levels below the knee, sigma = 12 ADC);
-a threshold on the reading itself keeps the kept ones unbiased. Consecutive samples within
+low (see docs/discovery.md, "Measurements behind the choices"); a threshold on the reading itself keeps the kept ones unbiased. Consecutive samples within
 ``bin_cm`` are merged into one measurement (their sensor noise averages, the model errors --
 constant, print quantization, optional distance-growing -- do not).
 
@@ -69,7 +68,7 @@ from groundstation.planning.discovery.settings import BayesSettings
 __all__ = ["Bayes"]
 
 #: right-hand sides per call of the factored solver (SuperLU's per-RHS cost is lowest for
-#: small blocks: measured 0.85 ms per RHS in blocks of 4 vs 7.6 ms in blocks of 64, 1 cm grid)
+#: small blocks; see docs/discovery.md)
 SOLVE_CHUNK = 4
 
 
