@@ -75,7 +75,10 @@ def test_the_wheel_ships_its_data_and_runs_the_demo_elsewhere(installed: Path,
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     out = tmp_path / "report"
-    proc = subprocess.run([str(installed / "groundstation"), "demo", "--out", str(out)],
+    # at half speed (the ground station's clock runs at the emulator's rate): the real-time
+    # mission keeps its margins on a loaded machine; the numbers are the demo's own
+    proc = subprocess.run([str(installed / "groundstation"), "demo", "--out", str(out),
+                           "--speedup", "0.5"],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True,
                           timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
