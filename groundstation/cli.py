@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _shipped_arenas(args)
     try:
         return int(args.run(args))
     except GroundStationError as exc:
@@ -70,3 +71,14 @@ def _report(command: str, exc: BaseException, status: int) -> int:
     lines = str(exc).strip().splitlines() or [type(exc).__name__]
     print(f"groundstation {command}: error: {lines[0]}", file=sys.stderr)
     return status
+
+
+def _shipped_arenas(args: argparse.Namespace) -> None:
+    """``--arena NAME`` (and ``--arenas``) may name an arena the package ships
+    (``paper-like``, ``maze``, ...) instead of a file."""
+    from groundstation.resources import resolve_arena
+
+    if isinstance(getattr(args, "arena", None), str):
+        args.arena = str(resolve_arena(args.arena))
+    if isinstance(getattr(args, "arenas", None), list):
+        args.arenas = [str(resolve_arena(a)) for a in args.arenas]
