@@ -10,17 +10,26 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
 from groundstation.errors import InputError
 from groundstation.geometry import CarGeometry
+from groundstation.mission.contracts import JobRunner
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
 from groundstation.planning.planner import HJPlanner, PlannerSettings
+
+if TYPE_CHECKING:
+    from calibration.floormap import FloorMap
+    from calibration.model import SignalModel
+    from groundstation.mission.brain import Brain, BrainSpec
+    from groundstation.planning.discovery import AdcModel, DiscoveryProblem
+    from groundstation.vision.testbed import Testbed
+    from groundstation.vision.tracker import TagTracker
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
 
@@ -79,21 +88,23 @@ class MissionSettings:
 
 @dataclass
 class Station:
+    """A mission's pieces, built from its files by :func:`build_station`."""
+
     arena: Arena
     executive: Executive
-    worker: Worker
+    worker: JobRunner
     planner: HJPlanner | None
-    model: Any
-    floormap: Any
-    tracker: Any
-    testbed: Any
+    model: SignalModel
+    floormap: FloorMap
+    tracker: TagTracker
+    testbed: Testbed
     settings: MissionSettings
 
     def close(self) -> None:
         self.worker.close()
 
 
-def adc_model_for(model: Any) -> Any:
+def adc_model_for(model: Any) -> AdcModel:
     """The sensor as the Bayesian mode sees it (:class:`groundstation.planning.discovery.AdcModel`):
     the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
     the ADC level where the working range ends. Built from the calibration file, never from
@@ -111,7 +122,7 @@ def adc_model_for(model: Any) -> Any:
 
 
 def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, planner: Any,
-                      start: tuple[float, float, float]) -> Any:
+                      start: tuple[float, float, float]) -> DiscoveryProblem:
     """The :class:`~groundstation.planning.discovery.DiscoveryProblem` of a mission: the Green's
     functions on the ``discovery_h`` grid, targets ``target_clearance`` from the walls, legs
     wherever the planner can drive (its inflation), the calibrated sensor (``model``, a
@@ -134,7 +145,7 @@ def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, plann
         travel_time=planner.travel_time(speed), adc_model=adc_model_for(model))
 
 
-def build_brain(spec: Any) -> Any:
+def build_brain(spec: BrainSpec) -> Brain:
     """The strategy and the planner (a :class:`~groundstation.mission.brain.Brain`) from a
     :class:`~groundstation.mission.brain.BrainSpec`: the same in this process and in the
     planning child process."""
@@ -188,13 +199,13 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     tracker = TagTracker(testbed)
     settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
-    worker: Any
-    planner: Any = None
+    worker: JobRunner
+    planner: HJPlanner | None = None
     if process_worker:
         worker = ProcessWorker(bspec)
     else:
         brain = build_brain(bspec)
-        planner = brain.planner
+        planner = hj_planner(brain)
         worker = Worker(brain=brain)
 
     def clearance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -211,3 +222,9 @@ def clearance_at_grid(arena: Arena, h: float) -> np.ndarray:
     from groundstation.planning.arena import clearance as clearance_grid
 
     return clearance_grid(arena, h)
+
+
+def hj_planner(brain: Brain) -> HJPlanner:
+    """The brain's planner, which :func:`build_brain` makes an :class:`HJPlanner`."""
+    assert isinstance(brain.planner, HJPlanner)
+    return brain.planner
