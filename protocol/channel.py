@@ -17,6 +17,7 @@ from protocol.messages import (
     STATUS_FLAGS_MASK,
     AdcBatch,
     Command,
+    Estop,
     Hello,
     Message,
     Mode,
@@ -38,12 +39,15 @@ def random_message(rng: random.Random) -> Message:
         return AdcBatch(rng.randint(0, u32), rng.randint(1, 100_000),
                         tuple(rng.randint(0, MAX_ADC) for _ in range(n)))
     if r < 0.60:
-        return Command(rng.randint(0, u32), rng.randint(-30000, 30000) / 100_000,
-                       rng.randint(-10000, 10000) / 100)
+        return Command(rng.randint(1, u32), rng.randint(0, u32),
+                       rng.randint(-30000, 30000) / 100_000, rng.randint(-10000, 10000) / 100)
     if r < 0.85:
-        return Status(Mode(rng.randint(0, 2)), rng.randint(0, 255) & STATUS_FLAGS_MASK,
+        return Status(Mode(rng.randint(0, 3)), rng.randint(0, 255) & STATUS_FLAGS_MASK,
                       rng.randint(0, 0xFFFF), rng.randint(0, u32), rng.randint(0, u32),
-                      rng.randint(0, u32), rng.randint(0, u32), rng.randint(0, 0xFFFF))
+                      rng.randint(0, u32), rng.randint(0, u32), rng.randint(0, 0xFFFF),
+                      rng.randint(0, u32), rng.randint(0, 0xFFFF))
+    if r < 0.87:
+        return Estop(rng.randint(1, u32), rng.randint(0, 1))
     if r < 0.93:
         return Ping(rng.randint(0, u32), rng.randint(0, u32))
     return Pong(rng.randint(0, u32), rng.randint(0, u32))

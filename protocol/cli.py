@@ -3,9 +3,11 @@
 - ``examples``: one JSON line per message type, ``{"type": "AdcBatch", ...fields}``;
 - ``encode``: JSON lines on stdin -> framed stream bytes on stdout (seq assigned in order, or
   taken from a ``seq`` key when the line has one, so that ``decode | encode`` is exact too);
+  signed frames (``--key-file``) are bound to ``--boot-id`` (the car's boot; Hello uses 0);
 - ``decode [FILE] [--link URL]``: stream bytes (file, stdin or a live link) -> one JSON line per
   valid frame on stdout (as ``examples`` plus ``seq``), then one JSON line of link statistics on
-  stderr;
+  stderr; signed frames are verified with the binding ``--boot-id``, or (``--follow-hello``,
+  the default on a live link as the ground) with the boot_id of the newest Hello;
 - ``echo --link URL``: a link test peer (role car by default): answers each valid Ping with a
   Pong and sends every other valid message back; prints one JSON line ``{"ready": ...}`` when
   the link is open (with ``slave_path`` for ``pty://`` and ``address`` for a listener).
@@ -42,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("examples", help="print one JSON line per message type")
     enc = sub.add_parser("encode", help="JSON lines on stdin -> framed stream bytes on stdout")
     enc.add_argument("--key-file", help="sign with this 32-byte key (raw or 64 hex digits)")
+    enc.add_argument("--boot-id", type=_boot_id, default=0, metavar="N",
+                     help="bind signatures to this car boot_id (decimal or 0x hex; default 0)")
     dec = sub.add_parser("decode", help="framed stream bytes -> one JSON line per valid frame")
     dec.add_argument("file", nargs="?", help="file of stream bytes (default: stdin)")
     dec.add_argument("--link", metavar="URL", help="read from a live link instead of a file")
@@ -52,6 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     dec.add_argument("--duration", type=float, default=0.0,
                      help="with --link: stop after this many seconds (0: no limit)")
     dec.add_argument("--key-file", help="accept only frames signed with this 32-byte key")
+    dec.add_argument("--boot-id", type=_boot_id, default=0, metavar="N",
+                     help="verify signatures bound to this car boot_id (default 0)")
+    dec.add_argument("--follow-hello", action="store_true", default=None,
+                     help="rebind to the boot_id of each Hello received (the car's frames; "
+                     "default on with --link --role ground)")
     echo = sub.add_parser("echo", help="link test peer: Ping -> Pong, anything else echoed")
     echo.add_argument("--link", metavar="URL", required=True, help="transport URL to serve")
     echo.add_argument("--role", choices=("ground", "car"), default="car",
@@ -59,7 +68,19 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--count", type=int, default=0,
                       help="exit after answering this many frames (0: until link lost)")
     echo.add_argument("--key-file", help="sign with and accept only this 32-byte key")
+    echo.add_argument("--boot-id", type=_boot_id, default=0, metavar="N",
+                      help="the binding of signed frames both ways (default 0)")
     return parser
+
+
+def _boot_id(text: str) -> int:
+    try:
+        v = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v <= 0xFFFF_FFFF:
+        raise argparse.ArgumentTypeError(f"{text} out of range [0, 2**32)")
+    return v
 
 
 def load_key(path: str | None) -> bytes | None:
@@ -92,8 +113,8 @@ def cmd_examples() -> int:
     return 0
 
 
-def cmd_encode(key_file: str | None) -> int:
-    enc = Encoder(load_key(key_file))
+def cmd_encode(key_file: str | None, boot_id: int = 0) -> int:
+    enc = Encoder(load_key(key_file), boot_id=boot_id)
     out = bytearray()
     for lineno, line in enumerate(sys.stdin, 1):
         if not line.strip():
@@ -145,7 +166,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
         if args.file is not None:
             raise UsageError("give either FILE or --link, not both")
         return _decode_link(args, key)
-    dec = StreamDecoder(key, max_age_ms=None)
+    dec = StreamDecoder(key, max_age_ms=None, boot_id=args.boot_id,
+                        follow_hello=bool(args.follow_hello))
     if args.file is None or args.file == "-":
         _decode_file(sys.stdin.buffer, dec)
     else:
@@ -162,8 +184,10 @@ def _decode_link(args: argparse.Namespace, key: bytes | None) -> int:
     from protocol.transports import open_transport
 
     link = open_transport(args.link, role=args.role)
-    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key) if link.datagram
-                                            else StreamDecoder(key))
+    follow = args.role == "ground" if args.follow_hello is None else bool(args.follow_hello)
+    kw: dict[str, Any] = {"boot_id": args.boot_id, "follow_hello": follow}
+    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key, **kw) if link.datagram
+                                            else StreamDecoder(key, **kw))
     t0 = time.monotonic()
     status = 0
     try:
@@ -190,15 +214,16 @@ def _decode_link(args: argparse.Namespace, key: bytes | None) -> int:
 
 
 def serve_echo(link: Any, key: bytes | None = None, count: int = 0,
-               stop: Any = None) -> StreamDecoder | DatagramDecoder:
+               stop: Any = None, boot_id: int = 0) -> StreamDecoder | DatagramDecoder:
     """Answer frames on ``link`` until LinkLost, ``count`` answers, or ``stop()`` is true:
-    Ping -> Pong (same nonce and t_ms), any other valid message sent back unchanged.
-    Returns the decoder (its stats)."""
+    Ping -> Pong (same nonce and t_ms), any other valid message sent back unchanged. Signed
+    frames both ways are bound to ``boot_id``. Returns the decoder (its stats)."""
     from protocol.messages import Ping, Pong
 
-    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key) if link.datagram
-                                            else StreamDecoder(key))
-    enc = Encoder(key, timestamp_base_ms=int(time.time() * 1000))
+    dec: StreamDecoder | DatagramDecoder = (DatagramDecoder(key, boot_id=boot_id)
+                                            if link.datagram
+                                            else StreamDecoder(key, boot_id=boot_id))
+    enc = Encoder(key, timestamp_base_ms=int(time.time() * 1000), boot_id=boot_id)
     answered = 0
     while not (count and answered >= count) and not (stop is not None and stop()):
         try:
@@ -232,7 +257,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
         ready["address"] = list(link.address)
     print(json.dumps(ready), flush=True)
     try:
-        dec = serve_echo(link, key, args.count)
+        dec = serve_echo(link, key, args.count, boot_id=args.boot_id)
     except KeyboardInterrupt:
         return 0
     finally:
@@ -247,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "examples":
             return cmd_examples()
         if args.command == "encode":
-            return cmd_encode(args.key_file)
+            return cmd_encode(args.key_file, args.boot_id)
         if args.command == "echo":
             return cmd_echo(args)
         return cmd_decode(args)

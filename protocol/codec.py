@@ -4,6 +4,9 @@ Frame body (little-endian)::
 
     version:u8 | type:u8 | seq:u16 | payload | [timestamp:u48 | signature:8] | crc32:u32
 
+The signature of a signed frame is bound to the car's current ``boot_id`` (never sent; 0 for
+Hello frames): the encoder and the decoders carry it as their ``boot_id`` attribute.
+
 ``type`` has bit 7 set when the frame is signed. ``crc32`` is ``zlib.crc32`` of everything
 before it followed by the message type's schema byte (:data:`protocol.messages.SCHEMA_BYTES`).
 On a stream a frame is ``0x00 | COBS(body) | 0x00``; as a datagram (Zenoh) it is the body.
@@ -36,6 +39,7 @@ from protocol.signing import (
     TS_SIZE,
     ReplayGuard,
     TimestampSource,
+    check_boot_id,
     check_key,
     signature,
 )
@@ -151,16 +155,20 @@ class Encoder:
 
     key: 32-byte signing key or None; seq: first sequence number; timestamp_base_ms: added to
     ``now_ms`` to form the signing timestamp (choose it so that timestamps keep increasing
-    across restarts, e.g. the wall clock in ms at start-up, or boot_counter << 32 on the car).
+    across restarts, e.g. the wall clock in ms at start-up, or boot_counter << 32 on the car);
+    boot_id: the binding of every signed frame but Hello (which always uses 0): on the car its
+    own boot_id, on the ground station the boot_id of the car's newest accepted Hello. The
+    attribute is writable (set it when the car's Hello shows a new boot).
     """
 
     def __init__(self, key: bytes | None = None, *, seq: int = 0,
-                 timestamp_base_ms: int = 0) -> None:
+                 timestamp_base_ms: int = 0, boot_id: int = 0) -> None:
         self.key = check_key(key)
         if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
             raise UsageError(f"seq must be an int in [0, 65535], got {seq!r}")
         self.seq = seq
         self._ts = TimestampSource(timestamp_base_ms)
+        self.boot_id = check_boot_id(boot_id)
 
     def body(self, msg: Message, now_ms: int) -> bytes:
         """The frame body of ``msg`` (no COBS), consuming one sequence number."""
@@ -176,7 +184,7 @@ class Encoder:
         else:
             head = bytes((PROTOCOL_VERSION, t | SIGNED_BIT, seq & 0xFF, seq >> 8)) + msg.payload()
             signed = head + self._ts.next(now).to_bytes(TS_SIZE, "little")
-            head = signed + signature(key, signed)
+            head = signed + signature(key, signed, 0 if t == _HELLO_TYPE else self.boot_id)
         crc = zlib.crc32(_SEEDS[t], zlib.crc32(head))
         return head + crc.to_bytes(4, "little")
 
@@ -192,11 +200,24 @@ class Encoder:
 class _Core:
     """Validation shared by both decoders; owns the link state of one peer."""
 
-    def __init__(self, key: bytes | None, max_age_ms: int | None) -> None:
+    def __init__(self, key: bytes | None, max_age_ms: int | None, boot_id: int,
+                 follow_hello: bool) -> None:
         self.key = check_key(key)
         self.stats = LinkStats()
         self.guard = ReplayGuard(max_age_ms)
-        self.boot_id: int | None = None
+        self.boot_id = check_boot_id(boot_id)
+        """The binding signed frames but Hello are verified with (writable)."""
+        self.follow_hello = bool(follow_hello)
+        """Rebind to the boot_id of every accepted Hello that shows a new one (the ground
+        station's decoder; the car's stays bound to its own boot)."""
+        self.peer_boot_id: int | None = None
+        """The boot_id of the newest accepted Hello (sequence tracking restarts on a new one)."""
+
+    def rebind(self, boot_id: int) -> None:
+        """Verify signed frames with the binding ``boot_id`` from now on and forget the peer's
+        replay state (its last timestamp and clock offset): the peer rebooted."""
+        self.boot_id = check_boot_id(boot_id)
+        self.guard.reset()
 
     def _process(self, body: bytes, raw: bytes, now: int, out: list[Frame]) -> None:
         """Check one body; count it as rejected (with a reason) or append it to ``out``.
@@ -236,7 +257,8 @@ class _Core:
                 return
             ts = int.from_bytes(body[end:end + TS_SIZE], "little")
             if key is not None:
-                expect = signature(key, body[:end + TS_SIZE])
+                expect = signature(key, body[:end + TS_SIZE],
+                                   0 if t == _HELLO_TYPE else self.boot_id)
                 if not hmac.compare_digest(expect, body[end + TS_SIZE:end + TRAILER_SIZE]):
                     stats.reject("bad_signature",
                                  f"signature mismatch: type 0x{t:02x}, timestamp {ts}")
@@ -253,19 +275,26 @@ class _Core:
         except UsageError as e:
             stats.reject("malformed", f"field: {e}")
             return
+        rebind = (t == _HELLO_TYPE and self.follow_hello
+                  and msg.boot_id != self.boot_id)  # type: ignore[attr-defined]
         if ts is not None and key is not None:
+            guard = self.guard
             try:
-                self.guard.check(ts, now)
+                guard.check(ts, now, stale=not rebind)
             except ProtocolError as e:
                 stats.reject(e.kind, e.reason)
                 return
-            self.guard.commit(ts, now)
+            if rebind:
+                guard.reset()
+            guard.commit(ts, now)
         seq = body[2] | (body[3] << 8)
         if t == _HELLO_TYPE:
             boot = msg.boot_id  # type: ignore[attr-defined]
-            if self.boot_id is not None and boot != self.boot_id:
+            if self.peer_boot_id is not None and boot != self.peer_boot_id:
                 stats.restart()
-            self.boot_id = boot
+            self.peer_boot_id = boot
+            if rebind:
+                self.boot_id = boot
         # stats.accept(seq, now), inlined (the hot path of every valid frame)
         stats.frames += 1
         stats.last_rx_ms = now
@@ -281,13 +310,17 @@ class StreamDecoder(_Core):
     """Decoder for a byte stream (serial, pty, socket): feed it arbitrary chunks.
 
     key: 32-byte signing key (then only valid signed frames are accepted) or None;
-    max_age_ms: stale limit for signed frames (None: off). Bad bytes are counted in
+    max_age_ms: stale limit for signed frames (None: off); boot_id: the binding signed frames
+    other than Hello are verified with (the car: its own boot_id; the ground station: 0 until
+    the car's Hello); follow_hello: rebind to the boot_id of each accepted Hello that shows a
+    new one, in the same call (the ground station's side). Bad bytes are counted in
     :attr:`stats`; an intact frame (its bytes and both 0x00 delimiters untouched) always decodes.
     """
 
     def __init__(self, key: bytes | None = None, *,
-                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS) -> None:
-        super().__init__(key, max_age_ms)
+                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS, boot_id: int = 0,
+                 follow_hello: bool = False) -> None:
+        super().__init__(key, max_age_ms, boot_id, follow_hello)
         self._buf = b""
         self._discarding = False
 
@@ -356,11 +389,13 @@ class StreamDecoder(_Core):
 
 
 class DatagramDecoder(_Core):
-    """Decoder for datagrams (one Zenoh sample = one frame body, no COBS)."""
+    """Decoder for datagrams (one Zenoh sample = one frame body, no COBS); the arguments are
+    those of :class:`StreamDecoder`."""
 
     def __init__(self, key: bytes | None = None, *,
-                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS) -> None:
-        super().__init__(key, max_age_ms)
+                 max_age_ms: int | None = DEFAULT_MAX_AGE_MS, boot_id: int = 0,
+                 follow_hello: bool = False) -> None:
+        super().__init__(key, max_age_ms, boot_id, follow_hello)
 
     def feed(self, data: bytes, now_ms: int) -> list[Frame]:
         """Feed one datagram; return [] or [frame]."""

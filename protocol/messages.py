@@ -22,8 +22,9 @@ from typing import Any, ClassVar
 
 from protocol.errors import UsageError
 
-PROTOCOL_VERSION = 1
-"""Value of the version byte of every frame and of ``Hello.protocol_version`` from this code."""
+PROTOCOL_VERSION = 2
+"""Value of the version byte of every frame and of ``Hello.protocol_version`` from this code
+(a receiver rejects any other version byte as ``malformed``)."""
 
 U8 = 0xFF
 U16 = 0xFFFF
@@ -48,6 +49,7 @@ class Mode(enum.IntEnum):
     IDLE = 0
     DRIVING = 1
     FAILSAFE = 2
+    ESTOP = 3
 
 
 class StatusFlag(enum.IntFlag):
@@ -61,10 +63,12 @@ class StatusFlag(enum.IntFlag):
     """The command watchdog tripped (0.5 s without a valid command); cleared by a fresh id."""
     LOW_BATTERY = 1 << 3
     """Battery below the firmware's low threshold."""
+    ESTOP = 1 << 4
+    """The emergency stop is latched (cleared only by an :class:`Estop` with engage 0)."""
 
 
 STATUS_FLAGS_MASK = int(StatusFlag.COLLISION | StatusFlag.SIGNING | StatusFlag.WATCHDOG
-                        | StatusFlag.LOW_BATTERY)
+                        | StatusFlag.LOW_BATTERY | StatusFlag.ESTOP)
 
 
 def _int(cls: str, name: str, value: Any, lo: int, hi: int) -> int:
@@ -218,21 +222,26 @@ class AdcBatch(Message):
 class Command(Message):
     """Setpoint, ground -> car.
 
-    command_id: 0..2**32-1, a new id for each new decision (the firmware drives again after a
-    failsafe only on an id it has not executed yet); curvature: signed, 1/cm, + = left turn,
-    |k| <= 0.3, int16 in 1e-5 /cm on the wire; speed: cm/s, negative = reverse, |v| <= 100,
-    int16 in 0.01 cm/s on the wire. Both are stored quantized to that resolution.
+    session_id: 1..2**32-1, drawn at random once per ground-station start (0 is malformed);
+    the car obeys one session at a time (a lease, docs/protocol.md section 7).
+    command_id: 0..2**32-1, counted per session, a new (newer, wrapping compare) id for each
+    new decision; a repeat of the current id is a keep-alive. curvature: signed, 1/cm,
+    + = left turn, |k| <= 0.3, int16 in 1e-5 /cm on the wire; speed: cm/s, negative = reverse,
+    |v| <= 100, int16 in 0.01 cm/s on the wire. Both are stored quantized to that resolution.
     """
 
+    session_id: int
     command_id: int
     curvature: float
     speed: float
 
     TYPE: ClassVar[int] = 0x03
-    SCHEMA: ClassVar[str] = "Command u32:command_id i16:curvature_1e-5_per_cm i16:speed_0.01_cm_s"
-    FORMAT: ClassVar[struct.Struct] = struct.Struct("<Ihh")
+    SCHEMA: ClassVar[str] = ("Command u32:session_id u32:command_id i16:curvature_1e-5_per_cm "
+                             "i16:speed_0.01_cm_s")
+    FORMAT: ClassVar[struct.Struct] = struct.Struct("<IIhh")
 
     def __post_init__(self) -> None:
+        _int("Command", "session_id", self.session_id, 1, U32)
         _int("Command", "command_id", self.command_id, 0, U32)
         object.__setattr__(self, "curvature",
                            _fixed("Command", "curvature", self.curvature, MAX_CURVATURE,
@@ -241,12 +250,15 @@ class Command(Message):
                            _fixed("Command", "speed", self.speed, MAX_SPEED, SPEED_SCALE))
 
     def payload(self) -> bytes:
-        return self.FORMAT.pack(self.command_id, round(self.curvature * CURVATURE_SCALE),
+        return self.FORMAT.pack(self.session_id, self.command_id,
+                                round(self.curvature * CURVATURE_SCALE),
                                 round(self.speed * SPEED_SCALE))
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Message:
-        cid, k, v = cls.FORMAT.unpack(payload)
+        sid, cid, k, v = cls.FORMAT.unpack(payload)
+        if sid == 0:
+            raise UsageError("Command.session_id=0 out of range [1, 4294967295]")
         if abs(k) > MAX_CURVATURE * CURVATURE_SCALE:
             raise UsageError(f"Command.curvature={k / CURVATURE_SCALE} out of range "
                              f"[-{MAX_CURVATURE}, {MAX_CURVATURE}]")
@@ -254,10 +266,11 @@ class Command(Message):
             raise UsageError(f"Command.speed={v / SPEED_SCALE} out of range "
                              f"[-{MAX_SPEED}, {MAX_SPEED}]")
         m = _new(cls)
-        a, b, c = _SET_COMMAND
-        a(m, cid)
-        b(m, k / CURVATURE_SCALE)
-        c(m, v / SPEED_SCALE)
+        a, b, c, d = _SET_COMMAND
+        a(m, sid)
+        b(m, cid)
+        c(m, k / CURVATURE_SCALE)
+        d(m, v / SPEED_SCALE)
         return m
 
 
@@ -268,7 +281,9 @@ class Status(Message):
     mode: :class:`Mode`; flags: :class:`StatusFlag` bits (reserved bits 0); battery_mv:
     0..65535 mV; frames_rx / frames_rejected: valid / rejected frames received since boot
     (u32); last_command_id: id of the last command executed (u32); uptime_ms: ms since boot
-    (u32); collisions: number of collisions since boot (u16).
+    (u32); collisions: number of collisions since boot (u16); session_id: the session that
+    owns the car now (u32, 0 = none); commands_refused: commands (and Estop releases) refused
+    since boot because another session owned the car (u16, saturates at 65535).
     """
 
     mode: Mode
@@ -279,11 +294,14 @@ class Status(Message):
     last_command_id: int
     uptime_ms: int
     collisions: int
+    session_id: int = 0
+    commands_refused: int = 0
 
     TYPE: ClassVar[int] = 0x04
     SCHEMA: ClassVar[str] = ("Status u8:mode u8:flags u16:battery_mv u32:frames_rx "
-                             "u32:frames_rejected u32:last_command_id u32:uptime_ms u16:collisions")
-    FORMAT: ClassVar[struct.Struct] = struct.Struct("<BBHIIIIH")
+                             "u32:frames_rejected u32:last_command_id u32:uptime_ms u16:collisions "
+                             "u32:session_id u16:commands_refused")
+    FORMAT: ClassVar[struct.Struct] = struct.Struct("<BBHIIIIHIH")
 
     def __post_init__(self) -> None:
         m = self.mode
@@ -305,23 +323,25 @@ class Status(Message):
         _int("Status", "last_command_id", self.last_command_id, 0, U32)
         _int("Status", "uptime_ms", self.uptime_ms, 0, U32)
         _int("Status", "collisions", self.collisions, 0, U16)
+        _int("Status", "session_id", self.session_id, 0, U32)
+        _int("Status", "commands_refused", self.commands_refused, 0, U16)
 
     def payload(self) -> bytes:
         return self.FORMAT.pack(int(self.mode), self.flags, self.battery_mv, self.frames_rx,
                                 self.frames_rejected, self.last_command_id, self.uptime_ms,
-                                self.collisions)
+                                self.collisions, self.session_id, self.commands_refused)
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Message:
-        mode, flags, batt, rx, rej, last, up, coll = _STATUS.unpack(payload)
-        if mode > 2:
+        mode, flags, batt, rx, rej, last, up, coll, sid, refused = _STATUS.unpack(payload)
+        if mode > _MAX_MODE:
             raise UsageError(f"Status.mode={mode} is not a Mode "
                              f"({', '.join(f'{x.value}={x.name}' for x in Mode)})")
         if flags & ~STATUS_FLAGS_MASK:
             raise UsageError(f"Status.flags=0x{flags:02x} sets reserved bits "
                              f"0x{flags & ~STATUS_FLAGS_MASK:02x}")
         m = _new(cls)
-        s0, s1, s2, s3, s4, s5, s6, s7 = _SET_STATUS
+        s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _SET_STATUS
         s0(m, _MODES[mode])
         s1(m, flags)
         s2(m, batt)
@@ -330,6 +350,8 @@ class Status(Message):
         s5(m, last)
         s6(m, up)
         s7(m, coll)
+        s8(m, sid)
+        s9(m, refused)
         return m
 
 
@@ -376,7 +398,46 @@ class Pong(_Echo):
     SCHEMA: ClassVar[str] = "Pong u32:nonce u32:t_ms"
 
 
+@dataclass(frozen=True, slots=True)
+class Estop(Message):
+    """Emergency stop, ground -> car, accepted from any session (a second terminal can stop the
+    car). session_id: 1..2**32-1, the sender's session as in :class:`Command` (0 is
+    malformed); engage: 1 = latch the stop (speed 0, wheels straight, mode ESTOP, flag ESTOP),
+    0 = release it (only the owner may while its lease is held). The latch lives in the car's
+    RAM: it survives ground-station restarts, a reboot starts IDLE.
+    """
+
+    session_id: int
+    engage: int
+
+    TYPE: ClassVar[int] = 0x07
+    SCHEMA: ClassVar[str] = "Estop u32:session_id u8:engage"
+    FORMAT: ClassVar[struct.Struct] = struct.Struct("<IB")
+
+    def __post_init__(self) -> None:
+        _int("Estop", "session_id", self.session_id, 1, U32)
+        _int("Estop", "engage", self.engage, 0, 1)
+
+    def payload(self) -> bytes:
+        return self.FORMAT.pack(self.session_id, self.engage)
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Message:
+        sid, engage = _ESTOP.unpack(payload)
+        if sid == 0:
+            raise UsageError("Estop.session_id=0 out of range [1, 4294967295]")
+        if engage > 1:
+            raise UsageError(f"Estop.engage={engage} out of range [0, 1]")
+        m = _new(cls)
+        a, b = _SET_ESTOP
+        a(m, sid)
+        b(m, engage)
+        return m
+
+
 _HELLO = Hello.FORMAT
+_ESTOP = Estop.FORMAT
+_MAX_MODE = max(Mode)
 _STATUS = Status.FORMAT
 _ECHO = _Echo.FORMAT
 _MODES = tuple(Mode)
@@ -385,9 +446,10 @@ _SET_ADC = _setters(AdcBatch)
 _SET_COMMAND = _setters(Command)
 _SET_STATUS = _setters(Status)
 _SET_ECHO = _setters(_Echo)
+_SET_ESTOP = _setters(Estop)
 _SAMPLES = [struct.Struct(f"<{n}H") for n in range(MAX_SAMPLES + 1)]
 
-MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, AdcBatch, Command, Status, Ping, Pong)
+MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, AdcBatch, Command, Status, Ping, Pong, Estop)
 BY_TYPE: dict[int, type[Message]] = {cls.TYPE: cls for cls in MESSAGE_TYPES}
 BY_NAME: dict[str, type[Message]] = {cls.__name__: cls for cls in MESSAGE_TYPES}
 
@@ -456,10 +518,11 @@ def examples() -> list[Message]:
     return [
         Hello(protocol_version=PROTOCOL_VERSION, car_id=7, boot_id=0x1234ABCD),
         AdcBatch(t0_ms=123_456, period_us=33_333, samples=(512, 0, 1023)),
-        Command(command_id=42, curvature=-0.0667, speed=12.5),
+        Command(session_id=0x5E55_1D01, command_id=42, curvature=-0.0667, speed=12.5),
         Status(mode=Mode.DRIVING, flags=int(StatusFlag.COLLISION | StatusFlag.SIGNING),
                battery_mv=3712, frames_rx=1000, frames_rejected=3, last_command_id=42,
-               uptime_ms=600_000, collisions=1),
+               uptime_ms=600_000, collisions=1, session_id=0x5E55_1D01, commands_refused=2),
         Ping(nonce=0xDEADBEEF, t_ms=5000),
         Pong(nonce=0xDEADBEEF, t_ms=5000),
+        Estop(session_id=0x5E55_1D01, engage=1),
     ]

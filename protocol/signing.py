@@ -1,7 +1,10 @@
 """Frame signing: HMAC-SHA256 truncated to 8 bytes over the frame and a 48-bit timestamp.
 
 A signed frame carries, after its payload, ``timestamp:u48 LE | signature:8`` (then the CRC).
-The signature is ``HMAC-SHA256(key, version | type | seq | payload | timestamp)[:8]``. The
+The signature is ``HMAC-SHA256(key, binding | version | type | seq | payload | timestamp)[:8]``
+where ``binding`` (4 bytes, never transmitted) is the car's current ``boot_id`` as u32 LE, or
+0 for Hello frames (protocol version 2, docs/protocol.md section 6): a frame signed during one
+boot of the car fails its signature in every other boot. The
 timestamp is the sender's monotonic clock in ms and must increase strictly from frame to frame
 and across restarts of the sender (see docs/protocol.md). The receiver rejects a frame whose
 timestamp is not newer than the last accepted one (``replayed``) and a frame that arrives much
@@ -34,9 +37,24 @@ def check_key(key: bytes | None) -> bytes | None:
     return bytes(key)
 
 
-def signature(key: bytes, signed_part: bytes) -> bytes:
-    """The 8-byte truncated HMAC-SHA256 of ``signed_part`` (header | payload | timestamp)."""
-    return hmac.new(key, signed_part, hashlib.sha256).digest()[:SIG_SIZE]
+def binding_bytes(boot_id: int) -> bytes:
+    """The 4 bytes prepended to the signed part: ``boot_id`` as u32 little-endian."""
+    return boot_id.to_bytes(4, "little")
+
+
+def check_boot_id(boot_id: int) -> int:
+    """Validate a binding: an int in [0, 2**32)."""
+    if isinstance(boot_id, bool) or not isinstance(boot_id, int) or not 0 <= boot_id <= 0xFFFF_FFFF:
+        raise UsageError(f"boot_id must be an int in [0, 2**32), got {boot_id!r}")
+    return boot_id
+
+
+def signature(key: bytes, signed_part: bytes, boot_id: int = 0) -> bytes:
+    """The 8-byte truncated HMAC-SHA256 of ``binding(boot_id) | signed_part`` where
+    ``signed_part`` is header | payload | timestamp (the binding is never transmitted)."""
+    h = hmac.new(key, binding_bytes(boot_id), hashlib.sha256)
+    h.update(signed_part)
+    return h.digest()[:SIG_SIZE]
 
 
 class TimestampSource:
@@ -73,11 +91,18 @@ class ReplayGuard:
         self.offset: int | None = None
         self.max_age_ms = max_age_ms
 
-    def check(self, ts: int, now_ms: int) -> None:
-        """Raise ProtocolError("replayed"/"stale") if ``ts`` must be refused; changes nothing."""
+    def reset(self) -> None:
+        """Forget the peer (its last timestamp and clock offset): a new boot of the peer."""
+        self.last_ts = None
+        self.offset = None
+
+    def check(self, ts: int, now_ms: int, stale: bool = True) -> None:
+        """Raise ProtocolError("replayed"/"stale") if ``ts`` must be refused; changes nothing.
+        ``stale=False`` skips the stale test (a Hello of a new boot: the peer's clock offset
+        is about to be learnt again)."""
         if self.last_ts is not None and ts <= self.last_ts:
             raise ProtocolError("replayed", f"timestamp {ts} not newer than {self.last_ts}")
-        if self.max_age_ms is not None and self.offset is not None:
+        if stale and self.max_age_ms is not None and self.offset is not None:
             age = (now_ms - ts) - self.offset
             if age > self.max_age_ms:
                 raise ProtocolError("stale", f"timestamp {ts} is {age} ms late "

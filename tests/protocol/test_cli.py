@@ -34,7 +34,7 @@ def test_examples_encode_decode_round_trip():
         [json.loads(ln) for ln in lines]
     assert [d["seq"] for d in out] == list(range(len(lines)))
     stats = json.loads(dec.stderr.decode().strip().splitlines()[-1])
-    assert stats["frames"] == 6 and stats["bytes"] == len(enc.stdout)
+    assert stats["frames"] == len(lines) == 7 and stats["bytes"] == len(enc.stdout)
     assert stats["crc_errors"] == stats["malformed"] == stats["lost"] == 0
     # decode | encode is exact, seq included
     assert run(["encode"], dec.stdout).stdout == enc.stdout
@@ -78,17 +78,26 @@ def test_signed_encode_decode_with_key_file(tmp_path):
     key = tmp_path / "key"
     key.write_text(bytes(range(32)).hex())
     ex = run(["examples"]).stdout
-    enc = run(["encode", "--key-file", str(key)], ex)
+    enc = run(["encode", "--key-file", str(key), "--boot-id", "0x1234abcd"], ex)
     assert enc.returncode == 0
-    ok = run(["decode", "--key-file", str(key)], enc.stdout)
-    assert len(ok.stdout.splitlines()) == 6
+    ok = run(["decode", "--key-file", str(key), "--boot-id", str(0x1234ABCD)], enc.stdout)
+    assert len(ok.stdout.splitlines()) == 7
+    # bound to another boot: only the Hello (binding 0) verifies
+    other_boot = run(["decode", "--key-file", str(key)], enc.stdout)
+    assert [json.loads(ln)["type"] for ln in other_boot.stdout.splitlines()] == ["Hello"]
+    assert json.loads(other_boot.stderr.decode().splitlines()[-1])["bad_signature"] == 6
+    # following the Hello (its boot_id is 0x1234abcd) rebinds: everything verifies
+    follow = run(["decode", "--key-file", str(key), "--follow-hello"], enc.stdout)
+    assert len(follow.stdout.splitlines()) == 7
     other = tmp_path / "other"
     other.write_bytes(bytes(32))
     bad = run(["decode", "--key-file", str(other)], enc.stdout)
     assert bad.stdout == b""
-    assert json.loads(bad.stderr.decode().splitlines()[-1])["bad_signature"] == 6
+    assert json.loads(bad.stderr.decode().splitlines()[-1])["bad_signature"] == 7
     unsigned = run(["decode", "--key-file", str(key)], run(["encode"], ex).stdout)
-    assert json.loads(unsigned.stderr.decode().splitlines()[-1])["unsigned"] == 6
+    assert json.loads(unsigned.stderr.decode().splitlines()[-1])["unsigned"] == 7
+    r = run(["encode", "--boot-id", "-1"], ex)
+    assert r.returncode == 2 and "boot-id" in r.stderr.decode()
 
 
 def test_decode_from_a_live_socket_link():
@@ -96,7 +105,7 @@ def test_decode_from_a_live_socket_link():
     try:
         port = listener.address[1]  # type: ignore[attr-defined]
         proc = subprocess.Popen([sys.executable, "-m", "protocol", "decode", "--link",
-                                 f"socket://127.0.0.1:{port}", "--count", "6"], cwd=ROOT,
+                                 f"socket://127.0.0.1:{port}", "--count", "7"], cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert listener.wait_peer(30.0)
         enc = Encoder()
@@ -105,6 +114,6 @@ def test_decode_from_a_live_socket_link():
         assert proc.returncode == 0, err
         got = [json.loads(ln) for ln in out.decode().splitlines()]
         assert [d["type"] for d in got] == list(BY_NAME)
-        assert json.loads(err.decode().splitlines()[-1])["frames"] == 6
+        assert json.loads(err.decode().splitlines()[-1])["frames"] == 7
     finally:
         listener.close()

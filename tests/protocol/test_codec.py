@@ -110,22 +110,28 @@ def _with_crc(head: bytes, t: int) -> bytes:
 
 
 @pytest.mark.parametrize("head, counter, reason", [
-    (b"\x01\x05\x00", "malformed", "short frame"),
-    (bytes([1, 0x33, 0, 0]) + bytes(8), "malformed", "unknown type"),
-    (bytes([2, 5, 0, 0]) + bytes(8), "malformed", "version"),
-    (bytes([1, 5, 0, 0]) + bytes(7), "malformed", "length"),
-    (bytes([1, 2, 0, 0]) + bytes([0, 0, 0, 0, 1, 0, 0, 0, 2, 1, 0]), "malformed", "count=2"),
-    (bytes([1, 2, 0, 0]) + bytes([0, 0, 0, 0, 1, 0, 0, 0, 1]) + (1024).to_bytes(2, "little"),
+    (b"\x02\x05\x00", "malformed", "short frame"),
+    (bytes([2, 0x33, 0, 0]) + bytes(8), "malformed", "unknown type"),
+    (bytes([1, 5, 0, 0]) + bytes(8), "malformed", "version"),      # a version 1 peer
+    (bytes([3, 5, 0, 0]) + bytes(8), "malformed", "version"),
+    (bytes([2, 5, 0, 0]) + bytes(7), "malformed", "length"),
+    (bytes([2, 2, 0, 0]) + bytes([0, 0, 0, 0, 1, 0, 0, 0, 2, 1, 0]), "malformed", "count=2"),
+    (bytes([2, 2, 0, 0]) + bytes([0, 0, 0, 0, 1, 0, 0, 0, 1]) + (1024).to_bytes(2, "little"),
      "malformed", "samples[0]=1024"),
-    (bytes([1, 2, 0, 0]) + bytes([0, 0, 0, 0, 0, 0, 0, 0, 1, 5, 0]), "malformed", "period_us=0"),
-    (bytes([1, 3, 0, 0]) + bytes(4) + (30001).to_bytes(2, "little", signed=True) + bytes(2),
-     "malformed", "curvature"),
-    (bytes([1, 3, 0, 0]) + bytes(6) + (-10001).to_bytes(2, "little", signed=True),
-     "malformed", "speed"),
-    (bytes([1, 4, 0, 0, 3]) + bytes(21), "malformed", "mode=3"),
-    (bytes([1, 4, 0, 0, 0, 0x80]) + bytes(20), "malformed", "reserved bits"),
-    (bytes([1, 1, 0, 0, 0]) + bytes(6), "malformed", "protocol_version=0"),
-    (bytes([1, 0x85, 0, 0]), "malformed", "short signed frame"),
+    (bytes([2, 2, 0, 0]) + bytes([0, 0, 0, 0, 0, 0, 0, 0, 1, 5, 0]), "malformed", "period_us=0"),
+    (bytes([2, 3, 0, 0]) + bytes([1, 0, 0, 0]) + bytes(4)
+     + (30001).to_bytes(2, "little", signed=True) + bytes(2), "malformed", "curvature"),
+    (bytes([2, 3, 0, 0]) + bytes([1, 0, 0, 0]) + bytes(6)
+     + (-10001).to_bytes(2, "little", signed=True), "malformed", "speed"),
+    (bytes([2, 3, 0, 0]) + bytes(12), "malformed", "session_id=0"),
+    (bytes([2, 3, 0, 0]) + bytes(8), "malformed", "length"),      # a version 1 Command
+    (bytes([2, 4, 0, 0, 4]) + bytes(27), "malformed", "mode=4"),
+    (bytes([2, 4, 0, 0, 0, 0x20]) + bytes(26), "malformed", "reserved bits"),
+    (bytes([2, 4, 0, 0, 3]) + bytes(21), "malformed", "length"),   # a version 1 Status
+    (bytes([2, 7, 0, 0, 1, 0, 0, 0, 2]), "malformed", "engage=2"),
+    (bytes([2, 7, 0, 0, 0, 0, 0, 0, 1]), "malformed", "session_id=0"),
+    (bytes([2, 1, 0, 0, 0]) + bytes(6), "malformed", "protocol_version=0"),
+    (bytes([2, 0x85, 0, 0]), "malformed", "short signed frame"),
 ])
 def test_bad_frames_with_valid_crc_are_counted_with_a_reason(head, counter, reason):
     t = head[1] & 0x7F if len(head) > 1 else 0

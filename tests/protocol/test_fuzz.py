@@ -17,6 +17,7 @@ from protocol.messages import (
     SCHEMA_BYTES,
     AdcBatch,
     Command,
+    Estop,
     Hello,
     Message,
     Mode,
@@ -35,14 +36,15 @@ i16 = st.integers(-0x8000, 0x7FFF)
 
 def frame_body(t: int, payload: bytes, seq: int) -> bytes:
     """A frame body built from the documented layout, independently of the encoder."""
-    head = struct.pack("<BBH", 1, t, seq) + payload
+    head = struct.pack("<BBH", 2, t, seq) + payload
     return head + zlib.crc32(head + bytes([SCHEMA_BYTES[t]])).to_bytes(4, "little")
 
 
 @st.composite
 def wire_fields(draw: Any) -> tuple[int, bytes, dict[str, Any] | None, str]:
     """(type, payload, expected fields or None if out of range, field named in the reason)."""
-    kind = draw(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong"]))
+    kind = draw(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong",
+                                 "Estop"]))
     if kind == "Hello":
         pv, car, boot = draw(u8), draw(u16), draw(u32)
         ok = pv >= 1
@@ -61,28 +63,38 @@ def wire_fields(draw: Any) -> tuple[int, bytes, dict[str, Any] | None, str]:
         exp = None if bad else dict(t0_ms=t0, period_us=period, samples=tuple(samples))
         return 2, payload, exp, bad
     if kind == "Command":
+        sid = draw(st.one_of(st.integers(0, 2), u32))
         cid = draw(u32)
         k = draw(st.one_of(st.integers(-30005, -29995), st.integers(29995, 30005), i16))
         v = draw(st.one_of(st.integers(-10005, -9995), st.integers(9995, 10005), i16))
-        bad = "curvature" if abs(k) > 30000 else "speed" if abs(v) > 10000 else ""
-        exp = None if bad else dict(command_id=cid, curvature=k / 1e5, speed=v / 100)
-        return 3, struct.pack("<Ihh", cid, k, v), exp, bad
+        bad = ("session_id" if sid == 0 else "curvature" if abs(k) > 30000
+               else "speed" if abs(v) > 10000 else "")
+        exp = None if bad else dict(session_id=sid, command_id=cid, curvature=k / 1e5,
+                                    speed=v / 100)
+        return 3, struct.pack("<IIhh", sid, cid, k, v), exp, bad
     if kind == "Status":
-        mode = draw(st.one_of(st.integers(0, 3), u8))
-        flags = draw(st.one_of(st.integers(0, 15), u8))
-        rest = [draw(u16), draw(u32), draw(u32), draw(u32), draw(u32), draw(u16)]
-        bad = "mode" if mode > 2 else "flags" if flags & ~15 else ""
+        mode = draw(st.one_of(st.integers(0, 4), u8))
+        flags = draw(st.one_of(st.integers(0, 31), u8))
+        rest = [draw(u16), draw(u32), draw(u32), draw(u32), draw(u32), draw(u16), draw(u32),
+                draw(u16)]
+        bad = "mode" if mode > 3 else "flags" if flags & ~31 else ""
         names = ["battery_mv", "frames_rx", "frames_rejected", "last_command_id", "uptime_ms",
-                 "collisions"]
+                 "collisions", "session_id", "commands_refused"]
         exp = None if bad else dict(mode=Mode(mode), flags=flags, **dict(zip(names, rest,
                                                                                   strict=True)))
-        return 4, struct.pack("<BBHIIIIH", mode, flags, *rest), exp, bad
+        return 4, struct.pack("<BBHIIIIHIH", mode, flags, *rest), exp, bad
+    if kind == "Estop":
+        sid = draw(st.one_of(st.integers(0, 2), u32))
+        engage = draw(st.one_of(st.integers(0, 2), u8))
+        bad = "session_id" if sid == 0 else "engage" if engage > 1 else ""
+        exp = None if bad else dict(session_id=sid, engage=engage)
+        return 7, struct.pack("<IB", sid, engage), exp, bad
     nonce, t = draw(u32), draw(u32)
     return (5 if kind == "Ping" else 6), struct.pack("<II", nonce, t), dict(nonce=nonce, t_ms=t), ""
 
 
 CLASSES: dict[int, type[Message]] = {1: Hello, 2: AdcBatch, 3: Command, 4: Status, 5: Ping,
-                                     6: Pong}
+                                     6: Pong, 7: Estop}
 
 
 @FAST
@@ -141,9 +153,9 @@ anything = st.one_of(st.integers(-2**40, 2**40), st.floats(allow_nan=True), st.t
 
 
 @FAST
-@given(st.sampled_from([Hello, AdcBatch, Command, Status, Ping, Pong]), st.data())
+@given(st.sampled_from([Hello, AdcBatch, Command, Status, Ping, Pong, Estop]), st.data())
 def test_constructors_raise_only_usage_error(cls, data):
-    n = {Hello: 3, AdcBatch: 3, Command: 3, Status: 8, Ping: 2, Pong: 2}[cls]
+    n = {Hello: 3, AdcBatch: 3, Command: 4, Status: 10, Ping: 2, Pong: 2, Estop: 2}[cls]
     args = [data.draw(anything) for _ in range(n)]
     try:
         msg = cls(*args)
@@ -163,12 +175,14 @@ json_values = st.recursive(
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong", "Nope", 3]),
+@given(st.sampled_from(["Hello", "AdcBatch", "Command", "Status", "Ping", "Pong", "Estop",
+                        "Nope", 3]),
        st.dictionaries(st.sampled_from(["protocol_version", "car_id", "boot_id", "t0_ms",
                                         "period_us", "samples", "command_id", "curvature",
                                         "speed", "mode", "flags", "battery_mv", "frames_rx",
                                         "frames_rejected", "last_command_id", "uptime_ms",
-                                        "collisions", "nonce", "t_ms", "seq", "extra"]),
+                                        "collisions", "nonce", "t_ms", "seq", "extra",
+                                        "session_id", "commands_refused", "engage"]),
                        json_values, max_size=10))
 def test_from_dict_raises_only_usage_error(kind, fields):
     from protocol.messages import from_dict
@@ -210,18 +224,23 @@ KEY = bytes(range(32))
 
 
 @FAST
-@given(wire_fields(), u16, st.integers(1, 2**47))
-def test_signed_frames_with_bad_fields_are_malformed_and_change_no_state(case, seq, ts):
-    """The same structure-aware frames, correctly signed: out-of-range fields are still
-    malformed, and a rejected frame does not advance the replay guard."""
+@given(wire_fields(), u16, st.integers(1, 2**47), u32)
+def test_signed_frames_with_bad_fields_are_malformed_and_change_no_state(case, seq, ts, boot):
+    """The same structure-aware frames, correctly signed and bound to the car's boot (Hello to
+    0): out-of-range fields are still malformed, and a rejected frame does not advance the
+    replay guard; bound to another boot, a frame other than Hello fails its signature."""
     import hashlib
     import hmac
 
     t, payload, expected, bad = case
-    head = struct.pack("<BBH", 1, t | 0x80, seq) + payload + ts.to_bytes(6, "little")
-    head += hmac.new(KEY, head, hashlib.sha256).digest()[:8]
+    binding = 0 if t == 1 else boot
+    head = struct.pack("<BBH", 2, t | 0x80, seq) + payload + ts.to_bytes(6, "little")
+    head += hmac.new(KEY, binding.to_bytes(4, "little") + head, hashlib.sha256).digest()[:8]
     body = head + zlib.crc32(head + bytes([SCHEMA_BYTES[t]])).to_bytes(4, "little")
-    dec = DatagramDecoder(KEY, max_age_ms=None)
+    if t != 1:
+        other = DatagramDecoder(KEY, max_age_ms=None, boot_id=boot ^ 0x8000_0001)
+        assert other.feed(body, 0) == [] and other.stats.bad_signature == 1
+    dec = DatagramDecoder(KEY, max_age_ms=None, boot_id=boot)
     got = dec.feed(body, 0)
     if expected is None:
         assert got == [] and dec.stats.malformed == 1 and bad in dec.stats.last_reason

@@ -13,6 +13,7 @@ from protocol.messages import (
     SCHEMA_BYTES,
     AdcBatch,
     Command,
+    Estop,
     Hello,
     Mode,
     Ping,
@@ -46,15 +47,22 @@ def status(**kw: object) -> Status:
     (lambda: AdcBatch(0, 0, (5,)), "period_us"),
     (lambda: AdcBatch(-1, 1, (5,)), "t0_ms"),
     (lambda: AdcBatch(0, 1, "ab"), "samples"),  # type: ignore[arg-type]
-    (lambda: Command(1, 0.31, 0.0), "curvature"),
-    (lambda: Command(1, -0.31, 0.0), "curvature"),
-    (lambda: Command(1, math.nan, 0.0), "curvature"),
-    (lambda: Command(1, 0.0, 100.5), "speed"),
-    (lambda: Command(1, 0.0, -math.inf), "speed"),
-    (lambda: Command(-1, 0.0, 0.0), "command_id"),
-    (lambda: Command(1, "0", 0.0), "curvature"),  # type: ignore[arg-type]
-    (lambda: status(mode=3), "mode"),
-    (lambda: status(flags=0x10), "flags"),
+    (lambda: Command(5, 1, 0.31, 0.0), "curvature"),
+    (lambda: Command(5, 1, -0.31, 0.0), "curvature"),
+    (lambda: Command(5, 1, math.nan, 0.0), "curvature"),
+    (lambda: Command(5, 1, 0.0, 100.5), "speed"),
+    (lambda: Command(5, 1, 0.0, -math.inf), "speed"),
+    (lambda: Command(5, -1, 0.0, 0.0), "command_id"),
+    (lambda: Command(5, 1, "0", 0.0), "curvature"),  # type: ignore[arg-type]
+    (lambda: Command(0, 1, 0.0, 0.0), "session_id"),
+    (lambda: Command(2**32, 1, 0.0, 0.0), "session_id"),
+    (lambda: status(mode=4), "mode"),
+    (lambda: status(flags=0x20), "flags"),
+    (lambda: status(session_id=-1), "session_id"),
+    (lambda: status(commands_refused=65536), "commands_refused"),
+    (lambda: Estop(0, 1), "session_id"),
+    (lambda: Estop(1, 2), "engage"),
+    (lambda: Estop(1, True), "engage"),  # type: ignore[arg-type]
     (lambda: status(flags=256), "flags"),
     (lambda: status(battery_mv=70000), "battery_mv"),
     (lambda: status(collisions=-1), "collisions"),
@@ -69,17 +77,18 @@ def test_out_of_range_fields_raise_usage_error_naming_the_field(make, field):
 
 
 def test_fixed_point_fields_are_quantized_to_wire_resolution():
-    c = Command(7, 0.0123456, -12.3456)
+    c = Command(3, 7, 0.0123456, -12.3456)
     assert c.curvature == 0.01235 and c.speed == -12.35
-    assert Command(7, c.curvature, c.speed) == c
-    assert Command(1, 0.3, -100).curvature == 0.3  # limits are inclusive
+    assert Command(3, 7, c.curvature, c.speed) == c
+    assert Command(3, 1, 0.3, -100).curvature == 0.3  # limits are inclusive
 
 
 def test_status_mode_is_stored_as_mode_and_flags_documented():
     s = status(mode=1, flags=int(StatusFlag.COLLISION | StatusFlag.WATCHDOG))
     assert s.mode is Mode.DRIVING
     assert StatusFlag.WATCHDOG in StatusFlag(s.flags)
-    assert [int(f) for f in StatusFlag] == [1, 2, 4, 8]
+    assert [int(f) for f in StatusFlag] == [1, 2, 4, 8, 16]
+    assert status(mode=3).mode is Mode.ESTOP
 
 
 def test_messages_are_frozen():
@@ -89,7 +98,7 @@ def test_messages_are_frozen():
 
 
 def test_type_bytes_and_schema_bytes_are_unique():
-    assert len(BY_TYPE) == len(MESSAGE_TYPES) == 6
+    assert len(BY_TYPE) == len(MESSAGE_TYPES) == 7 and Estop.TYPE == 0x07
     assert all(1 <= t < 0x80 for t in BY_TYPE)
     assert len(set(SCHEMA_BYTES.values())) == len(SCHEMA_BYTES)
 
@@ -107,7 +116,8 @@ def test_dict_round_trip(msg):
     ({"type": "Ping", "nonce": 1}, "missing field(s) t_ms"),
     ({"type": "Ping", "nonce": 1, "t_ms": 2, "x": 3}, "unknown field(s) x"),
     ({"type": "Status", **{k: 0 for k in ("flags", "battery_mv", "frames_rx", "frames_rejected",
-                                          "last_command_id", "uptime_ms", "collisions")},
+                                          "last_command_id", "uptime_ms", "collisions",
+                                          "session_id", "commands_refused")},
       "mode": "FLYING"}, "not a Mode"),
     ([1, 2], "JSON object"),
 ])

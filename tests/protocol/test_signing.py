@@ -9,7 +9,7 @@ import pytest
 
 from protocol.codec import DatagramDecoder, Encoder, StreamDecoder, cobs_encode
 from protocol.errors import UsageError
-from protocol.messages import SCHEMA_BYTES, Command, Ping, examples
+from protocol.messages import SCHEMA_BYTES, Command, Hello, Ping, examples
 from protocol.signing import SIG_SIZE, TRAILER_SIZE, signature
 
 KEY = bytes(range(32))
@@ -62,15 +62,62 @@ def test_signature_layout_is_hmac_sha256_truncated():
     assert body[end + 6:end + 6 + SIG_SIZE] == signature(KEY, body[:end + 6])
 
 
+def test_signatures_are_bound_to_the_cars_boot():
+    """A frame signed in one boot of the car fails its signature in every other boot (even
+    with its replay guard empty, as after a reboot); Hello is bound to 0 in both."""
+    car_boot, new_boot = 0x1234ABCD, 0x0BADF00D
+    ground = Encoder(KEY, timestamp_base_ms=1000, boot_id=car_boot)
+    recorded = ground.encode_datagram(Command(5, 1, 0.0, 10.0), 0)
+    old = DatagramDecoder(KEY, boot_id=car_boot)
+    assert old.feed(recorded, 0)[0].msg.command_id == 1  # type: ignore[attr-defined]
+    rebooted = DatagramDecoder(KEY, boot_id=new_boot)    # fresh replay window
+    assert rebooted.feed(recorded, 0) == [] and rebooted.stats.bad_signature == 1
+    hello = ground.encode_datagram(Hello(2, 0, 99), 1)   # binding 0 whatever boot_id says
+    assert len(rebooted.feed(hello, 1)) == 1
+    ground.boot_id = new_boot
+    assert len(rebooted.feed(ground.encode_datagram(Ping(1, 1), 2), 2)) == 1
+    # the signature itself: HMAC over boot_id (u32 LE) | signed bytes
+    body = Encoder(KEY, boot_id=car_boot).encode_datagram(Ping(5, 6), 77)
+    end = len(body) - 4 - SIG_SIZE
+    assert body[end:end + SIG_SIZE] == signature(KEY, body[:end], car_boot) \
+        != signature(KEY, body[:end], 0)
+
+
+def test_ground_decoder_follows_the_cars_hello_within_one_chunk():
+    """follow_hello: a Hello with a new boot_id rebinds the decoder at once (a Status in the
+    same chunk verifies) and resets the replay guard (a new boot's clock offset)."""
+    car = Encoder(KEY, timestamp_base_ms=5 << 32, boot_id=0xAAAA)
+    dec = StreamDecoder(KEY, follow_hello=True)
+    chunk = car.encode(Hello(2, 1, 0xAAAA), 0) + car.encode(Ping(1, 1), 1)
+    assert [type(f.msg).__name__ for f in dec.feed(chunk, 0)] == ["Hello", "Ping"]
+    assert dec.boot_id == 0xAAAA and dec.stats.rejected == 0
+    # the car reboots (new boot_id, a later timestamp base, a new clock offset)
+    car2 = Encoder(KEY, timestamp_base_ms=6 << 32, boot_id=0xBBBB)
+    late = car.encode(Ping(2, 2), 3)                     # the old boot's frame, arriving late
+    got = dec.feed(car2.encode(Hello(2, 1, 0xBBBB), 0) + late + car2.encode(Ping(3, 3), 1), 50)
+    assert [type(f.msg).__name__ for f in got] == ["Hello", "Ping"]
+    assert got[1].msg == Ping(3, 3) and dec.boot_id == 0xBBBB
+    assert dec.stats.bad_signature == 1 and dec.stats.restarts == 1
+    # a replayed Hello of the old boot does not rebind (its timestamp is older)
+    assert dec.feed(car.encode(Hello(2, 1, 0xAAAA), 0), 60) == [] and dec.boot_id == 0xBBBB
+    # the car's own decoder does not follow the ground's Hello
+    cdec = StreamDecoder(KEY, boot_id=0xBBBB)
+    ground = Encoder(KEY, boot_id=0xBBBB)
+    assert len(cdec.feed(ground.encode(Hello(2, 0, 0x1111), 0), 0)) == 1
+    assert cdec.boot_id == 0xBBBB
+    cdec.rebind(0xCCCC)
+    assert cdec.guard.last_ts is None and cdec.boot_id == 0xCCCC
+
+
 def test_forged_frames_are_rejected_state_unchanged(link):
     enc, dec = link
-    good = enc.encode_datagram(Command(9, 0.01, 5.0), 10)
+    good = enc.encode_datagram(Command(77, 9, 0.01, 5.0), 10)
     # another key, with a valid CRC
     expect_reject(dec, Encoder(OTHER, timestamp_base_ms=2_000_000).encode_datagram(Ping(2, 2), 5),
                   "bad_signature")
     # one payload bit changed and the CRC recomputed (what an attacker can do)
     forged = bytearray(good)
-    forged[6] ^= 0x01
+    forged[10] ^= 0x01
     expect_reject(dec, recrc(bytes(forged)), "bad_signature")
     # the timestamp pushed forward without re-signing
     t = bytearray(good)
@@ -80,7 +127,7 @@ def test_forged_frames_are_rejected_state_unchanged(link):
     z = bytearray(good)
     z[-4 - SIG_SIZE:-4] = bytes(SIG_SIZE)
     expect_reject(dec, recrc(bytes(z)), "bad_signature")
-    assert dec.feed(good, 10)[0].msg == Command(9, 0.01, 5.0)
+    assert dec.feed(good, 10)[0].msg == Command(77, 9, 0.01, 5.0)
 
 
 def test_replayed_frames_are_rejected(link):
@@ -96,10 +143,10 @@ def test_replayed_frames_are_rejected(link):
 
 def test_stale_frames_are_rejected(link):
     enc, dec = link
-    held = enc.encode_datagram(Command(1, 0.0, 10.0), 30)
+    held = enc.encode_datagram(Command(77, 1, 0.0, 10.0), 30)
     # an attacker holds the frame back; it arrives 2 s later than its timestamp says
     expect_reject(dec, held, "stale", now=30 + 2000)
-    fresh = enc.encode_datagram(Command(2, 0.0, 10.0), 2030)
+    fresh = enc.encode_datagram(Command(77, 2, 0.0, 10.0), 2030)
     assert dec.feed(fresh, 2031)[0].msg.command_id == 2
 
 
