@@ -39,7 +39,7 @@ def _mission(floor: Path, fps: float, jpeg: bool) -> float:
     t0 = time.perf_counter()
     while w.t_ms < SIM_S * 1000:
         if w.t_ms % 100 == 0:
-            w.send_to_car(enc.encode(Command(cid, 0.03 * ((cid // 20) % 3 - 1), 10.0),
+            w.send_to_car(enc.encode(Command(1, cid, 0.03 * ((cid // 20) % 3 - 1), 10.0),
                                      w.t_ms))
             cid += 1
         w.step(int(min(100 - w.t_ms % 100, max(1.0, next_frame - w.t_ms))))

@@ -205,7 +205,8 @@ def _run(args: argparse.Namespace) -> int:
     datagram = bool(args.link and args.link.startswith("zenoh://"))
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
-                             camera=not args.no_camera, keep_truth=False)
+                             camera=not args.no_camera, keep_truth=False,
+                             random_boot_id=not args.lockstep)
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
         from firmware_sim.lockstep import serve

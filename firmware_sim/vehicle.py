@@ -6,6 +6,14 @@ State: reference point (x, y) in cm (the roof tag's centre, also the body's cent
 curvature ``kappa`` (1/cm, + turns left). Inputs: the commanded speed and curvature, which
 the steering servo and the motor follow with first-order lags. The car moves on exact arcs.
 
+Braking to a stop (commanded speed 0: the firmware cut the drive, for a stop, the watchdog or
+the e-stop): the motor driver shorts the motor, whose back-EMF torque decays the speed with the
+time constant ``tau_brake``, and the gearbox's and tyres' dry friction adds a constant
+deceleration ``brake_friction``: ``dv/dt = -v / tau_brake - brake_friction * sign(v)``, which
+stops the car in the finite time ``tau_brake * ln(1 + |v0| / (brake_friction * tau_brake))``
+(35 ms from 15 cm/s; it stands still under the stiction speed after 30 ms and 1 mm of travel)
+instead of the pure lag's exponential tail (105 ms and 2.6 mm, issue 20 item 8).
+
 The emulator's own implementation: it shares nothing with the ground station's models.
 """
 
@@ -34,6 +42,7 @@ class VehicleParams:
     length: float = 7.0                # cm
     tau_speed: float = 0.15            # s, motor/drive-train first-order lag (speeding up)
     tau_brake: float = 0.025           # s, lag when slowing down (the motor driver brakes)
+    brake_friction: float = 200.0      # cm/s^2, dry friction when the drive is cut (speed 0)
     tau_steer: float = 0.08            # s, steering servo first-order lag
     heading_noise: float = 0.01        # rad / sqrt(s) at full speed (scales with |v|)
     speed_noise: float = 0.02          # relative speed noise, white
@@ -192,7 +201,13 @@ class Vehicle:
         v_cmd, k_cmd = self.saturate(speed_cmd, curvature_cmd)
         slowing = abs(v_cmd) < abs(st.v) or v_cmd * st.v < 0.0
         tau_v = p.tau_brake if slowing else p.tau_speed
-        st.v += (v_cmd - st.v) * (1.0 - math.exp(-dt / tau_v))
+        if v_cmd == 0.0 and st.v != 0.0 and p.brake_friction > 0.0:
+            # drive cut: exact solution of dv/dt = -v / tau - a sign(v), stopping at 0
+            at = p.brake_friction * p.tau_brake
+            u = (abs(st.v) + at) * math.exp(-dt / p.tau_brake) - at
+            st.v = math.copysign(u, st.v) if u > 0.0 else 0.0
+        else:
+            st.v += (v_cmd - st.v) * (1.0 - math.exp(-dt / tau_v))
         st.kappa += (k_cmd - st.kappa) * (1.0 - math.exp(-dt / p.tau_steer))
         if abs(st.v) < STICTION_SPEED and v_cmd == 0.0:
             st.v = 0.0

@@ -43,6 +43,8 @@ class WorldSettings:
     battery_start_mv: int = 4100
     battery_drain_mv_per_min: float = 4.0
     keep_truth: bool = True                # keep truth records in memory (World.truth_records)
+    random_boot_id: bool = False           # boot ids from OS entropy (the real-time emulator:
+    #                                        a restarted process is a new boot); else seeded
 
 
 class _TruthLog:
@@ -170,7 +172,13 @@ class World:
 
     # --------------------------------------------------------------------------- car
     def _boot(self) -> Firmware:
-        boot_id = self._boot_rng.getrandbits(32)
+        # a new random boot_id, never the previous one: every signature of the old boot fails
+        old = self.firmware.boot_id if self.boot_count else None
+        boot_id = old
+        while boot_id == old:
+            boot_id = (random.SystemRandom().getrandbits(32) if self.settings.random_boot_id
+                       else self._boot_rng.getrandbits(32))
+        assert boot_id is not None
         self._hal.collision_base = self.vehicle.collisions
         fw = Firmware(self.fw_settings, self._hal, boot_id, self.settings.key,
                       self.settings.datagram, timestamp_base_ms=self.boot_count << 32,
@@ -257,9 +265,14 @@ class World:
             self.up.push(fr.data, self.t_ms, self._blackout(self.t_ms))
         for ex in fw.executed:
             self.truth({"t_ms": ex.t_ms, "type": "command", "id": ex.command_id,
+                        "session": ex.session_id,
                         "curvature_req": ex.curvature_req, "speed_req": ex.speed_req,
                         "curvature": ex.curvature, "speed": ex.speed})
         fw.executed.clear()
+        for rf in fw.refused:
+            self.truth({"t_ms": rf.t_ms, "type": "refused", "session": rf.session_id,
+                        "owner": rf.owner, "id": rf.command_id})
+        fw.refused.clear()
         for t, mode, why in fw.mode_changes:
             self.truth({"t_ms": t, "type": "mode", "mode": mode.name, "why": why})
         fw.mode_changes.clear()
@@ -294,15 +307,10 @@ class World:
                 nxt = min(nxt, math.ceil(rel))
             self.t_ms = max(self.t_ms, int(nxt))
             self._check_windows()
-            if self.t_ms >= self._next_phys:
-                hit = self.vehicle.step(pdt / 1000.0, *self.drive)
-                self._next_phys += pdt
-                if hit is not None:
-                    x, y, th = self.vehicle.pose
-                    self.truth({"t_ms": self.t_ms, "type": "collision", "with": hit,
-                                "x": round(x, 4), "y": round(y, 4),
-                                "theta_deg": round(math.degrees(th), 3),
-                                "count": self.vehicle.collisions})
+            # everything that happens at t_ms (restart, boot, radio, firmware timer) comes
+            # first, then the body is integrated over [t_ms, t_ms + dt] under the drive set
+            # now: a drive cut (watchdog, e-stop) acts in the same tick, as a motor driver's
+            # enable line does, and an ADC sample at t_ms reads the pose at t_ms.
             if (self._restart_i < len(self._restarts)
                     and self.t_ms >= round(self._restarts[self._restart_i].at_s * 1000)):
                 r = self._restarts[self._restart_i]
@@ -319,6 +327,18 @@ class World:
                                 or self._hal.collision_count() != self.firmware.collisions_seen):
                 self.firmware.tick(self.t_ms)
                 self._collect()
+            if self.t_ms >= self._next_phys:
+                hit = self.vehicle.step(pdt / 1000.0, *self.drive)
+                self._next_phys += pdt
+                if hit is not None:
+                    x, y, th = self.vehicle.pose
+                    self.truth({"t_ms": self.t_ms, "type": "collision", "with": hit,
+                                "x": round(x, 4), "y": round(y, 4),
+                                "theta_deg": round(math.degrees(th), 3),
+                                "count": self.vehicle.collisions})
+                    if self.car_on:      # the bumper's interrupt: a Status at once
+                        self.firmware.tick(self.t_ms)
+                        self._collect()
             self._to_ground.extend(self.up.due(self.t_ms))
             if self.t_ms >= target:
                 break

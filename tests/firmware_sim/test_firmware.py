@@ -175,9 +175,11 @@ def test_signing_enforced_with_key(floor_toml: Path) -> None:
     bad.step(300)
     assert w.mode == Mode.IDLE
     good = Ground(w, key=key)
+    good.send(Hello(2, 0, 1234))   # a ground station starts with a Hello; the car answers
     good.command(0.0, 10.0)
     good.step(300)
     assert w.mode == Mode.DRIVING
+    assert isinstance(good.frames[0].msg, Hello) and good.dec.boot_id == w.firmware.boot_id
     st = good.statuses()[-1]
     assert st.flags & StatusFlag.SIGNING and st.frames_rejected >= 1 and st.frames_rx >= 1
     assert all(f.signed for f in good.frames)

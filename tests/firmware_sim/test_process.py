@@ -94,7 +94,7 @@ def _measure(tr: Transport, dec: StreamDecoder | DatagramDecoder, enc: Encoder, 
         if now >= seconds:
             break
         if now >= next_cmd:
-            msg = Command(cid, 0.0, 6.0)
+            msg = Command(0x5E55_1D01, cid, 0.0, 6.0)
             tr.write(enc.encode_datagram(msg, int(now * 1000)) if datagram
                      else enc.encode(msg, int(now * 1000)))
             cid += 1
@@ -283,7 +283,7 @@ def test_lockstep_exchange(floor_toml: Path) -> None:
             radio = b""
             cid = 1
             for _ in range(30):                          # 3 s of driving
-                t, got, jpg, tr = client.step(100, enc.encode(Command(cid, 0.03, 10.0), 0))
+                t, got, jpg, tr = client.step(100, enc.encode(Command(0x5E55_1D01, cid, 0.03, 10.0), 0))
                 cid += 1
                 radio += got
                 assert jpg == b"" and tr is None

@@ -36,7 +36,7 @@ def test_channels_round_trip_and_foxglove_schemas(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     enc = Encoder()
     adc = AdcBatch(t0_ms=100, period_us=33_333, samples=(500, 501))
-    cmd = Command(command_id=7, curvature=0.05, speed=10.0)
+    cmd = Command(session_id=0x5E551D01, command_id=7, curvature=0.05, speed=10.0)
     with LogWriter(path, clock, metadata={"arena": "paper-like"}) as log:
         log.log_pose(_Pose(t=5.0, x=70.0, y=35.0, theta=math.pi / 2), status="roi")
         clock.advance(0.1)
@@ -257,7 +257,7 @@ def test_background_writer_keeps_order_and_never_blocks_the_caller(tmp_path: Pat
 
     def calls() -> None:
         for i in range(200):
-            cmd = Command(command_id=i, curvature=0.0, speed=1.0)
+            cmd = Command(session_id=1, command_id=i, curvature=0.0, speed=1.0)
             log.log_tx(enc.encode(cmd, i), cmd, t=i * 0.01, seq=i)
             log.log_pose(_Pose(t=i * 0.01, x=float(i), y=2.0, theta=0.1))
         done.set()

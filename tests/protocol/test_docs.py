@@ -67,7 +67,7 @@ def test_golden_vector(key, boot, d, body, stream):
 
 
 @pytest.mark.parametrize("key, boot, d, body, stream", [v for v in BLOCKS if v[0] is not None],
-                         ids=[v[2]["type"] for v in BLOCKS if v[0] is not None])
+                         ids=[str(v[2]["type"]) for v in BLOCKS if v[0] is not None])
 def test_signed_vector_is_bound_to_the_boot(key, boot, d, body, stream):
     """Recomputed with hmac from the body bytes (independently of protocol.signing): the
     binding is the boot_id u32 LE, 0 for Hello; with another binding the frame is rejected."""
@@ -75,7 +75,7 @@ def test_signed_vector_is_bound_to_the_boot(key, boot, d, body, stream):
     signed_part, sig = body[:-12], body[-12:-4]
     mac = hmac.new(key, binding.to_bytes(4, "little") + signed_part, hashlib.sha256).digest()
     assert mac[:8] == sig
-    ts = int(d["timestamp"])  # type: ignore[call-overload]
+    ts = int(str(d["timestamp"]))
     other = DatagramDecoder(key, boot_id=boot ^ 1)
     if d["type"] == "Hello":
         assert len(other.feed(body, ts)) == 1        # Hello: binding 0 whatever the boot

@@ -62,7 +62,7 @@ def status(**kw: object) -> Status:
     (lambda: status(commands_refused=65536), "commands_refused"),
     (lambda: Estop(0, 1), "session_id"),
     (lambda: Estop(1, 2), "engage"),
-    (lambda: Estop(1, True), "engage"),  # type: ignore[arg-type]
+    (lambda: Estop(1, True), "engage"),
     (lambda: status(flags=256), "flags"),
     (lambda: status(battery_mv=70000), "battery_mv"),
     (lambda: status(collisions=-1), "collisions"),
