@@ -82,8 +82,11 @@ class _Reader(threading.Thread):
     def __init__(self, transport: Transport, key: bytes | None) -> None:
         super().__init__(name="calibrate-collect-reader", daemon=True)
         self.transport = transport
+        # follow_hello: signatures are bound to the car's boot, learnt from its Hello
         self.decoder: StreamDecoder | DatagramDecoder = (
-            DatagramDecoder(key) if transport.datagram else StreamDecoder(key)
+            DatagramDecoder(key, follow_hello=True)
+            if transport.datagram
+            else StreamDecoder(key, follow_hello=True)
         )
         self.readings: queue.Queue[tuple[float, int]] = queue.Queue()
         self.car_id: int | None = None

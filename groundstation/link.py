@@ -23,6 +23,14 @@ session comes back. A ``Hello`` with a new ``boot_id`` (emulator or firmware res
 sequence tracking anew and is reported as a ``peer_restarted`` event. On every (re)connection
 and peer restart the ground station sends its own ``Hello``.
 
+Protocol version 2 (docs/protocol.md sections 6-7): the manager draws a random nonzero
+``session_id`` per start and numbers its commands per session (:meth:`LinkManager.command`,
+:meth:`LinkManager.estop`); on a signed link it sends its Hello and signs nothing else before it
+has accepted the car's Hello, and every Hello with a new ``boot_id`` rebinds its encoder and
+decoder to that boot. A Status that shows another session owning the car after we sent
+commands sets :attr:`LinkManager.refusal` to the one error line (and emits ``refused``): the
+caller stops; the station that owns the car carries on.
+
 Every received frame (raw bytes and decoded message) goes to ``on_frame`` and every sent frame
 to ``on_tx``, so that the logger records all of them; ``on_bytes`` sees every chunk read from
 the transport (including bytes that never formed a valid frame).
@@ -46,10 +54,20 @@ from typing import Any
 from groundstation.clock import Clock
 from protocol.codec import DatagramDecoder, Encoder, Frame, StreamDecoder
 from protocol.errors import LinkLost, UsageError
-from protocol.messages import PROTOCOL_VERSION, Hello, Message, Ping, Pong
+from protocol.messages import (
+    PROTOCOL_VERSION,
+    Command,
+    Estop,
+    Hello,
+    Message,
+    Ping,
+    Pong,
+    Status,
+)
 from protocol.transports import Transport, open_transport
 
 __all__ = [
+    "SessionRefused",
     "LinkEvent",
     "LinkManager",
     "LinkSettings",
@@ -60,6 +78,18 @@ __all__ = [
 ]
 
 U32 = 0xFFFF_FFFF
+
+
+class SessionRefused(UsageError):
+    """Another ground station owns the car (its session holds the car's lease): the one-line
+    reason of docs/protocol.md section 7.1; the CLI prints it and exits 2."""
+
+
+def refusal_line(car_id: int | None, session_id: int) -> str:
+    """The error line for a car owned by another session."""
+    car = "?" if car_id is None else str(car_id)
+    return (f"car {car} is driven by another ground station (session {session_id:#010x}); "
+            "refusing to start")
 
 
 class LinkState(enum.Enum):
@@ -83,6 +113,7 @@ class LinkSettings:
     key: bytes | None = None         # 32-byte signing key, or None for an unsigned link
     car_id: int = 0                  # our Hello's car_id (the ground station's id)
     boot_id: int | None = None       # our Hello's boot_id (default: random)
+    session_id: int | None = None    # our commands' session (default: random, 1..2**32-1)
     reopen_on_loss: bool | None = None  # default: stream transports yes, datagram no
 
 
@@ -118,7 +149,8 @@ class TxFrame:
 class LinkEvent:
     """A change worth telling the operator: ``kind`` is one of ``opened``, ``open_failed``,
     ``up``, ``degraded``, ``lost``, ``transport_lost``, ``peer_back`` (a kept transport
-    receives again), ``peer_restarted`` (new Hello boot_id), ``closed``."""
+    receives again), ``peer_restarted`` (new Hello boot_id), ``refused`` (another ground
+    station owns the car; ``detail`` is the error line), ``closed``."""
 
     t: float
     kind: str
@@ -185,6 +217,16 @@ class LinkManager:
         self._opener = opener or (lambda u: open_transport(u, role="ground"))
         self.boot_id = (settings.boot_id if settings.boot_id is not None
                         else random.SystemRandom().getrandbits(32))
+        sid = settings.session_id
+        if sid is None:
+            sid = random.SystemRandom().randrange(1, U32 + 1)
+        if isinstance(sid, bool) or not isinstance(sid, int) or not 1 <= sid <= U32:
+            raise UsageError(f"session_id must be an int in [1, 2**32), got {sid!r}")
+        self.session_id: int = sid
+        self._command_id = 0                # ids counted per session, the first is 1
+        self._commands_sent = False
+        #: the error line when a Status showed another session owning the car (see module doc)
+        self.refusal: str | None = None
         self._tx_lock = threading.Lock()
         # signing timestamps = wall-clock ms (start-up wall time + monotonic), so that they
         # keep increasing across restarts of the ground station (docs/protocol.md, signing)
@@ -236,13 +278,28 @@ class LinkManager:
         """The clock in ms (what the codec's ``now_ms`` receives)."""
         return int(self.clock.monotonic() * 1000.0)
 
+    def command(self, curvature: float, speed: float) -> Command:
+        """The next Command of this session (a new, newer id; curvature 1/cm, speed cm/s),
+        not sent: pass it to :meth:`send` (re-send it as the keep-alive)."""
+        with self._tx_lock:
+            self._command_id = (self._command_id + 1) & U32
+            cid = self._command_id
+        return Command(self.session_id, cid, curvature, speed)
+
+    def estop(self, engage: bool = True) -> bool:
+        """Send an Estop (latch with ``engage``, else release) of this session now."""
+        return self.send(Estop(self.session_id, 1 if engage else 0))
+
     def send(self, msg: Message) -> bool:
         """Encode and write ``msg``; False (and counted) if the link has no transport or the
-        peer is gone. Never raises for link trouble."""
+        peer is gone, or on a signed link before the car's Hello was accepted (only a Hello
+        goes out then). Never raises for link trouble."""
         t = self.clock.monotonic()
         with self._tx_lock:
             tr = self._transport
-            if tr is None or self._closed:
+            if tr is None or self._closed or (
+                    self.settings.key is not None and self.peer_boot_id is None
+                    and not isinstance(msg, Hello)):
                 self._tx_failures += 1
                 return False
             seq = self._encoder.seq
@@ -257,6 +314,8 @@ class LinkManager:
             else:
                 lost_exc = None
                 self._tx_frames += 1
+                if isinstance(msg, Command):
+                    self._commands_sent = True
         if lost_exc is not None:
             self._on_transport_lost(t, str(lost_exc))
             return False
@@ -392,8 +451,7 @@ class LinkManager:
             self._transport = tr
             self._transport_lost = False
         self._retire_decoder()
-        self._decoder = (DatagramDecoder(self.settings.key) if tr.datagram
-                         else StreamDecoder(self.settings.key))
+        self._decoder = self._new_decoder(tr)
         if self._opened_once:
             self._reconnects += 1
         self._opened_once = True
@@ -433,9 +491,16 @@ class LinkManager:
             tr = self._transport
             self._retire_decoder()
             if tr is not None:
-                self._decoder = (DatagramDecoder(self.settings.key) if tr.datagram
-                                 else StreamDecoder(self.settings.key))
+                self._decoder = self._new_decoder(tr)
         self._update_state(now)
+
+    def _new_decoder(self, tr: Transport) -> StreamDecoder | DatagramDecoder:
+        """A decoder for the car's frames: bound to the car's boot we know (if any), and
+        rebinding itself at every Hello with a new boot_id (in the same ``feed`` call)."""
+        boot = self.peer_boot_id or 0
+        return (DatagramDecoder(self.settings.key, boot_id=boot, follow_hello=True)
+                if tr.datagram else
+                StreamDecoder(self.settings.key, boot_id=boot, follow_hello=True))
 
     def _send_hello(self) -> None:
         self.send(Hello(protocol_version=PROTOCOL_VERSION, car_id=self.settings.car_id,
@@ -468,12 +533,21 @@ class LinkManager:
             self._by_type[name] = self._by_type.get(name, 0) + 1
             if isinstance(msg, Hello):
                 self.last_hello = msg
+                with self._tx_lock:          # sign for this boot of the car from now on
+                    self._encoder.boot_id = msg.boot_id
                 if self.peer_boot_id is not None and msg.boot_id != self.peer_boot_id:
                     self._restarts += 1
                     self._emit(now, "peer_restarted",
                                f"boot_id {self.peer_boot_id:#010x} -> {msg.boot_id:#010x}")
                     self._send_hello()
                 self.peer_boot_id = msg.boot_id
+            elif isinstance(msg, Status):
+                owner = msg.session_id
+                if (self._commands_sent and owner not in (0, self.session_id)
+                        and self.refusal is None):
+                    car = self.last_hello.car_id if self.last_hello is not None else None
+                    self.refusal = refusal_line(car, owner)
+                    self._emit(now, "refused", self.refusal)
             elif isinstance(msg, Pong):
                 t0 = self._pings.pop(msg.nonce, None)
                 if t0 is not None:

@@ -130,10 +130,11 @@ class LinkSide:
     def command(self, curvature: float, speed: float) -> bool:
         """Send a fresh Command (curvature 1/cm, speed cm/s) now; False if the link could not
         write it (counted by the link manager)."""
-        self.command_id = (self.command_id + 1) & 0xFFFF_FFFF
-        cmd = Command(self.command_id, curvature, speed)
+        link = self._need_link()
+        cmd = link.command(curvature, speed)      # numbered per session by the link manager
+        self.command_id = cmd.command_id
         self.last_command = cmd
-        return self._need_link().send(cmd)
+        return link.send(cmd)
 
     def close(self) -> None:
         if self.link is not None:

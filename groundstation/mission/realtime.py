@@ -37,6 +37,7 @@ from typing import Any
 
 from groundstation.clock import RealClock, VirtualClock
 from groundstation.controller import Pose
+from groundstation.link import SessionRefused
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
 
@@ -188,6 +189,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 break
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
+            if lm.refusal is not None:         # another ground station owns the car
+                ex._fail(clock.monotonic(), lm.refusal)
+                raise SessionRefused(lm.refusal)
             while True:
                 try:
                     p = poses.get_nowait()

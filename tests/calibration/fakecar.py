@@ -47,7 +47,7 @@ class FakeCar(threading.Thread):
         self._k = 0
 
     def run(self) -> None:
-        enc = Encoder(self.key)
+        enc = Encoder(self.key, boot_id=4242)   # signed for its boot (protocol v2)
         start = time.monotonic()
 
         def car_ms() -> int:

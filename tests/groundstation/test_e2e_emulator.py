@@ -118,7 +118,7 @@ class Ground:
         if self.link.healthy and now >= self.next_cmd:
             self.next_cmd = now + 0.1
             self.command_id += 1
-            self.link.send(Command(command_id=self.command_id, curvature=0.03, speed=self.speed))
+            self.link.send(self.link.command(curvature=0.03, speed=self.speed))
         cam = self.camera
         if cam is not None:
             f = cam.read(0.0)  # type: ignore[attr-defined]

@@ -49,7 +49,7 @@ class Car:
             self._write(raw)
 
     def hello(self, now_ms: int = 0) -> None:
-        self.send(Hello(protocol_version=1, car_id=3, boot_id=self.boot_id), now_ms)
+        self.send(Hello(protocol_version=2, car_id=3, boot_id=self.boot_id), now_ms)
 
     def restart(self, boot_id: int) -> None:
         self.enc = Encoder()
@@ -118,7 +118,7 @@ def test_heartbeats_latency_loss_and_frame_callbacks_on_a_virtual_clock() -> Non
     assert snap.frames == len(car.sent_raw)
     assert snap.counts_by_type["Status"] == n - dropped
     assert link.peer_boot_id == 77
-    assert [s.msg for s in sent][:1] == [Hello(protocol_version=1, car_id=0, boot_id=0xABCD)]
+    assert [s.msg for s in sent][:1] == [Hello(protocol_version=2, car_id=0, boot_id=0xABCD)]
     assert all(isinstance(s.raw, bytes) and s.raw[0] == 0 for s in sent)
     link.close()
     car.tr.close()
@@ -319,13 +319,18 @@ def test_signed_link_and_rejected_unsigned_frames() -> None:
     url = f"memory://{uuid.uuid4().hex}"
     link = LinkManager(url, clock, LinkSettings(key=key))
     car = Car(open_transport(url, role="car"), boot_id=9)
-    car.enc = Encoder(key, timestamp_base_ms=1 << 32)
-    car.dec = StreamDecoder(key)
+    car.enc = Encoder(key, timestamp_base_ms=1 << 32, boot_id=9)   # signed for its boot
+    car.dec = StreamDecoder(key, boot_id=9)
+    # before the car's Hello the station signs nothing but its own Hello
+    _run_virtual(clock, link, car, 0.6)
+    assert [type(m).__name__ for m in car.received] == ["Hello"]
+    assert not link.send(link.command(0.0, 5.0)) and car.dec.stats.rejected == 0
     car.hello()
     _run_virtual(clock, link, car, 1.0, every=lambda now: car.send(_status(1)))
     link.poll(0.0)
     assert link.state is LinkState.UP and link.snapshot().pongs >= 3
     assert car.dec.stats.rejected == 0 and car.dec.stats.frames > 0   # ours verify
+    assert link.peer_boot_id == 9
     before = link.snapshot()
     unsigned = Encoder()
     for _ in range(3):
@@ -338,5 +343,84 @@ def test_signed_link_and_rejected_unsigned_frames() -> None:
     frames = car.dec.feed(car.tr.read(0.0), 0)
     assert frames and frames[-1].timestamp is not None
     assert frames[-1].timestamp == pytest.approx(clock.wall_ns() / 1e6, abs=2)
+    link.close()
+    car.tr.close()
+
+
+def test_sessions_commands_and_a_foreign_owner() -> None:
+    """A random nonzero session per start, commands numbered from 1 per session; a Status
+    showing another session is an error only after we sent commands (docs/protocol.md 7.1)."""
+    from groundstation.link import refusal_line
+    from protocol.messages import Command
+
+    clock = VirtualClock()
+    url = f"memory://{uuid.uuid4().hex}"
+    events: list[LinkEvent] = []
+    link = LinkManager(url, clock, LinkSettings(), on_event=events.append)
+    other = LinkManager(f"memory://{uuid.uuid4().hex}", clock, LinkSettings())
+    assert 1 <= link.session_id <= 0xFFFF_FFFF and link.session_id != other.session_id
+    other.close()
+    car = Car(open_transport(url, role="car"), boot_id=4)
+    car.hello()
+    foreign = 0x0BAD_CAFE
+    _run_virtual(clock, link, car, 0.3, every=lambda now: car.send(_status(1)))
+    car.send(_replace_status(foreign))           # before any command of ours: not an error
+    _run_virtual(clock, link, car, 0.1)
+    assert link.refusal is None
+    cmds = [link.command(0.01, 5.0) for _ in range(3)]
+    assert [(c.session_id, c.command_id) for c in cmds] == [(link.session_id, i) for i in (1, 2, 3)]
+    assert link.send(cmds[0])
+    car.send(_replace_status(link.session_id))   # we own it
+    _run_virtual(clock, link, car, 0.1)
+    assert link.refusal is None
+    car.send(_replace_status(foreign))
+    _run_virtual(clock, link, car, 0.05)
+    assert link.refusal == refusal_line(3, foreign) == (
+        "car 3 is driven by another ground station (session 0x0badcafe); refusing to start")
+    assert [e.detail for e in events if e.kind == "refused"] == [link.refusal]
+    got = [m for m in car.received if isinstance(m, Command)]
+    assert got == [cmds[0]]
+    assert link.estop(True)
+    car.service()
+    assert car.received[-1].__class__.__name__ == "Estop"
+    link.close()
+    car.tr.close()
+
+
+def _replace_status(session_id: int) -> Status:
+    s = _status(1)
+    return Status(s.mode, s.flags, s.battery_mv, s.frames_rx, s.frames_rejected,
+                  s.last_command_id, s.uptime_ms, s.collisions, session_id, 0)
+
+
+def test_rebinds_to_the_cars_new_boot() -> None:
+    """Signed link: our frames are bound to the boot of the car's newest Hello; after the car's
+    restart (new boot_id) the next frames verify only for the new boot."""
+    key = bytes(range(32))
+    clock = VirtualClock()
+    url = f"memory://{uuid.uuid4().hex}"
+    link = LinkManager(url, clock, LinkSettings(key=key))
+    car = Car(open_transport(url, role="car"), boot_id=0x1111)
+    car.enc = Encoder(key, timestamp_base_ms=1 << 32, boot_id=0x1111)
+    car.dec = StreamDecoder(key, boot_id=0x1111)
+    car.hello()
+    _run_virtual(clock, link, car, 0.5, every=lambda now: car.send(_status(1)))
+    assert link.state is LinkState.UP and car.dec.stats.rejected == 0
+    assert link.send(link.command(0.0, 5.0))
+    car.service()
+    # the car reboots: a new boot, a new decoder bound to it, timestamps from a higher base
+    car.enc = Encoder(key, timestamp_base_ms=2 << 32, boot_id=0x2222)
+    car.dec = StreamDecoder(key, boot_id=0x2222)
+    old = Encoder(key, timestamp_base_ms=(1 << 32) + 10**6, boot_id=0x1111)
+    car.boot_id = 0x2222
+    car.hello()
+    car.tr.write(old.encode(_status(5), 0))  # a late frame of the old boot: rejected now
+    _run_virtual(clock, link, car, 0.5, every=lambda now: car.send(_status(2)))
+    snap = link.snapshot()
+    assert snap.restarts == 1 and link.peer_boot_id == 0x2222 and snap.rejected == 1
+    n = car.dec.stats.frames
+    assert link.send(link.command(0.0, 5.0))
+    car.service()
+    assert car.dec.stats.frames > n and car.dec.stats.rejected == 0
     link.close()
     car.tr.close()

@@ -69,8 +69,8 @@ def test_channels_round_trip_and_foxglove_schemas(tmp_path: Path) -> None:
     assert rx["type"] == "AdcBatch" and rx["msg"] == {"t0_ms": 100, "period_us": 33_333,
                                                       "samples": [500, 501]}
     assert got.topic("/link/rx")[1].data["msg"]["mode"] == "DRIVING"
-    assert got.topic("/link/tx")[0].data["msg"] == {"command_id": 7, "curvature": 0.05,
-                                                    "speed": 10.0}
+    assert got.topic("/link/tx")[0].data["msg"] == {"session_id": 0x5E551D01, "command_id": 7,
+                                                    "curvature": 0.05, "speed": 10.0}
     assert got.topic("/log")[0].data["level"] == 3
     # the stock (indexed, time-ordered) reader opens the complete file too, schemas included
     with open(path, "rb") as f:
