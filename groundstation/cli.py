@@ -14,6 +14,7 @@ import sys
 COMMANDS = (
     "demo",
     "run",
+    "stop",
     "sim",
     "plan",
     "arena",
