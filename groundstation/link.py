@@ -67,13 +67,13 @@ from protocol.messages import (
 from protocol.transports import Transport, open_transport
 
 __all__ = [
-    "SessionRefused",
     "LinkEvent",
     "LinkManager",
     "LinkSettings",
     "LinkSnapshot",
     "LinkState",
     "RxFrame",
+    "SessionRefused",
     "TxFrame",
 ]
 

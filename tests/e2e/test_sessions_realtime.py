@@ -243,7 +243,7 @@ def test_estop_from_another_terminal(plain_floor: Path, tmp_path: Path) -> None:
                 while th.is_alive():      # our station keeps driving meanwhile
                     d.drive(0.0, 8.0)     # new decisions: must not move a latched car
                     d.pump(0.1)
-                return holder["r"]  # type: ignore[no-any-return]
+                return holder["r"]
 
             r = run_stop()
             assert r.returncode == 0 and "engaged" in r.stdout, r.stdout + r.stderr

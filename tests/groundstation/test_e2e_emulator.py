@@ -24,7 +24,6 @@ from groundstation.log import LogWriter, read_log
 from groundstation.vision.sources import CameraFrame, open_source
 from groundstation.vision.testbed import load_testbed
 from groundstation.vision.tracker import TagTracker
-from protocol.messages import Command
 
 ROOT = Path(__file__).resolve().parents[2]
 ARENA = ROOT / "arenas" / "paper-like.toml"
