@@ -27,10 +27,10 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     import math
 
-    from groundstation.cli import CliError
     from groundstation.clock import RealClock
     from groundstation.commands.run import read_key
-    from groundstation.link import LinkManager, LinkSettings
+    from groundstation.errors import UsageError as CliError
+    from groundstation.io.link import LinkManager, LinkSettings
     from protocol.messages import Estop, Mode, Status, StatusFlag
 
     if not (math.isfinite(args.timeout) and args.timeout > 0):

@@ -8,10 +8,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from groundstation import resources
+from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
 
 __all__ = [
     "DEFAULT_TESTBED",
@@ -20,13 +24,18 @@ __all__ = [
     "CornerMarker",
     "RoofTag",
     "Testbed",
+    "TestbedError",
     "load_calibration",
     "load_testbed",
     "square_corners",
 ]
 
-#: ``config/testbed.toml`` of this repository.
-DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+class TestbedError(InputError):
+    """A ``testbed.toml`` or camera calibration file that cannot be used (names the file)."""
+
+
+#: ``config/testbed.toml`` as the package ships it.
+DEFAULT_TESTBED = resources.testbed()
 
 
 def square_corners(center: tuple[float, float], size: float, theta: float = 0.0) -> np.ndarray:
@@ -78,6 +87,8 @@ class Testbed:
     max_speed: float                # cm/s
     min_turning_radius: float       # cm
     floor_size: tuple[float, float] = (140.0, 140.0)
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car as planner, controller and discovery see it (``[car]``)."""
 
     @property
     def aruco_dictionary_id(self) -> int:
@@ -91,10 +102,15 @@ class Testbed:
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     """Read ``config/testbed.toml`` (format 1)."""
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported testbed format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported testbed format {doc.get('format')!r}")
     try:
         markers = tuple(
             CornerMarker(id=int(m["id"]), center=(float(m["center"][0]), float(m["center"][1])),
@@ -115,15 +131,26 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
                                    fps=float(cam["fps"])),
             max_speed=float(car["max_speed"]),
             min_turning_radius=float(car["min_turning_radius"]),
+            car=CarGeometry(
+                turning_radius=float(car["min_turning_radius"]),
+                speed_limit=float(car["max_speed"]),
+                half_width=float(car.get("half_width", 1.9)),
+                length=float(car.get("length", 7.0)),
+                sensor_offset=(float(car.get("sensor_offset", [0.0, 0.0])[0]),
+                               float(car.get("sensor_offset", [0.0, 0.0])[1])),
+                inflation=float(car.get("inflation", 6.0)),
+                min_clearance=float(car.get("min_clearance", 4.0))),
         )
     except (KeyError, TypeError, IndexError) as exc:
-        raise ValueError(f"{path}: missing or malformed testbed field: {exc}") from exc
+        raise TestbedError(f"{path}: missing or malformed testbed field: {exc}") from exc
+    except ValueError as exc:   # CarGeometry's checks name the field
+        raise TestbedError(f"{path}: [car]: {exc}") from exc
     if len(markers) < 4:
-        raise ValueError(f"{path}: need four corner markers, found {len(markers)}")
+        raise TestbedError(f"{path}: need four corner markers, found {len(markers)}")
     if testbed.roof_tag.id in {m.id for m in markers}:
-        raise ValueError(f"{path}: the roof tag id is also a corner marker id")
+        raise TestbedError(f"{path}: the roof tag id is also a corner marker id")
     if not 0.0 <= testbed.roof_tag.height < testbed.camera.height:
-        raise ValueError(f"{path}: the roof tag must be below the camera")
+        raise TestbedError(f"{path}: the roof tag must be below the camera")
     return testbed
 
 
@@ -178,17 +205,17 @@ def load_calibration(path: str | Path) -> CameraCalibration:
     with open(path, "rb") as f:
         doc = tomllib.load(f)
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported calibration format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
         K = np.asarray(doc["camera_matrix"], dtype=np.float64)
         D = np.asarray(doc["dist_coeffs"], dtype=np.float64).ravel()
         res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ValueError(f"{path}: malformed calibration: {exc}") from exc
+        raise TestbedError(f"{path}: malformed calibration: {exc}") from exc
     if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
-        raise ValueError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+        raise TestbedError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
                          "values")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"{path}: focal lengths must be positive")
+        raise TestbedError(f"{path}: focal lengths must be positive")
     return CameraCalibration(camera_matrix=tuple(tuple(float(v) for v in row) for row in K),
                              dist_coeffs=tuple(float(v) for v in D), resolution=res)

@@ -20,9 +20,9 @@ import pytest
 
 from firmware_sim.config import write_floor
 from groundstation.clock import RealClock
-from groundstation.link import LinkEvent, LinkManager, LinkSettings, TxFrame, refusal_line
-from groundstation.log import read_log
-from groundstation.mission.emuproc import EmulatorProcess
+from groundstation.io.link import LinkEvent, LinkManager, LinkSettings, TxFrame, refusal_line
+from groundstation.io.log import read_log
+from groundstation.sim.emuproc import EmulatorProcess
 from protocol.messages import Command, Mode, Status
 from tests.e2e.harness import (
     ARENA,
