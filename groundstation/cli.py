@@ -16,6 +16,7 @@ from groundstation.errors import GroundStationError, UsageError
 COMMANDS = (
     "demo",
     "run",
+    "stop",
     "sim",
     "plan",
     "arena",
