@@ -6,7 +6,14 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers
+
+# The car's firmware (firmware/, C99). The host library the emulator loads is built on first
+# use by firmware_sim.cbuild (`make firmware` builds it now); firmware-cross compiles the core
+# with a stub HAL for the two boards, -Werror, as part of `make test`.
+FW_SRC   := firmware/fw.c firmware/frame.c firmware/sha256.c firmware/stub/main.c
+FW_FLAGS := -Os -std=c99 -Wall -Wextra -Werror -ffunction-sections -fdata-sections -Wl,--gc-sections
+FW_OUT   := build/firmware
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,8 +35,23 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: lint
+test: lint firmware-cross
 	$(BIN)/python -m pytest
+
+firmware: $(STAMP)
+	$(BIN)/python -m firmware_sim.cbuild
+
+firmware-compilers:
+	@command -v arm-none-eabi-gcc >/dev/null && command -v avr-gcc >/dev/null || \
+	  (apt-get update && apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi gcc-avr avr-libc)
+
+firmware-cross: firmware-compilers
+	mkdir -p $(FW_OUT)
+	arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb --specs=nano.specs --specs=nosys.specs $(FW_FLAGS) \
+	  $(FW_SRC) -o $(FW_OUT)/cortex-m4.elf
+	avr-gcc -mmcu=atmega328p $(FW_FLAGS) $(FW_SRC) -o $(FW_OUT)/atmega328p.elf
+	arm-none-eabi-size $(FW_OUT)/cortex-m4.elf
+	avr-size $(FW_OUT)/atmega328p.elf
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m benchmarks --out docs/benchmarks.md
