@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from firmware_sim.cbuild import BuildError
 from firmware_sim.config import DEFAULT_TESTBED, ConfigError, load_arena, load_floor, load_testbed
 from firmware_sim.faults import FaultProfile, LinkFaultParams, Restart, load_faults
 from firmware_sim.firmware import FirmwareSettings
@@ -65,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--watchdog-ms", type=int, default=500, metavar="MS")
     parser.add_argument("--batch", type=int, default=3, choices=(1, 2, 3),
                         help="ADC samples per AdcBatch")
+    parser.add_argument("--firmware", choices=("c", "python"), default="c",
+                        help="the firmware the emulated car runs: the C core of firmware/ "
+                        "(built on first use with the system C compiler; the default) or the "
+                        "Python executable specification")
     parser.add_argument("--car-id", type=int, default=1)
     parser.add_argument("--adc-noise", type=float, default=12.0, metavar="SIGMA",
                         help="sensor noise sigma in ADC counts")
@@ -205,7 +210,8 @@ def _run(args: argparse.Namespace) -> int:
     datagram = bool(args.link and args.link.startswith("zenoh://"))
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
-                             camera=not args.no_camera, keep_truth=False)
+                             camera=not args.no_camera, keep_truth=False,
+                             firmware_impl=args.firmware)
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
         from firmware_sim.lockstep import serve
@@ -248,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _run(args)
-    except (ConfigError, UsageFailure) as e:
+    except (ConfigError, UsageFailure, BuildError) as e:
         print(f"firmware-sim: error: {e}", file=sys.stderr)
         return 2
     except ValueError as e:      # protocol.errors.UsageError (bad URL, key) and settings

@@ -21,11 +21,17 @@ import numpy as np
 from firmware_sim.camera import Camera, CameraModel
 from firmware_sim.config import Arena, Floor, Testbed
 from firmware_sim.faults import FaultProfile, LinkInjector, StreamSplitter
+from firmware_sim.cfirmware import CFirmware
 from firmware_sim.firmware import Firmware, FirmwareSettings
 from firmware_sim.sensor import FloorSensor, SensorParams
 from firmware_sim.vehicle import Vehicle, VehicleParams
 from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.messages import Mode
+
+
+FIRMWARE_IMPLS = ("c", "python")
+"""The firmware implementations the World can run: the C core that is flashed onto the car
+(the default) and the Python executable specification."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,12 @@ class WorldSettings:
     battery_start_mv: int = 4100
     battery_drain_mv_per_min: float = 4.0
     keep_truth: bool = True                # keep truth records in memory (World.truth_records)
+    firmware_impl: str = "c"               # "c": the C core (firmware/) via ctypes; "python"
+
+    def __post_init__(self) -> None:
+        if self.firmware_impl not in FIRMWARE_IMPLS:
+            raise ValueError(f"firmware_impl must be one of {', '.join(FIRMWARE_IMPLS)}, "
+                             f"got {self.firmware_impl!r}")
 
 
 class _TruthLog:
@@ -163,18 +175,20 @@ class World:
         self.truth({"t_ms": 0, "type": "start", "arena": arena.name,
                     "start": [start[0], start[1], math.degrees(start[2])], "seed": s.seed,
                     "datagram": s.datagram, "signed": s.key is not None,
+                    "firmware": s.firmware_impl,
                     "faults": s.faults.describe(),
                     "vehicle": {k: getattr(vp, k) for k in vp.__dataclass_fields__},
                     "sensor": {k: getattr(s.sensor, k) for k in s.sensor.__dataclass_fields__}})
         self.firmware = self._boot()
 
     # --------------------------------------------------------------------------- car
-    def _boot(self) -> Firmware:
+    def _boot(self) -> Firmware | CFirmware:
         boot_id = self._boot_rng.getrandbits(32)
         self._hal.collision_base = self.vehicle.collisions
-        fw = Firmware(self.fw_settings, self._hal, boot_id, self.settings.key,
-                      self.settings.datagram, timestamp_base_ms=self.boot_count << 32,
-                      boot_ms=self.t_ms)
+        impl = CFirmware if self.settings.firmware_impl == "c" else Firmware
+        fw = impl(self.fw_settings, self._hal, boot_id, self.settings.key,
+                  self.settings.datagram, timestamp_base_ms=self.boot_count << 32,
+                  boot_ms=self.t_ms)
         self.boot_count += 1
         self.truth({"t_ms": self.t_ms, "type": "boot", "boot_id": boot_id,
                     "boot": self.boot_count})

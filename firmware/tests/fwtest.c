@@ -10,12 +10,17 @@
  *   fuzz N SEED   N random frames, each preceded by a corrupted copy, through the stream
  *                 decoder; prints counts and exits 1 if a corrupted frame was accepted or an
  *                 intact one lost
+ *   ring N        N bytes through fw_ring from a producer thread (the "ISR") to a consumer
+ *                 thread (the main loop), in order, none lost, none duplicated; exits 1 if not
  */
+#define _POSIX_C_SOURCE 200809L
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "../frame.h"
+#include "../ring.h"
 #include "../sha256.h"
 
 static int hexval(int c) {
@@ -374,11 +379,45 @@ static int cmd_fuzz(unsigned long total, unsigned long seed) {
     return accepted_bad == 0 && lost == 0 && wrong == 0 ? 0 : 1;
 }
 
+/* ------------------------------------------------------------------------------ ring */
+static fw_ring ring;
+static unsigned long ring_n;
+
+static void *producer(void *arg) {
+    unsigned long i;
+    (void)arg;
+    for (i = 0; i < ring_n;) {
+        if (fw_ring_put(&ring, (uint8_t)(i * 7u + (i >> 8)))) i++;
+    }
+    return NULL;
+}
+
+static int cmd_ring(unsigned long n) {
+    pthread_t t;
+    unsigned long i = 0, bad = 0;
+    uint8_t b;
+    fw_ring_init(&ring);
+    ring_n = n;
+    if (fw_ring_free(&ring) != FW_RING_SIZE - 1u) return 1;
+    if (pthread_create(&t, NULL, producer, NULL) != 0) return 2;
+    while (i < n) {
+        if (fw_ring_get(&ring, &b)) {
+            if (b != (uint8_t)(i * 7u + (i >> 8))) bad++;
+            i++;
+        }
+    }
+    pthread_join(t, NULL);
+    printf("ring bytes %lu out_of_order %lu left %u dropped %lu\n", i, bad,
+           fw_ring_count(&ring), (unsigned long)ring.dropped);
+    return bad == 0 && fw_ring_count(&ring) == 0 ? 0 : 1;
+}
+
 int main(int argc, char **argv) {
     if (argc >= 2 && strcmp(argv[1], "crypto") == 0) return cmd_crypto();
     if (argc >= 2 && strcmp(argv[1], "vec") == 0) return cmd_vec();
     if (argc >= 4 && strcmp(argv[1], "fuzz") == 0)
         return cmd_fuzz(strtoul(argv[2], NULL, 10), strtoul(argv[3], NULL, 10));
-    fprintf(stderr, "usage: fwtest crypto | vec | fuzz N SEED\n");
+    if (argc >= 3 && strcmp(argv[1], "ring") == 0) return cmd_ring(strtoul(argv[2], NULL, 10));
+    fprintf(stderr, "usage: fwtest crypto | vec | fuzz N SEED | ring N\n");
     return 2;
 }
