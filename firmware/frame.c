@@ -112,7 +112,7 @@ size_t fw_pack(const fw_msg *m, uint8_t *o) {
 static bool size_ok(uint8_t type, size_t n) {
     switch (type) {
     case FW_HELLO: return n == 7u;
-    case FW_ADC_BATCH: return n >= 11u && n <= FW_MAX_PAYLOAD && (n - 9u) % 2u == 0u;
+    case FW_ADC_BATCH: return n >= 11u && n <= 9u + 2u * FW_MAX_SAMPLES && (n - 9u) % 2u == 0u;
     case FW_COMMAND: return n == 12u;
     case FW_STATUS: return n == 28u;
     case FW_PING:

@@ -26,7 +26,7 @@
 #define FW_MAX_PERIOD_US 10000000u
 #define FW_MAX_CURVATURE_WIRE 30000  /* 0.3 /cm in 1e-5 /cm */
 #define FW_MAX_SPEED_WIRE 10000      /* 100 cm/s in 0.01 cm/s */
-#define FW_MAX_PAYLOAD (9u + 2u * FW_MAX_SAMPLES)
+#define FW_MAX_PAYLOAD 28u           /* Status; an 8-sample AdcBatch is 25 */
 /* largest body this firmware sends: a signed Status (28-byte payload) */
 #define FW_TX_BODY_MAX (FW_HEADER_SIZE + 28u + FW_TRAILER_SIZE + FW_CRC_SIZE)
 /* its stream frame: 0x00 | COBS (one code byte per 254 and one more) | 0x00 */

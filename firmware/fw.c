@@ -12,6 +12,7 @@ void fw_config_default(fw_config *c) {
     c->status_period_ms = 200;
     c->watchdog_ms = 500;
     c->hello_period_ms = 1000;
+    c->lease_ms = FW_LEASE_MS;
     c->adc_rate_mhz = 30000;
     c->period_us = 33333;
     c->max_speed = 15.0;
@@ -26,7 +27,7 @@ bool fw_init(fw_state *fw, const fw_config *cfg, const fw_hal *hal, uint32_t boo
     uint32_t boots = 0;
     if (cfg->batch_size < 1u || cfg->batch_size > FW_MAX_BATCH) return false;
     if (cfg->status_period_ms < 1u || cfg->status_period_ms > 500u) return false;
-    if (cfg->watchdog_ms < 1u || cfg->hello_period_ms < 1u) return false;
+    if (cfg->watchdog_ms < 1u || cfg->hello_period_ms < 1u || cfg->lease_ms < 1u) return false;
     if (cfg->adc_rate_mhz < 1u || cfg->adc_rate_mhz > 1000000uL) return false;
     if (cfg->period_us < 1u || cfg->period_us > FW_MAX_PERIOD_US) return false;
     memset(fw, 0, sizeof *fw);
@@ -53,12 +54,15 @@ bool fw_init(fw_state *fw, const fw_config *cfg, const fw_hal *hal, uint32_t boo
 }
 
 /* ------------------------------------------------------------------------- helpers */
+static bool lease_held(const fw_state *fw, uint32_t now);
+
 static uint32_t uptime(const fw_state *fw, uint32_t now) { return now - fw->boot_ms; }
 
 static bool due(uint32_t now, uint32_t t) { return (int32_t)(now - t) >= 0; }
 
-static void trace(fw_state *fw, uint8_t kind, uint32_t t, uint32_t a, int32_t b, int32_t c) {
-    if (fw->hal.trace != NULL) fw->hal.trace(fw->hal.ctx, kind, t, a, b, c);
+static void trace(fw_state *fw, uint8_t kind, uint32_t t, uint32_t a, uint32_t b, uint32_t c,
+                  uint32_t d) {
+    if (fw->hal.trace != NULL) fw->hal.trace(fw->hal.ctx, kind, t, a, b, c, d);
 }
 
 static void send(fw_state *fw, const fw_msg *m, uint32_t now) {
@@ -80,7 +84,7 @@ void fw_status_now(fw_state *fw, uint32_t now, fw_status *st) {
     uint8_t flags = 0;
     if (fw->hal.in_contact(fw->hal.ctx)) flags |= FW_FLAG_COLLISION;
     if (fw->signing) flags |= FW_FLAG_SIGNING;
-    if (fw->mode == FW_FAILSAFE) flags |= FW_FLAG_WATCHDOG;
+    if (fw->tripped) flags |= FW_FLAG_WATCHDOG;
     if (mv < 0) mv = 0;
     if (mv > 0xFFFF) mv = 0xFFFF;
     if (mv < FW_LOW_BATTERY_MV) flags |= FW_FLAG_LOW_BATTERY;
@@ -93,7 +97,7 @@ void fw_status_now(fw_state *fw, uint32_t now, fw_status *st) {
     st->last_command_id = fw->last_command_id;
     st->uptime_ms = uptime(fw, now);
     st->collisions = (uint16_t)(coll > 0xFFFFu ? 0xFFFFu : coll);
-    st->session_id = fw->owner;
+    st->session_id = lease_held(fw, now) ? fw->owner : 0;
     st->commands_refused = fw->refused;
 }
 
@@ -117,7 +121,7 @@ static void send_hello(fw_state *fw, uint32_t now) {
 static void set_mode(fw_state *fw, uint8_t mode, uint32_t now, uint8_t why, uint32_t id) {
     if (mode != fw->mode) {
         fw->mode = mode;
-        trace(fw, FW_TRACE_MODE, now, mode, why, (int32_t)id);
+        trace(fw, FW_TRACE_MODE, now, mode, why, id, 0);
         send_status(fw, now);
     }
 }
@@ -144,67 +148,83 @@ static uint32_t sample_ms(const fw_state *fw) {
 /* ------------------------------------------------------------------------ commands */
 static bool newer(uint32_t a, uint32_t b) { return (int32_t)(a - b) > 0; }
 
-/* the lease: true if a frame of `session` may act (and it then owns the car) */
-static bool claim(fw_state *fw, uint32_t session, uint32_t now) {
-    if (fw->owner != 0 && session != fw->owner && now - fw->owner_ms < FW_LEASE_MS) {
+static bool lease_held(const fw_state *fw, uint32_t now) {
+    return fw->owner != 0 && now - fw->owner_ms < fw->cfg.lease_ms;
+}
+
+enum { REFUSED = 0, OWNER = 1, NEW_OWNER = 2 };
+
+/* the lease check of a Command (is_command) or an Estop release. The owner's own session
+ * stays the owner after its lease expired (its ids still follow the fresh-id rule). */
+static int claim(fw_state *fw, uint32_t session, bool is_command, uint32_t id, uint32_t now) {
+    if (session == fw->owner) return OWNER;
+    if (lease_held(fw, now)) {
         if (fw->refused < 0xFFFFu) fw->refused++;
+        trace(fw, FW_TRACE_REFUSED, now, session, fw->owner, id, is_command ? 1u : 0u);
         send_status(fw, now);
-        return false;
+        return REFUSED;
     }
-    if (session != fw->owner) {
-        fw->owner = session;
-        fw->have_command = false;        /* a new owner's first command is fresh */
-    }
-    return true;
+    fw->owner = session;
+    return NEW_OWNER;
+}
+
+static void execute(fw_state *fw, const fw_command *c, uint32_t now) {
+    double kmax = fw->cfg.max_curvature, vmax = fw->cfg.max_speed;
+    double speed = (double)c->speed / 100.0;
+    double curv = (double)c->curvature / 100000.0;
+    speed = speed > vmax ? vmax : (speed < -vmax ? -vmax : speed);
+    curv = curv > kmax ? kmax : (curv < -kmax ? -kmax : curv);
+    fw->last_command_id = c->command_id;
+    fw->last_cmd_ms = now;
+    fw->tripped = false;
+    drive(fw, speed, curv);
+    trace(fw, FW_TRACE_EXECUTED, now, c->command_id, c->session_id, (uint16_t)c->curvature,
+          (uint16_t)c->speed);
+    set_mode(fw, speed == 0.0 ? FW_IDLE : FW_DRIVING, now, FW_WHY_COMMAND, c->command_id);
 }
 
 static void on_command(fw_state *fw, const fw_command *c, uint32_t now) {
-    double speed, curv, kmax = fw->cfg.max_curvature, vmax = fw->cfg.max_speed;
+    int cl = claim(fw, c->session_id, true, c->command_id, now);
     bool fresh;
-    if (!claim(fw, c->session_id, now)) return;
-    if (fw->estop) {                     /* latched: the lease lives on, nothing drives */
+    if (cl == REFUSED) return;
+    fresh = cl == NEW_OWNER || fw->fresh_next;
+    if (fw->estop) {                     /* latched: refresh the lease, nothing else */
         fw->owner_ms = now;
+        if (cl == NEW_OWNER) fw->fresh_next = true;
         return;
     }
-    fresh = !fw->have_command || newer(c->command_id, fw->last_command_id);
-    if (!fresh) {
-        if (c->command_id == fw->last_command_id && fw->mode != FW_FAILSAFE) {
-            fw->last_cmd_ms = now;       /* keep-alive */
-            fw->owner_ms = now;
-        }
-        return;                          /* older: a late, reordered frame */
+    if (fresh || newer(c->command_id, fw->last_command_id)) {
+        fw->owner_ms = now;
+        fw->fresh_next = false;
+        execute(fw, c, now);
+    } else if (c->command_id == fw->last_command_id) {
+        fw->owner_ms = now;              /* keep-alive; in FAILSAFE it keeps the car stopped */
+        if (fw->mode == FW_DRIVING) fw->last_cmd_ms = now;
     }
-    speed = (double)c->speed / 100.0;
-    curv = (double)c->curvature / 100000.0;
-    speed = speed > vmax ? vmax : (speed < -vmax ? -vmax : speed);
-    curv = curv > kmax ? kmax : (curv < -kmax ? -kmax : curv);
-    fw->have_command = true;
-    fw->last_command_id = c->command_id;
-    fw->last_cmd_ms = now;
-    fw->owner_ms = now;
-    drive(fw, speed, curv);
-    trace(fw, FW_TRACE_EXECUTED, now, c->command_id, c->curvature, c->speed);
-    if (c->speed == 0)
-        set_mode(fw, FW_IDLE, now, FW_WHY_STOP, c->command_id);
-    else
-        set_mode(fw, FW_DRIVING, now, FW_WHY_COMMAND, c->command_id);
+    /* else: an older id (delayed, reordered): ignored, feeds nothing */
 }
 
 static void on_estop(fw_state *fw, const fw_estop *e, uint32_t now) {
-    if (e->engage) {                     /* from any session */
-        fw->estop = true;
+    int cl;
+    if (e->engage) {                     /* from any session, owner or not */
         drive(fw, 0.0, 0.0);
+        fw->estop = true;
         if (fw->mode != FW_ESTOP_MODE)
-            set_mode(fw, FW_ESTOP_MODE, now, FW_WHY_ESTOP, 0);
+            set_mode(fw, FW_ESTOP_MODE, now, FW_WHY_ESTOP, e->session_id);
         else
             send_status(fw, now);
         return;
     }
-    if (!claim(fw, e->session_id, now)) return;
+    cl = claim(fw, e->session_id, false, 0, now);
+    if (cl == REFUSED) return;
     fw->owner_ms = now;
-    if (!fw->estop) return;
-    fw->estop = false;
-    set_mode(fw, FW_IDLE, now, FW_WHY_RELEASE, 0);
+    if (cl == NEW_OWNER) fw->fresh_next = true;
+    if (fw->estop) {
+        fw->estop = false;
+        set_mode(fw, FW_IDLE, now, FW_WHY_RELEASE, e->session_id);
+    } else {
+        send_status(fw, now);            /* not latched: nothing to release, say so */
+    }
 }
 
 /* ------------------------------------------------------------------------- events */
@@ -252,7 +272,8 @@ void fw_tick(fw_state *fw, uint32_t now) {
         fw->next_hello = now + c->hello_period_ms;
     }
     if (fw->mode == FW_DRIVING && now - fw->last_cmd_ms >= c->watchdog_ms) {
-        drive(fw, 0.0, 0.0);
+        drive(fw, 0.0, 0.0);             /* the motor driver is cut in this very tick */
+        fw->tripped = true;
         set_mode(fw, FW_FAILSAFE, now, FW_WHY_WATCHDOG, 0);
     }
     while (due(now, sample_ms(fw))) {

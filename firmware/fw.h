@@ -22,6 +22,7 @@ typedef struct {
     uint16_t status_period_ms;   /* 1..500 (Status at >= 2 Hz) */
     uint16_t watchdog_ms;        /* > 0 */
     uint16_t hello_period_ms;    /* > 0 */
+    uint16_t lease_ms;           /* session lease, > 0 (2000) */
     uint32_t adc_rate_mhz;       /* sample rate in mHz (30000 = 30 Hz), 1..1000000 */
     uint32_t period_us;          /* AdcBatch.period_us, round(1e6 / rate) */
     double max_speed;            /* cm/s */
@@ -42,7 +43,8 @@ typedef struct {
     bool contact;                /* a valid frame from the ground arrived */
     uint8_t mode;                /* enum fw_mode */
     bool estop;                  /* the emergency stop latch */
-    bool have_command;
+    bool tripped;                /* the watchdog tripped (WATCHDOG flag until a new setpoint) */
+    bool fresh_next;             /* the owner's next command is fresh whatever its id */
     uint32_t last_command_id;
     uint32_t last_cmd_ms;        /* last accepted command (watchdog) */
     uint32_t owner;              /* session that owns the car, 0 = none */

@@ -19,15 +19,17 @@ enum fw_store_item {
 
 /* trace events for the emulator's truth log (NULL on a car) */
 enum fw_trace_kind {
-    FW_TRACE_EXECUTED = 1,      /* a = command id, b = curvature wire, c = speed wire */
-    FW_TRACE_MODE = 2           /* a = new mode, b = enum fw_why, c = command id */
+    FW_TRACE_EXECUTED = 1,      /* a = command id, b = session, c, d = curvature, speed (wire,
+                                 * as u16); the clamped setpoint is the one just set */
+    FW_TRACE_MODE = 2,          /* a = new mode, b = enum fw_why, c = command id or session */
+    FW_TRACE_REFUSED = 3        /* a = session, b = owner, c = command id, d = 1 a Command,
+                                 * 0 an Estop release */
 };
 enum fw_why {
     FW_WHY_COMMAND = 1,         /* "command <id>" */
     FW_WHY_WATCHDOG = 2,        /* "watchdog" */
-    FW_WHY_STOP = 3,            /* "stop <id>": a command with speed 0 */
-    FW_WHY_ESTOP = 4,           /* "estop" */
-    FW_WHY_RELEASE = 5          /* "estop release" */
+    FW_WHY_ESTOP = 4,           /* "estop engage (session 0x........)" */
+    FW_WHY_RELEASE = 5          /* "estop release (session 0x........)" */
 };
 
 typedef struct fw_hal {
@@ -54,7 +56,8 @@ typedef struct fw_hal {
     bool (*storage_read)(void *ctx, uint8_t item, uint8_t *p, size_t n);
     void (*storage_write)(void *ctx, uint8_t item, const uint8_t *p, size_t n);
     /* optional (may be NULL): what the core did, for a truth log */
-    void (*trace)(void *ctx, uint8_t kind, uint32_t t_ms, uint32_t a, int32_t b, int32_t c);
+    void (*trace)(void *ctx, uint8_t kind, uint32_t t_ms, uint32_t a, uint32_t b, uint32_t c,
+                  uint32_t d);
 } fw_hal;
 
 #endif

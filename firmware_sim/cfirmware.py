@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.cbuild import build
-from firmware_sim.firmware import Executed, FirmwareSettings, Hal, OutFrame
+from firmware_sim.firmware import Executed, FirmwareSettings, Hal, OutFrame, Refused
 from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.link import LinkStats
 from protocol.messages import Mode
@@ -26,7 +26,9 @@ STORE_KEY = 1
 STORE_BOOT_COUNTER = 2
 TRACE_EXECUTED = 1
 TRACE_MODE = 2
-_WHY = {1: "command {id}", 2: "watchdog", 3: "stop {id}", 4: "estop", 5: "estop release"}
+TRACE_REFUSED = 3
+_WHY = {1: "command {id}", 2: "watchdog", 4: "estop engage (session {id:#010x})",
+        5: "estop release (session {id:#010x})"}
 
 _U32 = ctypes.c_uint32
 _P = ctypes.c_void_p
@@ -42,8 +44,7 @@ _SREAD = ctypes.CFUNCTYPE(ctypes.c_bool, _P, ctypes.c_uint8, ctypes.POINTER(ctyp
                           ctypes.c_size_t)
 _SWRITE = ctypes.CFUNCTYPE(None, _P, ctypes.c_uint8, ctypes.POINTER(ctypes.c_uint8),
                            ctypes.c_size_t)
-_TRACE = ctypes.CFUNCTYPE(None, _P, ctypes.c_uint8, _U32, _U32, ctypes.c_int32,
-                          ctypes.c_int32)
+_TRACE = ctypes.CFUNCTYPE(None, _P, ctypes.c_uint8, _U32, _U32, _U32, _U32, _U32)
 
 
 class FwConfig(ctypes.Structure):
@@ -51,7 +52,8 @@ class FwConfig(ctypes.Structure):
 
     _fields_ = [("car_id", ctypes.c_uint16), ("batch_size", ctypes.c_uint8),
                 ("status_period_ms", ctypes.c_uint16), ("watchdog_ms", ctypes.c_uint16),
-                ("hello_period_ms", ctypes.c_uint16), ("adc_rate_mhz", _U32),
+                ("hello_period_ms", ctypes.c_uint16), ("lease_ms", ctypes.c_uint16),
+                ("adc_rate_mhz", _U32),
                 ("period_us", _U32), ("max_speed", ctypes.c_double),
                 ("max_curvature", ctypes.c_double), ("datagram", ctypes.c_bool)]
 
@@ -111,6 +113,7 @@ def config_for(settings: FirmwareSettings, datagram: bool) -> FwConfig:
     return FwConfig(car_id=settings.car_id, batch_size=settings.batch_size,
                     status_period_ms=settings.status_period_ms,
                     watchdog_ms=settings.watchdog_ms, hello_period_ms=settings.hello_period_ms,
+                    lease_ms=settings.lease_ms,
                     adc_rate_mhz=rate_mhz, period_us=round(1_000_000 / settings.adc_rate_hz),
                     max_speed=float(settings.max_speed),
                     max_curvature=1.0 / settings.min_turning_radius, datagram=datagram)
@@ -140,6 +143,7 @@ class CFirmware:
         self.boot_ms = boot_ms
         self.out: list[OutFrame] = []
         self.executed: list[Executed] = []
+        self.refused: list[Refused] = []
         self.mode_changes: list[tuple[int, Mode, str]] = []
         self.storage: dict[int, bytes] = {STORE_BOOT_COUNTER:
                                           (timestamp_base_ms >> 32).to_bytes(4, "little")}
@@ -210,12 +214,18 @@ class CFirmware:
         def swrite(_ctx: Any, item: int, p: Any, n: int) -> None:
             self.storage[item] = ctypes.string_at(p, n)
 
-        def trace(_ctx: Any, kind: int, t: int, a: int, b: int, c: int) -> None:
+        def i16(v: int) -> int:
+            return v - 0x10000 if v >= 0x8000 else v
+
+        def trace(_ctx: Any, kind: int, t: int, a: int, b: int, c: int, d: int) -> None:
             if kind == TRACE_EXECUTED:
                 speed, curv = self.drive
-                self.executed.append(Executed(t, a, b / 100_000, c / 100, curv, speed))
+                self.executed.append(Executed(t, a, i16(c) / 100_000, i16(d) / 100, curv,
+                                              speed, b))
             elif kind == TRACE_MODE:
-                self.mode_changes.append((t, Mode(a), _WHY[b].format(id=c & 0xFFFF_FFFF)))
+                self.mode_changes.append((t, Mode(a), _WHY[b].format(id=c)))
+            elif kind == TRACE_REFUSED:
+                self.refused.append(Refused(t, a, b, c if d else None))
 
         g = self._guard
         return (_MILLIS(g(millis, 0)), _ADC(g(adc, 0)), _DRIVE(g(drive, None)),
@@ -249,16 +259,18 @@ class CFirmware:
         return (s.value, k.value)
 
     @property
-    def session_id(self) -> int:
-        """The session that owns the car (0: none)."""
+    def owner(self) -> int:
+        """The session that owns the car (0: none; its lease may have expired)."""
         return int(self._lib.fw_host_owner(self._state))
 
     @property
     def commands_refused(self) -> int:
+        """Commands and releases refused since boot (another session held the lease)."""
         return int(self._lib.fw_host_refused(self._state))
 
     @property
     def estop(self) -> bool:
+        """The emergency stop is latched."""
         return bool(self._lib.fw_host_estop(self._state))
 
     @property
