@@ -211,6 +211,7 @@ def _run(args: argparse.Namespace) -> int:
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
                              camera=not args.no_camera, keep_truth=False,
+                             random_boot_id=not args.lockstep,
                              firmware_impl=args.firmware)
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
