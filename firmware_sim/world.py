@@ -19,15 +19,14 @@ from typing import IO, Any
 import numpy as np
 
 from firmware_sim.camera import Camera, CameraModel
+from firmware_sim.cfirmware import CFirmware
 from firmware_sim.config import Arena, Floor, Testbed
 from firmware_sim.faults import FaultProfile, LinkInjector, StreamSplitter
-from firmware_sim.cfirmware import CFirmware
 from firmware_sim.firmware import Firmware, FirmwareSettings
 from firmware_sim.sensor import FloorSensor, SensorParams
 from firmware_sim.vehicle import Vehicle, VehicleParams
 from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.messages import Mode
-
 
 FIRMWARE_IMPLS = ("c", "python")
 """The firmware implementations the World can run: the C core that is flashed onto the car

@@ -11,6 +11,7 @@ import pytest
 
 import firmware
 from firmware_sim.cbuild import SANITIZE, compiler
+from tests.firmware_sim.conftest import floor_toml  # noqa: F401 (a fixture, for test_c_pty)
 
 
 def build_driver(out: Path) -> Path:

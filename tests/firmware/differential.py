@@ -33,6 +33,7 @@ from protocol.messages import (
     Estop,
     Hello,
     Message,
+    Mode,
     Ping,
     Pong,
     Status,
@@ -136,7 +137,7 @@ class Session:
                             tuple(rng.randrange(1024) for _ in range(rng.randrange(1, 9))))
         if r < 0.96:
             return Pong(rng.getrandbits(32), rng.getrandbits(32))
-        return Status(rng.randrange(4), rng.randrange(32), rng.randrange(0x10000),
+        return Status(Mode(rng.randrange(4)), rng.randrange(32), rng.randrange(0x10000),
                       rng.getrandbits(32), rng.getrandbits(32), rng.getrandbits(32),
                       rng.getrandbits(32), rng.randrange(0x10000), rng.getrandbits(32),
                       rng.randrange(0x10000))

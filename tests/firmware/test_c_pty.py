@@ -15,7 +15,7 @@ from pathlib import Path
 from protocol.codec import Encoder, StreamDecoder
 from protocol.messages import Command, Hello, Status
 from protocol.transports import open_transport
-from tests.firmware_sim.conftest import ARENA, floor_toml  # noqa: F401 (fixture)
+from tests.firmware_sim.conftest import ARENA
 from tests.firmware_sim.test_process import sim
 
 SESSION = 0x0C0FFEE1

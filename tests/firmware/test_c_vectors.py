@@ -43,7 +43,7 @@ def test_golden_vectors_in_c(fwtest: Path) -> None:
         k = key.hex() if key else "-"
         f = " ".join(map(str, wire_fields(d)))
         lines.append(f"E {k} {boot} {d['seq']} {d.get('timestamp', 0)} "
-                     f"{BY_NAME[d['type']].TYPE} {f}")
+                     f"{BY_NAME[str(d['type'])].TYPE} {f}")
         lines.append(f"D {k} {boot} {stream.hex()}")
         if key is not None:
             lines.append(f"D {k} {boot ^ 1} {stream.hex()}")
@@ -54,7 +54,7 @@ def test_golden_vectors_in_c(fwtest: Path) -> None:
         assert next(out) == f"{body.hex()} {stream.hex()}", d
         ok = next(out).split()
         assert ok[0] == "OK", (d, ok)
-        assert list(map(int, ok[1:])) == [BY_NAME[d["type"]].TYPE, d["seq"],
+        assert list(map(int, ok[1:])) == [BY_NAME[str(d["type"])].TYPE, d["seq"],
                                           d.get("timestamp", 0) if key else 0,
                                           *wire_fields(d)]
         if key is not None:
