@@ -103,7 +103,7 @@ def speed() -> list[str]:
 def run() -> str:
     lines = ["## C firmware", "",
              "Flash and RAM of the core with signing and a stub HAL (firmware/stub/main.c, "
-             "including its two 256-byte UART rings; the stack is not counted), `-Os`, "
+             "including its two 128-slot UART rings; the stack is not counted: about 970 B on the deepest path on Cortex-M4 by `-fstack-usage`, a command refused while signing), `-Os`, "
              "from `size`:", ""]
     lines += sizes()
     lines += ["", "Host build in the emulator (callbacks through ctypes included), median of 5:",

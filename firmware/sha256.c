@@ -100,6 +100,7 @@ void fw_sha256(const uint8_t *p, size_t n, uint8_t out[FW_SHA256_SIZE]) {
 }
 
 void fw_hmac_init(fw_hmac_key *k, const uint8_t *key, size_t key_len) {
+    fw_sha256_ctx s;
     uint8_t pad[FW_SHA256_BLOCK];
     uint8_t kh[FW_SHA256_SIZE];
     unsigned i;
@@ -111,21 +112,31 @@ void fw_hmac_init(fw_hmac_key *k, const uint8_t *key, size_t key_len) {
     memset(pad, 0, sizeof pad);
     if (key_len > 0) memcpy(pad, key, key_len);
     for (i = 0; i < FW_SHA256_BLOCK; i++) pad[i] ^= 0x36u;
-    fw_sha256_init(&k->inner);
-    fw_sha256_update(&k->inner, pad, FW_SHA256_BLOCK);
+    fw_sha256_init(&s);
+    fw_sha256_update(&s, pad, FW_SHA256_BLOCK);
+    memcpy(k->inner, s.h, sizeof k->inner);
     for (i = 0; i < FW_SHA256_BLOCK; i++) pad[i] ^= (uint8_t)(0x36u ^ 0x5cu);
-    fw_sha256_init(&k->outer);
-    fw_sha256_update(&k->outer, pad, FW_SHA256_BLOCK);
+    fw_sha256_init(&s);
+    fw_sha256_update(&s, pad, FW_SHA256_BLOCK);
+    memcpy(k->outer, s.h, sizeof k->outer);
     memset(pad, 0, sizeof pad);
+    memset(&s, 0, sizeof s);
     memset(kh, 0, sizeof kh);
 }
 
-void fw_hmac_start(const fw_hmac_key *k, fw_sha256_ctx *s) { *s = k->inner; }
+/* a context that has compressed one block and holds `h` as its chaining state */
+static void resume(fw_sha256_ctx *s, const uint32_t h[8]) {
+    memcpy(s->h, h, sizeof s->h);
+    s->nblocks = 1;
+    s->nbuf = 0;
+}
+
+void fw_hmac_start(const fw_hmac_key *k, fw_sha256_ctx *s) { resume(s, k->inner); }
 
 void fw_hmac_final(const fw_hmac_key *k, fw_sha256_ctx *s, uint8_t out[FW_SHA256_SIZE]) {
     uint8_t ih[FW_SHA256_SIZE];
     fw_sha256_final(s, ih);
-    *s = k->outer;
+    resume(s, k->outer);
     fw_sha256_update(s, ih, FW_SHA256_SIZE);
     fw_sha256_final(s, out);
 }

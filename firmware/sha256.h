@@ -24,8 +24,8 @@ void fw_sha256(const uint8_t *p, size_t n, uint8_t out[FW_SHA256_SIZE]);
 /* HMAC with the key's inner and outer states precomputed once (two compressions saved per
  * message, and the raw key need not stay in RAM). */
 typedef struct {
-    fw_sha256_ctx inner;       /* state after compressing key ^ ipad */
-    fw_sha256_ctx outer;       /* state after compressing key ^ opad */
+    uint32_t inner[8];         /* chaining state after compressing key ^ ipad */
+    uint32_t outer[8];         /* chaining state after compressing key ^ opad */
 } fw_hmac_key;
 
 void fw_hmac_init(fw_hmac_key *k, const uint8_t *key, size_t key_len);

@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "../fw.h"
+#define FW_RING_SIZE 128u     /* 127 bytes each way: a signed Status is 53 */
 #include "../ring.h"
 
 static fw_state fw;            /* all of the firmware's state */
