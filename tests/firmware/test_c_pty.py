@@ -16,7 +16,7 @@ from protocol.codec import Encoder, StreamDecoder
 from protocol.messages import Command, Hello, Status
 from protocol.transports import open_transport
 from tests.firmware_sim.conftest import ARENA
-from tests.firmware_sim.test_process import sim
+from tests.e2e.test_firmware_process import sim
 
 SESSION = 0x0C0FFEE1
 
