@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers firmware-arduino
+.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers firmware-arduino firmware-arduino-build
 
 # The car's firmware (firmware/, C99). The host library the emulator loads is built on first
 # use by firmware_sim.cbuild (`make firmware` builds it now); firmware-cross compiles the core
@@ -45,6 +45,11 @@ firmware-arduino:
 	mkdir -p build/arduino/car
 	cp firmware/examples/arduino/car/car.ino firmware/fw.c firmware/frame.c firmware/sha256.c \
 	  firmware/fw.h firmware/frame.h firmware/sha256.h firmware/hal.h firmware/ring.h build/arduino/car/
+
+# the sketch compiled and linked against Debian's Arduino core, without the IDE (car.hex)
+firmware-arduino-build: firmware-arduino
+	@test -d /usr/share/arduino/hardware/arduino/avr || (apt-get update && apt-get install -y arduino-core-avr)
+	sh firmware/examples/arduino/build.sh build/arduino/out
 
 firmware-compilers:
 	@command -v arm-none-eabi-gcc >/dev/null && command -v avr-gcc >/dev/null || \

@@ -10,14 +10,13 @@
 //   D5 (PWM)  motor driver PWM (TB6612FNG PWMA)
 //   D6        motor driver standby (TB6612FNG STBY): LOW = motor shorted/cut
 //   D7, D8    motor direction (AIN1, AIN2)
-//   D9        steering servo (1000..2000 us, 1500 straight)
+//   D9 (OC1A) steering servo, 50 Hz from Timer 1 (1000..2000 us, 1500 straight)
 //
 // Interrupts touch only fw_ring buffers and volatile counters (no floating point, no core
 // calls); everything else runs in loop() through fw_poll().
 
 #include <Arduino.h>
 #include <EEPROM.h>
-#include <Servo.h>
 
 extern "C" {
 #include "fw.h"
@@ -37,7 +36,12 @@ static const int EE_KEY = 0, EE_BOOTS = 32, EE_MARK = 36;
 static fw_state fw;
 static fw_ring rx, tx;
 static volatile uint32_t bumps;
-static Servo steering;
+
+static void servo_us(int us) {                       // Timer 1: 0.5 us ticks, 20 ms period
+    if (us < 1000) us = 1000;
+    if (us > 2000) us = 2000;
+    OCR1A = (uint16_t)(us * 2);
+}
 
 ISR(USART_RX_vect) { (void)fw_ring_put(&rx, UDR0); }
 ISR(USART_UDRE_vect) {
@@ -57,7 +61,7 @@ static void h_drive(void *, double speed, double curv) {
     digitalWrite(7, pwm >= 0.0 ? HIGH : LOW);
     digitalWrite(8, pwm >= 0.0 ? LOW : HIGH);
     analogWrite(5, (int)(pwm >= 0.0 ? pwm : -pwm));
-    steering.writeMicroseconds(SERVO_CENTRE_US + (int)(curv * SERVO_US_PER_CURV));
+    servo_us(SERVO_CENTRE_US + (int)(curv * SERVO_US_PER_CURV));
 }
 static void h_write(void *, const uint8_t *p, size_t n) {
     for (size_t i = 0; i < n; i++) {
@@ -111,8 +115,11 @@ void setup() {
     pinMode(8, OUTPUT);
     pinMode(2, INPUT_PULLUP);
     attachInterrupt(digitalPinToInterrupt(2), on_bump, FALLING);
-    steering.attach(9);
-    steering.writeMicroseconds(SERVO_CENTRE_US);
+    pinMode(9, OUTPUT);                              // fast PWM, TOP = ICR1, /8 prescaler
+    TCCR1A = _BV(COM1A1) | _BV(WGM11);
+    TCCR1B = _BV(WGM13) | _BV(WGM12) | _BV(CS11);
+    ICR1 = 40000u;
+    servo_us(SERVO_CENTRE_US);
 #ifdef PROVISION_KEY
     static const uint8_t key[32] = PROVISION_KEY;
     for (int i = 0; i < 32; i++) EEPROM.update(EE_KEY + i, key[i]);
