@@ -15,8 +15,8 @@ from pathlib import Path
 from protocol.codec import Encoder, StreamDecoder
 from protocol.messages import Command, Hello, Status
 from protocol.transports import open_transport
-from tests.firmware_sim.conftest import ARENA
 from tests.e2e.test_firmware_process import sim
+from tests.firmware_sim.conftest import ARENA
 
 SESSION = 0x0C0FFEE1
 
