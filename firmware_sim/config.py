@@ -81,6 +81,17 @@ class CarLimits:
 
 
 @dataclass(frozen=True)
+class CharucoBoard:
+    """The camera-calibration board (testbed.toml [charuco]): squares (columns, rows), the
+    chessboard square and the marker inside it (cm), an ArUco dictionary name."""
+
+    squares: tuple[int, int] = (9, 6)
+    square_size: float = 4.0
+    marker_size: float = 3.0
+    dictionary: str = "DICT_5X5_100"
+
+
+@dataclass(frozen=True)
 class Testbed:
     dictionary: str
     corner_markers: tuple[Marker, ...]
@@ -88,6 +99,7 @@ class Testbed:
     roof_tag_height: float
     camera: CameraPlacement
     car: CarLimits
+    charuco: CharucoBoard = CharucoBoard()
 
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
@@ -127,7 +139,18 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     )
     if car.min_turning_radius <= 0 or car.max_speed <= 0:
         raise ConfigError(f"{p}: fields 'car.min_turning_radius' and 'car.max_speed' must be > 0")
-    return Testbed(dictionary, tuple(corners), roof, tag_h, camera, car)
+    ch = d.get("charuco", {})
+    sq = _pair(p, "charuco.squares", ch.get("squares", [9, 6]))
+    board = CharucoBoard((int(sq[0]), int(sq[1])),
+                         _num(p, "charuco.square_size", ch.get("square_size", 4.0)),
+                         _num(p, "charuco.marker_size", ch.get("marker_size", 3.0)),
+                         str(ch.get("dictionary", "DICT_5X5_100")))
+    if not hasattr(cv2.aruco, board.dictionary):
+        raise ConfigError(f"{p}: field 'charuco.dictionary' is not a cv2.aruco dictionary name")
+    if not 0 < board.marker_size < board.square_size or min(board.squares) < 2:
+        raise ConfigError(f"{p}: field 'charuco': need >= 2x2 squares and "
+                          "0 < marker_size < square_size")
+    return Testbed(dictionary, tuple(corners), roof, tag_h, camera, car, board)
 
 
 # ------------------------------------------------------------------------------------- arena
