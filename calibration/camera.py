@@ -116,8 +116,17 @@ class Fix:
 class Tracker:
     """Finds the car's floor sensor in camera frames."""
 
-    def __init__(self, geometry: Geometry) -> None:
+    def __init__(self, geometry: Geometry, lens: str | Path | None = None) -> None:
+        """``lens``: a ``camera.toml`` (``calibrate camera fit``); marker corners are then
+        undistorted before the homography, and frames of another resolution are an error."""
         self.g = geometry
+        self.lens: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
+                         tuple[int, int]] | None = None
+        self.lens_path = None if lens is None else str(lens)
+        if lens is not None:
+            from calibration.lens import load_lens
+
+            self.lens = load_lens(lens)
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, geometry.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
 
@@ -125,9 +134,20 @@ class Tracker:
         """The fix in ``frame`` (BGR or gray), or None when the tag or three corner markers
         are not all seen."""
         gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        if self.lens is not None and (gray.shape[1], gray.shape[0]) != self.lens[2]:
+            raise CalibrationError(
+                f"calibrated for {self.lens[2][0]}x{self.lens[2][1]} but the camera gives "
+                f"{gray.shape[1]}x{gray.shape[0]} frames", path=self.lens_path,
+                field="resolution")
         corners, ids, _ = self.detector.detectMarkers(gray)
         if ids is None:
             return None
+        if self.lens is not None:
+            K, D, _ = self.lens
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
+            corners = tuple(cv2.undistortPoints(np.asarray(c, np.float64).reshape(-1, 1, 2), K,
+                                                D, R=None, P=K, criteria=crit).reshape(1, 4, 2)
+                            for c in corners)
         img_pts: list[npt.NDArray[np.float64]] = []
         floor_pts: list[npt.NDArray[np.float64]] = []
         tag: npt.NDArray[np.float64] | None = None

@@ -80,6 +80,37 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("cal", help="cal.toml")
     show.add_argument("--out", required=True, help="output PNG")
     show.add_argument("--samples", help="samples CSV to draw as well")
+    cam = sub.add_parser("camera", help="calibrate the overhead camera's lens with a ChArUco "
+                                        "board: board, collect, fit")
+    csub = cam.add_subparsers(dest="camera_command", required=True, metavar="STEP")
+    bd = csub.add_parser("board", help="write the ChArUco board at true size (PNG + PDF)")
+    bd.add_argument("--out", required=True, help="board PNG (the PDF is written beside it)")
+    bd.add_argument("--dpi", type=float, default=300.0, help="PNG resolution (default 300)")
+    bd.add_argument("--testbed", metavar="T.toml", help="the [charuco] table to use "
+                                                        "(default: config/testbed.toml)")
+    cc = csub.add_parser("collect", help="save sharp, well-spread views of the board from a "
+                                         "live camera")
+    cc.add_argument("--camera", required=True, metavar="URL",
+                    help="camera: MJPEG/RTSP URL, /dev/videoN or a device number")
+    cc.add_argument("--out", required=True, metavar="DIR", help="folder for the view PNGs")
+    cc.add_argument("--views", type=int, default=20, help="views to keep (default 20)")
+    cc.add_argument("--timeout", type=float, default=300.0,
+                    help="give up after this many seconds (default 300)")
+    cc.add_argument("--still-px", type=float, default=0.5,
+                    help="a view counts when the board moved less than this since the "
+                         "previous frame (default 0.5 px)")
+    cc.add_argument("--testbed", metavar="T.toml")
+    cf = csub.add_parser("fit", help="fit the lens model to the views; write camera.toml")
+    cf.add_argument("views", nargs="+", help="view images or folders of them")
+    cf.add_argument("--out", required=True, help="camera.toml to write")
+    cf.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    cf.add_argument("--k3", action="store_true", help="fit k3 as well (default: k3 = 0)")
+    cf.add_argument("--max-view-error", type=float, default=1.0, metavar="PX",
+                    help="views above max(3 x median, PX) reprojection RMS are rejected "
+                         "(default 1.0)")
+    cf.add_argument("--testbed", metavar="T.toml")
+    col.add_argument("--camera-calibration", metavar="camera.toml",
+                     help="lens calibration for --camera (calibrate camera fit)")
     return parser
 
 
@@ -133,6 +164,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
         collect_with_camera(args.link, load_strip(args.strip), args.camera,
                             load_geometry(args.testbed or DEFAULT_TESTBED),
+                            lens=args.camera_calibration,
                             samples=args.samples, discard=args.discard, settle_ms=args.settle_ms,
                             timeout_s=args.timeout, key=key, stderr=sys.stderr, out=args.out,
                             meta=meta)
@@ -238,7 +270,47 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"strip": _cmd_strip, "collect": _cmd_collect, "fit": _cmd_fit,
+def _cmd_camera(args: argparse.Namespace) -> int:
+    from calibration import lens
+
+    spec = lens.load_board(args.testbed or lens.DEFAULT_TESTBED)
+    if args.camera_command == "board":
+        png, pdf = lens.write_board(args.out, spec, args.dpi)
+        w, h = spec.size_cm
+        print(f"wrote {png} ({args.dpi:g} dpi) and {pdf}: board {w:g} x {h:g} cm, "
+              "print at 100 %", file=sys.stderr)
+        return 0
+    if args.camera_command == "collect":
+        if args.views < 4:
+            raise CalibrationError(f"--views {args.views}: need at least 4")
+        paths = lens.collect_views(args.camera, spec, args.out, views=args.views,
+                                   timeout_s=args.timeout, still_px=args.still_px)
+        print(f"wrote {len(paths)} views to {args.out}", file=sys.stderr)
+        return 0
+    import cv2
+
+    files = lens.view_files(args.views)
+    images = [(str(f), cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)) for f in files]
+    fit = lens.fit_views(images, spec, k3=args.k3, max_view_error_px=args.max_view_error)
+    lens.save_camera_toml(args.out, fit, {"date": _now(), "board": (
+        f"{spec.squares[0]}x{spec.squares[1]} {spec.dictionary} "
+        f"{spec.square_size:g}/{spec.marker_size:g} cm")})
+    if args.json:
+        print(json.dumps(fit.as_dict(), indent=1))
+    else:
+        for v in fit.views:
+            err = "-" if v.error_px is None else f"{v.error_px:.3f} px"
+            print(f"{v.name}: {v.corners} corners, {err}"
+                  + ("" if v.used else f"  REJECTED: {v.reason}"))
+        d = fit.dist_coeffs
+        print(f"RMS {fit.rms_px:.3f} px over {sum(v.used for v in fit.views)} views; "
+              f"fx {fit.camera_matrix[0, 0]:.1f} fy {fit.camera_matrix[1, 1]:.1f} "
+              f"k1 {d[0]:.4f} k2 {d[1]:.4f} p1 {d[2]:.5f} p2 {d[3]:.5f}")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+COMMANDS = {"strip": _cmd_strip, "camera": _cmd_camera, "collect": _cmd_collect, "fit": _cmd_fit,
             "eval": _cmd_eval, "show": _cmd_show}
 
 

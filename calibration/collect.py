@@ -272,9 +272,10 @@ def collect_with_camera(
     stderr: TextSink,
     out: str | Path,
     meta: dict[str, str] | None = None,
+    lens: str | Path | None = None,
 ) -> int:
-    """Camera mode: the user puts the car on the patches in any order; the overhead camera
-    says which patch it is on. Prompts (stderr)::
+    """Camera mode (``lens``: the camera's ``camera.toml``, optional): the user puts the car
+    on the patches in any order; the overhead camera says which patch it is on. Prompts (stderr)::
 
         FIND remaining=33  (put the car on a patch not measured yet: #0 #1 ...)
         ON patch=5 gray=40 x=63.02 y=95.97
@@ -288,7 +289,7 @@ def collect_with_camera(
     Returns the number of rows written; raises :class:`CalibrationError` (nothing written).
     """
     _check(samples, discard, settle_ms)
-    tracker = Tracker(geometry)
+    tracker = Tracker(geometry, lens)
     grabber = FrameGrabber(camera)
     grabber.start()
     try:
