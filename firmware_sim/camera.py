@@ -270,8 +270,8 @@ class Camera:
         uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         xd = np.stack([(uu - cx) / f, (vv - cy) / f], axis=-1)
         ideal = undistort_normalized(xd, m.distortion) * f + np.array([cx, cy])
-        px = int(math.ceil(max(-ideal[..., 0].min(), ideal[..., 0].max() - (w - 1), 0))) + 6
-        py = int(math.ceil(max(-ideal[..., 1].min(), ideal[..., 1].max() - (h - 1), 0))) + 6
+        px = math.ceil(max(-ideal[..., 0].min(), ideal[..., 0].max() - (w - 1), 0)) + 6
+        py = math.ceil(max(-ideal[..., 1].min(), ideal[..., 1].max() - (h - 1), 0)) + 6
         self._lens_pad = (px, py)
         self.canvas_size = (w + 2 * px, h + 2 * py)
         self.canvas_K = self.K.copy()
@@ -482,7 +482,7 @@ class Camera:
         ... + exposure / 2]: the region is cut into bands of rows, each rendered at its own
         time; each band is the mean of sub-exposures spaced at most ~0.4 px of travel."""
         md = self.model
-        w, h = self.size
+        h = self.size[1]
         speed_px = abs(v) * md.focal_px / self.testbed.camera.height     # px/s
         n_exp = 1 if md.exposure_s <= 0 else min(8, max(1, math.ceil(
             speed_px * md.exposure_s / 0.4)))
@@ -624,7 +624,7 @@ class Camera:
         """The calibration board (``testbed.toml`` [charuco]) held at (``rvec``, ``tvec``)
         (see :meth:`board_corners_px`) in front of a plain wall, through this camera's lens,
         lighting and noise: (H, W) uint8."""
-        board, tex, ppc = self._board_texture()
+        _, tex, ppc = self._board_texture()
         rot, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
         tv = np.asarray(tvec, np.float64).reshape(3)
         # texture px -> board cm -> camera -> canvas px (supersampled 2x)

@@ -9,16 +9,24 @@ HTTP endpoints (``http://127.0.0.1:PORT``):
 - ``POST /place?x=..&y=..&theta_deg=..``: teleport the car (the user's hand); answers the new
   truth as JSON. 400 with a one-line reason on bad parameters.
 
+- ``GET /stream.mjpg?scene=charuco[&hold=N]``: instead of the floor, the calibration board
+  (testbed.toml [charuco]) held in front of the camera at a new pose every ``N`` frames
+  (default 8), as a user moves it to calibrate the lens (:meth:`Camera.charuco_views`).
+- ``GET /charuco.jpg?view=K``: one frame of the board at pose ``K`` of that sequence.
+
 Zenoh: with a ``zenoh://PREFIX`` link, every frame is also published as a JPEG sample on
-``PREFIX/camera`` with the attachment ``t_ms=<emulator time>`` (while someone subscribes).
+``PREFIX/camera`` with the attachment ``t_ms=<emulator time of the capture>,n=<frame
+number>,wall_ns=<time.time_ns() at the capture>`` (while someone subscribes).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import random
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -28,15 +36,26 @@ from urllib.parse import parse_qs, urlsplit
 class FrameSource:
     """Renders JPEG frames on demand at most at ``fps`` (wall clock), shared by every client.
 
-    ``render`` returns (emulator time ms, JPEG bytes) for the current world state.
+    ``render`` returns (emulator time ms, JPEG bytes) for the current world state: the
+    capture. With ``latency_ms`` = (min, max) a frame is handed out that long after its
+    capture (uniform per frame, never overtaking the previous one), and with ``drop_rate``
+    a captured frame is lost; frame numbers count captures, so a drop leaves a gap.
+    ``wall_ns`` of each frame is ``time.time_ns()`` at its capture.
     """
 
-    def __init__(self, render: Callable[[], tuple[int, bytes]], fps: float) -> None:
+    def __init__(self, render: Callable[[], tuple[int, bytes]], fps: float,
+                 latency_ms: tuple[float, float] = (0.0, 0.0), drop_rate: float = 0.0,
+                 seed: int = 0) -> None:
         self._render = render
         self.period = 1.0 / max(0.1, fps)
+        self.latency_ms = latency_ms
+        self.drop_rate = drop_rate
+        self._rng = random.Random(seed)
         self._cv = threading.Condition()
         self._frame: tuple[int, int, bytes] | None = None   # (index, t_ms, jpeg)
+        self.wall_ns: dict[int, int] = {}
         self._n = 0
+        self.dropped = 0
         self._wanted = 0
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
@@ -44,21 +63,39 @@ class FrameSource:
 
     def _run(self) -> None:
         next_t = time.monotonic()
+        pending: deque[tuple[float, int, int, bytes, int]] = deque()
+        last_due = 0.0
         while True:
             with self._cv:
-                while not self._stop and self._wanted == 0:
+                while not self._stop and self._wanted == 0 and not pending:
                     self._cv.wait(0.5)
                 if self._stop:
                     return
             now = time.monotonic()
-            if now < next_t:
-                time.sleep(next_t - now)
-            next_t = max(next_t + self.period, time.monotonic())
+            wake = next_t if not pending else min(next_t, pending[0][0])
+            if now < wake:
+                time.sleep(wake - now)
+                now = time.monotonic()
+            while pending and pending[0][0] <= now:
+                _, n, t_ms, jpg, wall = pending.popleft()
+                with self._cv:
+                    self._frame = (n, t_ms, jpg)
+                    self.wall_ns[n] = wall
+                    while len(self.wall_ns) > 64:
+                        del self.wall_ns[min(self.wall_ns)]
+                    self._cv.notify_all()
+            if now < next_t or self._wanted == 0:
+                continue
+            next_t = max(next_t + self.period, now)
+            wall = time.time_ns()
             t_ms, jpg = self._render()
-            with self._cv:
-                self._n += 1
-                self._frame = (self._n, t_ms, jpg)
-                self._cv.notify_all()
+            self._n += 1
+            if self.drop_rate > 0 and self._rng.random() < self.drop_rate:
+                self.dropped += 1
+                continue
+            due = now + self._rng.uniform(*self.latency_ms) / 1000.0
+            last_due = max(due, last_due)
+            pending.append((last_due, self._n, t_ms, jpg, wall))
 
     def want(self, delta: int) -> None:
         with self._cv:
@@ -91,8 +128,10 @@ class CameraServer:
     """The tiny HTTP server (one thread per client)."""
 
     def __init__(self, source: FrameSource | None, truth: Callable[[], dict[str, Any]],
-                 place: Callable[[float, float, float], dict[str, Any]], port: int = 0) -> None:
+                 place: Callable[[float, float, float], dict[str, Any]], port: int = 0,
+                 charuco: Callable[[int], bytes] | None = None, fps: float = 30.0) -> None:
         self.source = source
+        self.charuco = charuco
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -110,9 +149,14 @@ class CameraServer:
                 self.wfile.write(body)
 
             def do_GET(self) -> None:
-                path = urlsplit(self.path).path
+                parts = urlsplit(self.path)
+                path = parts.path
+                q = {k: v[-1] for k, v in parse_qs(parts.query).items()}
                 if path == "/truth":
                     self._json(200, truth())
+                elif path in ("/charuco.jpg", "/stream.mjpg") and (
+                        path == "/charuco.jpg" or q.get("scene") == "charuco"):
+                    self._charuco(path, q)
                 elif path in ("/frame.jpg", "/stream.mjpg") and server.source is None:
                     self._json(404, {"error": "no camera (firmware-sim --no-camera)"})
                 elif path == "/frame.jpg":
@@ -136,6 +180,46 @@ class CameraServer:
                     self._stream()
                 else:
                     self._json(404, {"error": f"no such path {path}"})
+
+            def _charuco(self, path: str, q: dict[str, str]) -> None:
+                if server.charuco is None:
+                    self._json(404, {"error": "no camera (firmware-sim --no-camera)"})
+                    return
+                try:
+                    view = int(q.get("view", "0"))
+                    hold = int(q.get("hold", "8"))
+                    if view < 0 or hold < 1:
+                        raise ValueError("view >= 0 and hold >= 1")
+                except ValueError as e:
+                    self._json(400, {"error": f"charuco: bad view or hold: {e}"})
+                    return
+                if path == "/charuco.jpg":
+                    jpg = server.charuco(view)
+                    self.send_response(200)
+                    self.send_header("Content-Type", "image/jpeg")
+                    self.send_header("Content-Length", str(len(jpg)))
+                    self.end_headers()
+                    self.wfile.write(jpg)
+                    return
+                self.send_response(200)
+                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+                self.send_header("Cache-Control", "no-cache")
+                self.end_headers()
+                k = 0
+                next_t = time.monotonic()
+                try:
+                    while True:
+                        jpg = server.charuco(k // hold)
+                        k += 1
+                        next_t += 1.0 / fps
+                        time.sleep(max(0.0, next_t - time.monotonic()))
+                        self.wfile.write(
+                            b"--frame\r\nContent-Type: image/jpeg\r\n"
+                            + f"Content-Length: {len(jpg)}\r\nX-Frame: {k}\r\n\r\n".encode()
+                            + jpg + b"\r\n")
+                        self.wfile.flush()
+                except (BrokenPipeError, ConnectionResetError, OSError):
+                    return
 
             def _stream(self) -> None:
                 self.send_response(200)
@@ -237,7 +321,8 @@ class ZenohCamera:
             if fr is None:
                 continue
             last, t_ms, jpg = fr
-            self._pub.put(jpg, attachment=f"t_ms={t_ms}".encode())
+            wall = self.source.wall_ns.get(last, 0)
+            self._pub.put(jpg, attachment=f"t_ms={t_ms},n={last},wall_ns={wall}".encode())
         if wanting:
             self.source.want(-1)
 

@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from firmware_sim.camera import camera_model_from
 from firmware_sim.config import DEFAULT_TESTBED, ConfigError, load_arena, load_floor, load_testbed
 from firmware_sim.faults import FaultProfile, LinkFaultParams, Restart, load_faults
 from firmware_sim.firmware import FirmwareSettings
@@ -58,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="no camera (the HTTP server still offers /truth and /place)")
     parser.add_argument("--camera-port", type=int, default=0, metavar="PORT",
                         help="HTTP port of the camera on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--camera-model", default="ideal", metavar="ideal|webcam|FILE.toml",
+                        help="the camera's imperfections: 'ideal' (default), 'webcam' (lens "
+                             "distortion, rolling shutter, blur, auto-exposure, 60-120 ms "
+                             "latency, 5 %% drops) or a TOML file of CameraModel fields "
+                             "(docs/emulator.md)")
     parser.add_argument("--camera-fps", type=float, default=None, metavar="FPS",
                         help="wall-clock frame rate (default: testbed.toml camera.fps)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -205,7 +211,8 @@ def _run(args: argparse.Namespace) -> int:
     datagram = bool(args.link and args.link.startswith("zenoh://"))
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
-                             camera=not args.no_camera, keep_truth=False)
+                             camera=not args.no_camera, keep_truth=False,
+                             camera_model=camera_model_from(args.camera_model))
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
         from firmware_sim.lockstep import serve

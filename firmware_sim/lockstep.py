@@ -12,7 +12,9 @@ client -> server
 server -> client
   0x10 READY  u32 exchange version (1) | UTF-8 JSON (link, camera resolution, car limits)
   0x11 STEPPED u64 t_ms | u32 n | n radio bytes from the car | u32 m | m bytes JPEG
-              | u32 k | k bytes UTF-8 JSON truth
+              | u32 k | k bytes UTF-8 JSON truth | u32 j | j bytes UTF-8 JSON frame stamp
+              {"t_ms": capture time, "n": frame number} (j = 0 without a frame; clients
+              that read only the first three blobs keep working)
   0x12 PLACED u64 t_ms
   0x13 BYE    UTF-8 JSON final truth
   0x1F ERROR  UTF-8 one-line reason (the server then exits with status 2)
@@ -20,7 +22,9 @@ server -> client
 STEP semantics: the radio bytes enter the car's downlink at the current time t; the world
 advances to t + advance_ms; STEPPED carries the bytes that reached the ground station during
 (t, t + advance_ms] (stream framing: COBS frames with 0x00 delimiters, as on a serial port),
-the frame rendered at t + advance_ms if asked for (m = 0 otherwise), the truth if asked for.
+the newest camera frame that has reached the ground station by t + advance_ms if asked for
+(m = 0 otherwise or when none arrived: with the camera's latency and drops a frame is captured
+earlier than it is delivered, and its stamp says when), the truth if asked for.
 """
 
 from __future__ import annotations
@@ -94,10 +98,15 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 world.send_to_car(p[9:])
                 world.step(adv)
                 radio = world.read_from_car()
-                jpg = world.frame_jpeg() if want & WANT_FRAME and world.camera else b""
+                jpg, meta = b"", b""
+                if want & WANT_FRAME and world.camera:
+                    cap = world.camera_frame()
+                    if cap is not None:
+                        jpg = world.camera.encode_jpeg(cap[0])
+                        meta = json.dumps({"t_ms": cap[1], "n": cap[2]}).encode()
                 truth = json.dumps(world.truth_now()).encode() if want & WANT_TRUTH else b""
                 write_message(fout, STEPPED, struct.pack("<Q", world.t_ms) + _blob(radio)
-                              + _blob(jpg) + _blob(truth))
+                              + _blob(jpg) + _blob(truth) + _blob(meta))
             elif kind == PLACE:
                 if len(p) != 24:
                     raise LockstepError(f"PLACE payload of {len(p)} bytes, need 24")

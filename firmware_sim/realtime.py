@@ -56,6 +56,8 @@ def _zenoh_endpoints(url: str) -> tuple[str, list[str], list[str]]:
 class Realtime:
     def __init__(self, world: World, opts: RealtimeOptions, out: IO[str] = sys.stdout) -> None:
         self.world = world
+        world.camera_delayed = False     # the FrameSource delays and drops frames instead
+        self._views: list[Any] | None = None
         self.opts = opts
         self.out = out
         self.lock = threading.Lock()
@@ -95,8 +97,18 @@ class Realtime:
             vis = not w.occluded()
             w.truth({"t_ms": t_ms, "type": "frame", "x": round(x, 4), "y": round(y, 4),
                      "theta_deg": round(math.degrees(th), 3), "tag_visible": vis})
-        img = w.camera.render(x, y, th, t_ms / 1000.0, tag_visible=vis)
+            v, kappa = w.vehicle.state.v, w.vehicle.state.kappa
+        img = w.camera.render(x, y, th, t_ms / 1000.0, tag_visible=vis, v=v, kappa=kappa)
         return t_ms, w.camera.encode_jpeg(img)
+
+    def _charuco(self, view: int) -> bytes:
+        """The calibration board at pose ``view`` of the camera's sequence (JPEG)."""
+        cam = self.world.camera
+        assert cam is not None
+        if self._views is None:
+            self._views = cam.charuco_views(20)
+        rv, tv = self._views[view % len(self._views)]
+        return cam.encode_jpeg(cam.render_charuco(rv, tv, view * 0.1))
 
     def _truth(self) -> dict[str, Any]:
         with self.lock:
@@ -126,10 +138,15 @@ class Realtime:
             self._print(f"ZENOH {_zenoh_endpoints(url)[0]}")
         else:
             self._print(f"LINK {url}")
-        if self.opts.camera and self.world.camera is not None:
-            self.source = FrameSource(self._render, self.opts.camera_fps)
+        cam = self.world.camera
+        if self.opts.camera and cam is not None:
+            self.source = FrameSource(self._render, self.opts.camera_fps,
+                                      latency_ms=cam.model.latency_ms,
+                                      drop_rate=cam.model.drop_rate, seed=cam.seed)
         self.camserver = CameraServer(self.source, self._truth, self._place,
-                                      self.opts.camera_port)
+                                      self.opts.camera_port,
+                                      charuco=self._charuco if self.source is not None
+                                      else None, fps=self.opts.camera_fps)
         if self.source is not None:
             self._print(f"CAMERA {self.camserver.url}")
             if url.startswith("zenoh://"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -26,6 +27,17 @@ from firmware_sim.sensor import FloorSensor, SensorParams
 from firmware_sim.vehicle import Vehicle, VehicleParams
 from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.messages import Mode
+
+
+@dataclass(frozen=True)
+class _Capture:
+    n: int
+    t_ms: int
+    deliver_ms: float
+    pose: tuple[float, float, float]
+    v: float
+    kappa: float
+    visible: bool
 
 
 @dataclass(frozen=True)
@@ -160,6 +172,16 @@ class World:
         self._in_blackout = False
         self._in_occlusion = False
         self.frames_rendered = 0
+        # the camera's capture pipeline (CameraModel latency_ms, drop_rate): frames are taken
+        # every 1/fps s and reach the ground station latency later, if at all
+        self._cam_rng = random.Random(s.seed * 104729 + 3)
+        cm = self.camera.model if self.camera is not None else None
+        self.camera_delayed = cm is not None and (cm.latency_ms[1] > 0 or cm.drop_rate > 0)
+        self._cam_period_ms = 1000.0 / testbed.camera.fps
+        self._next_capture = 0.0
+        self._captures: deque[_Capture] = deque()
+        self.frames_captured = 0
+        self.frames_dropped = 0
         self.truth({"t_ms": 0, "type": "start", "arena": arena.name,
                     "start": [start[0], start[1], math.degrees(start[2])], "seed": s.seed,
                     "datagram": s.datagram, "signed": s.key is not None,
@@ -297,6 +319,7 @@ class World:
             if self.t_ms >= self._next_phys:
                 hit = self.vehicle.step(pdt / 1000.0, *self.drive)
                 self._next_phys += pdt
+                self._capture()
                 if hit is not None:
                     x, y, th = self.vehicle.pose
                     self.truth({"t_ms": self.t_ms, "type": "collision", "with": hit,
@@ -326,6 +349,51 @@ class World:
             self.truth.flush()
 
     # ----------------------------------------------------------------------- camera
+    def _capture(self) -> None:
+        """Take the frames due by now (delayed camera only): pose, speed and curvature now,
+        a delivery time latency later, or dropped."""
+        if not self.camera_delayed or self.t_ms < self._next_capture:
+            return
+        assert self.camera is not None
+        m = self.camera.model
+        while self._next_capture <= self.t_ms:
+            self._next_capture += self._cam_period_ms
+        n = self.frames_captured
+        self.frames_captured += 1
+        if self._cam_rng.random() < m.drop_rate:
+            self.frames_dropped += 1
+            return
+        lat = self._cam_rng.uniform(*m.latency_ms)
+        st = self.vehicle.state
+        self._captures.append(_Capture(n, self.t_ms, self.t_ms + lat, self.vehicle.pose,
+                                       st.v, st.kappa, not self.occluded()))
+        while len(self._captures) > 64:
+            self._captures.popleft()
+
+    def camera_frame(self, color: bool = False) -> tuple[np.ndarray, int, int] | None:
+        """The newest frame that has reached the ground station by now and was not handed
+        out yet, as (image, capture time ms, frame number); older undelivered ones are
+        skipped (a live source keeps only the newest). Without latency or drops: the frame
+        now. None when nothing new has arrived."""
+        if not self.camera_delayed:
+            n = self.frames_rendered
+            return self.frame(color), self.t_ms, n
+        assert self.camera is not None
+        ready = [c for c in self._captures if c.deliver_ms <= self.t_ms]
+        if not ready:
+            return None
+        cap = max(ready, key=lambda c: c.t_ms)
+        while self._captures and self._captures[0].t_ms <= cap.t_ms:
+            self._captures.popleft()
+        x, y, th = cap.pose
+        self.frames_rendered += 1
+        self.truth({"t_ms": cap.t_ms, "type": "frame", "x": round(x, 4), "y": round(y, 4),
+                    "theta_deg": round(math.degrees(th), 3), "tag_visible": cap.visible,
+                    "n": cap.n, "delivered_ms": self.t_ms})
+        img = self.camera.render(x, y, th, cap.t_ms / 1000.0, tag_visible=cap.visible,
+                                 color=color, v=cap.v, kappa=cap.kappa)
+        return img, cap.t_ms, cap.n
+
     def frame(self, color: bool = False) -> np.ndarray:
         """The overhead camera's frame at the current time and true pose."""
         if self.camera is None:
@@ -335,7 +403,9 @@ class World:
         self.frames_rendered += 1
         self.truth({"t_ms": self.t_ms, "type": "frame", "x": round(x, 4), "y": round(y, 4),
                     "theta_deg": round(math.degrees(th), 3), "tag_visible": vis})
-        return self.camera.render(x, y, th, self.t_ms / 1000.0, tag_visible=vis, color=color)
+        st = self.vehicle.state
+        return self.camera.render(x, y, th, self.t_ms / 1000.0, tag_visible=vis, color=color,
+                                  v=st.v, kappa=st.kappa)
 
     def frame_jpeg(self) -> bytes:
         assert self.camera is not None

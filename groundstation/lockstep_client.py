@@ -44,6 +44,8 @@ class Stepped:
     radio: bytes
     jpeg: bytes
     truth: dict[str, Any] | None
+    frame_t_ms: int | None = None     # the frame's capture time (emulator ms), if stamped
+    frame_n: int | None = None        # the camera's frame number (gaps: dropped frames)
 
 
 def firmware_sim_command() -> list[str]:
@@ -147,7 +149,13 @@ class LockstepClient:
             (n,) = struct.unpack_from("<I", p, off)
             parts.append(p[off + 4:off + 4 + n])
             off += 4 + n
-        return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None)
+        stamp: dict[str, Any] = {}
+        if off + 4 <= len(p):                       # optional: the frame's stamp
+            (n,) = struct.unpack_from("<I", p, off)
+            if n:
+                stamp = json.loads(p[off + 4:off + 4 + n])
+        return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None,
+                       stamp.get("t_ms"), stamp.get("n"))
 
     def place(self, x: float, y: float, theta_deg: float) -> int:
         """Teleport the car (at rest); returns the world time in ms."""

@@ -30,6 +30,7 @@ from groundstation.clock import VirtualClock
 from groundstation.controller import Pose
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
+from groundstation.vision.sources import FrameStats
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
 
@@ -198,6 +199,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     k = 0
     t_prev = 0
     lost_frames = 0
+    frames = FrameStats(log)
     url = f"memory://lockstep-{id(station):x}-{next(_LOCKSTEP_IDS)}"
     car_end = open_transport(url, role="car")
     link = LinkSide(ex, url, clock, log=log)
@@ -225,12 +227,15 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
                 if st.jpeg:
                     img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
                     if img is not None:
-                        res = tracker.process(img, now)
+                        # the camera's stamp (capture time) when it sends one
+                        t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                        ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
+                        res = tracker.process(img, t_cap)
+                        if log is not None:
+                            log.log_track(res)      # /tracker/frame, and /pose if any
                         if res.pose is not None:
                             p = res.pose
                             ex.on_pose(Pose(p.x, p.y, p.theta, p.t))
-                            if log is not None:
-                                log.log_pose(p)
                         else:
                             lost_frames += 1
                 if st.radio:
@@ -266,6 +271,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         "frames_rx": snap.frames,
         "frames_by_type": dict(snap.counts_by_type),
         "tracker_lost_frames": lost_frames,
+        "camera": frames.summary(),
         "virtual_s": t_prev / 1000.0,
         "hj_solves": hj_solves,
     })

@@ -446,3 +446,59 @@ def wait_first(source: FrameSource, timeout_s: float) -> CameraFrame | None:
         f = source.read(min(left, 0.1))
         if f is not None or source.ended:
             return f
+
+
+class FrameStats:
+    """Per-source bookkeeping of frames as the tracker gets them: the latency from capture to
+    arrival (median of the last 31, s), frames the camera numbered but that never arrived
+    (gaps in the frame numbers) and frames replaced by newer ones before being read; drops
+    are reported on the log's ``/log`` channel (at most once a second of the clock) and in
+    :meth:`summary`."""
+
+    def __init__(self, log: Any = None, default_latency_s: float = 0.0) -> None:
+        self.log = log
+        self.default_latency_s = float(default_latency_s)
+        self.frames = 0
+        self.missing = 0          # numbered by the camera, never arrived
+        self.replaced = 0         # arrived, but a newer one was read first
+        self._last_n: int | None = None
+        self._lat: list[float] = []
+        self._reported = (0, 0)
+        self._t_report = -float("inf")
+
+    def arrived(self, now: float, t_capture: float | None, n: int | None = None,
+                replaced: int | None = None) -> float:
+        """One frame read at clock time ``now`` that was captured at ``t_capture`` (None: not
+        stamped), the camera's frame number ``n``; ``replaced`` is the source's running count
+        of overwritten frames. Returns the current latency estimate (s)."""
+        self.frames += 1
+        if n is not None:
+            if self._last_n is not None and n > self._last_n + 1:
+                self.missing += n - self._last_n - 1
+            self._last_n = n
+        if replaced is not None:
+            self.replaced = int(replaced)
+        if t_capture is not None:
+            self._lat.append(max(0.0, now - t_capture))
+            del self._lat[:-31]
+        dropped = (self.missing, self.replaced)
+        if dropped != self._reported and now - self._t_report >= 1.0:
+            if self.log is not None:
+                self.log.log_text(
+                    f"camera: {self.missing - self._reported[0]} frame(s) missing, "
+                    f"{self.replaced - self._reported[1]} replaced before being read "
+                    f"(totals {self.missing}, {self.replaced} of {self.frames})",
+                    level="warning")
+            self._reported = dropped
+            self._t_report = now
+        return self.latency_s
+
+    @property
+    def latency_s(self) -> float:
+        if not self._lat:
+            return self.default_latency_s
+        return float(np.median(self._lat))
+
+    def summary(self) -> dict[str, Any]:
+        return {"frames": self.frames, "missing": self.missing, "replaced": self.replaced,
+                "latency_ms_median": None if not self._lat else 1000.0 * self.latency_s}
