@@ -223,7 +223,7 @@ def view_files(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def fit_views(images: Sequence[tuple[str, np.ndarray]], spec: BoardSpec, *,
+def fit_views(images: Sequence[tuple[str, np.ndarray | None]], spec: BoardSpec, *,
               k3: bool = False, max_view_error_px: float = 1.0,
               outlier_factor: float = 3.0) -> FitResult:
     """Calibrate from named images ``(name, image)`` of the board.
@@ -265,8 +265,9 @@ def fit_views(images: Sequence[tuple[str, np.ndarray]], spec: BoardSpec, *,
             raise CalibrationError(f"only {len(data)} usable views (need 4): "
                                    + "; ".join(f"{r.name}: {r.reason}" for r in reports
                                                if r.reason) if reports else "no views")
+        k0, d0 = np.eye(3), np.zeros(5)
         rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(
-            [d[1] for d in data], [d[2] for d in data], size, None, None, flags=flags,
+            [d[1] for d in data], [d[2] for d in data], size, k0, d0, flags=flags,
             criteria=crit)
         errs = np.asarray(per_view, np.float64).ravel()
         limit = max(outlier_factor * float(np.median(errs)), max_view_error_px)

@@ -27,6 +27,12 @@ def register(sub: Any) -> None:
     p.add_argument("--start", metavar="X,Y,THETA_DEG",
                    help="expected start pose (the Bayesian prior's centre; default: the "
                         "arena's centre)")
+    p.add_argument("--camera-calibration", metavar="camera.toml",
+                   help="lens calibration (calibrate camera fit); default: testbed.toml "
+                        "camera.calibration, else none")
+    p.add_argument("--camera-latency-ms", type=float, metavar="MS",
+                   help="exposure -> arrival of a frame (default: testbed.toml "
+                        "camera.latency_ms, from groundstation camera-latency, else 45)")
     p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
     p.set_defaults(run=run)
 
@@ -56,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
 
     testbed = args.testbed or str(DEFAULT_TESTBED)
     for path, flag in ((args.arena, "--arena"), (args.calibration, "--calibration"),
-                       (args.floor, "--floor"), (testbed, "--testbed")):
+                       (args.floor, "--floor"), (testbed, "--testbed"),
+                       (args.camera_calibration, "--camera-calibration")):
+        if path is None:
+            continue
         if not Path(path).is_file():
             raise CliError(f"{flag} {path}: file not found")
     start = None
@@ -68,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
     from groundstation.arena import ArenaError
-    from groundstation.mission.realtime import run_mission
+    from groundstation.mission.realtime import RealtimeOptions, run_mission
 
     stop = threading.Event()
 
@@ -83,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
             calibration=args.calibration, testbed=testbed,
             settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
-            say=lambda s: print(s, flush=True))
+            say=lambda s: print(s, flush=True), camera_calibration=args.camera_calibration,
+            options=RealtimeOptions(camera_latency_s=None if args.camera_latency_ms is None
+                                    else args.camera_latency_ms / 1000.0))
     except (InputError, ArenaError, ValueError) as exc:
         raise CliError(str(exc).splitlines()[0]) from None
     finally:

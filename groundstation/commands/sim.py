@@ -26,6 +26,10 @@ def register(sub: Any) -> None:
     p.add_argument("--log", metavar="OUT.mcap", help="write the mission's MCAP log")
     p.add_argument("--report", metavar="DIR", help="write the mission figures and summary here")
     p.add_argument("--quiet", action="store_true", help="do not print the mission's progress")
+    p.add_argument("--camera-model", metavar="ideal|webcam|FILE.toml",
+                   help="the emulated camera's imperfections (firmware-sim --camera-model)")
+    p.add_argument("--camera-calibration", metavar="camera.toml",
+                   help="lens calibration for the tracker (calibrate camera fit)")
     p.set_defaults(run=run)
 
 
@@ -48,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         start = parse_pose(args.start, "--start")
     except InputError as exc:
         raise CliError(str(exc)) from None
-    for path, flag in ((args.arena, "--arena"), (args.faults, "--faults")):
+    for path, flag in ((args.arena, "--arena"), (args.faults, "--faults"),
+                       (args.camera_calibration, "--camera-calibration")):
         if path is not None and not Path(path).is_file():
             raise CliError(f"{flag} {path}: file not found")
     if not (args.strength > 0 and math.isfinite(args.strength)):
@@ -62,8 +67,10 @@ def run(args: argparse.Namespace) -> int:
         result = simulate(arena=args.arena, source=source, start=start,
                           algorithm=args.algorithm, strength=args.strength, seed=args.seed,
                           faults=args.faults, work=args.work, log_path=args.log, say=say,
-                          report=args.report)
-    except (InputError, ArenaError) as exc:
+                          report=args.report, camera_calibration=args.camera_calibration,
+                          emulator_args=(["--camera-model", args.camera_model]
+                                         if args.camera_model else None))
+    except (InputError, ArenaError, ValueError) as exc:
         raise CliError(str(exc)) from None
     except LockstepError as exc:
         raise CliError(f"emulator: {exc}") from None

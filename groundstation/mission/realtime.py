@@ -64,22 +64,40 @@ class RealtimeOptions:
     that on a busy machine the control loop wins the CPU. Measured over 7 interleaved pairs of
     missions on a shared 2-core machine: ADC-to-command p99 4.7 ms mean with 5-10/10, 6.3 ms
     without."""
-    camera_latency_s: float = 0.045
+    camera_latency_s: float | None = None
     """Time from a frame's exposure to its arrival at the ground station, wall s (encoding,
-    transmission, decoding); poses are dated back by it. Measured on the emulator's MJPEG
-    stream: ~45 ms (pose stamps vs. the truth log)."""
+    transmission, decoding), for frames that carry no capture time of their own; poses are
+    dated back by it. None: testbed.toml ``camera.latency_ms`` (``groundstation
+    camera-latency`` measures it), else :data:`DEFAULT_CAMERA_LATENCY_S`."""
+
+
+#: The emulator's ideal camera over MJPEG on one machine: ~45 ms (pose stamps vs. the truth
+#: log); used only when nothing better is known.
+DEFAULT_CAMERA_LATENCY_S = 0.045
 
 
 class _Camera(threading.Thread):
-    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0) -> None:
+    """Reads the source, dates each frame (its capture time when the source has one, else
+    its arrival minus ``latency_s``), tracks it, logs ``/tracker/frame`` and puts poses on
+    ``out``. A tracker ValueError (a lens file for another resolution) ends the thread with
+    ``error`` set."""
+
+    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0,
+                 latency_s: float = 0.0, log: Any = None) -> None:
+        from groundstation.vision.sources import FrameStats
+
         super().__init__(name="camera", daemon=True)
         self.nice = nice
         self.source = source
         self.tracker = tracker
         self.out = out
+        self.latency_s = latency_s
+        self.log = log
+        self.stats = FrameStats(log, default_latency_s=latency_s)
         self.stop = threading.Event()
         self.frames = 0
         self.lost = 0
+        self.error: str | None = None
         self.track_s: list[float] = []
 
     def run(self) -> None:
@@ -93,9 +111,18 @@ class _Camera(threading.Thread):
                     return
                 continue
             self.frames += 1
+            t_cap = f.capture_t if f.capture_t is not None else f.t - self.latency_s
+            self.stats.arrived(f.t, t_cap, f.frame_n, getattr(self.source, "frames_dropped",
+                                                               None))
             t0 = time.perf_counter()
-            res = self.tracker.process(f.image, f.t)
+            try:
+                res = self.tracker.process(f.image, t_cap)
+            except ValueError as exc:
+                self.error = str(exc)
+                return
             self.track_s.append(time.perf_counter() - t0)
+            if self.log is not None:
+                self.log.log_track(res)       # /tracker/frame, and /pose when there is one
             if res.pose is not None:
                 self.out.put(res.pose)
             else:
@@ -108,7 +135,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 start: tuple[float, float, float] | None = None,
                 say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
-                metadata: dict[str, str] | None = None, return_state: bool = False) -> Any:
+                metadata: dict[str, str] | None = None, return_state: bool = False,
+                camera_calibration: str | Path | None = None) -> Any:
     """Run the mission in real time; returns the summary dict.
 
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
@@ -142,7 +170,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         if log_path is not None else None
     station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                             testbed_path=testbed, start=start, settings=settings, say=say,
-                            log=log, process_worker=options.process_worker)
+                            log=log, process_worker=options.process_worker,
+                            camera_calibration=camera_calibration)
     ex = station.executive
     got_adc = [False]
     rx_t: list[float] = []
@@ -167,16 +196,25 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     on_adc_frame=on_adc_frame)
     lm = side.link
     assert lm is not None
+    lat_s = options.camera_latency_s
+    if lat_s is None:
+        tb_ms = station.testbed.camera.latency_ms
+        lat_s = DEFAULT_CAMERA_LATENCY_S if tb_ms is None else tb_ms / 1000.0
+    cam_latency = lat_s * speedup   # in the ground station's clock
     source = open_source(camera_url, clock)
+    for w in getattr(source, "warnings", []):
+        say(w)
+        if log is not None:
+            log.log_text(w, level="warning")
     poses: queue.Queue[Any] = queue.Queue()
-    cam = _Camera(source, station.tracker, poses, nice=options.camera_nice)
+    cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
+                  latency_s=cam_latency, log=log)
     cam.start()
 
     def send(k: float, v: float) -> bool:
         ex.record.commands += 1
         return side.command(k, v)
 
-    cam_latency = options.camera_latency_s * speedup   # in the ground station's clock
     ex.pose_latency = cam_latency
     t_start = clock.monotonic()
     next_cmd = t_start
@@ -193,9 +231,10 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     p = poses.get_nowait()
                 except queue.Empty:
                     break
-                ex.on_pose(Pose(p.x, p.y, p.theta, p.t - cam_latency))
-                if log is not None:
-                    log.log_pose(p)
+                ex.on_pose(Pose(p.x, p.y, p.theta, p.t))    # p.t: the capture time
+                ex.pose_latency = cam.stats.latency_s
+            if cam.error is not None:
+                raise ValueError(cam.error)
             now = clock.monotonic()
             if got_adc[0] or now >= next_cmd:
                 k, v = ex.tick(now, link_ok=side.healthy)
@@ -247,6 +286,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                  "restarts": snap.restarts, "reconnects": snap.reconnects,
                  "rtt_ms_median": snap.rtt_ms_median, "by_type": snap.counts_by_type},
         "camera_frames": cam.frames, "tracker_lost_frames": cam.lost,
+        "camera": {**cam.stats.summary(), "latency_ms_assumed": 1000.0 * cam_latency / speedup,
+                   "warnings": list(getattr(source, "warnings", []))},
         "track_ms_median": (1000.0 * sorted(cam.track_s)[len(cam.track_s) // 2]
                             if cam.track_s else None),
         "adc_to_command_ms": {"p50": q(0.5), "p99": q(0.99), "n": len(lat)},

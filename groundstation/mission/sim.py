@@ -89,6 +89,18 @@ def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str
     return md
 
 
+def _adc_args(extra: list[str]) -> list[str]:
+    """The emulator options that change the car's ADC curve (``--adc-noise S``): the cached
+    calibration depends on them and on nothing else (not the camera's)."""
+    out = []
+    for i, a in enumerate(extra):
+        if a.startswith("--adc-noise"):
+            out.append(a)
+            if "=" not in a and i + 1 < len(extra):
+                out.append(extra[i + 1])
+    return out
+
+
 def _truth_travel(points: list[tuple[float, float]]) -> float:
     if len(points) < 2:
         return 0.0
@@ -103,7 +115,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              settings: MissionSettings | None = None, say: Callable[[str], None] = print,
              cache: str | Path | None = None, frame_every: int = 1,
              emulator_args: list[str] | None = None,
-             report: str | Path | None = None) -> dict[str, Any]:
+             report: str | Path | None = None,
+             camera_calibration: str | Path | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
@@ -136,7 +149,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         floor = render_floor(arena, source, strength, work_dir / "floor")
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=[
-            a for a in extra if a.startswith("--adc-noise") or a[:1].isdigit()], say=say)
+            a for a in _adc_args(extra)], say=say)
         clock = VirtualClock()
         if log_path is not None:
             from groundstation.log import LogWriter
@@ -147,7 +160,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                 testbed_path=testbed,
                                 start=(x0, y0, math.radians(th0)), settings=st_settings,
-                                say=say, log=log)
+                                say=say, log=log, camera_calibration=camera_calibration)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:

@@ -157,10 +157,13 @@ def build_brain(spec: Any) -> Any:
 def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,
                   testbed_path: str | Path, start: tuple[float, float, float] | None,
                   settings: MissionSettings, say: Callable[[str], None] = print,
-                  log: Any = None, process_worker: bool = False) -> Station:
+                  log: Any = None, process_worker: bool = False,
+                  camera_calibration: str | Path | None = None) -> Station:
     """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
     strategies' prior uses it; None: the arena's centre). ``process_worker``: run strategy and
-    planner in a child process (real time) instead of a thread (lockstep)."""
+    planner in a child process (real time) instead of a thread (lockstep).
+    ``camera_calibration``: the lens file (``calibrate camera fit``) for the tracker; None:
+    testbed.toml's ``camera.calibration`` if it names one, else no lens correction."""
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
@@ -173,7 +176,11 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     spec = load_floor(floor_path)
     model = SignalModel(load_calibration(cal_path), spec.map)
     testbed = load_testbed(testbed_path)
-    tracker = TagTracker(testbed)
+    from groundstation.vision.testbed import load_calibration as load_lens
+
+    lens_path = camera_calibration if camera_calibration is not None \
+        else testbed.camera.calibration
+    tracker = TagTracker(testbed, None if lens_path is None else load_lens(lens_path))
     settings = dataclasses.replace(settings, planner=dataclasses.replace(
         settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)

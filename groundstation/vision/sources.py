@@ -3,6 +3,13 @@
 ``open_source(url, clock)``:
 
 - ``0``, ``1``, ... (a device index), or ``device:0``: a local camera (``cv2.VideoCapture``);
+- ``/dev/videoN`` or ``v4l2://N`` (``v4l2:///dev/videoN``): a live V4L2 device. Query
+  parameters ``width``, ``height``, ``fps``, ``fourcc`` (e.g. ``MJPG``), ``exposure``
+  (``auto`` or the driver's units: manual exposure), ``autofocus`` (0/1), ``buffersize``
+  (frames the driver queues; 1 keeps the latency low) are set after every open and read back;
+  a value the device does not take is a warning (``warnings``, and the ``camera`` logger),
+  not an error. A failed read is retried (``read_retries`` in a row) before the device is
+  reopened; the frame's capture time is the driver's buffer time stamp when it has one;
 - a video file path (or ``file:PATH``): played once, frame by frame, in order
   (``?loop=1`` restarts it at the end; ``?live=1`` treats it like a stream);
 - ``http://...``, ``https://...``, ``rtsp://...``: a network stream (``cv2.VideoCapture``
@@ -27,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import queue
 import threading
 import time
@@ -56,6 +64,50 @@ class SourceError(ValueError):
     """A malformed camera URL."""
 
 
+_LOG = logging.getLogger("groundstation.camera")
+
+#: URL parameter -> cv2 capture property, for live devices
+_PROPS = {"width": cv2.CAP_PROP_FRAME_WIDTH, "height": cv2.CAP_PROP_FRAME_HEIGHT,
+          "fps": cv2.CAP_PROP_FPS, "fourcc": cv2.CAP_PROP_FOURCC,
+          "exposure": cv2.CAP_PROP_EXPOSURE, "autofocus": cv2.CAP_PROP_AUTOFOCUS,
+          "buffersize": cv2.CAP_PROP_BUFFERSIZE}
+
+
+def _fourcc_text(v: float) -> str:
+    n = int(v)
+    return "".join(chr((n >> (8 * i)) & 0xFF) for i in range(4)).strip("\0") or f"{v:g}"
+
+
+def _capture_settings(q: dict[str, str], url: str) -> list[tuple[str, int, float]]:
+    """(name, cv2 property, value) to set, in an order drivers accept: format and size
+    before the rate, auto exposure off before a manual exposure."""
+    out: list[tuple[str, int, float]] = []
+    for name in ("fourcc", "width", "height", "fps", "buffersize", "autofocus", "exposure"):
+        if name not in q:
+            continue
+        text = q[name].strip()
+        if name == "fourcc":
+            if len(text) != 4:
+                raise SourceError(f"{url}: fourcc={text!r}: expected four characters, e.g. MJPG")
+            out.append((name, _PROPS[name], float(cv2.VideoWriter.fourcc(*text))))
+            continue
+        if name == "exposure" and text.lower() == "auto":
+            out.append(("auto_exposure", cv2.CAP_PROP_AUTO_EXPOSURE, 3.0))   # V4L2 aperture
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise SourceError(f"{url}: {name}={text!r}: expected a number") from None
+        if name in ("width", "height", "fps", "buffersize") and not value > 0:
+            raise SourceError(f"{url}: {name}={text!r}: must be > 0")
+        if name == "autofocus" and value not in (0.0, 1.0):
+            raise SourceError(f"{url}: autofocus={text!r}: expected 0 or 1")
+        if name == "exposure":
+            out.append(("auto_exposure", cv2.CAP_PROP_AUTO_EXPOSURE, 1.0))   # V4L2 manual
+        out.append((name, _PROPS[name], value))
+    return out
+
+
 @dataclass(frozen=True)
 class CameraFrame:
     """One image (H, W) gray or (H, W, 3) BGR uint8, received at clock time ``t`` (s);
@@ -68,6 +120,12 @@ class CameraFrame:
     index: int
     source: str
     stamp_ms: int | None = None
+    #: when the image was captured, on the same clock as ``t`` (s): the backend's buffer
+    #: time stamp (V4L2) or the sender's wall-clock stamp (Zenoh ``wall_ns=``); None when
+    #: the source gives none (then subtract the configured camera latency from ``t``)
+    capture_t: float | None = None
+    #: the camera's own frame number when it sends one (gaps are frames lost on the way)
+    frame_n: int | None = None
 
 
 class FrameSource(Protocol):
@@ -179,13 +237,18 @@ class _LiveSource:
         self.connected = False
         self.last_error = ""
 
-    def _deliver(self, image: np.ndarray, stamp_ms: int | None = None) -> None:
+    def _deliver(self, image: np.ndarray, stamp_ms: int | None = None,
+                 age_s: float | None = None, frame_n: int | None = None) -> None:
+        """A frame that arrived now; ``age_s``: how long ago (wall s) it was captured."""
         t = self.clock.monotonic()
+        cap = None
+        if age_s is not None and 0.0 <= age_s < 5.0:
+            cap = t - age_s * float(getattr(self.clock, "rate", 1.0))
         with self._cv:
             if self._latest is not None:
                 self.frames_dropped += 1
             self._latest = CameraFrame(image=image, t=t, index=self._index, source=self.url,
-                                       stamp_ms=stamp_ms)
+                                       stamp_ms=stamp_ms, capture_t=cap, frame_n=frame_n)
             self._index += 1
             self._cv.notify_all()
 
@@ -219,11 +282,21 @@ class VideoCaptureSource(_LiveSource):
     def __init__(self, target: str | int, clock: Clock, *, url: str | None = None,
                  live: bool | None = None, loop: bool = False, reconnect_s: float = 1.0,
                  stall_s: float = 2.0, api: int = cv2.CAP_ANY,
-                 opener: Callable[[str | int, int], Any] | None = None) -> None:
+                 opener: Callable[[str | int, int], Any] | None = None,
+                 props: dict[str, str] | None = None, read_retries: int = 0,
+                 buffer_stamps: bool = False) -> None:
         super().__init__(url if url is not None else str(target), clock, reconnect_s, stall_s)
         self.target = target
         self.api = api
         self.loop = loop
+        self.props = dict(props or {})
+        self._settings = _capture_settings(self.props, self.url)
+        self.read_retries = int(read_retries)
+        self.buffer_stamps = buffer_stamps
+        self.failed_reads = 0
+        self._fails_in_row = 0
+        self.warnings: list[str] = []
+        self.readback: dict[str, float] = {}
         self.live = (not isinstance(target, str) or "://" in target) if live is None else live
         self._opener = opener or (lambda tgt, a: cv2.VideoCapture(tgt, a))
         self._cap: Any = None
@@ -247,7 +320,23 @@ class VideoCaptureSource(_LiveSource):
             return False
         self._cap = cap
         self.connected = True
+        self._apply(cap)
         return True
+
+    def _apply(self, cap: Any) -> None:
+        """Set the URL's capture settings on a freshly opened device and read them back."""
+        for name, prop, value in self._settings:
+            ok = bool(cap.set(prop, value))
+            got = float(cap.get(prop))
+            self.readback[name] = got
+            if not ok or abs(got - value) > max(0.5, 0.01 * abs(value)):
+                shown = _fourcc_text(got) if prop == cv2.CAP_PROP_FOURCC else f"{got:g}"
+                want = self.props.get(name, f"{value:g}")
+                msg = (f"camera {self.url}: the device did not take {name}={want} "
+                       f"(reads back {shown})")
+                if msg not in self.warnings:
+                    self.warnings.append(msg)
+                    _LOG.warning(msg)
 
     def _release(self) -> None:
         cap, self._cap = self._cap, None
@@ -269,11 +358,23 @@ class VideoCaptureSource(_LiveSource):
             if self._stop.is_set():
                 break
             if not ok or img is None:
+                self.failed_reads += 1
+                self._fails_in_row += 1
+                if self._fails_in_row <= self.read_retries:
+                    self._stop.wait(0.01)      # a device hiccup: try the next read
+                    continue
                 self.last_error = "read failed or stream ended"
+                self._fails_in_row = 0
                 self._release()
                 self._stop.wait(self.reconnect_s)
                 continue
-            self._deliver(np.asarray(img))
+            self._fails_in_row = 0
+            age = None
+            if self.buffer_stamps:
+                ms = float(self._cap.get(cv2.CAP_PROP_POS_MSEC))
+                if ms > 0:     # V4L2: the buffer's CLOCK_MONOTONIC time stamp, ms
+                    age = time.monotonic() - ms / 1000.0
+            self._deliver(np.asarray(img), age_s=age)
         self._release()
 
     def read(self, timeout_s: float = 0.0) -> CameraFrame | None:
@@ -326,20 +427,27 @@ def _zenoh_config(q: dict[str, str]) -> Any:
     return conf
 
 
-def _attachment_ms(sample: Any) -> int | None:
-    """``t_ms=<int>`` from a sample's attachment, if any."""
+def _attachment(sample: Any) -> dict[str, int]:
+    """The integer ``key=value`` fields of a sample's attachment (``t_ms``, ``n``,
+    ``wall_ns``), if any."""
     att = getattr(sample, "attachment", None)
     if att is None:
-        return None
+        return {}
     try:
         text = att.to_bytes().decode("ascii", "replace")
     except AttributeError:
-        return None
+        return {}
+    out = {}
     for part in text.replace(";", ",").split(","):
         k, _, v = part.strip().partition("=")
-        if k == "t_ms" and v.strip().lstrip("-").isdigit():
-            return int(v)
-    return None
+        if v.strip().lstrip("-").isdigit():
+            out[k.strip()] = int(v)
+    return out
+
+
+def _attachment_ms(sample: Any) -> int | None:
+    """``t_ms=<int>`` from a sample's attachment, if any."""
+    return _attachment(sample).get("t_ms")
 
 
 class ZenohImageSource(_LiveSource):
@@ -382,7 +490,10 @@ class ZenohImageSource(_LiveSource):
                 self.reconnects += 1
             self.connected = True
         self._last_rx = now
-        self._deliver(img, _attachment_ms(sample))
+        att = _attachment(sample)
+        wall = att.get("wall_ns")
+        age = None if not wall else (time.time_ns() - wall) / 1e9
+        self._deliver(img, att.get("t_ms"), age_s=age, frame_n=att.get("n"))
 
     def read(self, timeout_s: float = 0.0) -> CameraFrame | None:
         frame = super().read(timeout_s)
@@ -407,6 +518,28 @@ def open_source(url: str, clock: Clock | None = None, **kwargs: Any) -> FrameSou
     if not isinstance(url, str) or not url.strip():
         raise SourceError(f"camera URL must be a non-empty string, got {url!r}")
     u = url.strip()
+    base = u.split("?", 1)[0]
+    dev = None
+    if base.startswith("/dev/video"):
+        dev = base
+    elif base.lower().startswith("v4l2://"):
+        rest = base[7:]
+        if rest.isdigit():
+            dev = f"/dev/video{rest}"
+        elif rest.startswith("/dev/"):
+            dev = rest
+        else:
+            raise SourceError(f"{url}: expected v4l2://N or v4l2:///dev/videoN")
+    if dev is not None:
+        q = _query(u)
+        unknown = sorted(set(q) - set(_PROPS))
+        if unknown:
+            raise SourceError(f"{url}: unknown parameter(s) {', '.join(unknown)} (known: "
+                              f"{', '.join(_PROPS)})")
+        kwargs.setdefault("read_retries", 30)
+        target: str | int = int(dev[10:]) if dev[10:].isdigit() else dev
+        return VideoCaptureSource(target, clk, url=u, live=True, api=cv2.CAP_V4L2, props=q,
+                                  buffer_stamps=True, **kwargs)
     if u.isdigit():
         return VideoCaptureSource(int(u), clk, url=u, live=True, **kwargs)
     scheme = urlsplit(u).scheme.lower() if "://" in u or u.startswith(("device:", "file:")) \

@@ -67,6 +67,12 @@ class CameraPlacement:
     nadir: tuple[float, float]      # floor point directly below the camera centre, cm
     resolution: tuple[int, int]     # width, height in pixels
     fps: float
+    #: the lens calibration file (``calibrate camera fit``), resolved against testbed.toml's
+    #: folder; None: no lens correction
+    calibration: str | None = None
+    #: exposure -> arrival at the ground station, ms (``groundstation camera-latency``);
+    #: None: not measured
+    latency_ms: float | None = None
 
 
 @dataclass(frozen=True)
@@ -103,6 +109,14 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
         tag = doc["roof_tag"]
         cam = doc["camera"]
         car = doc["car"]
+        cal = cam.get("calibration")
+        if cal is not None and not isinstance(cal, str):
+            raise ValueError(f"{path}: field 'camera.calibration' must be a file name")
+        lat = cam.get("latency_ms")
+        if lat is not None and (isinstance(lat, bool) or not isinstance(lat, int | float)
+                                or not 0 <= lat < 5000):
+            raise ValueError(f"{path}: field 'camera.latency_ms' must be a number of ms in "
+                             "[0, 5000)")
         testbed = Testbed(
             dictionary=str(doc["aruco"]["dictionary"]),
             corner_markers=markers,
@@ -112,7 +126,10 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
                                    nadir=(float(cam["nadir"][0]), float(cam["nadir"][1])),
                                    resolution=(int(cam["resolution"][0]),
                                                int(cam["resolution"][1])),
-                                   fps=float(cam["fps"])),
+                                   fps=float(cam["fps"]),
+                                   calibration=None if cal is None else
+                                   str(Path(path).parent / cal),
+                                   latency_ms=None if lat is None else float(lat)),
             max_speed=float(car["max_speed"]),
             min_turning_radius=float(car["min_turning_radius"]),
         )
@@ -135,6 +152,16 @@ class CameraCalibration:
     camera_matrix: tuple[tuple[float, ...], ...]
     dist_coeffs: tuple[float, ...]
     resolution: tuple[int, int]
+    path: str = ""                  # the file it was read from (for error messages)
+
+    def check_frame(self, width: int, height: int) -> None:
+        """ValueError (one line naming the file) unless frames are ``resolution``."""
+        if (int(width), int(height)) != tuple(self.resolution):
+            raise ValueError(
+                f"{self.path or 'camera calibration'}: field 'resolution': calibrated for "
+                f"{self.resolution[0]}x{self.resolution[1]} but the camera gives "
+                f"{width}x{height} frames (calibrate this resolution, or set the camera "
+                f"URL's width/height)")
 
     @property
     def K(self) -> np.ndarray:
@@ -175,8 +202,13 @@ def load_calibration(path: str | Path) -> CameraCalibration:
 
     The values are OpenCV's ``cv2.calibrateCamera`` outputs for that resolution.
     """
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
     if doc.get("format") != 1:
         raise ValueError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
@@ -191,4 +223,5 @@ def load_calibration(path: str | Path) -> CameraCalibration:
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         raise ValueError(f"{path}: focal lengths must be positive")
     return CameraCalibration(camera_matrix=tuple(tuple(float(v) for v in row) for row in K),
-                             dist_coeffs=tuple(float(v) for v in D), resolution=res)
+                             dist_coeffs=tuple(float(v) for v in D), resolution=res,
+                             path=str(path))

@@ -443,8 +443,11 @@ class TagTracker:
         return result
 
     def process(self, image: np.ndarray, t: float) -> TrackResult:
-        """Track the tag in one frame captured at clock time ``t``."""
+        """Track the tag in one frame captured at clock time ``t``. ValueError when the
+        camera calibration is for another resolution than ``image``."""
         gray = _gray(image)
+        if self.calibration is not None:
+            self.calibration.check_frame(gray.shape[1], gray.shape[0])
         st, s = self._state, self.settings
         roi: tuple[int, int, int, int] | None = None
         last = st.last
