@@ -332,7 +332,7 @@ class VideoCaptureSource(_LiveSource):
             if not ok or abs(got - value) > max(0.5, 0.01 * abs(value)):
                 shown = _fourcc_text(got) if prop == cv2.CAP_PROP_FOURCC else f"{got:g}"
                 want = self.props.get(name, f"{value:g}")
-                msg = (f"camera {self.url}: the device did not take {name}={want} "
+                msg = (f"camera {self.url.split('?')[0]}: the device did not take {name}={want} "
                        f"(reads back {shown})")
                 if msg not in self.warnings:
                     self.warnings.append(msg)
