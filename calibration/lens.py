@@ -341,7 +341,7 @@ def collect_views(camera: str, spec: BoardSpec, out: str | Path, *, views: int =
     the coverage grid to ``stderr``. A frame is a candidate when the board shows at least
     :data:`MIN_CORNERS` corners and the same corners moved less than ``still_px`` (median)
     since the previous frame; it is kept when it covers a cell no kept view covers, or its
-    centre is 10 % of the image width from every kept one's, or its size differs by 25 %."""
+    centre is 8 % of the image width from every kept one's, or its size differs by 25 %."""
     from calibration.camera import FrameGrabber
 
     folder = Path(out)
@@ -382,7 +382,7 @@ def collect_views(camera: str, spec: BoardSpec, out: str | Path, *, views: int =
             c = v.corners.mean(axis=0)
             sz = float(np.sqrt(np.prod(v.corners.max(axis=0) - v.corners.min(axis=0))))
             new = coverage_cells(v) - cells
-            far = all(np.hypot(*(c - kc)) > 0.1 * v.size[0] or not 0.8 < sz / ks < 1.25
+            far = all(np.hypot(*(c - kc)) > 0.08 * v.size[0] or not 0.8 < sz / ks < 1.25
                       for kc, ks in kept)
             if not new and not far:
                 continue

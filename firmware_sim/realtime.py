@@ -106,7 +106,7 @@ class Realtime:
         cam = self.world.camera
         assert cam is not None
         if self._views is None:
-            self._views = cam.charuco_views(20)
+            self._views = cam.charuco_views(40)
         rv, tv = self._views[view % len(self._views)]
         return cam.encode_jpeg(cam.render_charuco(rv, tv, view * 0.1))
 

@@ -14,6 +14,7 @@ import sys
 COMMANDS = (
     "demo",
     "run",
+    "camera_latency",
     "sim",
     "plan",
     "arena",

@@ -28,6 +28,8 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print the mission's progress")
     p.add_argument("--camera-model", metavar="ideal|webcam|FILE.toml",
                    help="the emulated camera's imperfections (firmware-sim --camera-model)")
+    p.add_argument("--testbed", metavar="T.toml",
+                   help="testbed description for both sides (default: config/testbed.toml)")
     p.add_argument("--camera-calibration", metavar="camera.toml",
                    help="lens calibration for the tracker (calibrate camera fit)")
     p.set_defaults(run=run)
@@ -53,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     except InputError as exc:
         raise CliError(str(exc)) from None
     for path, flag in ((args.arena, "--arena"), (args.faults, "--faults"),
+                       (args.testbed, "--testbed"),
                        (args.camera_calibration, "--camera-calibration")):
         if path is not None and not Path(path).is_file():
             raise CliError(f"{flag} {path}: file not found")
@@ -68,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
                           algorithm=args.algorithm, strength=args.strength, seed=args.seed,
                           faults=args.faults, work=args.work, log_path=args.log, say=say,
                           report=args.report, camera_calibration=args.camera_calibration,
+                          **({"testbed": args.testbed} if args.testbed else {}),
                           emulator_args=(["--camera-model", args.camera_model]
                                          if args.camera_model else None))
     except (InputError, ArenaError, ValueError) as exc:

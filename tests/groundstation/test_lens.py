@@ -45,7 +45,9 @@ def camera_toml(camera: Camera, tmp_path_factory: pytest.TempPathFactory) -> tup
     d = tmp_path_factory.mktemp("views")
     for i, (rv, tv) in enumerate(camera.charuco_views(20, seed=1)):
         jpg = camera.encode_jpeg(camera.render_charuco(rv, tv, 0.1 * i))
-        cv2.imwrite(str(d / f"view{i:02d}.png"), cv2.imdecode(np.frombuffer(jpg, np.uint8), 0))
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), 0)
+        assert img is not None
+        cv2.imwrite(str(d / f"view{i:02d}.png"), img)
     out = d / "camera.toml"
     import contextlib
     import io

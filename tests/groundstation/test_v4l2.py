@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -31,9 +31,9 @@ class FakeCapture:
     1280 x 720, refuses autofocus, and delivers one frame per :meth:`allow` (failed reads are
     scripted with ``fail``)."""
 
-    instances: list[FakeCapture] = []
-    frames: list[np.ndarray] = []
-    refuse = {cv2.CAP_PROP_AUTOFOCUS}
+    instances: ClassVar[list[FakeCapture]] = []
+    frames: ClassVar[list[np.ndarray]] = []
+    refuse: ClassVar[set[int]] = {cv2.CAP_PROP_AUTOFOCUS}
 
     def __init__(self, target: Any, api: int = cv2.CAP_ANY) -> None:
         self.target, self.api = target, api
@@ -55,7 +55,7 @@ class FakeCapture:
             self.gate.release()
 
     # -- the cv2.VideoCapture interface
-    def isOpened(self) -> bool:  # noqa: N802 (cv2's name)
+    def isOpened(self) -> bool:
         return True
 
     def set(self, prop: int, value: float) -> bool:
@@ -148,6 +148,7 @@ def test_failed_reads_are_retried_and_frames_carry_the_driver_time_stamp(
         fake: type[FakeCapture]) -> None:
     clock = RealClock()
     src = open_source("v4l2://0?width=1280&height=720", clock)
+    assert isinstance(src, VideoCaptureSource)
     tracker = TagTracker(load_testbed())
     try:
         dev = _wait_instance(fake)
@@ -176,6 +177,7 @@ def test_failed_reads_are_retried_and_frames_carry_the_driver_time_stamp(
 
 def test_a_device_that_keeps_failing_is_reopened(fake: type[FakeCapture]) -> None:
     src = open_source("/dev/video1", RealClock(), read_retries=3, reconnect_s=0.01)
+    assert isinstance(src, VideoCaptureSource)
     try:
         dev = _wait_instance(fake)
         dev.allow(1)
