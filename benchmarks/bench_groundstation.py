@@ -4,6 +4,7 @@ receive path, each against a baseline measured in the same run."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import statistics
@@ -13,13 +14,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from firmware_sim.camera import Camera
+from firmware_sim.camera import Camera, CameraModel
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
 from groundstation.clock import VirtualClock
 from groundstation.link import LinkManager
 from groundstation.log import LogWriter
-from groundstation.vision.testbed import load_testbed
+from groundstation.vision.testbed import CameraCalibration, Testbed, load_testbed
 from groundstation.vision.tracker import TagTracker, detect_markers, make_detector
 from protocol.codec import Encoder, StreamDecoder
 from protocol.messages import AdcBatch
@@ -41,12 +42,19 @@ def _median_time(f: Callable[[], None], n: int, runs: int = RUNS) -> float:
     return statistics.median(out)
 
 
-def _frames() -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
+#: the lens of the undistortion rows (the emulator's own model; the tracker gets the same
+#: coefficients through a CameraCalibration, as if calibrated perfectly)
+LENS = (-0.25, 0.08, 0.0, 0.0, 0.0)
+
+
+def _frames(lens: tuple[float, ...] | None = None
+            ) -> tuple[list[np.ndarray], list[tuple[float, float, float]], Camera]:
     n = 700
     yy, xx = np.mgrid[0:n, 0:n]
     r = np.hypot(xx - 0.5 * n, yy - 0.5 * n) / n
     gray = np.clip(30 + 200 * np.exp(-r / 0.18), 0, 255).astype(np.uint8)
-    cam = Camera(Floor(gray, (140.0, 140.0)), emulator_testbed(), seed=3)
+    model = None if lens is None else dataclasses.replace(CameraModel(), distortion=lens)
+    cam = Camera(Floor(gray, (140.0, 140.0)), emulator_testbed(), model, seed=3)
     rng = np.random.default_rng(0)
     poses, frames = [], []
     x, y, th = 20.0, 20.0, 0.6
@@ -56,14 +64,11 @@ def _frames() -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
         th += float(rng.normal(0, 0.03))
         poses.append((x, y, th))
         frames.append(cam.render(x, y, th, i / 30))
-    return frames, poses
+    return frames, poses, cam
 
 
-def _tracker_rows() -> list[tuple[str, str, float, str, float]]:
-    tb = load_testbed()
-    frames, _ = _frames()
-    shape = f"{frames[0].shape[1]}x{frames[0].shape[0]} gray"
-
+def _full_and_roi(tb: Testbed, frames: list[np.ndarray],
+                  calibration: CameraCalibration | None) -> tuple[float, float]:
     # full frame: the tracker forgets everything before each frame (corner markers + tag)
     it = iter(range(10**9))
     trackers: list[TagTracker] = []
@@ -71,15 +76,15 @@ def _tracker_rows() -> list[tuple[str, str, float, str, float]]:
     def full_only() -> None:
         i = next(it) % N_FRAMES
         if not trackers:
-            trackers.append(TagTracker(tb))
+            trackers.append(TagTracker(tb, calibration))
         tr = trackers[0]
         tr.reset(keep_homography=False)
-        tr.process(frames[i], i / 30)
+        assert tr.process(frames[i], i / 30).pose is not None
 
     t_full = _median_time(full_only, N_FRAMES)
 
     # ROI: one tracker following the drive
-    roi_tracker = TagTracker(tb)
+    roi_tracker = TagTracker(tb, calibration)
     roi_tracker.process(frames[0], 0.0)
     k = [0]
 
@@ -94,6 +99,18 @@ def _tracker_rows() -> list[tuple[str, str, float, str, float]]:
         assert res.status == "roi", res.status
 
     t_roi = _median_time(roi, N_FRAMES)
+    return t_full, t_roi
+
+
+def _tracker_rows() -> list[tuple[str, str, float, str, float]]:
+    tb = load_testbed()
+    frames, _, _ = _frames()
+    shape = f"{frames[0].shape[1]}x{frames[0].shape[0]} gray"
+    t_full, t_roi = _full_and_roi(tb, frames, None)
+    lens_frames, _, cam = _frames(LENS)
+    cal = CameraCalibration(tuple(tuple(float(v) for v in row) for row in cam.K),
+                            tuple(float(v) for v in LENS), cam.size)
+    t_full_u, t_roi_u = _full_and_roi(tb, lens_frames, cal)
 
     # baseline: OpenCV's detector alone on the full frame, default parameters
     import cv2
@@ -120,6 +137,10 @@ def _tracker_rows() -> list[tuple[str, str, float, str, float]]:
         ("thorough (fallback) detector + edge refinement, full frame", shape, t_det,
          "cv2 detectMarkers, defaults",
          t_base),
+        ("tracker with undistortion (k1 -0.25, k2 0.08, camera.toml), full frame", shape,
+         t_full_u, "tracker, full frame, no lens", t_full),
+        ("tracker with undistortion, region of interest", shape, t_roi_u,
+         "tracker, region of interest, no lens", t_roi),
     ]
 
 
