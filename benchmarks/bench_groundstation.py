@@ -18,8 +18,8 @@ from firmware_sim.camera import Camera, CameraModel
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
 from groundstation.clock import VirtualClock
-from groundstation.link import LinkManager
-from groundstation.log import LogWriter
+from groundstation.io.link import LinkManager
+from groundstation.io.log import LogWriter
 from groundstation.vision.testbed import CameraCalibration, Testbed, load_testbed
 from groundstation.vision.tracker import TagTracker, detect_markers, make_detector
 from protocol.codec import Encoder, StreamDecoder
@@ -47,7 +47,7 @@ def _median_time(f: Callable[[], None], n: int, runs: int = RUNS) -> float:
 LENS = (-0.25, 0.08, 0.0, 0.0, 0.0)
 
 
-def _frames(lens: tuple[float, ...] | None = None
+def _frames(lens: tuple[float, float, float, float, float] | None = None
             ) -> tuple[list[np.ndarray], list[tuple[float, float, float]], Camera]:
     n = 700
     yy, xx = np.mgrid[0:n, 0:n]

@@ -37,9 +37,9 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
     from groundstation.commands.run import read_key
-    from groundstation.mission.sim import DEFAULT_TESTBED
+    from groundstation.errors import UsageError as CliError
+    from groundstation.mission.lockstep import DEFAULT_TESTBED
 
     testbed = Path(args.testbed or DEFAULT_TESTBED)
     for path, flag in ((testbed, "--testbed"), (args.camera_calibration,
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     key = read_key(args.key) if args.key else None
 
     from groundstation.clock import RealClock
-    from groundstation.link import LinkSettings
+    from groundstation.io.link import LinkSettings
     from groundstation.mission.ground import LinkSide
     from groundstation.vision.latency import measure_latency, write_latency_to_testbed
     from groundstation.vision.sources import SourceError, open_source

@@ -28,7 +28,7 @@ def register(sub: Any) -> None:
 
 
 def _floats(text: str, n: int, flag: str, what: str) -> list[float]:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     try:
         vals = [float(v) for v in text.split(",")]
@@ -44,10 +44,16 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from groundstation.arena import ArenaError, clearance_at, inflate, is_free_point, load_arena
-    from groundstation.cli import CliError
-    from groundstation.hj import SCHEMES, HJSettings, solve_value_function, warm_up
-    from groundstation.paths import extract_path
+    from groundstation.errors import UsageError as CliError
+    from groundstation.planning.arena import (
+        ArenaError,
+        clearance_at,
+        inflate,
+        is_free_point,
+        load_arena,
+    )
+    from groundstation.planning.hj import SCHEMES, HJSettings, solve_value_function, warm_up
+    from groundstation.planning.paths import extract_path
 
     try:
         arena = load_arena(args.arena)

@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
 
 
 def read_key(path: str) -> bytes:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
 
     try:
         raw = Path(path).read_bytes()
@@ -56,8 +56,8 @@ def read_key(path: str) -> bytes:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
-    from groundstation.mission.sim import DEFAULT_TESTBED
+    from groundstation.errors import UsageError as CliError
+    from groundstation.mission.lockstep import DEFAULT_TESTBED
     from groundstation.mission.station import InputError, MissionSettings, parse_pose
 
     testbed = args.testbed or str(DEFAULT_TESTBED)
@@ -76,7 +76,6 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
-    from groundstation.arena import ArenaError
     from groundstation.mission.realtime import RealtimeOptions, run_mission
 
     stop = threading.Event()
@@ -95,13 +94,11 @@ def run(args: argparse.Namespace) -> int:
             say=lambda s: print(s, flush=True), camera_calibration=args.camera_calibration,
             options=RealtimeOptions(camera_latency_s=None if args.camera_latency_ms is None
                                     else args.camera_latency_ms / 1000.0))
-    except (InputError, ArenaError, ValueError) as exc:
-        raise CliError(str(exc).splitlines()[0]) from None
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
     if args.report:
-        from groundstation.report import write_report
+        from groundstation.eval.report import write_report
         write_report(args.report, summary=summary, record=record, arena=station.arena,
                      estimate=station.executive.last_estimate)
     est = summary["estimate"]

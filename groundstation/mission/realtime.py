@@ -36,9 +36,9 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.clock import RealClock, VirtualClock
-from groundstation.controller import Pose
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
+from groundstation.vision.testbed import TestbedError
 
 __all__ = ["RealtimeOptions", "run_mission"]
 
@@ -144,8 +144,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     speeds, timeouts and dwell times keep their meaning."""
     import sys
 
-    from groundstation.link import LinkSettings
-    from groundstation.log import LogWriter
+    from groundstation.io.link import LinkSettings
+    from groundstation.io.log import LogWriter
     from groundstation.vision.sources import open_source
 
     # The control loop shares the interpreter with the camera and planning threads: a short
@@ -154,7 +154,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
-    from groundstation.mission.sim import mission_metadata
+    from groundstation.mission.lockstep import mission_metadata
 
     # the files' texts, so that ``groundstation replay`` can rebuild the ground station from
     # the log alone (start in degrees, as on the command line)
@@ -231,10 +231,10 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     p = poses.get_nowait()
                 except queue.Empty:
                     break
-                ex.on_pose(Pose(p.x, p.y, p.theta, p.t))    # p.t: the capture time
+                ex.on_pose(p)                        # p.t: the capture time
                 ex.pose_latency = cam.stats.latency_s
             if cam.error is not None:
-                raise ValueError(cam.error)
+                raise TestbedError(cam.error)
             now = clock.monotonic()
             if got_adc[0] or now >= next_cmd:
                 k, v = ex.tick(now, link_ok=side.healthy)

@@ -47,6 +47,7 @@ import cv2
 import numpy as np
 
 from groundstation.clock import Clock, RealClock
+from groundstation.errors import InputError
 
 __all__ = [
     "CameraFrame",
@@ -60,7 +61,7 @@ __all__ = [
 ]
 
 
-class SourceError(ValueError):
+class SourceError(InputError):
     """A malformed camera URL."""
 
 

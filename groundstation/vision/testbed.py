@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation import resources
+from groundstation.errors import InputError
+
 __all__ = [
     "DEFAULT_TESTBED",
     "CameraCalibration",
@@ -20,13 +23,18 @@ __all__ = [
     "CornerMarker",
     "RoofTag",
     "Testbed",
+    "TestbedError",
     "load_calibration",
     "load_testbed",
     "square_corners",
 ]
 
-#: ``config/testbed.toml`` of this repository.
-DEFAULT_TESTBED = Path(__file__).resolve().parents[2] / "config" / "testbed.toml"
+class TestbedError(InputError):
+    """A ``testbed.toml`` or camera calibration file that cannot be used (names the file)."""
+
+
+#: ``config/testbed.toml`` as the package ships it.
+DEFAULT_TESTBED = resources.testbed()
 
 
 def square_corners(center: tuple[float, float], size: float, theta: float = 0.0) -> np.ndarray:
@@ -97,10 +105,15 @@ class Testbed:
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     """Read ``config/testbed.toml`` (format 1)."""
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported testbed format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported testbed format {doc.get('format')!r}")
     try:
         markers = tuple(
             CornerMarker(id=int(m["id"]), center=(float(m["center"][0]), float(m["center"][1])),
@@ -111,11 +124,11 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
         car = doc["car"]
         cal = cam.get("calibration")
         if cal is not None and not isinstance(cal, str):
-            raise ValueError(f"{path}: field 'camera.calibration' must be a file name")
+            raise TestbedError(f"{path}: field 'camera.calibration' must be a file name")
         lat = cam.get("latency_ms")
         if lat is not None and (isinstance(lat, bool) or not isinstance(lat, int | float)
                                 or not 0 <= lat < 5000):
-            raise ValueError(f"{path}: field 'camera.latency_ms' must be a number of ms in "
+            raise TestbedError(f"{path}: field 'camera.latency_ms' must be a number of ms in "
                              "[0, 5000)")
         testbed = Testbed(
             dictionary=str(doc["aruco"]["dictionary"]),
@@ -134,13 +147,13 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
             min_turning_radius=float(car["min_turning_radius"]),
         )
     except (KeyError, TypeError, IndexError) as exc:
-        raise ValueError(f"{path}: missing or malformed testbed field: {exc}") from exc
+        raise TestbedError(f"{path}: missing or malformed testbed field: {exc}") from exc
     if len(markers) < 4:
-        raise ValueError(f"{path}: need four corner markers, found {len(markers)}")
+        raise TestbedError(f"{path}: need four corner markers, found {len(markers)}")
     if testbed.roof_tag.id in {m.id for m in markers}:
-        raise ValueError(f"{path}: the roof tag id is also a corner marker id")
+        raise TestbedError(f"{path}: the roof tag id is also a corner marker id")
     if not 0.0 <= testbed.roof_tag.height < testbed.camera.height:
-        raise ValueError(f"{path}: the roof tag must be below the camera")
+        raise TestbedError(f"{path}: the roof tag must be below the camera")
     return testbed
 
 
@@ -155,9 +168,9 @@ class CameraCalibration:
     path: str = ""                  # the file it was read from (for error messages)
 
     def check_frame(self, width: int, height: int) -> None:
-        """ValueError (one line naming the file) unless frames are ``resolution``."""
+        """TestbedError (one line naming the file) unless frames are ``resolution``."""
         if (int(width), int(height)) != tuple(self.resolution):
-            raise ValueError(
+            raise TestbedError(
                 f"{self.path or 'camera calibration'}: field 'resolution': calibrated for "
                 f"{self.resolution[0]}x{self.resolution[1]} but the camera gives "
                 f"{width}x{height} frames (calibrate this resolution, or set the camera "
@@ -206,22 +219,22 @@ def load_calibration(path: str | Path) -> CameraCalibration:
         with open(path, "rb") as f:
             doc = tomllib.load(f)
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+        raise TestbedError(f"{path}: cannot read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+        raise TestbedError(f"{path}: not valid TOML ({exc})") from None
     if doc.get("format") != 1:
-        raise ValueError(f"{path}: unsupported calibration format {doc.get('format')!r}")
+        raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
         K = np.asarray(doc["camera_matrix"], dtype=np.float64)
         D = np.asarray(doc["dist_coeffs"], dtype=np.float64).ravel()
         res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ValueError(f"{path}: malformed calibration: {exc}") from exc
+        raise TestbedError(f"{path}: malformed calibration: {exc}") from exc
     if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
-        raise ValueError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+        raise TestbedError(f"{path}: camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
                          "values")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"{path}: focal lengths must be positive")
+        raise TestbedError(f"{path}: focal lengths must be positive")
     return CameraCalibration(camera_matrix=tuple(tuple(float(v) for v in row) for row in K),
                              dist_coeffs=tuple(float(v) for v in D), resolution=res,
                              path=str(path))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.mission.emuproc import EmulatorProcess
+from groundstation.sim.emuproc import EmulatorProcess
 from groundstation.vision.latency import RunTrace, analyze_run, write_latency_to_testbed
 from groundstation.vision.testbed import load_testbed
 from tests.e2e.harness import ARENA, Prepared, prepare

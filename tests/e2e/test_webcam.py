@@ -24,10 +24,10 @@ from typing import Any
 
 import pytest
 
-from groundstation.mission.emuproc import EmulatorProcess
+from groundstation.mission.lockstep import simulate
 from groundstation.mission.realtime import run_mission
-from groundstation.mission.sim import simulate
 from groundstation.mission.station import MissionSettings
+from groundstation.sim.emuproc import EmulatorProcess
 from tests.e2e.harness import ARENA, SOURCE, START, Prepared, error_cm, prepare, truth_records
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
@@ -131,7 +131,7 @@ def test_realtime_mission_with_the_webcam(prep: Prepared, testbed: Path,
     assert end and end[-1]["collisions"] == 0
     assert 60.0 <= cam["latency_ms_median"] <= 140.0       # Zenoh capture stamps
     assert cam["missing"] > 0
-    from groundstation.log import read_log
+    from groundstation.io.log import read_log
 
     frames = read_log(tmp_path / "mission.mcap", topics=["/tracker/frame"]).topic(
         "/tracker/frame")
