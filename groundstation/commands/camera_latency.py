@@ -90,5 +90,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"camera latency {res.latency_ms:.0f} ms (median over {res.runs} stops: seen "
               f"{', '.join(f'{v:.0f}' for v in res.stop_ms)} ms after the command, minus "
               f"{res.radio_ms:.1f} ms radio, {res.brake_lag_ms:.0f} ms brake lag)"
+              + ("" if res.stamped_ms is None else
+                 f"; the frames' own capture stamps say {res.stamped_ms:.0f} ms")
               + (f"; wrote {testbed}" if args.write else ""))
     return 0

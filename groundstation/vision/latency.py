@@ -2,9 +2,9 @@
 car is *seen* to move and to stop, compare with when it was commanded.
 
 The car's displacement along its heading, d (cm), against the frames' arrival times t (clock
-s), is a ramp between two plateaus. A straight line fitted to the middle of the ramp (steady
-speed: 25-75 % of the travel) crosses the start plateau at ``t_on`` and the end plateau at
-``t_off``. For a stop commanded at ``t_stop`` the car decelerates with its brake lag ``tau_b``
+s), is a ramp between two plateaus. A straight line fitted to the ramp's middle (25-75 % of
+the travel) crosses the start plateau at ``t_on``; one fitted to its last part (55-93 %: at
+steady speed, the spin-up lag died out) crosses the end plateau at ``t_off``. For a stop commanded at ``t_stop`` the car decelerates with its brake lag ``tau_b``
 (a first-order lag: the asymptote of its position meets the line at ``t_stop + tau_b``), so::
 
     latency = t_off - t_stop - radio one-way delay - tau_b
@@ -67,15 +67,22 @@ def analyze_run(run: RunTrace) -> RunResult | None:
     if abs(d_end) < 2.0:
         return None
     frac = d / d_end
-    mid = (frac > 0.25) & (frac < 0.75) & (t > run.t_go)
-    if mid.sum() < 3:
+
+    def line(lo: float, hi: float) -> tuple[float, float] | None:
+        sel = (frac > lo) & (frac < hi) & (t > run.t_go)
+        if sel.sum() < 3:
+            return None
+        slope, icpt = np.polyfit(t[sel], d[sel], 1)
+        return None if abs(slope) < 1e-6 else (float(slope), float(icpt))
+
+    # the start: the ramp's middle; the stop: its last part, where the drive's spin-up lag
+    # has died out (the car is at its steady speed until the stop)
+    on, off = line(0.25, 0.75), line(0.55, 0.93)
+    if on is None or off is None:
         return None
-    slope, icpt = np.polyfit(t[mid], d[mid], 1)
-    if abs(slope) < 1e-6:
-        return None
-    t_on = -icpt / slope
-    t_off = (d_end - icpt) / slope
-    return RunResult(t_on - run.t_go, t_off - run.t_stop, d_end, float(abs(slope)))
+    t_on = -on[1] / on[0]
+    t_off = (d_end - off[1]) / off[0]
+    return RunResult(t_on - run.t_go, t_off - run.t_stop, d_end, abs(off[0]))
 
 
 @dataclass
@@ -87,12 +94,15 @@ class LatencyResult:
     brake_lag_ms: float          # subtracted
     speeds_cm_s: list[float]
     runs: int
+    #: median arrival - capture of the frames that carry a capture time stamp (Zenoh,
+    #: V4L2), ms, for comparison; None without stamps
+    stamped_ms: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"latency_ms": self.latency_ms, "stop_ms": self.stop_ms,
                 "start_ms": self.start_ms, "radio_ms": self.radio_ms,
                 "brake_lag_ms": self.brake_lag_ms, "speeds_cm_s": self.speeds_cm_s,
-                "runs": self.runs}
+                "runs": self.runs, "stamped_ms": self.stamped_ms}
 
 
 def measure_latency(side: Any, source: Any, tracker: Any, clock: Any, *, speed: float = 10.0,
@@ -105,6 +115,7 @@ def measure_latency(side: Any, source: Any, tracker: Any, clock: Any, *, speed: 
     Raises RuntimeError (one line) when the link or the tag is not there, or the motion could
     not be measured."""
     frames: list[tuple[float, float, float, float]] = []
+    stamped: list[float] = []       # arrival - capture of frames that carry a capture time
     lock = threading.Lock()
     stop = threading.Event()
 
@@ -115,8 +126,9 @@ def measure_latency(side: Any, source: Any, tracker: Any, clock: Any, *, speed: 
                 if source.ended:
                     return
                 continue
-            tracker.reset()         # the car starts and stops sharply: no motion gating
-            res = tracker.process(fr.image, fr.t)
+            res = tracker.process(fr.image, fr.t)     # in its region of interest: ~1 ms
+            if fr.capture_t is not None:
+                stamped.append(fr.t - fr.capture_t)
             if res.pose is not None:
                 with lock:
                     frames.append((fr.t, res.pose.x, res.pose.y, res.pose.theta))
@@ -170,7 +182,8 @@ def measure_latency(side: Any, source: Any, tracker: Any, clock: Any, *, speed: 
     return LatencyResult(latency_ms=max(0.0, lat), stop_ms=stops,
                          start_ms=[1000.0 * r.start_s for r in results], radio_ms=radio_ms,
                          brake_lag_ms=1000.0 * brake_lag_s,
-                         speeds_cm_s=[r.speed_cm_s for r in results], runs=len(results))
+                         speeds_cm_s=[r.speed_cm_s for r in results], runs=len(results),
+                         stamped_ms=None if not stamped else 1000.0 * float(np.median(stamped)))
 
 
 _SECTION = re.compile(r"^\s*\[([^\[\]]+)\]\s*(#.*)?$")
