@@ -27,12 +27,11 @@ def _tag_centre(cam: Camera, img: np.ndarray) -> np.ndarray:
     det = cv2.aruco.ArucoDetector(cam.dictionary, cv2.aruco.DetectorParameters())
     corners, ids, _ = det.detectMarkers(img)
     assert ids is not None
-    k = list(ids.ravel()).index(cam.testbed.roof_tag.id)
-    c = np.asarray(corners[k], np.float64).reshape(4, 2)
+    k = [int(i) for i in ids.ravel()].index(cam.testbed.roof_tag.id)
+    c0 = np.asarray(corners[k], np.float32).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 0.001)
-    c = cv2.cornerSubPix(img, c.astype(np.float32).reshape(-1, 1, 2), (3, 3), (-1, -1),
-                         crit).reshape(4, 2)
-    return np.asarray(c, np.float64).mean(axis=0)
+    c = cv2.cornerSubPix(img, c0, (3, 3), (-1, -1), crit)
+    return np.asarray(c, np.float64).reshape(4, 2).mean(axis=0)
 
 
 def test_rolling_shutter_shifts_a_moving_tag_by_its_rows_delay() -> None:
