@@ -10,16 +10,26 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
 from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
+from groundstation.mission.contracts import JobRunner
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
 from groundstation.planning.planner import HJPlanner, PlannerSettings
+
+if TYPE_CHECKING:
+    from calibration.floormap import FloorMap
+    from calibration.model import SignalModel
+    from groundstation.mission.brain import Brain, BrainSpec
+    from groundstation.planning.discovery import AdcModel, DiscoveryProblem
+    from groundstation.vision.testbed import Testbed
+    from groundstation.vision.tracker import TagTracker
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
 
@@ -50,9 +60,8 @@ class MissionSettings:
     discovery_h: float = 1.0
     """Grid of the Poisson problem the discovery strategies work on, cm."""
     target_clearance: float = 7.0
-    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation).
-    8 cm kept every target in the scorecard's pocket at or in front of its source, so the car
-    never measured beyond it and the source's depth stayed ambiguous with its strength."""
+    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation;
+    why not more: docs/mission.md, "Measurements behind the choices")."""
     controller: ControllerSettings = field(default_factory=lambda: ControllerSettings(
         speed=10.0, dwell=1.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)
@@ -60,25 +69,42 @@ class MissionSettings:
     """Mission time limit, s."""
     strength: float = 1.0
     """The source strength the strategies assume (the Bayesian mode estimates it)."""
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car's geometry (testbed.toml ``[car]``); :meth:`for_car` hands it to the planner
+    and the controller, the planner's turning radius and inflation reach discovery."""
+
+    def for_car(self, car: CarGeometry) -> MissionSettings:
+        """These settings for ``car``: planner and controller turn no tighter than the car can,
+        the planner keeps the car's inflation, the controller its minimum clearance, speed
+        limit and length; the executive places samples at its sensor offset."""
+        planner = dataclasses.replace(self.planner, rho=max(self.planner.rho, car.turning_radius),
+                                      inflation=car.inflation)
+        ctrl = dataclasses.replace(
+            self.controller, rho=max(self.controller.rho, car.turning_radius),
+            clearance_min=car.min_clearance, speed=min(self.controller.speed, car.speed_limit),
+            car_length=car.length)
+        return dataclasses.replace(self, planner=planner, controller=ctrl, car=car)
 
 
 @dataclass
 class Station:
+    """A mission's pieces, built from its files by :func:`build_station`."""
+
     arena: Arena
     executive: Executive
-    worker: Worker
+    worker: JobRunner
     planner: HJPlanner | None
-    model: Any
-    floormap: Any
-    tracker: Any
-    testbed: Any
+    model: SignalModel
+    floormap: FloorMap
+    tracker: TagTracker
+    testbed: Testbed
     settings: MissionSettings
 
     def close(self) -> None:
         self.worker.close()
 
 
-def adc_model_for(model: Any) -> Any:
+def adc_model_for(model: Any) -> AdcModel:
     """The sensor as the Bayesian mode sees it (:class:`groundstation.planning.discovery.AdcModel`):
     the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
     the ADC level where the working range ends. Built from the calibration file, never from
@@ -96,7 +122,7 @@ def adc_model_for(model: Any) -> Any:
 
 
 def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, planner: Any,
-                      start: tuple[float, float, float]) -> Any:
+                      start: tuple[float, float, float]) -> DiscoveryProblem:
     """The :class:`~groundstation.planning.discovery.DiscoveryProblem` of a mission: the Green's
     functions on the ``discovery_h`` grid, targets ``target_clearance`` from the walls, legs
     wherever the planner can drive (its inflation), the calibrated sensor (``model``, a
@@ -119,7 +145,7 @@ def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, plann
         travel_time=planner.travel_time(speed), adc_model=adc_model_for(model))
 
 
-def build_brain(spec: Any) -> Any:
+def build_brain(spec: BrainSpec) -> Brain:
     """The strategy and the planner (a :class:`~groundstation.mission.brain.Brain`) from a
     :class:`~groundstation.mission.brain.BrainSpec`: the same in this process and in the
     planning child process."""
@@ -178,16 +204,15 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     lens_path = camera_calibration if camera_calibration is not None \
         else testbed.camera.calibration
     tracker = TagTracker(testbed, None if lens_path is None else load_lens(lens_path))
-    settings = dataclasses.replace(settings, planner=dataclasses.replace(
-        settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
+    settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
-    worker: Any
-    planner: Any = None
+    worker: JobRunner
+    planner: HJPlanner | None = None
     if process_worker:
         worker = ProcessWorker(bspec)
     else:
         brain = build_brain(bspec)
-        planner = brain.planner
+        planner = hj_planner(brain)
         worker = Worker(brain=brain)
 
     def clearance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -195,7 +220,8 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
     ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
-                   max_time=settings.max_time, clearance=clearance)
+                   max_time=settings.max_time, clearance=clearance,
+                   sensor_offset=settings.car.sensor_offset)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 
@@ -203,3 +229,9 @@ def clearance_at_grid(arena: Arena, h: float) -> np.ndarray:
     from groundstation.planning.arena import clearance as clearance_grid
 
     return clearance_grid(arena, h)
+
+
+def hj_planner(brain: Brain) -> HJPlanner:
+    """The brain's planner, which :func:`build_brain` makes an :class:`HJPlanner`."""
+    assert isinstance(brain.planner, HJPlanner)
+    return brain.planner
