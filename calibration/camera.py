@@ -124,8 +124,6 @@ class Tracker:
                          tuple[int, int]] | None = None
         self.lens_path = None if lens is None else str(lens)
         if lens is not None:
-            from calibration.lens import load_lens
-
             self.lens = load_lens(lens)
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, geometry.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
@@ -179,6 +177,29 @@ class Tracker:
         x = c_xy[0] + fwd * math.cos(theta) - left * math.sin(theta)
         y = c_xy[1] + fwd * math.sin(theta) + left * math.cos(theta)
         return Fix(float(x), float(y), theta, t_ms)
+
+
+def load_lens(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(K (3, 3), D (n,), resolution) of a ``camera.toml``; errors name file and field."""
+    p = str(path)
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CalibrationError(f"cannot read: {exc.strerror or exc}", path=p) from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CalibrationError(f"invalid TOML: {exc}", path=p) from None
+    if doc.get("format") != 1:
+        raise CalibrationError("expected 1", path=p, field="format")
+    try:
+        K = np.asarray(doc["camera_matrix"], np.float64)
+        D = np.asarray(doc["dist_coeffs"], np.float64).ravel()
+        res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise CalibrationError(f"missing or malformed ({exc})", path=p) from None
+    if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
+        raise CalibrationError("camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+                               "numbers", path=p)
+    return K, D, res
 
 
 def patch_at(strip: Strip, x: float, y: float, margin: float = 1.5) -> Patch | None:

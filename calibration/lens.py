@@ -33,7 +33,12 @@ import numpy as np
 import tomli_w
 
 from calibration.atomic import write_text_atomic
+from calibration.camera import FrameGrabber, load_lens
 from calibration.errors import CalibrationError
+
+__all__ = ["BoardDetector", "BoardSpec", "BoardView", "FitResult", "ViewReport", "camera_toml",
+           "collect_views", "coverage_cells", "coverage_map", "fit_views", "load_board",
+           "load_lens", "save_camera_toml", "view_files", "write_board"]
 
 DEFAULT_TESTBED = Path(__file__).resolve().parents[1] / "config" / "testbed.toml"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -309,29 +314,6 @@ def save_camera_toml(path: str | Path, fit: FitResult, meta: dict[str, Any] | No
     write_text_atomic(path, camera_toml(fit, meta))
 
 
-def load_lens(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """(K (3, 3), D (n,), resolution) of a ``camera.toml``; errors name file and field."""
-    p = str(path)
-    try:
-        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CalibrationError(f"cannot read: {exc.strerror or exc}", path=p) from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CalibrationError(f"invalid TOML: {exc}", path=p) from None
-    if doc.get("format") != 1:
-        raise CalibrationError("expected 1", path=p, field="format")
-    try:
-        K = np.asarray(doc["camera_matrix"], np.float64)
-        D = np.asarray(doc["dist_coeffs"], np.float64).ravel()
-        res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise CalibrationError(f"missing or malformed ({exc})", path=p) from None
-    if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
-        raise CalibrationError("camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
-                               "numbers", path=p)
-    return K, D, res
-
-
 # ------------------------------------------------------------------------------- collect
 def collect_views(camera: str, spec: BoardSpec, out: str | Path, *, views: int = 20,
                   timeout_s: float = 300.0, still_px: float = 0.5,
@@ -342,8 +324,6 @@ def collect_views(camera: str, spec: BoardSpec, out: str | Path, *, views: int =
     :data:`MIN_CORNERS` corners and the same corners moved less than ``still_px`` (median)
     since the previous frame; it is kept when it covers a cell no kept view covers, or its
     centre is 8 % of the image width from every kept one's, or its size differs by 25 %."""
-    from calibration.camera import FrameGrabber
-
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     det = BoardDetector(spec)
