@@ -116,8 +116,15 @@ class Fix:
 class Tracker:
     """Finds the car's floor sensor in camera frames."""
 
-    def __init__(self, geometry: Geometry) -> None:
+    def __init__(self, geometry: Geometry, lens: str | Path | None = None) -> None:
+        """``lens``: a ``camera.toml`` (``calibrate camera fit``); marker corners are then
+        undistorted before the homography, and frames of another resolution are an error."""
         self.g = geometry
+        self.lens: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
+                         tuple[int, int]] | None = None
+        self.lens_path = None if lens is None else str(lens)
+        if lens is not None:
+            self.lens = load_lens(lens)
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, geometry.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
 
@@ -125,9 +132,20 @@ class Tracker:
         """The fix in ``frame`` (BGR or gray), or None when the tag or three corner markers
         are not all seen."""
         gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        if self.lens is not None and (gray.shape[1], gray.shape[0]) != self.lens[2]:
+            raise CalibrationError(
+                f"calibrated for {self.lens[2][0]}x{self.lens[2][1]} but the camera gives "
+                f"{gray.shape[1]}x{gray.shape[0]} frames", path=self.lens_path,
+                field="resolution")
         corners, ids, _ = self.detector.detectMarkers(gray)
         if ids is None:
             return None
+        if self.lens is not None:
+            K, D, _ = self.lens
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
+            corners = tuple(cv2.undistortPoints(np.asarray(c, np.float64).reshape(-1, 1, 2), K,
+                                                D, R=None, P=K, criteria=crit).reshape(1, 4, 2)
+                            for c in corners)
         img_pts: list[npt.NDArray[np.float64]] = []
         floor_pts: list[npt.NDArray[np.float64]] = []
         tag: npt.NDArray[np.float64] | None = None
@@ -159,6 +177,29 @@ class Tracker:
         x = c_xy[0] + fwd * math.cos(theta) - left * math.sin(theta)
         y = c_xy[1] + fwd * math.sin(theta) + left * math.cos(theta)
         return Fix(float(x), float(y), theta, t_ms)
+
+
+def load_lens(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(K (3, 3), D (n,), resolution) of a ``camera.toml``; errors name file and field."""
+    p = str(path)
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CalibrationError(f"cannot read: {exc.strerror or exc}", path=p) from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CalibrationError(f"invalid TOML: {exc}", path=p) from None
+    if doc.get("format") != 1:
+        raise CalibrationError("expected 1", path=p, field="format")
+    try:
+        K = np.asarray(doc["camera_matrix"], np.float64)
+        D = np.asarray(doc["dist_coeffs"], np.float64).ravel()
+        res = (int(doc["resolution"][0]), int(doc["resolution"][1]))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise CalibrationError(f"missing or malformed ({exc})", path=p) from None
+    if K.shape != (3, 3) or D.size not in (4, 5, 8, 12, 14):
+        raise CalibrationError("camera_matrix must be 3x3 and dist_coeffs 4, 5, 8, 12 or 14 "
+                               "numbers", path=p)
+    return K, D, res
 
 
 def patch_at(strip: Strip, x: float, y: float, margin: float = 1.5) -> Patch | None:

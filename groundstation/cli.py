@@ -17,6 +17,7 @@ COMMANDS = (
     "demo",
     "run",
     "stop",
+    "camera_latency",
     "sim",
     "plan",
     "arena",

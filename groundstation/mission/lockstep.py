@@ -31,6 +31,7 @@ from groundstation.clock import VirtualClock
 from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
+from groundstation.vision.sources import FrameStats
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
 
@@ -81,6 +82,18 @@ def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str
     return md
 
 
+def _adc_args(extra: list[str]) -> list[str]:
+    """The emulator options that change the car's ADC curve (``--adc-noise S``): the cached
+    calibration depends on them and on nothing else (not the camera's)."""
+    out = []
+    for i, a in enumerate(extra):
+        if a.startswith("--adc-noise"):
+            out.append(a)
+            if "=" not in a and i + 1 < len(extra):
+                out.append(extra[i + 1])
+    return out
+
+
 def _truth_travel(points: list[tuple[float, float]]) -> float:
     if len(points) < 2:
         return 0.0
@@ -95,7 +108,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              settings: MissionSettings | None = None, say: Callable[[str], None] = print,
              cache: str | Path | None = None, frame_every: int = 1,
              emulator_args: list[str] | None = None,
-             report: Reporter | None = None) -> dict[str, Any]:
+             report: Reporter | None = None,
+             camera_calibration: str | Path | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
@@ -129,7 +143,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         floor = render_floor(arena, source, strength, work_dir / "floor")
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=[
-            a for a in extra if a.startswith("--adc-noise") or a[:1].isdigit()], say=say)
+            a for a in _adc_args(extra)], say=say)
         clock = VirtualClock()
         if log_path is not None:
             from groundstation.io.log import LogWriter
@@ -140,7 +154,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                 testbed_path=testbed,
                                 start=(x0, y0, math.radians(th0)), settings=st_settings,
-                                say=say, log=log)
+                                say=say, log=log, camera_calibration=camera_calibration)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:
@@ -191,6 +205,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     k = 0
     t_prev = 0
     lost_frames = 0
+    frames = FrameStats(log)
     url = f"memory://lockstep-{id(station):x}-{next(_LOCKSTEP_IDS)}"
     car_end = open_transport(url, role="car")
     link = LinkSide(ex, url, clock, log=log)
@@ -218,12 +233,15 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
                 if st.jpeg:
                     img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
                     if img is not None:
-                        res = tracker.process(img, now)
+                        # the camera's stamp (capture time) when it sends one
+                        t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                        ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
+                        res = tracker.process(img, t_cap)
+                        if log is not None:
+                            log.log_track(res)      # /tracker/frame, and /pose if any
                         if res.pose is not None:
                             p = res.pose
                             ex.on_pose(p)
-                            if log is not None:
-                                log.log_pose(p)
                         else:
                             lost_frames += 1
                 if st.radio:
@@ -261,6 +279,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         "frames_rx": snap.frames,
         "frames_by_type": dict(snap.counts_by_type),
         "tracker_lost_frames": lost_frames,
+        "camera": frames.summary(),
         "virtual_s": t_prev / 1000.0,
         "hj_solves": hj_solves,
     })
