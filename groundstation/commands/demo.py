@@ -26,6 +26,9 @@ def register(sub: Any) -> None:
     p.add_argument("--speedup", type=float, default=1.0, metavar="K",
                    help="run the emulator and the ground station's clock K times real time")
     p.add_argument("--faults", metavar="F.toml", help="emulator fault profile")
+    from groundstation.commands.viewargs import add_view_args
+
+    add_view_args(p)
     p.set_defaults(run=run)
 
 
@@ -36,11 +39,14 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--speedup {args.speedup}: must be > 0")
     if args.faults is not None and not Path(args.faults).is_file():
         raise CliError(f"--faults {args.faults}: file not found")
+    from groundstation.commands.viewargs import view_options
+
+    view = view_options(args, PAPER_SOURCE)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = run_demo(out=out, link=args.link, algorithm=args.algorithm, seed=args.seed,
-                      speedup=args.speedup, faults=args.faults)
+                      speedup=args.speedup, faults=args.faults, view=view)
     est = result["estimate"]
     print(f"demo: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
           f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm, "
@@ -53,7 +59,7 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
              speedup: float = 1.0, faults: str | None = None, arena: Path = PAPER_ARENA,
              source: tuple[float, float] = PAPER_SOURCE,
              start: tuple[float, float, float] = PAPER_START,
-             say: Any = None) -> dict[str, Any]:
+             say: Any = None, view: Any = None) -> dict[str, Any]:
     """Render the floor, calibrate the emulated car (cached), start ``firmware-sim`` as its own
     process, run the mission over the link and the emulator's camera stream, write the report."""
     from groundstation.mission.emucal import emulator_calibration
@@ -92,7 +98,7 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
                 link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena, floor=floor,
                 calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
                 log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
-                say=say, speedup=speedup, metadata=md, return_state=True)
+                say=say, speedup=speedup, metadata=md, return_state=True, view=view)
         finally:
             emu.stop()
     est = summary["estimate"]

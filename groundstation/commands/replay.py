@@ -15,6 +15,10 @@ def register(sub: Any) -> None:
     p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"])
     p.add_argument("--out", default=None, help="folder for the redrawn figures")
     p.add_argument("--json", action="store_true", help="print the replay's summary as JSON")
+    p.add_argument("--view", type=int, nargs="?", const=0, default=None, metavar="PORT",
+                   help="instead of re-running: play the log in the live view's page on "
+                        "http://127.0.0.1:PORT/ with a time slider (default 0: a free port; "
+                        "the URL is printed; Ctrl-C ends)")
     p.set_defaults(run=run)
 
 
@@ -25,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not Path(args.log).is_file():
         raise CliError(f"{args.log}: file not found")
+    if args.view is not None:
+        return _serve(args)
     out = args.out or str(Path(args.log).with_suffix("")) + "-replay"
     try:
         summary = replay(args.log, algorithm=args.algorithm, out=out,
@@ -39,4 +45,30 @@ def run(args: argparse.Namespace) -> int:
         print(f"replay: estimate ({est[0]:.2f}, {est[1]:.2f}) cm"
               + (f", error {err:.2f} cm" if err is not None else "")
               + f", {summary['stops']} stops; figures in {out}/")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from groundstation.cli import CliError
+    from groundstation.view.replay import serve_replay
+
+    if not 0 <= args.view <= 65535:
+        raise CliError(f"--view {args.view}: a TCP port is 0..65535")
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    old_int = signal.signal(signal.SIGINT, _stop)
+    try:
+        serve_replay(args.log, args.view, stop=stop, say=lambda s: print(s, flush=True))
+    except OSError as exc:
+        raise CliError(f"--view {args.view}: {exc.strerror or exc}") from None
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
     return 0

@@ -28,6 +28,9 @@ def register(sub: Any) -> None:
                    help="expected start pose (the Bayesian prior's centre; default: the "
                         "arena's centre)")
     p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
+    from groundstation.commands.viewargs import add_view_args
+
+    add_view_args(p)
     p.set_defaults(run=run)
 
 
@@ -67,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
+    from groundstation.commands.viewargs import view_options
+
+    view = view_options(args)
     from groundstation.arena import ArenaError
     from groundstation.mission.realtime import run_mission
 
@@ -83,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             calibration=args.calibration, testbed=testbed,
             settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
-            say=lambda s: print(s, flush=True))
+            say=lambda s: print(s, flush=True), view=view)
     except (InputError, ArenaError, ValueError) as exc:
         raise CliError(str(exc).splitlines()[0]) from None
     finally:

@@ -165,6 +165,11 @@ class Executive:
         self.pose_latency = 0.0
         self._clearance_done = 0      # poses of record.path whose clearance is counted
         self._adc_table: tuple[list[float], list[float], list[bool]] | None = None
+        #: the operator's stop (the live view's Stop button): speed 0, no samples used, the
+        #: phase machine waits; the time it lasts does not count against ``max_time``
+        self.paused = False
+        self._paused_since: float | None = None
+        self._paused_total = 0.0
 
     # ------------------------------------------------------------------------ inputs
     def on_pose(self, pose: Pose) -> None:
@@ -185,9 +190,34 @@ class Executive:
         c = self.clearance(np.array([p[1] for p in todo]), np.array([p[2] for p in todo]))
         self.record.min_clearance = min(self.record.min_clearance, float(np.min(c)))
 
+    def set_paused(self, now: float, paused: bool) -> None:
+        """The operator's stop (True) or resume (False) at ``now``: while paused, :meth:`tick`
+        returns (0, 0) and handles only the worker's results, and samples are not used (the
+        car stands where the operator stopped it, not where the mission meant to measure)."""
+        if paused == self.paused:
+            return
+        self.paused = paused
+        if paused:
+            self._paused_since = now
+            self.record.holds.append((now, "operator"))
+            self._say(now, "stopped by the operator: holding the car")
+        else:
+            if self._paused_since is not None:
+                self._paused_total += now - self._paused_since
+            self._paused_since = None
+            self._say(now, "resumed by the operator")
+        if self.log is not None:
+            self.log.log_text("operator stop" if paused else "operator resume",
+                              level="warning" if paused else "info")
+
+    @property
+    def hold(self) -> str:
+        """The controller's current hold reason ("" when driving), or "operator"."""
+        return "operator" if self.paused else self._last_hold
+
     def on_adc(self, t: float, adcs: list[int] | tuple[int, ...], dt: float) -> None:
         """ADC samples ``adcs`` taken at ``t, t + dt, ...`` (ground clock, s)."""
-        if not adcs:
+        if not adcs or self.paused:
             return
         us, sigmas, sats = self._calibrated(adcs)
         for i, adc in enumerate(adcs):
@@ -436,8 +466,12 @@ class Executive:
             self._handle(now, r)
         if self.finished:
             return (0.0, 0.0)
-        if now - self.t0 > self.max_time:
+        paused_s = self._paused_total + (0.0 if self._paused_since is None
+                                         else now - self._paused_since)
+        if now - self.t0 - paused_s > self.max_time:
             self._fail(now, f"mission time limit {self.max_time:.0f} s reached")
+            return (0.0, 0.0)
+        if self.paused:
             return (0.0, 0.0)
         pose = self.poses.latest
         if self.phase == "wait-pose":

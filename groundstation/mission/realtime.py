@@ -70,10 +70,35 @@ class RealtimeOptions:
     stream: ~45 ms (pose stamps vs. the truth log)."""
 
 
+class _Controls:
+    """The live view's Stop / Resume (:class:`groundstation.view.MissionControls`): the
+    buttons only set a flag (from the page server's thread); the control loop applies it at
+    its next iteration (within ~20 ms): :meth:`Executive.set_paused` and a speed-0 command at
+    once, then speed-0 commands every period while paused."""
+
+    def __init__(self) -> None:
+        self._paused = threading.Event()
+        self.changed = threading.Event()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
+    def stop(self) -> None:
+        self._paused.set()
+        self.changed.set()
+
+    def resume(self) -> None:
+        self._paused.clear()
+        self.changed.set()
+
+
 class _Camera(threading.Thread):
-    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0) -> None:
+    def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0,
+                 view: Any = None) -> None:
         super().__init__(name="camera", daemon=True)
         self.nice = nice
+        self.view = view
         self.source = source
         self.tracker = tracker
         self.out = out
@@ -96,6 +121,8 @@ class _Camera(threading.Thread):
             t0 = time.perf_counter()
             res = self.tracker.process(f.image, f.t)
             self.track_s.append(time.perf_counter() - t0)
+            if self.view is not None:     # the frame and what the tracker made of it
+                self.view.publish("camera", (f.image, res))
             if res.pose is not None:
                 self.out.put(res.pose)
             else:
@@ -108,8 +135,13 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 start: tuple[float, float, float] | None = None,
                 say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
-                metadata: dict[str, str] | None = None, return_state: bool = False) -> Any:
+                metadata: dict[str, str] | None = None, return_state: bool = False,
+                view: Any = None) -> Any:
     """Run the mission in real time; returns the summary dict.
+
+    ``view`` (a :class:`groundstation.view.ViewOptions`, or None for none) serves the live
+    view (page and/or Foxglove server); with a log, the view's Foxglove channels (``/scene``,
+    ``/posterior``, ``/camera``, ...) are written to it either way.
 
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
     then runs that many times the wall clock too (a :class:`VirtualClock` with that rate), so
@@ -140,10 +172,24 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     log = LogWriter(log_path, clock, background_flush=True, metadata=md,
                     background_write=True, writer_nice=options.writer_nice) \
         if log_path is not None else None
+    live: Any = None
+    controls = _Controls()
+    say_out = say
+
+    def say_and_show(line: str) -> None:
+        say_out(line)
+        if live is not None:
+            live.publisher.publish("log", ("info", line))
+
+    if view is not None or log is not None:
+        say = say_and_show
     station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                             testbed_path=testbed, start=start, settings=settings, say=say,
                             log=log, process_worker=options.process_worker)
     ex = station.executive
+    if view is not None or log is not None:
+        live = _start_view(view, clock, station, settings, testbed, log, say_out)
+        live.publisher.set_controls(controls)
     got_adc = [False]
     rx_t: list[float] = []
     latency: list[float] = []
@@ -169,7 +215,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     assert lm is not None
     source = open_source(camera_url, clock)
     poses: queue.Queue[Any] = queue.Queue()
-    cam = _Camera(source, station.tracker, poses, nice=options.camera_nice)
+    cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
+                  view=None if live is None else live.publisher)
     cam.start()
 
     def send(k: float, v: float) -> bool:
@@ -181,11 +228,17 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     t_start = clock.monotonic()
     next_cmd = t_start
     next_stats = t_start
+    next_view = t_start
+    view_period = 0.1 * speedup
     try:
         while not ex.finished:
             if stop_event is not None and stop_event.is_set():
                 ex._fail(clock.monotonic(), "stopped by the operator")
                 break
+            if controls.changed.is_set():       # the page's Stop / Resume
+                controls.changed.clear()
+                ex.set_paused(clock.monotonic(), controls.paused)
+                next_cmd = clock.monotonic()    # the speed-0 command goes out now
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
             while True:
@@ -207,6 +260,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     rx_t.clear()
                 got_adc[0] = False
                 next_cmd = now + options.period_s
+                if live is not None and now >= next_view:   # after the command: off its path
+                    next_view = now + view_period
+                    live.publisher.publish("mission", _snapshot(ex, lm, now))
             if now >= next_stats:
                 next_stats = now + options.stats_every_s
                 ex.catch_up()     # once a second, vectorized, after a command went out
@@ -232,6 +288,10 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             s = ex.summary()
         station.close()
         sys.setswitchinterval(old_switch)
+        if live is not None:
+            with contextlib.suppress(Exception):
+                live.publisher.publish("mission", _snapshot(ex, None, clock.monotonic(), snap))
+            live.close()
         if log is not None:
             log.log_link_stats(snap)
             with contextlib.suppress(Exception):
@@ -254,8 +314,40 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         "wall_s": clock.monotonic() - t_start,
         "holds_detail": [(round(t - (ex.t0 or 0.0), 2), h) for t, h in ex.record.holds],
     })
+    if live is not None:
+        s["view"] = {"url": live.url, "hub_steps": live.hub.steps,
+                     "hub_step_ms_max": 1000.0 * live.hub.step_s_max,
+                     "hub_errors": live.hub.errors}
     if not math.isfinite(s.get("travel_s", 0.0)):
         s["travel_s"] = None
     if return_state:
         return s, ex.record, station
     return s
+
+
+def _snapshot(ex: Any, lm: Any, now: float, link: Any = None) -> Any:
+    """What the live view gets of the mission (references to its append-only records)."""
+    from groundstation.view import MissionSnapshot
+
+    rec = ex.record
+    return MissionSnapshot(
+        t=now, t0=ex.t0, phase=ex.phase, hold=ex.hold, paused=ex.paused, error=ex.error,
+        path=rec.path, samples=rec.samples, planned=rec.planned, targets=rec.targets,
+        stops=rec.stops, estimate=ex.last_estimate,
+        link=link if lm is None else lm.snapshot())
+
+
+def _start_view(view: Any, clock: Any, station: Any, settings: MissionSettings,
+                testbed: str | Path, log: Any, say: Callable[[str], None]) -> Any:
+    import tomllib
+
+    from groundstation.view import LiveView, ViewConfig
+
+    car: dict[str, Any] = {}
+    with contextlib.suppress(OSError, tomllib.TOMLDecodeError):
+        car = tomllib.loads(Path(testbed).read_text()).get("car", {})
+    cfg = ViewConfig(arena=station.arena, car_length=float(car.get("length", 7.0)),
+                     car_width=2.0 * float(car.get("half_width", 1.9)),
+                     algorithm=settings.algorithm, h=settings.discovery_h,
+                     source=None if view is None else view.source)
+    return LiveView(view, clock, cfg, log=log, tracker=station.tracker, say=say)
