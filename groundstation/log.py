@@ -56,6 +56,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from groundstation.clock import Clock, RealClock
+from groundstation.view import schemas as _fx
 
 __all__ = [
     "FOXGLOVE_LOG_SCHEMA",
@@ -73,50 +74,10 @@ __all__ = [
 #: ``frame_id`` of the floor frame (origin at the floor's lower-left corner, z up).
 FLOOR_FRAME = "floor"
 
-_TIME = {
-    "type": "object",
-    "title": "time",
-    "properties": {
-        "sec": {"type": "integer", "minimum": 0},
-        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-    },
-}
-_VEC3 = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("x", "y", "z")},
-}
-_QUAT = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in ("x", "y", "z", "w")},
-}
-
-#: JSON schema of Foxglove's ``foxglove.PoseInFrame`` (what the 3D panel draws).
-POSE_IN_FRAME_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.PoseInFrame",
-    "description": "A timestamped pose for an object or reference frame in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "pose": {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}},
-    },
-}
-
-#: JSON schema of Foxglove's ``foxglove.Log`` (what the Log panel lists).
-FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Log",
-    "description": "A log message",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, "
-                  "4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0},
-    },
-}
+#: Foxglove's ``foxglove.PoseInFrame`` and ``foxglove.Log``: the same JSON schemas as the live
+#: view's channels (:mod:`groundstation.view.schemas`), so live and recorded views match.
+POSE_IN_FRAME_SCHEMA: dict[str, Any] = _fx.POSE_IN_FRAME_SCHEMA
+FOXGLOVE_LOG_SCHEMA: dict[str, Any] = _fx.LOG_SCHEMA
 
 POSE_SCHEMA: dict[str, Any] = {
     "title": "groundstation.Pose",

@@ -64,36 +64,40 @@ function ramp(v) {   // v in [0, 1] -> [r, g, b]
   const x = Math.max(0, Math.min(1, v)) * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(x)), f = x - i;
   return stops[i].map((c, k) => Math.round(c + f * (stops[i + 1][k] - c)));
 }
+let gridLev = null;
 function drawGrid(g) {
-  const nx = g.column_count, stride = g.cell_stride, bytes = b64bytes(g.data);
-  const ny = Math.floor(bytes.length / g.row_stride);
-  if (!nx || !ny) return;
-  const dv = new DataView(bytes.buffer);
+  const nx = g.column_count, stride = g.cell_stride;
   const key = g.data.length + ":" + g.timestamp.sec + ":" + g.timestamp.nsec;
   const hcm = g.cell_size.x * 100, ox = g.pose.position.x * 100, oy = g.pose.position.y * 100;
-  const lev = new Uint8Array(nx * ny);
-  if (key !== gridKey) {
+  if (key !== gridKey) {   // decode once per new grid: colours and the level of every cell
+    const bytes = b64bytes(g.data), ny = Math.floor(bytes.length / g.row_stride);
+    if (!nx || !ny) return;
+    const dv = new DataView(bytes.buffer);
     gridKey = key;
     gridCanvas = document.createElement("canvas"); gridCanvas.width = nx; gridCanvas.height = ny;
     const c = gridCanvas.getContext("2d"), img = c.createImageData(nx, ny);
+    const lev = new Uint8Array(nx * ny);
     let cells = 0;
     for (let i = 0; i < ny; i++) for (let j = 0; j < nx; j++) {
       const off = i * g.row_stride + j * stride, v = dv.getFloat32(off, true);
+      lev[i * nx + j] = dv.getUint8(off + 4);
       const k = ((ny - 1 - i) * nx + j) * 4, rgb = ramp(Math.sqrt(v));
       img.data[k] = rgb[0]; img.data[k + 1] = rgb[1]; img.data[k + 2] = rgb[2];
       img.data[k + 3] = v > 1e-4 ? Math.round(40 + 190 * Math.sqrt(v)) : 0;
       if (v > 1e-4) cells++;
     }
     c.putImageData(img, 0, 0);
+    gridLev = { lev, nx, ny };
     viewState.posteriorCells = cells;
   }
+  if (!gridLev) return;
+  const { lev, ny } = gridLev;
   fctx.save(); fctx.imageSmoothingEnabled = false;
   fctx.drawImage(gridCanvas, X(ox), Y(oy + ny * hcm), nx * hcm * SC, ny * hcm * SC);
   fctx.restore();
-  for (let i = 0; i < ny; i++) for (let j = 0; j < nx; j++) lev[i * nx + j] = dv.getUint8(i * g.row_stride + j * stride + 4);
   const colors = ["", "#ff3b7f", "#ffffff", "#ffd400"];
   fctx.lineWidth = 1.5;
-  for (let L = 1; L <= 3; L++) {
+  for (let L = 1; L <= 3; L++) {   // the outline of each level set: edges between cells in and out
     fctx.beginPath(); let any = false;
     for (let i = 0; i < ny; i++) for (let j = 0; j < nx; j++) {
       const inside = lev[i * nx + j] >= L;
