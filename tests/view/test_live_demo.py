@@ -277,11 +277,11 @@ def test_replay_view_plays_the_log_with_a_time_slider(demo_run: DemoRun) -> None
             page.goto(url)
             page.wait_for_function("() => viewState.connected && viewState.mode === 'replay'",
                                    timeout=60_000)
+            page.wait_for_function("() => viewState.rendered > 0", timeout=30_000)
             end = page.evaluate("[viewState.phase, viewState.carPx, viewState.stops]")
-            page.fill("#slider", "150")
-            page.dispatch_event("#slider", "input")
-            page.wait_for_function("n => viewState.rendered > n", arg=page.evaluate(
-                "viewState.rendered"), timeout=30_000)
+            n = page.evaluate("viewState.rendered")
+            page.fill("#slider", "150")          # fires the slider's input event
+            page.wait_for_function("n => viewState.rendered > n", arg=n, timeout=30_000)
             early = page.evaluate("[viewState.phase, viewState.carPx, viewState.stops]")
             assert page.is_disabled("#stop")          # a replay cannot move the car
             browser.close()

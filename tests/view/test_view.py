@@ -435,3 +435,19 @@ def test_foxglove_client_receives_pose_scene_and_grid_that_validate() -> None:
     assert {"/pose", "/scene", "/posterior"} <= seen
     for topic, _, msg in got:
         validator(json.loads(channels[topic]["schema"])).validate(msg)
+
+
+def test_bad_view_port_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "groundstation"
+    r = subprocess.run([str(exe), "demo", "--out", str(tmp_path / "o"), "--view", "70000"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("groundstation demo: error: --view 70000: a TCP port is "
+                                "0..65535")
+    assert not (tmp_path / "o").exists()        # nothing started, nothing written
+    r = subprocess.run([str(exe), "replay", str(tmp_path / "none.mcap"), "--view"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "file not found" in r.stderr and r.stderr.count("\n") == 1
