@@ -58,10 +58,10 @@ class _PageReader(threading.Thread):
 
 
 def _view_missions(work: Path, prep: Any) -> list[str]:
-    from groundstation.mission.emuproc import EmulatorProcess
+    from groundstation.mission.lockstep import DEFAULT_TESTBED
     from groundstation.mission.realtime import run_mission
-    from groundstation.mission.sim import DEFAULT_TESTBED
     from groundstation.mission.station import MissionSettings
+    from groundstation.sim.emuproc import EmulatorProcess
     from groundstation.view import ViewOptions
     from tests.e2e.harness import ARENA, START, emulator_args
 
@@ -118,10 +118,10 @@ def _view_missions(work: Path, prep: Any) -> list[str]:
 
 
 def run() -> str:
-    from groundstation.mission.emuproc import EmulatorProcess
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, simulate
     from groundstation.mission.realtime import run_mission
-    from groundstation.mission.sim import DEFAULT_TESTBED, simulate
     from groundstation.mission.station import MissionSettings
+    from groundstation.sim.emuproc import EmulatorProcess
     from tests.e2e.harness import ARENA, SOURCE, START, emulator_args, prepare
 
     rows: list[str] = []

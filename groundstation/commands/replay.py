@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -23,20 +24,18 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
+    from groundstation.eval.report import jsonable, write_mission_report
     from groundstation.mission.replay import replay
-    from groundstation.report import jsonable
 
     if not Path(args.log).is_file():
         raise CliError(f"{args.log}: file not found")
     if args.view is not None:
         return _serve(args)
     out = args.out or str(Path(args.log).with_suffix("")) + "-replay"
-    try:
-        summary = replay(args.log, algorithm=args.algorithm, out=out,
-                         say=(lambda s: None) if args.json else print)
-    except ValueError as exc:
-        raise CliError(str(exc).splitlines()[0]) from None
+    summary = replay(args.log, algorithm=args.algorithm,
+                     report=functools.partial(write_mission_report, out),
+                     say=(lambda s: None) if args.json else print)
     if args.json:
         print(json.dumps(jsonable(summary), indent=2))
     else:
@@ -52,7 +51,7 @@ def _serve(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
     from groundstation.view.replay import serve_replay
 
     if not 0 <= args.view <= 65535:

@@ -19,7 +19,7 @@ def add_view_args(p: argparse.ArgumentParser) -> None:
 
 def view_options(args: argparse.Namespace, source: tuple[float, float] | None = None) -> Any:
     """The :class:`groundstation.view.ViewOptions` the flags ask for (None: no view)."""
-    from groundstation.cli import CliError
+    from groundstation.errors import UsageError as CliError
     from groundstation.view import ViewOptions
 
     for flag, port in (("--view", args.view), ("--foxglove", args.foxglove)):

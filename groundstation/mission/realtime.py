@@ -36,9 +36,11 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.clock import RealClock, VirtualClock
-from groundstation.controller import Pose
+from groundstation.geometry import Pose
+from groundstation.io.link import SessionRefused
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
+from protocol.messages import Mode
 
 __all__ = ["RealtimeOptions", "run_mission"]
 
@@ -73,22 +75,27 @@ class RealtimeOptions:
 class _Controls:
     """The live view's Stop / Resume (:class:`groundstation.view.MissionControls`): the
     buttons only set a flag (from the page server's thread); the control loop applies it at
-    its next iteration (within ~20 ms): :meth:`Executive.set_paused` and a speed-0 command at
-    once, then speed-0 commands every period while paused."""
+    its next iteration (within ~20 ms): :meth:`Executive.set_paused`, a speed-0 command and the
+    car's e-stop latch (``Estop`` engage, firmware v2) at once, speed-0 commands every period
+    while stopped; Resume releases the latch (``Estop`` release) and the mission's next
+    command, a newer id, drives again."""
 
     def __init__(self) -> None:
         self._paused = threading.Event()
         self.changed = threading.Event()
+        self.used = False       # pressed at least once: the e-stop latch is managed from then
 
     @property
     def paused(self) -> bool:
         return self._paused.is_set()
 
     def stop(self) -> None:
+        self.used = True
         self._paused.set()
         self.changed.set()
 
     def resume(self) -> None:
+        self.used = True
         self._paused.clear()
         self.changed.set()
 
@@ -148,8 +155,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     speeds, timeouts and dwell times keep their meaning."""
     import sys
 
-    from groundstation.link import LinkSettings
-    from groundstation.log import LogWriter
+    from groundstation.io.link import LinkSettings
+    from groundstation.io.log import LogWriter
     from groundstation.vision.sources import open_source
 
     # The control loop shares the interpreter with the camera and planning threads: a short
@@ -158,7 +165,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
-    from groundstation.mission.sim import mission_metadata
+    from groundstation.mission.lockstep import mission_metadata
 
     # the files' texts, so that ``groundstation replay`` can rebuild the ground station from
     # the log alone (start in degrees, as on the command line)
@@ -229,6 +236,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     next_cmd = t_start
     next_stats = t_start
     next_view = t_start
+    next_estop = t_start
     view_period = 0.1 * speedup
     try:
         while not ex.finished:
@@ -239,14 +247,28 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 controls.changed.clear()
                 ex.set_paused(clock.monotonic(), controls.paused)
                 next_cmd = clock.monotonic()    # the speed-0 command goes out now
+                next_estop = clock.monotonic()  # and the car's e-stop latch at once
+            if controls.used and clock.monotonic() >= next_estop:
+                # the car's own latch (firmware v2's Estop): engaged while stopped, released
+                # on Resume; sent again every 0.25 s until the car's Status agrees
+                st = side.status
+                latched = st is not None and st.mode is Mode.ESTOP
+                if latched != controls.paused:
+                    lm.estop(controls.paused)
+                    next_estop = clock.monotonic() + 0.25 * speedup
+                else:
+                    next_estop = clock.monotonic() + 0.05 * speedup
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
+            if lm.refusal is not None:         # another ground station owns the car
+                ex._fail(clock.monotonic(), lm.refusal)
+                raise SessionRefused(lm.refusal)
             while True:
                 try:
                     p = poses.get_nowait()
                 except queue.Empty:
                     break
-                ex.on_pose(Pose(p.x, p.y, p.theta, p.t - cam_latency))
+                ex.on_pose(Pose(x=p.x, y=p.y, theta=p.theta, t=p.t - cam_latency))
                 if log is not None:
                     log.log_pose(p)
             now = clock.monotonic()

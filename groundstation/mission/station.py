@@ -14,17 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.arena import Arena, clearance_at, free_mask, load_arena
-from groundstation.controller import Controller, ControllerSettings
+from groundstation.control.controller import Controller, ControllerSettings
+from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
 from groundstation.mission.executive import Executive
-from groundstation.mission.planner import HJPlanner, PlannerSettings
 from groundstation.mission.worker import Worker
+from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
+from groundstation.planning.planner import HJPlanner, PlannerSettings
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
-
-
-class InputError(ValueError):
-    """Bad user input: one line naming the file or flag."""
 
 
 def parse_xy(text: str, flag: str) -> tuple[float, float]:
@@ -63,6 +61,21 @@ class MissionSettings:
     """Mission time limit, s."""
     strength: float = 1.0
     """The source strength the strategies assume (the Bayesian mode estimates it)."""
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car's geometry (testbed.toml ``[car]``); :meth:`for_car` hands it to the planner
+    and the controller, the planner's turning radius and inflation reach discovery."""
+
+    def for_car(self, car: CarGeometry) -> MissionSettings:
+        """These settings for ``car``: planner and controller turn no tighter than the car can,
+        the planner keeps the car's inflation, the controller its minimum clearance, speed
+        limit and length; the executive places samples at its sensor offset."""
+        planner = dataclasses.replace(self.planner, rho=max(self.planner.rho, car.turning_radius),
+                                      inflation=car.inflation)
+        ctrl = dataclasses.replace(
+            self.controller, rho=max(self.controller.rho, car.turning_radius),
+            clearance_min=car.min_clearance, speed=min(self.controller.speed, car.speed_limit),
+            car_length=car.length)
+        return dataclasses.replace(self, planner=planner, controller=ctrl, car=car)
 
 
 @dataclass
@@ -82,11 +95,11 @@ class Station:
 
 
 def adc_model_for(model: Any) -> Any:
-    """The sensor as the Bayesian mode sees it (:class:`groundstation.discovery.AdcModel`):
+    """The sensor as the Bayesian mode sees it (:class:`groundstation.planning.discovery.AdcModel`):
     the floor's u -> gray map composed with this car's calibration curve, its ADC noise and
     the ADC level where the working range ends. Built from the calibration file, never from
     the emulator's hidden curve."""
-    from groundstation.discovery import AdcModel
+    from groundstation.planning.discovery import AdcModel
 
     cal, fmap = model.calibration, model.floormap
 
@@ -100,12 +113,12 @@ def adc_model_for(model: Any) -> Any:
 
 def discovery_problem(arena: Arena, settings: MissionSettings, model: Any, planner: Any,
                       start: tuple[float, float, float]) -> Any:
-    """The :class:`~groundstation.discovery.DiscoveryProblem` of a mission: the Green's
+    """The :class:`~groundstation.planning.discovery.DiscoveryProblem` of a mission: the Green's
     functions on the ``discovery_h`` grid, targets ``target_clearance`` from the walls, legs
     wherever the planner can drive (its inflation), the calibrated sensor (``model``, a
     :class:`calibration.model.SignalModel`) and the planner's travel times."""
-    from groundstation.discovery import DiscoveryProblem
-    from groundstation.poisson import PoissonSolver
+    from groundstation.planning.discovery import DiscoveryProblem
+    from groundstation.planning.poisson import PoissonSolver
 
     h = settings.discovery_h
     free = free_mask(arena, h)
@@ -129,14 +142,14 @@ def build_brain(spec: Any) -> Any:
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.discovery import (
+    from groundstation.mission.brain import Brain
+    from groundstation.planning.discovery import (
         BayesSettings,
         GradientSettings,
         ReciprocitySettings,
         make_strategy,
     )
-    from groundstation.hj import warm_up
-    from groundstation.mission.brain import Brain
+    from groundstation.planning.hj import warm_up
 
     warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
     settings: MissionSettings = spec.settings
@@ -164,7 +177,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.controller import ClearanceMap
+    from groundstation.geometry import ClearanceMap
     from groundstation.mission.brain import BrainSpec, ProcessWorker
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
@@ -174,8 +187,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     model = SignalModel(load_calibration(cal_path), spec.map)
     testbed = load_testbed(testbed_path)
     tracker = TagTracker(testbed)
-    settings = dataclasses.replace(settings, planner=dataclasses.replace(
-        settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
+    settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
     worker: Any
     planner: Any = None
@@ -190,13 +202,13 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
         return clearance_at(arena, np.stack([np.ravel(x), np.ravel(y)], axis=1))
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
-    ex = Executive(controller=ctrl, strategy=None, planner=None, model=model,
-                   worker=worker, say=say, log=log, max_time=settings.max_time,
-                   clearance=clearance)
+    ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
+                   max_time=settings.max_time, clearance=clearance,
+                   sensor_offset=settings.car.sensor_offset)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 
 def clearance_at_grid(arena: Arena, h: float) -> np.ndarray:
-    from groundstation.arena import clearance as clearance_grid
+    from groundstation.planning.arena import clearance as clearance_grid
 
     return clearance_grid(arena, h)

@@ -37,7 +37,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from groundstation.view import schemas as fx
+from groundstation.io import schemas as fx
 from groundstation.view.publisher import MissionSnapshot, ViewConfig, ViewPublisher
 
 __all__ = ["CHANNEL_SCHEMAS", "LogSink", "Sink", "ViewHub"]

@@ -49,7 +49,7 @@ class MissionControls(Protocol):
 
 @dataclass(frozen=True)
 class ViewConfig:
-    """What does not change during a mission: the arena (``groundstation.arena.Arena``,
+    """What does not change during a mission: the arena (``groundstation.planning.arena.Arena``,
     without its source), the car's footprint (cm), the algorithm, the discovery grid's
     spacing (cm), the true source when known (demo; ``None`` on a real testbed), the mode
     (``"live"`` or ``"replay"``)."""

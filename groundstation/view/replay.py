@@ -6,7 +6,7 @@ The page gets the log's view channels (the same Foxglove messages it gets live: 
 in time order from ``/api/log`` and folds them up to the slider's time, so a replayed page
 looks like the live one did then. Logs written before the view existed have only ``/pose``
 and ``/log``: the page then shows the car and the messages. Truncated logs are read as far as
-they go (:func:`groundstation.log.read_log`).
+they go (:func:`groundstation.io.log.read_log`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ VIEW_TOPICS = ("/pose", "/scene", "/posterior", "/camera", "/mission/state", "/s
 
 def log_messages(path: str | Path) -> list[list[Any]]:
     """The view channels of a log: ``[[topic, log_time_ns, message], ...]`` in time order."""
-    from groundstation.log import read_log
+    from groundstation.io.log import read_log
 
     contents = read_log(path, topics=list(VIEW_TOPICS))
     out = [[r.topic, int(r.log_time_ns), r.data] for r in contents.records]

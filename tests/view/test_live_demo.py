@@ -26,7 +26,7 @@ from typing import Any
 import jsonschema
 import pytest
 
-from groundstation.log import read_log
+from groundstation.io.log import read_log
 from groundstation.view.hub import CHANNEL_SCHEMAS
 from tests.view.fgclient import collect
 
@@ -224,7 +224,10 @@ def test_stop_button_holds_the_emulated_car_and_resume_finishes(demo_run: DemoRu
     ys = [r["y"] for r in at_rest]
     assert max(xs) - min(xs) < 1e-3 and max(ys) - min(ys) < 1e-3
     cmds = [r for r in truth if r["type"] == "command" and t0 <= r["t_ms"] <= t1]
-    assert cmds and all(c["speed"] == 0.0 for c in cmds)
+    assert all(c["speed"] == 0.0 for c in cmds)   # latched: nothing drives (none executed)
+    modes = [(r["t_ms"], r["mode"]) for r in truth if r["type"] == "mode"]
+    assert any(m == "ESTOP" and t <= t1 for t, m in modes)     # the car latched its e-stop
+    assert any(m != "ESTOP" and t > t1 for t, m in modes)      # and released it on Resume
     after = [r for r in truth if r["type"] == "adc" and r["t_ms"] > demo_run.resumed_ms]
     moved = max(math.hypot(r["x"] - xs[-1], r["y"] - ys[-1]) for r in after)
     assert moved > 5.0                             # it drove again after Resume

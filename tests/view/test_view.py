@@ -17,12 +17,12 @@ import jsonschema
 import numpy as np
 import pytest
 
-from groundstation.arena import load_arena
 from groundstation.clock import RealClock
-from groundstation.discovery.api import Estimate
-from groundstation.log import LogWriter, read_log
+from groundstation.io import schemas as fx
+from groundstation.io.log import LogWriter, read_log
+from groundstation.planning.arena import load_arena
+from groundstation.planning.discovery.api import Estimate
 from groundstation.view import MissionSnapshot, ViewConfig, ViewPublisher
-from groundstation.view import schemas as fx
 from groundstation.view.hub import CHANNEL_SCHEMAS, LogSink, ViewHub
 from groundstation.view.web import WebSink, static_file
 from tests.view.fgclient import collect
