@@ -30,7 +30,8 @@ from groundstation.io.log import read_log
 from groundstation.view.hub import CHANNEL_SCHEMAS
 from tests.view.fgclient import collect
 
-pytestmark = pytest.mark.slow
+# the module fixture runs a whole demo (~3 min on a quiet 2-core machine; bounded for a busy one)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
 
 GS = Path(sys.executable).parent / "groundstation"
 
@@ -166,9 +167,9 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRun]:
             resumed = int(truth_now(emu_base)["t_ms"])
             # 4. Resume lets the mission finish
             page.wait_for_function("() => viewState.phase === 'done' || viewState.ended",
-                                   timeout=240_000)
+                                   timeout=600_000)
             updates = int(page.evaluate("viewState.updates"))
-            rc = proc.wait(timeout=240)
+            rc = proc.wait(timeout=300)
             lines.thread.join(10)
             browser.close()
         fg_thread.join(30)
