@@ -367,7 +367,14 @@ def test_a_slow_page_loses_batches_then_gets_the_whole_state_again() -> None:
         for k in range(40):
             web.send([("/scene", k, {"k": k, "pad": big}, True)])
         assert web._clients[0].dropped > 0
-        web.send([("/mission/state", 99, {"phase": "dwell"}, True)])
+        done = threading.Event()
+
+        def hub() -> None:          # the hub's next batches (it sends one every 0.1 s)
+            while not done.wait(0.05):
+                web.send([("/mission/state", 99, {"phase": "dwell"}, True)])
+
+        th = threading.Thread(target=hub, daemon=True)
+        th.start()
         scenes: list[int] = []
         state = False
         for line in r:                  # now read what it was given
@@ -378,6 +385,8 @@ def test_a_slow_page_loses_batches_then_gets_the_whole_state_again() -> None:
                     state = state or topic == "/mission/state"
             if state:
                 break
+        done.set()
+        th.join()
         r.close()
         assert len(scenes) < 40                 # batches were lost ...
         assert scenes[-1] == 39 and state       # ... but the newest state arrived whole
