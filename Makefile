@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers firmware-arduino firmware-arduino-build
+.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers firmware-arduino firmware-arduino-build chromium
 
 # The car's firmware (firmware/, C99). The host library the emulator loads is built on first
 # use by firmware_sim.cbuild (`make firmware` builds it now); firmware-cross compiles the core
@@ -35,7 +35,15 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: lint firmware-cross
+# The live view's acceptance tests drive Debian's chromium (headless) with Playwright.
+CHROMIUM := $(shell command -v chromium 2>/dev/null)
+
+chromium:
+ifeq ($(CHROMIUM),)
+	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+endif
+
+test: lint firmware-cross chromium
 	$(BIN)/python -m pytest
 
 firmware: $(STAMP)

@@ -34,6 +34,9 @@ def register(sub: Any) -> None:
                    help="exposure -> arrival of a frame (default: testbed.toml "
                         "camera.latency_ms, from groundstation camera-latency, else 45)")
     p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
+    from groundstation.commands.viewargs import add_view_args
+
+    add_view_args(p)
     p.set_defaults(run=run)
 
 
@@ -76,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
+    from groundstation.commands.viewargs import view_options
+
+    view = view_options(args)
     from groundstation.mission.realtime import RealtimeOptions, run_mission
 
     stop = threading.Event()
@@ -93,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
             say=lambda s: print(s, flush=True), camera_calibration=args.camera_calibration,
             options=RealtimeOptions(camera_latency_s=None if args.camera_latency_ms is None
-                                    else args.camera_latency_ms / 1000.0))
+                                    else args.camera_latency_ms / 1000.0),
+            view=view)
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)

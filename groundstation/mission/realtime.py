@@ -39,6 +39,7 @@ from groundstation.io.link import SessionRefused
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import MissionSettings, build_station
 from groundstation.vision.testbed import TestbedError
+from protocol.messages import Mode
 
 __all__ = ["RealtimeOptions", "run_mission"]
 
@@ -74,18 +75,47 @@ class RealtimeOptions:
 DEFAULT_CAMERA_LATENCY_S = 0.045
 
 
+class _Controls:
+    """The live view's Stop / Resume (:class:`groundstation.view.MissionControls`): the
+    buttons only set a flag (from the page server's thread); the control loop applies it at
+    its next iteration (within ~20 ms): :meth:`Executive.set_paused`, a speed-0 command and the
+    car's e-stop latch (``Estop`` engage, firmware v2) at once, speed-0 commands every period
+    while stopped; Resume releases the latch (``Estop`` release) and the mission's next
+    command, a newer id, drives again."""
+
+    def __init__(self) -> None:
+        self._paused = threading.Event()
+        self.changed = threading.Event()
+        self.used = False       # pressed at least once: the e-stop latch is managed from then
+
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
+    def stop(self) -> None:
+        self.used = True
+        self._paused.set()
+        self.changed.set()
+
+    def resume(self) -> None:
+        self.used = True
+        self._paused.clear()
+        self.changed.set()
+
+
 class _Camera(threading.Thread):
     """Reads the source, dates each frame (its capture time when the source has one, else
-    its arrival minus ``latency_s``), tracks it, logs ``/tracker/frame`` and puts poses on
-    ``out``. A tracker ValueError (a lens file for another resolution) ends the thread with
-    ``error`` set."""
+    its arrival minus ``latency_s``), tracks it, logs ``/tracker/frame``, shows the frame in
+    the live view and puts poses on ``out``. A tracker ValueError (a lens file for another
+    resolution) ends the thread with ``error`` set."""
 
     def __init__(self, source: Any, tracker: Any, out: queue.Queue[Any], nice: int = 0,
-                 latency_s: float = 0.0, log: Any = None) -> None:
+                 latency_s: float = 0.0, log: Any = None, view: Any = None) -> None:
         from groundstation.vision.sources import FrameStats
 
         super().__init__(name="camera", daemon=True)
         self.nice = nice
+        self.view = view
         self.source = source
         self.tracker = tracker
         self.out = out
@@ -121,6 +151,8 @@ class _Camera(threading.Thread):
             self.track_s.append(time.perf_counter() - t0)
             if self.log is not None:
                 self.log.log_track(res)       # /tracker/frame, and /pose when there is one
+            if self.view is not None:     # the frame and what the tracker made of it
+                self.view.publish("camera", (f.image, res))
             if res.pose is not None:
                 self.out.put(res.pose)
             else:
@@ -134,8 +166,12 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
                 metadata: dict[str, str] | None = None, return_state: bool = False,
-                camera_calibration: str | Path | None = None) -> Any:
+                camera_calibration: str | Path | None = None, view: Any = None) -> Any:
     """Run the mission in real time; returns the summary dict.
+
+    ``view`` (a :class:`groundstation.view.ViewOptions`, or None for none) serves the live
+    view (page and/or Foxglove server); with a log, the view's Foxglove channels (``/scene``,
+    ``/posterior``, ``/camera``, ...) are written to it either way.
 
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
     then runs that many times the wall clock too (a :class:`VirtualClock` with that rate), so
@@ -166,11 +202,25 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     log = LogWriter(log_path, clock, background_flush=True, metadata=md,
                     background_write=True, writer_nice=options.writer_nice) \
         if log_path is not None else None
+    live: Any = None
+    controls = _Controls()
+    say_out = say
+
+    def say_and_show(line: str) -> None:
+        say_out(line)
+        if live is not None:
+            live.publisher.publish("log", ("info", line))
+
+    if view is not None or log is not None:
+        say = say_and_show
     station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                             testbed_path=testbed, start=start, settings=settings, say=say,
                             log=log, process_worker=options.process_worker,
                             camera_calibration=camera_calibration)
     ex = station.executive
+    if view is not None or log is not None:
+        live = _start_view(view, clock, station, settings, testbed, log, say_out)
+        live.publisher.set_controls(controls)
     got_adc = [False]
     rx_t: list[float] = []
     latency: list[float] = []
@@ -206,7 +256,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             log.log_text(w, level="warning")
     poses: queue.Queue[Any] = queue.Queue()
     cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
-                  latency_s=cam_latency, log=log)
+                  latency_s=cam_latency, log=log,
+                  view=None if live is None else live.publisher)
     cam.start()
 
     def send(k: float, v: float) -> bool:
@@ -217,11 +268,29 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     t_start = clock.monotonic()
     next_cmd = t_start
     next_stats = t_start
+    next_view = t_start
+    next_estop = t_start
+    view_period = 0.1 * speedup
     try:
         while not ex.finished:
             if stop_event is not None and stop_event.is_set():
                 ex._fail(clock.monotonic(), "stopped by the operator")
                 break
+            if controls.changed.is_set():       # the page's Stop / Resume
+                controls.changed.clear()
+                ex.set_paused(clock.monotonic(), controls.paused)
+                next_cmd = clock.monotonic()    # the speed-0 command goes out now
+                next_estop = clock.monotonic()  # and the car's e-stop latch at once
+            if controls.used and clock.monotonic() >= next_estop:
+                # the car's own latch (firmware v2's Estop): engaged while stopped, released
+                # on Resume; sent again every 0.25 s until the car's Status agrees
+                st = side.status
+                latched = st is not None and st.mode is Mode.ESTOP
+                if latched != controls.paused:
+                    lm.estop(controls.paused)
+                    next_estop = clock.monotonic() + 0.25 * speedup
+                else:
+                    next_estop = clock.monotonic() + 0.05 * speedup
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
             if lm.refusal is not None:         # another ground station owns the car
@@ -247,6 +316,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     rx_t.clear()
                 got_adc[0] = False
                 next_cmd = now + options.period_s
+                if live is not None and now >= next_view:   # after the command: off its path
+                    next_view = now + view_period
+                    live.publisher.publish("mission", _snapshot(ex, lm, now))
             if now >= next_stats:
                 next_stats = now + options.stats_every_s
                 ex.catch_up()     # once a second, vectorized, after a command went out
@@ -272,6 +344,10 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             s = ex.summary()
         station.close()
         sys.setswitchinterval(old_switch)
+        if live is not None:
+            with contextlib.suppress(Exception):
+                live.publisher.publish("mission", _snapshot(ex, None, clock.monotonic(), snap))
+            live.close()
         if log is not None:
             log.log_link_stats(snap)
             with contextlib.suppress(Exception):
@@ -296,8 +372,40 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         "wall_s": clock.monotonic() - t_start,
         "holds_detail": [(round(t - (ex.t0 or 0.0), 2), h) for t, h in ex.record.holds],
     })
+    if live is not None:
+        s["view"] = {"url": live.url, "hub_steps": live.hub.steps,
+                     "hub_step_ms_max": 1000.0 * live.hub.step_s_max,
+                     "hub_errors": live.hub.errors}
     if not math.isfinite(s.get("travel_s", 0.0)):
         s["travel_s"] = None
     if return_state:
         return s, ex.record, station
     return s
+
+
+def _snapshot(ex: Any, lm: Any, now: float, link: Any = None) -> Any:
+    """What the live view gets of the mission (references to its append-only records)."""
+    from groundstation.view import MissionSnapshot
+
+    rec = ex.record
+    return MissionSnapshot(
+        t=now, t0=ex.t0, phase=ex.phase, hold=ex.hold, paused=ex.paused, error=ex.error,
+        path=rec.path, samples=rec.samples, planned=rec.planned, targets=rec.targets,
+        stops=rec.stops, estimate=ex.last_estimate,
+        link=link if lm is None else lm.snapshot())
+
+
+def _start_view(view: Any, clock: Any, station: Any, settings: MissionSettings,
+                testbed: str | Path, log: Any, say: Callable[[str], None]) -> Any:
+    import tomllib
+
+    from groundstation.view import LiveView, ViewConfig
+
+    car: dict[str, Any] = {}
+    with contextlib.suppress(OSError, tomllib.TOMLDecodeError):
+        car = tomllib.loads(Path(testbed).read_text()).get("car", {})
+    cfg = ViewConfig(arena=station.arena, car_length=float(car.get("length", 7.0)),
+                     car_width=2.0 * float(car.get("half_width", 1.9)),
+                     algorithm=settings.algorithm, h=settings.discovery_h,
+                     source=None if view is None else view.source)
+    return LiveView(view, clock, cfg, log=log, tracker=station.tracker, say=say)
