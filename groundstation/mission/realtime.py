@@ -232,8 +232,13 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         snap = lm.snapshot()
         side.close()
         s: dict[str, Any] = {}
-        with contextlib.suppress(Exception):
-            s = ex.summary()
+        if lm.refusal is not None:
+            # another station drives the car: no estimate to wait for (the planning worker
+            # may be busy with its first job), leave at once with the refusal
+            s = {"phase": "failed", "error": lm.refusal}
+        else:
+            with contextlib.suppress(Exception):
+                s = ex.summary()
         station.close()
         sys.setswitchinterval(old_switch)
         if log is not None:

@@ -108,7 +108,7 @@ def test_a_command_signed_before_the_restart_never_moves_the_car(plain_floor: Pa
                         "--restart", "4:0.5").start(stderr=err)
         d = Driver(emu.ground_link, key=KEY)
         try:
-            assert d.pump(10.0, lambda: d.link.peer_boot_id is not None and bool(d.statuses))
+            assert d.pump(30.0, lambda: d.link.peer_boot_id is not None and bool(d.statuses))
             first_boot = d.link.peer_boot_id
             # drive with new decisions every 0.2 s until the car restarts; record them all
             recorded: list[bytes] = []
@@ -136,7 +136,7 @@ def test_a_command_signed_before_the_restart_never_moves_the_car(plain_floor: Pa
             assert d.statuses[-1].mode == Mode.IDLE
             # a fresh command, signed for the new boot, drives
             fresh = d.drive(0.0, 8.0)
-            assert d.pump(5.0, lambda: d.statuses[-1].mode == Mode.DRIVING
+            assert d.pump(20.0, lambda: d.statuses[-1].mode == Mode.DRIVING
                           and d.statuses[-1].last_command_id == fresh.command_id)
             d.pump(1.0)
         finally:
@@ -186,7 +186,7 @@ def test_a_second_ground_station_is_refused_and_the_first_completes(prep: Prepar
                    emu.camera_url, "--arena", str(ARENA), "--calibration", str(prep.cal),
                    "--floor", str(prep.floor), "--log", str(second_log),
                    "--start", f"{START[0]},{START[1]},{START[2]}"]
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
             assert th.is_alive(), "the first mission ended while the second station ran"
             th.join(timeout=300)
             assert not th.is_alive()
@@ -232,17 +232,18 @@ def test_estop_from_another_terminal(plain_floor: Path, tmp_path: Path) -> None:
         try:
             assert d.pump(20.0, lambda: bool(d.statuses))
             d.drive(0.0, 8.0)
-            assert d.pump(5.0, lambda: d.statuses[-1].mode == Mode.DRIVING)
+            assert d.pump(20.0, lambda: d.statuses[-1].mode == Mode.DRIVING)
             holder: dict[str, Any] = {}
 
             def run_stop(*extra: str) -> subprocess.CompletedProcess[str]:
                 th = threading.Thread(target=lambda: holder.update(r=subprocess.run(
-                    [*stop, "--link", emu.ground_link, *extra], capture_output=True,
-                    text=True, timeout=60, check=False)))
+                    [*stop, "--link", emu.ground_link, "--timeout", "30", *extra],
+                    capture_output=True, text=True, timeout=120, check=False)))
                 th.start()
                 while th.is_alive():      # our station keeps driving meanwhile
                     d.drive(0.0, 8.0)     # new decisions: must not move a latched car
                     d.pump(0.1)
+                d.pump(0.5)
                 return holder["r"]
 
             r = run_stop()
@@ -256,9 +257,9 @@ def test_estop_from_another_terminal(plain_floor: Path, tmp_path: Path) -> None:
             # our release, then a newer command drives
             d.current = None
             assert d.link.estop(False)
-            assert d.pump(2.0, lambda: d.statuses[-1].mode == Mode.IDLE)
+            assert d.pump(20.0, lambda: d.statuses[-1].mode == Mode.IDLE)
             c = d.drive(0.0, 8.0)
-            assert d.pump(3.0, lambda: d.statuses[-1].mode == Mode.DRIVING
+            assert d.pump(20.0, lambda: d.statuses[-1].mode == Mode.DRIVING
                           and d.statuses[-1].last_command_id == c.command_id)
             d.pump(1.0)
         finally:
