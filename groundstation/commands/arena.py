@@ -17,7 +17,17 @@ def register(sub: Any) -> None:
     r.add_argument("--source", required=True, metavar="X,Y")
     r.add_argument("--strength", type=float, default=1.0, metavar="C")
     r.add_argument("--out", required=True, metavar="floor.png")
-    r.add_argument("--dpi", type=float, default=None, metavar="D")
+    r.add_argument("--dpi", type=float, default=None, metavar="D",
+                   help="resolution of floor.png, dots per inch (default 25.4: 10 px/cm); "
+                        "written into the PNG (pHYs) so that printing at 100 %% is true size")
+    r.add_argument("--print-kit", metavar="DIR", default=None,
+                   help="also write the print kit here: floor.pdf at true size, floor tiles "
+                        "for A4/A3/Letter with overlap and registration crosses, the corner "
+                        "markers, the roof tag and the calibration strip (see docs/testbed.md)")
+    r.add_argument("--testbed", metavar="T.toml", default=None,
+                   help="markers and roof tag of the print kit (default: config/testbed.toml)")
+    r.add_argument("--paper", default="a4,a3,letter", metavar="LIST",
+                   help="papers to tile the print kit for (default a4,a3,letter)")
     p.set_defaults(run=run)
 
 
@@ -57,8 +67,34 @@ def run(args: argparse.Namespace) -> int:
         settings = FloorSettings(px_per_cm=args.dpi / 2.54)
     if not str(args.out).lower().endswith(".png"):
         raise CliError(f"--out: must name a .png file, got {args.out!r}")
+    papers = tuple(p.strip().lower() for p in str(args.paper).split(",") if p.strip())
+    from groundstation.io.printkit import PAPERS, KitSettings, stamp_png, write_print_kit
+
+    bad = [p for p in papers if p not in PAPERS]
+    if bad or not papers:
+        raise CliError(f"--paper: unknown paper {', '.join(bad) or '(none)'}; choose from "
+                       f"{', '.join(PAPERS)}")
+    testbed = None
+    if args.print_kit is not None:
+        from groundstation.vision.testbed import DEFAULT_TESTBED, load_testbed
+
+        tb_path = args.testbed or str(DEFAULT_TESTBED)
+        try:
+            testbed = load_testbed(tb_path)
+            testbed.aruco_dictionary_id  # noqa: B018  (validates the dictionary name)
+        except OSError as exc:
+            raise CliError(f"--testbed {tb_path}: cannot read ({exc.strerror})") from None
+        except ValueError as exc:
+            raise CliError(f"--testbed {tb_path}: {exc}") from None
     image = render_floor(arena, src, args.strength, settings)
     toml_path = write_floor_files(args.out, image, arena.name)
+    stamp_png(args.out, settings.px_per_cm)
+    if testbed is not None:
+        write_print_kit(args.print_kit, floor_gray=image.gray, floor_size=image.size,
+                        px_per_cm=settings.px_per_cm, testbed=testbed,
+                        settings=KitSettings(papers=papers), arena_name=arena.name)
+        print(f"wrote the print kit to {args.print_kit} (kit.toml lists its files)",
+              file=sys.stderr)
     rows, cols = image.gray.shape
     print(f"wrote {args.out} ({cols} x {rows} px) and {toml_path}; map {image.map.kind} "
           f"u_lo={image.map.u_lo:.4g} u_hi={image.map.u_hi:.4g}", file=sys.stderr)
