@@ -41,6 +41,11 @@ def pdf_pages(path: Path) -> list[dict]:
         assert m is not None
         return zlib.decompress(m.group(1))
 
+    def find(pattern: bytes, text: bytes) -> bytes:
+        m = re.search(pattern, text)
+        assert m is not None, pattern
+        return m.group(1)
+
     xobj_names: dict[bytes, int] = {}
     for body in objs.values():
         if body.lstrip().startswith(b"<< /I1 "):
@@ -52,15 +57,15 @@ def pdf_pages(path: Path) -> list[dict]:
             continue
         if b"/MediaBox" not in body:
             continue
-        box = [float(v) for v in re.search(rb"/MediaBox \[ ([^\]]*) \]", body).group(1).split()]
-        content = stream(int(re.search(rb"/Contents (\d+) 0 R", body).group(1)))
+        box = [float(v) for v in find(rb"/MediaBox \[ ([^\]]*) \]", body).split()]
+        content = stream(int(find(rb"/Contents (\d+) 0 R", body)))
         images = []
         for m in re.finditer(rb"([-\d.\s]+) cm\s+([-\d.\s]+) cm\s*/(I\d+) Do", content):
             t1 = [float(v) for v in m.group(1).split()[-6:]]
             t2 = [float(v) for v in m.group(2).split()]
             img = objs[xobj_names[m.group(3)]]
-            w = int(re.search(rb"/Width (\d+)", img).group(1))
-            h = int(re.search(rb"/Height (\d+)", img).group(1))
+            w = int(find(rb"/Width (\d+)", img))
+            h = int(find(rb"/Height (\d+)", img))
             # translation then scale: x = e1 + a2 * u, y = f1 + f2 + d2 * v (u, v in 0..1)
             images.append({"px": (w, h), "x0": t1[4] + t2[4], "width": t2[0],
                            "y_top": t1[5] + t2[5], "height": t2[3]})
@@ -70,12 +75,18 @@ def pdf_pages(path: Path) -> list[dict]:
     return pages
 
 
+def imread(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    img = cv2.imread(str(path), flags)
+    assert img is not None, path
+    return np.asarray(img)
+
+
 def test_png_phys_round_trip() -> None:
-    ok, buf = cv2.imencode(".png", np.zeros((3, 4), np.uint8))
+    _, buf = cv2.imencode(".png", np.zeros((3, 4), np.uint8))
     data = png_set_dpi(png_set_dpi(buf.tobytes(), 7.5), 10.0)
     assert data.count(b"pHYs") == 1
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    assert img.shape == (3, 4)          # still a valid PNG (CRCs right)
+    assert img is not None and img.shape == (3, 4)          # still a valid PNG (CRCs right)
 
 
 def test_cli_floor_png_says_its_true_size(tmp_path: Path) -> None:
@@ -84,7 +95,7 @@ def test_cli_floor_png_says_its_true_size(tmp_path: Path) -> None:
                  "--source", "70,70", "--out", str(out), "--dpi", "50.8"]) == 0
     ppc = png_dpi(out)
     assert ppc == (20.0, 20.0)                          # 50.8 dpi = 20 px/cm
-    img = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    img = imread(out)
     floor = tomllib.loads((tmp_path / "floor.toml").read_text())
     # printed at 100 %: pixels / (pixels per cm) = the arena's size
     assert img.shape[1] / ppc[0] == pytest.approx(floor["size"][0], abs=1e-9)
@@ -162,7 +173,7 @@ def test_tiles_print_at_true_scale_and_register(kit: tuple[Path, dict, np.ndarra
 
 
 def test_markers_and_tag_sizes(kit: tuple[Path, dict, np.ndarray]) -> None:
-    out, manifest, _ = kit
+    out, _, _ = kit
     tb = load_testbed(DEFAULT_TESTBED)
     pages = pdf_pages(out / "markers.pdf")
     assert len(pages) == 4
@@ -176,7 +187,7 @@ def test_markers_and_tag_sizes(kit: tuple[Path, dict, np.ndarray]) -> None:
     for mk in tb.corner_markers:
         png = out / f"marker-{mk.id}.png"
         ppc = png_dpi(png)
-        im = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+        im = imread(png, cv2.IMREAD_GRAYSCALE)
         assert ppc is not None
         assert im.shape[1] / ppc[0] * n / (n + 2) == pytest.approx(mk.size, rel=2e-3)
         det = cv2.aruco.ArucoDetector(d)
@@ -192,7 +203,7 @@ def test_strip_at_floor_dpi(kit: tuple[Path, dict, np.ndarray]) -> None:
     out, _, _ = kit
     assert png_dpi(out / "strip.png") == (5.0, 5.0)
     strip = tomllib.loads((out / "strip.toml").read_text())
-    im = cv2.imread(str(out / "strip.png"), cv2.IMREAD_GRAYSCALE)
+    im = imread(out / "strip.png", cv2.IMREAD_GRAYSCALE)
     assert im.shape[1] / 5.0 == pytest.approx(strip["size"][0])
     # a patch's gray is where strip.toml says it is, at that scale
     p = strip["patches"][0]
