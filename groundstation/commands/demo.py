@@ -28,6 +28,8 @@ def register(sub: Any) -> None:
     p.add_argument("--speedup", type=float, default=1.0, metavar="K",
                    help="run the emulator and the ground station's clock K times real time")
     p.add_argument("--faults", metavar="F.toml", help="emulator fault profile")
+    p.add_argument("--station", metavar="station.toml", default=None,
+                   help="the ground station's settings (see docs/testbed.md)")
     p.set_defaults(run=run)
 
 
@@ -42,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = run_demo(out=out, link=args.link, algorithm=args.algorithm, seed=args.seed,
-                      speedup=args.speedup, faults=args.faults)
+                      speedup=args.speedup, faults=args.faults, station_path=args.station)
     est = result["estimate"]
     print(f"demo: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
           f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm, "
@@ -55,15 +57,16 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
              speedup: float = 1.0, faults: str | None = None, arena: Path = PAPER_ARENA,
              source: tuple[float, float] = PAPER_SOURCE,
              start: tuple[float, float, float] = PAPER_START,
-             say: Any = None) -> dict[str, Any]:
+             say: Any = None, station_path: str | None = None) -> dict[str, Any]:
     """Render the floor, calibrate the emulated car (cached), start ``firmware-sim`` as its own
     process, run the mission over the link and the emulator's camera stream, write the report."""
     from groundstation.eval.report import jsonable, write_report
     from groundstation.mission.lockstep import DEFAULT_TESTBED, mission_metadata, render_floor
-    from groundstation.mission.realtime import run_mission
-    from groundstation.mission.station import MissionSettings
+    from groundstation.mission.realtime import RealtimeOptions, run_mission
+    from groundstation.mission.stationfile import load_station
     from groundstation.sim.emucal import emulator_calibration
     from groundstation.sim.emuproc import EmulatorProcess
+    from groundstation.vision.testbed import load_testbed
 
     def _say(s: str) -> None:
         print(s, flush=True)
@@ -72,6 +75,7 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
     say(f"demo: arena {arena.name}, source hidden from the ground station, start "
         f"({start[0]:.0f}, {start[1]:.0f}, {start[2]:.0f} deg), algorithm {algorithm}, "
         f"link {link}")
+    station_cfg = load_station(station_path, max_speed=load_testbed(DEFAULT_TESTBED).max_speed)
     floor = render_floor(arena, source, 1.0, out / "floor")
     cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=say)
     truth = out / "truth.jsonl"
@@ -87,15 +91,20 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
         emu.start(stderr=err)
         try:
             say(f"demo: firmware-sim up: link {emu.ground_link}, camera {emu.camera_url}")
-            settings = MissionSettings(algorithm=algorithm)
+            import dataclasses
+
+            settings = dataclasses.replace(station_cfg.settings, algorithm=algorithm)
             md = mission_metadata(mode="demo", algorithm=algorithm, arena=arena, floor=floor,
                                   calibration=cal, testbed=DEFAULT_TESTBED, start=start,
                                   source=source)
+            if station_cfg.text:
+                md["station_toml"] = station_cfg.text
             summary, record, station = run_mission(
                 link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena, floor=floor,
                 calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
                 log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
-                say=say, speedup=speedup, metadata=md, return_state=True)
+                say=say, speedup=speedup, metadata=md, return_state=True,
+                options=RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s))
         finally:
             emu.stop()
     est = summary["estimate"]

@@ -20,7 +20,11 @@ def register(sub: Any) -> None:
     p.add_argument("--floor", required=True, metavar="floor.toml")
     p.add_argument("--key", metavar="FILE")
     p.add_argument("--log", metavar="OUT.mcap")
-    p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"],
+                   help="discovery algorithm (default: station.toml's, else bayes)")
+    p.add_argument("--station", metavar="station.toml", default=None,
+                   help="the ground station's settings: speeds, clearances, dwell, camera "
+                        "delay, discovery (see docs/testbed.md; default: built-in values)")
     p.add_argument("--testbed", default=None, metavar="T.toml",
                    help="testbed description (default: config/testbed.toml)")
     p.add_argument("--report", metavar="DIR", help="write the summary and figures here")
@@ -52,7 +56,7 @@ def read_key(path: str) -> bytes:
 def run(args: argparse.Namespace) -> int:
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.lockstep import DEFAULT_TESTBED
-    from groundstation.mission.station import InputError, MissionSettings, parse_pose
+    from groundstation.mission.station import InputError, parse_pose
 
     testbed = args.testbed or str(DEFAULT_TESTBED)
     for path, flag in ((args.arena, "--arena"), (args.calibration, "--calibration"),
@@ -67,7 +71,18 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
-    from groundstation.mission.realtime import run_mission
+    import dataclasses
+
+    from groundstation.mission.realtime import RealtimeOptions, run_mission
+    from groundstation.mission.stationfile import load_station
+    from groundstation.vision.testbed import load_testbed
+
+    station_cfg = load_station(args.station, max_speed=load_testbed(testbed).max_speed)
+    settings = station_cfg.settings
+    if args.algorithm is not None:
+        settings = dataclasses.replace(settings, algorithm=args.algorithm)
+    options = RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s)
+    metadata = {"station_toml": station_cfg.text} if station_cfg.text else None
 
     stop = threading.Event()
 
@@ -80,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         summary, record, station = run_mission(
             link_url=args.link, camera_url=args.camera, arena=args.arena, floor=args.floor,
             calibration=args.calibration, testbed=testbed,
-            settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
+            settings=settings, log_path=args.log, key=key, options=options,
+            metadata=metadata,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
             say=lambda s: print(s, flush=True))
     finally:

@@ -74,6 +74,17 @@ class SampleModel(Protocol):
 ADC_COUNTS = 1024
 
 
+
+def sensor_point(x: float, y: float, theta: float,
+                 offset: tuple[float, float]) -> tuple[float, float]:
+    """Where the floor sensor is when the reference point (the roof tag's centre) is at
+    (``x``, ``y``) cm with heading ``theta`` rad: ``offset`` = (forward, left) cm from
+    ``testbed.toml`` ``[car] sensor_offset``, rotated by the heading. Every sample is placed
+    here (``run``, ``sim``, ``demo`` and ``replay``)."""
+    fx, fy = offset
+    c, s = math.cos(theta), math.sin(theta)
+    return x + fx * c - fy * s, y + fx * s + fy * c
+
 class Executive:
     """See the module docstring. ``worker`` runs the jobs (its brain holds the strategy and
     the planner).
@@ -168,9 +179,7 @@ class Executive:
         p = self.poses.at(ts)
         if p is None:
             return
-        fx, fy = self.sensor_offset
-        x = p.x + fx * math.cos(p.theta) - fy * math.sin(p.theta)
-        y = p.y + fx * math.sin(p.theta) + fy * math.cos(p.theta)
+        x, y = sensor_point(p.x, p.y, p.theta, self.sensor_offset)
         self.record.samples.append((ts, x, y, u, s, sat))
         self._samples_seen += 1
         if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):

@@ -95,13 +95,16 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              settings: MissionSettings | None = None, say: Callable[[str], None] = print,
              cache: str | Path | None = None, frame_every: int = 1,
              emulator_args: list[str] | None = None,
-             report: Reporter | None = None) -> dict[str, Any]:
+             report: Reporter | None = None,
+             sensor_offset: tuple[float, float] | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
     (a temporary folder when None); ``cache`` keeps the emulated car's calibration (default:
     a folder in the system's temporary directory). ``report`` is called with the
     :class:`~groundstation.mission.contracts.MissionReport` once the mission has ended.
+    ``sensor_offset`` overrides the ground station's idea of the testbed's ``[car]
+    sensor_offset`` (the emulated car always uses the testbed's).
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
@@ -140,7 +143,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                 testbed_path=testbed,
                                 start=(x0, y0, math.radians(th0)), settings=st_settings,
-                                say=say, log=log)
+                                say=say, log=log, sensor_offset=sensor_offset)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:

@@ -28,7 +28,7 @@ import numpy as np
 from groundstation.errors import InputError
 from groundstation.geometry import Pose
 from groundstation.mission.contracts import MissionReport, Reporter
-from groundstation.mission.executive import MissionRecord, StopRecord
+from groundstation.mission.executive import MissionRecord, StopRecord, sensor_point
 from groundstation.mission.timeline import PoseHistory
 
 __all__ = ["read_metadata", "replay"]
@@ -73,6 +73,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
     from groundstation.planning.arena import load_arena
     from groundstation.planning.discovery import make_strategy
     from groundstation.planning.planner import HJPlanner
+    from groundstation.vision.testbed import load_testbed
     from protocol.codec import DatagramDecoder, StreamDecoder
 
     md = read_metadata(log)
@@ -92,6 +93,11 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
         cal_p.write_text(md["cal_toml"])
         arena = load_arena(arena_p)
         cal = load_calibration(cal_p)
+        offset = (0.0, 0.0)
+        if "testbed_toml" in md:    # the sensor's offset from the tag, as the mission used it
+            tb_p = Path(tmp) / "testbed.toml"
+            tb_p.write_text(md["testbed_toml"])
+            offset = load_testbed(tb_p).sensor_offset
     m = tomllib.loads(md["floor_toml"])["map"]
     fmap = FloorMap(kind=str(m["kind"]), u_lo=float(m["u_lo"]), u_hi=float(m["u_hi"]),
                     gray_lo=float(m.get("gray_lo", 0.0)), gray_hi=float(m.get("gray_hi", 255.0)))
@@ -136,7 +142,8 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
             pp = poses.at(ts)
             if pp is None:
                 continue
-            samples.append((ts, pp.x, pp.y, float(us[i]), float(sig[i]), bool(sat[i]),
+            sx, sy = sensor_point(pp.x, pp.y, pp.theta, offset)
+            samples.append((ts, sx, sy, float(us[i]), float(sig[i]), bool(sat[i]),
                             float(a)))
     samples.sort()
     record.samples = [(t, x, y, u, s, b) for t, x, y, u, s, b, _ in samples]

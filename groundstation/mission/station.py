@@ -154,10 +154,13 @@ def build_brain(spec: Any) -> Any:
 def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,
                   testbed_path: str | Path, start: tuple[float, float, float] | None,
                   settings: MissionSettings, say: Callable[[str], None] = print,
-                  log: Any = None, process_worker: bool = False) -> Station:
+                  log: Any = None, process_worker: bool = False,
+                  sensor_offset: tuple[float, float] | None = None) -> Station:
     """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
     strategies' prior uses it; None: the arena's centre). ``process_worker``: run strategy and
-    planner in a child process (real time) instead of a thread (lockstep)."""
+    planner in a child process (real time) instead of a thread (lockstep).
+    ``sensor_offset`` (forward, left) cm overrides the testbed's ``[car] sensor_offset``
+    (None: the testbed's; tests use it to show what ignoring the offset costs)."""
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
@@ -188,7 +191,9 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
     ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
-                   max_time=settings.max_time, clearance=clearance)
+                   max_time=settings.max_time, clearance=clearance,
+                   sensor_offset=(testbed.sensor_offset if sensor_offset is None
+                                  else sensor_offset))
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 

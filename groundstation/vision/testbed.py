@@ -86,6 +86,9 @@ class Testbed:
     max_speed: float                # cm/s
     min_turning_radius: float       # cm
     floor_size: tuple[float, float] = (140.0, 140.0)
+    sensor_offset: tuple[float, float] = (0.0, 0.0)
+    """``[car] sensor_offset``: the floor sensor relative to the roof tag's centre (the car's
+    reference point), (forward, left) cm; every sample is placed there, not at the tag."""
 
     @property
     def aruco_dictionary_id(self) -> int:
@@ -95,6 +98,15 @@ class Testbed:
             return int(getattr(cv2.aruco, self.dictionary))
         except AttributeError:
             raise ValueError(f"unknown ArUco dictionary {self.dictionary!r}") from None
+
+
+def _offset(path: str | Path, v: object) -> tuple[float, float]:
+    if (not isinstance(v, list) or len(v) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                       and math.isfinite(x) for x in v)):
+        raise TestbedError(f"{path}: field 'car.sensor_offset' must be [forward, left] in cm, "
+                           f"got {v!r}")
+    return (float(v[0]), float(v[1]))
 
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
@@ -128,6 +140,7 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
                                    fps=float(cam["fps"])),
             max_speed=float(car["max_speed"]),
             min_turning_radius=float(car["min_turning_radius"]),
+            sensor_offset=_offset(path, car.get("sensor_offset", [0.0, 0.0])),
         )
     except (KeyError, TypeError, IndexError) as exc:
         raise TestbedError(f"{path}: missing or malformed testbed field: {exc}") from exc

@@ -1,0 +1,158 @@
+"""``station.toml``: the ground station's own settings for a testbed (speeds, clearances,
+dwell, the camera's delay, discovery), instead of constants in code.
+
+Every field is optional; a missing one keeps the default of :class:`MissionSettings` (and of
+:class:`~groundstation.control.controller.ControllerSettings` and
+:class:`~groundstation.planning.planner.PlannerSettings`). Unknown tables or fields, wrong
+types and values out of range are errors naming the file and the field (``drive.speed``).
+``groundstation run`` / ``demo`` / ``sim`` take it with ``--station FILE``; the file's text is
+copied into the MCAP log's metadata (``station_toml``). Documented in ``docs/testbed.md``::
+
+    format = 1
+    [drive]
+    speed = 10.0            # cm/s, cruise speed on a leg (<= testbed [car] max_speed)
+    maneuver_speed = 6.0    # cm/s, the short reversing manoeuvres
+    dwell = 1.0             # s, standing still to measure at each stop
+    settle = 0.3            # s, waited after stopping before the dwell starts
+    [clearance]
+    targets = 7.0           # cm, targets kept this far from obstacles and walls
+    planner = 6.0           # cm, the HJ planner's inflation (reference point to obstacle)
+    controller = 4.0        # cm, smallest clearance the controller drives into
+    [camera]
+    latency = 0.045         # s, exposure to arrival of a frame; poses are dated back by it
+    [discovery]
+    algorithm = "bayes"     # reciprocity | gradient | bayes
+    grid = 1.0              # cm, the strategies' Poisson grid
+    strength = 1.0          # the source strength the strategies assume
+    max_time = 600.0        # s, mission time limit
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from groundstation.errors import InputError
+from groundstation.mission.station import MissionSettings
+
+__all__ = ["ALGORITHMS", "StationConfig", "StationError", "load_station"]
+
+ALGORITHMS = ("reciprocity", "gradient", "bayes")
+
+#: table -> field -> (kind, low, high, low_inclusive): "float" fields are finite numbers in
+#: [low, high] (or (low, high] when not low_inclusive); "str" fields are one of ALGORITHMS
+_FIELDS: dict[str, dict[str, tuple[str, float, float, bool]]] = {
+    "drive": {"speed": ("float", 0.0, 100.0, False),
+              "maneuver_speed": ("float", 0.0, 100.0, False),
+              "dwell": ("float", 0.0, 60.0, False),
+              "settle": ("float", 0.0, 10.0, True)},
+    "clearance": {"targets": ("float", 0.0, 50.0, True),
+                  "planner": ("float", 0.0, 50.0, True),
+                  "controller": ("float", 0.0, 50.0, True)},
+    "camera": {"latency": ("float", 0.0, 2.0, True)},
+    "discovery": {"algorithm": ("str", 0, 0, True),
+                  "grid": ("float", 0.25, 10.0, True),
+                  "strength": ("float", 0.0, 1e6, False),
+                  "max_time": ("float", 0.0, 86400.0, False)},
+}
+
+
+class StationError(InputError):
+    """A ``station.toml`` that cannot be used (one line naming the file and the field)."""
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """What a ``station.toml`` says, resolved against the defaults.
+
+    Attributes:
+        settings: the mission's settings (drive, clearances, discovery).
+        camera_latency_s: a camera frame's exposure-to-arrival delay, wall s.
+        text: the file's text ("" when no file was given), for the log.
+        path: the file (None: defaults).
+    """
+
+    settings: MissionSettings = field(default_factory=MissionSettings)
+    camera_latency_s: float = 0.045
+    text: str = ""
+    path: str | None = None
+
+
+def _check(path: str, table: str, name: str, v: Any) -> Any:
+    kind, lo, hi, lo_incl = _FIELDS[table][name]
+    where = f"{path}: field '{table}.{name}'"
+    if kind == "str":
+        if v not in ALGORITHMS:
+            raise StationError(f"{where} must be one of {', '.join(ALGORITHMS)}, got {v!r}")
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise StationError(f"{where} must be a finite number, got {v!r}")
+    if not ((v >= lo if lo_incl else v > lo) and v <= hi):
+        lo_s = "[" if lo_incl else "("
+        raise StationError(f"{where} must be in {lo_s}{lo:g}, {hi:g}], got {v!r}")
+    return float(v)
+
+
+def load_station(path: str | Path | None, *, max_speed: float | None = None,
+                 base: MissionSettings | None = None) -> StationConfig:
+    """Read and validate ``path`` (None: the defaults). ``max_speed`` (cm/s, the testbed's
+    ``[car] max_speed``) bounds ``drive.speed``; ``base`` are the settings the file's fields
+    replace (default :class:`MissionSettings`)."""
+    settings = base or MissionSettings()
+    if path is None:
+        return StationConfig(settings=settings)
+    p = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise StationError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StationError(f"{p}: not valid TOML: {exc}") from None
+    if doc.get("format", 1) != 1:
+        raise StationError(f"{p}: field 'format' must be 1, got {doc.get('format')!r}")
+    vals: dict[str, dict[str, Any]] = {}
+    for table, body in doc.items():
+        if table == "format":
+            continue
+        if table not in _FIELDS:
+            raise StationError(f"{p}: unknown table '{table}' (known: {', '.join(_FIELDS)})")
+        if not isinstance(body, dict):
+            raise StationError(f"{p}: field '{table}' must be a table")
+        for name, v in body.items():
+            if name not in _FIELDS[table]:
+                raise StationError(f"{p}: unknown field '{table}.{name}' (known: "
+                                   f"{', '.join(_FIELDS[table])})")
+            vals.setdefault(table, {})[name] = _check(p, table, name, v)
+    drive = vals.get("drive", {})
+    clear = vals.get("clearance", {})
+    disc = vals.get("discovery", {})
+    if max_speed is not None:
+        for name in ("speed", "maneuver_speed"):
+            if name in drive and drive[name] > max_speed:
+                raise StationError(f"{p}: field 'drive.{name}' = {drive[name]:g} cm/s is above "
+                                   f"the car's max_speed {max_speed:g} cm/s (testbed.toml)")
+    ctrl = dataclasses.replace(
+        settings.controller,
+        **{k: drive[k] for k in ("speed", "maneuver_speed", "dwell", "settle") if k in drive},
+        **({"clearance_min": clear["controller"]} if "controller" in clear else {}))
+    planner = dataclasses.replace(
+        settings.planner, **({"inflation": clear["planner"]} if "planner" in clear else {}))
+    new = dataclasses.replace(
+        settings, controller=ctrl, planner=planner,
+        **({"target_clearance": clear["targets"]} if "targets" in clear else {}),
+        **({"algorithm": disc["algorithm"]} if "algorithm" in disc else {}),
+        **({"discovery_h": disc["grid"]} if "grid" in disc else {}),
+        **({"strength": disc["strength"]} if "strength" in disc else {}),
+        **({"max_time": disc["max_time"]} if "max_time" in disc else {}))
+    if new.target_clearance < new.planner.inflation:
+        raise StationError(f"{p}: field 'clearance.targets' ({new.target_clearance:g} cm) must "
+                           f"be >= 'clearance.planner' ({new.planner.inflation:g} cm): a target "
+                           "the planner cannot reach")
+    latency = vals.get("camera", {}).get("latency", StationConfig.camera_latency_s)
+    return StationConfig(settings=new, camera_latency_s=float(latency), text=text, path=p)
