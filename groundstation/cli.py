@@ -21,6 +21,7 @@ COMMANDS = (
     "arena",
     "replay",
     "bench_discovery",
+    "stop",
     "keygen",
 )
 

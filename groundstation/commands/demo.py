@@ -99,12 +99,23 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
                                   source=source)
             if station_cfg.text:
                 md["station_toml"] = station_cfg.text
-            summary, record, station = run_mission(
-                link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena, floor=floor,
-                calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
-                log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
-                say=say, speedup=speedup, metadata=md, return_state=True,
-                options=RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s))
+            import sys
+
+            from groundstation.mission.keys import HELP, TerminalKeys
+
+            keys = TerminalKeys.open_if_tty(sys.stdin)
+            if keys is not None:
+                say(HELP)
+            try:
+                summary, record, station = run_mission(
+                    link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena,
+                    floor=floor, calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
+                    log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
+                    say=say, speedup=speedup, metadata=md, return_state=True, keys=keys,
+                    options=RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s))
+            finally:
+                if keys is not None:
+                    keys.close()
         finally:
             emu.stop()
     est = summary["estimate"]

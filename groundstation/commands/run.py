@@ -89,8 +89,15 @@ def run(args: argparse.Namespace) -> int:
     def _stop(signum: int, frame: Any) -> None:
         stop.set()
 
+    import sys
+
+    from groundstation.mission.keys import HELP, TerminalKeys
+
     old = signal.signal(signal.SIGTERM, _stop)
     old_int = signal.signal(signal.SIGINT, _stop)
+    keys = TerminalKeys.open_if_tty(sys.stdin)
+    if keys is not None:
+        print(HELP, flush=True)
     try:
         summary, record, station = run_mission(
             link_url=args.link, camera_url=args.camera, arena=args.arena, floor=args.floor,
@@ -98,8 +105,10 @@ def run(args: argparse.Namespace) -> int:
             settings=settings, log_path=args.log, key=key, options=options,
             metadata=metadata,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
-            say=lambda s: print(s, flush=True))
+            say=lambda s: print(s, flush=True), keys=keys)
     finally:
+        if keys is not None:
+            keys.close()
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
     if args.report:

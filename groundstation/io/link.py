@@ -378,6 +378,14 @@ class LinkManager:
             since_rx_s=None if self._last_rx is None else now - self._last_rx,
             peer_boot_id=self.peer_boot_id, counts_by_type=dict(self._by_type))
 
+    def signing_rejections(self) -> tuple[int, int]:
+        """Frames the current decoder rejected as (unsigned, bad_signature): a key mismatch
+        shows here while no valid frame arrives."""
+        d = self._decoder
+        if d is None:
+            return (0, 0)
+        return (d.stats.unsigned, d.stats.bad_signature)
+
     def retarget(self, url: str) -> None:
         """Use ``url`` from now on (a restarted emulator's new pty path, another radio): the
         current transport is closed and the new one opened at once (then retried every

@@ -21,6 +21,7 @@ table): ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> `
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -406,8 +407,13 @@ class Executive:
         })
 
     # ------------------------------------------------------------------------ the tick
-    def tick(self, now: float, link_ok: bool = True) -> tuple[float, float]:
-        """One control period at ``now``: returns (curvature 1/cm, speed cm/s)."""
+    def tick(self, now: float, link_ok: bool = True, car_hold: str = "") -> tuple[float, float]:
+        """One control period at ``now``: returns (curvature 1/cm, speed cm/s).
+
+        ``car_hold`` (non-empty) holds the mission for a reason only the driver knows (the
+        car's Status: emergency stop, collision, low battery, failsafe; a car that does not
+        move when commanded): the car is sent speed 0 and the hold is recorded and said with
+        that text, as the controller's own holds are."""
         if self.t0 is None:
             self.t0 = now
             self.record.phases.append((now, self.phase))
@@ -428,7 +434,9 @@ class Executive:
                 self._set_phase(now, Phase.DECIDE, f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
                                 f"{math.degrees(pose.theta):.0f} deg")
             return (0.0, 0.0)
-        out = self.ctrl.update(now, pose, link_ok, self.pose_latency)
+        out = self.ctrl.update(now, pose, link_ok and not car_hold, self.pose_latency)
+        if car_hold:
+            out = dataclasses.replace(out, hold=car_hold)
         self._last_out = out
         if out.hold != self._last_hold:
             if out.hold:

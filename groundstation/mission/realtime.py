@@ -109,7 +109,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 start: tuple[float, float, float] | None = None,
                 say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
-                metadata: dict[str, str] | None = None, return_state: bool = False) -> Any:
+                metadata: dict[str, str] | None = None, return_state: bool = False,
+                keys: Any = None) -> Any:
     """Run the mission in real time; returns the summary dict.
 
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
@@ -177,6 +178,48 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         ex.record.commands += 1
         return side.command(k, v)
 
+    from groundstation.mission.carstatus import (
+        MotionWatch,
+        SigningMismatch,
+        signing_problem,
+        status_hold,
+    )
+    from protocol.messages import StatusFlag
+
+    motion = MotionWatch(timeout_s=1.0 * speedup, hold_s=2.0 * speedup)
+    estop_want: list[bool | None] = [None]    # asked of the car, until its Status says so
+    estop_sent = [-math.inf]
+    quitting: list[float | None] = [None]
+    last_speed = [0.0]
+
+    def operator(now: float) -> None:
+        """The operator's keys, and resending an unconfirmed Estop every 0.2 s."""
+        while keys is not None:
+            try:
+                req = keys.requests.get_nowait()
+            except queue.Empty:
+                break
+            engage = req in ("stop", "quit")
+            estop_want[0] = engage
+            estop_sent[0] = now
+            lm.estop(engage)
+            ex._say(now, "emergency stop sent" + (" (quitting)" if req == "quit" else "")
+                    if engage else "emergency stop release sent")
+            if log is not None:
+                log.log_text(f"operator: {req}", level="warning")
+            if req == "quit" and quitting[0] is None:
+                quitting[0] = now
+        st = side.status
+        if estop_want[0] is not None:
+            latched = st is not None and bool(st.flags & StatusFlag.ESTOP)
+            if latched == estop_want[0]:
+                ex._say(now, "the car confirms: emergency stop " +
+                        ("latched" if latched else "released"))
+                estop_want[0] = None
+            elif now - estop_sent[0] >= 0.2 * speedup:
+                estop_sent[0] = now
+                lm.estop(estop_want[0])
+
     cam_latency = options.camera_latency_s * speedup   # in the ground station's clock
     ex.pose_latency = cam_latency
     t_start = clock.monotonic()
@@ -192,6 +235,21 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             if lm.refusal is not None:         # another ground station owns the car
                 ex._fail(clock.monotonic(), lm.refusal)
                 raise SessionRefused(lm.refusal)
+            unsigned, bad_sig = lm.signing_rejections()
+            problem = signing_problem(
+                have_key=key is not None, status=side.status,
+                car_id=lm.last_hello.car_id if lm.last_hello is not None else None,
+                valid_frames=lm.snapshot().frames if unsigned + bad_sig >= 3 else 1,
+                unsigned=unsigned, bad_signature=bad_sig)
+            if problem is not None:
+                ex._fail(clock.monotonic(), problem)
+                raise SigningMismatch(problem)
+            operator(clock.monotonic())
+            if quitting[0] is not None and (estop_want[0] is None
+                                            or clock.monotonic() - quitting[0] > 1.0 * speedup):
+                ex._fail(clock.monotonic(), "stopped by the operator (q): the emergency stop "
+                         "stays latched in the car")
+                break
             while True:
                 try:
                     p = poses.get_nowait()
@@ -202,7 +260,11 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     log.log_pose(p)
             now = clock.monotonic()
             if got_adc[0] or now >= next_cmd:
-                k, v = ex.tick(now, link_ok=side.healthy)
+                latest = ex.poses.latest
+                hold = status_hold(side.status) or motion.update(
+                    now, last_speed[0], None if latest is None else (latest.x, latest.y))
+                k, v = ex.tick(now, link_ok=side.healthy, car_hold=hold)
+                last_speed[0] = v
                 sent = send(k, v)
                 if got_adc[0] and rx_t:
                     t_done = side.command_sent_at
