@@ -47,6 +47,9 @@ class CameraModel:
     vignetting: float = 0.15        # relative darkening at the frame corners
     gradient: tuple[float, float] = (0.06, -0.04)  # relative lighting change across x and y
     jpeg_quality: int = 90
+    covered_markers: tuple[int, ...] = ()
+    """Corner marker ids hidden under something (a sheet of paper the table's colour): not
+    drawn, so the ground station cannot see them (``firmware-sim --cover-marker ID``)."""
 
 
 def _rot(axis: str, deg: float) -> np.ndarray:
@@ -177,6 +180,8 @@ class Camera:
         cv2.warpPerspective(gray.astype(np.float32), ss @ h0 @ a_floor, (hw, hh), dst=canvas,
                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         for mk in self.testbed.corner_markers:
+            if mk.id in self.model.covered_markers:
+                continue
             ppm = max(4, math.ceil(mk.size / self._n_mod * target))
             img = _marker_image(self.dictionary, mk.id, ppm).astype(np.float32)
             m = ss @ h0 @ self._marker_to_plane(img.shape[0], mk.size, *mk.center, 0.0)

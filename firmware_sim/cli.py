@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from firmware_sim.camera import CameraModel
 from firmware_sim.config import DEFAULT_TESTBED, ConfigError, load_arena, load_floor, load_testbed
 from firmware_sim.faults import FaultProfile, LinkFaultParams, Restart, load_faults
 from firmware_sim.firmware import FirmwareSettings
@@ -78,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="link blackout window in seconds (repeatable)")
     f.add_argument("--restart", action="append", default=[], metavar="AT[:DOWN]",
                    help="emulator restart at AT s, off for DOWN s (default 0.5)")
+    f.add_argument("--cover-marker", action="append", type=int, default=[], metavar="ID",
+                   help="the camera does not see corner marker ID (covered; repeatable)")
     f.add_argument("--occlude", action="append", default=[], metavar="START:END",
                    help="roof tag occlusion window in seconds (repeatable)")
     f.add_argument("--spike", type=float, metavar="P", help="sensor spike probability")
@@ -190,6 +193,9 @@ def _run(args: argparse.Namespace) -> int:
     if hit is not None:
         raise UsageFailure(f"--start {args.start}: the car there overlaps the {hit} of "
                            f"{args.arena}")
+    unknown = sorted(set(args.cover_marker) - {m.id for m in tb.corner_markers})
+    if unknown:
+        raise UsageFailure(f"--cover-marker {unknown[0]}: not a corner marker id of the testbed")
     if not 0 <= args.car_id <= 0xFFFF:
         raise UsageFailure(f"--car-id {args.car_id}: must be 0..65535")
     if args.watchdog_ms <= 0:
@@ -206,7 +212,9 @@ def _run(args: argparse.Namespace) -> int:
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
                              camera=not args.no_camera, keep_truth=False,
-                             random_boot_id=not args.lockstep)
+                             random_boot_id=not args.lockstep,
+                             camera_model=(CameraModel(covered_markers=tuple(args.cover_marker))
+                                           if args.cover_marker else None))
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
         from firmware_sim.lockstep import serve

@@ -21,6 +21,7 @@ COMMANDS = (
     "arena",
     "replay",
     "bench_discovery",
+    "check",
     "stop",
     "keygen",
 )

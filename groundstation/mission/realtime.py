@@ -181,12 +181,13 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     from groundstation.mission.carstatus import (
         MotionWatch,
         SigningMismatch,
+        StatusWatch,
         signing_problem,
-        status_hold,
     )
     from protocol.messages import StatusFlag
 
     motion = MotionWatch(timeout_s=1.0 * speedup, hold_s=2.0 * speedup)
+    car_status = StatusWatch(collision_hold_s=2.0 * speedup)
     estop_want: list[bool | None] = [None]    # asked of the car, until its Status says so
     estop_sent = [-math.inf]
     quitting: list[float | None] = [None]
@@ -261,8 +262,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             now = clock.monotonic()
             if got_adc[0] or now >= next_cmd:
                 latest = ex.poses.latest
-                hold = status_hold(side.status) or motion.update(
-                    now, last_speed[0], None if latest is None else (latest.x, latest.y))
+                hold = car_status.update(now, side.status) or motion.update(
+                    now, last_speed[0], None if latest is None else (latest.x, latest.y,
+                                                                     latest.t))
                 k, v = ex.tick(now, link_ok=side.healthy, car_hold=hold)
                 last_speed[0] = v
                 sent = send(k, v)

@@ -32,10 +32,15 @@ LEVELS = "0:255:8"
 EMPTY_ARENA = 'name = "calibration-strip"\nsize = [140.0, 140.0]\n'
 
 
+#: the emulated car's id (``firmware-sim --car-id``'s default), written into its cal.toml so
+#: that ``groundstation check`` finds the calibration to be this car's
+CAR_ID = 1
+
+
 def _key(testbed: Path, extra_args: list[str]) -> str:
     h = hashlib.sha256()
     h.update(testbed.read_bytes())
-    h.update("\0".join([LEVELS, str(SAMPLES_PER_PATCH), *extra_args]).encode())
+    h.update("\0".join([LEVELS, str(SAMPLES_PER_PATCH), f"car={CAR_ID}", *extra_args]).encode())
     return h.hexdigest()[:16]
 
 
@@ -91,9 +96,9 @@ def emulator_calibration(cache_dir: str | Path, testbed: str | Path, *,
     if not rows or not all(math.isfinite(r[1]) for r in rows):
         raise RuntimeError("no usable readings from the emulated car")
     samples = folder / "samples.csv"
-    write_samples(samples, rows, {"car": "emulator", "link": "lockstep"})
+    write_samples(samples, rows, {"car": str(CAR_ID), "link": "lockstep"})
     tmp = folder / "cal.tmp.toml"
-    rc = calibrate_main(["fit", str(samples), "--out", str(tmp), "--car", "emulator"])
+    rc = calibrate_main(["fit", str(samples), "--out", str(tmp), "--car", str(CAR_ID)])
     if rc != 0:
         raise RuntimeError(f"calibrate fit failed with status {rc}")
     tmp.replace(cal)
