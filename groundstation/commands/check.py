@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--arena {args.arena}: {arena.width:g} x {arena.height:g} cm, "
                              f"the testbed's floor is {testbed.floor_size[0]:g} x "
                              f"{testbed.floor_size[1]:g} cm")
-    station = load_station(args.station, max_speed=testbed.max_speed)
+    station = load_station(args.station, max_speed=testbed.max_speed,
+                           inflation=testbed.car.inflation)
     key = read_key(args.key) if args.key else None
     results = run_checks(link_url=args.link, camera_url=args.camera, testbed=testbed, key=key,
                          camera_calibration=cam_cal, calibration=cal, floor_gray=floor_gray,

@@ -75,7 +75,8 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
     say(f"demo: arena {arena.name}, source hidden from the ground station, start "
         f"({start[0]:.0f}, {start[1]:.0f}, {start[2]:.0f} deg), algorithm {algorithm}, "
         f"link {link}")
-    station_cfg = load_station(station_path, max_speed=load_testbed(DEFAULT_TESTBED).max_speed)
+    tb = load_testbed(DEFAULT_TESTBED)
+    station_cfg = load_station(station_path, max_speed=tb.max_speed, inflation=tb.car.inflation)
     floor = render_floor(arena, source, 1.0, out / "floor")
     cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=say)
     truth = out / "truth.jsonl"

@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.mission.stationfile import load_station
     from groundstation.vision.testbed import load_testbed
 
-    station_cfg = load_station(args.station, max_speed=load_testbed(testbed).max_speed)
+    tb = load_testbed(testbed)
+    station_cfg = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
     settings = station_cfg.settings
     if args.algorithm is not None:
         settings = dataclasses.replace(settings, algorithm=args.algorithm)

@@ -97,7 +97,7 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
         if "testbed_toml" in md:    # the sensor's offset from the tag, as the mission used it
             tb_p = Path(tmp) / "testbed.toml"
             tb_p.write_text(md["testbed_toml"])
-            offset = load_testbed(tb_p).sensor_offset
+            offset = load_testbed(tb_p).car.sensor_offset
     m = tomllib.loads(md["floor_toml"])["map"]
     fmap = FloorMap(kind=str(m["kind"]), u_lo=float(m["u_lo"]), u_hi=float(m["u_hi"]),
                     gray_lo=float(m.get("gray_lo", 0.0)), gray_hi=float(m.get("gray_hi", 255.0)))

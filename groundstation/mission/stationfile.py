@@ -1,5 +1,7 @@
 """``station.toml``: the ground station's own settings for a testbed (speeds, clearances,
-dwell, the camera's delay, discovery), instead of constants in code.
+dwell, the camera's delay, discovery), instead of constants in code. What belongs to the car
+(turning radius, top speed, the planner's inflation and the controller's minimum clearance,
+the sensor's offset) is in ``testbed.toml`` ``[car]``.
 
 Every field is optional; a missing one keeps the default of :class:`MissionSettings` (and of
 :class:`~groundstation.control.controller.ControllerSettings` and
@@ -15,9 +17,8 @@ copied into the MCAP log's metadata (``station_toml``). Documented in ``docs/tes
     dwell = 1.0             # s, standing still to measure at each stop
     settle = 0.3            # s, waited after stopping before the dwell starts
     [clearance]
-    targets = 7.0           # cm, targets kept this far from obstacles and walls
-    planner = 6.0           # cm, the HJ planner's inflation (reference point to obstacle)
-    controller = 4.0        # cm, smallest clearance the controller drives into
+    targets = 7.0           # cm, targets kept this far from obstacles and walls (>= the
+                            # planner's inflation, testbed.toml [car] inflation)
     [camera]
     latency = 0.045         # s, exposure to arrival of a frame; poses are dated back by it
     [discovery]
@@ -50,9 +51,7 @@ _FIELDS: dict[str, dict[str, tuple[str, float, float, bool]]] = {
               "maneuver_speed": ("float", 0.0, 100.0, False),
               "dwell": ("float", 0.0, 60.0, False),
               "settle": ("float", 0.0, 10.0, True)},
-    "clearance": {"targets": ("float", 0.0, 50.0, True),
-                  "planner": ("float", 0.0, 50.0, True),
-                  "controller": ("float", 0.0, 50.0, True)},
+    "clearance": {"targets": ("float", 0.0, 50.0, True)},
     "camera": {"latency": ("float", 0.0, 2.0, True)},
     "discovery": {"algorithm": ("str", 0, 0, True),
                   "grid": ("float", 0.25, 10.0, True),
@@ -98,10 +97,12 @@ def _check(path: str, table: str, name: str, v: Any) -> Any:
 
 
 def load_station(path: str | Path | None, *, max_speed: float | None = None,
+                 inflation: float | None = None,
                  base: MissionSettings | None = None) -> StationConfig:
-    """Read and validate ``path`` (None: the defaults). ``max_speed`` (cm/s, the testbed's
-    ``[car] max_speed``) bounds ``drive.speed``; ``base`` are the settings the file's fields
-    replace (default :class:`MissionSettings`)."""
+    """Read and validate ``path`` (None: the defaults). ``max_speed`` (cm/s) and
+    ``inflation`` (cm), the testbed's ``[car]`` values, bound ``drive.speed`` and
+    ``clearance.targets``; ``base`` are the settings the file's fields replace (default
+    :class:`MissionSettings`)."""
     settings = base or MissionSettings()
     if path is None:
         return StationConfig(settings=settings)
@@ -139,20 +140,18 @@ def load_station(path: str | Path | None, *, max_speed: float | None = None,
                                    f"the car's max_speed {max_speed:g} cm/s (testbed.toml)")
     ctrl = dataclasses.replace(
         settings.controller,
-        **{k: drive[k] for k in ("speed", "maneuver_speed", "dwell", "settle") if k in drive},
-        **({"clearance_min": clear["controller"]} if "controller" in clear else {}))
-    planner = dataclasses.replace(
-        settings.planner, **({"inflation": clear["planner"]} if "planner" in clear else {}))
+        **{k: drive[k] for k in ("speed", "maneuver_speed", "dwell", "settle") if k in drive})
     new = dataclasses.replace(
-        settings, controller=ctrl, planner=planner,
+        settings, controller=ctrl,
         **({"target_clearance": clear["targets"]} if "targets" in clear else {}),
         **({"algorithm": disc["algorithm"]} if "algorithm" in disc else {}),
         **({"discovery_h": disc["grid"]} if "grid" in disc else {}),
         **({"strength": disc["strength"]} if "strength" in disc else {}),
         **({"max_time": disc["max_time"]} if "max_time" in disc else {}))
-    if new.target_clearance < new.planner.inflation:
+    infl = new.planner.inflation if inflation is None else inflation
+    if "targets" in clear and new.target_clearance < infl:
         raise StationError(f"{p}: field 'clearance.targets' ({new.target_clearance:g} cm) must "
-                           f"be >= 'clearance.planner' ({new.planner.inflation:g} cm): a target "
-                           "the planner cannot reach")
+                           f"be >= the planner's inflation ({infl:g} cm, testbed.toml [car]): "
+                           "a target the planner cannot reach")
     latency = vals.get("camera", {}).get("latency", StationConfig.camera_latency_s)
     return StationConfig(settings=new, camera_latency_s=float(latency), text=text, path=p)

@@ -21,8 +21,6 @@ dwell = 1.5
 settle = 0.2
 [clearance]
 targets = 9.0
-planner = 6.5
-controller = 3.5
 [camera]
 latency = 0.08
 [discovery]
@@ -45,8 +43,7 @@ def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
     s = cfg.settings
     assert (s.controller.speed, s.controller.maneuver_speed, s.controller.dwell,
             s.controller.settle) == (8.5, 5.0, 1.5, 0.2)
-    assert (s.target_clearance, s.planner.inflation, s.controller.clearance_min) == \
-        (9.0, 6.5, 3.5)
+    assert s.target_clearance == 9.0
     assert (s.algorithm, s.discovery_h, s.strength, s.max_time) == ("gradient", 2.0, 2.5, 300.0)
     assert cfg.camera_latency_s == 0.08
     assert cfg.text == FULL
