@@ -16,13 +16,13 @@ from groundstation.errors import GroundStationError, UsageError
 COMMANDS = (
     "demo",
     "run",
+    "check",
+    "stop",
     "sim",
     "plan",
     "arena",
     "replay",
     "bench_discovery",
-    "check",
-    "stop",
     "keygen",
 )
 

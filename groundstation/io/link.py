@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from groundstation.clock import Clock
+from groundstation.errors import GroundStationError
 from protocol.codec import DatagramDecoder, Encoder, Frame, StreamDecoder
 from protocol.errors import LinkLost, UsageError
 from protocol.messages import (
@@ -80,9 +81,11 @@ __all__ = [
 U32 = 0xFFFF_FFFF
 
 
-class SessionRefused(UsageError):
+class SessionRefused(GroundStationError):
     """Another ground station owns the car (its session holds the car's lease): the one-line
     reason of docs/protocol.md section 7.1; the CLI prints it and exits 2."""
+
+    exit_status = 2
 
 
 def refusal_line(car_id: int | None, session_id: int) -> str:

@@ -76,7 +76,7 @@ def test_estop_halts_survives_a_restart_and_only_a_release_finishes(
         st = subprocess.run([str(EXE), "stop", "--link", emu.ground_link, "--timeout", "10"],
                             capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert st.returncode == 0, st.stdout + st.stderr
-        assert "emergency stop latched" in st.stdout
+        assert "emergency stop engaged" in st.stdout
         # the ground station dies; the car stays latched across the lease's expiry (2 s)
         run1.send_signal(signal.SIGKILL)
         run1.wait(timeout=10)
