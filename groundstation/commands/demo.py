@@ -113,7 +113,8 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
                     floor=floor, calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
                     log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
                     say=say, speedup=speedup, metadata=md, return_state=True, keys=keys,
-                    options=RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s))
+                    options=(RealtimeOptions() if station_cfg.camera_latency_s is None else
+                             RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s)))
             finally:
                 if keys is not None:
                     keys.close()

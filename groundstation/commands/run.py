@@ -82,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     settings = station_cfg.settings
     if args.algorithm is not None:
         settings = dataclasses.replace(settings, algorithm=args.algorithm)
-    options = RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s)
+    options = (RealtimeOptions() if station_cfg.camera_latency_s is None
+               else RealtimeOptions(camera_latency_s=station_cfg.camera_latency_s))
     metadata = {"station_toml": station_cfg.text} if station_cfg.text else None
 
     stop = threading.Event()

@@ -21,6 +21,7 @@ copied into the MCAP log's metadata (``station_toml``). Documented in ``docs/tes
                             # planner's inflation, testbed.toml [car] inflation)
     [camera]
     latency = 0.045         # s, exposure to arrival of a frame; poses are dated back by it
+                            # (default: the measured one, else 45 ms)
     [discovery]
     algorithm = "bayes"     # reciprocity | gradient | bayes
     grid = 1.0              # cm, the strategies' Poisson grid
@@ -70,13 +71,14 @@ class StationConfig:
 
     Attributes:
         settings: the mission's settings (drive, clearances, discovery).
-        camera_latency_s: a camera frame's exposure-to-arrival delay, wall s.
+        camera_latency_s: a camera frame's exposure-to-arrival delay, wall s (None: not in
+            the file; the driver's default, measured by ``groundstation camera-latency``).
         text: the file's text ("" when no file was given), for the log.
         path: the file (None: defaults).
     """
 
     settings: MissionSettings = field(default_factory=MissionSettings)
-    camera_latency_s: float = 0.045
+    camera_latency_s: float | None = None
     text: str = ""
     path: str | None = None
 
@@ -153,5 +155,6 @@ def load_station(path: str | Path | None, *, max_speed: float | None = None,
         raise StationError(f"{p}: field 'clearance.targets' ({new.target_clearance:g} cm) must "
                            f"be >= the planner's inflation ({infl:g} cm, testbed.toml [car]): "
                            "a target the planner cannot reach")
-    latency = vals.get("camera", {}).get("latency", StationConfig.camera_latency_s)
-    return StationConfig(settings=new, camera_latency_s=float(latency), text=text, path=p)
+    latency = vals.get("camera", {}).get("latency")
+    return StationConfig(settings=new, camera_latency_s=None if latency is None else
+                         float(latency), text=text, path=p)

@@ -33,7 +33,7 @@ max_time = 300.0
 
 def test_defaults_without_a_file() -> None:
     cfg = load_station(None)
-    assert cfg.settings == MissionSettings() and cfg.text == "" and cfg.camera_latency_s == 0.045
+    assert cfg.settings == MissionSettings() and cfg.text == "" and cfg.camera_latency_s is None
 
 
 def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
