@@ -18,7 +18,10 @@ def register(sub: Any) -> None:
     p.add_argument("--source", required=True, metavar="X,Y")
     p.add_argument("--strength", type=float, default=1.0, metavar="C")
     p.add_argument("--start", required=True, metavar="X,Y,THETA_DEG")
-    p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"],
+                   help="discovery algorithm (default: station.toml's, else bayes)")
+    p.add_argument("--station", metavar="station.toml", default=None,
+                   help="the ground station's settings (docs/testbed.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--faults", metavar="F.toml")
     p.add_argument("--json", metavar="OUT", help="write the result as JSON ('-' for stdout)")
@@ -55,14 +58,21 @@ def run(args: argparse.Namespace) -> int:
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError(f"--strength {args.strength}: must be > 0")
     from groundstation.eval.report import write_mission_report
-    from groundstation.mission.lockstep import simulate
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, simulate
+    from groundstation.mission.stationfile import load_station
     from groundstation.planning.arena import ArenaError
     from groundstation.sim.lockstep import LockstepError
+    from groundstation.vision.testbed import load_testbed
 
+    tb = load_testbed(DEFAULT_TESTBED)
+    station = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
+    algorithm = args.algorithm or station.settings.algorithm
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     try:
         result = simulate(arena=args.arena, source=source, start=start,
-                          algorithm=args.algorithm, strength=args.strength, seed=args.seed,
+                          settings=station.settings,
+                          metadata={"station_toml": station.text} if station.text else None,
+                          algorithm=algorithm, strength=args.strength, seed=args.seed,
                           faults=args.faults, work=args.work, log_path=args.log, say=say,
                           report=None if not args.report else functools.partial(
                               write_mission_report, args.report))

@@ -96,7 +96,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              cache: str | Path | None = None, frame_every: int = 1,
              emulator_args: list[str] | None = None,
              report: Reporter | None = None,
-             sensor_offset: tuple[float, float] | None = None) -> dict[str, Any]:
+             sensor_offset: tuple[float, float] | None = None,
+             metadata: dict[str, str] | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
@@ -104,7 +105,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     a folder in the system's temporary directory). ``report`` is called with the
     :class:`~groundstation.mission.contracts.MissionReport` once the mission has ended.
     ``sensor_offset`` overrides the ground station's idea of the testbed's ``[car]
-    sensor_offset`` (the emulated car always uses the testbed's).
+    sensor_offset`` (the emulated car always uses the testbed's). ``metadata`` is added to
+    the log's metadata record (``station_toml``).
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
@@ -136,9 +138,11 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         clock = VirtualClock()
         if log_path is not None:
             from groundstation.io.log import LogWriter
-            log = LogWriter(log_path, clock, metadata=mission_metadata(
+            md = mission_metadata(
                 mode="sim", algorithm=algorithm, arena=arena, floor=floor, calibration=cal,
-                testbed=testbed, start=start, source=source))
+                testbed=testbed, start=start, source=source)
+            md.update(metadata or {})
+            log = LogWriter(log_path, clock, metadata=md)
         x0, y0, th0 = start
         station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                 testbed_path=testbed,

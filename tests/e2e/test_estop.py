@@ -25,7 +25,7 @@ from groundstation.mission.lockstep import DEFAULT_TESTBED
 from groundstation.sim.emuproc import EmulatorProcess
 from tests.e2e.harness import ARENA, START, Prepared, emulator_args, prepare, truth_records
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
 
 EXE = Path(sys.executable).parent / "groundstation"
 ROOT = Path(__file__).resolve().parents[2]
@@ -60,7 +60,7 @@ def test_estop_halts_survives_a_restart_and_only_a_release_finishes(
         prep: Prepared, tmp_path: Path) -> None:
     truth = tmp_path / "truth.jsonl"
     station = tmp_path / "station.toml"
-    station.write_text("[discovery]\nmax_time = 400.0\n")
+    station.write_text("[discovery]\nmax_time = 1000.0\n")
     err = open(tmp_path / "firmware-sim.err", "w")  # noqa: SIM115
     emu = EmulatorProcess("zenoh", emulator_args(prep, truth, speedup=1.0)).start(stderr=err)
     run1 = run2 = None
@@ -96,7 +96,7 @@ def test_estop_halts_survives_a_restart_and_only_a_release_finishes(
             assert held["mode"] == "ESTOP"
             assert (held["x"], held["y"]) == (rest["x"], rest["y"])   # never moved
             os.write(master, b"r")                                    # release on its tty
-            rc = run2.wait(timeout=400)
+            rc = run2.wait(timeout=1000)    # a whole mission at speedup 1
         os.close(master)
         text = out2_path.read_text()
         assert rc == 0, text[-3000:]
