@@ -233,6 +233,8 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
             if lm.refusal is not None:         # another ground station owns the car
                 ex._fail(clock.monotonic(), lm.refusal)
                 raise SessionRefused(lm.refusal)
+            # a signing mismatch: the counters are cheap; the frame count (a snapshot) is
+            # only needed once frames were rejected for their signature
             unsigned, bad_sig = lm.signing_rejections()
             problem = signing_problem(
                 have_key=key is not None, status=side.status,
