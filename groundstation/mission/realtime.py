@@ -189,6 +189,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     estop_sent = [-math.inf]
     quitting: list[float | None] = [None]
     last_speed = [0.0]
+    signing_abort: list[str | None] = [None]
 
     def operator(now: float) -> None:
         """The operator's keys, and resending an unconfirmed Estop every 0.2 s."""
@@ -243,6 +244,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 unsigned=unsigned, bad_signature=bad_sig)
             if problem is not None:
                 ex._fail(clock.monotonic(), problem)
+                signing_abort[0] = problem
                 raise SigningMismatch(problem)
             operator(clock.monotonic())
             if quitting[0] is not None and (estop_want[0] is None
@@ -295,10 +297,10 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         snap = lm.snapshot()
         side.close()
         s: dict[str, Any] = {}
-        if lm.refusal is not None:
-            # another station drives the car: no estimate to wait for (the planning worker
-            # may be busy with its first job), leave at once with the refusal
-            s = {"phase": "failed", "error": lm.refusal}
+        if lm.refusal is not None or signing_abort[0] is not None:
+            # another station drives the car, or the keys do not match: no estimate to wait
+            # for (the planning worker may be busy with its first job), leave at once
+            s = {"phase": "failed", "error": lm.refusal or signing_abort[0]}
         else:
             with contextlib.suppress(Exception):
                 s = ex.summary()
