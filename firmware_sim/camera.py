@@ -71,6 +71,9 @@ class CameraModel:
     aim: tuple[float, float] | None = None
     #: where the camera truly is minus where testbed.toml says (the user's measuring error), cm
     nadir_error: tuple[float, float] = (0.0, 0.0)
+    covered_markers: tuple[int, ...] = ()
+    """Corner marker ids hidden under something (a sheet of paper the table's colour): not
+    drawn, so the ground station cannot see them (``firmware-sim --cover-marker ID``)."""
 
     @property
     def has_lens(self) -> bool:
@@ -116,7 +119,9 @@ def camera_model_from(spec: str | Path) -> CameraModel:
             raise ConfigError(f"{p}: unknown field '{k}'")
         cur = getattr(base, k)
         try:
-            if isinstance(cur, tuple) or (k == "aim" and v is not None):
+            if k == "covered_markers":
+                kw[k] = tuple(int(x) for x in v)
+            elif isinstance(cur, tuple) or (k == "aim" and v is not None):
                 vals = tuple(float(x) for x in v)
                 if cur is not None and len(vals) != len(cur):
                     raise ValueError
@@ -367,6 +372,8 @@ class Camera:
         cv2.warpPerspective(gray.astype(np.float32), ss @ h0 @ a_floor, (hw, hh), dst=canvas,
                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         for mk in self.testbed.corner_markers:
+            if mk.id in self.model.covered_markers:
+                continue
             ppm = max(4, math.ceil(mk.size / self._n_mod * target))
             img = _marker_image(self.dictionary, mk.id, ppm).astype(np.float32)
             m = ss @ h0 @ self._marker_to_plane(img.shape[0], mk.size, *mk.center, 0.0)

@@ -15,6 +15,7 @@ Bad input: a one-line error naming the file and field on stderr, exit status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import signal
 import sys
@@ -89,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="link blackout window in seconds (repeatable)")
     f.add_argument("--restart", action="append", default=[], metavar="AT[:DOWN]",
                    help="emulator restart at AT s, off for DOWN s (default 0.5)")
+    f.add_argument("--cover-marker", action="append", type=int, default=[], metavar="ID",
+                   help="the camera does not see corner marker ID (covered; repeatable)")
     f.add_argument("--occlude", action="append", default=[], metavar="START:END",
                    help="roof tag occlusion window in seconds (repeatable)")
     f.add_argument("--spike", type=float, metavar="P", help="sensor spike probability")
@@ -201,6 +204,9 @@ def _run(args: argparse.Namespace) -> int:
     if hit is not None:
         raise UsageFailure(f"--start {args.start}: the car there overlaps the {hit} of "
                            f"{args.arena}")
+    unknown = sorted(set(args.cover_marker) - {m.id for m in tb.corner_markers})
+    if unknown:
+        raise UsageFailure(f"--cover-marker {unknown[0]}: not a corner marker id of the testbed")
     if not 0 <= args.car_id <= 0xFFFF:
         raise UsageFailure(f"--car-id {args.car_id}: must be 0..65535")
     if args.watchdog_ms <= 0:
@@ -214,12 +220,16 @@ def _run(args: argparse.Namespace) -> int:
                           min_turning_radius=tb.car.min_turning_radius,
                           max_speed=tb.car.max_speed)
     datagram = bool(args.link and args.link.startswith("zenoh://"))
+    camera_model = camera_model_from(args.camera_model)
+    if args.cover_marker:
+        camera_model = dataclasses.replace(camera_model,
+                                           covered_markers=tuple(args.cover_marker))
     settings = WorldSettings(seed=args.seed, datagram=datagram, key=key, firmware=fw,
                              sensor=SensorParams(noise_sigma=args.adc_noise), faults=faults,
                              camera=not args.no_camera, keep_truth=False,
                              random_boot_id=not args.lockstep,
                              firmware_impl=args.firmware,
-                             camera_model=camera_model_from(args.camera_model))
+                             camera_model=camera_model)
     world = World(arena, floor, tb, (x, y, math.radians(th)), settings, args.truth_log)
     if args.lockstep:
         from firmware_sim.lockstep import serve

@@ -16,6 +16,7 @@ from groundstation.errors import GroundStationError, UsageError
 COMMANDS = (
     "demo",
     "run",
+    "check",
     "stop",
     "camera_latency",
     "sim",
@@ -23,6 +24,7 @@ COMMANDS = (
     "arena",
     "replay",
     "bench_discovery",
+    "keygen",
 )
 
 

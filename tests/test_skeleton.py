@@ -20,6 +20,9 @@ BIN = Path(sys.executable).parent
         ["groundstation", "--help"],
         ["groundstation", "demo", "--help"],
         ["groundstation", "run", "--help"],
+        ["groundstation", "check", "--help"],
+        ["groundstation", "stop", "--help"],
+        ["groundstation", "keygen", "--help"],
         ["groundstation", "sim", "--help"],
         ["groundstation", "plan", "--help"],
         ["groundstation", "arena", "render", "--help"],
@@ -80,7 +83,7 @@ def test_layering_contracts_are_kept() -> None:
         ("groundstation/planning/floor.py", "import matplotlib", "planning package is pure"),
         # upward imports, at module level and inside a function, break the layers contract
         ("groundstation/planning/hj.py", "import groundstation.mission", "groundstation's layers"),
-        ("groundstation/planning/discovery/bayes.py",
+        ("groundstation/planning/discovery/bayes/strategy.py",
          "def _f() -> None:\n    import groundstation.control.controller",
          "groundstation's layers"),
         ("groundstation/geometry.py", "import groundstation.planning.arena",

@@ -20,7 +20,11 @@ def register(sub: Any) -> None:
     p.add_argument("--floor", required=True, metavar="floor.toml")
     p.add_argument("--key", metavar="FILE")
     p.add_argument("--log", metavar="OUT.mcap")
-    p.add_argument("--algorithm", default="bayes", choices=["reciprocity", "gradient", "bayes"])
+    p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"],
+                   help="discovery algorithm (default: station.toml's, else bayes)")
+    p.add_argument("--station", metavar="station.toml", default=None,
+                   help="the ground station's settings: speeds, clearances, dwell, camera "
+                        "delay, discovery (see docs/testbed.md; default: built-in values)")
     p.add_argument("--testbed", default=None, metavar="T.toml",
                    help="testbed description (default: config/testbed.toml)")
     p.add_argument("--report", metavar="DIR", help="write the summary and figures here")
@@ -61,7 +65,7 @@ def read_key(path: str) -> bytes:
 def run(args: argparse.Namespace) -> int:
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.lockstep import DEFAULT_TESTBED
-    from groundstation.mission.station import InputError, MissionSettings, parse_pose
+    from groundstation.mission.station import InputError, parse_pose
 
     testbed = args.testbed or str(DEFAULT_TESTBED)
     for path, flag in ((args.arena, "--arena"), (args.calibration, "--calibration"),
@@ -82,26 +86,49 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.commands.viewargs import view_options
 
     view = view_options(args)
+    import dataclasses
+
     from groundstation.mission.realtime import RealtimeOptions, run_mission
+    from groundstation.mission.stationfile import load_station
+    from groundstation.vision.testbed import load_testbed
+
+    tb = load_testbed(testbed)
+    station_cfg = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
+    settings = station_cfg.settings
+    if args.algorithm is not None:
+        settings = dataclasses.replace(settings, algorithm=args.algorithm)
+    # the camera's delay: --camera-latency-ms, else station.toml's, else testbed.toml's
+    latency_s = (args.camera_latency_ms / 1000.0 if args.camera_latency_ms is not None
+                 else station_cfg.camera_latency_s)
+    options = RealtimeOptions(camera_latency_s=latency_s)
+    metadata = {"station_toml": station_cfg.text} if station_cfg.text else None
 
     stop = threading.Event()
 
     def _stop(signum: int, frame: Any) -> None:
         stop.set()
 
+    import sys
+
+    from groundstation.mission.keys import HELP, TerminalKeys
+
     old = signal.signal(signal.SIGTERM, _stop)
     old_int = signal.signal(signal.SIGINT, _stop)
+    keys = TerminalKeys.open_if_tty(sys.stdin)
+    if keys is not None:
+        print(HELP, flush=True)
     try:
         summary, record, station = run_mission(
             link_url=args.link, camera_url=args.camera, arena=args.arena, floor=args.floor,
             calibration=args.calibration, testbed=testbed,
-            settings=MissionSettings(algorithm=args.algorithm), log_path=args.log, key=key,
+            settings=settings, log_path=args.log, key=key, options=options,
+            metadata=metadata,
             start=start, stop_event=stop, speedup=args.speedup, return_state=True,
             say=lambda s: print(s, flush=True), camera_calibration=args.camera_calibration,
-            options=RealtimeOptions(camera_latency_s=None if args.camera_latency_ms is None
-                                    else args.camera_latency_ms / 1000.0),
-            view=view)
+            keys=keys, view=view)
     finally:
+        if keys is not None:
+            keys.close()
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
     if args.report:

@@ -21,6 +21,7 @@ table): ``wait-pose`` -> ``decide`` -> ``plan`` -> ``drive`` | ``maneuver`` -> `
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -73,6 +74,17 @@ class SampleModel(Protocol):
 #: ADC counts the executive tabulates (10-bit readings, 0..1023)
 ADC_COUNTS = 1024
 
+
+
+def sensor_point(x: float, y: float, theta: float,
+                 offset: tuple[float, float]) -> tuple[float, float]:
+    """Where the floor sensor is when the reference point (the roof tag's centre) is at
+    (``x``, ``y``) cm with heading ``theta`` rad: ``offset`` = (forward, left) cm from
+    ``testbed.toml`` ``[car] sensor_offset``, rotated by the heading. Every sample is placed
+    here (``run``, ``sim``, ``demo`` and ``replay``)."""
+    fx, fy = offset
+    c, s = math.cos(theta), math.sin(theta)
+    return x + fx * c - fy * s, y + fx * s + fy * c
 
 class Executive:
     """See the module docstring. ``worker`` runs the jobs (its brain holds the strategy and
@@ -198,9 +210,7 @@ class Executive:
         p = self.poses.at(ts)
         if p is None:
             return
-        fx, fy = self.sensor_offset
-        x = p.x + fx * math.cos(p.theta) - fy * math.sin(p.theta)
-        y = p.y + fx * math.sin(p.theta) + fy * math.cos(p.theta)
+        x, y = sensor_point(p.x, p.y, p.theta, self.sensor_offset)
         self.record.samples.append((ts, x, y, u, s, sat))
         self._samples_seen += 1
         if self._dwell is not None and self._dwell.add(ts, u, s, sat, x, y, adc):
@@ -427,8 +437,13 @@ class Executive:
         })
 
     # ------------------------------------------------------------------------ the tick
-    def tick(self, now: float, link_ok: bool = True) -> tuple[float, float]:
-        """One control period at ``now``: returns (curvature 1/cm, speed cm/s)."""
+    def tick(self, now: float, link_ok: bool = True, car_hold: str = "") -> tuple[float, float]:
+        """One control period at ``now``: returns (curvature 1/cm, speed cm/s).
+
+        ``car_hold`` (non-empty) holds the mission for a reason only the driver knows (the
+        car's Status: emergency stop, collision, low battery, failsafe; a car that does not
+        move when commanded): the car is sent speed 0 and the hold is recorded and said with
+        that text, as the controller's own holds are."""
         if self.t0 is None:
             self.t0 = now
             self.record.phases.append((now, self.phase))
@@ -453,7 +468,9 @@ class Executive:
                 self._set_phase(now, Phase.DECIDE, f"first pose ({pose.x:.1f}, {pose.y:.1f}) cm, "
                                 f"{math.degrees(pose.theta):.0f} deg")
             return (0.0, 0.0)
-        out = self.ctrl.update(now, pose, link_ok, self.pose_latency)
+        out = self.ctrl.update(now, pose, link_ok and not car_hold, self.pose_latency)
+        if car_hold:
+            out = dataclasses.replace(out, hold=car_hold)
         self._last_out = out
         if out.hold != self._last_hold:
             if out.hold:

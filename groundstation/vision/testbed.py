@@ -94,7 +94,8 @@ class Testbed:
     min_turning_radius: float       # cm
     floor_size: tuple[float, float] = (140.0, 140.0)
     car: CarGeometry = field(default_factory=CarGeometry)
-    """The car as planner, controller and discovery see it (``[car]``)."""
+    """The car as planner, controller and discovery see it (``[car]``); its
+    ``sensor_offset`` places every sample at the floor sensor, not at the tag."""
 
     @property
     def aruco_dictionary_id(self) -> int:
@@ -104,6 +105,15 @@ class Testbed:
             return int(getattr(cv2.aruco, self.dictionary))
         except AttributeError:
             raise ValueError(f"unknown ArUco dictionary {self.dictionary!r}") from None
+
+
+def _offset(path: str | Path, v: object) -> tuple[float, float]:
+    if (not isinstance(v, list) or len(v) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                       and math.isfinite(x) for x in v)):
+        raise TestbedError(f"{path}: field 'car.sensor_offset' must be [forward, left] in cm, "
+                           f"got {v!r}")
+    return (float(v[0]), float(v[1]))
 
 
 def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
@@ -153,8 +163,7 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
                 speed_limit=float(car["max_speed"]),
                 half_width=float(car.get("half_width", 1.9)),
                 length=float(car.get("length", 7.0)),
-                sensor_offset=(float(car.get("sensor_offset", [0.0, 0.0])[0]),
-                               float(car.get("sensor_offset", [0.0, 0.0])[1])),
+                sensor_offset=_offset(path, car.get("sensor_offset", [0.0, 0.0])),
                 inflation=float(car.get("inflation", 6.0)),
                 min_clearance=float(car.get("min_clearance", 4.0))),
         )
