@@ -28,6 +28,7 @@ Poses are (x cm, y cm, theta rad). Pure: numpy and numba.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
@@ -51,16 +52,29 @@ class PathSettings:
         finish_radius: distance from the target within which the exact CS completion is
             tried, cm; ``None`` = 2 rho.
         max_length_factor: give up after this many times phi(start) (plus 50 cm).
+        margin: with a ``clearance`` callable, every point of an accepted path (sampled every
+            h/4 along it) must have a clearance above this, cm (e.g. the car's half width when
+            the callable is the exact distance to the obstacles; 0 when the callable already
+            subtracts what must be kept). A start closer than that is allowed its own
+            clearance less h/2.
+        search_weight: the fallback search orders poses by ``g + search_weight * phi``
+            (> 1 is greedier: fewer expansions, paths at most that factor longer).
+        search_expansions: bound on the fallback search's expanded poses.
     """
 
     step: float | None = None
     tol: float = 1.0
     finish_radius: float | None = None
     max_length_factor: float = 3.0
+    margin: float = 0.0
+    search_weight: float = 1.02
+    search_expansions: int = 200_000
 
     def __post_init__(self) -> None:
         if (self.step is not None and not self.step > 0) or not self.tol > 0:
             raise ValueError("step and tol must be > 0")
+        if not (self.margin >= 0 and self.search_weight >= 1 and self.search_expansions > 0):
+            raise ValueError("margin must be >= 0, search_weight >= 1, search_expansions > 0")
 
 
 @dataclass(frozen=True)
@@ -343,15 +357,22 @@ def extract_path(
                 reached = math.hypot(tgt[0] - x, tgt[1] - y) <= st.tol
         return poses, reached
 
-    # Attempts, first success wins: step h with the solver's state constraint first, then
-    # h/4, then h/4 on the barrier alone (measured: each of them alone fails somewhere on the
-    # test arenas, at convex corners). A success must not collide (see ``valid``).
+    # Attempts, first success wins: the characteristics at step h with the solver's state
+    # constraint; then the search over the same moves (finds the way whenever the follower
+    # stalls: narrow gaps, concave corners); then the follower at h/4, and at h/4 on the
+    # barrier alone. A success must not collide (see ``valid``).
+    margin = st.margin
+    if clearance is not None and callable(clearance):
+        c0 = float(np.asarray(clearance(np.array([[x, y]])), dtype=float)[0])
+        margin = max(0.0, min(margin, c0 - 0.5 * vf.h))
+
     def valid(ps: list[tuple[float, float, float]]) -> bool:
-        """With ``clearance``: every pose keeps a positive clearance. Without: no pose lies in
-        a cell whose four nodes are all non-free (grazing the mask's rim is allowed)."""
+        """With ``clearance``: every point on the chords between the poses, every h/4, keeps
+        a clearance above ``margin``. Without: no pose lies in a cell whose four nodes are
+        all non-free (grazing the mask's rim is allowed)."""
         q = np.array(ps, dtype=float)
         if clearance is not None and callable(clearance):
-            return bool(np.asarray(clearance(q[:, :2]), dtype=float).min() > 0.0)
+            return bool(np.asarray(clearance(_dense(q, 0.25 * vf.h)), dtype=float).min() > margin)
         ny, nx = vf.free.shape
         j = np.clip(np.floor(q[:, 0] / vf.h).astype(int), 0, nx - 2)
         i = np.clip(np.floor(q[:, 1] / vf.h).astype(int), 0, ny - 2)
@@ -360,13 +381,19 @@ def extract_path(
 
     poses, reached = integrate(ds, x, y, th, True)
     if v0 < 0.5 * big and not (reached and valid(poses)):
-        for step_, strict_ in ((0.25 * ds, True), (0.25 * ds, False)):
-            poses2, reached2 = integrate(step_, x, y, th, strict_)
-            if reached2 and valid(poses2):
-                poses, reached = poses2, reached2
-                break
+        cr, r = _clearance_raster(vf, clearance)
+        found = _search(vf, phi_e, cr, r, margin if clearance is not None else 0.0,
+                        (x, y, th), ds, st.tol, finish, st.search_weight, st.search_expansions)
+        if found is not None and valid(found):
+            poses, reached = found, True
         else:
-            reached = reached and valid(poses)
+            for step_, strict_ in ((0.25 * ds, True), (0.25 * ds, False)):
+                poses2, reached2 = integrate(step_, x, y, th, strict_)
+                if reached2 and valid(poses2):
+                    poses, reached = poses2, reached2
+                    break
+            else:
+                reached = reached and valid(poses)
     arr = np.array(poses, dtype=float)
     length = float(_arc_lengths(arr, rho).sum()) if len(arr) > 1 else 0.0
     if clearance is not None and callable(clearance):
@@ -375,6 +402,69 @@ def extract_path(
     else:
         min_cl = _grid_clearance(vf.free, vf.h, arr[:, :2])
     return Path(poses=arr, length=length, value=v0, min_clearance=min_cl, reached=reached)
+
+
+def _dense(poses: np.ndarray, spacing: float) -> np.ndarray:
+    """Points (m, 2) on the chords between consecutive poses (n, 3), at most ``spacing`` cm
+    apart, both ends included."""
+    if len(poses) < 2:
+        return np.asarray(poses[:, :2], dtype=float)
+    a, b = poses[:-1, :2], poses[1:, :2]
+    n = np.maximum(np.ceil(np.hypot(*(b - a).T) / spacing).astype(int), 1)
+    seg = np.repeat(np.arange(len(a)), n)
+    t = (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    pts = a[seg] + t[:, None] * (b[seg] - a[seg])
+    return np.vstack([pts, poses[-1:, :2]])
+
+
+_RASTER_CACHE: dict[int, tuple[ValueFunction, object, np.ndarray, float]] = {}
+
+
+def _clearance_raster(vf: ValueFunction, clearance: object | None) -> tuple[np.ndarray, float]:
+    """The clearance (n, m) cm at the nodes of a raster of spacing r over the value
+    function's grid, and r: the ``clearance`` callable at r = h/2, or without one the
+    distance to the nearest non-free node at r = h. Cached per value function and callable."""
+    hit = _RASTER_CACHE.get(id(vf))
+    if hit is not None and hit[0] is vf and hit[1] == clearance:
+        return hit[2], hit[3]
+    ny, nx = vf.free.shape
+    if clearance is not None and callable(clearance):
+        r = 0.5 * vf.h
+        X, Y = np.meshgrid(np.arange(2 * nx - 1) * r, np.arange(2 * ny - 1) * r)
+        pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+        cr = np.asarray(clearance(pts), dtype=float).reshape(X.shape)
+    else:
+        from scipy.ndimage import distance_transform_edt
+
+        r = vf.h
+        cr = np.asarray(distance_transform_edt(vf.free), dtype=float) * vf.h
+    if len(_RASTER_CACHE) > 8:
+        _RASTER_CACHE.clear()
+    _RASTER_CACHE[id(vf)] = (vf, clearance, cr, r)
+    return cr, r
+
+
+def _search(vf: ValueFunction, phi_e: np.ndarray, cr: np.ndarray, r: float, margin: float,
+            start: tuple[float, float, float], ds: float, tol: float, finish: float,
+            weight: float, max_exp: int) -> list[tuple[float, float, float]] | None:
+    """The fallback search from ``start``: the poses to the target (CS completion sampled
+    every ~ds), or None if it found none within ``max_exp`` expansions."""
+    _, goal, side, alpha, xs, ys, ths, parent = _search_kernel(
+        phi_e, vf.h, vf.dtheta, vf.big, cr, r, margin, start[0], start[1], start[2],
+        vf.target[0], vf.target[1], vf.settings.rho, ds, tol, finish, weight, max_exp)
+    if goal < 0:
+        return None
+    chain = []
+    a = int(goal)
+    while a >= 0:
+        chain.append(a)
+        a = int(parent[a])
+    chain.reverse()
+    poses = [(float(xs[q]), float(ys[q]), float(ths[q])) for q in chain]
+    if side != 0:
+        seg = _sample_cs(poses[-1], vf.target, vf.settings.rho, int(side), float(alpha), ds)
+        poses.extend((float(q[0]), float(q[1]), float(q[2])) for q in seg)
+    return poses
 
 
 def _arc_lengths(poses: np.ndarray, rho: float) -> np.ndarray:
@@ -407,3 +497,158 @@ def _grid_clearance(free: np.ndarray, h: float, pts: np.ndarray) -> float:
         d2 = (p[:, 0:1] - ox[None]) ** 2 + (p[:, 1:2] - oy[None]) ** 2
         best = min(best, float(np.sqrt(d2.min())))
     return best
+
+
+# -- the search fallback -------------------------------------------------------------------
+#
+# Following the characteristics can stall where the value function is finite but the
+# interpolated value misleads the follower (a gap of one or two nodes, the rim of a concave
+# corner). Then a best-first search over the same moves finds the path: states are poses,
+# children the three exact moves of length ds, the order g + w phi (phi the barrier-extended
+# value, trilinear), each (x, y, theta) cell of (ds/2, ds/2, dtheta/2) expanded once, every
+# move checked against a lower bound of the exact clearance. With a good phi it expands
+# little more than the optimal path; where phi misleads it backs up and tries the next best.
+
+
+@njit(cache=True)
+def _lower_clearance(cr, r, x, y):
+    """A lower bound of the clearance at (x, y) from its values ``cr`` (n, m) at the nodes of
+    a raster of spacing ``r``: clearance is 1-Lipschitz, so it is at least the value at a
+    corner of the point's cell less the distance to that corner (the best corner counts).
+    -1 outside the raster."""
+    fx = x / r
+    fy = y / r
+    if fx < 0.0 or fy < 0.0 or fx > cr.shape[1] - 1 or fy > cr.shape[0] - 1:
+        return -1.0
+    j = min(int(fx), cr.shape[1] - 2)
+    i = min(int(fy), cr.shape[0] - 2)
+    best = -1.0
+    for di in range(2):
+        for dj in range(2):
+            c = cr[i + di, j + dj] - r * math.hypot(fx - (j + dj), fy - (i + di))
+            if c > best:
+                best = c
+    return best
+
+
+@njit(cache=True)
+def _arc_point(x, y, th, u, s, rho):
+    """Pose after arc length s with steering u in {-1, 0, 1} (numba twin of _move)."""
+    if u == 0:
+        return x + s * math.cos(th), y + s * math.sin(th), th
+    t2 = th + u * s / rho
+    return (x + u * rho * (math.sin(t2) - math.sin(th)),
+            y - u * rho * (math.cos(t2) - math.cos(th)), t2)
+
+
+@njit(cache=True)
+def _clear_move(cr, r, margin, x, y, th, u, length, rho):
+    """Whether the move (u, length) from the pose keeps the clearance lower bound above
+    ``margin`` + the Lipschitz allowance between its samples (spaced <= r / 2)."""
+    n = max(math.ceil(length / (0.5 * r)), 1)
+    step = length / n
+    for q in range(1, n + 1):
+        px, py, _ = _arc_point(x, y, th, u, step * q, rho)
+        if _lower_clearance(cr, r, px, py) <= margin + 0.5 * step:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _cs_numba(x, y, th, tx, ty, rho):
+    """numba twin of cs_to_point: (length, side, alpha), length inf if none."""
+    dx = tx - x
+    dy = ty - y
+    lx = math.cos(th) * dx + math.sin(th) * dy
+    ly = -math.sin(th) * dx + math.cos(th) * dy
+    best_len = math.inf
+    best_side = 0
+    best_alpha = 0.0
+    for side in (1, -1):
+        yy = side * ly
+        dc = math.hypot(lx, yy - rho)
+        if dc < rho:
+            continue
+        straight = math.sqrt(max(dc * dc - rho * rho, 0.0))
+        psi = math.atan2(yy - rho, lx) - math.acos(min(rho / dc, 1.0))
+        alpha = (psi + math.pi / 2) % (2 * math.pi)
+        length = rho * alpha + straight
+        if length < best_len:
+            best_len = length
+            best_side = side
+            best_alpha = alpha
+    return best_len, best_side, best_alpha
+
+
+@njit(cache=True)
+def _search_kernel(phi_e, h, dth, big, cr, r, margin, sx, sy, sth, tx, ty, rho, ds, tol,
+                   finish, weight, max_exp):
+    """Best-first search (see the section comment). Returns (n_nodes, goal_index, cs_side,
+    cs_alpha, xs, ys, ths, parent): the tree's poses, the goal node (-1 if none) and the CS
+    completion from it (side 0 = none, the goal lies within ``tol``)."""
+    two_pi = 2.0 * math.pi
+    ntheta = phi_e.shape[0]
+    cell = 0.5 * ds
+    ncx = int(phi_e.shape[2] * h / cell) + 2
+    ncy = int(phi_e.shape[1] * h / cell) + 2
+    nct = 2 * ntheta
+    closed = np.zeros((nct, ncy, ncx), dtype=np.bool_)
+    cap = 3 * max_exp + 1
+    xs = np.empty(cap)
+    ys = np.empty(cap)
+    ths = np.empty(cap)
+    gs = np.empty(cap)
+    parent = np.empty(cap, dtype=np.int64)
+    xs[0] = sx
+    ys[0] = sy
+    ths[0] = sth % two_pi
+    gs[0] = 0.0
+    parent[0] = -1
+    n = 1
+    heap = [(0.0, 0)]
+    expanded = 0
+    while len(heap) > 0 and expanded < max_exp:
+        _, a = heapq.heappop(heap)
+        x = xs[a]
+        y = ys[a]
+        th = ths[a]
+        ci = int(y / cell)
+        cj = int(x / cell)
+        ck = int(th / (0.5 * dth)) % nct
+        if ci < 0 or cj < 0 or ci >= ncy or cj >= ncx or closed[ck, ci, cj]:
+            continue
+        closed[ck, ci, cj] = True
+        expanded += 1
+        d = math.hypot(tx - x, ty - y)
+        if d <= tol:
+            return n, a, 0, 0.0, xs, ys, ths, parent
+        if d <= finish:
+            rem = _trilinear_renorm(phi_e, h, dth, x, y, th, big, False)
+            cl, side, alpha = _cs_numba(x, y, th, tx, ty, rho)
+            if cl < math.inf and cl <= rem + max(1.0, 0.05 * rem):
+                ok = True
+                if alpha > 1e-12 and not _clear_move(cr, r, margin, x, y, th, side,
+                                                     rho * alpha, rho):
+                    ok = False
+                if ok:
+                    ax, ay, at = _arc_point(x, y, th, side, rho * alpha, rho)
+                    dd = math.hypot(tx - ax, ty - ay)
+                    if dd > 1e-9 and not _clear_move(cr, r, margin, ax, ay, at, 0, dd, rho):
+                        ok = False
+                if ok:
+                    return n, a, side, alpha, xs, ys, ths, parent
+        for u in (0, 1, -1):
+            if not _clear_move(cr, r, margin, x, y, th, u, ds, rho):
+                continue
+            nx_, ny_, nt_ = _arc_point(x, y, th, u, ds, rho)
+            nt_ %= two_pi
+            hv = _trilinear_renorm(phi_e, h, dth, nx_, ny_, nt_, big, False)
+            g = gs[a] + ds
+            xs[n] = nx_
+            ys[n] = ny_
+            ths[n] = nt_
+            gs[n] = g
+            parent[n] = a
+            heapq.heappush(heap, (g + weight * hv, n))
+            n += 1
+    return n, -1, 0, 0.0, xs, ys, ths, parent
