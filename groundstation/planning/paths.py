@@ -14,8 +14,12 @@ Near the unreachable region (obstacles, and poses that cannot avoid them) the fo
 kept on the solver's reachable set: moves whose end lies nearest to a reached node are
 preferred, and phi is extended by a barrier (:func:`extended_phi`) over the first unreached
 layers so that its gradient pushes away from them. The path is integrated with step h
-first; if it does not arrive, with h/4, then with h/4 on the barrier alone; an arrival must
-keep a positive clearance (see ``extract_path``).
+first; if it does not arrive, a best-first search over the same three moves (ordered by
+travelled length + phi, each (x, y, theta) cell expanded once, every move checked against a
+lower bound of the exact clearance) finds it through gaps a node or two wide and around
+concave corners, where following the interpolated value stalls; then h/4, then h/4 on the
+barrier alone. An arrival must keep ``PathSettings.margin`` of clearance on samples every
+h/4 (see ``extract_path``).
 
 Terminal phase: the value function is solved for a small disk around the target. Once within
 ``finish_radius`` (2 rho) of the target the exact shortest forward path to the point (turn,
@@ -45,9 +49,8 @@ class PathSettings:
     """Settings of the path integration.
 
     Attributes:
-        step: arc-length step ds, cm; ``None`` = the grid spacing h (measured: steps of h
-            follow the solver's reachable set past convex obstacle corners, steps of h/4
-            slid off it there).
+        step: arc-length step ds, cm; ``None`` = the grid spacing h (why: docs/numerics.md,
+            "Measurements behind the choices").
         tol: the path has reached the target when within this distance, cm.
         finish_radius: distance from the target within which the exact CS completion is
             tried, cm; ``None`` = 2 rho.
