@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         load_arena,
     )
     from groundstation.planning.hj import SCHEMES, HJSettings, solve_value_function, warm_up
-    from groundstation.planning.paths import extract_path
+    from groundstation.planning.paths import PathSettings, extract_path
 
     try:
         arena = load_arena(args.arena)
@@ -92,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
     cl = functools.partial(clearance_at, arena)
     results = []
     for sx, sy, sdeg in starts:
-        p = extract_path(vf, (sx, sy, math.radians(sdeg)), clearance=cl)
+        # paths keep the car's half width from every obstacle and wall (samples every h/4)
+        p = extract_path(vf, (sx, sy, math.radians(sdeg)), PathSettings(margin=CAR_HALF_WIDTH),
+                         clearance=cl)
         reachable = p.value < 0.5 * vf.big
         path = [[round(float(q[0]), 4), round(float(q[1]), 4),
                  round(math.degrees(float(q[2])) % 360.0, 3)] for q in p.poses]
