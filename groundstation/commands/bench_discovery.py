@@ -22,10 +22,17 @@ def register(sub: Any) -> None:
                    help="whole lockstep missions (`groundstation sim`, slow: about a minute "
                         "each) or the fast algorithm-level harness; auto: missions when the "
                         "mission code is installed")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="spread the runs over N processes on this machine (same table as the "
+                        "serial run)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="spread the runs over the Dask cluster whose scheduler is at ADDRESS "
+                        "(e.g. tcp://HOST:8786; needs the optional dask[distributed])")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from groundstation.errors import UsageError as CliError
     from groundstation.eval.figures_discovery import fig_scorecard, write_example_figures
     from groundstation.eval.scorecard import (
         mission_available,
@@ -35,6 +42,16 @@ def run(args: argparse.Namespace) -> int:
         summary_rows,
     )
 
+    if args.workers < 1:
+        raise CliError(f"--workers: must be >= 1, got {args.workers}")
+    if args.dask is not None:
+        if args.workers > 1:
+            raise CliError("--dask: give either --dask or --workers, not both")
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError as exc:
+            raise CliError("--dask: needs the optional dependency dask[distributed] "
+                           "(pip install 'dask[distributed]')") from exc
     arenas = [Path(a) for a in args.arenas] if args.arenas else scorecard_arenas()
     if not arenas:
         print("bench-discovery: no arenas found (run from the repository root or pass --arenas)",
@@ -46,8 +63,14 @@ def run(args: argparse.Namespace) -> int:
     if engine == "harness":
         print("bench-discovery: running on the algorithm-level harness (not whole missions)",
               file=sys.stderr)
-    rows = run_scorecard(arenas, args.seeds, args.algorithms, engine,
-                         say=lambda m: print(m, file=sys.stderr, flush=True))
+    try:
+        rows = run_scorecard(arenas, args.seeds, args.algorithms, engine,
+                             say=lambda m: print(m, file=sys.stderr, flush=True),
+                             workers=args.workers, dask_address=args.dask)
+    except OSError as exc:
+        if args.dask is None:
+            raise
+        raise CliError(f"--dask: cannot reach the scheduler at {args.dask}: {exc}") from exc
     summary = summary_rows(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

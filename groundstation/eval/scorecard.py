@@ -582,26 +582,76 @@ def run_one(
     }
 
 
+_WORLDS: dict[str, World] = {}
+
+
+def _job(arena: str, algorithm: str, seed: int, engine: str) -> dict[str, Any]:
+    """One run in a worker process (pool or Dask): the harness world is built once per
+    arena and process, as the serial loop builds it once per arena."""
+    world = None
+    if engine == "harness":
+        world = _WORLDS.get(arena)
+        if world is None:
+            world = _WORLDS[arena] = build_world(arena)
+    return run_one(arena, algorithm, seed, engine, world)
+
+
 def run_scorecard(
     arenas: Sequence[str | Path],
     seeds: int,
     algorithms: Sequence[str],
     engine: str = "harness",
     say: Any = None,
+    workers: int = 1,
+    dask_address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """arenas x seeds x algorithms; rows as :func:`run_one`."""
+    """arenas x seeds x algorithms; rows as :func:`run_one`, in that order.
+
+    ``workers`` > 1 spreads the runs over a process pool on this machine, ``dask_address``
+    (a scheduler address, e.g. ``tcp://10.0.0.5:8786``) over a Dask cluster (needs
+    ``dask[distributed]``). Every run depends on its seed only, so the rows are the same as
+    the serial run's (apart from ``wall_s``) and come back in the serial order; ``say`` gets
+    one progress line per finished run, ``[k/n]`` in the order they finish."""
+    jobs = [(str(a), alg, seed) for a in arenas for alg in algorithms for seed in range(seeds)]
+
+    def report(k: int, row: dict[str, Any]) -> None:
+        if say is not None:
+            say(
+                f"[{k}/{len(jobs)}] {row['arena']} {row['algorithm']} seed {row['seed']}: "
+                f"error {row['error_cm']:.2f} cm, {row['stops']} stops, "
+                f"travel {row['travel_cm']:.0f} cm"
+            )
+
+    if dask_address is not None:
+        from dask.distributed import Client, as_completed
+
+        with Client(dask_address) as client:
+            futures = [client.submit(_job, a, alg, seed, engine, pure=False)
+                       for a, alg, seed in jobs]
+            for k, fut in enumerate(as_completed(futures), 1):
+                report(k, fut.result())
+            return [f.result() for f in futures]
+    if workers > 1:
+        import concurrent.futures as cf
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futs = [pool.submit(_job, a, alg, seed, engine) for a, alg, seed in jobs]
+            for k, fut in enumerate(cf.as_completed(futs), 1):
+                report(k, fut.result())
+            return [f.result() for f in futs]
     rows = []
-    for a in arenas:
-        world = build_world(a) if engine == "harness" else None
-        for alg in algorithms:
-            for seed in range(seeds):
-                row = run_one(a, alg, seed, engine, world)
-                rows.append(row)
-                if say is not None:
-                    say(
-                        f"{row['arena']} {alg} seed {seed}: error {row['error_cm']:.2f} cm, "
-                        f"{row['stops']} stops, travel {row['travel_cm']:.0f} cm"
-                    )
+    worlds: dict[str, World] = {}
+    for k, (a, alg, seed) in enumerate(jobs, 1):
+        world = None
+        if engine == "harness":
+            world = worlds.get(a)
+            if world is None:
+                world = worlds[a] = build_world(a)
+        row = run_one(a, alg, seed, engine, world)
+        rows.append(row)
+        report(k, row)
     return rows
 
 
