@@ -34,20 +34,9 @@ __all__ = ["read_metadata", "replay"]
 
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The ``groundstation`` metadata record of an MCAP log (also from a truncated file)."""
-    from mcap.exceptions import McapError
-    from mcap.records import Metadata
-    from mcap.stream_reader import StreamReader
+    from groundstation.io.log import read_metadata as read_md
 
-    out: dict[str, str] = {}
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, validate_crcs=True).records:
-                if isinstance(rec, Metadata) and rec.name == "groundstation":
-                    out.update(rec.metadata)
-                    break
-        except (McapError, EOFError, ValueError, OSError):
-            pass
-    return out
+    return read_md(path, "groundstation")
 
 
 class _Samples:
@@ -78,6 +67,12 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     need = ("arena_toml", "floor_toml", "cal_toml")
     missing = [k for k in need if k not in md]
     if missing:
+        from groundstation.io.log import read_log
+
+        head = read_log(log, topics=[])
+        if not head.complete and head.error and not head.error.startswith("byte 0"):
+            raise ValueError(f"{log}: the log ends before its mission metadata is whole: "
+                             f"{head.error}; nothing to replay")
         raise ValueError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
                          "missing); it was not written by groundstation sim/run/demo")
     alg = algorithm or md.get("algorithm", "bayes")
@@ -159,6 +154,8 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
     say(f"replay of {log}: {len(record.path)} poses, {n_frames} frames, {len(samples)} "
         f"samples, {len(stops_logged)} stops; algorithm {alg}"
         + ("" if alg == md.get("algorithm") else f" (logged: {md.get('algorithm')})"))
+    if not contents.complete:
+        say(f"replay: the log is incomplete: {contents.describe()}")
     decisions: list[str] = []
 
     def stop(k: int, st: dict[str, Any], live: bool) -> None:
@@ -256,6 +253,8 @@ def replay(log: str | Path, *, algorithm: str | None = None, out: str | Path | N
         "stops": len(record.stops), "samples_used": int(est.samples_used),
         "travel_cm": travel, "decisions": decisions, "frames": n_frames,
         "log_complete": contents.complete,
+        "log_records": len(contents.records), "log_bytes_read": contents.bytes_read,
+        "log_size": contents.size, "log_error": contents.error,
     }
     src = json.loads(md["true_source"]) if "true_source" in md else None
     if src is not None:
