@@ -15,16 +15,14 @@ from typing import Any
 import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
+from groundstation.errors import InputError
+from groundstation.geometry import CarGeometry
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, clearance_at, free_mask, load_arena
 from groundstation.planning.planner import HJPlanner, PlannerSettings
 
 __all__ = ["MissionSettings", "Station", "build_station", "parse_pose", "parse_xy"]
-
-
-class InputError(ValueError):
-    """Bad user input: one line naming the file or flag."""
 
 
 def parse_xy(text: str, flag: str) -> tuple[float, float]:
@@ -53,9 +51,8 @@ class MissionSettings:
     discovery_h: float = 1.0
     """Grid of the Poisson problem the discovery strategies work on, cm."""
     target_clearance: float = 7.0
-    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation).
-    8 cm kept every target in the scorecard's pocket at or in front of its source, so the car
-    never measured beyond it and the source's depth stayed ambiguous with its strength."""
+    """Targets are kept this far from obstacles and walls, cm (> the planner's inflation;
+    why not more: docs/mission.md, "Measurements behind the choices")."""
     controller: ControllerSettings = field(default_factory=lambda: ControllerSettings(
         speed=10.0, dwell=1.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)
@@ -63,6 +60,21 @@ class MissionSettings:
     """Mission time limit, s."""
     strength: float = 1.0
     """The source strength the strategies assume (the Bayesian mode estimates it)."""
+    car: CarGeometry = field(default_factory=CarGeometry)
+    """The car's geometry (testbed.toml ``[car]``); :meth:`for_car` hands it to the planner
+    and the controller, the planner's turning radius and inflation reach discovery."""
+
+    def for_car(self, car: CarGeometry) -> MissionSettings:
+        """These settings for ``car``: planner and controller turn no tighter than the car can,
+        the planner keeps the car's inflation, the controller its minimum clearance, speed
+        limit and length; the executive places samples at its sensor offset."""
+        planner = dataclasses.replace(self.planner, rho=max(self.planner.rho, car.turning_radius),
+                                      inflation=car.inflation)
+        ctrl = dataclasses.replace(
+            self.controller, rho=max(self.controller.rho, car.turning_radius),
+            clearance_min=car.min_clearance, speed=min(self.controller.speed, car.speed_limit),
+            car_length=car.length)
+        return dataclasses.replace(self, planner=planner, controller=ctrl, car=car)
 
 
 @dataclass
@@ -164,7 +176,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
-    from groundstation.control.controller import ClearanceMap
+    from groundstation.geometry import ClearanceMap
     from groundstation.mission.brain import BrainSpec, ProcessWorker
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
@@ -174,8 +186,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     model = SignalModel(load_calibration(cal_path), spec.map)
     testbed = load_testbed(testbed_path)
     tracker = TagTracker(testbed)
-    settings = dataclasses.replace(settings, planner=dataclasses.replace(
-        settings.planner, rho=max(settings.planner.rho, testbed.min_turning_radius)))
+    settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
     worker: Any
     planner: Any = None
@@ -190,9 +201,9 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
         return clearance_at(arena, np.stack([np.ravel(x), np.ravel(y)], axis=1))
 
     ctrl = Controller(settings.controller, ClearanceMap(clearance_at_grid(arena, 1.0), 1.0))
-    ex = Executive(controller=ctrl, strategy=None, planner=None, model=model,
-                   worker=worker, say=say, log=log, max_time=settings.max_time,
-                   clearance=clearance)
+    ex = Executive(controller=ctrl, model=model, worker=worker, say=say, log=log,
+                   max_time=settings.max_time, clearance=clearance,
+                   sensor_offset=settings.car.sensor_offset)
     return Station(arena, ex, worker, planner, model, spec.map, tracker, testbed, settings)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import json
 import struct
 from pathlib import Path
@@ -123,7 +124,7 @@ def test_a_cut_chunk_gives_the_records_before_the_cut(compression: str, tmp_path
             w.write("/estimator", {"i": i, "pad": "x" * 50})
     data = path.read_bytes()
     ends = _top_level_ends(data)
-    sizes = [(b - a, a) for a, b in zip(ends, ends[1:], strict=False)]
+    sizes = [(b - a, a) for a, b in itertools.pairwise(ends)]
     length, start = max(sizes)           # the largest record: the chunk of the 200 messages
     assert data[start] == 0x06
     counts = []
