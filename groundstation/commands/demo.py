@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -39,10 +42,28 @@ def run(args: argparse.Namespace) -> int:
     if args.faults is not None and not Path(args.faults).is_file():
         raise CliError(f"--faults {args.faults}: file not found")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     t0 = time.perf_counter()
-    result = run_demo(out=out, link=args.link, algorithm=args.algorithm, seed=args.seed,
-                      speedup=args.speedup, faults=args.faults)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: Any) -> None:
+        stop.set()
+
+    # SIGTERM and SIGINT end the mission through its normal path: the car is stopped, the log
+    # closed and the summary written
+    old = signal.signal(signal.SIGTERM, _stop)
+    old_int = signal.signal(signal.SIGINT, _stop)
+    try:
+        result = run_demo(out=out, link=args.link, algorithm=args.algorithm, seed=args.seed,
+                          speedup=args.speedup, faults=args.faults, stop_event=stop)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
+    if result.get("error"):
+        print(f"demo: mission ended: {result['error']}", flush=True)
     est = result["estimate"]
     print(f"demo: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
           f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm, "
@@ -55,9 +76,13 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
              speedup: float = 1.0, faults: str | None = None, arena: Path = PAPER_ARENA,
              source: tuple[float, float] = PAPER_SOURCE,
              start: tuple[float, float, float] = PAPER_START,
-             say: Any = None) -> dict[str, Any]:
+             say: Any = None, stop_event: threading.Event | None = None) -> dict[str, Any]:
     """Render the floor, calibrate the emulated car (cached), start ``firmware-sim`` as its own
-    process, run the mission over the link and the emulator's camera stream, write the report."""
+    process, run the mission over the link and the emulator's camera stream, write the report.
+
+    The emulator is watched: if it exits, the mission ends within ~0.1 s (the summary's
+    ``error`` says so, with the exit status) and only ``summary.json`` is written (``replay``
+    redraws the figures from the log). ``stop_event`` ends the mission early (the signals)."""
     from groundstation.eval.report import jsonable, write_report
     from groundstation.mission.lockstep import DEFAULT_TESTBED, mission_metadata, render_floor
     from groundstation.mission.realtime import run_mission
@@ -95,8 +120,10 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
                 link_url=emu.ground_link, camera_url=emu.camera_url, arena=arena, floor=floor,
                 calibration=cal, testbed=DEFAULT_TESTBED, settings=settings,
                 log_path=log_path, start=(start[0], start[1], math.radians(start[2])),
-                say=say, speedup=speedup, metadata=md, return_state=True)
+                say=say, speedup=speedup, metadata=md, return_state=True,
+                stop_event=stop_event, watch=functools.partial(_emulator_gone, emu))
         finally:
+            emu_gone = _emulator_gone(emu)
             emu.stop()
     est = summary["estimate"]
     summary["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
@@ -105,11 +132,22 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
     summary["collisions"] = int(final.get("collisions", 0)) if final else None
     summary["success"] = bool(summary["phase"] == "done" and summary["error_cm"] <= 6.0
                               and not summary["collisions"])
-    write_report(out, summary=summary, record=record, arena=station.arena,
-                 estimate=station.executive.last_estimate, source=source,
-                 h_field=settings.discovery_h)
+    summary["emulator_exit"] = emu_gone
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    if emu_gone is None:
+        write_report(out, summary=summary, record=record, arena=station.arena,
+                     estimate=station.executive.last_estimate, source=source,
+                     h_field=settings.discovery_h)
     return summary
+
+
+def _emulator_gone(emu: Any) -> str | None:
+    """Why the emulator process is gone ("the emulator (firmware-sim) exited with status
+    -9"), or None while it runs."""
+    rc = None if emu.proc is None else emu.proc.poll()
+    if rc is None:
+        return None
+    return f"the emulator (firmware-sim) exited with status {rc}"
 
 
 def _last_truth(path: Path) -> dict[str, Any] | None:

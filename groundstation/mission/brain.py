@@ -355,14 +355,16 @@ class ProcessWorker:
                 raise TimeoutError(f"planning process: {job.kind} took over {timeout} s")
             self._drain(timeout=0.05)
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 5.0) -> None:
+        """End the child: it finishes its job in progress and exits; killed after ``wait_s``
+        (a short wait when the mission was aborted: its results are no longer wanted)."""
         self._tx.put(None)
-        self._sender.join(timeout=5.0)
+        self._sender.join(timeout=wait_s)
         if self._sender.is_alive():  # the child stopped reading: its end makes the write fail
             self.proc.kill()
             self._sender.join(timeout=5.0)
         try:
-            self.proc.wait(timeout=5.0)
+            self.proc.wait(timeout=wait_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()

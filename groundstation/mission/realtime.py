@@ -105,8 +105,14 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 start: tuple[float, float, float] | None = None,
                 say: Callable[[str], None] = print, options: RealtimeOptions = RealtimeOptions(),
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
-                metadata: dict[str, str] | None = None, return_state: bool = False) -> Any:
+                metadata: dict[str, str] | None = None, return_state: bool = False,
+                watch: Callable[[], str | None] | None = None) -> Any:
     """Run the mission in real time; returns the summary dict.
+
+    ``stop_event`` ends the mission at once (the operator: SIGTERM, SIGINT); ``watch`` is asked
+    every 50 ms of wall time and ends the mission when it returns a reason (``demo``: "the
+    emulator exited with status -9"); either way the car is sent its stop, the log is closed and
+    the summary says why (``error``).
 
     ``speedup`` > 1 matches an emulator run with ``--speedup``: the ground station's clock
     then runs that many times the wall clock too (a :class:`VirtualClock` with that rate), so
@@ -178,11 +184,19 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     t_start = clock.monotonic()
     next_cmd = t_start
     next_stats = t_start
+    next_watch = time.monotonic()
     try:
         while not ex.finished:
             if stop_event is not None and stop_event.is_set():
                 ex._fail(clock.monotonic(), "stopped by the operator")
                 break
+            if watch is not None and time.monotonic() >= next_watch:
+                next_watch = time.monotonic() + 0.05
+                why = watch()
+                if why:
+                    say(f"mission: {why}")
+                    ex._fail(clock.monotonic(), why)
+                    break
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
             while True:
@@ -227,7 +241,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         s: dict[str, Any] = {}
         with contextlib.suppress(Exception):
             s = ex.summary()
-        station.close()
+        # an aborted mission (the emulator gone, the operator's stop) does not wait for the
+        # planning job in progress
+        station.close(wait_s=0.1 if ex.error else 5.0)
         sys.setswitchinterval(old_switch)
         if log is not None:
             log.log_link_stats(snap)

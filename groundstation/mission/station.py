@@ -89,8 +89,9 @@ class Station:
     testbed: Any
     settings: MissionSettings
 
-    def close(self) -> None:
-        self.worker.close()
+    def close(self, wait_s: float = 5.0) -> None:
+        """Stop the planning worker (``wait_s``: how long its job in progress may take)."""
+        self.worker.close(wait_s)
 
 
 def adc_model_for(model: Any) -> Any:

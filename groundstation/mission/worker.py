@@ -106,6 +106,8 @@ class Worker:
             return self._lock.wait_for(
                 lambda: self._results.qsize() >= self._pending, timeout=timeout)
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 5.0) -> None:
+        """End the thread after the queued jobs, waiting at most ``wait_s`` (a daemon thread:
+        one still running does not keep the process alive)."""
         self._jobs.put((2, 0, None))
-        self._thread.join(timeout=5.0)
+        self._thread.join(timeout=wait_s)
