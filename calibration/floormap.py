@@ -223,6 +223,8 @@ def load_floor(path: str | os.PathLike[str]) -> FloorSpec:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except OSError as exc:
         raise FloorFileError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise FloorFileError(f"{p}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise FloorFileError(f"{p}: not valid TOML: {exc}") from exc
     fmt = doc.get("format")

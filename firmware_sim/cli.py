@@ -21,8 +21,16 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
+from urllib.parse import urlsplit
 
-from firmware_sim.config import DEFAULT_TESTBED, ConfigError, load_arena, load_floor, load_testbed
+from firmware_sim.config import (
+    DEFAULT_TESTBED,
+    ConfigError,
+    check_floor_matches,
+    load_arena,
+    load_floor,
+    load_testbed,
+)
 from firmware_sim.faults import FaultProfile, LinkFaultParams, Restart, load_faults
 from firmware_sim.firmware import FirmwareSettings
 from firmware_sim.sensor import SensorFaults, SensorParams, Window
@@ -184,6 +192,12 @@ def _run(args: argparse.Namespace) -> int:
     tb = load_testbed(args.testbed)
     arena = load_arena(args.arena)
     floor = load_floor(args.floor)
+    check_floor_matches(floor, arena, args.floor, args.arena)
+    if args.link:
+        device = (args.link if "://" not in args.link and args.link != "pty" else
+                  urlsplit(args.link).path if args.link.startswith("serial://") else None)
+        if device is not None and not Path(device).exists():
+            raise UsageFailure(f"--link {args.link}: no such serial device")
     x, y, th = _floats(args.start, (3,), "--start", ",")
     collider = Collider(arena, tb.car.length / 2, tb.car.half_width)
     hit = collider.hits(x, y, math.radians(th))
@@ -231,7 +245,10 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     started = False
     try:
-        rt.start()
+        try:
+            rt.start()
+        except OSError as exc:   # the serial device or the camera port cannot be opened
+            raise UsageFailure(f"--link {args.link}: cannot open ({exc})") from None
         started = True
         rt.run()
     finally:

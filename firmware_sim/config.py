@@ -31,6 +31,8 @@ def _load_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
 
@@ -149,29 +151,86 @@ class Arena:
     obstacles: tuple[Polygon | Circle, ...]
 
 
+#: Limits that keep a bad arena file from exhausting memory or time: the side (cm; the
+#: testbed's floor is 140 cm, the camera and the floor image scale with it), the number of
+#: obstacles and of a polygon's vertices.
+MAX_ARENA_CM = 1000.0
+MAX_OBSTACLES = 200
+MAX_POLYGON_POINTS = 500
+
+
+def _proper_cross(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float],
+                  d: tuple[float, float]) -> bool:
+    def orient(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    return (orient(c, d, a) * orient(c, d, b) < 0) and (orient(a, b, c) * orient(a, b, d) < 0)
+
+
+def _check_polygon(p: Path, f: str, pts: tuple[tuple[float, float], ...]) -> None:
+    """A simple polygon, as the ground station requires: no repeated vertex, non-zero area,
+    no two edges crossing."""
+    n = len(pts)
+    if len(set(pts)) != n:
+        raise ConfigError(f"{p}: field '{f}points' has a repeated vertex")
+    area2 = sum(pts[k][0] * pts[(k + 1) % n][1] - pts[(k + 1) % n][0] * pts[k][1]
+                for k in range(n))
+    if abs(area2) < 1e-12:
+        raise ConfigError(f"{p}: field '{f}points' has zero area")
+    for a in range(n):
+        for b in range(a + 2, n):
+            if a == 0 and b == n - 1:
+                continue
+            if _proper_cross(pts[a], pts[(a + 1) % n], pts[b], pts[(b + 1) % n]):
+                raise ConfigError(f"{p}: field '{f}points': edges {a} and {b} cross "
+                                  "(not a simple polygon)")
+
+
 def load_arena(path: str | Path) -> Arena:
     p = Path(path)
     d = _load_toml(p)
     size = _pair(p, "size", _req(p, d, "size"))
     if size[0] <= 0 or size[1] <= 0:
         raise ConfigError(f"{p}: field 'size' must be positive")
+    if max(size) > MAX_ARENA_CM:
+        raise ConfigError(f"{p}: field 'size' {size[0]:g} x {size[1]:g} cm: at most "
+                          f"{MAX_ARENA_CM:g} cm a side")
+    obs = d.get("obstacles", [])
+    if not isinstance(obs, list):
+        raise ConfigError(f"{p}: field 'obstacles' must be an array of tables [[obstacles]]")
+    if len(obs) > MAX_OBSTACLES:
+        raise ConfigError(f"{p}: field 'obstacles': {len(obs)} obstacles, at most "
+                          f"{MAX_OBSTACLES}")
     obstacles: list[Polygon | Circle] = []
-    for i, o in enumerate(d.get("obstacles", [])):
+    for i, o in enumerate(obs):
         f = f"obstacles[{i}]."
+        if not isinstance(o, dict):
+            raise ConfigError(f"{p}: field 'obstacles[{i}]' must be a table")
         kind = _req(p, o, "kind", f)
         if kind == "polygon":
             pts = _req(p, o, "points", f)
             if not isinstance(pts, list) or len(pts) < 3:
                 raise ConfigError(f"{p}: field '{f}points' needs at least three points")
-            obstacles.append(Polygon(tuple(_pair(p, f"{f}points[{j}]", q)
-                                           for j, q in enumerate(pts))))
+            if len(pts) > MAX_POLYGON_POINTS:
+                raise ConfigError(f"{p}: field '{f}points': {len(pts)} points, at most "
+                                  f"{MAX_POLYGON_POINTS}")
+            poly = tuple(_pair(p, f"{f}points[{j}]", q) for j, q in enumerate(pts))
+            _check_polygon(p, f, poly)
+            lo = (min(q[0] for q in poly), min(q[1] for q in poly))
+            hi = (max(q[0] for q in poly), max(q[1] for q in poly))
+            obstacles.append(Polygon(poly))
         elif kind == "circle":
             r = _num(p, f + "radius", _req(p, o, "radius", f))
             if r <= 0:
                 raise ConfigError(f"{p}: field '{f}radius' must be > 0")
-            obstacles.append(Circle(_pair(p, f + "center", _req(p, o, "center", f)), r))
+            c = _pair(p, f + "center", _req(p, o, "center", f))
+            lo, hi = (c[0] - r, c[1] - r), (c[0] + r, c[1] + r)
+            obstacles.append(Circle(c, r))
         else:
             raise ConfigError(f"{p}: field '{f}kind' must be 'polygon' or 'circle', got {kind!r}")
+        if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= size[0] or lo[1] >= size[1]:
+            raise ConfigError(f"{p}: field 'obstacles[{i}]' lies wholly outside the "
+                              f"{size[0]:g} x {size[1]:g} cm arena")
     return Arena(str(d.get("name", p.stem)), size, tuple(obstacles))
 
 
@@ -182,6 +241,8 @@ class Floor:
 
     gray: np.ndarray
     size: tuple[float, float]
+    arena: str | None = None
+    """The name of the arena the floor was rendered for (``arena`` in floor.toml)."""
 
     @property
     def px_per_cm(self) -> tuple[float, float]:
@@ -209,7 +270,23 @@ def load_floor(path: str | Path) -> Floor:
                           f"{image} is {img.shape[1]}x{img.shape[0]}")
     if size[0] <= 0 or size[1] <= 0:
         raise ConfigError(f"{p}: field 'size' must be positive")
-    return Floor(np.ascontiguousarray(img, dtype=np.uint8), size)
+    arena = d.get("arena")
+    if arena is not None and not isinstance(arena, str):
+        raise ConfigError(f"{p}: field 'arena' must be the arena's name")
+    return Floor(np.ascontiguousarray(img, dtype=np.uint8), size, arena)
+
+
+def check_floor_matches(floor: Floor, arena: Arena, floor_path: str | Path,
+                        arena_path: str | Path) -> None:
+    """Refuse a floor rendered for another arena or of another size than the arena."""
+    if floor.arena is not None and floor.arena != arena.name:
+        raise ConfigError(f"{floor_path}: field 'arena' is {floor.arena!r}, but {arena_path} "
+                          f"is {arena.name!r}")
+    if any(abs(a - b) > 1e-6 * max(1.0, b) for a, b in zip(floor.size, arena.size,
+                                                            strict=True)):
+        raise ConfigError(f"{floor_path}: field 'size' {floor.size[0]:g} x {floor.size[1]:g} "
+                          f"cm differs from {arena_path}'s {arena.size[0]:g} x "
+                          f"{arena.size[1]:g} cm")
 
 
 def write_floor(path: str | Path, gray: np.ndarray, size: tuple[float, float],

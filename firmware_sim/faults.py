@@ -144,8 +144,12 @@ def load_faults(path: str | Path) -> FaultProfile:
             d = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{p}: file not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
     known = {"link", "uplink", "downlink", "blackout", "restart", "occlusion", "sensor", "name",
              "description"}
     unknown = sorted(set(d) - known)

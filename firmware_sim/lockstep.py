@@ -34,6 +34,9 @@ from firmware_sim.world import World
 
 VERSION = 1
 STEP, PLACE, QUIT = 0x01, 0x02, 0x03
+#: The longest STEP, ms: the world advances in 1 ms ticks, so a step is bounded (a 2^32 - 1 ms
+#: STEP would run for hours); the ground station steps by tens of ms.
+MAX_STEP_MS = 10_000
 READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
 WANT_FRAME, WANT_TRUTH = 0x01, 0x02
 MAX_MESSAGE = 16 * 1024 * 1024
@@ -91,6 +94,8 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 adv, want, n = struct.unpack_from("<IBI", p)
                 if len(p) != 9 + n:
                     raise LockstepError(f"STEP says {n} radio bytes, carries {len(p) - 9}")
+                if adv > MAX_STEP_MS:
+                    raise LockstepError(f"STEP of {adv} ms: at most {MAX_STEP_MS} ms a step")
                 world.send_to_car(p[9:])
                 world.step(adv)
                 radio = world.read_from_car()

@@ -26,6 +26,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from groundstation.errors import UsageError
     from groundstation.eval.figures_discovery import fig_scorecard, write_example_figures
     from groundstation.eval.scorecard import (
         mission_available,
@@ -34,12 +35,21 @@ def run(args: argparse.Namespace) -> int:
         scorecard_markdown,
         summary_rows,
     )
+    from groundstation.planning.arena import load_arena
 
+    if args.seeds < 1:
+        raise UsageError(f"--seeds {args.seeds}: must be >= 1")
     arenas = [Path(a) for a in args.arenas] if args.arenas else scorecard_arenas()
     if not arenas:
-        print("bench-discovery: no arenas found (run from the repository root or pass --arenas)",
-              file=sys.stderr)
-        return 2
+        raise UsageError("no arenas found (run from the repository root or pass --arenas)")
+    for a in arenas:    # every arena readable and with its source, before any mission runs
+        if load_arena(a).source is None:
+            raise UsageError(f"{a}: source: missing (the scorecard needs the [source] table)")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     engine = args.engine
     if engine == "auto":
         engine = "mission" if mission_available() else "harness"
@@ -49,8 +59,6 @@ def run(args: argparse.Namespace) -> int:
     rows = run_scorecard(arenas, args.seeds, args.algorithms, engine,
                          say=lambda m: print(m, file=sys.stderr, flush=True))
     summary = summary_rows(rows)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     md = "# Discovery scorecard\n\n" + scorecard_markdown(summary, engine, args.seeds) + "\n"
     (out / "discovery-scorecard.md").write_text(md, encoding="utf-8")
     (out / "discovery-scorecard.json").write_text(json.dumps({"engine": engine, "runs": rows},

@@ -13,6 +13,10 @@ from typing import Any
 #: constraint, which is lenient by about half a grid cell (docs/numerics.md).
 CAR_HALF_WIDTH = 1.9
 
+#: The most (x, y, theta) nodes a ``--grid`` may ask for: the value function and its work
+#: arrays take ~40 bytes a node (the default 1 cm x 5 deg grid of the testbed is 1.4e6).
+MAX_GRID_NODES = 2e7
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("plan", help="one HJ value-function solve and the optimal path from each start", description="One HJ value-function solve and the optimal path from each start.")
@@ -78,6 +82,12 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--rho: must be finite and > 0")
     if not h > 0 or h > min(arena.size) / 4:
         raise CliError(f"--grid: H must be > 0 and at most a quarter of the arena, got {h:g}")
+    if not (dth > 0 and math.isfinite(dth)):
+        raise CliError(f"--grid: DTHETA_DEG must be finite and > 0, got {dth:g}")
+    nodes = (arena.size[0] / h + 1) * (arena.size[1] / h + 1) * (360.0 / dth)
+    if nodes > MAX_GRID_NODES:
+        raise CliError(f"--grid {args.grid}: {nodes:.3g} grid nodes, at most "
+                       f"{MAX_GRID_NODES:.0e} (a coarser H or DTHETA_DEG)")
     try:
         settings = HJSettings(rho=args.rho, dtheta_deg=dth, scheme=scheme)
     except ValueError as exc:

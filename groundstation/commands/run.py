@@ -49,6 +49,32 @@ def read_key(path: str) -> bytes:
     return key
 
 
+def check_files(arena_path: str, floor_path: str, cal_path: str, testbed_path: str,
+                start: tuple[float, float, float] | None) -> None:
+    """Read and cross-check the mission's files before the link is opened: the floor made for
+    this arena and of its size, the start pose free; each reader names its file and field."""
+    from calibration import load_calibration
+    from calibration.floormap import load_floor
+    from groundstation.errors import InputError
+    from groundstation.planning.arena import is_free_point, load_arena
+    from groundstation.vision.testbed import load_testbed
+
+    arena = load_arena(arena_path)
+    floor = load_floor(floor_path)
+    load_calibration(cal_path)
+    load_testbed(testbed_path)
+    if floor.arena != arena.name:
+        raise InputError(f"{floor_path}: arena: the floor was made for {floor.arena!r}, "
+                         f"{arena_path} is {arena.name!r}")
+    if any(abs(a - b) > 1e-6 * max(1.0, b) for a, b in zip(floor.size, arena.size,
+                                                            strict=True)):
+        raise InputError(f"{floor_path}: size: {floor.size[0]:g} x {floor.size[1]:g} cm, "
+                         f"{arena_path} is {arena.size[0]:g} x {arena.size[1]:g} cm")
+    if start is not None and not is_free_point(arena, (start[0], start[1])):
+        raise InputError(f"--start: ({start[0]:g}, {start[1]:g}) is outside the arena or "
+                         f"inside an obstacle of {arena_path}")
+
+
 def run(args: argparse.Namespace) -> int:
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.lockstep import DEFAULT_TESTBED
@@ -67,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
+    from groundstation.commands import check_output_file
+
+    check_output_file(args.log, "--log")
+    check_files(args.arena, args.floor, args.calibration, testbed, start)
     from groundstation.mission.realtime import run_mission
 
     stop = threading.Event()

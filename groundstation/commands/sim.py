@@ -54,6 +54,10 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"{flag} {path}: file not found")
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError(f"--strength {args.strength}: must be > 0")
+    from groundstation.commands import check_output_file
+
+    check_output_file(args.json, "--json")     # before the mission, not after it
+    check_output_file(args.log, "--log")
     from groundstation.eval.report import write_mission_report
     from groundstation.mission.lockstep import simulate
     from groundstation.planning.arena import ArenaError

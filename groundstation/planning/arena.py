@@ -42,6 +42,14 @@ __all__ = [
 ]
 
 
+#: Limits that keep a bad arena file from exhausting memory or time: the side (cm; the
+#: testbed's floor is 140 cm; a 1 cm grid of 1000 x 1000 cm is 10^6 nodes), the number of
+#: obstacles and of a polygon's vertices (the simplicity check is quadratic).
+MAX_ARENA_CM = 1000.0
+MAX_OBSTACLES = 200
+MAX_POLYGON_POINTS = 500
+
+
 class ArenaError(InputError):
     """An arena file that cannot be used; the message names the file and the field."""
 
@@ -199,9 +207,14 @@ def parse_arena(doc: dict[str, Any], path: str = "<arena>") -> Arena:
     w, hgt = _point(path, "size", doc["size"])
     if not (w > 0 and hgt > 0):
         raise _err(path, "size", "width and height must be > 0")
+    if max(w, hgt) > MAX_ARENA_CM:
+        raise _err(path, "size", f"{w:g} x {hgt:g} cm: at most {MAX_ARENA_CM:g} cm a side "
+                   "(the grids of a larger floor do not fit in memory)")
     obs_doc = doc.get("obstacles", [])
     if not isinstance(obs_doc, list):
         raise _err(path, "obstacles", "must be an array of tables [[obstacles]]")
+    if len(obs_doc) > MAX_OBSTACLES:
+        raise _err(path, "obstacles", f"{len(obs_doc)} obstacles, at most {MAX_OBSTACLES}")
     obstacles: list[Obstacle] = []
     for k, o in enumerate(obs_doc):
         f = f"obstacles[{k}]"
@@ -212,11 +225,15 @@ def parse_arena(doc: dict[str, Any], path: str = "<arena>") -> Arena:
             pts_doc = o.get("points")
             if not isinstance(pts_doc, list) or len(pts_doc) < 3:
                 raise _err(path, f"{f}.points", "must list at least 3 points [x, y]")
+            if len(pts_doc) > MAX_POLYGON_POINTS:
+                raise _err(path, f"{f}.points", f"{len(pts_doc)} points, at most "
+                           f"{MAX_POLYGON_POINTS}")
             pts = tuple(_point(path, f"{f}.points[{m}]", p) for m, p in enumerate(pts_doc))
             arr = np.asarray(pts, dtype=float)
             if len({p for p in pts}) != len(pts):
                 raise _err(path, f"{f}.points", "repeated vertex")
             _check_simple(path, f"{f}.points", arr)
+            lo, hi = tuple(arr.min(axis=0)), tuple(arr.max(axis=0))
             obstacles.append(Polygon(points=pts))
         elif kind == "circle":
             if "center" not in o:
@@ -227,9 +244,12 @@ def parse_arena(doc: dict[str, Any], path: str = "<arena>") -> Arena:
             r = _num(path, f"{f}.radius", o["radius"])
             if not r > 0:
                 raise _err(path, f"{f}.radius", "must be > 0")
+            lo, hi = (c[0] - r, c[1] - r), (c[0] + r, c[1] + r)
             obstacles.append(Circle(center=c, radius=r))
         else:
             raise _err(path, f"{f}.kind", f"must be 'polygon' or 'circle', got {kind!r}")
+        if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= w or lo[1] >= hgt:
+            raise _err(path, f, f"lies wholly outside the {w:g} x {hgt:g} cm arena")
     source = None
     if "source" in doc:
         s = doc["source"]
@@ -254,6 +274,8 @@ def load_arena(path: str | os.PathLike[str]) -> Arena:
         doc = tomllib.loads(Path(p).read_text(encoding="utf-8"))
     except OSError as exc:
         raise ArenaError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ArenaError(f"{p}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ArenaError(f"{p}: not valid TOML: {exc}") from exc
     return parse_arena(doc, p)

@@ -107,6 +107,8 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
             doc = tomllib.load(f)
     except OSError as exc:
         raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
     if doc.get("format") != 1:
@@ -202,8 +204,15 @@ def load_calibration(path: str | Path) -> CameraCalibration:
 
     The values are OpenCV's ``cv2.calibrateCamera`` outputs for that resolution.
     """
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from None
     if doc.get("format") != 1:
         raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
