@@ -50,6 +50,8 @@ def _pair(path: Path, field: str, value: Any) -> tuple[float, float]:
 
 
 def _req(path: Path, table: dict[str, Any], key: str, prefix: str = "") -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: field '{prefix.rstrip('.') or key}' must be a table")
     if key not in table:
         raise ConfigError(f"{path}: missing field '{prefix}{key}'")
     return table[key]
@@ -100,7 +102,10 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     if not isinstance(dictionary, str) or not hasattr(cv2.aruco, dictionary):
         raise ConfigError(f"{p}: field 'aruco.dictionary' is not a cv2.aruco dictionary name")
     corners = []
-    for i, m in enumerate(_req(p, d, "corner_markers")):
+    markers = _req(p, d, "corner_markers")
+    if not isinstance(markers, list):
+        raise ConfigError(f"{p}: field 'corner_markers' must be an array of tables")
+    for i, m in enumerate(markers):
         f = f"corner_markers[{i}]."
         corners.append(Marker(int(_num(p, f + "id", _req(p, m, "id", f))),
                               _pair(p, f + "center", _req(p, m, "center", f)),
@@ -120,6 +125,8 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
     if camera.height <= tag_h + 1.0:
         raise ConfigError(f"{p}: field 'camera.height' must be well above the roof tag")
     c = d.get("car", {})
+    if not isinstance(c, dict):
+        raise ConfigError(f"{p}: field 'car' must be a table")
     car = CarLimits(
         min_turning_radius=_num(p, "car.min_turning_radius", c.get("min_turning_radius", 15.0)),
         max_speed=_num(p, "car.max_speed", c.get("max_speed", 15.0)),
