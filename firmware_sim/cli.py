@@ -198,6 +198,12 @@ def _run(args: argparse.Namespace) -> int:
                   urlsplit(args.link).path if args.link.startswith("serial://") else None)
         if device is not None and not Path(device).exists():
             raise UsageFailure(f"--link {args.link}: no such serial device")
+    if args.truth_log is not None:
+        tl = Path(args.truth_log)
+        if tl.is_dir() or not tl.parent.is_dir():
+            raise UsageFailure(f"--truth-log {args.truth_log}: "
+                               + ("is a folder" if tl.is_dir() else
+                                  f"the folder {tl.parent} does not exist"))
     x, y, th = _floats(args.start, (3,), "--start", ",")
     collider = Collider(arena, tb.car.length / 2, tb.car.half_width)
     hit = collider.hits(x, y, math.radians(th))
