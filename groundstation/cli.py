@@ -7,6 +7,7 @@ that ``--help`` is fast) and ``run(args) -> int`` (does the work, imports what i
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -42,6 +43,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    finally:
+        if argv is None:
+            # the console script: the process ends next. Freezing the objects alive now makes
+            # the interpreter's teardown skip their cyclic collection, 1-2 s for numba, scipy
+            # and matplotlib on a loaded machine (a demo whose emulator died then exits within
+            # 2 s); files and sessions are closed by then, nothing relies on that collection
+            gc.freeze()
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _shipped_arenas(args)

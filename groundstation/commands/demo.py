@@ -125,7 +125,11 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
         finally:
             emu_gone = _emulator_gone(emu)
             emu.stop()
-    est = summary["estimate"]
+    # a mission cut short (the emulator gone) may have no estimate: the summary still says why
+    summary.setdefault("phase", "failed")
+    summary.setdefault("stops", 0)
+    summary.setdefault("travel_cm", 0.0)
+    est = summary.setdefault("estimate", [math.nan, math.nan])
     summary["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
     summary["source"] = list(source)
     final = _last_truth(truth)
@@ -133,6 +137,8 @@ def run_demo(*, out: Path, link: str = "zenoh", algorithm: str = "bayes", seed: 
     summary["success"] = bool(summary["phase"] == "done" and summary["error_cm"] <= 6.0
                               and not summary["collisions"])
     summary["emulator_exit"] = emu_gone
+    if emu_gone is not None:
+        summary.setdefault("error", emu_gone)
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     if emu_gone is None:
         write_report(out, summary=summary, record=record, arena=station.arena,
