@@ -112,7 +112,7 @@ def seeds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
-def _readers() -> dict[str, list[tuple[Callable[[Path], Any], tuple[type, ...]]]]:
+def _readers() -> dict[str, list[tuple[Callable[[Path], Any], tuple[type[BaseException], ...]]]]:
     from calibration import load_calibration
     from calibration.camera import load_geometry
     from calibration.errors import CalibrationError
@@ -206,7 +206,8 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def _check_reader(read: Callable[[Path], Any], errors: tuple[type, ...], path: Path) -> None:
+def _check_reader(read: Callable[[Path], Any], errors: tuple[type[BaseException], ...],
+                  path: Path) -> None:
     try:
         with bounded(20):
             read(path)

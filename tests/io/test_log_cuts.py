@@ -21,7 +21,7 @@ import pytest
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from groundstation.io.log import read_log, repair_log
+from groundstation.io.log import LogContents, read_log, repair_log
 
 ROOT = Path(__file__).resolve().parents[2]
 ARENA = ROOT / "arenas" / "paper-like.toml"
@@ -104,7 +104,7 @@ def test_every_cut_recovers_a_growing_prefix(mission_log: bytes, tmp_path: Path)
           f"them, to {len(keys)}")
 
 
-def read_log_bytes(data: bytes, tmp_path: Path) -> object:
+def read_log_bytes(data: bytes, tmp_path: Path) -> LogContents:
     p = tmp_path / "cut.mcap"
     p.write_bytes(data)
     return read_log(p)
