@@ -103,8 +103,11 @@ def seeds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         assert calibrate(["strip", "--out", str(d / "strip.png"), "--px-per-cm", "2"]) == 0
     (d / "cal.toml").write_text(CAL_TOML)
     (d / "camera.toml").write_text(CAMERA_TOML)
-    out = {"arena": ARENA, "floor": d / "floor.toml", "cal": d / "cal.toml",
-           "strip": d / "strip.toml", "testbed": TESTBED, "faults": FAULTS,
+    for name, src in (("arena.toml", ARENA), ("testbed.toml", TESTBED),
+                      ("faults.toml", FAULTS)):     # copies: the mutants are written beside
+        (d / name).write_bytes(src.read_bytes())
+    out = {"arena": d / "arena.toml", "floor": d / "floor.toml", "cal": d / "cal.toml",
+           "strip": d / "strip.toml", "testbed": d / "testbed.toml", "faults": d / "faults.toml",
            "camera": d / "camera.toml"}
     for kind, path in out.items():      # every seed is valid for every reader of its format
         for read, _ in READERS[kind]:
