@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         scorecard_markdown,
         summary_rows,
     )
+    from groundstation.planning.arena import load_arena
 
     if args.workers < 1:
         raise CliError(f"--workers: must be >= 1, got {args.workers}")
@@ -52,11 +53,19 @@ def run(args: argparse.Namespace) -> int:
         except ImportError as exc:
             raise CliError("--dask: needs the optional dependency dask[distributed] "
                            "(pip install 'dask[distributed]')") from exc
+    if args.seeds < 1:
+        raise CliError(f"--seeds {args.seeds}: must be >= 1")
     arenas = [Path(a) for a in args.arenas] if args.arenas else scorecard_arenas()
     if not arenas:
-        print("bench-discovery: no arenas found (run from the repository root or pass --arenas)",
-              file=sys.stderr)
-        return 2
+        raise CliError("no arenas found (run from the repository root or pass --arenas)")
+    for a in arenas:    # every arena readable and with its source, before any mission runs
+        if load_arena(a).source is None:
+            raise CliError(f"{a}: source: missing (the scorecard needs the [source] table)")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     engine = args.engine
     if engine == "auto":
         engine = "mission" if mission_available() else "harness"
@@ -72,8 +81,6 @@ def run(args: argparse.Namespace) -> int:
             raise
         raise CliError(f"--dask: cannot reach the scheduler at {args.dask}: {exc}") from exc
     summary = summary_rows(rows)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     md = "# Discovery scorecard\n\n" + scorecard_markdown(summary, engine, args.seeds) + "\n"
     (out / "discovery-scorecard.md").write_text(md, encoding="utf-8")
     (out / "discovery-scorecard.json").write_text(json.dumps({"engine": engine, "runs": rows},

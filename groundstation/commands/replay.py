@@ -33,9 +33,13 @@ def run(args: argparse.Namespace) -> int:
     if args.view is not None:
         return _serve(args)
     out = args.out or str(Path(args.log).with_suffix("")) + "-replay"
-    summary = replay(args.log, algorithm=args.algorithm,
-                     report=functools.partial(write_mission_report, out),
-                     say=(lambda s: None) if args.json else print)
+    try:
+        summary = replay(args.log, algorithm=args.algorithm,
+                         report=functools.partial(write_mission_report, out),
+                         say=(lambda s: None) if args.json else print)
+    except OSError as exc:
+        raise CliError(f"{exc.filename or args.log}: cannot read or write "
+                       f"({exc.strerror or exc})") from None
     if args.json:
         print(json.dumps(jsonable(summary), indent=2))
     else:

@@ -167,8 +167,13 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                 stop_event: threading.Event | None = None, speedup: float = 1.0,
                 metadata: dict[str, str] | None = None, return_state: bool = False,
                 camera_calibration: str | Path | None = None, view: Any = None,
-                keys: Any = None) -> Any:
+                keys: Any = None, watch: Callable[[], str | None] | None = None) -> Any:
     """Run the mission in real time; returns the summary dict.
+
+    ``stop_event`` ends the mission at once (the operator: SIGTERM, SIGINT); ``watch`` is asked
+    every 50 ms of wall time and ends the mission when it returns a reason (``demo``: "the
+    emulator exited with status -9"); either way the car is sent its stop, the log is closed and
+    the summary says why (``error``).
 
     ``view`` (a :class:`groundstation.view.ViewOptions`, or None for none) serves the live
     view (page and/or Foxglove server); with a log, the view's Foxglove channels (``/scene``,
@@ -316,6 +321,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     next_view = t_start
     next_estop = t_start
     view_period = 0.1 * speedup
+    next_watch = time.monotonic()
     try:
         while not ex.finished:
             if stop_event is not None and stop_event.is_set():
@@ -336,6 +342,13 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
                     next_estop = clock.monotonic() + 0.25 * speedup
                 else:
                     next_estop = clock.monotonic() + 0.05 * speedup
+            if watch is not None and time.monotonic() >= next_watch:
+                next_watch = time.monotonic() + 0.05
+                why = watch()
+                if why:
+                    say(f"mission: {why}")
+                    ex._fail(clock.monotonic(), why)
+                    break
             now = clock.monotonic()
             side.poll(max(0.0, min(next_cmd - now, 0.02)))
             if lm.refusal is not None:         # another ground station owns the car
@@ -415,7 +428,9 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
         else:
             with contextlib.suppress(Exception):
                 s = ex.summary()
-        station.close()
+        # an aborted mission (the emulator gone, the operator's stop) does not wait for the
+        # planning job in progress
+        station.close(wait_s=0.1 if ex.error else 5.0)
         sys.setswitchinterval(old_switch)
         if live is not None:
             with contextlib.suppress(Exception):

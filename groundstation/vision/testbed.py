@@ -123,6 +123,8 @@ def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
             doc = tomllib.load(f)
     except OSError as exc:
         raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
     if doc.get("format") != 1:
@@ -242,9 +244,11 @@ def load_calibration(path: str | Path) -> CameraCalibration:
         with open(path, "rb") as f:
             doc = tomllib.load(f)
     except OSError as exc:
-        raise TestbedError(f"{path}: cannot read ({exc.strerror})") from None
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise TestbedError(f"{path}: not valid TOML ({exc})") from None
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from None
     if doc.get("format") != 1:
         raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:

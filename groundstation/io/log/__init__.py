@@ -25,7 +25,14 @@ The package: :mod:`.schemas` (channel schemas and the JSON encoding of messages)
 
 from __future__ import annotations
 
-from groundstation.io.log.reader import LogContents, LogRecord, iter_log, read_log, repair_log
+from groundstation.io.log.reader import (
+    LogContents,
+    LogRecord,
+    iter_log,
+    read_log,
+    read_metadata,
+    repair_log,
+)
 from groundstation.io.log.schemas import (
     FLOOR_FRAME,
     FOXGLOVE_LOG_SCHEMA,
@@ -47,6 +54,7 @@ __all__ = [
     "PoseLike",
     "iter_log",
     "read_log",
+    "read_metadata",
     "repair_log",
     "to_jsonable",
 ]
