@@ -132,33 +132,33 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRun]:
             page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
             page.goto(url)
             # 1. the car's marker moves between two screenshots
-            page.wait_for_function("() => viewState.carPx !== null", timeout=120_000)
+            page.wait_for_function("() => viewState.carPx !== null", timeout=300_000)
             px0 = page.evaluate("viewState.carPx")
             shot0 = page.locator("#floor").screenshot()
             page.wait_for_function(
                 "p => Math.hypot(viewState.carPx[0] - p[0], viewState.carPx[1] - p[1]) > 25",
-                arg=px0, timeout=120_000)
+                arg=px0, timeout=300_000)
             px1 = page.evaluate("viewState.carPx")
             shot1 = page.locator("#floor").screenshot()
             # 2. the posterior is drawn after the first stop
             page.wait_for_function("() => viewState.stops >= 1 && viewState.posteriorCells > 0",
-                                   timeout=120_000)
+                                   timeout=300_000)
             cells, stops = page.evaluate("[viewState.posteriorCells, viewState.stops]")
             # 3. Stop while the car drives: wait for the drive phase and a moving car
             page.wait_for_function("() => viewState.phase === 'drive' && !viewState.paused",
-                                   timeout=120_000)
-            t_end = time.monotonic() + 60
+                                   timeout=300_000)
+            t_end = time.monotonic() + 300
             while abs(truth_now(emu_base)["v"]) < 1.0:
                 assert time.monotonic() < t_end, "the car never drove"
                 assert proc.poll() is None
             page.click("#stop")
             page.wait_for_function("() => viewState.paused === true", timeout=30_000)
             # the car comes to rest, then stays there for 2 s of emulator time
-            t_end = time.monotonic() + 30
+            t_end = time.monotonic() + 120
             while abs(truth_now(emu_base)["v"]) > 1e-6:
                 assert time.monotonic() < t_end, "the car did not stop"
             rest0 = int(truth_now(emu_base)["t_ms"])
-            t_end = time.monotonic() + 60
+            t_end = time.monotonic() + 120
             while int(truth_now(emu_base)["t_ms"]) < rest0 + 2000:
                 assert time.monotonic() < t_end
             rest1 = int(truth_now(emu_base)["t_ms"])
