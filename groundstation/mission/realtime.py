@@ -237,7 +237,7 @@ def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str
     next_stats = t_start
     next_view = t_start
     next_estop = t_start
-    view_period = 0.1 * speedup
+    view_period = 0.05 * speedup   # the hub takes the newest at 11 Hz
     try:
         while not ex.finished:
             if stop_event is not None and stop_event.is_set():

@@ -1,6 +1,6 @@
 """The view's thread: what the mission published, as Foxglove messages, to every sink.
 
-:class:`ViewHub` wakes every ``period_s`` (0.1 s: updates at 10 Hz), takes what the
+:class:`ViewHub` wakes every ``period_s`` (0.09 s: updates at 11 Hz), takes what the
 :class:`~groundstation.view.publisher.ViewPublisher` holds and makes the output channels:
 
 ==================  ==============================  =============================================
@@ -113,7 +113,7 @@ class ViewHub:
     this thread's priority (Linux: this thread only)."""
 
     def __init__(self, publisher: ViewPublisher, clock: Any, sinks: Sequence[Sink] = (), *,
-                 tracker: Any = None, period_s: float = 0.1, camera_period_s: float = 0.1,
+                 tracker: Any = None, period_s: float = 0.09, camera_period_s: float = 0.1,
                  scene_period_s: float = 0.2, camera_width: int = 640, nice: int = 10) -> None:
         self.publisher = publisher
         self.clock = clock
@@ -153,8 +153,13 @@ class ViewHub:
         if self.nice > 0:
             with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-        while not self._stop.wait(self.period_s):
+        # fixed deadlines (not "period after the last step"), so the rate is 1 / period_s
+        # whenever the thread gets the CPU; a step that is late by more than a period is not
+        # made up for
+        next_t = time.monotonic() + self.period_s
+        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
             self._safe_step()
+            next_t = max(next_t + self.period_s, time.monotonic() - self.period_s)
         self._safe_step()
 
     def _safe_step(self) -> None:
