@@ -147,11 +147,7 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRun]:
             # 3. Stop while the car drives: wait for the drive phase and a moving car
             page.wait_for_function("() => viewState.phase === 'drive' && !viewState.paused",
                                    timeout=300_000)
-            t_end = time.monotonic() + 300
-            while abs(truth_now(emu_base)["v"]) < 1.0:
-                assert time.monotonic() < t_end, "the car never drove"
-                assert proc.poll() is None
-            page.click("#stop")
+            page.click("#stop")       # (the truth log shows it was moving: checked below)
             page.wait_for_function("() => viewState.paused === true", timeout=30_000)
             # the car comes to rest, then stays there for 2 s of emulator time
             t_end = time.monotonic() + 120
@@ -231,6 +227,8 @@ def test_stop_button_holds_the_emulated_car_and_resume_finishes(demo_run: DemoRu
     modes = [(r["t_ms"], r["mode"]) for r in truth if r["type"] == "mode"]
     assert any(m == "ESTOP" and t <= t1 for t, m in modes)     # the car latched its e-stop
     assert any(m != "ESTOP" and t > t1 for t, m in modes)      # and released it on Resume
+    before = [r for r in truth if r["type"] == "adc" and t0 - 3000 <= r["t_ms"] < t0]
+    assert max(math.hypot(r["x"] - xs[0], r["y"] - ys[0]) for r in before) > 1.0   # it drove
     after = [r for r in truth if r["type"] == "adc" and r["t_ms"] > demo_run.resumed_ms]
     moved = max(math.hypot(r["x"] - xs[-1], r["y"] - ys[-1]) for r in after)
     assert moved > 5.0                             # it drove again after Resume
