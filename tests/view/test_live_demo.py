@@ -147,7 +147,16 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRun]:
             # 3. Stop while the car drives: wait for the drive phase and a moving car
             page.wait_for_function("() => viewState.phase === 'drive' && !viewState.paused",
                                    timeout=300_000)
-            page.click("#stop")       # (the truth log shows it was moving: checked below)
+            t_end = time.monotonic() + 300
+            while True:               # until the emulated car is really moving
+                assert time.monotonic() < t_end, "the car never drove"
+                assert proc.poll() is None, "the demo ended before the car drove"
+                try:
+                    if abs(truth_now(emu_base)["v"]) >= 1.0:
+                        break
+                except OSError:       # the emulator's HTTP server busy: ask again
+                    continue
+            page.click("#stop")
             page.wait_for_function("() => viewState.paused === true", timeout=30_000)
             # the car comes to rest, then stays there for 2 s of emulator time
             t_end = time.monotonic() + 120
