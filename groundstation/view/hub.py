@@ -326,7 +326,8 @@ class ViewHub:
                  "field_kind": str(getattr(est, "field_kind", "none")),
                  "stops": int(getattr(est, "stops", 0))}
         cfg = self.config
-        return {"t": float(s.t), "t0": s.t0, "phase": s.phase, "hold": s.hold,
+        phase = getattr(s.phase, "value", s.phase)     # a str enum: its value, as live
+        return {"t": float(s.t), "t0": s.t0, "phase": str(phase), "hold": str(s.hold),
                 "paused": bool(s.paused), "error": s.error, "stops": len(s.stops),
                 "algorithm": cfg.algorithm if cfg else "", "estimate": e, "link": ld,
                 **s.extra}
