@@ -109,10 +109,6 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         start = (x, y, math.radians(th))
     key = read_key(args.key) if args.key else None
-    from groundstation.commands import check_output_file
-
-    check_output_file(args.log, "--log")
-    check_files(args.arena, args.floor, args.calibration, testbed, start)
     from groundstation.commands.viewargs import view_options
 
     view = view_options(args)
@@ -132,6 +128,10 @@ def run(args: argparse.Namespace) -> int:
                  else station_cfg.camera_latency_s)
     options = RealtimeOptions(camera_latency_s=latency_s)
     metadata = {"station_toml": station_cfg.text} if station_cfg.text else None
+    from groundstation.commands import check_output_file
+
+    check_output_file(args.log, "--log")
+    check_files(args.arena, args.floor, args.calibration, testbed, start)
 
     stop = threading.Event()
 

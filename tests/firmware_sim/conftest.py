@@ -1,4 +1,5 @@
-"""Fixtures: a floor made here (any image with its floor.toml), the repository's arena."""
+"""Fixtures: a floor made here (any image with its floor.toml, made for the paper-like arena,
+as the emulator refuses a floor made for another arena), the repository's arena."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def make_floor_image(w: int = 1400, h: int = 1400) -> np.ndarray:
 @pytest.fixture(scope="session")
 def floor_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("floor")
-    return write_floor(d / "floor.toml", make_floor_image(), (140.0, 140.0))
+    return write_floor(d / "floor.toml", make_floor_image(), (140.0, 140.0), arena="paper-like")
 
 
 @pytest.fixture(scope="session")
@@ -33,4 +34,4 @@ def uniform_floor_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("ufloor")
     g = np.full((700, 700), 100, dtype=np.uint8)
     g[:, 350:] = 230
-    return write_floor(d / "floor.toml", g, (140.0, 140.0))
+    return write_floor(d / "floor.toml", g, (140.0, 140.0), arena="paper-like")
