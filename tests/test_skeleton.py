@@ -80,7 +80,7 @@ def test_layering_contracts_are_kept() -> None:
         ("groundstation/planning/floor.py", "import matplotlib", "planning package is pure"),
         # upward imports, at module level and inside a function, break the layers contract
         ("groundstation/planning/hj.py", "import groundstation.mission", "groundstation's layers"),
-        ("groundstation/planning/discovery/bayes.py",
+        ("groundstation/planning/discovery/bayes/strategy.py",
          "def _f() -> None:\n    import groundstation.control.controller",
          "groundstation's layers"),
         ("groundstation/geometry.py", "import groundstation.planning.arena",

@@ -6,6 +6,7 @@ standing in for the HJ planner (its own tests live with it)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -193,7 +194,18 @@ def test_a_mid_leg_done_ends_the_leg_there(world) -> None:
     assert 5.0 < s["travel_cm"] < 0.5 * math.hypot(100.0 - 50.0, 100.0 - 50.0)
 
 
-def test_adc_table_gives_the_models_values_for_every_count() -> None:
+@pytest.fixture
+def idle_worker() -> Iterator[Worker]:
+    """A worker with no brain, for executives that never submit a job; its thread is closed
+    after the test (it used to be left running)."""
+    w = Worker(brain=None)
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def test_adc_table_gives_the_models_values_for_every_count(idle_worker: Worker) -> None:
     """The executive's table of the 10-bit counts holds exactly what the model computes for a
     batch (a fitted calibration curve and a log print map), and other readings go to the
     model."""
@@ -204,7 +216,7 @@ def test_adc_table_gives_the_models_values_for_every_count() -> None:
     model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
     ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
         np.full((8, 8), 50.0), 20.0)), model=model,
-        worker=Worker(brain=None))
+        worker=idle_worker)
     rng = np.random.default_rng(1)
     saturated = 0
     for _ in range(300):
@@ -220,7 +232,7 @@ def test_adc_table_gives_the_models_values_for_every_count() -> None:
     assert np.array_equal(np.asarray(ex._calibrated(odd)[0]), want[0])
 
 
-def test_a_sample_newer_than_every_pose_waits_for_the_next_one() -> None:
+def test_a_sample_newer_than_every_pose_waits_for_the_next_one(idle_worker: Worker) -> None:
     """The camera lags the radio: a sample taken after the newest pose is placed by
     interpolation once a pose after it arrives, not at the newest pose (behind a moving car);
     one newer than every pose by more than ``poses_wait_s`` has no pose and is dropped."""
@@ -231,7 +243,7 @@ def test_a_sample_newer_than_every_pose_waits_for_the_next_one() -> None:
     model = SignalModel(fit_calibration(draw(4)), FloorMap(kind="log", u_lo=1e-3, u_hi=2.0))
     ex = Executive(controller=Controller(ControllerSettings(), ClearanceMap(
         np.full((8, 8), 50.0), 20.0)), model=model,
-        worker=Worker(brain=None))
+        worker=idle_worker)
     ex.on_pose(Pose(x=10.0, y=20.0, theta=0.0, t=1.0))           # the car drives +x at 10 cm/s
     ex.on_adc(1.05, (500, 501), 0.05)                # taken at 1.05 and 1.10 s
     assert ex.record.samples == []                   # no pose after them yet
