@@ -36,7 +36,8 @@ def floor_toml(tmp_path_factory: pytest.TempPathFactory) -> Path:
     yy, xx = np.mgrid[0:n, 0:n]
     r = np.hypot(xx - 0.5 * n, yy - 0.5 * n) / n
     g = np.clip(30 + 200 * np.exp(-r / 0.18), 0, 255).astype(np.uint8)
-    return write_floor(tmp_path_factory.mktemp("floor") / "floor.toml", g, (140.0, 140.0))
+    return write_floor(tmp_path_factory.mktemp("floor") / "floor.toml", g, (140.0, 140.0),
+                       arena="paper-like")
 
 
 class Emulator:

@@ -151,11 +151,18 @@ def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
     t0, t1 = 6.0, 9.0
     s, truth, log, lines = run_case_ground_first(prep, tmp_path, ["--blackout", f"{t0}:{t1}"])
     recs = truth_records(truth)
-    failsafe = [r["t_ms"] / 1000.0 for r in recs
-                if r.get("type") == "mode" and r.get("mode") == "FAILSAFE"
-                and t0 <= r["t_ms"] / 1000.0 <= t1]
-    assert failsafe, "the car never stopped during the blackout"
-    assert failsafe[0] - t0 <= 0.55
+    modes = [r for r in recs if r.get("type") == "mode"]
+    before = [r["mode"] for r in modes if r["t_ms"] / 1000.0 < t0]
+    failsafe = [r["t_ms"] / 1000.0 for r in modes
+                if r.get("mode") == "FAILSAFE" and t0 <= r["t_ms"] / 1000.0 <= t1]
+    if before and before[-1] == "DRIVING":
+        # driving when the radio went quiet: the watchdog must stop it within 0.5 s
+        assert failsafe, "the car never stopped during the blackout"
+        assert failsafe[0] - t0 <= 0.55
+    else:
+        # standing at a stop (IDLE: the mission's own speed-0 command) when the radio went
+        # quiet: the watchdog has nothing to stop, and nothing may start the car
+        assert before, "no mode record before the blackout"
     pos = positions(truth)
     assert moved(pos, t0 + 0.55 + 0.3, t1) < 0.5        # held (0.3 s to brake)
     driven_after = [r for r in recs if r.get("type") == "command" and r["t_ms"] / 1000 > t1

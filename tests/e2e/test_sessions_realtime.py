@@ -44,7 +44,8 @@ KEY = bytes(range(32))
 @pytest.fixture(scope="module")
 def plain_floor(tmp_path_factory: pytest.TempPathFactory) -> Path:
     g = np.full((350, 350), 120, dtype=np.uint8)
-    return write_floor(tmp_path_factory.mktemp("floor") / "floor.toml", g, (140.0, 140.0))
+    return write_floor(tmp_path_factory.mktemp("floor") / "floor.toml", g, (140.0, 140.0),
+                       arena="paper-like")
 
 
 def _emulator(link: str, floor: Path, truth: Path, *extra: str) -> EmulatorProcess:
