@@ -240,23 +240,10 @@ def cs_to_point(pose: tuple[float, float, float], target: tuple[float, float], r
 
     Returns (length cm, turn side +1 left / -1 right, turned angle rad), or None if the target
     lies inside both turning circles."""
-    x, y, th = pose
-    dx, dy = target[0] - x, target[1] - y
-    lx = math.cos(th) * dx + math.sin(th) * dy
-    ly = -math.sin(th) * dx + math.cos(th) * dy
-    best: tuple[float, int, float] | None = None
-    for side in (1, -1):
-        yy = side * ly
-        dc = math.hypot(lx, yy - rho)
-        if dc < rho:
-            continue
-        straight = math.sqrt(max(dc * dc - rho * rho, 0.0))
-        psi = math.atan2(yy - rho, lx) - math.acos(min(rho / dc, 1.0))
-        alpha = (psi + math.pi / 2) % (2 * math.pi)
-        length = rho * alpha + straight
-        if best is None or length < best[0]:
-            best = (length, side, alpha)
-    return best
+    length, side, alpha = _cs_numba(pose[0], pose[1], pose[2], target[0], target[1], rho)
+    if not math.isfinite(length):
+        return None
+    return float(length), int(side), float(alpha)
 
 
 def _sample_cs(pose: tuple[float, float, float], target: tuple[float, float], rho: float,
@@ -559,7 +546,8 @@ def _clear_move(cr, r, margin, x, y, th, u, length, rho):
 
 @njit(cache=True)
 def _cs_numba(x, y, th, tx, ty, rho):
-    """numba twin of cs_to_point: (length, side, alpha), length inf if none."""
+    """The shorter CS path of :func:`cs_to_point` (which calls it): (length, side, alpha),
+    length inf if the target lies inside both turning circles."""
     dx = tx - x
     dy = ty - y
     lx = math.cos(th) * dx + math.sin(th) * dy

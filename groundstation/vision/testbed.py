@@ -10,6 +10,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -116,17 +117,23 @@ def _offset(path: str | Path, v: object) -> tuple[float, float]:
     return (float(v[0]), float(v[1]))
 
 
-def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
-    """Read ``config/testbed.toml`` (format 1)."""
+def _read_toml(path: str | Path) -> dict[str, Any]:
+    """The TOML document at ``path``; TestbedError naming the file when it cannot be read,
+    is not UTF-8 or is not TOML (testbed.toml and camera.toml alike)."""
     try:
         with open(path, "rb") as f:
-            doc = tomllib.load(f)
+            return tomllib.load(f)
     except OSError as exc:
-        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise TestbedError(f"{path}: not valid TOML: {exc}") from exc
+        raise TestbedError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_testbed(path: str | Path = DEFAULT_TESTBED) -> Testbed:
+    """Read ``config/testbed.toml`` (format 1)."""
+    doc = _read_toml(path)
     if doc.get("format") != 1:
         raise TestbedError(f"{path}: unsupported testbed format {doc.get('format')!r}")
     try:
@@ -240,15 +247,7 @@ def load_calibration(path: str | Path) -> CameraCalibration:
 
     The values are OpenCV's ``cv2.calibrateCamera`` outputs for that resolution.
     """
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise TestbedError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise TestbedError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise TestbedError(f"{path}: not valid TOML: {exc}") from None
+    doc = _read_toml(path)
     if doc.get("format") != 1:
         raise TestbedError(f"{path}: unsupported calibration format {doc.get('format')!r}")
     try:
