@@ -74,11 +74,13 @@ class Driver:
             for rx in self.link.poll(0.01):
                 if isinstance(rx.msg, Status):
                     self.statuses.append(rx.msg)
+            # the condition first: a poll that brought the car's new Hello (a restart) must
+            # end the pump before the old decision's keep-alive goes out under the new boot
+            if until is not None and until():
+                return True
             if self.current is not None and time.monotonic() >= next_send:
                 self.link.send(self.current)
                 next_send = time.monotonic() + 0.1
-            if until is not None and until():
-                return True
         return until is None
 
     def drive(self, curvature: float, speed: float) -> Command:
