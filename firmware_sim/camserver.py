@@ -8,6 +8,9 @@ HTTP endpoints (``http://127.0.0.1:PORT``):
 - ``GET /truth``: the current true state as JSON (pose in cm and degrees, mode, counters).
 - ``POST /place?x=..&y=..&theta_deg=..``: teleport the car (the user's hand); answers the new
   truth as JSON. 400 with a one-line reason on bad parameters.
+- ``POST /fault?blackout=S``: a radio blackout (both directions) from now for ``S`` s of
+  emulator time, as ``--blackout`` but at a moment of the caller's choosing (the truth log
+  records it like the scheduled ones); answers ``{"blackout": [start_s, end_s], ...truth}``.
 
 - ``GET /stream.mjpg?scene=charuco[&hold=N]``: instead of the floor, the calibration board
   (testbed.toml [charuco]) held in front of the camera at a new pose every ``N`` frames
@@ -129,7 +132,8 @@ class CameraServer:
 
     def __init__(self, source: FrameSource | None, truth: Callable[[], dict[str, Any]],
                  place: Callable[[float, float, float], dict[str, Any]], port: int = 0,
-                 charuco: Callable[[int], bytes] | None = None, fps: float = 30.0) -> None:
+                 charuco: Callable[[int], bytes] | None = None, fps: float = 30.0,
+                 blackout: Callable[[float], dict[str, Any]] | None = None) -> None:
         self.source = source
         self.charuco = charuco
         server = self
@@ -250,10 +254,18 @@ class CameraServer:
 
             def do_POST(self) -> None:
                 parts = urlsplit(self.path)
+                q = {k: v[-1] for k, v in parse_qs(parts.query).items()}
+                if parts.path == "/fault" and blackout is not None:
+                    try:
+                        s = float(q["blackout"])
+                        self._json(200, blackout(s))
+                    except (KeyError, ValueError) as e:
+                        self._json(400, {"error": f"/fault needs blackout=SECONDS in (0, 3600]:"
+                                                  f" {e}"})
+                    return
                 if parts.path != "/place":
                     self._json(404, {"error": f"no such path {parts.path}"})
                     return
-                q = {k: v[-1] for k, v in parse_qs(parts.query).items()}
                 try:
                     x, y = float(q["x"]), float(q["y"])
                     th = float(q.get("theta_deg", "0"))

@@ -119,6 +119,11 @@ class Realtime:
             self.world.place(x, y, math.radians(theta_deg))
             return self.world.truth_now()
 
+    def _fault(self, blackout_s: float) -> dict[str, Any]:
+        with self.lock:
+            a, b = self.world.inject_blackout(blackout_s)
+            return {"blackout": [a, b], **self.world.truth_now()}
+
     # -------------------------------------------------------------------- setup
     def _print(self, line: str) -> None:
         self.out.write(line + "\n")
@@ -146,7 +151,8 @@ class Realtime:
         self.camserver = CameraServer(self.source, self._truth, self._place,
                                       self.opts.camera_port,
                                       charuco=self._charuco if self.source is not None
-                                      else None, fps=self.opts.camera_fps)
+                                      else None, fps=self.opts.camera_fps,
+                                      blackout=self._fault)
         if self.source is not None:
             self._print(f"CAMERA {self.camserver.url}")
             if url.startswith("zenoh://"):

@@ -24,7 +24,7 @@ from firmware_sim.cfirmware import CFirmware
 from firmware_sim.config import Arena, Floor, Testbed
 from firmware_sim.faults import FaultProfile, LinkInjector, StreamSplitter
 from firmware_sim.firmware import Firmware, FirmwareSettings
-from firmware_sim.sensor import FloorSensor, SensorParams
+from firmware_sim.sensor import FloorSensor, SensorParams, Window
 from firmware_sim.vehicle import Vehicle, VehicleParams
 from protocol.codec import DatagramDecoder, StreamDecoder
 from protocol.messages import Mode
@@ -183,6 +183,7 @@ class World:
         self._restart_i = 0
         self.boot_count = 0
         self._in_blackout = False
+        self._injected: list[Window] = []     # blackouts injected at run time (POST /fault)
         self._in_occlusion = False
         self.frames_rendered = 0
         # the camera's capture pipeline (CameraModel latency_ms, drop_rate): frames are taken
@@ -244,7 +245,20 @@ class World:
 
     def _blackout(self, t_ms: float) -> bool:
         t = t_ms / 1000.0
-        return any(w.contains(t) for w in self.settings.faults.blackouts)
+        return any(w.contains(t) for w in self.settings.faults.blackouts) or \
+            any(w.contains(t) for w in self._injected)
+
+    def inject_blackout(self, duration_s: float) -> tuple[float, float]:
+        """A radio blackout from now for ``duration_s`` s of emulator time (the run-time
+        counterpart of ``--blackout``, for tests and users that need it at a moment of the
+        mission rather than at a fixed time); returns the window (start_s, end_s)."""
+        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 3600.0):
+            raise ValueError(f"blackout duration {duration_s} s is not in (0, 3600]")
+        t = self.t_ms / 1000.0
+        w = Window(t, t + float(duration_s))
+        self._injected.append(w)
+        self._check_windows()
+        return w.start_s, w.end_s
 
     def occluded(self, t_ms: float | None = None) -> bool:
         t = (self.t_ms if t_ms is None else t_ms) / 1000.0
@@ -262,6 +276,7 @@ class World:
         if self.settings.datagram:
             frames = [bytes(data)]
         elif not self.settings.faults.down.active and not self.settings.faults.blackouts \
+                and not self._injected \
                 and not self.settings.faults.restarts:
             if self.car_on:
                 self.firmware.receive(bytes(data), self.t_ms)

@@ -80,6 +80,9 @@ def test_estop_halts_survives_a_restart_and_only_a_release_finishes(
         # the ground station dies; the car stays latched across the lease's expiry (2 s)
         run1.send_signal(signal.SIGKILL)
         run1.wait(timeout=10)
+        # "engaged" is the car's Status saying ESTOP; the wheels may still be spinning down
+        # for a few ms (how long is measured from the truth log below, not here)
+        wait_for(lambda: truth_now(emu)["v"] == 0.0, 10, "the latched car to come to rest")
         rest = truth_now(emu)
         assert rest["mode"] == "ESTOP" and rest["v"] == 0.0
         time.sleep(2.5)       # the killed session's lease (2000 ms in the car) runs out

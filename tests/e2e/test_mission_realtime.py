@@ -6,6 +6,7 @@ emulator's truth log."""
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import signal
@@ -13,6 +14,8 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +58,9 @@ def run_case(prep: Prepared, tmp: Path, link: str, extra: list[str] | None = Non
     return s, truth, log, lines
 
 
-def run_case_ground_first(prep: Prepared, tmp: Path, extra: list[str]
-                          ) -> tuple[dict[str, Any], Path, Path, list[str]]:
+def run_case_ground_first(prep: Prepared, tmp: Path, extra: list[str],
+                          during: Callable[[EmulatorProcess, threading.Event], None]
+                          | None = None) -> tuple[dict[str, Any], Path, Path, list[str]]:
     """Zenoh, with the ground station started first (fixed ports; it connects when the
     emulator comes up), so that the emulator's clock, on which the fault windows are
     scheduled, starts when the ground station is ready."""
@@ -72,6 +76,8 @@ def run_case_ground_first(prep: Prepared, tmp: Path, extra: list[str]
     th = threading.Thread(target=lambda: result.update(mission(prep, emu, log, lines=lines)),
                           daemon=True)
     th.start()
+    done = threading.Event()
+    helper: threading.Thread | None = None
     err = open(tmp / "firmware-sim.err", "w")  # noqa: SIM115
     try:
         deadline = time.monotonic() + 120
@@ -81,9 +87,15 @@ def run_case_ground_first(prep: Prepared, tmp: Path, extra: list[str]
         link, cam = emu.ground_link, emu.camera_url
         emu.start(stderr=err)
         assert (emu.ground_link, emu.camera_url) == (link, cam)
+        if during is not None:
+            helper = threading.Thread(target=during, args=(emu, done), daemon=True)
+            helper.start()
         th.join(timeout=300)
         assert not th.is_alive()
     finally:
+        done.set()
+        if helper is not None:
+            helper.join(timeout=30)
         emu.stop()
         err.close()
         (tmp / "mission.txt").write_text("\n".join(lines) + "\n")
@@ -148,21 +160,39 @@ def test_30_percent_loss_with_100_ms_jitter(prep: Prepared, tmp_path: Path) -> N
 
 def test_3_s_blackout_holds_the_car_and_the_mission_resumes(prep: Prepared,
                                                              tmp_path: Path) -> None:
-    t0, t1 = 6.0, 9.0
-    s, truth, log, lines = run_case_ground_first(prep, tmp_path, ["--blackout", f"{t0}:{t1}"])
+    # the blackout is injected when the car is seen driving (POST /fault on the emulator),
+    # not at a fixed time: on a loaded machine the mission may not have started by then
+    injected: dict[str, Any] = {}
+
+    def blackout_while_driving(emu: EmulatorProcess, stop: threading.Event) -> None:
+        base = emu.camera_url.rsplit("/", 1)[0]
+        while not stop.is_set():
+            with urllib.request.urlopen(base + "/truth", timeout=5) as r:
+                if abs(json.loads(r.read())["v"]) > 3.0:
+                    break
+            stop.wait(0.02)
+        else:
+            return
+        req = urllib.request.Request(base + "/fault?blackout=3", method="POST")
+        with urllib.request.urlopen(req, timeout=5) as r:
+            injected.update(json.loads(r.read()))
+
+    s, truth, log, lines = run_case_ground_first(prep, tmp_path, [],
+                                                 during=blackout_while_driving)
+    assert injected, "the car never drove: no blackout was injected"
+    t0, t1 = injected["blackout"]
+    assert t1 - t0 == pytest.approx(3.0)
     recs = truth_records(truth)
+    assert [(r["t_ms"] / 1000.0, r["on"]) for r in recs if r.get("type") == "blackout"][:2] \
+        == [(pytest.approx(t0, abs=0.011), True), (pytest.approx(t1, abs=0.011), False)]
     modes = [r for r in recs if r.get("type") == "mode"]
     before = [r["mode"] for r in modes if r["t_ms"] / 1000.0 < t0]
+    assert before and before[-1] == "DRIVING", before
+    # driving when the radio went quiet: the watchdog must stop it within 0.5 s
     failsafe = [r["t_ms"] / 1000.0 for r in modes
                 if r.get("mode") == "FAILSAFE" and t0 <= r["t_ms"] / 1000.0 <= t1]
-    if before and before[-1] == "DRIVING":
-        # driving when the radio went quiet: the watchdog must stop it within 0.5 s
-        assert failsafe, "the car never stopped during the blackout"
-        assert failsafe[0] - t0 <= 0.55
-    else:
-        # standing at a stop (IDLE: the mission's own speed-0 command) when the radio went
-        # quiet: the watchdog has nothing to stop, and nothing may start the car
-        assert before, "no mode record before the blackout"
+    assert failsafe, "the car never stopped during the blackout"
+    assert failsafe[0] - t0 <= 0.55
     pos = positions(truth)
     assert moved(pos, t0 + 0.55 + 0.3, t1) < 0.5        # held (0.3 s to brake)
     driven_after = [r for r in recs if r.get("type") == "command" and r["t_ms"] / 1000 > t1

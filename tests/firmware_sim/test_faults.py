@@ -61,3 +61,30 @@ def test_occlusion_window_hides_tag(floor_toml: Path) -> None:
     assert [(r["t_ms"], r["on"]) for r in occl] == [(1000, True), (2000, False)]
     frames = [r for r in w.truth_records if r["type"] == "frame"]
     assert [r["tag_visible"] for r in frames] == seen
+
+
+def test_blackout_injected_at_run_time(floor_toml: Path) -> None:
+    """``World.inject_blackout`` (POST /fault on a running emulator): the radio is quiet from
+    the moment of the call for the given time, in both directions, and the truth log says so
+    like a scheduled window; a bad duration is refused and changes nothing."""
+    w = World(load_arena(ROOT / "arenas" / "paper-like.toml"), load_floor(floor_toml),
+              load_testbed(), (70.0, 20.0, math.radians(90)), WorldSettings(camera=False))
+    heard = []
+    for _ in range(5):
+        w.step(100)
+        heard.append(len(w.receive_from_car()))
+    assert all(n > 0 for n in heard)            # the car talks (ADC batches at 30 Hz)
+    with pytest.raises(ValueError, match="duration"):
+        w.inject_blackout(0.0)
+    with pytest.raises(ValueError, match="duration"):
+        w.inject_blackout(math.nan)
+    assert w.inject_blackout(1.0) == (0.5, 1.5)
+    quiet = []
+    for _ in range(15):
+        w.step(100)
+        quiet.append(len(w.receive_from_car()))
+    assert quiet[:10] == [0] * 10 and all(n > 0 for n in quiet[11:])
+    recs = [(r["t_ms"], r["on"]) for r in w.truth_records if r["type"] == "blackout"]
+    assert recs == [(500, True), (1500, False)]
+    dropped = [r for r in w.truth_records if r.get("type") == "drop"]
+    assert dropped and all(r.get("why", r.get("reason")) == "blackout" for r in dropped)
