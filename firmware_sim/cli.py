@@ -17,8 +17,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import signal
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
@@ -78,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-clock frame rate (default: testbed.toml camera.fps)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="exit after S wall seconds (real-time mode)")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="real-time mode: stop (car halted, truth log closed) when the "
+                             "process that started this one dies, even by SIGKILL")
     parser.add_argument("--watchdog-ms", type=int, default=500, metavar="MS")
     parser.add_argument("--batch", type=int, default=3, choices=(1, 2, 3),
                         help="ADC samples per AdcBatch")
@@ -273,6 +278,8 @@ def _run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    if args.exit_with_parent:
+        _watch_parent(rt.stop)
     started = False
     try:
         try:
@@ -289,6 +296,22 @@ def _run(args: argparse.Namespace) -> int:
                   f"{t['collisions']}, dropped up/down {t['dropped_up']}/{t['dropped_down']}",
                   file=sys.stderr)
     return 0
+
+
+def _watch_parent(stop: threading.Event, period_s: float = 0.25) -> None:
+    """Set ``stop`` once this process is re-parented (its starter died: a SIGKILLed ``demo``
+    or test must not leave an emulator running). Linux-portable: polls ``getppid``."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(period_s):
+            if os.getppid() != parent:
+                print(f"firmware-sim: parent process {parent} is gone; stopping",
+                      file=sys.stderr)
+                stop.set()
+                return
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:

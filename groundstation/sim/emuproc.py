@@ -58,7 +58,8 @@ class EmulatorProcess:
 
     def start(self, timeout_s: float = 60.0, stderr: IO[str] | int | None = None
               ) -> EmulatorProcess:
-        cmd = [*firmware_sim_command(), "--link", self.car_link(), *self.args]
+        cmd = [*firmware_sim_command(), "--link", self.car_link(), "--exit-with-parent",
+               *self.args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr,
                                      text=True, bufsize=1, start_new_session=True)
         threading.Thread(target=self._read, name="firmware-sim-stdout", daemon=True).start()

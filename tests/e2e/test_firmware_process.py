@@ -4,6 +4,7 @@ one-line errors on bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -332,3 +333,44 @@ def test_bad_input_one_line_exit_2(floor_toml: Path, tmp_path: Path) -> None:
         err = proc.stderr.strip().splitlines()
         assert len(err) == 1 and needle in err[0], (extra, proc.stderr)
         assert proc.stdout == ""
+
+
+def test_an_emulator_does_not_outlive_its_killed_starter(floor_toml: Path, tmp_path: Path
+                                                         ) -> None:
+    """``EmulatorProcess`` (demo, tests) starts ``firmware-sim --exit-with-parent``: when the
+    starter is SIGKILLed (no cleanup runs), the emulator notices it was re-parented, stops
+    the car and closes its truth log with an end record, and exits."""
+    truth_log = tmp_path / "truth.jsonl"
+    starter = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, threading\n"
+         "from groundstation.sim.emuproc import EmulatorProcess\n"
+         f"e = EmulatorProcess('pty', ['--arena', {str(ARENA)!r}, '--floor', "
+         f"{str(floor_toml)!r}, '--start', '70,20,90', '--no-camera', '--truth-log', "
+         f"{str(truth_log)!r}]).start()\n"
+         "print(e.proc.pid, flush=True)\n"
+         "threading.Event().wait()\n"],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
+    try:
+        assert starter.stdout is not None
+        pid = int(starter.stdout.readline())
+        os.kill(pid, 0)                             # the emulator runs
+        starter.kill()
+        starter.wait(10)
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            # a zombie until init reaps it counts as gone: its /proc state is Z
+            with contextlib.suppress(FileNotFoundError):
+                if Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] == "Z":
+                    break
+            assert time.monotonic() < deadline, "firmware-sim outlived its starter by 60 s"
+            time.sleep(0.05)
+    finally:
+        if starter.poll() is None:
+            starter.kill()
+    records = [json.loads(ln) for ln in truth_log.read_text().splitlines()]
+    assert records[-1]["type"] == "end" and records[-1]["drive"] == [0.0, 0.0]
