@@ -5,7 +5,8 @@ Every message in both directions is ``u32 length (LE) | u8 kind | payload`` wher
 counts the kind byte and the payload. Integers little-endian. See docs/emulator.md.
 
 client -> server
-  0x01 STEP   u32 advance_ms | u8 want (bit 0: JPEG frame, bit 1: truth JSON)
+  0x01 STEP   u32 advance_ms | u8 want (bit 0: a camera frame, bit 1: truth JSON, bit 2:
+              the frame raw (gray uint8, row-major) instead of JPEG)
               | u32 n | n radio bytes to the car
   0x02 PLACE  f64 x_cm | f64 y_cm | f64 theta_deg              (teleport, at rest)
   0x03 QUIT
@@ -13,8 +14,9 @@ server -> client
   0x10 READY  u32 exchange version (1) | UTF-8 JSON (link, camera resolution, car limits)
   0x11 STEPPED u64 t_ms | u32 n | n radio bytes from the car | u32 m | m bytes JPEG
               | u32 k | k bytes UTF-8 JSON truth | u32 j | j bytes UTF-8 JSON frame stamp
-              {"t_ms": capture time, "n": frame number} (j = 0 without a frame; clients
-              that read only the first three blobs keep working)
+              {"t_ms": capture time, "n": frame number, "format": "jpeg" or "gray8",
+              "shape": [height, width]} (j = 0 without a frame; clients that read only the
+              first three blobs keep working)
   0x12 PLACED u64 t_ms
   0x13 BYE    UTF-8 JSON final truth
   0x1F ERROR  UTF-8 one-line reason (the server then exits with status 2)
@@ -42,7 +44,7 @@ STEP, PLACE, QUIT = 0x01, 0x02, 0x03
 #: STEP would run for hours); the ground station steps by tens of ms.
 MAX_STEP_MS = 10_000
 READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
-WANT_FRAME, WANT_TRUTH = 0x01, 0x02
+WANT_FRAME, WANT_TRUTH, WANT_RAW = 0x01, 0x02, 0x04
 MAX_MESSAGE = 16 * 1024 * 1024
 
 
@@ -107,8 +109,13 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 if want & WANT_FRAME and world.camera:
                     cap = world.camera_frame()
                     if cap is not None:
-                        jpg = world.camera.encode_jpeg(cap[0])
-                        meta = json.dumps({"t_ms": cap[1], "n": cap[2]}).encode()
+                        img = cap[0]
+                        raw = bool(want & WANT_RAW)
+                        # raw: the rendered bytes as they are (no JPEG encode and decode)
+                        jpg = img.tobytes() if raw else world.camera.encode_jpeg(img)
+                        meta = json.dumps({"t_ms": cap[1], "n": cap[2],
+                                           "format": "gray8" if raw else "jpeg",
+                                           "shape": list(img.shape[:2])}).encode()
                 truth = json.dumps(world.truth_now()).encode() if want & WANT_TRUTH else b""
                 write_message(fout, STEPPED, struct.pack("<Q", world.t_ms) + _blob(radio)
                               + _blob(jpg) + _blob(truth) + _blob(meta))
@@ -143,8 +150,11 @@ class LockstepClient:
         self.info = json.loads(p[4:])
 
     def step(self, advance_ms: int, radio: bytes = b"", frame: bool = False,
-             truth: bool = False) -> tuple[int, bytes, bytes, dict[str, Any] | None]:
-        want = (WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+             truth: bool = False, raw: bool = False
+             ) -> tuple[int, bytes, bytes, dict[str, Any] | None]:
+        """(t_ms, radio bytes, frame bytes (JPEG, or gray8 rows with ``raw``), truth)."""
+        want = ((WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+                | (WANT_RAW if raw else 0))
         write_message(self.fout, STEP, struct.pack("<IBI", advance_ms, want, len(radio)) + radio)
         kind, p = read_message(self.fin)
         if kind != STEPPED:

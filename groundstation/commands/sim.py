@@ -32,6 +32,9 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print the mission's progress")
     p.add_argument("--camera-model", metavar="ideal|webcam|FILE.toml",
                    help="the emulated camera's imperfections (firmware-sim --camera-model)")
+    p.add_argument("--camera-jpeg", action="store_true",
+                   help="the emulator sends its camera frames JPEG-encoded, as a real "
+                   "camera's MJPEG (default: the rendered pixels raw, which is faster)")
     p.add_argument("--testbed", metavar="T.toml",
                    help="testbed description for both sides (default: config/testbed.toml)")
     p.add_argument("--camera-calibration", metavar="camera.toml",
@@ -89,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
                           report=None if not args.report else functools.partial(
                               write_mission_report, args.report),
                           camera_calibration=args.camera_calibration,
+                          jpeg_frames=args.camera_jpeg,
                           **({"testbed": args.testbed} if args.testbed else {}),
                           emulator_args=(["--camera-model", args.camera_model]
                                          if args.camera_model else None))

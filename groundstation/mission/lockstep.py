@@ -5,7 +5,9 @@
 2. the emulated car's cal.toml is made by calibration (see :mod:`~groundstation.sim.emucal`);
 3. ``firmware-sim --lockstep`` starts as a subprocess; each step of 1/30 s sends the last
    command's bytes, advances the world, and brings back the bytes the car radioed and the
-   camera frame (JPEG), which the ground station's tracker reads;
+   camera frame, which the ground station's tracker reads: the rendered gray pixels as they
+   are (no JPEG encode and decode, which cost more than rendering and tracking together),
+   or JPEG with ``jpeg_frames=True`` (as a real camera's MJPEG);
 4. the same executive as ``run`` works on a virtual clock that jumps to the world's time; it
    waits for the planning worker before each tick, so a value function costs no virtual time
    and every run is identical.
@@ -111,7 +113,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              report: Reporter | None = None,
              camera_calibration: str | Path | None = None,
              sensor_offset: tuple[float, float] | None = None,
-             metadata: dict[str, str] | None = None) -> dict[str, Any]:
+             metadata: dict[str, str] | None = None, jpeg_frames: bool = False,
+             camera: bool = True) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
@@ -120,7 +123,10 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     :class:`~groundstation.mission.contracts.MissionReport` once the mission has ended.
     ``sensor_offset`` overrides the ground station's idea of the testbed's ``[car]
     sensor_offset`` (the emulated car always uses the testbed's). ``metadata`` is added to
-    the log's metadata record (``station_toml``).
+    the log's metadata record (``station_toml``). ``jpeg_frames``: the emulator sends its frames
+    JPEG-encoded (the camera's ``jpeg_quality``) instead of raw. ``camera=False`` is a speed
+    baseline only: the emulator runs without its camera (``--no-camera``) and the executive is
+    given the emulator's true pose every step instead of the tracker's (nothing is tracked).
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
@@ -167,7 +173,10 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:
             args += ["--faults", str(faults)]
-        result = _run_lockstep(args, station, clock, log, frame_every)
+        if not camera:
+            args.append("--no-camera")
+        result = _run_lockstep(args, station, clock, log, frame_every, jpeg_frames=jpeg_frames,
+                               camera=camera)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         station.executive.log_event("/mission/summary", result)
@@ -189,16 +198,27 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     return result
 
 
+def _tracking_error(errors: list[float]) -> dict[str, Any]:
+    """Median, 95th percentile and largest distance (cm) between the tracked and the true
+    position over the frames whose capture time is the truth's time."""
+    if not errors:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    a = np.asarray(errors)
+    return {"n": int(a.size), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
 def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
-                  log: Any, frame_every: int) -> dict[str, Any]:
+                  log: Any, frame_every: int, *, jpeg_frames: bool = False,
+                  camera: bool = True) -> dict[str, Any]:
     """The lockstep loop. The ground station's link is the same
     :class:`~groundstation.mission.ground.LinkSide` (and link manager) as in real time, over an
     in-memory pair: each step the car's radio bytes are written into the pair's car end, the
     link is polled at the step's time, and whatever the link wrote (the command, and the
     heartbeats and Hellos the link manager sends by itself) goes back to the car with the next
-    step."""
-    import cv2
-
+    step. The car's true clearance is computed once at the end over every step's true
+    position (one vectorized call instead of one per step)."""
+    from groundstation.geometry import Pose
     from groundstation.planning.arena import clearance_at
     from groundstation.sim.lockstep import LockstepClient
     from protocol.transports import open_transport
@@ -207,7 +227,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     tracker = station.tracker
     worker = station.worker
     truth_pts: list[tuple[float, float]] = []
-    min_clear = math.inf
+    track_err: list[float] = []
     collisions = 0
     tx = b""
     k = 0
@@ -227,31 +247,35 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
                 k += 1
                 t_next = round(k * 1000 / STEPS_PER_S)
                 want_frame = (k % frame_every) == 0
-                st = sim.step(t_next - t_prev, tx, frame=want_frame, truth=True)
+                st = sim.step(t_next - t_prev, tx, frame=want_frame and camera, truth=True,
+                              raw=not jpeg_frames)
                 t_prev = t_next
                 now = st.t_ms / 1000.0
                 if now > clock.monotonic():
                     clock.jump_to(now)
-                if st.truth is not None:
-                    tr = st.truth
+                tr = st.truth
+                if tr is not None:
                     truth_pts.append((float(tr["x"]), float(tr["y"])))
-                    c = float(clearance_at(station.arena, np.array([[tr["x"], tr["y"]]]))[0])
-                    min_clear = min(min_clear, c)
                     collisions = int(tr["collisions"])
-                if st.jpeg:
-                    img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
-                    if img is not None:
-                        # the camera's stamp (capture time) when it sends one
-                        t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
-                        ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
-                        res = tracker.process(img, t_cap)
-                        if log is not None:
-                            log.log_track(res)      # /tracker/frame, and /pose if any
-                        if res.pose is not None:
-                            p = res.pose
-                            ex.on_pose(p)
-                        else:
-                            lost_frames += 1
+                    if not camera:      # the speed baseline: the true pose, nothing tracked
+                        ex.on_pose(Pose(t=now, x=float(tr["x"]), y=float(tr["y"]),
+                                        theta=math.radians(float(tr["theta_deg"]))))
+                img = st.image() if st.jpeg else None
+                if img is not None:
+                    # the camera's stamp (capture time) when it sends one
+                    t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                    ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
+                    res = tracker.process(img, t_cap)
+                    if log is not None:
+                        log.log_track(res)      # /tracker/frame, and /pose if any
+                    if res.pose is not None:
+                        p = res.pose
+                        ex.on_pose(p)
+                        if tr is not None and st.frame_t_ms in (None, st.t_ms):
+                            track_err.append(math.hypot(p.x - float(tr["x"]),
+                                                        p.y - float(tr["y"])))
+                    else:
+                        lost_frames += 1
                 if st.radio:
                     car_end.write(st.radio)
                 link.poll(0.0)
@@ -279,6 +303,8 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         link.close()
         car_end.close()
         station.close()
+    min_clear = (float(clearance_at(station.arena, np.asarray(truth_pts)).min())
+                 if truth_pts else math.inf)
     s.update({
         "collisions": collisions,
         "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
@@ -288,6 +314,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         "frames_by_type": dict(snap.counts_by_type),
         "tracker_lost_frames": lost_frames,
         "camera": frames.summary(),
+        "tracking_error_cm": _tracking_error(track_err),
         "virtual_s": t_prev / 1000.0,
         "hj_solves": hj_solves,
     })

@@ -4,11 +4,12 @@ The emulator runs as a subprocess; the two meet only as bytes on its stdin/stdou
 ``docs/emulator.md`` describes (this module never imports ``firmware_sim``). Every message is
 ``u32 length (LE) | u8 kind | payload``, ``length`` counting the kind byte and the payload:
 
-client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes``,
-``0x02 PLACE f64 x | f64 y | f64 theta_deg``, ``0x03 QUIT``;
+client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes`` (want bit 0:
+a frame, bit 1: the truth, bit 2: the frame raw), ``0x02 PLACE f64 x | f64 y | f64 theta_deg``,
+``0x03 QUIT``;
 server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
-blob jpeg | blob truth-json``, ``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``,
-``0x1F ERROR reason``.
+blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``,
+``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x1F ERROR reason``.
 """
 
 from __future__ import annotations
@@ -25,13 +26,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import IO, Any
 
+import numpy as np
+
 from groundstation.errors import EmulatorError
 
 __all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command"]
 
 STEP, PLACE, QUIT = 0x01, 0x02, 0x03
 READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
-WANT_FRAME, WANT_TRUTH = 0x01, 0x02
+WANT_FRAME, WANT_TRUTH, WANT_RAW = 0x01, 0x02, 0x04
 MAX_MESSAGE = 64 * 1024 * 1024
 VERSION = 1
 
@@ -42,12 +45,32 @@ class LockstepError(EmulatorError):
 
 @dataclass(frozen=True)
 class Stepped:
+    """One STEPPED answer. ``jpeg`` holds the frame's bytes: JPEG, or with ``raw_shape``
+    (height, width) the gray uint8 rows as rendered (asked for with ``step(raw=True)``)."""
+
     t_ms: int
     radio: bytes
     jpeg: bytes
     truth: dict[str, Any] | None
     frame_t_ms: int | None = None     # the frame's capture time (emulator ms), if stamped
     frame_n: int | None = None        # the camera's frame number (gaps: dropped frames)
+    raw_shape: tuple[int, int] | None = None
+
+    def image(self) -> np.ndarray | None:
+        """The frame as a gray uint8 image (H, W) (a read-only view of the raw bytes, or the
+        decoded JPEG); None without a frame or when the JPEG does not decode."""
+        if not self.jpeg:
+            return None
+        if self.raw_shape is not None:
+            h, w = self.raw_shape
+            if len(self.jpeg) != h * w:
+                raise LockstepError(f"firmware-sim: raw frame of {len(self.jpeg)} bytes, "
+                                    f"stamp says {h} x {w}")
+            return np.frombuffer(self.jpeg, np.uint8).reshape(h, w)
+        import cv2
+
+        img = cv2.imdecode(np.frombuffer(self.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        return None if img is None else np.asarray(img)
 
 
 def firmware_sim_command() -> list[str]:
@@ -136,10 +159,12 @@ class LockstepClient:
 
     # ------------------------------------------------------------------ requests
     def step(self, advance_ms: int, radio: bytes = b"", *, frame: bool = False,
-             truth: bool = False) -> Stepped:
+             truth: bool = False, raw: bool = False) -> Stepped:
         """Radio bytes enter the car now; the world advances ``advance_ms``; returns what
-        reached the ground station meanwhile, the camera frame (JPEG) and the truth."""
-        want = (WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+        reached the ground station meanwhile, the camera frame (JPEG; with ``raw`` the
+        rendered gray bytes, no encode or decode) and the truth."""
+        want = ((WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
+                | (WANT_RAW if raw else 0))
         self._write(STEP, struct.pack("<IBI", int(advance_ms), want, len(radio)) + radio)
         kind, p = self._read()
         if kind != STEPPED:
@@ -156,8 +181,10 @@ class LockstepClient:
             (n,) = struct.unpack_from("<I", p, off)
             if n:
                 stamp = json.loads(p[off + 4:off + 4 + n])
+        shape = stamp.get("shape") if stamp.get("format") == "gray8" else None
         return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None,
-                       stamp.get("t_ms"), stamp.get("n"))
+                       stamp.get("t_ms"), stamp.get("n"),
+                       None if shape is None else (int(shape[0]), int(shape[1])))
 
     def place(self, x: float, y: float, theta_deg: float) -> int:
         """Teleport the car (at rest); returns the world time in ms."""
