@@ -10,6 +10,10 @@ client -> server
               | u32 n | n radio bytes to the car
   0x02 PLACE  f64 x_cm | f64 y_cm | f64 theta_deg              (teleport, at rest)
   0x03 QUIT
+  0x04 MAP    UTF-8 path of a file of at least width * height bytes (best on a RAM file
+              system) that the server maps: a STEP with want bit 3 (and bit 2) then writes the
+              raw frame there instead of into the STEPPED message (frame blob empty, stamp
+              "shared": true), so that no frame crosses the pipe
 server -> client
   0x10 READY  u32 exchange version (1) | UTF-8 JSON (link, camera resolution, car limits)
   0x11 STEPPED u64 t_ms | u32 n | n radio bytes from the car | u32 m | m bytes JPEG
@@ -18,6 +22,7 @@ server -> client
               "shape": [height, width]} (j = 0 without a frame; clients that read only the
               first three blobs keep working)
   0x12 PLACED u64 t_ms
+  0x14 MAPPED u64 t_ms
   0x13 BYE    UTF-8 JSON final truth
   0x1F ERROR  UTF-8 one-line reason (the server then exits with status 2)
 
@@ -31,20 +36,24 @@ earlier than it is delivered, and its stamp says when), the truth if asked for.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import mmap
 import struct
 from typing import IO, Any
+
+import numpy as np
 
 from firmware_sim.world import World
 
 VERSION = 1
-STEP, PLACE, QUIT = 0x01, 0x02, 0x03
+STEP, PLACE, QUIT, MAP = 0x01, 0x02, 0x03, 0x04
 #: The longest STEP, ms: the world advances in 1 ms ticks, so a step is bounded (a 2^32 - 1 ms
 #: STEP would run for hours); the ground station steps by tens of ms.
 MAX_STEP_MS = 10_000
-READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
-WANT_FRAME, WANT_TRUTH, WANT_RAW = 0x01, 0x02, 0x04
+READY, STEPPED, PLACED, BYE, MAPPED, ERROR = 0x10, 0x11, 0x12, 0x13, 0x14, 0x1F
+WANT_FRAME, WANT_TRUTH, WANT_RAW, WANT_SHARED = 0x01, 0x02, 0x04, 0x08
 MAX_MESSAGE = 16 * 1024 * 1024
 
 
@@ -88,6 +97,7 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 "max_speed": world.fw_settings.max_speed},
         "start": list(world.vehicle.pose)}
     write_message(fout, READY, struct.pack("<I", VERSION) + json.dumps(info).encode())
+    shared: mmap.mmap | None = None
     try:
         while True:
             try:
@@ -111,11 +121,19 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                     if cap is not None:
                         img = cap[0]
                         raw = bool(want & WANT_RAW)
-                        # raw: the rendered bytes as they are (no JPEG encode and decode)
-                        jpg = img.tobytes() if raw else world.camera.encode_jpeg(img)
-                        meta = json.dumps({"t_ms": cap[1], "n": cap[2],
-                                           "format": "gray8" if raw else "jpeg",
-                                           "shape": list(img.shape[:2])}).encode()
+                        stamp: dict[str, Any] = {"t_ms": cap[1], "n": cap[2],
+                                                 "format": "gray8" if raw else "jpeg",
+                                                 "shape": list(img.shape[:2])}
+                        if raw and want & WANT_SHARED:
+                            if shared is None:
+                                raise LockstepError("STEP wants a shared frame before MAP")
+                            shared[:img.nbytes] = memoryview(np.ascontiguousarray(img)).cast("B")
+                            stamp["shared"] = True
+                        elif raw:       # the rendered bytes as they are (no JPEG)
+                            jpg = img.tobytes()
+                        else:
+                            jpg = world.camera.encode_jpeg(img)
+                        meta = json.dumps(stamp).encode()
                 truth = json.dumps(world.truth_now()).encode() if want & WANT_TRUTH else b""
                 write_message(fout, STEPPED, struct.pack("<Q", world.t_ms) + _blob(radio)
                               + _blob(jpg) + _blob(truth) + _blob(meta))
@@ -128,6 +146,9 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 except ValueError as e:
                     raise LockstepError(str(e)) from None
                 write_message(fout, PLACED, struct.pack("<Q", world.t_ms))
+            elif kind == MAP:
+                shared = _map(world, p, shared)
+                write_message(fout, MAPPED, struct.pack("<Q", world.t_ms))
             elif kind == QUIT:
                 write_message(fout, BYE, json.dumps(world.truth_now()).encode())
                 return 0
@@ -136,6 +157,31 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
     except LockstepError as e:
         write_message(fout, ERROR, str(e).encode())
         return 2
+    finally:
+        if shared is not None:
+            shared.close()
+
+
+def _map(world: World, payload: bytes, old: mmap.mmap | None) -> mmap.mmap:
+    """MAP: the client's frame file, mapped (shared, read-write)."""
+    if world.camera is None:
+        raise LockstepError("MAP: this world has no camera")
+    try:
+        path = payload.decode()
+    except UnicodeDecodeError:
+        raise LockstepError("MAP: the path is not UTF-8") from None
+    w, h = world.camera.size
+    try:
+        with open(path, "r+b") as fh:
+            if fh.seek(0, 2) < w * h:
+                raise LockstepError(f"MAP {path}: smaller than a {w} x {h} frame")
+            m = mmap.mmap(fh.fileno(), w * h)
+    except OSError as exc:
+        raise LockstepError(f"MAP {path}: cannot open ({exc.strerror})") from None
+    if old is not None:
+        with contextlib.suppress(BufferError):
+            old.close()
+    return m
 
 
 class LockstepClient:

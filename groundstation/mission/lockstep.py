@@ -33,6 +33,7 @@ from groundstation.clock import VirtualClock
 from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
+from groundstation.sim.lockstep import LockstepClient
 from groundstation.vision.sources import FrameStats
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
@@ -56,6 +57,37 @@ def render_floor(arena: str | Path, source: tuple[float, float], strength: float
     the_arena = load_arena(arena)
     image = render(the_arena, (float(source[0]), float(source[1])), strength, FloorSettings())
     return write_floor_files(folder / "floor.png", image, the_arena.name)
+
+
+def cached_floor(arena: str | Path, source: tuple[float, float], strength: float,
+                 cache: Path) -> Path:
+    """:func:`render_floor` once per (arena file's bytes, source, strength, floor
+    settings): later missions on the same floor (a scorecard's seeds) reuse the files in
+    ``cache/KEY/``. Written into a fresh folder and renamed into place, so concurrent
+    missions never see half a floor. Returns the floor.toml path."""
+    import hashlib
+    import shutil
+
+    from groundstation.planning.floor import FloorSettings
+
+    key = hashlib.sha256(b"\0".join([
+        Path(arena).read_bytes(), repr((float(source[0]), float(source[1]))).encode(),
+        repr(float(strength)).encode(), repr(FloorSettings()).encode()])).hexdigest()[:20]
+    final = cache / key
+    if (final / "floor.toml").is_file():
+        return final / "floor.toml"
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache))
+    try:
+        render_floor(arena, source, strength, tmp)      # floor.toml names floor.png relatively
+        try:
+            tmp.rename(final)
+        except OSError:             # another mission put the same floor there first
+            pass
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return final / "floor.toml"
 
 
 def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str | Path,
@@ -151,7 +183,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
     log = None
     try:
-        floor = render_floor(arena, source, strength, work_dir / "floor")
+        floor = cached_floor(arena, source, strength, cache_dir / "floors")
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=[
             a for a in _adc_args(extra)], say=say)
@@ -164,19 +196,28 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
             md.update(metadata or {})
             log = LogWriter(log_path, clock, metadata=md)
         x0, y0, th0 = start
-        station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
-                                testbed_path=testbed,
-                                start=(x0, y0, math.radians(th0)), settings=st_settings,
-                                say=say, log=log, camera_calibration=camera_calibration,
-                                sensor_offset=sensor_offset)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:
             args += ["--faults", str(faults)]
         if not camera:
             args.append("--no-camera")
-        result = _run_lockstep(args, station, clock, log, frame_every, jpeg_frames=jpeg_frames,
-                               camera=camera)
+        from groundstation.sim.lockstep import LockstepClient
+
+        # the emulator starts (imports, builds its World and camera) while the station is built
+        with LockstepClient(args, wait_ready=False) as sim:
+            station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
+                                    testbed_path=testbed,
+                                    start=(x0, y0, math.radians(th0)), settings=st_settings,
+                                    say=say, log=log, camera_calibration=camera_calibration,
+                                    sensor_offset=sensor_offset)
+            try:
+                sim.ready()
+            except BaseException:
+                station.close()
+                raise
+            result = _run_lockstep(sim, station, clock, log, frame_every,
+                                   jpeg_frames=jpeg_frames, camera=camera)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         station.executive.log_event("/mission/summary", result)
@@ -208,7 +249,7 @@ def _tracking_error(errors: list[float]) -> dict[str, Any]:
             "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
-def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
+def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
                   log: Any, frame_every: int, *, jpeg_frames: bool = False,
                   camera: bool = True) -> dict[str, Any]:
     """The lockstep loop. The ground station's link is the same
@@ -220,7 +261,6 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     position (one vectorized call instead of one per step)."""
     from groundstation.geometry import Pose
     from groundstation.planning.arena import clearance_at
-    from groundstation.sim.lockstep import LockstepClient
     from protocol.transports import open_transport
 
     ex = station.executive
@@ -228,6 +268,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     worker = station.worker
     truth_pts: list[tuple[float, float]] = []
     track_err: list[float] = []
+    waited = 0.0            # wall s the loop waited for the planning worker
     collisions = 0
     tx = b""
     k = 0
@@ -240,60 +281,65 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     lm = link.link
     assert lm is not None
     try:
-        with LockstepClient(args) as sim:
-            tx = car_end.read(0.0)          # the link's first Hello
-            stopping = 0
-            while True:
-                k += 1
-                t_next = round(k * 1000 / STEPS_PER_S)
-                want_frame = (k % frame_every) == 0
-                st = sim.step(t_next - t_prev, tx, frame=want_frame and camera, truth=True,
-                              raw=not jpeg_frames)
-                t_prev = t_next
-                now = st.t_ms / 1000.0
-                if now > clock.monotonic():
-                    clock.jump_to(now)
-                tr = st.truth
-                if tr is not None:
-                    truth_pts.append((float(tr["x"]), float(tr["y"])))
-                    collisions = int(tr["collisions"])
-                    if not camera:      # the speed baseline: the true pose, nothing tracked
-                        ex.on_pose(Pose(t=now, x=float(tr["x"]), y=float(tr["y"]),
-                                        theta=math.radians(float(tr["theta_deg"]))))
-                img = st.image() if st.jpeg else None
-                if img is not None:
-                    # the camera's stamp (capture time) when it sends one
-                    t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
-                    ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
-                    res = tracker.process(img, t_cap)
-                    if log is not None:
-                        log.log_track(res)      # /tracker/frame, and /pose if any
-                    if res.pose is not None:
-                        p = res.pose
-                        ex.on_pose(p)
-                        if tr is not None and st.frame_t_ms in (None, st.t_ms):
-                            track_err.append(math.hypot(p.x - float(tr["x"]),
-                                                        p.y - float(tr["y"])))
-                    else:
-                        lost_frames += 1
-                if st.radio:
-                    car_end.write(st.radio)
-                link.poll(0.0)
-                worker.wait_idle()
-                if ex.finished:
-                    stopping += 1
-                    link.command(0.0, 0.0)
-                    tx = car_end.read(0.0)
-                    if stopping > STEPS_PER_S // 2:
-                        break
-                    continue
-                kc, vc = ex.tick(now, link_ok=link.healthy)
-                ex.record.commands += 1
-                worker.wait_idle()
-                link.command(kc, vc)
+        if camera and not jpeg_frames:
+            sim.map_frames()            # raw frames through a shared file, not the pipe
+        tx = car_end.read(0.0)          # the link's first Hello
+        stopping = 0
+        while True:
+            k += 1
+            t_next = round(k * 1000 / STEPS_PER_S)
+            want_frame = (k % frame_every) == 0
+            st = sim.step(t_next - t_prev, tx, frame=want_frame and camera, truth=True,
+                          raw=not jpeg_frames)
+            t_prev = t_next
+            now = st.t_ms / 1000.0
+            if now > clock.monotonic():
+                clock.jump_to(now)
+            tr = st.truth
+            if tr is not None:
+                truth_pts.append((float(tr["x"]), float(tr["y"])))
+                collisions = int(tr["collisions"])
+                if not camera:      # the speed baseline: the true pose, nothing tracked
+                    ex.on_pose(Pose(t=now, x=float(tr["x"]), y=float(tr["y"]),
+                                    theta=math.radians(float(tr["theta_deg"]))))
+            img = st.image()
+            if img is not None:
+                # the camera's stamp (capture time) when it sends one
+                t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
+                res = tracker.process(img, t_cap)
+                if log is not None:
+                    log.log_track(res)      # /tracker/frame, and /pose if any
+                if res.pose is not None:
+                    p = res.pose
+                    ex.on_pose(p)
+                    if tr is not None and st.frame_t_ms in (None, st.t_ms):
+                        track_err.append(math.hypot(p.x - float(tr["x"]),
+                                                    p.y - float(tr["y"])))
+                else:
+                    lost_frames += 1
+            if st.radio:
+                car_end.write(st.radio)
+            link.poll(0.0)
+            w0 = time.perf_counter()
+            worker.wait_idle()
+            waited += time.perf_counter() - w0
+            if ex.finished:
+                stopping += 1
+                link.command(0.0, 0.0)
                 tx = car_end.read(0.0)
-            final = sim.quit()
-            collisions = int(final.get("collisions", collisions))
+                if stopping > STEPS_PER_S // 2:
+                    break
+                continue
+            kc, vc = ex.tick(now, link_ok=link.healthy)
+            ex.record.commands += 1
+            w0 = time.perf_counter()
+            worker.wait_idle()
+            waited += time.perf_counter() - w0
+            link.command(kc, vc)
+            tx = car_end.read(0.0)
+        final = sim.quit()
+        collisions = int(final.get("collisions", collisions))
         s = ex.summary()
         stats = worker.call(StatsJob())
         assert isinstance(stats, StatsResult)
@@ -316,6 +362,7 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         "camera": frames.summary(),
         "tracking_error_cm": _tracking_error(track_err),
         "virtual_s": t_prev / 1000.0,
+        "wall_planning_wait_s": waited,
         "hj_solves": hj_solves,
     })
     return s

@@ -6,16 +6,18 @@ The emulator runs as a subprocess; the two meet only as bytes on its stdin/stdou
 
 client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes`` (want bit 0:
 a frame, bit 1: the truth, bit 2: the frame raw), ``0x02 PLACE f64 x | f64 y | f64 theta_deg``,
-``0x03 QUIT``;
+``0x03 QUIT``, ``0x04 MAP path`` (a file the server maps; STEP want bit 3: the raw frame is
+written there instead of into STEPPED);
 server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
 blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``,
-``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x1F ERROR reason``.
+``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x14 MAPPED u64 t_ms``, ``0x1F ERROR reason``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import mmap
 import os
 import shutil
 import struct
@@ -32,9 +34,9 @@ from groundstation.errors import EmulatorError
 
 __all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command"]
 
-STEP, PLACE, QUIT = 0x01, 0x02, 0x03
-READY, STEPPED, PLACED, BYE, ERROR = 0x10, 0x11, 0x12, 0x13, 0x1F
-WANT_FRAME, WANT_TRUTH, WANT_RAW = 0x01, 0x02, 0x04
+STEP, PLACE, QUIT, MAP = 0x01, 0x02, 0x03, 0x04
+READY, STEPPED, PLACED, BYE, MAPPED, ERROR = 0x10, 0x11, 0x12, 0x13, 0x14, 0x1F
+WANT_FRAME, WANT_TRUTH, WANT_RAW, WANT_SHARED = 0x01, 0x02, 0x04, 0x08
 MAX_MESSAGE = 64 * 1024 * 1024
 VERSION = 1
 
@@ -46,7 +48,8 @@ class LockstepError(EmulatorError):
 @dataclass(frozen=True)
 class Stepped:
     """One STEPPED answer. ``jpeg`` holds the frame's bytes: JPEG, or with ``raw_shape``
-    (height, width) the gray uint8 rows as rendered (asked for with ``step(raw=True)``)."""
+    (height, width) the gray uint8 rows as rendered (asked for with ``step(raw=True)``);
+    ``pixels`` the frame read from the shared frame file (``map_frames``), (H, W) uint8."""
 
     t_ms: int
     radio: bytes
@@ -55,10 +58,14 @@ class Stepped:
     frame_t_ms: int | None = None     # the frame's capture time (emulator ms), if stamped
     frame_n: int | None = None        # the camera's frame number (gaps: dropped frames)
     raw_shape: tuple[int, int] | None = None
+    pixels: np.ndarray | None = None
 
     def image(self) -> np.ndarray | None:
-        """The frame as a gray uint8 image (H, W) (a read-only view of the raw bytes, or the
-        decoded JPEG); None without a frame or when the JPEG does not decode."""
+        """The frame as a gray uint8 image (H, W) (the shared frame, a read-only view of the
+        raw bytes, or the decoded JPEG); None without a frame or when the JPEG does not
+        decode."""
+        if self.pixels is not None:
+            return self.pixels
         if not self.jpeg:
             return None
         if self.raw_shape is not None:
@@ -100,10 +107,13 @@ class LockstepClient:
     """Starts ``firmware-sim --lockstep ARGS`` and drives it.
 
     ``args`` are the emulator's own options (``--arena``, ``--floor``, ``--start``, ...).
-    Use as a context manager; :meth:`close` ends the process (QUIT, then kill).
+    Use as a context manager; :meth:`close` ends the process (QUIT, then kill). With
+    ``wait_ready=False`` the constructor only starts the process (its imports and its World
+    build then overlap the caller's own work) and :meth:`ready` reads its READY.
     """
 
-    def __init__(self, args: Sequence[str], *, stderr: IO[bytes] | int | None = None) -> None:
+    def __init__(self, args: Sequence[str], *, stderr: IO[bytes] | int | None = None,
+                 wait_ready: bool = True) -> None:
         cmd = [*firmware_sim_command(), "--lockstep", *args]
         # stderr to a file (never a pipe nobody reads, which could fill and block the emulator)
         self._errfile: IO[bytes] | None = (
@@ -114,6 +124,19 @@ class LockstepClient:
         self._in = self.proc.stdout
         self._out = self.proc.stdin
         self.final_truth: dict[str, Any] | None = None
+        self._frames: mmap.mmap | None = None
+        self._frames_path: str | None = None
+        self._frames_shape = (0, 0)
+        self.version = 0
+        self.info: dict[str, Any] = {}
+        self._ready = False
+        if wait_ready:
+            self.ready()
+
+    def ready(self) -> None:
+        """Wait for the emulator's READY (once; the constructor does it by default)."""
+        if self._ready:
+            return
         kind, p = self._read()
         if kind != READY or len(p) < 4:
             raise LockstepError(f"firmware-sim: expected READY, got kind 0x{kind:02x}")
@@ -121,7 +144,8 @@ class LockstepClient:
         if self.version != VERSION:
             raise LockstepError(f"firmware-sim speaks lockstep version {self.version}, "
                                 f"this ground station {VERSION}")
-        self.info: dict[str, Any] = json.loads(p[4:].decode())
+        self.info = json.loads(p[4:].decode())
+        self._ready = True
 
     # ------------------------------------------------------------------ framing
     def _died(self) -> LockstepError:
@@ -164,7 +188,8 @@ class LockstepClient:
         reached the ground station meanwhile, the camera frame (JPEG; with ``raw`` the
         rendered gray bytes, no encode or decode) and the truth."""
         want = ((WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
-                | (WANT_RAW if raw else 0))
+                | (WANT_RAW if raw else 0)
+                | (WANT_SHARED if raw and self._frames is not None else 0))
         self._write(STEP, struct.pack("<IBI", int(advance_ms), want, len(radio)) + radio)
         kind, p = self._read()
         if kind != STEPPED:
@@ -182,9 +207,38 @@ class LockstepClient:
             if n:
                 stamp = json.loads(p[off + 4:off + 4 + n])
         shape = stamp.get("shape") if stamp.get("format") == "gray8" else None
+        pixels = None
+        if stamp.get("shared") and self._frames is not None:
+            h, w = self._frames_shape
+            # a copy: the emulator writes the next frame into the same file
+            pixels = np.frombuffer(self._frames, np.uint8, count=h * w).reshape(h, w).copy()
         return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None,
                        stamp.get("t_ms"), stamp.get("n"),
-                       None if shape is None else (int(shape[0]), int(shape[1])))
+                       None if shape is None else (int(shape[0]), int(shape[1])), pixels)
+
+    def map_frames(self) -> bool:
+        """Share a frame file with the emulator (on a RAM file system when there is one), so
+        that ``step(raw=True)`` frames are written there instead of crossing the pipe (a
+        1280 x 720 frame is 0.9 MB). False when the emulator has no camera."""
+        cam = self.info.get("camera")
+        if not cam:
+            return False
+        w, h = int(cam[0]), int(cam[1])
+        shm = "/dev/shm"
+        fd, path = tempfile.mkstemp(prefix="gs-lockstep-", suffix=".gray",
+                                    dir=shm if os.path.isdir(shm) else None)
+        try:
+            os.ftruncate(fd, w * h)
+            self._frames = mmap.mmap(fd, w * h)
+        finally:
+            os.close(fd)
+        self._frames_path = path
+        self._frames_shape = (h, w)
+        self._write(MAP, path.encode())
+        kind, _ = self._read()
+        if kind != MAPPED:
+            raise LockstepError(f"firmware-sim: expected MAPPED, got kind 0x{kind:02x}")
+        return True
 
     def place(self, x: float, y: float, theta_deg: float) -> int:
         """Teleport the car (at rest); returns the world time in ms."""
@@ -206,7 +260,7 @@ class LockstepClient:
     def close(self) -> None:
         if self.proc.poll() is None:
             try:
-                if self.final_truth is None:
+                if self.final_truth is None and self._ready:
                     self.quit()
             except LockstepError:
                 pass
@@ -220,6 +274,14 @@ class LockstepClient:
         for fh in (self.proc.stdout, self._errfile):
             if fh is not None:
                 fh.close()
+        if self._frames is not None:
+            with contextlib.suppress(BufferError):
+                self._frames.close()
+            self._frames = None
+        if self._frames_path is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self._frames_path)
+            self._frames_path = None
 
     def __enter__(self) -> LockstepClient:
         return self
