@@ -18,6 +18,7 @@ the floor and, at the end, to score the estimate.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import tempfile
@@ -80,10 +81,8 @@ def cached_floor(arena: str | Path, source: tuple[float, float], strength: float
     tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache))
     try:
         render_floor(arena, source, strength, tmp)      # floor.toml names floor.png relatively
-        try:
+        with contextlib.suppress(OSError):    # another mission put the same floor there first
             tmp.rename(final)
-        except OSError:             # another mission put the same floor there first
-            pass
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
