@@ -1,12 +1,24 @@
 """Emulator speed: lockstep simulated seconds per wall second with and without the camera,
-and the camera's render time per frame."""
+the camera's render time per frame, and whole ``groundstation sim`` missions in lockstep with
+and without the camera (raw frames, the default, and JPEG frames, as before).
+
+The whole missions are the scorecard's paper-like mission (``arenas/paper-like.toml``, its
+source, the scorecard's start (15, 15, 45 deg), Bayesian mode, seed 0) through
+``groundstation.mission.simulate``: the emulator as its own ``firmware-sim --lockstep``
+process, the ground station's tracker on every frame (30 fps). The no-camera baseline runs the
+same mission with ``simulate(camera=False)``: the emulator without its camera and the executive
+given the true pose each step (nothing rendered, nothing tracked). The three are interleaved,
+``MISSION_RUNS`` times each, in the same run; medians. ``BENCH_MISSION_RUNS`` overrides."""
 
 from __future__ import annotations
 
+import math
+import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -19,6 +31,13 @@ ROOT = Path(__file__).resolve().parents[1]
 ARENA = ROOT / "arenas" / "paper-like.toml"
 RUNS = 3
 SIM_S = 20
+MISSION_RUNS = int(os.environ.get("BENCH_MISSION_RUNS", "2"))
+#: (label, simulate keyword arguments)
+MISSION_MODES: list[tuple[str, dict[str, bool]]] = [
+    ("no camera (true poses; baseline)", {"camera": False}),
+    ("camera 30 fps, raw frames (default)", {}),
+    ("camera 30 fps, JPEG frames (`--camera-jpeg`; before)", {"jpeg_frames": True}),
+]
 
 
 def _floor(folder: Path) -> Path:
@@ -60,8 +79,68 @@ def _median(f: object, n: int = RUNS) -> float:
     return statistics.median(f() for _ in range(n))
 
 
+def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
+    """The scorecard's paper-like mission in every mode of MISSION_MODES, interleaved."""
+    from groundstation.eval.scorecard import arena_start
+    from groundstation.mission.lockstep import simulate
+    from groundstation.planning.arena import load_arena
+
+    a = load_arena(ARENA)
+    assert a.source is not None
+    src = (float(a.source.position[0]), float(a.source.position[1]))
+    x, y, th = arena_start(ARENA)
+    out: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in MISSION_MODES}
+    # one mission first to fill the caches (floor, calibration, numba), not measured
+    simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)), algorithm="bayes",
+             cache=folder / "cache", say=lambda _m: None, camera=False)
+    for _ in range(MISSION_RUNS):
+        for label, kw in MISSION_MODES:
+            t0 = time.perf_counter()
+            r = simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)),
+                         algorithm="bayes", cache=folder / "cache", say=lambda _m: None,
+                         camera=kw.get("camera", True),
+                         jpeg_frames=kw.get("jpeg_frames", False))
+            r["bench_wall_s"] = time.perf_counter() - t0
+            out[label].append(r)
+    return out
+
+
+def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], list[str]]:
+    """(rows of the whole-mission table, the growth-table row)."""
+    med = statistics.median
+    base_label = MISSION_MODES[0][0]
+    speed = {label: med(r["virtual_s"] / r["bench_wall_s"] for r in rs)
+             for label, rs in runs.items()}
+    loop = {label: med(r["virtual_s"] / max(r["wall_lockstep_s"] - r["wall_planning_wait_s"],
+                                            1e-9) for r in rs)
+            for label, rs in runs.items()}
+    rows = []
+    for label, rs in runs.items():
+        r0 = rs[0]
+        te = r0["tracking_error_cm"]
+        track = ("-" if not te["n"] else
+                 f"{10 * med(r['tracking_error_cm']['median'] for r in rs):.2f} / "
+                 f"{10 * med(r['tracking_error_cm']['p95'] for r in rs):.2f} mm")
+        rows.append(
+            f"| {label} | {r0['virtual_s']:.1f} s | "
+            f"{med(r['bench_wall_s'] for r in rs):.1f} s "
+            f"(planning {med(r['wall_planning_wait_s'] for r in rs):.1f} s) | "
+            f"{speed[label]:.2f}x | {speed[label] / speed[base_label]:.2f} | "
+            f"{loop[label]:.1f}x | {loop[label] / loop[base_label]:.2f} | {track} | "
+            f"{med(r['error_cm'] for r in rs):.2f} cm, {r0['stops']} stops, "
+            f"{'success' if all(r['success'] for r in rs) else 'FAILED'} |")
+    cam = MISSION_MODES[1][0]
+    growth = [f"| lockstep speed, whole paper-like mission ({runs[cam][0]['virtual_s']:.0f} "
+              f"sim s, 30 fps) | without camera {speed[base_label]:.2f}x, with camera "
+              f"{speed[cam]:.2f}x real time (ratio {speed[cam] / speed[base_label]:.2f}); "
+              f"lockstep alone (planning waits taken out) {loop[base_label]:.1f}x and "
+              f"{loop[cam]:.1f}x (ratio {loop[cam] / loop[base_label]:.2f}) |"]
+    return rows, growth
+
+
 def run() -> str:
     with tempfile.TemporaryDirectory() as d:
+        missions = _whole_missions(Path(d))
         floor = _floor(Path(d))
         no_cam = _median(lambda: _mission(floor, 0, False))
         cam = _median(lambda: _mission(floor, 30, False))
@@ -115,5 +194,25 @@ def run() -> str:
               "The static background (floor, corner markers, lighting, blur) is drawn once; a "
               f"frame redraws only the car's region and adds noise ({render * 1000:.1f} ms); "
               f"JPEG encoding costs {jpg * 1000:.1f} ms more. At 30 frames per simulated second "
-              "the camera, not the physics or the firmware, sets the lockstep speed."]
+              "the camera, not the physics or the firmware, sets the lockstep speed of the "
+              "World alone. In a whole mission the frames go raw (no JPEG) through a file "
+              "both processes map, and the tracker searches a region around the predicted "
+              f"tag; whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
+              "'planning waits out' divides the simulated time by the lockstep loop's wall "
+              "time minus the time it waited for the planning worker (HJ solves, Bayesian "
+              "decisions and updates), which costs no simulated time."]
+    m_rows, growth = _mission_table(missions)
+    lines += ["", "Whole missions in lockstep (`groundstation sim`: the scorecard's paper-like "
+              "mission, Bayesian mode, seed 0; wall time from the call to the result, "
+              "setup included):", "",
+              "| mission | simulated | wall (of which waiting for planning) | sim s / wall s "
+              "| ratio to no camera | lockstep alone, planning waits out | ratio | tracking "
+              "error median / p95 | estimate |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += m_rows
+    lines += ["", "### Growth table: lockstep speed with and without the camera", "",
+              "| what | measured |", "|---|---|", *growth]
     return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(run())

@@ -279,6 +279,7 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
     link = LinkSide(ex, url, clock, log=log)
     lm = link.link
     assert lm is not None
+    loop0 = time.perf_counter()
     try:
         if camera and not jpeg_frames:
             sim.map_frames()            # raw frames through a shared file, not the pipe
@@ -338,6 +339,7 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
             link.command(kc, vc)
             tx = car_end.read(0.0)
         final = sim.quit()
+        loop_s = time.perf_counter() - loop0
         collisions = int(final.get("collisions", collisions))
         s = ex.summary()
         stats = worker.call(StatsJob())
@@ -361,7 +363,8 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
         "camera": frames.summary(),
         "tracking_error_cm": _tracking_error(track_err),
         "virtual_s": t_prev / 1000.0,
-        "wall_planning_wait_s": waited,
+        "wall_lockstep_s": loop_s,          # the loop, from the first step to QUIT
+        "wall_planning_wait_s": waited,     # of which waiting for the planning worker
         "hj_solves": hj_solves,
     })
     return s
