@@ -127,7 +127,7 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                         if raw and want & WANT_SHARED:
                             if shared is None:
                                 raise LockstepError("STEP wants a shared frame before MAP")
-                            shared[:img.nbytes] = memoryview(np.ascontiguousarray(img)).cast("B")
+                            shared[:img.nbytes] = np.ascontiguousarray(img).data.cast("B")
                             stamp["shared"] = True
                         elif raw:       # the rendered bytes as they are (no JPEG)
                             jpg = img.tobytes()

@@ -1,6 +1,6 @@
 """``groundstation sim``: a whole mission in lockstep with ``firmware-sim --lockstep`` (its own
-process), the frames really encoded and decoded, the camera frames really rendered, JPEG-coded
-and tracked, the ground station given the arena without its source."""
+process), the frames really encoded and decoded, the camera frames really rendered (raw, through
+the shared frame file) and tracked, the ground station given the arena without its source."""
 
 from __future__ import annotations
 
@@ -40,6 +40,10 @@ def test_sim_cli_finds_the_source_and_reports_the_json_fields(tmp_path: Path) ->
     e = res["estimate"]
     assert math.hypot(e[0] - 70.21, e[1] - 70.21) == pytest.approx(res["error_cm"])
     assert res["travel_cm"] > 5.0 and res["travel_s"] > 0
+    # every frame tracked, to a fraction of a millimetre of the emulator's truth
+    te = res["tracking_error_cm"]
+    assert te["n"] == res["camera"]["frames"] > 100 and res["tracker_lost_frames"] == 0
+    assert te["median"] < 0.03 and te["max"] < 0.1
     assert "stop 1 at" in r.stdout
     # the figures and a log that replay can read
     assert (tmp_path / "report" / "mission.png").stat().st_size > 10_000
