@@ -538,7 +538,7 @@ class Camera:
         (and its tag) out of the frame, as when a hand or a cable hides it (occlusion).
         Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``."""
         w, h = self.size
-        frame = self._bg16.copy()
+        patch: tuple[int, int, np.ndarray] | None = None      # (x0, y0, int16 pixels)
         if tag_visible:
             layer = self._car_canvas(x, y, theta, v, kappa)
             if layer is not None:
@@ -565,22 +565,36 @@ class Camera:
                     region = self._bg_raw[by0:by1, bx0:bx1].copy()
                     region[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0] = comp
                     out_r = self._blur(region * self._gain[by0:by1, bx0:bx1])
-                    frame[sy0:sy1, sx0:sx1] = np.rint(
-                        out_r[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0]).astype(np.int16)
-        return self._finish(frame, t, color)
+                    patch = (sx0, sy0, np.rint(
+                        out_r[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0]).astype(np.int16))
+        return self._finish(self._bg16, t, color, patch)
 
-    def _finish(self, frame: np.ndarray, t: float, color: bool) -> np.ndarray:
-        """Auto-exposure gain, pixel noise, clipping: int16 (H, W) -> uint8 frame."""
+    def _finish(self, frame: np.ndarray, t: float, color: bool,
+                patch: tuple[int, int, np.ndarray] | None = None) -> np.ndarray:
+        """Auto-exposure gain, pixel noise, clipping: int16 (H, W) -> uint8 frame. ``patch``
+        (x0, y0, int16 pixels (h, w)) replaces that region of ``frame`` first (``frame``
+        itself, the static background, is never written)."""
         w, h = self.size
         md = self.model
         if md.ae_drift > 0:
+            if patch is not None:
+                frame = frame.copy()
+                x0, y0, px = patch
+                frame[y0:y0 + px.shape[0], x0:x0 + px.shape[1]] = px
+                patch = None
             g = 1.0 + md.ae_drift * math.sin(2 * math.pi * t / md.ae_period_s + self.seed)
             frame = (frame.astype(np.float32) * g).astype(np.int16)
         rng = np.random.default_rng((self.seed, round(t * 1000.0) & 0xFFFFFFFF))
         k = int(rng.integers(0, len(self._noise)))
         dx, dy = (int(v) for v in rng.integers(0, self._pad, 2))
-        frame += self._noise[k][dy:dy + h, dx:dx + w]
-        out = np.clip(frame, 0, 255).astype(np.uint8)
+        noise = self._noise[k][dy:dy + h, dx:dx + w]
+        # int16 + int16 saturated to uint8: the same as np.clip(a + b, 0, 255), one pass
+        out = cv2.add(frame, noise, dtype=cv2.CV_8U)
+        if patch is not None:
+            x0, y0, px = patch
+            ph, pw = px.shape
+            out[y0:y0 + ph, x0:x0 + pw] = cv2.add(px, noise[y0:y0 + ph, x0:x0 + pw],
+                                                  dtype=cv2.CV_8U)
         return cv2.cvtColor(out, cv2.COLOR_GRAY2BGR) if color else out
 
     def render_frame(self, pose_xy_theta: tuple[float, float, float], t: float = 0.0,
