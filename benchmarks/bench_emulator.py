@@ -79,6 +79,13 @@ def _median(f: object, n: int = RUNS) -> float:
     return statistics.median(f() for _ in range(n))
 
 
+def _cpu() -> float:
+    """CPU s of this process (the ground station and its planning thread) and of its
+    waited-for children (the emulator, waited for when the mission ends)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
     """The scorecard's paper-like mission in every mode of MISSION_MODES, interleaved."""
     from groundstation.eval.scorecard import arena_start
@@ -95,12 +102,13 @@ def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
              cache=folder / "cache", say=lambda _m: None, camera=False)
     for _ in range(MISSION_RUNS):
         for label, kw in MISSION_MODES:
-            t0 = time.perf_counter()
+            c0, t0 = _cpu(), time.perf_counter()
             r = simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)),
                          algorithm="bayes", cache=folder / "cache", say=lambda _m: None,
                          camera=kw.get("camera", True),
                          jpeg_frames=kw.get("jpeg_frames", False))
             r["bench_wall_s"] = time.perf_counter() - t0
+            r["bench_cpu_s"] = _cpu() - c0
             out[label].append(r)
     return out
 
@@ -114,6 +122,8 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
     loop = {label: med(r["virtual_s"] / max(r["wall_lockstep_s"] - r["wall_planning_wait_s"],
                                             1e-9) for r in rs)
             for label, rs in runs.items()}
+    cpu = {label: med(r["virtual_s"] / r["bench_cpu_s"] for r in rs)
+           for label, rs in runs.items()}
     rows = []
     for label, rs in runs.items():
         r0 = rs[0]
@@ -126,7 +136,9 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
             f"{med(r['bench_wall_s'] for r in rs):.1f} s "
             f"(planning {med(r['wall_planning_wait_s'] for r in rs):.1f} s) | "
             f"{speed[label]:.2f}x | {speed[label] / speed[base_label]:.2f} | "
-            f"{loop[label]:.1f}x | {loop[label] / loop[base_label]:.2f} | {track} | "
+            f"{loop[label]:.1f}x | {loop[label] / loop[base_label]:.2f} | "
+            f"{med(r['bench_cpu_s'] for r in rs):.1f} s ({cpu[label]:.2f} sim s / CPU s; "
+            f"{cpu[label] / cpu[base_label]:.2f}) | {track} | "
             f"{med(r['error_cm'] for r in rs):.2f} cm, {r0['stops']} stops, "
             f"{'success' if all(r['success'] for r in rs) else 'FAILED'} |")
     cam = MISSION_MODES[1][0]
@@ -134,7 +146,9 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
               f"sim s, 30 fps) | without camera {speed[base_label]:.2f}x, with camera "
               f"{speed[cam]:.2f}x real time (ratio {speed[cam] / speed[base_label]:.2f}); "
               f"lockstep alone (planning waits taken out) {loop[base_label]:.1f}x and "
-              f"{loop[cam]:.1f}x (ratio {loop[cam] / loop[base_label]:.2f}) |"]
+              f"{loop[cam]:.1f}x (ratio {loop[cam] / loop[base_label]:.2f}); per CPU second "
+              f"(both processes, planning included) {cpu[base_label]:.2f} and "
+              f"{cpu[cam]:.2f} sim s (ratio {cpu[cam] / cpu[base_label]:.2f}) |"]
     return rows, growth
 
 
@@ -206,8 +220,9 @@ def run() -> str:
               "mission, Bayesian mode, seed 0; wall time from the call to the result, "
               "setup included):", "",
               "| mission | simulated | wall (of which waiting for planning) | sim s / wall s "
-              "| ratio to no camera | lockstep alone, planning waits out | ratio | tracking "
-              "error median / p95 | estimate |", "|---|---|---|---|---|---|---|---|---|"]
+              "| ratio to no camera | lockstep alone, planning waits out | ratio | CPU, both "
+              "processes (ratio) | tracking error median / p95 | estimate |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     lines += m_rows
     lines += ["", "### Growth table: lockstep speed with and without the camera", "",
               "| what | measured |", "|---|---|", *growth]
