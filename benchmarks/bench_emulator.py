@@ -36,7 +36,7 @@ MISSION_RUNS = int(os.environ.get("BENCH_MISSION_RUNS", "2"))
 MISSION_MODES: list[tuple[str, dict[str, bool]]] = [
     ("no camera (true poses; baseline)", {"camera": False}),
     ("camera 30 fps, raw frames (default)", {}),
-    ("camera 30 fps, JPEG frames (`--camera-jpeg`; before)", {"jpeg_frames": True}),
+    ("camera 30 fps, JPEG frames (`--camera-jpeg`: the frames as before)", {"jpeg_frames": True}),
 ]
 
 

@@ -294,6 +294,10 @@ def test_lockstep_exchange(floor_toml: Path) -> None:
             assert truth["mode"] == "DRIVING" and float(truth["y"]) > 35.0
             img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
             assert img is not None and img.shape == (720, 1280)
+            _, _, raw, _ = client.step(0, frame=True, raw=True)     # the same frame, raw
+            assert len(raw) == 720 * 1280
+            d = np.abs(np.frombuffer(raw, np.uint8).reshape(720, 1280).astype(np.int16) - img)
+            assert float(d.mean()) < 2.5
             assert client.place(30.0, 30.0, 0.0) == 3100
             _, _, _, tr2 = client.step(0, truth=True)
             assert tr2 is not None and tr2["x"] == 30.0
