@@ -63,17 +63,22 @@ def render_floor(arena: str | Path, source: tuple[float, float], strength: float
 def cached_floor(arena: str | Path, source: tuple[float, float], strength: float,
                  cache: Path) -> Path:
     """:func:`render_floor` once per (arena file's bytes, source, strength, floor
-    settings): later missions on the same floor (a scorecard's seeds) reuse the files in
+    settings, the renderer's own source files): later missions on the same floor (a scorecard's seeds) reuse the files in
     ``cache/KEY/``. Written into a fresh folder and renamed into place, so concurrent
     missions never see half a floor. Returns the floor.toml path."""
     import hashlib
     import shutil
 
-    from groundstation.planning.floor import FloorSettings
+    from groundstation.planning import arena as arena_mod
+    from groundstation.planning import floor as floor_mod
+    from groundstation.planning import poisson as poisson_mod
 
+    # the code that renders the floor is part of the key: a changed renderer renders anew
+    code = [Path(str(m.__file__)).read_bytes() for m in (arena_mod, floor_mod, poisson_mod)]
     key = hashlib.sha256(b"\0".join([
         Path(arena).read_bytes(), repr((float(source[0]), float(source[1]))).encode(),
-        repr(float(strength)).encode(), repr(FloorSettings()).encode()])).hexdigest()[:20]
+        repr(float(strength)).encode(), repr(floor_mod.FloorSettings()).encode(), *code]
+    )).hexdigest()[:20]
     final = cache / key
     if (final / "floor.toml").is_file():
         return final / "floor.toml"
