@@ -63,9 +63,10 @@ def render_floor(arena: str | Path, source: tuple[float, float], strength: float
 def cached_floor(arena: str | Path, source: tuple[float, float], strength: float,
                  cache: Path) -> Path:
     """:func:`render_floor` once per (arena file's bytes, source, strength, floor
-    settings, the renderer's own source files): later missions on the same floor (a scorecard's seeds) reuse the files in
-    ``cache/KEY/``. Written into a fresh folder and renamed into place, so concurrent
-    missions never see half a floor. Returns the floor.toml path."""
+    settings, the renderer's own source files): later missions on the same floor (a
+    scorecard's seeds) reuse the files in ``cache/KEY/``. Written into a fresh folder and
+    renamed into place, so concurrent missions never see half a floor. Returns the
+    floor.toml path."""
     import hashlib
     import shutil
 
