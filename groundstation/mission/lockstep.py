@@ -5,7 +5,9 @@
 2. the emulated car's cal.toml is made by calibration (see :mod:`~groundstation.sim.emucal`);
 3. ``firmware-sim --lockstep`` starts as a subprocess; each step of 1/30 s sends the last
    command's bytes, advances the world, and brings back the bytes the car radioed and the
-   camera frame (JPEG), which the ground station's tracker reads;
+   camera frame, which the ground station's tracker reads: the rendered gray pixels as they
+   are (no JPEG encode and decode, which cost more than rendering and tracking together),
+   or JPEG with ``jpeg_frames=True`` (as a real camera's MJPEG);
 4. the same executive as ``run`` works on a virtual clock that jumps to the world's time; it
    waits for the planning worker before each tick, so a value function costs no virtual time
    and every run is identical.
@@ -16,6 +18,7 @@ the floor and, at the end, to score the estimate.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import tempfile
@@ -31,6 +34,7 @@ from groundstation.clock import VirtualClock
 from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
+from groundstation.sim.lockstep import LockstepClient
 from groundstation.vision.sources import FrameStats
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
@@ -54,6 +58,41 @@ def render_floor(arena: str | Path, source: tuple[float, float], strength: float
     the_arena = load_arena(arena)
     image = render(the_arena, (float(source[0]), float(source[1])), strength, FloorSettings())
     return write_floor_files(folder / "floor.png", image, the_arena.name)
+
+
+def cached_floor(arena: str | Path, source: tuple[float, float], strength: float,
+                 cache: Path) -> Path:
+    """:func:`render_floor` once per (arena file's bytes, source, strength, floor
+    settings, the renderer's own source files): later missions on the same floor (a
+    scorecard's seeds) reuse the files in ``cache/KEY/``. Written into a fresh folder and
+    renamed into place, so concurrent missions never see half a floor. Returns the
+    floor.toml path."""
+    import hashlib
+    import shutil
+
+    from groundstation.planning import arena as arena_mod
+    from groundstation.planning import floor as floor_mod
+    from groundstation.planning import poisson as poisson_mod
+
+    # the code that renders the floor is part of the key: a changed renderer renders anew
+    code = [Path(str(m.__file__)).read_bytes() for m in (arena_mod, floor_mod, poisson_mod)]
+    key = hashlib.sha256(b"\0".join([
+        Path(arena).read_bytes(), repr((float(source[0]), float(source[1]))).encode(),
+        repr(float(strength)).encode(), repr(floor_mod.FloorSettings()).encode(), *code]
+    )).hexdigest()[:20]
+    final = cache / key
+    if (final / "floor.toml").is_file():
+        return final / "floor.toml"
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache))
+    try:
+        render_floor(arena, source, strength, tmp)      # floor.toml names floor.png relatively
+        with contextlib.suppress(OSError):    # another mission put the same floor there first
+            tmp.rename(final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return final / "floor.toml"
 
 
 def mission_metadata(*, mode: str, algorithm: str, arena: str | Path, floor: str | Path,
@@ -111,7 +150,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              report: Reporter | None = None,
              camera_calibration: str | Path | None = None,
              sensor_offset: tuple[float, float] | None = None,
-             metadata: dict[str, str] | None = None) -> dict[str, Any]:
+             metadata: dict[str, str] | None = None, jpeg_frames: bool = False,
+             camera: bool = True) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
@@ -120,7 +160,10 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     :class:`~groundstation.mission.contracts.MissionReport` once the mission has ended.
     ``sensor_offset`` overrides the ground station's idea of the testbed's ``[car]
     sensor_offset`` (the emulated car always uses the testbed's). ``metadata`` is added to
-    the log's metadata record (``station_toml``).
+    the log's metadata record (``station_toml``). ``jpeg_frames``: the emulator sends its frames
+    JPEG-encoded (the camera's ``jpeg_quality``) instead of raw. ``camera=False`` is a speed
+    baseline only: the emulator runs without its camera (``--no-camera``) and the executive is
+    given the emulator's true pose every step instead of the tracker's (nothing is tracked).
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
@@ -145,7 +188,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
     log = None
     try:
-        floor = render_floor(arena, source, strength, work_dir / "floor")
+        floor = cached_floor(arena, source, strength, cache_dir / "floors")
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=[
             a for a in _adc_args(extra)], say=say)
@@ -158,16 +201,28 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
             md.update(metadata or {})
             log = LogWriter(log_path, clock, metadata=md)
         x0, y0, th0 = start
-        station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
-                                testbed_path=testbed,
-                                start=(x0, y0, math.radians(th0)), settings=st_settings,
-                                say=say, log=log, camera_calibration=camera_calibration,
-                                sensor_offset=sensor_offset)
         args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                 "--start", f"{x0},{y0},{th0}", "--seed", str(seed), *extra]
         if faults is not None:
             args += ["--faults", str(faults)]
-        result = _run_lockstep(args, station, clock, log, frame_every)
+        if not camera:
+            args.append("--no-camera")
+        from groundstation.sim.lockstep import LockstepClient
+
+        # the emulator starts (imports, builds its World and camera) while the station is built
+        with LockstepClient(args, wait_ready=False) as sim:
+            station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
+                                    testbed_path=testbed,
+                                    start=(x0, y0, math.radians(th0)), settings=st_settings,
+                                    say=say, log=log, camera_calibration=camera_calibration,
+                                    sensor_offset=sensor_offset)
+            try:
+                sim.ready()
+            except BaseException:
+                station.close()
+                raise
+            result = _run_lockstep(sim, station, clock, log, frame_every,
+                                   jpeg_frames=jpeg_frames, camera=camera)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         station.executive.log_event("/mission/summary", result)
@@ -189,25 +244,36 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     return result
 
 
-def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
-                  log: Any, frame_every: int) -> dict[str, Any]:
+def _tracking_error(errors: list[float]) -> dict[str, Any]:
+    """Median, 95th percentile and largest distance (cm) between the tracked and the true
+    position over the frames whose capture time is the truth's time."""
+    if not errors:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    a = np.asarray(errors)
+    return {"n": int(a.size), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
+                  log: Any, frame_every: int, *, jpeg_frames: bool = False,
+                  camera: bool = True) -> dict[str, Any]:
     """The lockstep loop. The ground station's link is the same
     :class:`~groundstation.mission.ground.LinkSide` (and link manager) as in real time, over an
     in-memory pair: each step the car's radio bytes are written into the pair's car end, the
     link is polled at the step's time, and whatever the link wrote (the command, and the
     heartbeats and Hellos the link manager sends by itself) goes back to the car with the next
-    step."""
-    import cv2
-
+    step. The car's true clearance is computed once at the end over every step's true
+    position (one vectorized call instead of one per step)."""
+    from groundstation.geometry import Pose
     from groundstation.planning.arena import clearance_at
-    from groundstation.sim.lockstep import LockstepClient
     from protocol.transports import open_transport
 
     ex = station.executive
     tracker = station.tracker
     worker = station.worker
     truth_pts: list[tuple[float, float]] = []
-    min_clear = math.inf
+    track_err: list[float] = []
+    waited = 0.0            # wall s the loop waited for the planning worker
     collisions = 0
     tx = b""
     k = 0
@@ -219,57 +285,68 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
     link = LinkSide(ex, url, clock, log=log)
     lm = link.link
     assert lm is not None
+    loop0 = time.perf_counter()
     try:
-        with LockstepClient(args) as sim:
-            tx = car_end.read(0.0)          # the link's first Hello
-            stopping = 0
-            while True:
-                k += 1
-                t_next = round(k * 1000 / STEPS_PER_S)
-                want_frame = (k % frame_every) == 0
-                st = sim.step(t_next - t_prev, tx, frame=want_frame, truth=True)
-                t_prev = t_next
-                now = st.t_ms / 1000.0
-                if now > clock.monotonic():
-                    clock.jump_to(now)
-                if st.truth is not None:
-                    tr = st.truth
-                    truth_pts.append((float(tr["x"]), float(tr["y"])))
-                    c = float(clearance_at(station.arena, np.array([[tr["x"], tr["y"]]]))[0])
-                    min_clear = min(min_clear, c)
-                    collisions = int(tr["collisions"])
-                if st.jpeg:
-                    img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
-                    if img is not None:
-                        # the camera's stamp (capture time) when it sends one
-                        t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
-                        ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
-                        res = tracker.process(img, t_cap)
-                        if log is not None:
-                            log.log_track(res)      # /tracker/frame, and /pose if any
-                        if res.pose is not None:
-                            p = res.pose
-                            ex.on_pose(p)
-                        else:
-                            lost_frames += 1
-                if st.radio:
-                    car_end.write(st.radio)
-                link.poll(0.0)
-                worker.wait_idle()
-                if ex.finished:
-                    stopping += 1
-                    link.command(0.0, 0.0)
-                    tx = car_end.read(0.0)
-                    if stopping > STEPS_PER_S // 2:
-                        break
-                    continue
-                kc, vc = ex.tick(now, link_ok=link.healthy)
-                ex.record.commands += 1
-                worker.wait_idle()
-                link.command(kc, vc)
+        if camera and not jpeg_frames:
+            sim.map_frames()            # raw frames through a shared file, not the pipe
+        tx = car_end.read(0.0)          # the link's first Hello
+        stopping = 0
+        while True:
+            k += 1
+            t_next = round(k * 1000 / STEPS_PER_S)
+            want_frame = (k % frame_every) == 0
+            st = sim.step(t_next - t_prev, tx, frame=want_frame and camera, truth=True,
+                          raw=not jpeg_frames)
+            t_prev = t_next
+            now = st.t_ms / 1000.0
+            if now > clock.monotonic():
+                clock.jump_to(now)
+            tr = st.truth
+            if tr is not None:
+                truth_pts.append((float(tr["x"]), float(tr["y"])))
+                collisions = int(tr["collisions"])
+                if not camera:      # the speed baseline: the true pose, nothing tracked
+                    ex.on_pose(Pose(t=now, x=float(tr["x"]), y=float(tr["y"]),
+                                    theta=math.radians(float(tr["theta_deg"]))))
+            img = st.image()
+            if img is not None:
+                # the camera's stamp (capture time) when it sends one
+                t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                ex.pose_latency = frames.arrived(now, t_cap, st.frame_n)
+                res = tracker.process(img, t_cap)
+                if log is not None:
+                    log.log_track(res)      # /tracker/frame, and /pose if any
+                if res.pose is not None:
+                    p = res.pose
+                    ex.on_pose(p)
+                    if tr is not None and st.frame_t_ms in (None, st.t_ms):
+                        track_err.append(math.hypot(p.x - float(tr["x"]),
+                                                    p.y - float(tr["y"])))
+                else:
+                    lost_frames += 1
+            if st.radio:
+                car_end.write(st.radio)
+            link.poll(0.0)
+            w0 = time.perf_counter()
+            worker.wait_idle()
+            waited += time.perf_counter() - w0
+            if ex.finished:
+                stopping += 1
+                link.command(0.0, 0.0)
                 tx = car_end.read(0.0)
-            final = sim.quit()
-            collisions = int(final.get("collisions", collisions))
+                if stopping > STEPS_PER_S // 2:
+                    break
+                continue
+            kc, vc = ex.tick(now, link_ok=link.healthy)
+            ex.record.commands += 1
+            w0 = time.perf_counter()
+            worker.wait_idle()
+            waited += time.perf_counter() - w0
+            link.command(kc, vc)
+            tx = car_end.read(0.0)
+        final = sim.quit()
+        loop_s = time.perf_counter() - loop0
+        collisions = int(final.get("collisions", collisions))
         s = ex.summary()
         stats = worker.call(StatsJob())
         assert isinstance(stats, StatsResult)
@@ -279,6 +356,8 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         link.close()
         car_end.close()
         station.close()
+    min_clear = (float(clearance_at(station.arena, np.asarray(truth_pts)).min())
+                 if truth_pts else math.inf)
     s.update({
         "collisions": collisions,
         "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
@@ -288,7 +367,10 @@ def _run_lockstep(args: list[str], station: Any, clock: VirtualClock,
         "frames_by_type": dict(snap.counts_by_type),
         "tracker_lost_frames": lost_frames,
         "camera": frames.summary(),
+        "tracking_error_cm": _tracking_error(track_err),
         "virtual_s": t_prev / 1000.0,
+        "wall_lockstep_s": loop_s,          # the loop, from the first step to QUIT
+        "wall_planning_wait_s": waited,     # of which waiting for the planning worker
         "hj_solves": hj_solves,
     })
     return s
