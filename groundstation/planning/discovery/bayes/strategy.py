@@ -54,6 +54,11 @@ from groundstation.planning.discovery.bayes.information import (
     hpd_region,
     pairwise_information,
 )
+from groundstation.planning.discovery.bayes.kernels import (
+    leg_bins,
+    legs_information,
+    uniform_interp,
+)
 from groundstation.planning.discovery.bayes.likelihood import (
     _TINY,
     _accumulate,
@@ -157,6 +162,7 @@ class Bayes:
         self.done = False
         self._post: np.ndarray | None = None
         self.last_reason = ""
+        self._tree_cache: tuple[tuple[float, float], Any] | None = None
 
     # -- Green's rows -----------------------------------------------------------------------
     def _solve(self, pts: np.ndarray) -> np.ndarray:
@@ -705,10 +711,9 @@ class Bayes:
         """Proxy travel time (s) from the current pose to each candidate (m,)."""
         s = self.settings
         x, y, th = self.pose
-        geo = self.geo.from_point((x, y))
-        ci = np.rint(self.cand_xy[:, 1] / self.h).astype(np.int64)
-        cj = np.rint(self.cand_xy[:, 0] / self.h).astype(np.int64)
-        dist = geo[ci, cj]
+        tdist, _, hop, _ = self._tree()
+        cn = self._cand_node
+        dist = np.where(cn >= 0, tdist[np.maximum(cn, 0)] + hop, np.inf)
         bearing = np.arctan2(self.cand_xy[:, 1] - y, self.cand_xy[:, 0] - x)
         turn = np.abs((bearing - th + np.pi) % (2 * np.pi) - np.pi)
         return (
@@ -727,39 +732,39 @@ class Bayes:
         nodes, count = np.unique(np.minimum(idx, self.n - 1), return_counts=True)
         return nodes, count / count.sum()
 
+    def _tree(self) -> tuple[np.ndarray, np.ndarray, float, int]:
+        """The Dijkstra tree from the car's nearest drivable node (cached per pose):
+        (dist (N,) cm, predecessors (N,), hop from the car to the root cm, root)."""
+        key = (float(self.pose[0]), float(self.pose[1]))
+        if self._tree_cache is not None and self._tree_cache[0] == key:
+            return self._tree_cache[1]
+        g = self.geo
+        k = g.nearest_node(self.pose[:2])
+        dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
+        fi, fj = self._geo_ij
+        hop = math.hypot(fj[k] * self.h - self.pose[0], fi[k] * self.h - self.pose[1])
+        val = (dist, pred.astype(np.int64), hop, int(k))
+        self._tree_cache = (key, val)
+        return val
+
+    def _legs_flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`legs` flattened: (distances (m,) cm, ptr (m+1,), nodes (T,), bins (T,))."""
+        dist, pred, hop, k = self._tree()
+        ptr, nodes, bins = leg_bins(
+            pred, dist, hop, self._cand_node.astype(np.int64), k, float(self.settings.bin_cm)
+        )
+        d = np.where(self._cand_node >= 0, dist[np.maximum(self._cand_node, 0)] + hop, np.inf)
+        return d, ptr, nodes, bins
+
     def legs(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
         """The leg from the car to every candidate along the 8-connected geodesic on the
         reachable mask, cut into the posterior's ``bin_cm`` bins: (distances (m,) cm, per
         candidate (nodes (P,), bins (P,))), the nodes (indices into the reachable nodes,
         ``geo.mask`` order, from the car to the candidate) one per bin, and how many bins
         each stands for (its share of the leg's length / ``bin_cm``)."""
-        g, s = self.geo, self.settings
-        k = g.nearest_node(self.pose[:2])
-        dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
-        fi, fj = self._geo_ij
-        hop = math.hypot(fj[k] * self.h - self.pose[0], fi[k] * self.h - self.pose[1])
-        out: list[tuple[np.ndarray, np.ndarray]] = []
-        for node in self._cand_node:
-            chain: list[int] = []
-            v = int(node)
-            while v >= 0:
-                chain.append(v)
-                if v == k:
-                    break
-                v = int(pred[v])
-            if node < 0 or not np.isfinite(dist[node]) or v != k:
-                out.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
-                continue
-            ch = np.array(chain[::-1], dtype=np.int64)  # from the car to the candidate
-            step = np.empty(ch.size)
-            step[0] = hop
-            step[1:] = dist[ch[1:]] - dist[ch[:-1]]  # each node's step from its predecessor
-            b = np.floor((dist[ch] + hop) / s.bin_cm).astype(np.int64)
-            first = np.concatenate([[True], b[1:] != b[:-1]])
-            bins = np.add.reduceat(step, np.flatnonzero(first)) / s.bin_cm
-            out.append((ch[first], bins))
-        d = np.where(self._cand_node >= 0, dist[np.maximum(self._cand_node, 0)] + hop, np.inf)
-        return d, out
+        d, ptr, nodes, bins = self._legs_flat()
+        return d, [(nodes[ptr[c] : ptr[c + 1]], bins[ptr[c] : ptr[c + 1]])
+                   for c in range(ptr.size - 1)]
 
     def _hypothesis_rows(self, hyp: np.ndarray) -> np.ndarray:
         """G(x_k, .) at the reachable nodes for hypothesis nodes ``hyp`` (free-node indices):
@@ -779,7 +784,10 @@ class Bayes:
         return np.stack([self._hrows[int(k)] for k in hyp])
 
     def leg_information(
-        self, legs: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self,
+        legs: list[tuple[np.ndarray, np.ndarray]] | None = None,
+        tt: np.ndarray | None = None,
+        keep: int = 0,
     ) -> np.ndarray:
         """Expected information gain (nats) of each candidate's whole leg (m,): the samples
         taken on the way and the stop at its end, jointly.
@@ -794,11 +802,23 @@ class Bayes:
         The mutual information between the hypothesis mixture and that vector has no closed
         form; :func:`pairwise_information` bounds it from below. Unlike a sum of per-point
         gains it saturates at the hypotheses' entropy: a long leg through ground that
-        repeats what is known is worth little more than a short one, so its time counts."""
+        repeats what is known is worth little more than a short one, so its time counts.
+
+        With travel times ``tt`` (m,) s and ``keep`` > 0, candidates are evaluated in order
+        of increasing ``tt`` and the rest skipped (NaN) once even the largest information
+        of any leg, the hypotheses' entropy, over their time cannot beat the ``keep``-th
+        best rate found (branch and bound: the best ``keep`` are exact). Candidates with a
+        non-finite ``tt`` are then skipped too. The bound of all candidates is one compiled
+        call (:func:`.kernels.legs_information`)."""
         s = self.settings
         m = self.cand_xy.shape[0]
         if legs is None:
-            legs = self.legs()[1]
+            _, ptr, lnodes, lbins = self._legs_flat()
+        else:
+            ptr = np.zeros(m + 1, dtype=np.int64)
+            ptr[1:] = np.cumsum([nd.size for nd, _ in legs])
+            lnodes = np.concatenate([np.zeros(0, np.int64), *[nd for nd, _ in legs]])
+            lbins = np.concatenate([np.zeros(0), *[bn for _, bn in legs]])
         hyp, w = self.hypotheses()
         if self.W > 0:
             lmean = self._gauss_part()[1][hyp]
@@ -807,7 +827,7 @@ class Bayes:
             lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
             lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
         ends = self._cand_node
-        used = np.unique(np.concatenate([ends[ends >= 0], *[nd for nd, _ in legs]]))
+        used = np.unique(np.concatenate([ends[ends >= 0], lnodes]).astype(np.int64))
         pos = np.full(self._geo_ij[0].size, -1, dtype=np.int64)  # reachable node -> row
         pos[used] = np.arange(used.size)
         rows = self._hypothesis_rows(hyp)[:, used]  # (K, nodes on the legs)
@@ -815,9 +835,8 @@ class Bayes:
         n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
         if self._adc is not None:
             x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
-            grid = x0 + dx * np.arange(tab.size)
-            f = np.minimum(np.interp(lng, grid, tab), adc_sat)
-            var_model = (np.interp(lng, grid, slope) ** 2 @ w) * (model_rel**2 + lvar)
+            f = np.minimum(uniform_interp(lng, x0, dx, tab), adc_sat)
+            var_model = (uniform_interp(lng, x0, dx, slope) ** 2 @ w) * (model_rel**2 + lvar)
             noise = sigma * sigma
         else:
             tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
@@ -828,19 +847,41 @@ class Bayes:
             noise = tau_s**2
         var_move = noise / n_bin + var_model  # one bin while driving, per node
         var_stop = noise / s.stop_samples + var_model
-        out = np.zeros(m)
-        for c in range(m):
-            end = int(self._cand_node[c])
-            if end < 0:
-                continue
-            nodes, bins = legs[c]
-            end, nodes = int(pos[end]), pos[nodes]
-            if s.leg_samples and nodes.size:
-                pts = np.append(nodes, end)
-                prec = np.append(bins / var_move[nodes], 1.0 / var_stop[end])
-            else:
-                pts, prec = np.array([end]), np.array([1.0 / var_stop[end]])
-            out[c] = pairwise_information(f[pts], prec, w)
+        # every candidate's readings, flattened: its leg's bins then its stop
+        valid = ends >= 0
+        nleg = np.diff(ptr) if s.leg_samples else np.zeros(m, dtype=np.int64)
+        cnt = np.where(valid, nleg + 1, 0)
+        cptr = np.zeros(m + 1, dtype=np.int64)
+        cptr[1:] = np.cumsum(cnt)
+        pts = np.empty(int(cptr[-1]), dtype=np.int64)
+        prec = np.empty(int(cptr[-1]))
+        if s.leg_samples and lnodes.size:
+            src = np.repeat(np.arange(m), np.diff(ptr))  # candidate of each leg bin
+            ok = valid[src]
+            off = np.arange(lnodes.size) - ptr[src]  # position inside its leg
+            dst = cptr[src[ok]] + off[ok]
+            ln_ = pos[lnodes[ok]]
+            pts[dst] = ln_
+            prec[dst] = lbins[ok] / var_move[ln_]
+        last = cptr[1:][valid] - 1
+        pe = pos[ends[valid]]
+        pts[last] = pe
+        prec[last] = 1.0 / var_stop[pe]
+        if tt is not None and keep > 0:
+            good = np.flatnonzero(np.isfinite(tt) & valid)
+            order = good[np.argsort(tt[good], kind="stable")]
+            ttb = np.where(np.isfinite(tt), tt, np.inf)
+        else:
+            order = np.flatnonzero(valid)
+            keep = 0
+            ttb = np.ones(m)
+        out = legs_information(
+            np.ascontiguousarray(f, dtype=np.float64), cptr, pts, prec,
+            np.ascontiguousarray(w, dtype=np.float64), order.astype(np.int64), int(keep),
+            ttb.astype(np.float64), float(s.time_exponent),
+        )
+        if keep == 0:
+            out[~valid] = 0.0
         return out
 
     def next_target(self) -> tuple[tuple[float, float] | None, str]:
@@ -855,16 +896,29 @@ class Bayes:
         ok = np.isfinite(tt) & ~near
         if not ok.any():
             return None, "no reachable candidate"
-        ig = self.leg_information()
-        rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
-        if self.problem.travel_time is not None:
+        tt_ok = np.where(ok, tt, np.inf)
+        rerank = self.problem.travel_time is not None
+        # branch and bound: only the best `keep` rates need to be exact
+        ig = self.leg_information(tt=tt_ok, keep=s.rerank if rerank else 1)
+        rate = np.where(ok & np.isfinite(ig), ig / tt**s.time_exponent, -np.inf)
+        if rerank:
             # re-rank the best few by the planner's travel time; targets it cannot reach
             # (inf) drop out, and the next few are tried
             order = np.argsort(rate)[::-1]
             order = order[np.isfinite(rate[order])]
             b = int(order[0])
-            for k0 in range(0, order.size, s.rerank):
+            k0, full = 0, False
+            while k0 < order.size:
+                if k0 >= s.rerank and not full:
+                    # past the exact best few: evaluate every candidate (the best few stay
+                    # the same, so the walk goes on where it was)
+                    full = True
+                    ig = self.leg_information()
+                    rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
+                    order = np.argsort(rate)[::-1]
+                    order = order[np.isfinite(rate[order])]
                 best = order[k0 : k0 + s.rerank]
+                k0 += s.rerank
                 t2 = np.asarray(
                     self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float
                 )
