@@ -783,6 +783,35 @@ class Bayes:
             self._hrows.popitem(last=False)
         return np.stack([self._hrows[int(k)] for k in hyp])
 
+    def _predicted(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The readings the hypotheses predict at the drivable nodes ``used`` (U,): (f (U, K)
+        in ADC with an ``adc_model`` (clipped at saturation), else ln u (clipped at the
+        censoring levels); the weights (K,); the model variance per node (U,); the noise
+        variance of one sample)."""
+        s = self.settings
+        hyp, w = self.hypotheses()
+        if self.W > 0:
+            lmean = self._gauss_part()[1][hyp]
+            lvar = 1.0 / self.W
+        else:
+            lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
+            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
+        rows = self._hypothesis_rows(hyp)[:, used]  # (K, nodes on the legs)
+        lng = np.log(np.maximum(rows, _TINY)).T + lmean[None, :]  # (nodes, K) ln u
+        if self._adc is not None:
+            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+            f = np.minimum(uniform_interp(lng, x0, dx, tab), adc_sat)
+            var_model = (uniform_interp(lng, x0, dx, slope) ** 2 @ w) * (model_rel**2 + lvar)
+            noise = sigma * sigma
+        else:
+            tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
+            hi = self._lc_hi if self._lc_hi is not None else math.inf
+            lo = self._lc_lo if self._lc_lo is not None else -math.inf
+            f = np.clip(lng, lo, hi)
+            var_model = np.full(lng.shape[0], s.model_error**2 + lvar)
+            noise = tau_s**2
+        return f, w, var_model, float(noise)
+
     def leg_information(
         self,
         legs: list[tuple[np.ndarray, np.ndarray]] | None = None,
@@ -819,32 +848,12 @@ class Bayes:
             ptr[1:] = np.cumsum([nd.size for nd, _ in legs])
             lnodes = np.concatenate([np.zeros(0, np.int64), *[nd for nd, _ in legs]])
             lbins = np.concatenate([np.zeros(0), *[bn for _, bn in legs]])
-        hyp, w = self.hypotheses()
-        if self.W > 0:
-            lmean = self._gauss_part()[1][hyp]
-            lvar = 1.0 / self.W
-        else:
-            lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
-            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
         ends = self._cand_node
         used = np.unique(np.concatenate([ends[ends >= 0], lnodes]).astype(np.int64))
         pos = np.full(self._geo_ij[0].size, -1, dtype=np.int64)  # reachable node -> row
         pos[used] = np.arange(used.size)
-        rows = self._hypothesis_rows(hyp)[:, used]  # (K, nodes on the legs)
-        lng = np.log(np.maximum(rows, _TINY)).T + lmean[None, :]  # (nodes, K) ln u
+        f, w, var_model, noise = self._predicted(used)
         n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
-        if self._adc is not None:
-            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
-            f = np.minimum(uniform_interp(lng, x0, dx, tab), adc_sat)
-            var_model = (uniform_interp(lng, x0, dx, slope) ** 2 @ w) * (model_rel**2 + lvar)
-            noise = sigma * sigma
-        else:
-            tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
-            hi = self._lc_hi if self._lc_hi is not None else math.inf
-            lo = self._lc_lo if self._lc_lo is not None else -math.inf
-            f = np.clip(lng, lo, hi)
-            var_model = np.full(lng.shape[0], s.model_error**2 + lvar)
-            noise = tau_s**2
         var_move = noise / n_bin + var_model  # one bin while driving, per node
         var_stop = noise / s.stop_samples + var_model
         # every candidate's readings, flattened: its leg's bins then its stop
