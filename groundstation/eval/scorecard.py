@@ -133,6 +133,8 @@ class World:
     clearance: np.ndarray
     reachable: np.ndarray
     geodesic: Geodesic
+    #: every true source (x cm, y cm, c); the first is ``source``, ``strength``
+    sources: tuple[tuple[float, float, float], ...] = ()
 
     def adc_model(self) -> AdcModel:
         """The sensor through the floor as the ground station knows it (the calibration
@@ -170,25 +172,30 @@ def build_world(
     settings: HarnessSettings | None = None,
     source: tuple[float, float] | None = None,
     strength: float | None = None,
+    sources: Sequence[tuple[float, float, float]] | None = None,
 ) -> World:
     """Solve the truth and build the floor map and sensor for ``arena``'s (or the given)
-    source."""
+    source; ``sources`` (x, y, c) instead: several at once, the truth their sum (the signal
+    is linear in the sources), the floor map chosen around the first."""
     s = settings or HarnessSettings()
     a = arena if isinstance(arena, Arena) else load_arena(arena)
-    if source is None:
-        if a.source is None:
-            raise ValueError("the arena has no [source]; pass source=")
-        source = (float(a.source.position[0]), float(a.source.position[1]))
-    c = float(strength if strength is not None else (a.source.strength if a.source else 1.0))
+    if sources:
+        srcs = tuple((float(x), float(y), float(cc)) for x, y, cc in sources)
+    else:
+        if source is None:
+            if a.source is None:
+                raise ValueError("the arena has no [source]; pass source=")
+            source = (float(a.source.position[0]), float(a.source.position[1]))
+        c0 = float(strength if strength is not None else (a.source.strength if a.source else 1.0))
+        srcs = ((float(source[0]), float(source[1]), c0),)
+    source = (srcs[0][0], srcs[0][1])
+    c = srcs[0][2]
     free = free_mask(a, s.h)
     solver = PoissonSolver(free, s.h)
-    if s.truth_refine > 1:
-        th = s.h / s.truth_refine
-        tsolver = PoissonSolver(free_mask(a, th), th)
-        truth = tsolver.solve(source, strength=c)
-    else:
-        th = s.h
-        truth = solver.solve(source, strength=c)
+    tsolver = PoissonSolver(free_mask(a, s.h / s.truth_refine), s.h / s.truth_refine) \
+        if s.truth_refine > 1 else solver
+    th = s.h / s.truth_refine if s.truth_refine > 1 else s.h
+    truth = sum(tsolver.solve((x, y), strength=cc) for x, y, cc in srcs)
     ang = np.linspace(0, 2 * np.pi, 73)[:-1]
     ring = np.stack([source[0] + s.ring_cm * np.cos(ang), source[1] + s.ring_cm * np.sin(ang)], 1)
     u_ring = float(np.mean(bilinear(truth, th, ring)))
@@ -197,7 +204,8 @@ def build_world(
     clr = clearance(a, s.h)
     reach = free & (clr > s.clearance_cm)
     return World(
-        a, s, source, c, free, solver, truth, th, fmap, signal, clr, reach, Geodesic(reach, s.h)
+        a, s, source, c, free, solver, truth, th, fmap, signal, clr, reach, Geodesic(reach, s.h),
+        srcs,
     )
 
 
@@ -226,6 +234,12 @@ class RunResult:
     decisions: list[Decision] = field(default_factory=list)
     strategy: Any = None
     stop_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    #: several sources: each estimate (x, y, c), P(K), each true source's error (cm; to its
+    #: matched estimate when the number is right, else to the nearest), K right
+    sources_estimate: list[tuple[float, float, float]] = field(default_factory=list)
+    k_posterior: list[float] = field(default_factory=list)
+    source_errors_cm: list[float] = field(default_factory=list)
+    k_correct: bool = True
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -245,6 +259,10 @@ class RunResult:
             "strength_estimate": self.strength_estimate,
             "measurements": self.measurements,
             "reason": self.reason,
+            "sources_estimate": [list(t) for t in self.sources_estimate],
+            "k_posterior": self.k_posterior,
+            "source_errors_cm": self.source_errors_cm,
+            "k_correct": self.k_correct,
         }
 
 
@@ -417,6 +435,12 @@ def run_harness(
         reason = "harness: decision budget"
     est = strat.estimate()
     err = math.hypot(est.position[0] - world.source[0], est.position[1] - world.source[1])
+    truth_src = world.sources or ((world.source[0], world.source[1], world.strength),)
+    est_src = list(est.sources) or [(est.position[0], est.position[1], est.strength)]
+    src_err = match_sources(truth_src, est_src)
+    k_ok = len(est_src) == len(truth_src)
+    if est.sources or len(truth_src) > 1:
+        err = max(src_err) if k_ok else math.inf
     path = np.array(car.path)
     clr = bilinear(world.clearance, world.settings.h, path) if len(path) else np.array([np.inf])
     min_clr = float(clr.min())
@@ -445,7 +469,30 @@ def run_harness(
         decisions=decisions,
         strategy=strat,
         stop_points=np.array([[m["x"], m["y"]] for m in meas]).reshape(-1, 2),
+        sources_estimate=[tuple(map(float, t)) for t in est_src],  # type: ignore[misc]
+        k_posterior=list(est.k_posterior),
+        source_errors_cm=src_err,
+        k_correct=k_ok,
     )
+
+
+def match_sources(
+    truth: Sequence[tuple[float, ...]], est: Sequence[tuple[float, ...]]
+) -> list[float]:
+    """Each true source's error, cm (len(truth),): to its estimate under the assignment with
+    the smallest total distance when there are as many estimates, else to the nearest."""
+    t = np.array([p[:2] for p in truth], dtype=float).reshape(-1, 2)
+    e = np.array([p[:2] for p in est], dtype=float).reshape(-1, 2)
+    if not len(e):
+        return [math.inf] * len(t)
+    d = np.hypot(t[:, None, 0] - e[None, :, 0], t[:, None, 1] - e[None, :, 1])
+    if len(t) != len(e):
+        return [float(x) for x in d.min(axis=1)]
+    import itertools
+
+    best = min(itertools.permutations(range(len(e))),
+               key=lambda p: float(sum(d[i, j] for i, j in enumerate(p))))
+    return [float(d[i, j]) for i, j in enumerate(best)]
 
 
 def arena_start(path: str | Path) -> tuple[float, float, float]:

@@ -15,6 +15,7 @@ from groundstation.planning.discovery.api import (
     TravelTime,
 )
 from groundstation.planning.discovery.settings import (
+    BayesMultiSettings,
     BayesSettings,
     GradientSettings,
     ReciprocitySettings,
@@ -23,6 +24,7 @@ from groundstation.planning.discovery.settings import (
 __all__ = [
     "ALGORITHMS",
     "AdcModel",
+    "BayesMultiSettings",
     "BayesSettings",
     "Decision",
     "DiscoveryProblem",
@@ -37,15 +39,16 @@ __all__ = [
 ]
 
 #: The algorithm names ``make_strategy`` accepts.
-ALGORITHMS = ("reciprocity", "gradient", "bayes")
+ALGORITHMS = ("reciprocity", "gradient", "bayes", "bayes-multi")
 
-Settings = ReciprocitySettings | GradientSettings | BayesSettings
+Settings = ReciprocitySettings | GradientSettings | BayesSettings | BayesMultiSettings
 
 
 def make_strategy(
     name: str, problem: DiscoveryProblem, settings: Settings | None = None
 ) -> Strategy:
-    """A fresh strategy for ``name`` ("reciprocity", "gradient" or "bayes").
+    """A fresh strategy for ``name`` ("reciprocity", "gradient", "bayes" or "bayes-multi",
+    the Bayesian mode over an unknown number of sources).
 
     ``settings`` must be the matching settings class (None: its defaults). Construction may
     take a fraction of a second (the Bayesian mode precomputes its candidates' Green's
@@ -69,4 +72,12 @@ def make_strategy(
         if settings is not None and not isinstance(settings, BayesSettings):
             raise TypeError("bayes needs BayesSettings")
         return Bayes(problem, settings or BayesSettings())
+    if name == "bayes-multi":
+        from groundstation.planning.discovery.bayes.multi import BayesMulti
+
+        if isinstance(settings, BayesSettings):
+            settings = BayesMultiSettings(base=settings)
+        if settings is not None and not isinstance(settings, BayesMultiSettings):
+            raise TypeError("bayes-multi needs BayesMultiSettings (or BayesSettings)")
+        return BayesMulti(problem, settings or BayesMultiSettings())
     raise ValueError(f"unknown algorithm {name!r}; choose one of {ALGORITHMS}")

@@ -184,6 +184,11 @@ class Estimate:
         field_kind: ``"P_M"``, ``"posterior"`` or ``"none"``.
         strength_std: posterior standard deviation of c (Bayesian), else ``nan``.
         region: (ny, nx) bool or None, the region whose area is ``region_area``.
+        sources: every estimated source (x cm, y cm, c), strongest first (the multi-source
+            Bayesian mode; ``()`` for the single-source modes, whose one source is
+            ``position``).
+        k_posterior: P(K = 1, 2, ...) of the number of sources (multi-source mode), else
+            ``()``.
     """
 
     position: tuple[float, float]
@@ -195,6 +200,8 @@ class Estimate:
     field_kind: str = "none"
     strength_std: float = float("nan")
     region: np.ndarray | None = None
+    sources: tuple[tuple[float, float, float], ...] = ()
+    k_posterior: tuple[float, ...] = ()
 
 
 class Strategy(Protocol):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BayesSettings", "GradientSettings", "ReciprocitySettings"]
+__all__ = ["BayesMultiSettings", "BayesSettings", "GradientSettings", "ReciprocitySettings"]
 
 
 @dataclass(frozen=True)
@@ -159,3 +159,37 @@ class BayesSettings:
     time_exponent: float = 1.0
     leg_samples: bool = True
     sample_rate_hz: float = 30.0
+
+
+@dataclass(frozen=True)
+class BayesMultiSettings:
+    """The Bayesian mode over an unknown number of sources K = 1..``k_max`` (``bayes-multi``).
+
+    Attributes:
+        base: the single-source mode's settings it shares (noise model, censoring, bins,
+            candidates, travel time, ``n_hypotheses``, ``max_stops``, ``first_stop``).
+        k_max: largest number of sources (1..3).
+        cell_cm: spacing of the position cells of the hypotheses, cm (pairs and triples of
+            cells; the estimate is then refined on the grid's nodes).
+        min_separation: cm; two sources of one hypothesis are at least this far apart
+            (closer pairs cannot be told from one source and count as K - 1).
+        triple_cells: K = 3 hypotheses are the triples of this many best cells (by their
+            marginal posterior under K = 1 and 2).
+        k_confidence: stop once the posterior of the most probable K reaches it ...
+        spread_cm: ... and every source's position posterior (given that K) has an rms
+            radius below this, cm (the cell's own spread included).
+        refine_window: nodes each side of a source searched by the coordinate descent that
+            refines the best hypothesis of each K on the grid's nodes.
+        min_stops: take at least this many stops before stopping (two sources near each
+            other look like one from far away).
+    """
+
+    base: BayesSettings = BayesSettings()
+    k_max: int = 3
+    cell_cm: float = 4.0
+    min_separation: float = 8.0
+    triple_cells: int = 40
+    k_confidence: float = 0.95
+    spread_cm: float = 2.5
+    refine_window: int = 4
+    min_stops: int = 2

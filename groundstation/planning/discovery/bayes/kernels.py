@@ -13,7 +13,13 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["leg_bins", "legs_information", "uniform_interp"]
+__all__ = [
+    "leg_bins",
+    "legs_information",
+    "pair_evidence",
+    "triple_evidence",
+    "uniform_interp",
+]
 
 
 @numba.njit(cache=False)
@@ -197,3 +203,209 @@ def legs_information(
                     best[k], best[k + 1] = best[k + 1], best[k]
                     k += 1
     return out
+
+
+@numba.njit(cache=False)
+def _log_mass(chat: float, sd: float, lo: float, hi: float) -> float:  # pragma: no cover
+    """log of the N(chat, sd^2) mass on [lo, hi]."""
+    if sd <= 0.0:
+        return 0.0 if lo <= chat <= hi else -700.0
+    r2 = math.sqrt(2.0)
+    m = 0.5 * (math.erfc((lo - chat) / (sd * r2)) - math.erfc((hi - chat) / (sd * r2)))
+    return math.log(max(m, 1e-300))
+
+
+@numba.njit(cache=False)
+def _log_prior_c(c: float, log_range: float) -> float:  # pragma: no cover - compiled
+    """log density of the log-uniform strength prior at c."""
+    return -math.log(c) - log_range
+
+
+@numba.njit(cache=False, inline="always")
+def _pair_ll(
+    Q: np.ndarray, v: np.ndarray, bb: float, i: int, j: int, c_lo: float, c_hi: float,
+    ridge: float,
+) -> float:  # pragma: no cover - compiled
+    """The pair's log-likelihood at its strengths fitted and clipped to the box."""
+    m11 = Q[i, i] + ridge
+    m22 = Q[j, j] + ridge
+    m12 = Q[i, j]
+    det = m11 * m22 - m12 * m12
+    if det < 1e-12 * m11 * m22:
+        det = 1e-12 * m11 * m22
+    c1 = min(max((m22 * v[i] - m12 * v[j]) / det, c_lo), c_hi)
+    c2 = min(max((m11 * v[j] - m12 * v[i]) / det, c_lo), c_hi)
+    r = bb - 2.0 * (c1 * v[i] + c2 * v[j]) + c1 * c1 * m11 + 2.0 * c1 * c2 * m12
+    r += c2 * c2 * m22
+    return -0.5 * max(r, 0.0)
+
+
+@numba.njit(cache=False)
+def pair_evidence(
+    Q: np.ndarray,
+    v: np.ndarray,
+    bb: float,
+    cxy: np.ndarray,
+    min_sep2: float,
+    c_lo: float,
+    c_hi: float,
+    ridge: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:  # pragma: no cover
+    """Every pair of cells at least ``sqrt(min_sep2)`` apart as two sources, under the
+    linear-Gaussian likelihood ``-1/2 |b - a(x1) c1 - a(x2) c2|^2`` (``Q = A^T A`` (n, n),
+    ``v = A^T b`` (n,), ``bb = b^T b``): the strengths fitted in the box [c_lo, c_hi] and
+    integrated out (Laplace with the box's Gaussian mass per source, the log-uniform prior
+    at the fit, capped at 0: a likelihood ratio integrated over a normalized prior never
+    exceeds its maximum).
+
+    Args:
+        cxy: (n, 2) cell positions, cm.
+
+    Returns:
+        (pairs (P, 2) int cell indices, log evidence (P,), log-likelihood at the fit (P,),
+        c1 (P,), c2 (P,)), for the pairs whose log-likelihood is within 80 of the best
+        pair's (the rest weigh less than e^-80 of it: their Laplace factors are <= 0, the
+        best's is not below -80 in practice), and the number of valid pairs.
+    """
+    n = Q.shape[0]
+    # pass 1: the log-likelihood at the fit alone (cheap); pairs more than `cut` below the
+    # best cannot matter (their Laplace factor is <= 0) and are left out
+    cut = 80.0
+    best = -np.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy < min_sep2:
+                continue
+            ll = _pair_ll(Q, v, bb, i, j, c_lo, c_hi, ridge)
+            if ll > best:
+                best = ll
+    cnt = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy >= min_sep2 and _pair_ll(
+                Q, v, bb, i, j, c_lo, c_hi, ridge
+            ) >= best - cut:
+                cnt += 1
+    pairs = np.empty((cnt, 2), dtype=np.int64)
+    lev = np.empty(cnt)
+    lls = np.empty(cnt)
+    c1s = np.empty(cnt)
+    c2s = np.empty(cnt)
+    lr = math.log(c_hi / c_lo)
+    k = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy < min_sep2:
+                continue
+            if _pair_ll(Q, v, bb, i, j, c_lo, c_hi, ridge) < best - cut:
+                continue
+            m11 = Q[i, i] + ridge
+            m22 = Q[j, j] + ridge
+            m12 = Q[i, j]
+            det = m11 * m22 - m12 * m12
+            if det < 1e-12 * m11 * m22:
+                det = 1e-12 * m11 * m22
+            a1 = (m22 * v[i] - m12 * v[j]) / det
+            a2 = (m11 * v[j] - m12 * v[i]) / det
+            c1 = min(max(a1, c_lo), c_hi)
+            c2 = min(max(a2, c_lo), c_hi)
+            r = bb - 2.0 * (c1 * v[i] + c2 * v[j]) + c1 * c1 * m11 + 2.0 * c1 * c2 * m12
+            r += c2 * c2 * m22
+            ll = -0.5 * max(r, 0.0)
+            lf = math.log(2.0 * math.pi) - 0.5 * math.log(det)
+            lf += _log_mass(a1, math.sqrt(m22 / det), c_lo, c_hi)
+            lf += _log_mass(a2, math.sqrt(m11 / det), c_lo, c_hi)
+            lf += _log_prior_c(c1, lr) + _log_prior_c(c2, lr)
+            pairs[k, 0] = i
+            pairs[k, 1] = j
+            lev[k] = ll + min(lf, 0.0)
+            lls[k] = ll
+            c1s[k] = c1
+            c2s[k] = c2
+            k += 1
+    nvalid = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy >= min_sep2:
+                nvalid += 1
+    return pairs, lev, lls, c1s, c2s, nvalid
+
+
+@numba.njit(cache=False)
+def triple_evidence(
+    Q: np.ndarray,
+    v: np.ndarray,
+    bb: float,
+    cells: np.ndarray,
+    cxy: np.ndarray,
+    min_sep2: float,
+    c_lo: float,
+    c_hi: float,
+    ridge: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """As :func:`pair_evidence` for the triples of ``cells`` (indices into Q): (triples
+    (P, 3), log evidence (P,), log-likelihood (P,), strengths (P, 3))."""
+    nc = cells.shape[0]
+    cnt = 0
+    for a in range(nc):
+        for b in range(a + 1, nc):
+            for c in range(b + 1, nc):
+                cnt += 1
+    tr = np.empty((cnt, 3), dtype=np.int64)
+    lev = np.empty(cnt)
+    lls = np.empty(cnt)
+    cs = np.empty((cnt, 3))
+    lr = math.log(c_hi / c_lo)
+    M = np.empty((3, 3))
+    vv = np.empty(3)
+    idx = np.empty(3, dtype=np.int64)
+    k = 0
+    for a in range(nc):
+        for b in range(a + 1, nc):
+            for c in range(b + 1, nc):
+                idx[0], idx[1], idx[2] = cells[a], cells[b], cells[c]
+                ok = True
+                for p in range(3):
+                    for q in range(p + 1, 3):
+                        dx = cxy[idx[p], 0] - cxy[idx[q], 0]
+                        dy = cxy[idx[p], 1] - cxy[idx[q], 1]
+                        if dx * dx + dy * dy < min_sep2:
+                            ok = False
+                if not ok:
+                    continue
+                for p in range(3):
+                    vv[p] = v[idx[p]]
+                    for q in range(3):
+                        M[p, q] = Q[idx[p], idx[q]]
+                    M[p, p] += ridge
+                det = np.linalg.det(M)
+                scale = M[0, 0] * M[1, 1] * M[2, 2]
+                if det < 1e-12 * scale:
+                    for p in range(3):
+                        M[p, p] *= 1.0 + 1e-6
+                    det = max(np.linalg.det(M), 1e-12 * scale)
+                Mi = np.linalg.inv(M)
+                ahat = Mi @ vv
+                cc = np.empty(3)
+                for p in range(3):
+                    cc[p] = min(max(ahat[p], c_lo), c_hi)
+                r = bb - 2.0 * (cc @ vv) + cc @ (M @ cc)
+                ll = -0.5 * max(r, 0.0)
+                lf = 1.5 * math.log(2.0 * math.pi) - 0.5 * math.log(det)
+                for p in range(3):
+                    lf += _log_mass(ahat[p], math.sqrt(max(Mi[p, p], 0.0)), c_lo, c_hi)
+                    lf += _log_prior_c(cc[p], lr)
+                tr[k, 0], tr[k, 1], tr[k, 2] = idx[0], idx[1], idx[2]
+                lev[k] = ll + min(lf, 0.0)
+                lls[k] = ll
+                cs[k, 0], cs[k, 1], cs[k, 2] = cc[0], cc[1], cc[2]
+                k += 1
+    return tr[:k], lev[:k], lls[:k], cs[:k]
