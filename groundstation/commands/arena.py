@@ -14,8 +14,12 @@ def register(sub: Any) -> None:
     asub = p.add_subparsers(dest="arena_command", required=True, metavar="ARENA_COMMAND")
     r = asub.add_parser("render", help="solve (1) and write the floor image and floor.toml")
     r.add_argument("--arena", required=True, metavar="A.toml")
-    r.add_argument("--source", required=True, metavar="X,Y")
-    r.add_argument("--strength", type=float, default=1.0, metavar="C")
+    r.add_argument("--source", action="append", metavar="X,Y[,C]",
+                   help="a source at (X, Y) cm of strength C (default --strength); repeat "
+                        "for several sources: the floor prints the sum of their signals "
+                        "(default: the arena file's [source] or [[sources]])")
+    r.add_argument("--strength", type=float, default=1.0, metavar="C",
+                   help="strength of the sources given without C (default 1)")
     r.add_argument("--out", required=True, metavar="floor.png")
     r.add_argument("--dpi", type=float, default=None, metavar="D",
                    help="resolution of floor.png, dots per inch (default 25.4: 10 px/cm); "
@@ -45,6 +49,24 @@ def parse_point(text: str, flag: str) -> tuple[float, float]:
     return vals[0], vals[1]
 
 
+def parse_source(text: str, flag: str, strength: float) -> tuple[float, float, float]:
+    """'X,Y' or 'X,Y,C' -> (x, y, c) with c = ``strength`` when not given; raises CliError
+    naming the flag."""
+    from groundstation.errors import UsageError as CliError
+
+    parts = text.split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{flag}: expected X,Y or X,Y,C (cm, cm, strength), got {text!r}")
+    c = vals[2] if len(vals) == 3 else strength
+    if not c > 0:
+        raise CliError(f"{flag} {text}: the strength must be > 0")
+    return vals[0], vals[1], c
+
+
 def run(args: argparse.Namespace) -> int:
     from groundstation.errors import UsageError as CliError
     from groundstation.io.floorfile import write_floor_files
@@ -55,12 +77,18 @@ def run(args: argparse.Namespace) -> int:
         arena = load_arena(args.arena)
     except ArenaError as exc:
         raise CliError(str(exc)) from exc
-    src = parse_point(args.source, "--source")
-    if not is_free_point(arena, src):
-        raise CliError(f"--source: ({src[0]:g}, {src[1]:g}) is outside the arena or inside an "
-                       f"obstacle of {args.arena}")
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError("--strength: must be finite and > 0")
+    if args.source:
+        srcs = [parse_source(t, "--source", args.strength) for t in args.source]
+    elif arena.sources:
+        srcs = [(s.position[0], s.position[1], s.strength) for s in arena.sources]
+    else:
+        raise CliError(f"--source: missing, and {args.arena} has no [source] or [[sources]]")
+    for src in srcs:
+        if not is_free_point(arena, src[:2]):
+            raise CliError(f"--source: ({src[0]:g}, {src[1]:g}) is outside the arena or inside "
+                           f"an obstacle of {args.arena}")
     settings = FloorSettings()
     if args.dpi is not None:
         if not (args.dpi > 0 and math.isfinite(args.dpi)):
@@ -87,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--testbed {tb_path}: cannot read ({exc.strerror})") from None
         except ValueError as exc:
             raise CliError(f"--testbed {tb_path}: {exc}") from None
-    image = render_floor(arena, src, args.strength, settings)
+    image = render_floor(arena, srcs[0][:2], srcs[0][2], settings, sources=srcs)
     toml_path = write_floor_files(args.out, image, arena.name)
     stamp_png(args.out, settings.px_per_cm)
     if testbed is not None:

@@ -15,11 +15,17 @@ def register(sub: Any) -> None:
     p = sub.add_parser("sim", help="a whole mission in lockstep with the emulated car on a virtual clock", description="A whole mission in lockstep with the emulated car on a virtual clock.")
 
     p.add_argument("--arena", required=True, metavar="A.toml")
-    p.add_argument("--source", required=True, metavar="X,Y")
-    p.add_argument("--strength", type=float, default=1.0, metavar="C")
+    p.add_argument("--source", required=True, action="append", metavar="X,Y[,C]",
+                   help="a true source at (X, Y) cm of strength C (default --strength); "
+                        "repeat for several (the floor prints the sum of their signals; "
+                        "use --algorithm bayes-multi to find them all)")
+    p.add_argument("--strength", type=float, default=1.0, metavar="C",
+                   help="strength of the sources given without C (default 1)")
     p.add_argument("--start", required=True, metavar="X,Y,THETA_DEG")
-    p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"],
-                   help="discovery algorithm (default: station.toml's, else bayes)")
+    p.add_argument("--algorithm", default=None,
+                   choices=["reciprocity", "gradient", "bayes", "bayes-multi"],
+                   help="discovery algorithm (default: station.toml's, else bayes; "
+                        "bayes-multi: an unknown number of sources, K = 1..3)")
     p.add_argument("--station", metavar="station.toml", default=None,
                    help="the ground station's settings (docs/testbed.md)")
     p.add_argument("--seed", type=int, default=0)
@@ -53,8 +59,13 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.station import InputError, parse_pose, parse_xy
 
+    from groundstation.commands.arena import parse_source
+
+    if not (args.strength > 0 and math.isfinite(args.strength)):
+        raise CliError(f"--strength {args.strength}: must be > 0")
     try:
-        source = parse_xy(args.source, "--source")
+        sources = [parse_source(t, "--source", args.strength) for t in args.source]
+        source = parse_xy(",".join(args.source[0].split(",")[:2]), "--source")
         start = parse_pose(args.start, "--start")
     except InputError as exc:
         raise CliError(str(exc)) from None
@@ -63,8 +74,6 @@ def run(args: argparse.Namespace) -> int:
                        (args.camera_calibration, "--camera-calibration")):
         if path is not None and not Path(path).is_file():
             raise CliError(f"{flag} {path}: file not found")
-    if not (args.strength > 0 and math.isfinite(args.strength)):
-        raise CliError(f"--strength {args.strength}: must be > 0")
     from groundstation.commands import check_output_file
 
     check_output_file(args.json, "--json")     # before the mission, not after it
@@ -82,9 +91,10 @@ def run(args: argparse.Namespace) -> int:
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     try:
         result = simulate(arena=args.arena, source=source, start=start,
+                          sources=sources if len(sources) > 1 else None,
                           settings=station.settings,
                           metadata={"station_toml": station.text} if station.text else None,
-                          algorithm=algorithm, strength=args.strength, seed=args.seed,
+                          algorithm=algorithm, strength=sources[0][2], seed=args.seed,
                           faults=args.faults, work=args.work, log_path=args.log, say=say,
                           report=None if not args.report else functools.partial(
                               write_mission_report, args.report),
@@ -101,6 +111,15 @@ def run(args: argparse.Namespace) -> int:
         print(text)
     elif args.json:
         Path(args.json).write_text(text + "\n")
+    if not args.quiet and result.get("sources_estimate"):
+        pk = ", ".join(f"P(K={k})={p:.3f}" for k, p in enumerate(result["k_posterior"], 1))
+        errs = result.get("source_errors_cm") or []
+        for k, e in enumerate(result["sources_estimate"]):
+            print(f"source {k + 1}: ({e[0]:.2f}, {e[1]:.2f}) cm, strength {e[2]:.3g}",
+                  file=sys.stderr if args.json == "-" else sys.stdout)
+        print(f"{pk}; each true source's error: "
+              f"{', '.join(f'{v:.2f}' for v in errs)} cm",
+              file=sys.stderr if args.json == "-" else sys.stdout)
     if not args.quiet:
         est = result["estimate"]
         print(f"estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "

@@ -46,6 +46,7 @@ from groundstation.planning.discovery import (
     ReciprocitySettings,
     make_strategy,
 )
+from groundstation.planning.discovery.bayes.multi import match_sources
 from groundstation.planning.discovery.common import (
     Geodesic,
     bilinear,
@@ -476,25 +477,6 @@ def run_harness(
     )
 
 
-def match_sources(
-    truth: Sequence[tuple[float, ...]], est: Sequence[tuple[float, ...]]
-) -> list[float]:
-    """Each true source's error, cm (len(truth),): to its estimate under the assignment with
-    the smallest total distance when there are as many estimates, else to the nearest."""
-    t = np.array([p[:2] for p in truth], dtype=float).reshape(-1, 2)
-    e = np.array([p[:2] for p in est], dtype=float).reshape(-1, 2)
-    if not len(e):
-        return [math.inf] * len(t)
-    d = np.hypot(t[:, None, 0] - e[None, :, 0], t[:, None, 1] - e[None, :, 1])
-    if len(t) != len(e):
-        return [float(x) for x in d.min(axis=1)]
-    import itertools
-
-    best = min(itertools.permutations(range(len(e))),
-               key=lambda p: float(sum(d[i, j] for i, j in enumerate(p))))
-    return [float(d[i, j]) for i, j in enumerate(best)]
-
-
 def arena_start(path: str | Path) -> tuple[float, float, float]:
     """The documented start pose of a scorecard arena: a ``# start = [x, y, theta_deg]``
     comment line in the file (the paper-like arena: (15, 15, 45 deg))."""
@@ -700,6 +682,116 @@ def run_scorecard(
         rows.append(row)
         report(k, row)
     return rows
+
+
+# -- several sources: the two-source scorecard -------------------------------------------
+
+#: the two-source study's pairs: separation (cm) and strength ratio ranges
+PAIR_SEPARATION = (15.0, 60.0)
+PAIR_RATIO = (1.0 / 3.0, 3.0)
+
+
+def source_pair(arena: str | Path, seed: int, margin: float = 10.0) -> list[tuple[float, float, float]]:
+    """Two true sources for ``arena`` and ``seed`` (deterministic): the arena's own source
+    (strength 1) and a second one 15-60 cm away in a uniform direction, strength ratio
+    log-uniform in 1:3..3:1, both at least ``margin`` cm from walls and obstacles."""
+    a = load_arena(arena)
+    assert a.source is not None, f"{arena} has no [source]"
+    x0, y0 = float(a.source.position[0]), float(a.source.position[1])
+    rng = np.random.default_rng(10_000 + seed)
+    for _ in range(10_000):
+        d = rng.uniform(*PAIR_SEPARATION)
+        ang = rng.uniform(0.0, 2 * math.pi)
+        x1, y1 = x0 + d * math.cos(ang), y0 + d * math.sin(ang)
+        if not (margin <= x1 <= a.width - margin and margin <= y1 <= a.height - margin):
+            continue
+        from groundstation.planning.arena import clearance_at
+
+        if clearance_at(a, np.array([[x1, y1]]))[0] < margin:
+            continue
+        ratio = math.exp(rng.uniform(math.log(PAIR_RATIO[0]), math.log(PAIR_RATIO[1])))
+        return [(x0, y0, 1.0), (x1, y1, ratio)]
+    raise ValueError(f"{arena}: no free second source found")
+
+
+def run_multi_one(arena: str | Path, k_true: int, seed: int,
+                  world: World | None = None) -> dict[str, Any]:
+    """One run of the multi-source mode on the harness: ``k_true`` = 1 (the arena's source)
+    or 2 (:func:`source_pair`); a row dict (arena, k_true, seed, k_estimate, k_correct,
+    source_errors_cm, error_cm (the largest; inf when K is wrong), stops, travel_cm,
+    collisions, p_k, wall_s)."""
+    srcs = source_pair(arena, seed) if k_true == 2 else None
+    w = world if (world is not None and k_true == 1) else build_world(arena, sources=srcs)
+    r = run_harness(w, "bayes-multi", arena_start(arena), seed)
+    return {
+        "arena": r.arena, "algorithm": "bayes-multi", "k_true": k_true, "seed": seed,
+        "sources": [list(t) for t in w.sources],
+        "k_estimate": len(r.sources_estimate), "k_correct": r.k_correct,
+        "source_errors_cm": r.source_errors_cm, "error_cm": r.error_cm, "stops": r.stops,
+        "travel_cm": r.travel_cm, "collisions": r.collisions, "p_k": r.k_posterior,
+        "wall_s": r.wall_s, "phase": r.reason,
+    }
+
+
+def run_multi_scorecard(arenas: Sequence[str | Path], seeds: int,
+                        k_values: Sequence[int] = (1, 2), say: Any = None) -> list[dict[str, Any]]:
+    """arenas x K x seeds of :func:`run_multi_one` (serial)."""
+    rows = []
+    for a in arenas:
+        w1 = build_world(a) if 1 in k_values else None
+        for k in k_values:
+            for seed in range(seeds):
+                row = run_multi_one(a, k, seed, w1)
+                rows.append(row)
+                if say is not None:
+                    say(f"{row['arena']} K={k} seed {seed}: K est {row['k_estimate']}, errors "
+                        f"{', '.join(f'{e:.1f}' for e in row['source_errors_cm'])} cm, "
+                        f"{row['stops']} stops")
+    return rows
+
+
+def multi_summary_rows(rows: Sequence[dict[str, Any]], success_cm: float = SUCCESS_CM
+                       ) -> list[dict[str, Any]]:
+    """Per (arena, K) and over all arenas: runs, K right, all sources within
+    ``success_cm`` and K right, median and p95 of the per-source errors, median stops."""
+    out = []
+    keys = list(dict.fromkeys((r["arena"], r["k_true"]) for r in rows))
+    ks = list(dict.fromkeys(r["k_true"] for r in rows))
+    for arena, k in [*keys, *[("all", k) for k in ks]]:
+        sel = [r for r in rows if r["k_true"] == k and (arena == "all" or r["arena"] == arena)]
+        errs = np.array([e for r in sel for e in r["source_errors_cm"]])
+        ok = [r["k_correct"] and max(r["source_errors_cm"]) <= success_cm for r in sel]
+        out.append({
+            "arena": arena, "k_true": k, "runs": len(sel),
+            "k_correct": float(np.mean([r["k_correct"] for r in sel])),
+            "success": float(np.mean(ok)),
+            "median_error_cm": float(np.median(errs)),
+            "p95_error_cm": float(np.percentile(errs, 95)),
+            "median_stops": float(np.median([r["stops"] for r in sel])),
+            "collisions": int(sum(r["collisions"] for r in sel)),
+        })
+    return out
+
+
+def multi_scorecard_markdown(summary: Sequence[dict[str, Any]], seeds: int) -> str:
+    """The multi-source scorecard table (Markdown)."""
+    lines = [
+        f"Engine: the algorithm-level harness, `bayes-multi`; {seeds} seeds per arena and K; "
+        f"K = 2: the arena's source and a second one {PAIR_SEPARATION[0]:g}-"
+        f"{PAIR_SEPARATION[1]:g} cm away, strength ratio 1:3..3:1 (`source_pair`); success = "
+        f"K right and every source within {SUCCESS_CM:g} cm.",
+        "",
+        "| arena | true K | runs | K right | success | median error cm | p95 error cm | "
+        "median stops | collisions |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['arena']} | {s['k_true']} | {s['runs']} | {s['k_correct']:.0%} | "
+            f"{s['success']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
+            f"{s['median_stops']:.1f} | {s['collisions']} |"
+        )
+    return "\n".join(lines)
 
 
 def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -536,4 +536,7 @@ class Executive:
             "measurements": [{"x": s.x, "y": s.y, "u": s.u, "sigma": s.sigma, "n": s.n,
                               "saturated": s.saturated, "adc": s.adc} for s in
                              self.record.stops],
+            # several sources (bayes-multi): each estimate (x, y, c) and P(K = 1, 2, ...)
+            "sources_estimate": [[float(v) for v in src] for src in est.sources],
+            "k_posterior": [float(p) for p in est.k_posterior],
         }

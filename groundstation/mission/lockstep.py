@@ -42,17 +42,19 @@ SUCCESS_CM = 6.0
 
 
 def render_floor(arena: str | Path, source: tuple[float, float], strength: float,
-                 folder: Path) -> Path:
-    """The floor of ``arena`` with the true source, rendered into ``folder`` as
-    ``groundstation arena render`` does (as one prints the real floor); returns the floor.toml
-    path."""
+                 folder: Path,
+                 sources: list[tuple[float, float, float]] | None = None) -> Path:
+    """The floor of ``arena`` with the true source (or ``sources`` (x, y, c)), rendered into
+    ``folder`` as ``groundstation arena render`` does (as one prints the real floor); returns
+    the floor.toml path."""
     from groundstation.io.floorfile import write_floor_files
     from groundstation.planning.arena import load_arena
     from groundstation.planning.floor import FloorSettings
     from groundstation.planning.floor import render_floor as render
 
     the_arena = load_arena(arena)
-    image = render(the_arena, (float(source[0]), float(source[1])), strength, FloorSettings())
+    image = render(the_arena, (float(source[0]), float(source[1])), strength, FloorSettings(),
+                   sources=sources)
     return write_floor_files(folder / "floor.png", image, the_arena.name)
 
 
@@ -111,9 +113,15 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              report: Reporter | None = None,
              camera_calibration: str | Path | None = None,
              sensor_offset: tuple[float, float] | None = None,
-             metadata: dict[str, str] | None = None) -> dict[str, Any]:
+             metadata: dict[str, str] | None = None,
+             sources: list[tuple[float, float, float]] | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
+    ``sources`` (x, y, c): several true sources instead of ``source``/``strength`` (the
+    floor prints the sum of their signals); the result then has ``source_errors_cm`` (each
+    true source's error to its matched estimate, or to the nearest when the number of
+    estimates differs), ``k_correct``, and ``error_cm`` is the largest of them (inf when
+    the number is wrong).
     ``start`` is (x cm, y cm, theta degrees). ``work`` keeps the rendered floor and the log
     (a temporary folder when None); ``cache`` keeps the emulated car's calibration (default:
     a folder in the system's temporary directory). ``report`` is called with the
@@ -131,10 +139,15 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         import dataclasses
         st_settings = dataclasses.replace(st_settings, algorithm=algorithm)
     true_arena = load_arena(arena)
-    if not (0 <= source[0] <= true_arena.width and 0 <= source[1] <= true_arena.height):
-        raise InputError(f"--source {source[0]},{source[1]}: outside the arena")
-    if clearance_at(true_arena, np.array([source]))[0] <= 0:
-        raise InputError(f"--source {source[0]},{source[1]}: inside an obstacle of {arena}")
+    srcs = ([(float(x), float(y), float(c)) for x, y, c in sources] if sources
+            else [(float(source[0]), float(source[1]), float(strength))])
+    source = (srcs[0][0], srcs[0][1])
+    strength = srcs[0][2]
+    for sx, sy, _ in srcs:
+        if not (0 <= sx <= true_arena.width and 0 <= sy <= true_arena.height):
+            raise InputError(f"--source {sx:g},{sy:g}: outside the arena")
+        if clearance_at(true_arena, np.array([(sx, sy)]))[0] <= 0:
+            raise InputError(f"--source {sx:g},{sy:g}: inside an obstacle of {arena}")
     tmp: tempfile.TemporaryDirectory[str] | None = None
     if work is None:
         tmp = tempfile.TemporaryDirectory(prefix="gs-sim-")
@@ -145,7 +158,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
     log = None
     try:
-        floor = render_floor(arena, source, strength, work_dir / "floor")
+        floor = render_floor(arena, source, strength, work_dir / "floor",
+                             sources=srcs if len(srcs) > 1 else None)
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=[
             a for a in _adc_args(extra)], say=say)
@@ -170,6 +184,14 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         result = _run_lockstep(args, station, clock, log, frame_every)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
+        if len(srcs) > 1 or result.get("sources_estimate"):
+            from groundstation.planning.discovery.bayes.multi import match_sources
+
+            ests = result.get("sources_estimate") or [[est[0], est[1], strength]]
+            errs = match_sources(srcs, [tuple(e) for e in ests])
+            result["source_errors_cm"] = errs
+            result["k_correct"] = len(ests) == len(srcs)
+            result["error_cm"] = float(max(errs)) if result["k_correct"] else math.inf
         station.executive.log_event("/mission/summary", result)
         if report is not None:
             report(MissionReport(summary=result, record=station.executive.record,
@@ -182,6 +204,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
             tmp.cleanup()
     result["source"] = [float(source[0]), float(source[1])]
     result["strength"] = float(strength)
+    result["sources"] = [list(t) for t in srcs]
     result["success"] = bool(result["phase"] == "done" and result["error_cm"] <= SUCCESS_CM
                              and result["collisions"] == 0)
     result["wall_s"] = time.perf_counter() - wall0

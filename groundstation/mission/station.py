@@ -155,6 +155,7 @@ def build_brain(spec: BrainSpec) -> Brain:
     from calibration.model import SignalModel
     from groundstation.mission.brain import Brain
     from groundstation.planning.discovery import (
+        BayesMultiSettings,
         BayesSettings,
         GradientSettings,
         ReciprocitySettings,
@@ -164,14 +165,14 @@ def build_brain(spec: BrainSpec) -> Brain:
 
     warm_up()          # JIT-compile the HJ kernel now, not in the middle of the mission
     settings: MissionSettings = spec.settings
-    arena = dataclasses.replace(load_arena(spec.arena_path), source=None)
+    arena = dataclasses.replace(load_arena(spec.arena_path), source=None, sources=())
     model = SignalModel(load_calibration(spec.cal_path), load_floor(spec.floor_path).map)
     planner = HJPlanner(arena, settings.planner)
     start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
     planner.home = (float(start[0]), float(start[1]))
     problem = discovery_problem(arena, settings, model, planner, start)
     strat_settings = {"reciprocity": ReciprocitySettings, "gradient": GradientSettings,
-                      "bayes": BayesSettings}
+                      "bayes": BayesSettings, "bayes-multi": BayesMultiSettings}
     if settings.algorithm not in strat_settings:
         raise InputError(f"--algorithm {settings.algorithm!r}: choose one of "
                          f"{', '.join(strat_settings)}")
@@ -199,7 +200,7 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     from groundstation.vision.testbed import load_testbed
     from groundstation.vision.tracker import TagTracker
 
-    arena = dataclasses.replace(load_arena(arena_path), source=None)
+    arena = dataclasses.replace(load_arena(arena_path), source=None, sources=())
     spec = load_floor(floor_path)
     model = SignalModel(load_calibration(cal_path), spec.map)
     testbed = load_testbed(testbed_path)

@@ -43,7 +43,7 @@ from groundstation.mission.station import MissionSettings
 
 __all__ = ["ALGORITHMS", "StationConfig", "StationError", "load_station"]
 
-ALGORITHMS = ("reciprocity", "gradient", "bayes")
+ALGORITHMS = ("reciprocity", "gradient", "bayes", "bayes-multi")
 
 #: table -> field -> (kind, low, high, low_inclusive): "float" fields are finite numbers in
 #: [low, high] (or (low, high] when not low_inclusive); "str" fields are one of ALGORITHMS

@@ -26,6 +26,7 @@ import numpy as np
 from groundstation.errors import InputError
 
 __all__ = [
+    "MAX_SOURCES",
     "Arena",
     "ArenaError",
     "Circle",
@@ -88,14 +89,27 @@ class Source:
     strength: float = 1.0
 
 
+#: at most this many sources in an arena file's ``[[sources]]``
+MAX_SOURCES = 10
+
+
 @dataclass(frozen=True)
 class Arena:
-    """An arena: ``size`` = (width, height) cm, obstacles, optional source."""
+    """An arena: ``size`` = (width, height) cm, obstacles, optional source(s).
+
+    ``sources`` lists every source (``[source]`` or ``[[sources]]`` in the file); ``source``
+    is the first of them (None without any), as tools that know one source read it. An
+    arena built with ``source`` alone gets ``sources = (source,)``."""
 
     name: str
     size: tuple[float, float]
     obstacles: tuple[Obstacle, ...] = ()
     source: Source | None = None
+    sources: tuple[Source, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.source is not None and not self.sources:
+            object.__setattr__(self, "sources", (self.source,))
 
     @property
     def width(self) -> float:
@@ -250,21 +264,35 @@ def parse_arena(doc: dict[str, Any], path: str = "<arena>") -> Arena:
             raise _err(path, f"{f}.kind", f"must be 'polygon' or 'circle', got {kind!r}")
         if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= w or lo[1] >= hgt:
             raise _err(path, f, f"lies wholly outside the {w:g} x {hgt:g} cm arena")
-    source = None
+    sources: list[Source] = []
+    if "source" in doc and "sources" in doc:
+        raise _err(path, "sources", "give either [source] or [[sources]], not both")
     if "source" in doc:
-        s = doc["source"]
-        if not isinstance(s, dict):
-            raise _err(path, "source", "must be a table")
-        if "position" not in s:
-            raise _err(path, "source.position", "missing")
-        pos = _point(path, "source.position", s["position"])
-        strength = _num(path, "source.strength", s.get("strength", 1.0))
-        if not strength > 0:
-            raise _err(path, "source.strength", "must be > 0")
-        if not (0 < pos[0] < w and 0 < pos[1] < hgt):
-            raise _err(path, "source.position", "outside the arena")
-        source = Source(position=pos, strength=strength)
-    return Arena(name=name, size=(w, hgt), obstacles=tuple(obstacles), source=source)
+        sources.append(_source(path, "source", doc["source"], w, hgt))
+    if "sources" in doc:
+        sd = doc["sources"]
+        if not isinstance(sd, list) or not sd:
+            raise _err(path, "sources", "must be a non-empty array of tables [[sources]]")
+        if len(sd) > MAX_SOURCES:
+            raise _err(path, "sources", f"{len(sd)} sources, at most {MAX_SOURCES}")
+        sources += [_source(path, f"sources[{k}]", t, w, hgt) for k, t in enumerate(sd)]
+    return Arena(name=name, size=(w, hgt), obstacles=tuple(obstacles),
+                 source=sources[0] if sources else None, sources=tuple(sources))
+
+
+def _source(path: str, f: str, s: Any, w: float, hgt: float) -> Source:
+    """One ``[source]`` / ``[[sources]]`` table (``f`` names it in errors)."""
+    if not isinstance(s, dict):
+        raise _err(path, f, "must be a table")
+    if "position" not in s:
+        raise _err(path, f"{f}.position", "missing")
+    pos = _point(path, f"{f}.position", s["position"])
+    strength = _num(path, f"{f}.strength", s.get("strength", 1.0))
+    if not strength > 0:
+        raise _err(path, f"{f}.strength", "must be > 0")
+    if not (0 < pos[0] < w and 0 < pos[1] < hgt):
+        raise _err(path, f"{f}.position", "outside the arena")
+    return Source(position=pos, strength=strength)
 
 
 def load_arena(path: str | os.PathLike[str]) -> Arena:

@@ -13,6 +13,7 @@ their interiors and the walls print black (u = 0).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,15 +66,23 @@ class FloorImage:
 
 
 def render_floor(arena: Arena, source: tuple[float, float], strength: float = 1.0,
-                 settings: FloorSettings | None = None) -> FloorImage:
+                 settings: FloorSettings | None = None,
+                 sources: Sequence[tuple[float, float, float]] | None = None) -> FloorImage:
     """Solve (1) for the source and render the floor image (see the module docstring).
 
-    Raises ValueError if the source is not in the free region.
+    ``sources`` (x, y, c) instead of ``source``/``strength``: several sources at once; the
+    signal is linear in them, so u is the sum of their solutions, and the print map's ring
+    (``gray_ring`` at ``ring_cm``) is around the strongest.
+
+    Raises ValueError if a source is not in the free region.
     """
     st = settings or FloorSettings()
     free = free_mask(arena, st.h)
     solver = PoissonSolver(free, st.h)
-    u_grid = solver.solve(source, strength)
+    srcs = list(sources) if sources else [(source[0], source[1], strength)]
+    u_grid = sum(solver.solve((x, y), c) for x, y, c in srcs)
+    strongest = max(srcs, key=lambda t: t[2])
+    source = (strongest[0], strongest[1])
     W, H = arena.size
     cols = max(round(W * st.px_per_cm), 1)
     rows = max(round(H * st.px_per_cm), 1)

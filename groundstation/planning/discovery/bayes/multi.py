@@ -11,7 +11,8 @@ log-likelihood is quadratic in the strengths, ``-1/2 |b - A c|^2`` with
 ``Q = A^T A``, ``v = A^T b`` over the position cells. Readings at or below the darkest print
 (``u <= L``) enter softly as ``u ~ N(L / 2, L^2)`` (flat below L, a penalty above), those at
 or above the censoring level below saturation (``u >= L``) exactly as a censored reading
-``log Phi((ln u_pred - ln L) / tau)`` for the best hypotheses (stage two).
+``log Phi((ln u_pred - ln L) / tau)`` at the fitted strengths, for the best hypotheses
+(stage two) and in the refinement.
 
 Evidence. Positions are cells of a ``cell_cm`` lattice of the free nodes (a uniform prior
 over cells, pairs at least ``min_separation`` apart, triples of the ``triple_cells`` best
@@ -36,6 +37,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import OrderedDict
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -47,7 +49,7 @@ from groundstation.planning.discovery.bayes.likelihood import _TINY
 from groundstation.planning.discovery.bayes.strategy import SOLVE_CHUNK, Bayes
 from groundstation.planning.discovery.settings import BayesMultiSettings
 
-__all__ = ["BayesMulti", "MultiFit"]
+__all__ = ["BayesMulti", "MultiFit", "match_sources"]
 
 #: stage two (the censored readings) runs on this many best pairs / triples
 STAGE_TWO = 20000
@@ -178,9 +180,9 @@ class BayesMulti(Bayes):
     # -- the linear-Gaussian system ---------------------------------------------------------
     def _system(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A (B, n) float64 over the free nodes, b (B,), high rows (Bh, n), high (Bh, 2):
-        level and tau): the uncensored bins, the soft low bins (centre L/2, sd L) and the
-        soft part of the high bins (centre L, sd L; replaced by the censored term in stage
-        two). Cached until new bins arrive."""
+        level and tau): the uncensored bins and the soft low bins (centre L/2, sd L); the
+        high bins enter only through their censored term (a soft term there would pull the
+        strengths down to the level). Cached until new bins arrive."""
         if self._sys_cache is not None:
             return self._sys_cache
         a_rows, b = [], []
@@ -190,9 +192,6 @@ class BayesMulti(Bayes):
         for (_, _, level), row in zip(self._lb, self._lrows, strict=True):
             a_rows.append(row / math.exp(level))
             b.append(0.5)
-        for (_, _, level, _), row in zip(self._hb, self._hrows_c, strict=True):
-            a_rows.append(row / math.exp(level))
-            b.append(1.0)
         A = np.array(a_rows, dtype=np.float64).reshape(-1, self.n)
         H = np.array(self._hrows_c, dtype=np.float64).reshape(-1, self.n)
         hl = np.array([[h[2], h[3]] for h in self._hb], dtype=float).reshape(-1, 2)
@@ -203,14 +202,12 @@ class BayesMulti(Bayes):
         return self._sys_cache
 
     def _high_term(self, hl: np.ndarray, pred_h: np.ndarray) -> np.ndarray:
-        """Censored minus soft term of the high bins for predictions ``pred_h`` (Bh, P)
+        """Censored log-likelihood of the high bins for predictions ``pred_h`` (Bh, P)
         (u at the high bins' points under P hypotheses): (P,)."""
         if not hl.shape[0]:
             return np.zeros(pred_h.shape[1])
-        L = np.exp(hl[:, 0])[:, None]
         z = (np.log(np.maximum(pred_h, _TINY)) - hl[:, 0][:, None]) / hl[:, 1][:, None]
-        soft = -0.5 * (1.0 - pred_h / L) ** 2
-        return np.asarray((log_ndtr(z) - soft).sum(axis=0))
+        return np.asarray(log_ndtr(z).sum(axis=0))
 
     def tuple_loglik(self, nodes: np.ndarray) -> tuple[float, float, np.ndarray]:
         """The log-likelihood of sources at the free nodes ``nodes`` (K,), the strengths
@@ -557,3 +554,21 @@ class BayesMulti(Bayes):
             "k_posterior": [float(p) for p in f.pk],
             "k": int(np.argmax(f.pk)) + 1,
         }
+
+
+def match_sources(
+    truth: Sequence[tuple[float, ...]] | Sequence[list[float]],
+    est: Sequence[tuple[float, ...]] | Sequence[list[float]],
+) -> list[float]:
+    """Each true source's error, cm (len(truth),): to its estimate under the assignment with
+    the smallest total distance when there are as many estimates, else to the nearest."""
+    t = np.array([p[:2] for p in truth], dtype=float).reshape(-1, 2)
+    e = np.array([p[:2] for p in est], dtype=float).reshape(-1, 2)
+    if not len(e):
+        return [math.inf] * len(t)
+    d = np.hypot(t[:, None, 0] - e[None, :, 0], t[:, None, 1] - e[None, :, 1])
+    if len(t) != len(e):
+        return [float(x) for x in d.min(axis=1)]
+    best = min(itertools.permutations(range(len(e))),
+               key=lambda p: float(sum(d[i, j] for i, j in enumerate(p))))
+    return [float(d[i, j]) for i, j in enumerate(best)]
