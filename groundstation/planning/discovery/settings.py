@@ -167,7 +167,11 @@ class BayesMultiSettings:
 
     Attributes:
         base: the single-source mode's settings it shares (noise model, censoring, bins,
-            candidates, travel time, ``n_hypotheses``, ``max_stops``, ``first_stop``).
+            candidates, travel time, ``n_hypotheses``, ``max_stops``, ``first_stop``); the
+            right-censoring starts 10 print levels below saturation, not 30: this mode has no
+            ADC likelihood near the flat top, and with 30 the readings within several cm of
+            a source all predict "censored" under every hypothesis, so no leg there looks
+            informative and one strong source between two is never driven to.
         k_max: largest number of sources (1..3).
         cell_cm: spacing of the position cells of the hypotheses, cm (pairs and triples of
             cells; the estimate is then refined on the grid's nodes).
@@ -184,12 +188,12 @@ class BayesMultiSettings:
             other look like one from far away).
     """
 
-    base: BayesSettings = BayesSettings()
+    base: BayesSettings = BayesSettings(censor_gray_hi=10.0)
     k_max: int = 3
     cell_cm: float = 4.0
     min_separation: float = 8.0
     triple_cells: int = 40
-    k_confidence: float = 0.9
+    k_confidence: float = 0.95
     spread_cm: float = 3.5
     refine_window: int = 4
     min_stops: int = 3

@@ -1,0 +1,228 @@
+"""The multi-source Bayesian mode (bayes-multi) and the compiled decision kernels of the
+Bayesian modes, against slow references; a small harness study of the acceptance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from groundstation.planning.discovery import (
+    BayesMultiSettings,
+    BayesSettings,
+    DiscoveryProblem,
+    make_strategy,
+)
+from groundstation.planning.discovery.bayes import Bayes, pairwise_information
+from groundstation.planning.discovery.bayes.kernels import leg_bins
+from groundstation.planning.discovery.bayes.multi import BayesMulti, match_sources
+from tests.planning.discovery.reference import DenseGreen, box_mask, sample
+
+H = 2.0
+
+
+@pytest.fixture(scope="module")
+def world() -> tuple[np.ndarray, DenseGreen]:
+    free = box_mask(26, 28)
+    return free, DenseGreen(free, H)
+
+
+def _problem(free: np.ndarray, green: DenseGreen) -> DiscoveryProblem:
+    return DiscoveryProblem(free=free, h=H, green=green, start=(6.0, 6.0, 0.0), clearance_cm=2.5)
+
+
+def _serpentine() -> np.ndarray:
+    pts = []
+    for k, y in enumerate(np.arange(6.0, 46.0, 6.0)):
+        xs = np.arange(6.0, 50.0, 1.0)
+        pts += [(x, y) for x in (xs if k % 2 == 0 else xs[::-1])]
+    return np.array(pts)
+
+
+def _feed(b: Bayes, u: np.ndarray, path: np.ndarray, seed: int, rel: float = 0.05) -> None:
+    rng = np.random.default_rng(seed)
+    for k, (x, y) in enumerate(path):
+        uz = sample(u, H, (x, y)) * math.exp(rng.normal(0, rel))
+        b.observe_sample(float(x), float(y), uz, rel * uz, False, k / 30)
+
+
+def _multi(free: np.ndarray, green: DenseGreen) -> BayesMulti:
+    s = BayesMultiSettings(base=BayesSettings(sample_lattice=None, candidate_spacing=8.0),
+                           cell_cm=4.0, triple_cells=16)
+    b = make_strategy("bayes-multi", _problem(free, green), s)
+    assert isinstance(b, BayesMulti)
+    return b
+
+
+@pytest.mark.parametrize("truth", [
+    [(30.1, 30.9, 1.0), (13.2, 15.3, 0.5)],
+    [(25.3, 22.1, 1.0)],
+])
+def test_number_of_sources_positions_and_strengths(
+    world: tuple[np.ndarray, DenseGreen], truth: list[tuple[float, float, float]]
+) -> None:
+    free, green = world
+    u = sum(c * green.field((x, y), 1.0) for x, y, c in truth)
+    b = _multi(free, green)
+    _feed(b, u, _serpentine(), seed=1)
+    pk = b.k_posterior()
+    assert pk.sum() == pytest.approx(1.0, abs=1e-12)
+    assert int(np.argmax(pk)) + 1 == len(truth) and pk[len(truth) - 1] > 0.95
+    est = b.estimate()
+    assert len(est.sources) == len(truth) and est.k_posterior == tuple(pk)
+    errs = match_sources(truth, list(est.sources))
+    assert max(errs) < 2.5
+    # strengths: matched by position, within 25 % (the strongest first)
+    assert est.sources[0][2] == pytest.approx(max(c for _, _, c in truth), rel=0.25)
+    g = b.posterior_grid()
+    assert g.sum() == pytest.approx(1.0) and not g[~free].any()
+
+
+def test_pair_kernel_matches_the_slow_reference(world: tuple[np.ndarray, DenseGreen]) -> None:
+    free, green = world
+    truth = [(30.1, 30.9, 1.0), (13.2, 15.3, 0.5)]
+    u = sum(c * green.field((x, y), 1.0) for x, y, c in truth)
+    b = _multi(free, green)
+    _feed(b, u, _serpentine()[::25], seed=2, rel=0.3)
+    f = b.fit()
+    cells, lw = f.cells[1], f.logw[1]
+    assert cells.shape[1] == 2 and cells.shape[0] > 11
+    # the kernel's log evidence of the pairs, up to the common normalization
+    top = np.argsort(lw)[::-1][[0, 1, 5, 10]]
+    ref = np.array([b.tuple_loglik(b.cell_node[cells[t]])[1] for t in top])
+    got = lw[top]
+    np.testing.assert_allclose(got - got[0], ref - ref[0], atol=1e-6)
+    # and the refinement never ends below its start
+    nodes, ll, _ = b._refine_nodes(b.cell_node[cells[top[0]]])
+    assert ll >= b.tuple_loglik(b.cell_node[cells[top[0]]])[0] - 1e-9
+
+
+def _bayes(free: np.ndarray, green: DenseGreen) -> Bayes:
+    s = BayesSettings(sample_lattice=None, candidate_spacing=6.0, n_hypotheses=60)
+    b = make_strategy("bayes", _problem(free, green), s)
+    assert isinstance(b, Bayes)
+    return b
+
+
+def _legs_reference(b: Bayes) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The legs as the decision cut them before the compiled kernel: one chain per
+    candidate in Python."""
+    import scipy.sparse.csgraph as csgraph
+
+    g, s = b.geo, b.settings
+    k = g.nearest_node(b.pose[:2])
+    dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
+    fi, fj = b._geo_ij
+    hop = math.hypot(fj[k] * b.h - b.pose[0], fi[k] * b.h - b.pose[1])
+    out = []
+    for node in b._cand_node:
+        chain, v = [], int(node)
+        while v >= 0:
+            chain.append(v)
+            if v == k:
+                break
+            v = int(pred[v])
+        if node < 0 or not np.isfinite(dist[node]) or v != k:
+            out.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
+            continue
+        ch = np.array(chain[::-1], dtype=np.int64)
+        step = np.empty(ch.size)
+        step[0] = hop
+        step[1:] = dist[ch[1:]] - dist[ch[:-1]]
+        bb = np.floor((dist[ch] + hop) / s.bin_cm).astype(np.int64)
+        first = np.concatenate([[True], bb[1:] != bb[:-1]])
+        out.append((ch[first], np.add.reduceat(step, np.flatnonzero(first)) / s.bin_cm))
+    return out
+
+
+def test_decision_kernels_match_the_python_reference(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    free, green = world
+    u = green.field((33.3, 29.1), 1.0)
+    b = _bayes(free, green)
+    _feed(b, u, _serpentine()[:40], seed=3)
+    b.observe_pose((20.3, 8.2, 0.4))
+    ref_legs = _legs_reference(b)
+    _, legs = b.legs()
+    assert len(legs) == len(ref_legs)
+    for (n1, b1), (n2, b2) in zip(legs, ref_legs, strict=True):
+        np.testing.assert_array_equal(n1, n2)
+        np.testing.assert_allclose(b1, b2, rtol=1e-12)
+    # the compiled bound of every leg against pairwise_information, leg by leg
+    ig = b.leg_information()
+    ends = b._cand_node
+    used = np.unique(np.concatenate([ends[ends >= 0], *[nd for nd, _ in legs]]))
+    pos = np.full(b._geo_ij[0].size, -1)
+    pos[used] = np.arange(used.size)
+    f, w, var_model, noise = b._predicted(used)
+    n_bin = max(1.0, b.settings.bin_cm / (b.problem.speed / b.settings.sample_rate_hz))
+    var_move, var_stop = noise / n_bin + var_model, noise / b.settings.stop_samples + var_model
+    for c, (nodes, bins) in enumerate(legs):
+        pts = np.append(pos[nodes], pos[ends[c]])
+        prec = np.append(bins / var_move[pos[nodes]], 1.0 / var_stop[pos[ends[c]]])
+        assert ig[c] == pytest.approx(pairwise_information(f[pts], prec, w), rel=1e-9, abs=1e-12)
+    # branch and bound: the best candidate is the same, its value exact, the rest skipped
+    tt = b.travel_times()
+    pruned = b.leg_information(tt=tt, keep=1)
+    assert int(np.nanargmax(pruned / tt)) == int(np.argmax(ig / tt))
+    ok = np.isfinite(pruned)
+    np.testing.assert_allclose(pruned[ok], ig[ok], rtol=1e-12)
+    # leg_bins on a hand-made tree: 0 <- 1 <- 2 <- 3, steps of 1.5 cm, bins of 2 cm
+    pred = np.array([-9999, 0, 1, 2])
+    dist = np.array([0.0, 1.5, 3.0, 4.5])
+    ptr, nodes, bins = leg_bins(pred, dist, 0.5, np.array([3, -1, 0]), 0, 2.0)
+    assert list(ptr) == [0, 3, 3, 4]
+    assert list(nodes) == [0, 1, 3] and list(nodes[3:]) == [0]
+    np.testing.assert_allclose(bins, [(0.5 + 1.5) / 2, 3.0 / 2, 1.5 / 2, 0.25])
+
+
+def test_match_sources() -> None:
+    assert match_sources([(0, 0), (10, 0)], [(10, 1), (0, 2)]) == [2.0, 1.0]
+    assert match_sources([(0, 0), (10, 0)], [(1, 0)]) == [1.0, 9.0]
+    assert match_sources([(0, 0)], []) == [math.inf]
+
+
+def test_bad_settings_and_arena_sources(tmp_path: object) -> None:
+    from groundstation.planning.arena import ArenaError, parse_arena
+
+    free = box_mask(8, 8)
+    with pytest.raises(ValueError, match="k_max"):
+        BayesMulti(_problem(free, DenseGreen(free, H)), BayesMultiSettings(k_max=4))
+    doc = {"name": "t", "size": [100.0, 100.0],
+           "sources": [{"position": [20.0, 30.0]}, {"position": [60.0, 50.0], "strength": 2.0}]}
+    a = parse_arena(doc)
+    assert [s.position for s in a.sources] == [(20.0, 30.0), (60.0, 50.0)]
+    assert a.source == a.sources[0] and a.sources[1].strength == 2.0
+    for bad, field in [
+        ({"sources": []}, "sources"),
+        ({"sources": [{"position": [20.0, 30.0]}, {"position": [200.0, 5.0]}]},
+         "sources\\[1\\].position"),
+        ({"sources": [{"position": [20.0, 30.0], "strength": 0}]}, "sources\\[0\\].strength"),
+        ({"source": {"position": [1.0, 1.0]}, "sources": [{"position": [2.0, 2.0]}]},
+         "sources"),
+    ]:
+        with pytest.raises(ArenaError, match=field):
+            parse_arena({"name": "t", "size": [100.0, 100.0], **bad}, "a.toml")
+
+
+@pytest.mark.slow
+def test_harness_two_sources_and_one() -> None:
+    """The acceptance in small: the paper-like arena on a 2 cm harness grid, one seed each of
+    a source pair (15-60 cm apart, 1:3..3:1) and of the arena's single source."""
+    from groundstation import resources
+    from groundstation.eval.scorecard import HarnessSettings, build_world, run_harness
+    from groundstation.eval.scorecard import arena_start, source_pair
+
+    arena = resources.arena("paper-like")
+    hs = HarnessSettings(h=2.0)
+    st = arena_start(arena)
+    pair = source_pair(arena, 2)
+    assert 15.0 <= math.dist(pair[0][:2], pair[1][:2]) <= 60.0
+    for srcs in (pair, None):
+        w = build_world(arena, hs, sources=srcs)
+        r = run_harness(w, "bayes-multi", st, seed=0)
+        assert r.k_correct, (srcs, r.k_posterior, r.reason)
+        assert max(r.source_errors_cm) <= 5.0, (srcs, r.source_errors_cm)
+        assert r.stops <= 12 and r.collisions == 0
