@@ -1,4 +1,5 @@
-"""Discovery: estimator update per sample, decision times, and the scorecard (harness).
+"""Discovery: estimator update per sample (and its growth with the grid), decision times
+(beside the former Python decision), the multi-source mode, and the scorecards (harness).
 
 Times are medians of several runs on the paper-like arena at a 1 cm grid; the baseline is one
 Poisson solve (one adjoint problem (3)) measured in the same run. The scorecard below runs on
@@ -14,6 +15,7 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -24,12 +26,15 @@ from groundstation.eval.scorecard import (
     _geodesic_path,
     build_world,
     fig3_adc,
+    multi_scorecard_markdown,
+    multi_summary_rows,
+    run_multi_scorecard,
     run_scorecard,
     scorecard_arenas,
     scorecard_markdown,
     summary_rows,
 )
-from groundstation.planning.discovery import BayesSettings, make_strategy
+from groundstation.planning.discovery import BayesMultiSettings, BayesSettings, make_strategy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,7 +99,14 @@ def _timings() -> list[tuple[str, str, float, float]]:
                            np.arange(len(ring), dtype=float))
 
     t_post = _median_time(post)
-    t_decide = _median_time(lambda: b.next_target(), 3)
+
+    def decide() -> None:
+        b._tree_cache = None  # a decision at a new pose: its Dijkstra tree included
+        b.next_target()
+
+    decide()
+    t_decide = _median_time(decide, 5)
+    t_decide_py = _median_time(lambda: _decision_python(b), 3)
     t_init = _median_time(lambda: make_strategy("bayes", w.problem(start), BayesSettings()), 3)
     r = make_strategy("reciprocity", w.problem(start))
     zs = [(15.0 + 12 * k, 15.0) for k in range(5)]
@@ -128,6 +140,13 @@ def _timings() -> list[tuple[str, str, float, float]]:
             t_decide / baseline,
         ),
         (
+            "Bayes: the same decision, the former Python loop (a leg and a pairwise bound "
+            "per candidate, no pruning)",
+            "h = 1 cm",
+            t_decide_py,
+            t_decide_py / baseline,
+        ),
+        (
             "Bayes: construction (reachable mask, candidates, geodesic graph)",
             "h = 1 cm",
             t_init,
@@ -142,8 +161,127 @@ def _timings() -> list[tuple[str, str, float, float]]:
     ]
 
 
+def _decision_python(b: Any) -> tuple[float, float]:
+    """The Bayesian decision as it was before the compiled kernels (the reference the
+    benchmark compares with): two Dijkstra runs, each candidate's leg walked in Python and
+    its pairwise information bound computed by :func:`pairwise_information`; returns the
+    best target."""
+    import scipy.sparse.csgraph as csgraph
+
+    from groundstation.planning.discovery.bayes import pairwise_information
+
+    s = b.settings
+    x, y, th = b.pose
+    geo = b.geo.from_point((x, y))
+    ci = np.rint(b.cand_xy[:, 1] / b.h).astype(np.int64)
+    cj = np.rint(b.cand_xy[:, 0] / b.h).astype(np.int64)
+    bearing = np.arctan2(b.cand_xy[:, 1] - y, b.cand_xy[:, 0] - x)
+    turn = np.abs((bearing - th + np.pi) % (2 * np.pi) - np.pi)
+    tt = (geo[ci, cj] + 0.5 * b.problem.turning_radius * turn) / b.problem.speed + s.stop_time_s
+    g = b.geo
+    k = g.nearest_node(b.pose[:2])
+    dist, pred = csgraph.dijkstra(g.graph, directed=False, indices=k, return_predecessors=True)
+    fi, fj = b._geo_ij
+    hop = math.hypot(fj[k] * b.h - x, fi[k] * b.h - y)
+    legs = []
+    for node in b._cand_node:
+        chain, v = [], int(node)
+        while v >= 0:
+            chain.append(v)
+            if v == k:
+                break
+            v = int(pred[v])
+        if node < 0 or v != k:
+            legs.append((np.zeros(0, dtype=np.int64), np.zeros(0)))
+            continue
+        ch = np.array(chain[::-1], dtype=np.int64)
+        step = np.empty(ch.size)
+        step[0] = hop
+        step[1:] = dist[ch[1:]] - dist[ch[:-1]]
+        bb = np.floor((dist[ch] + hop) / s.bin_cm).astype(np.int64)
+        first = np.concatenate([[True], bb[1:] != bb[:-1]])
+        legs.append((ch[first], np.add.reduceat(step, np.flatnonzero(first)) / s.bin_cm))
+    ends = b._cand_node
+    used = np.unique(np.concatenate([ends[ends >= 0], *[nd for nd, _ in legs]]))
+    pos = np.full(fi.size, -1, dtype=np.int64)
+    pos[used] = np.arange(used.size)
+    f, w, var_model, noise = b._predicted(used)
+    n_bin = max(1.0, s.bin_cm / (b.problem.speed / s.sample_rate_hz))
+    var_move, var_stop = noise / n_bin + var_model, noise / s.stop_samples + var_model
+    ig = np.zeros(len(legs))
+    for c, (nodes, bins) in enumerate(legs):
+        pts = np.append(pos[nodes], pos[ends[c]])
+        prec = np.append(bins / var_move[pos[nodes]], 1.0 / var_stop[pos[ends[c]]])
+        ig[c] = pairwise_information(f[pts], prec, w)
+    near = np.hypot(b.cand_xy[:, 0] - x, b.cand_xy[:, 1] - y) < s.min_target_distance
+    rate = np.where(np.isfinite(tt) & ~near, ig / tt, -np.inf)
+    j = int(np.argmax(rate))
+    return float(b.cand_xy[j, 0]), float(b.cand_xy[j, 1])
+
+
+def _growth() -> list[tuple[str, str, float, float]]:
+    """The Bayesian update per sample against the number of grid cells (h = 2, 1, 0.5 cm),
+    each beside one Poisson solve on the same grid."""
+    out = []
+    for h in (2.0, 1.0, 0.5):
+        w = build_world(ROOT / "arenas" / "paper-like.toml", HarnessSettings(h=h, truth_refine=1))
+        start = (15.0, 15.0, math.radians(45.0))
+        pts = _geodesic_path(w, (15.0, 15.0), (84.0, 60.0))
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        sd = np.arange(0.5, cum[-1], 0.5)
+        path = np.stack([np.interp(sd, cum, pts[:, 0]), np.interp(sd, cum, pts[:, 1])], axis=1)
+        u = w.u_true(path) * np.exp(np.random.default_rng(0).normal(0, 0.08, len(path)))
+        solver = w.solver
+        base = _median_time(lambda: solver.solve((70.0, 70.0)), 5)
+        per = []
+        for rep in range(3):
+            strat = make_strategy("bayes", w.problem(start), BayesSettings())
+            strat._process()  # type: ignore[attr-defined]
+            t0 = time.perf_counter()
+            for k in range(len(path)):
+                strat.observe_sample(float(path[k, 0]), float(path[k, 1]), float(u[k]),
+                                     0.08 * float(u[k]), False, k / 30)
+            strat._process()  # type: ignore[attr-defined]
+            if rep:
+                per.append((time.perf_counter() - t0) / len(path))
+        t = statistics.median(per)
+        out.append((f"Bayes growth: update per sample, {int(w.free.sum())} free cells",
+                    f"{w.free.shape[1]} x {w.free.shape[0]}, h = {h:g} cm", t, t / base))
+    return out
+
+
+def _multi_timings() -> list[tuple[str, str, float, float]]:
+    """bayes-multi on the two-source paper-like world after four stops: one posterior over
+    K = 1..3 (pairs, triples, refinement) and one decision."""
+    from groundstation.eval.scorecard import run_harness, source_pair
+
+    arena = ROOT / "arenas" / "paper-like.toml"
+    w = build_world(arena, sources=source_pair(arena, 2))
+    base = _median_time(lambda: w.solver.solve((70.0, 70.0)), 9)
+    settings = BayesMultiSettings(base=replace(BayesMultiSettings().base, max_stops=4))
+    r = run_harness(w, "bayes-multi", (15.0, 15.0, math.radians(45.0)), 0, settings)
+    b = r.strategy
+
+    def fit() -> None:
+        b._fit_cache = None
+        b.fit()
+
+    def decide() -> None:
+        b._tree_cache = None
+        b.next_target()
+
+    t_fit = _median_time(fit, 3)
+    t_dec = _median_time(decide, 3)
+    return [
+        ("bayes-multi: posterior over K = 1..3 (pairs, triples, refinement)",
+         f"h = 1 cm, {b.cell_node.size} cells", t_fit, t_fit / base),
+        ("bayes-multi: next-target decision", "h = 1 cm", t_dec, t_dec / base),
+    ]
+
+
 def run() -> str:
-    rows = _timings()
+    rows = _timings() + _growth() + _multi_timings()
     lines = [
         "## Source discovery",
         "",
@@ -176,6 +314,16 @@ def run() -> str:
         "",
         fig_note,
     ]
+    # several sources: the multi-source mode on the harness, two sources and one
+    multi_seeds = int(os.environ.get("DISCOVERY_MULTI_SEEDS", "10"))
+    if multi_seeds > 0:
+        mrows = run_multi_scorecard(arenas, multi_seeds, (2, 1))
+        lines += [
+            "",
+            "### Several sources (bayes-multi), harness",
+            "",
+            multi_scorecard_markdown(multi_summary_rows(mrows), multi_seeds),
+        ]
     # the same arenas in whole lockstep missions (emulated car, camera, tracker, calibration,
     # HJ planner, controller): the Bayesian mode only, a few seeds (~25 s a mission)
     mseeds = int(os.environ.get("DISCOVERY_MISSION_SEEDS", "2"))

@@ -56,10 +56,9 @@ def _jsonable(v: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from groundstation.commands.arena import parse_source
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.station import InputError, parse_pose, parse_xy
-
-    from groundstation.commands.arena import parse_source
 
     if not (args.strength > 0 and math.isfinite(args.strength)):
         raise CliError(f"--strength {args.strength}: must be > 0")

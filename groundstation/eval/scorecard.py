@@ -38,6 +38,7 @@ from groundstation import resources
 from groundstation.planning.arena import Arena, clearance, free_mask, load_arena
 from groundstation.planning.discovery import (
     AdcModel,
+    BayesMultiSettings,
     BayesSettings,
     Decision,
     DiscoveryProblem,
@@ -196,7 +197,7 @@ def build_world(
     tsolver = PoissonSolver(free_mask(a, s.h / s.truth_refine), s.h / s.truth_refine) \
         if s.truth_refine > 1 else solver
     th = s.h / s.truth_refine if s.truth_refine > 1 else s.h
-    truth = sum(tsolver.solve((x, y), strength=cc) for x, y, cc in srcs)
+    truth = np.sum([tsolver.solve((x, y), strength=cc) for x, y, cc in srcs], axis=0)
     ang = np.linspace(0, 2 * np.pi, 73)[:-1]
     ring = np.stack([source[0] + s.ring_cm * np.cos(ang), source[1] + s.ring_cm * np.sin(ang)], 1)
     u_ring = float(np.mean(bilinear(truth, th, ring)))
@@ -397,7 +398,8 @@ def run_harness(
     algorithm: str,
     start: tuple[float, float, float],
     seed: int = 0,
-    strategy_settings: ReciprocitySettings | GradientSettings | BayesSettings | None = None,
+    strategy_settings: ReciprocitySettings | GradientSettings | BayesSettings
+    | BayesMultiSettings | None = None,
     assumed_strength: float = 1.0,
 ) -> RunResult:
     """One discovery run on the harness; ``start`` = (x, y, theta rad)."""

@@ -80,7 +80,7 @@ def render_floor(arena: Arena, source: tuple[float, float], strength: float = 1.
     free = free_mask(arena, st.h)
     solver = PoissonSolver(free, st.h)
     srcs = list(sources) if sources else [(source[0], source[1], strength)]
-    u_grid = sum(solver.solve((x, y), c) for x, y, c in srcs)
+    u_grid = np.sum([solver.solve((x, y), c) for x, y, c in srcs], axis=0)
     strongest = max(srcs, key=lambda t: t[2])
     source = (strongest[0], strongest[1])
     W, H = arena.size

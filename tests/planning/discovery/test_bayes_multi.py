@@ -4,6 +4,7 @@ Bayesian modes, against slow references; a small harness study of the acceptance
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -63,7 +64,7 @@ def test_number_of_sources_positions_and_strengths(
     world: tuple[np.ndarray, DenseGreen], truth: list[tuple[float, float, float]]
 ) -> None:
     free, green = world
-    u = sum(c * green.field((x, y), 1.0) for x, y, c in truth)
+    u = np.sum([c * green.field((x, y), 1.0) for x, y, c in truth], axis=0)
     b = _multi(free, green)
     _feed(b, u, _serpentine(), seed=1)
     pk = b.k_posterior()
@@ -82,7 +83,7 @@ def test_number_of_sources_positions_and_strengths(
 def test_pair_kernel_matches_the_slow_reference(world: tuple[np.ndarray, DenseGreen]) -> None:
     free, green = world
     truth = [(30.1, 30.9, 1.0), (13.2, 15.3, 0.5)]
-    u = sum(c * green.field((x, y), 1.0) for x, y, c in truth)
+    u = np.sum([c * green.field((x, y), 1.0) for x, y, c in truth], axis=0)
     b = _multi(free, green)
     _feed(b, u, _serpentine()[::25], seed=2, rel=0.3)
     f = b.fit()
@@ -94,7 +95,7 @@ def test_pair_kernel_matches_the_slow_reference(world: tuple[np.ndarray, DenseGr
     got = lw[top]
     np.testing.assert_allclose(got - got[0], ref - ref[0], atol=1e-6)
     # and the refinement never ends below its start
-    nodes, ll, _ = b._refine_nodes(b.cell_node[cells[top[0]]])
+    _, ll, _ = b._refine_nodes(b.cell_node[cells[top[0]]])
     assert ll >= b.tuple_loglik(b.cell_node[cells[top[0]]])[0] - 1e-9
 
 
@@ -184,7 +185,7 @@ def test_match_sources() -> None:
     assert match_sources([(0, 0)], []) == [math.inf]
 
 
-def test_bad_settings_and_arena_sources(tmp_path: object) -> None:
+def test_bad_settings_and_arena_sources() -> None:
     from groundstation.planning.arena import ArenaError, parse_arena
 
     free = box_mask(8, 8)
@@ -195,14 +196,15 @@ def test_bad_settings_and_arena_sources(tmp_path: object) -> None:
     a = parse_arena(doc)
     assert [s.position for s in a.sources] == [(20.0, 30.0), (60.0, 50.0)]
     assert a.source == a.sources[0] and a.sources[1].strength == 2.0
-    for bad, field in [
+    bads: list[tuple[dict[str, Any], str]] = [
         ({"sources": []}, "sources"),
         ({"sources": [{"position": [20.0, 30.0]}, {"position": [200.0, 5.0]}]},
          "sources\\[1\\].position"),
         ({"sources": [{"position": [20.0, 30.0], "strength": 0}]}, "sources\\[0\\].strength"),
         ({"source": {"position": [1.0, 1.0]}, "sources": [{"position": [2.0, 2.0]}]},
          "sources"),
-    ]:
+    ]
+    for bad, field in bads:
         with pytest.raises(ArenaError, match=field):
             parse_arena({"name": "t", "size": [100.0, 100.0], **bad}, "a.toml")
 
@@ -212,8 +214,13 @@ def test_harness_two_sources_and_one() -> None:
     """The acceptance in small: the paper-like arena on a 2 cm harness grid, one seed each of
     a source pair (15-60 cm apart, 1:3..3:1) and of the arena's single source."""
     from groundstation import resources
-    from groundstation.eval.scorecard import HarnessSettings, build_world, run_harness
-    from groundstation.eval.scorecard import arena_start, source_pair
+    from groundstation.eval.scorecard import (
+        HarnessSettings,
+        arena_start,
+        build_world,
+        run_harness,
+        source_pair,
+    )
 
     arena = resources.arena("paper-like")
     hs = HarnessSettings(h=2.0)

@@ -63,7 +63,7 @@ def leg_bins(
         nb = 0
         prev = -1
         for t in range(ln - 1, -1, -1):
-            b = int(math.floor((dist[buf[t]] + hop) / bin_cm))
+            b = math.floor((dist[buf[t]] + hop) / bin_cm)
             if t == ln - 1 or b != prev:
                 nb += 1
             prev = b
@@ -86,7 +86,7 @@ def leg_bins(
         prev = -1
         for t in range(ln - 1, -1, -1):
             node = buf[t]
-            b = int(math.floor((dist[node] + hop) / bin_cm))
+            b = math.floor((dist[node] + hop) / bin_cm)
             step = hop if t == ln - 1 else dist[node] - dist[buf[t + 1]]
             if t == ln - 1 or b != prev:
                 k += 1
@@ -354,11 +354,7 @@ def triple_evidence(
     """As :func:`pair_evidence` for the triples of ``cells`` (indices into Q): (triples
     (P, 3), log evidence (P,), log-likelihood (P,), strengths (P, 3))."""
     nc = cells.shape[0]
-    cnt = 0
-    for a in range(nc):
-        for b in range(a + 1, nc):
-            for c in range(b + 1, nc):
-                cnt += 1
+    cnt = nc * (nc - 1) * (nc - 2) // 6
     tr = np.empty((cnt, 3), dtype=np.int64)
     lev = np.empty(cnt)
     lls = np.empty(cnt)
@@ -397,7 +393,7 @@ def triple_evidence(
                 cc = np.empty(3)
                 for p in range(3):
                     cc[p] = min(max(ahat[p], c_lo), c_hi)
-                r = bb - 2.0 * (cc @ vv) + cc @ (M @ cc)
+                r = float(bb - 2.0 * (cc @ vv) + cc @ (M @ cc))
                 ll = -0.5 * max(r, 0.0)
                 lf = 1.5 * math.log(2.0 * math.pi) - 0.5 * math.log(det)
                 for p in range(3):

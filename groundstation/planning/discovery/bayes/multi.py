@@ -299,7 +299,8 @@ class BayesMulti(Bayes):
         ridge = 1e-9 * float(np.mean(np.diag(Q))) + 1e-300
         Hc = H[:, cn]
         lr = math.log(self.c_hi / self.c_lo)
-        log_z, per_k = [], []
+        log_z: list[float] = []
+        per_k: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         # K = 1: every cell
         m1 = np.diag(Q) + ridge
         a1 = v / m1
@@ -311,7 +312,7 @@ class BayesMulti(Bayes):
               - np.log(c1) - lr)
         ll1 = ll1 + self._high_term(hl, Hc * c1[None, :])
         lev1 = ll1 + np.minimum(lf, 0.0)
-        per_k.append((np.arange(nc)[:, None], c1[:, None], lev1, ll1, nc))
+        per_k.append((np.arange(nc)[:, None], c1[:, None], lev1, ll1, float(nc)))
         if ms.k_max >= 2:
             pairs, lev2, ll2, p1, p2, n2 = pair_evidence(
                 Q, v, bb, self.cell_xy, ms.min_separation**2, self.c_lo, self.c_hi, ridge
@@ -324,7 +325,7 @@ class BayesMulti(Bayes):
                     pred = Hc[:, pairs[:, 0]] * cs[:, 0] + Hc[:, pairs[:, 1]] * cs[:, 1]
                     t = self._high_term(hl, pred)
                     lev2, ll2 = lev2 + t, ll2 + t
-                per_k.append((pairs, cs, lev2, ll2, n2))
+                per_k.append((pairs, cs, lev2, ll2, float(n2)))
         if ms.k_max >= 3:
             # the best cells by their marginal under K = 1 and 2
             score = np.full(nc, -np.inf)
@@ -397,17 +398,13 @@ class BayesMulti(Bayes):
         cells, w = cells[keep], w[keep] / w[keep].sum()
         ref = self.nodes[fit.best_nodes[k - 1]]  # (K, 2)
         xy = self.cell_xy[cells]  # (P, K, 2)
-        best_perm = None
-        best_cost = None
+        best_perm = np.tile(np.arange(k), (len(w), 1))
+        best_cost = np.full(len(w), np.inf)
         for perm in itertools.permutations(range(k)):
             d = np.sum((xy[:, list(perm), :] - ref[None]) ** 2, axis=2).sum(axis=1)
-            if best_cost is None:
-                best_cost, best_perm = d, np.tile(np.array(perm), (len(d), 1))
-            else:
-                better = d < best_cost
-                best_cost = np.where(better, d, best_cost)
-                best_perm[better] = np.array(perm)
-        assert best_perm is not None
+            better = d < best_cost
+            best_cost = np.where(better, d, best_cost)
+            best_perm[better] = np.array(perm)
         matched = np.take_along_axis(xy, best_perm[:, :, None], axis=1)  # (P, K, 2)
         mean = np.einsum("p,pkd->kd", w, matched)
         var = np.einsum("p,pk->k", w, np.sum((matched - mean[None]) ** 2, axis=2))

@@ -52,7 +52,6 @@ from scipy.special import log_ndtr, ndtr
 from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
 from groundstation.planning.discovery.bayes.information import (
     hpd_region,
-    pairwise_information,
 )
 from groundstation.planning.discovery.bayes.kernels import (
     leg_bins,
@@ -916,6 +915,8 @@ class Bayes:
             order = np.argsort(rate)[::-1]
             order = order[np.isfinite(rate[order])]
             b = int(order[0])
+            travel_time = self.problem.travel_time
+            assert travel_time is not None
             k0, full = 0, False
             while k0 < order.size:
                 if k0 >= s.rerank and not full:
@@ -929,7 +930,7 @@ class Bayes:
                 best = order[k0 : k0 + s.rerank]
                 k0 += s.rerank
                 t2 = np.asarray(
-                    self.problem.travel_time(self.pose, self.cand_xy[best]), dtype=float
+                    travel_time(self.pose, self.cand_xy[best]), dtype=float
                 )
                 if not np.isfinite(t2).any():
                     continue
