@@ -10,6 +10,7 @@ whole lockstep missions (``groundstation bench-discovery --engine mission``;
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import statistics
@@ -232,8 +233,7 @@ def _growth() -> list[tuple[str, str, float, float]]:
         sd = np.arange(0.5, cum[-1], 0.5)
         path = np.stack([np.interp(sd, cum, pts[:, 0]), np.interp(sd, cum, pts[:, 1])], axis=1)
         u = w.u_true(path) * np.exp(np.random.default_rng(0).normal(0, 0.08, len(path)))
-        solver = w.solver
-        base = _median_time(lambda: solver.solve((70.0, 70.0)), 5)
+        base = _median_time(functools.partial(w.solver.solve, (70.0, 70.0)), 5)
         per = []
         for rep in range(3):
             strat = make_strategy("bayes", w.problem(start), BayesSettings())
