@@ -193,7 +193,7 @@ class BayesMultiSettings:
     cell_cm: float = 4.0
     min_separation: float = 8.0
     triple_cells: int = 40
-    k_confidence: float = 0.95
+    k_confidence: float = 0.99
     spread_cm: float = 3.5
     refine_window: int = 4
-    min_stops: int = 3
+    min_stops: int = 4

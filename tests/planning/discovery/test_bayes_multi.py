@@ -175,8 +175,9 @@ def test_decision_kernels_match_the_python_reference(
     dist = np.array([0.0, 1.5, 3.0, 4.5])
     ptr, nodes, bins = leg_bins(pred, dist, 0.5, np.array([3, -1, 0]), 0, 2.0)
     assert list(ptr) == [0, 3, 3, 4]
-    assert list(nodes) == [0, 1, 3] and list(nodes[3:]) == [0]
-    np.testing.assert_allclose(bins, [(0.5 + 1.5) / 2, 3.0 / 2, 1.5 / 2, 0.25])
+    # distances from the car 0.5, 2, 3.5, 5 cm: bins 0, 1, 1, 2 (hop 0.5 cm to the root)
+    assert list(nodes) == [0, 1, 3, 0]
+    np.testing.assert_allclose(bins, [0.5 / 2, 3.0 / 2, 1.5 / 2, 0.5 / 2])
 
 
 def test_match_sources() -> None:
