@@ -234,6 +234,41 @@ class BayesMulti(Bayes):
               - len(nodes) * lr)
         return ll, ll + min(lf, 0.0), c
 
+    def exact_loglik(self, nodes: np.ndarray, c0: np.ndarray) -> tuple[float, np.ndarray]:
+        """The log-likelihood of sources at the free nodes ``nodes`` (K,) in the model's own
+        terms -- uncensored bins log-normal, ``-1/2 ((ln u_i - ln sum_k c_k G_ik) / tau_i)^2``,
+        low bins soft, high bins censored -- maximized over the strengths in the box from
+        ``c0`` (L-BFGS-B in ln c): (log-likelihood, strengths (K,))."""
+        from scipy.optimize import minimize
+
+        nd = np.asarray(nodes, dtype=np.int64)
+        gu = np.array([r[nd] for r in self._urows], dtype=float).reshape(-1, nd.size)
+        lu = np.array([b[2] for b in self._ub], dtype=float)
+        tu = np.array([b[3] for b in self._ub], dtype=float)
+        gl = np.array([r[nd] for r in self._lrows], dtype=float).reshape(-1, nd.size)
+        ll_lo = np.exp(np.array([b[2] for b in self._lb], dtype=float))
+        gh = np.array([r[nd] for r in self._hrows_c], dtype=float).reshape(-1, nd.size)
+        hl = np.array([[b[2], b[3]] for b in self._hb], dtype=float).reshape(-1, 2)
+
+        def negll(lc: np.ndarray) -> float:
+            c = np.exp(lc)
+            out = 0.0
+            if gu.size:
+                pred = np.maximum(gu @ c, _TINY)
+                out += 0.5 * float(np.sum(((lu - np.log(pred)) / tu) ** 2))
+            if gl.size:
+                out += 0.5 * float(np.sum(((gl @ c - 0.5 * ll_lo) / ll_lo) ** 2))
+            if gh.size:
+                z = (np.log(np.maximum(gh @ c, _TINY)) - hl[:, 0]) / hl[:, 1]
+                out -= float(log_ndtr(z).sum())
+            return out
+
+        x0 = np.log(np.clip(c0, self.c_lo, self.c_hi))
+        bounds = [(math.log(self.c_lo), math.log(self.c_hi))] * nd.size
+        res = minimize(negll, x0, method="L-BFGS-B", bounds=bounds)
+        x = res.x if res.fun <= negll(x0) else x0
+        return -float(min(res.fun, negll(x0))), np.exp(x)
+
     def _refine_nodes(self, nodes: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
         """Coordinate descent of the positions on the grid's nodes from ``nodes`` (K,)
         (``refine_window`` nodes each side, two sweeps): (nodes, log-likelihood, c)."""
@@ -361,9 +396,12 @@ class BayesMulti(Bayes):
                 continue
             lz = float(logsumexp(lev_k)) - math.log(count)
             b0 = int(np.argmax(lev_k))
-            nodes, ll_ref, c_ref = self._refine_nodes(cn[cells_k[b0]])
-            # the discretization correction: the refined best's log-likelihood gain
-            lz += max(0.0, ll_ref - float(ll_k[b0]))
+            nodes, _, c_lin = self._refine_nodes(cn[cells_k[b0]])
+            ll_ref, c_ref = self.exact_loglik(nodes, c_lin)
+            # the correction: the refined best's exact (log-normal) log-likelihood in place
+            # of its cell's linearized one (the grid gives the Occam factors; K is chosen on
+            # the exact fit: the Gaussian in u forgives a prediction far below a reading)
+            lz += ll_ref - float(ll_k[b0])
             log_z.append(lz)
             out.cells.append(cells_k)
             out.strengths.append(cs_k)
