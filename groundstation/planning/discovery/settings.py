@@ -167,11 +167,15 @@ class BayesMultiSettings:
 
     Attributes:
         base: the single-source mode's settings it shares (noise model, censoring, bins,
-            candidates, travel time, ``n_hypotheses``, ``max_stops``, ``first_stop``); the
-            right-censoring starts 10 print levels below saturation, not 30: this mode has no
-            ADC likelihood near the flat top, and with 30 the readings within several cm of
-            a source all predict "censored" under every hypothesis, so no leg there looks
-            informative and one strong source between two is never driven to.
+            candidates, travel time, ``n_hypotheses``, ``max_stops``, ``first_stop``). The
+            single-source posterior runs beside the multi-source one on the same samples,
+            with these settings: when K = 1 is the most probable, its estimate and its 95 %
+            region (the single-source mode's, today's accuracy) answer.
+        multi_censor_gray_hi: the multi-source likelihood's right-censoring starts this many
+            print levels below saturation (10, not the single-source 30: it has no ADC
+            likelihood near the flat top, and with 30 the readings within several cm of a
+            source all predict "censored" under every hypothesis, so no leg there looks
+            informative and one strong source between two is never driven to).
         k_max: largest number of sources (1..3).
         cell_cm: spacing of the position cells of the hypotheses, cm (pairs and triples of
             cells; the estimate is then refined on the grid's nodes).
@@ -188,7 +192,8 @@ class BayesMultiSettings:
             other look like one from far away).
     """
 
-    base: BayesSettings = BayesSettings(censor_gray_hi=10.0)
+    base: BayesSettings = BayesSettings()
+    multi_censor_gray_hi: float = 10.0
     k_max: int = 3
     cell_cm: float = 4.0
     min_separation: float = 8.0

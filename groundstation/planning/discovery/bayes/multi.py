@@ -116,13 +116,22 @@ class BayesMulti(Bayes):
         self._fit_cache: MultiFit | None = None
         self._sys_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._cell_fields: OrderedDict[int, np.ndarray] = OrderedDict()
+        # the multi-source likelihood's own right-censoring level
+        usat, ufl = problem.u_saturation, problem.u_floor
+        self._m_hi = self._lc_hi
+        if usat is not None and ufl is not None and settings.base.print_levels and usat > ufl:
+            step_l = (math.log(usat) - math.log(ufl)) / settings.base.print_levels
+            self._m_hi = math.log(usat) - settings.multi_censor_gray_hi * step_l
 
     # -- data -------------------------------------------------------------------------------
     def _process(self) -> None:
         """Bin the queued samples (uncensored, low, high; each bin one exact solve)."""
         if not self._queue:
             return
-        q, self._queue = self._queue, []
+        q = list(self._queue)
+        # the single-source posterior on the same samples (K = 1's estimate and region)
+        Bayes._process(self)
+        self._queue = []  # (the single-source mode counted samples_used)
         s = self.settings
         bins: list[tuple[int, list[tuple[float, float, float, float]]]] = []
         for x, y, u, sigma_u, saturated in q:
@@ -130,10 +139,9 @@ class BayesMulti(Bayes):
                 continue
             lu = math.log(u)
             rel = float(sigma_u) / u
-            hi = bool(saturated) or (self._lc_hi is not None and lu >= self._lc_hi)
+            hi = bool(saturated) or (self._m_hi is not None and lu >= self._m_hi)
             lo = not hi and self._lc_lo is not None and lu <= self._lc_lo
             kind = 1 if hi else (-1 if lo else 0)
-            self.samples_used += 1
             if bins and bins[-1][0] == kind and math.hypot(
                 x - bins[-1][1][0][0], y - bins[-1][1][0][1]
             ) <= s.bin_cm:
@@ -160,7 +168,7 @@ class BayesMulti(Bayes):
                 self._lb.append((x, y, float(level)))
                 self._lrows.append(row)
             else:
-                level = self._lc_hi if self._lc_hi is not None else float(arr[:, 2].mean())
+                level = self._m_hi if self._m_hi is not None else float(arr[:, 2].mean())
                 tau = self._tau(math.exp(level), float(arr[:, 3].mean()), n)
                 self._hb.append((x, y, float(level), tau))
                 self._hrows_c.append(row)
@@ -456,6 +464,9 @@ class BayesMulti(Bayes):
         """The most probable K's refined sources (x cm, y cm, c), strongest first."""
         f = self.fit()
         k = int(np.argmax(f.pk)) + 1
+        if k == 1:
+            x, y, c, _ = Bayes.refine(self)
+            return [(float(x), float(y), float(c))]
         xy = self.nodes[f.best_nodes[k - 1]]
         out = [(float(p[0]), float(p[1]), float(c)) for p, c in
                zip(xy, f.best_c[k - 1], strict=True)]
@@ -512,7 +523,7 @@ class BayesMulti(Bayes):
             for c, st in zip(cells, cs, strict=True):
                 u += st * flds[int(c)][used]
             f[:, h] = np.log(np.maximum(u, _TINY))
-        hi = self._lc_hi if self._lc_hi is not None else math.inf
+        hi = self._m_hi if self._m_hi is not None else math.inf
         lo = self._lc_lo if self._lc_lo is not None else -math.inf
         f = np.clip(f, lo, hi)
         tau_s = float(np.median(self._mtaus)) if self._mtaus else s.tau_guess
@@ -526,8 +537,14 @@ class BayesMulti(Bayes):
         f = self.fit()
         k = int(np.argmax(f.pk)) + 1
         spread = f.spread[k - 1]
-        if (len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence
-                and np.all(spread <= ms.spread_cm)):
+        if k == 1:
+            # one source: the single-source mode's own stopping rule on its 95 % region
+            area = Bayes.region_area(self)
+            small = area < self.area_tol
+            spread = np.array([math.sqrt(area * 2.0 / (math.pi * 5.991))])
+        else:
+            small = bool(np.all(spread <= ms.spread_cm))
+        if len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small:
             self.done = True
             self.last_reason = (f"K = {k} with P = {f.pk[k - 1]:.3f}, rms radius "
                                 f"{float(spread.max()):.1f} cm < {ms.spread_cm:g} cm")
@@ -567,6 +584,8 @@ class BayesMulti(Bayes):
         spread = float(np.max(f.spread[k - 1]))
         # a 95 % disk of a circular Gaussian with that rms radius: pi * 5.99 * r^2 / 2
         area = math.pi * 5.991 * spread * spread / 2.0
+        if k == 1:
+            area = Bayes.region_area(self)
         return Estimate(
             position=(src[0][0], src[0][1]),
             strength=src[0][2],
