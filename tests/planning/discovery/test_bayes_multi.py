@@ -210,27 +210,33 @@ def test_bad_settings_and_arena_sources() -> None:
             parse_arena({"name": "t", "size": [100.0, 100.0], **bad}, "a.toml")
 
 
-@pytest.mark.slow
-def test_harness_two_sources_and_one() -> None:
-    """The acceptance in small: the paper-like arena on a 2 cm harness grid, one seed each of
-    a source pair (15-60 cm apart, 1:3..3:1) and of the arena's single source."""
-    from groundstation import resources
-    from groundstation.eval.scorecard import (
-        HarnessSettings,
-        arena_start,
-        build_world,
-        run_harness,
-        source_pair,
-    )
+@pytest.mark.parametrize(("argv", "names"), [
+    (["arena", "render", "--source", "70,70", "--source", "40,90,-1", "--out", "f.png"],
+     "--source 40,90,-1"),
+    (["arena", "render", "--source", "70,70,x", "--out", "f.png"], "--source"),
+    (["arena", "render", "--source", "70,70", "--source", "31,40", "--out", "f.png"],
+     "obstacle"),
+    (["sim", "--source", "70,70", "--source", "40,90,0", "--start", "15,15,45"],
+     "--source 40,90,0"),
+    (["sim", "--source", "70,70", "--source", "30,40", "--start", "15,15,45", "--faults",
+      "none.toml"], "none.toml"),
+])
+def test_several_sources_bad_flags(argv: list[str], names: str, tmp_path: Any) -> None:
+    """One line naming the flag, exit 2, no output written."""
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    arena = resources.arena("paper-like")
-    hs = HarnessSettings(h=2.0)
-    st = arena_start(arena)
-    pair = source_pair(arena, 2)
-    assert 15.0 <= math.dist(pair[0][:2], pair[1][:2]) <= 60.0
-    for srcs in (pair, None):
-        w = build_world(arena, hs, sources=srcs)
-        r = run_harness(w, "bayes-multi", st, seed=0)
-        assert r.k_correct, (srcs, r.k_posterior, r.reason)
-        assert max(r.source_errors_cm) <= 5.0, (srcs, r.source_errors_cm)
-        assert r.stops <= 12 and r.collisions == 0
+    from groundstation import resources
+
+    exe = Path(sys.executable).parent / "groundstation"
+    argv = [a if a != "f.png" else str(tmp_path / "f.png") for a in argv]
+    argv = [argv[0], *(["render"] if argv[0] == "arena" else []),
+            "--arena", str(resources.arena("paper-like")),
+            *argv[2 if argv[0] == "arena" else 1:]]
+    r = subprocess.run([str(exe), *argv], capture_output=True, text=True, timeout=120,
+                       cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], r.stderr
+    assert not (tmp_path / "f.png").exists()

@@ -115,6 +115,7 @@ class BayesMulti(Bayes):
         self._mtaus: list[float] = []
         self._fit_cache: MultiFit | None = None
         self._sys_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._uref: np.ndarray | None = None  # the reference u of the uncensored bins' sd
         self._cell_fields: OrderedDict[int, np.ndarray] = OrderedDict()
         # the multi-source likelihood's own right-censoring level
         usat, ufl = problem.u_saturation, problem.u_floor
@@ -174,6 +175,7 @@ class BayesMulti(Bayes):
                 self._hrows_c.append(row)
         self._fit_cache = None
         self._sys_cache = None
+        self._uref = None
         self._post = None
         self._refined = None
 
@@ -194,9 +196,13 @@ class BayesMulti(Bayes):
         if self._sys_cache is not None:
             return self._sys_cache
         a_rows, b = [], []
-        for (_, _, lu, tau), row in zip(self._ub, self._urows, strict=True):
-            a_rows.append(row / (tau * math.exp(lu)))
-            b.append(1.0 / tau)
+        uref = self._uref if self._uref is not None and self._uref.size == len(self._ub) \
+            else np.exp([u[2] for u in self._ub])
+        for (_, _, lu, tau), row, ur in zip(self._ub, self._urows, uref, strict=True):
+            # sd tau * u_ref: u_ref = u_obs on the first pass, then the geometric mean of the
+            # reading and the best fit's prediction (IRLS towards the log-normal likelihood)
+            a_rows.append(row / (tau * ur))
+            b.append(math.exp(lu) / (tau * ur))
         for (_, _, level), row in zip(self._lb, self._lrows, strict=True):
             a_rows.append(row / math.exp(level))
             b.append(0.5)
@@ -311,10 +317,29 @@ class BayesMulti(Bayes):
 
     # -- the posterior over K and positions -------------------------------------------------
     def fit(self) -> MultiFit:
-        """The posterior over (K, positions, strengths) from every bin so far (cached)."""
+        """The posterior over (K, positions, strengths) from every bin so far (cached): two
+        passes, the second with each uncensored bin's sd at the geometric mean of its reading
+        and the first pass's best prediction (one IRLS step towards the log-normal
+        likelihood: with the reading alone as the scale, a prediction 10x too high costs 15x
+        what it costs in ln u and one 10x too low a sixth)."""
         self._process()
         if self._fit_cache is not None:
             return self._fit_cache
+        self._uref = None
+        first = self._fit_once()
+        if self._ub and first.log_z.size and np.isfinite(first.log_z).any():
+            k = int(np.argmax(first.pk)) + 1
+            nd, c = first.best_nodes[k - 1], first.best_c[k - 1]
+            pred = np.array([float(r[nd] @ c) for r in self._urows])
+            uobs = np.exp([u[2] for u in self._ub])
+            self._uref = np.sqrt(uobs * np.clip(pred, 1e-3 * uobs, 1e3 * uobs))
+            self._sys_cache = None
+            first = self._fit_once()
+        self._fit_cache = first
+        return first
+
+    def _fit_once(self) -> MultiFit:
+        """One pass of :meth:`fit` with the current reference scales."""
         ms = self.msettings
         out = MultiFit()
         A, b, H, hl = self._system()
