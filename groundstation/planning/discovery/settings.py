@@ -190,6 +190,10 @@ class BayesMultiSettings:
             refines the best hypothesis of each K on the grid's nodes.
         min_stops: take at least this many stops before stopping (two sources near each
             other look like one from far away).
+        irls: fit twice, the second time with each uncensored bin's sd at the geometric
+            mean of its reading and the first fit's prediction (one IRLS step towards the
+            log-normal likelihood). Off: on the paper-like arena, 2 seeds, it turned a
+            5-6-stop K = 2 success into a 12-stop K = 1 failure (docs/discovery.md).
     """
 
     base: BayesSettings = BayesSettings()
@@ -202,3 +206,4 @@ class BayesMultiSettings:
     spread_cm: float = 3.5
     refine_window: int = 4
     min_stops: int = 4
+    irls: bool = False

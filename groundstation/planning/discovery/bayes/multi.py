@@ -317,8 +317,8 @@ class BayesMulti(Bayes):
 
     # -- the posterior over K and positions -------------------------------------------------
     def fit(self) -> MultiFit:
-        """The posterior over (K, positions, strengths) from every bin so far (cached): two
-        passes, the second with each uncensored bin's sd at the geometric mean of its reading
+        """The posterior over (K, positions, strengths) from every bin so far (cached); with
+        ``irls`` two passes, the second with each uncensored bin's sd at the geometric mean of its reading
         and the first pass's best prediction (one IRLS step towards the log-normal
         likelihood: with the reading alone as the scale, a prediction 10x too high costs 15x
         what it costs in ln u and one 10x too low a sixth)."""
@@ -327,7 +327,8 @@ class BayesMulti(Bayes):
             return self._fit_cache
         self._uref = None
         first = self._fit_once()
-        if self._ub and first.log_z.size and np.isfinite(first.log_z).any():
+        if (self.msettings.irls and self._ub and first.log_z.size
+                and np.isfinite(first.log_z).any()):
             k = int(np.argmax(first.pk)) + 1
             nd, c = first.best_nodes[k - 1], first.best_c[k - 1]
             pred = np.array([float(r[nd] @ c) for r in self._urows])
