@@ -38,6 +38,7 @@ from groundstation import resources
 from groundstation.planning.arena import Arena, clearance, free_mask, load_arena
 from groundstation.planning.discovery import (
     AdcModel,
+    BayesMultiSettings,
     BayesSettings,
     Decision,
     DiscoveryProblem,
@@ -46,6 +47,7 @@ from groundstation.planning.discovery import (
     ReciprocitySettings,
     make_strategy,
 )
+from groundstation.planning.discovery.bayes.multi import match_sources
 from groundstation.planning.discovery.common import (
     Geodesic,
     bilinear,
@@ -133,6 +135,8 @@ class World:
     clearance: np.ndarray
     reachable: np.ndarray
     geodesic: Geodesic
+    #: every true source (x cm, y cm, c); the first is ``source``, ``strength``
+    sources: tuple[tuple[float, float, float], ...] = ()
 
     def adc_model(self) -> AdcModel:
         """The sensor through the floor as the ground station knows it (the calibration
@@ -170,25 +174,30 @@ def build_world(
     settings: HarnessSettings | None = None,
     source: tuple[float, float] | None = None,
     strength: float | None = None,
+    sources: Sequence[tuple[float, float, float]] | None = None,
 ) -> World:
     """Solve the truth and build the floor map and sensor for ``arena``'s (or the given)
-    source."""
+    source; ``sources`` (x, y, c) instead: several at once, the truth their sum (the signal
+    is linear in the sources), the floor map chosen around the first."""
     s = settings or HarnessSettings()
     a = arena if isinstance(arena, Arena) else load_arena(arena)
-    if source is None:
-        if a.source is None:
-            raise ValueError("the arena has no [source]; pass source=")
-        source = (float(a.source.position[0]), float(a.source.position[1]))
-    c = float(strength if strength is not None else (a.source.strength if a.source else 1.0))
+    if sources:
+        srcs = tuple((float(x), float(y), float(cc)) for x, y, cc in sources)
+    else:
+        if source is None:
+            if a.source is None:
+                raise ValueError("the arena has no [source]; pass source=")
+            source = (float(a.source.position[0]), float(a.source.position[1]))
+        c0 = float(strength if strength is not None else (a.source.strength if a.source else 1.0))
+        srcs = ((float(source[0]), float(source[1]), c0),)
+    source = (srcs[0][0], srcs[0][1])
+    c = srcs[0][2]
     free = free_mask(a, s.h)
     solver = PoissonSolver(free, s.h)
-    if s.truth_refine > 1:
-        th = s.h / s.truth_refine
-        tsolver = PoissonSolver(free_mask(a, th), th)
-        truth = tsolver.solve(source, strength=c)
-    else:
-        th = s.h
-        truth = solver.solve(source, strength=c)
+    tsolver = PoissonSolver(free_mask(a, s.h / s.truth_refine), s.h / s.truth_refine) \
+        if s.truth_refine > 1 else solver
+    th = s.h / s.truth_refine if s.truth_refine > 1 else s.h
+    truth = np.sum([tsolver.solve((x, y), strength=cc) for x, y, cc in srcs], axis=0)
     ang = np.linspace(0, 2 * np.pi, 73)[:-1]
     ring = np.stack([source[0] + s.ring_cm * np.cos(ang), source[1] + s.ring_cm * np.sin(ang)], 1)
     u_ring = float(np.mean(bilinear(truth, th, ring)))
@@ -197,7 +206,8 @@ def build_world(
     clr = clearance(a, s.h)
     reach = free & (clr > s.clearance_cm)
     return World(
-        a, s, source, c, free, solver, truth, th, fmap, signal, clr, reach, Geodesic(reach, s.h)
+        a, s, source, c, free, solver, truth, th, fmap, signal, clr, reach, Geodesic(reach, s.h),
+        srcs,
     )
 
 
@@ -226,6 +236,12 @@ class RunResult:
     decisions: list[Decision] = field(default_factory=list)
     strategy: Any = None
     stop_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    #: several sources: each estimate (x, y, c), P(K), each true source's error (cm; to its
+    #: matched estimate when the number is right, else to the nearest), K right
+    sources_estimate: list[tuple[float, float, float]] = field(default_factory=list)
+    k_posterior: list[float] = field(default_factory=list)
+    source_errors_cm: list[float] = field(default_factory=list)
+    k_correct: bool = True
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -245,6 +261,10 @@ class RunResult:
             "strength_estimate": self.strength_estimate,
             "measurements": self.measurements,
             "reason": self.reason,
+            "sources_estimate": [list(t) for t in self.sources_estimate],
+            "k_posterior": self.k_posterior,
+            "source_errors_cm": self.source_errors_cm,
+            "k_correct": self.k_correct,
         }
 
 
@@ -378,7 +398,8 @@ def run_harness(
     algorithm: str,
     start: tuple[float, float, float],
     seed: int = 0,
-    strategy_settings: ReciprocitySettings | GradientSettings | BayesSettings | None = None,
+    strategy_settings: ReciprocitySettings | GradientSettings | BayesSettings
+    | BayesMultiSettings | None = None,
     assumed_strength: float = 1.0,
 ) -> RunResult:
     """One discovery run on the harness; ``start`` = (x, y, theta rad)."""
@@ -417,6 +438,12 @@ def run_harness(
         reason = "harness: decision budget"
     est = strat.estimate()
     err = math.hypot(est.position[0] - world.source[0], est.position[1] - world.source[1])
+    truth_src = world.sources or ((world.source[0], world.source[1], world.strength),)
+    est_src = list(est.sources) or [(est.position[0], est.position[1], est.strength)]
+    src_err = match_sources(truth_src, est_src)
+    k_ok = len(est_src) == len(truth_src)
+    if est.sources or len(truth_src) > 1:
+        err = max(src_err) if k_ok else math.inf
     path = np.array(car.path)
     clr = bilinear(world.clearance, world.settings.h, path) if len(path) else np.array([np.inf])
     min_clr = float(clr.min())
@@ -445,6 +472,10 @@ def run_harness(
         decisions=decisions,
         strategy=strat,
         stop_points=np.array([[m["x"], m["y"]] for m in meas]).reshape(-1, 2),
+        sources_estimate=[tuple(map(float, t)) for t in est_src],  # type: ignore[misc]
+        k_posterior=list(est.k_posterior),
+        source_errors_cm=src_err,
+        k_correct=k_ok,
     )
 
 
@@ -653,6 +684,116 @@ def run_scorecard(
         rows.append(row)
         report(k, row)
     return rows
+
+
+# -- several sources: the two-source scorecard -------------------------------------------
+
+#: the two-source study's pairs: separation (cm) and strength ratio ranges
+PAIR_SEPARATION = (15.0, 60.0)
+PAIR_RATIO = (1.0 / 3.0, 3.0)
+
+
+def source_pair(arena: str | Path, seed: int, margin: float = 10.0) -> list[tuple[float, float, float]]:
+    """Two true sources for ``arena`` and ``seed`` (deterministic): the arena's own source
+    (strength 1) and a second one 15-60 cm away in a uniform direction, strength ratio
+    log-uniform in 1:3..3:1, both at least ``margin`` cm from walls and obstacles."""
+    a = load_arena(arena)
+    assert a.source is not None, f"{arena} has no [source]"
+    x0, y0 = float(a.source.position[0]), float(a.source.position[1])
+    rng = np.random.default_rng(10_000 + seed)
+    for _ in range(10_000):
+        d = rng.uniform(*PAIR_SEPARATION)
+        ang = rng.uniform(0.0, 2 * math.pi)
+        x1, y1 = x0 + d * math.cos(ang), y0 + d * math.sin(ang)
+        if not (margin <= x1 <= a.width - margin and margin <= y1 <= a.height - margin):
+            continue
+        from groundstation.planning.arena import clearance_at
+
+        if clearance_at(a, np.array([[x1, y1]]))[0] < margin:
+            continue
+        ratio = math.exp(rng.uniform(math.log(PAIR_RATIO[0]), math.log(PAIR_RATIO[1])))
+        return [(x0, y0, 1.0), (x1, y1, ratio)]
+    raise ValueError(f"{arena}: no free second source found")
+
+
+def run_multi_one(arena: str | Path, k_true: int, seed: int,
+                  world: World | None = None) -> dict[str, Any]:
+    """One run of the multi-source mode on the harness: ``k_true`` = 1 (the arena's source)
+    or 2 (:func:`source_pair`); a row dict (arena, k_true, seed, k_estimate, k_correct,
+    source_errors_cm, error_cm (the largest; inf when K is wrong), stops, travel_cm,
+    collisions, p_k, wall_s)."""
+    srcs = source_pair(arena, seed) if k_true == 2 else None
+    w = world if (world is not None and k_true == 1) else build_world(arena, sources=srcs)
+    r = run_harness(w, "bayes-multi", arena_start(arena), seed)
+    return {
+        "arena": r.arena, "algorithm": "bayes-multi", "k_true": k_true, "seed": seed,
+        "sources": [list(t) for t in w.sources],
+        "k_estimate": len(r.sources_estimate), "k_correct": r.k_correct,
+        "source_errors_cm": r.source_errors_cm, "error_cm": r.error_cm, "stops": r.stops,
+        "travel_cm": r.travel_cm, "collisions": r.collisions, "p_k": r.k_posterior,
+        "wall_s": r.wall_s, "phase": r.reason,
+    }
+
+
+def run_multi_scorecard(arenas: Sequence[str | Path], seeds: int,
+                        k_values: Sequence[int] = (1, 2), say: Any = None) -> list[dict[str, Any]]:
+    """arenas x K x seeds of :func:`run_multi_one` (serial)."""
+    rows = []
+    for a in arenas:
+        w1 = build_world(a) if 1 in k_values else None
+        for k in k_values:
+            for seed in range(seeds):
+                row = run_multi_one(a, k, seed, w1)
+                rows.append(row)
+                if say is not None:
+                    say(f"{row['arena']} K={k} seed {seed}: K est {row['k_estimate']}, errors "
+                        f"{', '.join(f'{e:.1f}' for e in row['source_errors_cm'])} cm, "
+                        f"{row['stops']} stops")
+    return rows
+
+
+def multi_summary_rows(rows: Sequence[dict[str, Any]], success_cm: float = SUCCESS_CM
+                       ) -> list[dict[str, Any]]:
+    """Per (arena, K) and over all arenas: runs, K right, all sources within
+    ``success_cm`` and K right, median and p95 of the per-source errors, median stops."""
+    out = []
+    keys = list(dict.fromkeys((r["arena"], r["k_true"]) for r in rows))
+    ks = list(dict.fromkeys(r["k_true"] for r in rows))
+    for arena, k in [*keys, *[("all", k) for k in ks]]:
+        sel = [r for r in rows if r["k_true"] == k and (arena == "all" or r["arena"] == arena)]
+        errs = np.array([e for r in sel for e in r["source_errors_cm"]])
+        ok = [r["k_correct"] and max(r["source_errors_cm"]) <= success_cm for r in sel]
+        out.append({
+            "arena": arena, "k_true": k, "runs": len(sel),
+            "k_correct": float(np.mean([r["k_correct"] for r in sel])),
+            "success": float(np.mean(ok)),
+            "median_error_cm": float(np.median(errs)),
+            "p95_error_cm": float(np.percentile(errs, 95)),
+            "median_stops": float(np.median([r["stops"] for r in sel])),
+            "collisions": int(sum(r["collisions"] for r in sel)),
+        })
+    return out
+
+
+def multi_scorecard_markdown(summary: Sequence[dict[str, Any]], seeds: int) -> str:
+    """The multi-source scorecard table (Markdown)."""
+    lines = [
+        f"Engine: the algorithm-level harness, `bayes-multi`; {seeds} seeds per arena and K; "
+        f"K = 2: the arena's source and a second one {PAIR_SEPARATION[0]:g}-"
+        f"{PAIR_SEPARATION[1]:g} cm away, strength ratio 1:3..3:1 (`source_pair`); success = "
+        f"K right and every source within {SUCCESS_CM:g} cm.",
+        "",
+        "| arena | true K | runs | K right | success | median error cm | p95 error cm | "
+        "median stops | collisions |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['arena']} | {s['k_true']} | {s['runs']} | {s['k_correct']:.0%} | "
+            f"{s['success']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
+            f"{s['median_stops']:.1f} | {s['collisions']} |"
+        )
+    return "\n".join(lines)
 
 
 def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

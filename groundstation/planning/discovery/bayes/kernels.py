@@ -1,0 +1,407 @@
+"""Compiled kernels of the Bayesian mode's decision: the legs to every candidate cut into
+bins (from one Dijkstra tree), the predicted readings on a uniform table, and the pairwise
+information bound of every candidate's leg at once.
+
+Shapes: ``N`` drivable nodes (the geodesic graph's), ``m`` candidates, ``U`` nodes used by
+the legs, ``K`` hypotheses, ``T`` leg points over all candidates (flattened with ``ptr``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = [
+    "leg_bins",
+    "legs_information",
+    "pair_evidence",
+    "triple_evidence",
+    "uniform_interp",
+]
+
+
+@numba.njit(cache=False)
+def leg_bins(
+    pred: np.ndarray, dist: np.ndarray, hop: float, ends: np.ndarray, root: int, bin_cm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Every candidate's leg along the shortest-path tree, cut into ``bin_cm`` bins.
+
+    Args:
+        pred: (N,) int, predecessor of each node in the Dijkstra tree from ``root`` (< 0: none).
+        dist: (N,) cm, geodesic distance from ``root``.
+        hop: cm, from the car to ``root``.
+        ends: (m,) int, each candidate's node (< 0: none).
+        root: the car's nearest node.
+        bin_cm: bin length, cm.
+
+    Returns:
+        (ptr (m+1,), nodes (T,), bins (T,)): candidate c's leg is ``nodes[ptr[c]:ptr[c+1]]``,
+        the first node of each bin from the car to the candidate, with ``bins`` the bin's
+        share of the leg (its steps' length / ``bin_cm``); empty when unreachable.
+    """
+    m = ends.shape[0]
+    n = pred.shape[0]
+    buf = np.empty(max(n, 1), dtype=np.int64)
+    counts = np.zeros(m, dtype=np.int64)
+    lens = np.zeros(m, dtype=np.int64)
+    for c in range(m):
+        e = ends[c]
+        if e < 0 or not np.isfinite(dist[e]):
+            continue
+        ln = 0
+        v = e
+        while v >= 0:
+            buf[ln] = v
+            ln += 1
+            if v == root:
+                break
+            v = pred[v]
+        if v != root:
+            continue
+        nb = 0
+        prev = -1
+        for t in range(ln - 1, -1, -1):
+            b = math.floor((dist[buf[t]] + hop) / bin_cm)
+            if t == ln - 1 or b != prev:
+                nb += 1
+            prev = b
+        counts[c] = nb
+        lens[c] = ln
+    ptr = np.zeros(m + 1, dtype=np.int64)
+    for c in range(m):
+        ptr[c + 1] = ptr[c] + counts[c]
+    nodes = np.empty(ptr[m], dtype=np.int64)
+    bins = np.zeros(ptr[m], dtype=np.float64)
+    for c in range(m):
+        if counts[c] == 0:
+            continue
+        ln = lens[c]
+        v = ends[c]
+        for t in range(ln):
+            buf[t] = v
+            v = pred[v]
+        k = ptr[c] - 1
+        prev = -1
+        for t in range(ln - 1, -1, -1):
+            node = buf[t]
+            b = math.floor((dist[node] + hop) / bin_cm)
+            step = hop if t == ln - 1 else dist[node] - dist[buf[t + 1]]
+            if t == ln - 1 or b != prev:
+                k += 1
+                nodes[k] = node
+            bins[k] += step / bin_cm
+            prev = b
+    return ptr, nodes, bins
+
+
+@numba.njit(cache=False, fastmath=True)
+def uniform_interp(
+    x: np.ndarray, x0: float, dx: float, tab: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Linear interpolation of the uniform table ``tab`` (x0, step dx; held at the ends) at
+    every entry of the 2-d array ``x``: same shape."""
+    out = np.empty_like(x)
+    n = tab.shape[0]
+    for a in range(x.shape[0]):
+        for b in range(x.shape[1]):
+            t = (x[a, b] - x0) / dx
+            if t <= 0.0:
+                out[a, b] = tab[0]
+            elif t >= n - 1:
+                out[a, b] = tab[n - 1]
+            else:
+                k = int(t)
+                f = t - k
+                out[a, b] = tab[k] * (1.0 - f) + tab[k + 1] * f
+    return out
+
+
+@numba.njit(cache=False, fastmath=True)
+def legs_information(
+    f: np.ndarray,
+    ptr: np.ndarray,
+    pts: np.ndarray,
+    prec: np.ndarray,
+    w: np.ndarray,
+    order: np.ndarray,
+    keep: int,
+    tt: np.ndarray,
+    exponent: float,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """The pairwise information bound (:func:`.information.pairwise_information`) of every
+    candidate's readings, in ``order``, skipping those that cannot enter the best ``keep``.
+
+    Args:
+        f: (U, K) predicted reading of each used node under each hypothesis.
+        ptr: (m+1,) candidate c's readings are ``pts[ptr[c]:ptr[c+1]]`` (rows of ``f``)
+            with precisions ``prec[ptr[c]:ptr[c+1]]``.
+        pts, prec: (T,) int rows and (T,) inverse variances.
+        w: (K,) hypothesis weights (sum 1).
+        order: candidates to evaluate, best first by the bound ``H(w) / tt``
+            (i.e. by increasing ``tt``).
+        keep: branch and bound: a candidate is evaluated only while ``H(w) / tt**exponent``
+            (the largest information any leg can give, per time) can still beat the
+            ``keep``-th best rate found so far; 0 evaluates all.
+        tt: (m,) travel times, s (for the bound).
+        exponent: the rate is information / tt**exponent.
+
+    Returns:
+        (m,) nats; NaN for the candidates not evaluated (their rate cannot be in the best
+        ``keep``).
+    """
+    m = ptr.shape[0] - 1
+    K = w.shape[0]
+    out = np.full(m, np.nan)
+    ent = 0.0
+    for i in range(K):
+        if w[i] > 0:
+            ent -= w[i] * math.log(w[i])
+    best = np.full(max(keep, 1), -np.inf)  # the best rates, ascending
+    nmax = 1
+    for c in range(m):
+        nmax = max(nmax, ptr[c + 1] - ptr[c])
+    g = np.empty((K, nmax))  # the candidate's readings, hypothesis-major, scaled by sqrt(prec)
+    s = np.empty(K)
+    for oc in range(order.shape[0]):
+        c = order[oc]
+        if keep > 0 and best[0] > -np.inf and ent / tt[c] ** exponent <= best[0]:
+            break
+        a, P = ptr[c], ptr[c + 1] - ptr[c]
+        for q in range(P):
+            sp = math.sqrt(prec[a + q])
+            p = pts[a + q]
+            for i in range(K):
+                g[i, q] = f[p, i] * sp
+        for i in range(K):
+            s[i] = w[i]
+        for i in range(K):
+            gi = g[i]
+            for j in range(i + 1, K):
+                gj = g[j]
+                dd = 0.0
+                for q in range(P):
+                    t = gi[q] - gj[q]
+                    dd += t * t
+                x = dd * 0.125
+                if x < 40.0:
+                    e = math.exp(-x)
+                    s[i] += w[j] * e
+                    s[j] += w[i] * e
+        v = 0.0
+        for i in range(K):
+            v -= w[i] * math.log(s[i])
+        v = max(0.0, v)
+        out[c] = v
+        if keep > 0:
+            r = v / tt[c] ** exponent
+            if r > best[0]:
+                best[0] = r
+                k = 0
+                while k + 1 < best.shape[0] and best[k] > best[k + 1]:
+                    best[k], best[k + 1] = best[k + 1], best[k]
+                    k += 1
+    return out
+
+
+@numba.njit(cache=False)
+def _log_mass(chat: float, sd: float, lo: float, hi: float) -> float:  # pragma: no cover
+    """log of the N(chat, sd^2) mass on [lo, hi]."""
+    if sd <= 0.0:
+        return 0.0 if lo <= chat <= hi else -700.0
+    r2 = math.sqrt(2.0)
+    m = 0.5 * (math.erfc((lo - chat) / (sd * r2)) - math.erfc((hi - chat) / (sd * r2)))
+    return math.log(max(m, 1e-300))
+
+
+@numba.njit(cache=False)
+def _log_prior_c(c: float, log_range: float) -> float:  # pragma: no cover - compiled
+    """log density of the log-uniform strength prior at c."""
+    return -math.log(c) - log_range
+
+
+@numba.njit(cache=False, inline="always")
+def _pair_ll(
+    Q: np.ndarray, v: np.ndarray, bb: float, i: int, j: int, c_lo: float, c_hi: float,
+    ridge: float,
+) -> float:  # pragma: no cover - compiled
+    """The pair's log-likelihood at its strengths fitted and clipped to the box."""
+    m11 = Q[i, i] + ridge
+    m22 = Q[j, j] + ridge
+    m12 = Q[i, j]
+    det = m11 * m22 - m12 * m12
+    if det < 1e-12 * m11 * m22:
+        det = 1e-12 * m11 * m22
+    c1 = min(max((m22 * v[i] - m12 * v[j]) / det, c_lo), c_hi)
+    c2 = min(max((m11 * v[j] - m12 * v[i]) / det, c_lo), c_hi)
+    r = bb - 2.0 * (c1 * v[i] + c2 * v[j]) + c1 * c1 * m11 + 2.0 * c1 * c2 * m12
+    r += c2 * c2 * m22
+    return -0.5 * max(r, 0.0)
+
+
+@numba.njit(cache=False)
+def pair_evidence(
+    Q: np.ndarray,
+    v: np.ndarray,
+    bb: float,
+    cxy: np.ndarray,
+    min_sep2: float,
+    c_lo: float,
+    c_hi: float,
+    ridge: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:  # pragma: no cover
+    """Every pair of cells at least ``sqrt(min_sep2)`` apart as two sources, under the
+    linear-Gaussian likelihood ``-1/2 |b - a(x1) c1 - a(x2) c2|^2`` (``Q = A^T A`` (n, n),
+    ``v = A^T b`` (n,), ``bb = b^T b``): the strengths fitted in the box [c_lo, c_hi] and
+    integrated out (Laplace with the box's Gaussian mass per source, the log-uniform prior
+    at the fit, capped at 0: a likelihood ratio integrated over a normalized prior never
+    exceeds its maximum).
+
+    Args:
+        cxy: (n, 2) cell positions, cm.
+
+    Returns:
+        (pairs (P, 2) int cell indices, log evidence (P,), log-likelihood at the fit (P,),
+        c1 (P,), c2 (P,)), for the pairs whose log-likelihood is within 80 of the best
+        pair's (the rest weigh less than e^-80 of it: their Laplace factors are <= 0, the
+        best's is not below -80 in practice), and the number of valid pairs.
+    """
+    n = Q.shape[0]
+    # pass 1: the log-likelihood at the fit alone (cheap); pairs more than `cut` below the
+    # best cannot matter (their Laplace factor is <= 0) and are left out
+    cut = 80.0
+    best = -np.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy < min_sep2:
+                continue
+            ll = _pair_ll(Q, v, bb, i, j, c_lo, c_hi, ridge)
+            if ll > best:
+                best = ll
+    cnt = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy >= min_sep2 and _pair_ll(
+                Q, v, bb, i, j, c_lo, c_hi, ridge
+            ) >= best - cut:
+                cnt += 1
+    pairs = np.empty((cnt, 2), dtype=np.int64)
+    lev = np.empty(cnt)
+    lls = np.empty(cnt)
+    c1s = np.empty(cnt)
+    c2s = np.empty(cnt)
+    lr = math.log(c_hi / c_lo)
+    k = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy < min_sep2:
+                continue
+            if _pair_ll(Q, v, bb, i, j, c_lo, c_hi, ridge) < best - cut:
+                continue
+            m11 = Q[i, i] + ridge
+            m22 = Q[j, j] + ridge
+            m12 = Q[i, j]
+            det = m11 * m22 - m12 * m12
+            if det < 1e-12 * m11 * m22:
+                det = 1e-12 * m11 * m22
+            a1 = (m22 * v[i] - m12 * v[j]) / det
+            a2 = (m11 * v[j] - m12 * v[i]) / det
+            c1 = min(max(a1, c_lo), c_hi)
+            c2 = min(max(a2, c_lo), c_hi)
+            r = bb - 2.0 * (c1 * v[i] + c2 * v[j]) + c1 * c1 * m11 + 2.0 * c1 * c2 * m12
+            r += c2 * c2 * m22
+            ll = -0.5 * max(r, 0.0)
+            lf = math.log(2.0 * math.pi) - 0.5 * math.log(det)
+            lf += _log_mass(a1, math.sqrt(m22 / det), c_lo, c_hi)
+            lf += _log_mass(a2, math.sqrt(m11 / det), c_lo, c_hi)
+            lf += _log_prior_c(c1, lr) + _log_prior_c(c2, lr)
+            pairs[k, 0] = i
+            pairs[k, 1] = j
+            lev[k] = ll + min(lf, 0.0)
+            lls[k] = ll
+            c1s[k] = c1
+            c2s[k] = c2
+            k += 1
+    nvalid = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = cxy[i, 0] - cxy[j, 0]
+            dy = cxy[i, 1] - cxy[j, 1]
+            if dx * dx + dy * dy >= min_sep2:
+                nvalid += 1
+    return pairs, lev, lls, c1s, c2s, nvalid
+
+
+@numba.njit(cache=False)
+def triple_evidence(
+    Q: np.ndarray,
+    v: np.ndarray,
+    bb: float,
+    cells: np.ndarray,
+    cxy: np.ndarray,
+    min_sep2: float,
+    c_lo: float,
+    c_hi: float,
+    ridge: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """As :func:`pair_evidence` for the triples of ``cells`` (indices into Q): (triples
+    (P, 3), log evidence (P,), log-likelihood (P,), strengths (P, 3))."""
+    nc = cells.shape[0]
+    cnt = nc * (nc - 1) * (nc - 2) // 6
+    tr = np.empty((cnt, 3), dtype=np.int64)
+    lev = np.empty(cnt)
+    lls = np.empty(cnt)
+    cs = np.empty((cnt, 3))
+    lr = math.log(c_hi / c_lo)
+    M = np.empty((3, 3))
+    vv = np.empty(3)
+    idx = np.empty(3, dtype=np.int64)
+    k = 0
+    for a in range(nc):
+        for b in range(a + 1, nc):
+            for c in range(b + 1, nc):
+                idx[0], idx[1], idx[2] = cells[a], cells[b], cells[c]
+                ok = True
+                for p in range(3):
+                    for q in range(p + 1, 3):
+                        dx = cxy[idx[p], 0] - cxy[idx[q], 0]
+                        dy = cxy[idx[p], 1] - cxy[idx[q], 1]
+                        if dx * dx + dy * dy < min_sep2:
+                            ok = False
+                if not ok:
+                    continue
+                for p in range(3):
+                    vv[p] = v[idx[p]]
+                    for q in range(3):
+                        M[p, q] = Q[idx[p], idx[q]]
+                    M[p, p] += ridge
+                det = np.linalg.det(M)
+                scale = M[0, 0] * M[1, 1] * M[2, 2]
+                if det < 1e-12 * scale:
+                    for p in range(3):
+                        M[p, p] *= 1.0 + 1e-6
+                    det = max(np.linalg.det(M), 1e-12 * scale)
+                Mi = np.linalg.inv(M)
+                ahat = Mi @ vv
+                cc = np.empty(3)
+                for p in range(3):
+                    cc[p] = min(max(ahat[p], c_lo), c_hi)
+                r = float(bb - 2.0 * (cc @ vv) + cc @ (M @ cc))
+                ll = -0.5 * max(r, 0.0)
+                lf = 1.5 * math.log(2.0 * math.pi) - 0.5 * math.log(det)
+                for p in range(3):
+                    lf += _log_mass(ahat[p], math.sqrt(max(Mi[p, p], 0.0)), c_lo, c_hi)
+                    lf += _log_prior_c(cc[p], lr)
+                tr[k, 0], tr[k, 1], tr[k, 2] = idx[0], idx[1], idx[2]
+                lev[k] = ll + min(lf, 0.0)
+                lls[k] = ll
+                cs[k, 0], cs[k, 1], cs[k, 2] = cc[0], cc[1], cc[2]
+                k += 1
+    return tr[:k], lev[:k], lls[:k], cs[:k]
