@@ -49,7 +49,9 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +80,10 @@ class HJSettings:
         tol: stop when no value changes by more than this in a pass, cm.
         max_passes: bound on the number of passes.
         big: value of unreached and non-free nodes, cm.
+        exact_radius: nodes up to this distance from the target whose shortest path to it
+            is a short turn and then straight are fixed at that exact length, cm (see
+            ``_exact_nodes``); ``None`` = 3 r_t; <= r_t: none.
+        exact_angle: the longest such turn, radians.
     """
 
     rho: float = 15.0
@@ -87,6 +93,8 @@ class HJSettings:
     tol: float = 1e-2
     max_passes: int = 1000
     big: float = 1e6
+    exact_radius: float | None = None
+    exact_angle: float = 0.35
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -532,31 +540,115 @@ def _trilinear_many(phi, h, dth, poses, big):
 
 def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
                   r_t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(ntheta, ny, nx) bool of fixed nodes and their values (the distance to the target).
+    """The fixed nodes as indices (m, 3) = (k, i, j) and their values (m,), the distance to
+    the target, cm.
 
     Fixed: the free nodes within ``r_t`` of the target whose heading points into the
     target's half plane (and the target node for every heading), at ``phi = distance``.
     Requiring the exact CS value instead (the target outside a turning circle) leaves too
     few (node, heading) pairs for the scheme to converge (see docs/numerics.md, "Measurements behind the choices")."""
     ny, nx = free.shape
-    fixed = np.zeros((ntheta, ny, nx), dtype=bool)
-    g = np.zeros((ntheta, ny, nx))
     # only the disk's bounding box
     j0 = max(math.floor((target[0] - r_t) / h), 0)
     j1 = min(math.ceil((target[0] + r_t) / h), nx - 1)
     i0 = max(math.floor((target[1] - r_t) / h), 0)
     i1 = min(math.ceil((target[1] + r_t) / h), ny - 1)
     if j1 < j0 or i1 < i0:
-        return fixed, g
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0)
     X, Y = np.meshgrid(np.arange(j0, j1 + 1) * h, np.arange(i0, i1 + 1) * h)
     dx, dy = target[0] - X, target[1] - Y
     d = np.hypot(dx, dy)
     disk = (d <= r_t) & free[i0:i1 + 1, j0:j1 + 1]
     th = np.arange(ntheta) * (2 * np.pi / ntheta)
     facing = (np.cos(th)[:, None, None] * dx[None] + np.sin(th)[:, None, None] * dy[None]) >= 0.0
-    fixed[:, i0:i1 + 1, j0:j1 + 1] = disk[None] & (facing | (d[None] < 1e-9))
-    g[:, i0:i1 + 1, j0:j1 + 1] = d[None]
-    return fixed, g
+    k, i, j = np.nonzero(disk[None] & (facing | (d[None] < 1e-9)))
+    return np.stack([k, i + i0, j + j0], axis=1).astype(np.int64), d[i, j]
+
+
+def _exact_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
+                 r_t: float, r_x: float, rho: float, alpha_max: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes fixed at their exact value near the target, as indices (m, 3) = (k, i, j),
+    and those values (m,): the free nodes with ``r_t < distance <= r_x`` whose shortest path to the
+    point is a short turn towards it (turned angle <= ``alpha_max``, target outside that
+    turning circle) and then straight (CS; its length, cm). This removes most of the cone's
+    interpolation error near the target (as exact initialization around a point source does
+    for the eikonal equation; docs/numerics.md). None are fixed unless the whole disk of
+    radius ``r_x + h`` around the target is free (the CS paths stay in free space)."""
+    ny, nx = free.shape
+    none = np.zeros((0, 3), dtype=np.int64), np.zeros(0)
+    if r_x <= r_t:
+        return none
+    R = r_x + h
+    j0, j1 = math.floor((target[0] - R) / h), math.ceil((target[0] + R) / h)
+    i0, i1 = math.floor((target[1] - R) / h), math.ceil((target[1] + R) / h)
+    if j0 < 0 or i0 < 0 or j1 > nx - 1 or i1 > ny - 1:
+        return none
+    X, Y = np.meshgrid(np.arange(j0, j1 + 1) * h, np.arange(i0, i1 + 1) * h)
+    dx, dy = target[0] - X, target[1] - Y
+    d = np.hypot(dx, dy)
+    if not free[i0:i1 + 1, j0:j1 + 1][d <= R].all():
+        return none
+    th = (np.arange(ntheta) * (2 * np.pi / ntheta))[:, None, None]
+    lx = np.cos(th) * dx[None] + np.sin(th) * dy[None]         # ahead, cm
+    ly = np.abs(-np.sin(th) * dx[None] + np.cos(th) * dy[None])  # to the side turned to
+    dc = np.hypot(lx, ly - rho)
+    ok = (dc >= rho) & (lx > 0) & ((d > r_t) & (d <= r_x))[None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        straight = np.sqrt(np.maximum(dc * dc - rho * rho, 0.0))
+        psi = np.arctan2(ly - rho, lx) - np.arccos(np.minimum(rho / dc, 1.0))
+    alpha = np.mod(psi + np.pi / 2, 2 * np.pi)
+    ok &= alpha <= alpha_max
+    k, i, j = np.nonzero(ok)
+    return (np.stack([k, i + i0, j + j0], axis=1).astype(np.int64),
+            (rho * alpha + straight)[k, i, j])
+
+
+_VIABLE: OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray, int]] = OrderedDict()
+_VIABLE_LOCK = threading.Lock()
+
+
+def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: np.ndarray,
+                  strict: bool, pad: int, ntheta: int, big: float
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
+    """The padded start values (ntheta, ny + 2 pad, nx + 2 pad) float64 (+inf at non-free
+    and doomed nodes, ``big`` elsewhere), the node classes (uint8: 0 not updated, 1 fast, 2
+    near obstacles) and the number of doomed nodes, for the fixed nodes ``fix_flat`` (flat
+    padded indices; the caller sets their values and class 0).
+
+    Viability does not depend on the target as long as its fixed nodes survive without being
+    fixed (then the greatest viable set with them fixed is the same one), so it is computed
+    once per mask and stencil and copied afterwards (two masks kept)."""
+    ny, nx = free.shape
+    nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    key = (free.shape, free.tobytes(), off.tobytes(), strict, big)
+    with _VIABLE_LOCK:
+        hit = _VIABLE.get(key)
+        if hit is not None:
+            _VIABLE.move_to_end(key)
+    if hit is None:
+        phi0 = np.full((ntheta, nyp, nxp), np.inf)
+        phi0[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
+        removed = _viability(phi0, np.zeros(phi0.shape, dtype=np.bool_), off, tk, strict)
+        act0 = np.isfinite(phi0).view(np.uint8).copy()
+        _classify(phi0, act0, off)
+        hit = (phi0, act0, int(removed))
+        with _VIABLE_LOCK:
+            _VIABLE[key] = hit
+            while len(_VIABLE) > 2:
+                _VIABLE.popitem(last=False)
+    phi0, act0, removed = hit
+    if np.all(np.isfinite(phi0.reshape(-1)[fix_flat])):
+        return phi0.copy(), act0.copy(), removed
+    # a fixed node is doomed without being fixed (a target close to a wall): from scratch
+    fixed_p = np.zeros(phi0.shape, dtype=np.bool_)
+    fixed_p.reshape(-1)[fix_flat] = True
+    phi_p = np.full(phi0.shape, np.inf)
+    phi_p[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
+    removed = _viability(phi_p, fixed_p, off, tk, strict)
+    active = (np.isfinite(phi_p) & ~fixed_p).view(np.uint8).copy()
+    _classify(phi_p, active, off)
+    return phi_p, active, int(removed)
 
 
 def solve_value_function(
@@ -577,8 +669,10 @@ def solve_value_function(
     if r_t < 2.0 * h - 1e-12:
         raise ValueError("target_radius must be >= 2 h")
     tau, tk, tdi, tdj, tw = _stencils(ntheta, h, st.rho, st.scheme)
-    fixed, g = _target_nodes(free, h, ntheta, target, r_t)
-    if not fixed.any():
+    fix_a, g_a = _target_nodes(free, h, ntheta, target, r_t)
+    r_x = st.exact_radius if st.exact_radius is not None else 3.0 * r_t
+    fix_b, g_b = _exact_nodes(free, h, ntheta, target, r_t, r_x, st.rho, st.exact_angle)
+    if not len(fix_a):
         raise ValueError(f"target ({target[0]:g}, {target[1]:g}) has no free node within "
                          f"{r_t:g} cm")
     # pad by the stencil's reach with non-free (+inf) nodes: no bounds checks in the kernel
@@ -594,16 +688,15 @@ def solve_value_function(
     # viability: nodes from which no control's foot lies nearest to a viable node are doomed
     # (heading into a wall or obstacle too closely): they are +inf like obstacles; every other
     # free node starts at the finite ``big`` and decreases to its value (or stays ``big``).
-    fixed_p = np.zeros((ntheta, nyp, nxp), dtype=np.bool_)
-    fixed_p[inner] = fixed
-    phi_p = np.full((ntheta, nyp, nxp), np.inf)
-    phi_p[inner] = np.where(free[None], float(st.big), np.inf)
+    fix = np.concatenate([fix_a, fix_b])
+    fix_flat = (fix[:, 0] * nyp + fix[:, 1] + pad) * nxp + fix[:, 2] + pad
+    g_fix = np.concatenate([g_a, g_b])
     t0 = time.perf_counter()
     strict = st.scheme == "semi-lagrangian"
-    removed = _viability(phi_p, fixed_p, off, tk, strict)
-    phi_p[fixed_p] = g[fixed]
-    active = np.where(np.isfinite(phi_p) & ~fixed_p, 1, 0).astype(np.uint8)
-    _classify(phi_p, active, off)
+    phi_p, active, removed = _viable_start(free, fix_flat, off, tk, strict, pad, ntheta,
+                                           float(st.big))
+    phi_p.reshape(-1)[fix_flat] = g_fix
+    active.reshape(-1)[fix_flat] = 0
     t1 = time.perf_counter()
     # the straight move's (at most) two distinct terms, merged, for the fast update
     sw = np.zeros((ntheta, 2))
@@ -619,7 +712,7 @@ def solve_value_function(
     t2 = time.perf_counter()
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1}
-    phi = np.ascontiguousarray(phi_p[inner])
+    phi = np.ascontiguousarray(phi_p[inner], dtype=np.float64)
     phi[~(phi < 0.5 * st.big)] = st.big
     phi.setflags(write=False)
     fr = free.copy()
@@ -640,3 +733,4 @@ def warm_up() -> float:
                                                                      scheme=scheme))
         vf.value_at(np.array([[6.0, 6.0, 0.3]]))
     return time.perf_counter() - t0
+
