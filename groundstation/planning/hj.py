@@ -84,6 +84,9 @@ class HJSettings:
             is a short turn and then straight are fixed at that exact length, cm (see
             ``_exact_nodes``); ``None`` = 3 r_t; <= r_t: none.
         exact_angle: the longest such turn, radians.
+        reverse: the Reeds-Shepp car: it may also drive backwards (see the module docstring).
+        switch_cost: with ``reverse``, the cost of each change of direction (a stop and a
+            gear change), cm of travel.
     """
 
     rho: float = 15.0
@@ -95,6 +98,8 @@ class HJSettings:
     big: float = 1e6
     exact_radius: float | None = None
     exact_angle: float = 0.35
+    reverse: bool = False
+    switch_cost: float = 10.0
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -108,6 +113,10 @@ class HJSettings:
             raise ValueError(f"scheme must be one of {SCHEMES}, not {self.scheme!r}")
         if self.target_radius is not None and not self.target_radius > 0:
             raise ValueError("target_radius must be > 0")
+        if self.reverse and round(n) % 2:
+            raise ValueError("reverse needs an even number of headings (360 / dtheta)")
+        if not (self.switch_cost >= 0 and math.isfinite(self.switch_cost)):
+            raise ValueError("switch_cost must be finite and >= 0")
 
     @property
     def ntheta(self) -> int:
@@ -130,6 +139,9 @@ class ValueFunction:
         converged: whether the last pass changed no value by more than ``tol``.
         solve_s: wall time of the kernels, s (viability + sweeps; not JIT compilation).
         stats: timings and counts of the solve's stages.
+        gears: with ``settings.reverse``: (2, ntheta, ny, nx) float64, the value in forward
+            gear (index 0) and in reverse gear (1), cm; ``phi`` is their minimum (a standing
+            car picks its gear freely). None for the forward-only car.
     """
 
     phi: np.ndarray
@@ -143,6 +155,7 @@ class ValueFunction:
     converged: bool
     solve_s: float = field(default=0.0, compare=False)
     stats: dict[str, float] = field(default_factory=dict, compare=False)
+    gears: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def ntheta(self) -> int:
@@ -300,14 +313,16 @@ def _candidate_slow(f, idx, t, o0, o1, o2, o3, w0, w1, w2, w3, strict):
 
 
 @njit(cache=True)
-def _viability(f, fixed, off, tk, strict):
-    """In place on ``f`` (ntheta, nyp, nxp), finite = viable, +inf = not.
+def _viability(f, fixed, off, tk, strict, deps, xoff):
+    """In place on ``f`` (nplanes, nyp, nxp), finite = viable, +inf = not.
 
     A node stays viable while some control's foot has a viable nearest node (term 0;
-    ``strict``) or while any stencil term is viable (not ``strict``); ``fixed`` (target)
-    nodes stay viable. Worklist algorithm: each node counts its viable term slots; a node
-    whose count drops to 0 dies and decrements the nodes that use it. O(nodes * terms).
-    Returns the number of nodes removed."""
+    ``strict``) or while any stencil term is viable (not ``strict``), or (``xoff[k] != 0``,
+    reversing) while its twin in the other gear at flat offset ``xoff[k]`` is viable;
+    ``fixed`` (target) nodes stay viable. ``deps[k]`` lists the planes whose stencils may
+    use plane k. Worklist algorithm: each node counts its viable term slots; a node whose
+    count drops to 0 dies and decrements the nodes that use it. O(nodes * terms). Returns
+    the number of nodes removed."""
     ntheta, nyp, nxp = f.shape
     v = f.reshape(ntheta * nyp * nxp)
     fx = fixed.reshape(ntheta * nyp * nxp)
@@ -318,6 +333,7 @@ def _viability(f, fixed, off, tk, strict):
     stack = np.empty(n, dtype=np.int64)
     top = 0
     for k in range(ntheta):
+        xo = xoff[k]
         for idx in range(k * plane, (k + 1) * plane):
             if v[idx] == np.inf or fx[idx]:
                 continue
@@ -326,6 +342,8 @@ def _viability(f, fixed, off, tk, strict):
                 for m in range(mterms):
                     if v[idx + off[k, a, m]] < np.inf:
                         c += 1
+            if xo != 0 and v[idx + xo] < np.inf:
+                c += 1
             count[idx] = c
             if c == 0:
                 stack[top] = idx
@@ -337,8 +355,8 @@ def _viability(f, fixed, off, tk, strict):
         top -= 1
         x = stack[top]
         kx = x // plane
-        for dk in range(-1, 2):
-            k = (kx + dk) % ntheta
+        for dq in range(deps.shape[1]):
+            k = deps[kx, dq]
             for a in range(3):
                 for m in range(mterms):
                     if tk[k, a, m] != kx:
@@ -354,6 +372,16 @@ def _viability(f, fixed, off, tk, strict):
                         stack[top] = dep
                         top += 1
                         removed += 1
+        xo = xoff[kx]
+        if xo != 0:
+            dep = x + xo       # the twin uses x (the switch is symmetric)
+            if v[dep] < np.inf and not fx[dep]:
+                count[dep] -= 1
+                if count[dep] == 0:
+                    v[dep] = np.inf
+                    stack[top] = dep
+                    top += 1
+                    removed += 1
     return removed
 
 
@@ -376,7 +404,8 @@ def _classify(f, active, off):
 
 
 @njit(cache=True)
-def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes):
+def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+                  xoff, xcost):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -385,14 +414,16 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     NT) are flat index offsets (plane and node) of the stencil terms relative to the node
     updated, ``tw`` their weights (all > 0, summing to 1). The straight move has at most two
     distinct terms: ``sw`` (ntheta, 2) their merged weights, the first at ``off[k, 1, 0]``,
-    the second at ``soff`` (ntheta,), used by the fast update. Returns (passes, max change in
-    the last pass)."""
+    the second at ``soff`` (ntheta,), used by the fast update. Reversing (``xcost`` finite):
+    one more candidate, ``xcost + phi`` of the node's twin in the other gear at flat offset
+    ``xoff[k]`` (the change of direction). Returns (passes, max change in the last pass)."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
     plane = nyp * nxp
     change = 0.0
     p = 0
+    rev = xcost < np.inf
     for p in range(max_passes):
         change = 0.0
         for kk in range(ntheta):
@@ -427,6 +458,7 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
             w21 = tw[k, 2, 1]
             w22 = tw[k, 2, 2]
             w23 = tw[k, 2, 3]
+            xo = xoff[k]
             # The straight foot lies on the next grid line across the dominant direction of
             # motion; the turning feet lie in other planes. Lines across that direction are
             # therefore independent: sweep them in the direction of motion (outer loop) and
@@ -480,6 +512,8 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                             v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
                                                  strict)
                         best = min(v0, v1, v2)
+                        if rev:
+                            best = min(best, xcost + f[idx + xo])
                         if best < old:
                             f[idx] = best
                             d = old - best
@@ -609,8 +643,8 @@ _VIABLE_LOCK = threading.Lock()
 
 
 def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: np.ndarray,
-                  strict: bool, pad: int, ntheta: int, big: float
-                  ) -> tuple[np.ndarray, np.ndarray, int]:
+                  strict: bool, pad: int, ntheta: int, big: float, deps: np.ndarray,
+                  xoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """The padded start values (ntheta, ny + 2 pad, nx + 2 pad) float64 (+inf at non-free
     and doomed nodes, ``big`` elsewhere), the node classes (uint8: 0 not updated, 1 fast, 2
     near obstacles) and the number of doomed nodes, for the fixed nodes ``fix_flat`` (flat
@@ -621,7 +655,7 @@ def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: n
     once per mask and stencil and copied afterwards (two masks kept)."""
     ny, nx = free.shape
     nyp, nxp = ny + 2 * pad, nx + 2 * pad
-    key = (free.shape, free.tobytes(), off.tobytes(), strict, big)
+    key = (free.shape, free.tobytes(), off.tobytes(), xoff.tobytes(), strict, big)
     with _VIABLE_LOCK:
         hit = _VIABLE.get(key)
         if hit is not None:
@@ -629,7 +663,8 @@ def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: n
     if hit is None:
         phi0 = np.full((ntheta, nyp, nxp), np.inf)
         phi0[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
-        removed = _viability(phi0, np.zeros(phi0.shape, dtype=np.bool_), off, tk, strict)
+        removed = _viability(phi0, np.zeros(phi0.shape, dtype=np.bool_), off, tk, strict, deps,
+                             xoff)
         act0 = np.isfinite(phi0).view(np.uint8).copy()
         _classify(phi0, act0, off)
         hit = (phi0, act0, int(removed))
@@ -645,10 +680,30 @@ def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: n
     fixed_p.reshape(-1)[fix_flat] = True
     phi_p = np.full(phi0.shape, np.inf)
     phi_p[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
-    removed = _viability(phi_p, fixed_p, off, tk, strict)
+    removed = _viability(phi_p, fixed_p, off, tk, strict, deps, xoff)
     active = (np.isfinite(phi_p) & ~fixed_p).view(np.uint8).copy()
     _classify(phi_p, active, off)
     return phi_p, active, int(removed)
+
+
+def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool):
+    """:func:`_stencils` for the planes of the solve: forward only (``ntheta`` planes), or
+    forward then reverse gear (``2 ntheta``). A reverse-gear plane of body heading theta
+    moves like a forward plane of heading theta + pi (its stencil, with the term planes
+    rotated back by pi into the reverse gear). Also the direction of motion (cos, sin) per
+    plane, the planes each plane's stencil may use (the worklist's dependents) and the flat
+    twin offsets (0 without reverse) are derived by the caller."""
+    tau, tk, tdi, tdj, tw = _stencils(ntheta, h, rho, scheme)
+    th = np.arange(ntheta) * (2 * np.pi / ntheta)
+    mc, ms = np.cos(th), np.sin(th)
+    if not reverse:
+        return tau, tk, tdi, tdj, tw, mc, ms
+    half = ntheta // 2
+    src = (np.arange(ntheta) + half) % ntheta
+    tk_b = ntheta + (tk[src] - half) % ntheta
+    return (np.concatenate([tau, tau[src]]), np.concatenate([tk, tk_b]),
+            np.concatenate([tdi, tdi[src]]), np.concatenate([tdj, tdj[src]]),
+            np.concatenate([tw, tw[src]]), np.concatenate([mc, -mc]), np.concatenate([ms, -ms]))
 
 
 def solve_value_function(
@@ -657,7 +712,8 @@ def solve_value_function(
     target: tuple[float, float],
     settings: HJSettings | None = None,
 ) -> ValueFunction:
-    """Solve (13)-(14) for the target point on the free mask (ny, nx) of spacing ``h`` cm.
+    """Solve (13)-(14) for the target point on the free mask (ny, nx) of spacing ``h`` cm
+    (with ``settings.reverse``: the Reeds-Shepp car, see the module docstring).
 
     Raises ValueError if the target's disk holds no free node.
     """
@@ -668,59 +724,82 @@ def solve_value_function(
     r_t = st.target_radius if st.target_radius is not None else 2.0 * h
     if r_t < 2.0 * h - 1e-12:
         raise ValueError("target_radius must be >= 2 h")
-    tau, tk, tdi, tdj, tw = _stencils(ntheta, h, st.rho, st.scheme)
+    rev = bool(st.reverse)
+    tau, tk, tdi, tdj, tw, cs, sn = _gear_stencils(ntheta, h, st.rho, st.scheme, rev)
+    nplanes = tau.shape[0]
     fix_a, g_a = _target_nodes(free, h, ntheta, target, r_t)
     r_x = st.exact_radius if st.exact_radius is not None else 3.0 * r_t
     fix_b, g_b = _exact_nodes(free, h, ntheta, target, r_t, r_x, st.rho, st.exact_angle)
     if not len(fix_a):
         raise ValueError(f"target ({target[0]:g}, {target[1]:g}) has no free node within "
                          f"{r_t:g} cm")
+    fix = np.concatenate([fix_a, fix_b])
+    g_fix = np.concatenate([g_a, g_b])
+    if rev:   # the reverse gear's fixed nodes: those of the forward plane of heading + pi
+        fb = fix.copy()
+        fb[:, 0] = ntheta + (fix[:, 0] - ntheta // 2) % ntheta
+        fix = np.concatenate([fix, fb])
+        g_fix = np.concatenate([g_fix, g_fix])
     # pad by the stencil's reach with non-free (+inf) nodes: no bounds checks in the kernel
     pad = int(max(np.abs(tdi).max(), np.abs(tdj).max())) + 1
     nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    plane = nyp * nxp
     inner = (slice(None), slice(pad, pad + ny), slice(pad, pad + nx))
-    ks = np.arange(ntheta)[:, None, None]
-    off = ((tk - ks) * (nyp * nxp) + tdi * nxp + tdj).astype(np.int64)
-    th = np.arange(ntheta) * (2 * np.pi / ntheta)
-    cs, sn = np.cos(th), np.sin(th)
+    ks = np.arange(nplanes)[:, None, None]
+    off = ((tk - ks) * plane + tdi * nxp + tdj).astype(np.int64)
     cs[np.abs(cs) < 1e-12] = 0.0
     sn[np.abs(sn) < 1e-12] = 0.0
+    kk = np.arange(nplanes)
+    gear0 = (kk // ntheta) * ntheta
+    kl = kk % ntheta
+    deps = np.stack([gear0 + (kl - 1) % ntheta, kk, gear0 + (kl + 1) % ntheta], axis=1)
+    xoff = np.zeros(nplanes, dtype=np.int64)
+    if rev:
+        xoff[:ntheta] = ntheta * plane
+        xoff[ntheta:] = -ntheta * plane
     # viability: nodes from which no control's foot lies nearest to a viable node are doomed
     # (heading into a wall or obstacle too closely): they are +inf like obstacles; every other
     # free node starts at the finite ``big`` and decreases to its value (or stays ``big``).
-    fix = np.concatenate([fix_a, fix_b])
     fix_flat = (fix[:, 0] * nyp + fix[:, 1] + pad) * nxp + fix[:, 2] + pad
-    g_fix = np.concatenate([g_a, g_b])
     t0 = time.perf_counter()
     strict = st.scheme == "semi-lagrangian"
-    phi_p, active, removed = _viable_start(free, fix_flat, off, tk, strict, pad, ntheta,
-                                           float(st.big))
+    phi_p, active, removed = _viable_start(free, fix_flat, off, tk, strict, pad, nplanes,
+                                           float(st.big), deps, xoff)
     phi_p.reshape(-1)[fix_flat] = g_fix
     active.reshape(-1)[fix_flat] = 0
     t1 = time.perf_counter()
     # the straight move's (at most) two distinct terms, merged, for the fast update
-    sw = np.zeros((ntheta, 2))
-    soff = np.zeros(ntheta, dtype=np.int64)
-    for k in range(ntheta):
+    sw = np.zeros((nplanes, 2))
+    soff = np.zeros(nplanes, dtype=np.int64)
+    for k in range(nplanes):
         o0 = off[k, 1, 0]
         sw[k, 0] = tw[k, 1][off[k, 1] == o0].sum()
         others = off[k, 1][off[k, 1] != o0]
         soff[k] = others[0] if others.size else o0
         sw[k, 1] = 1.0 - sw[k, 0]
+    xcost = float(st.switch_cost) if rev else math.inf
     passes, change = _gauss_seidel(phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
-                                   float(st.tol), int(st.max_passes))
+                                   float(st.tol), int(st.max_passes), xoff, xcost)
     t2 = time.perf_counter()
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1}
-    phi = np.ascontiguousarray(phi_p[inner], dtype=np.float64)
-    phi[~(phi < 0.5 * st.big)] = st.big
+    both = np.asarray(phi_p[inner], dtype=np.float64)
+    both[~(both < 0.5 * st.big)] = st.big
+    gears = None
+    if rev:
+        gears = np.ascontiguousarray(both.reshape(2, ntheta, ny, nx))
+        phi = np.minimum(gears[0], gears[1])
+        gears.setflags(write=False)
+    else:
+        phi = np.ascontiguousarray(both)
     phi.setflags(write=False)
     fr = free.copy()
     fr.setflags(write=False)
     return ValueFunction(phi=phi, h=float(h), dtheta=2 * np.pi / ntheta,
                          target=(float(target[0]), float(target[1])), target_radius=float(r_t),
                          free=fr, settings=st, passes=int(passes),
-                         converged=bool(change <= st.tol), solve_s=dt, stats=stats)
+                         converged=bool(change <= st.tol), solve_s=dt, stats=stats,
+                         gears=gears)
 
 
 def warm_up() -> float:

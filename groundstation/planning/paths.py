@@ -41,7 +41,7 @@ from numba import njit
 
 from groundstation.planning.hj import ValueFunction, _cell, _trilinear
 
-__all__ = ["Path", "PathSettings", "cs_to_point", "extract_path", "value_cubic"]
+__all__ = ["Path", "PathSettings", "cs_to_point", "extract_path", "extract_path_rs", "value_cubic"]
 
 
 @dataclass(frozen=True)
@@ -93,6 +93,8 @@ class Path:
             arena was given, else the distance to the nearest non-free node), ``inf`` if the
             path has no poses.
         reached: whether the path ends within ``tol`` of the target.
+        directions: (N,) int, +1 forward / -1 reverse: the direction of the move arriving at
+            each pose (the first repeats the first move's); None = all forward.
     """
 
     poses: np.ndarray
@@ -100,6 +102,14 @@ class Path:
     value: float
     min_clearance: float
     reached: bool
+    directions: np.ndarray | None = None
+
+    @property
+    def switches(self) -> int:
+        """Changes of direction along the path."""
+        if self.directions is None or len(self.directions) < 2:
+            return 0
+        return int(np.count_nonzero(np.diff(self.directions)))
 
 
 @njit(cache=True)
@@ -643,3 +653,172 @@ def _search_kernel(phi_e, h, dth, big, cr, r, margin, sx, sy, sth, tx, ty, rho, 
             heapq.heappush(heap, (g + weight * hv, n))
             n += 1
     return n, -1, 0, 0.0, xs, ys, ths, parent
+
+
+# -- the Reeds-Shepp car ---------------------------------------------------------------------
+#
+# With ``vf.gears`` (a value function solved with ``HJSettings(reverse=True)``) the state is
+# the pose and the gear the car drives in. Every step compares the three moves of ds in the
+# present gear (cost ds) and in the other one (cost ds + the switch cost) by the step's cost
+# plus that gear's interpolated value at the move's end, the same rule as (16) with the
+# minimum taken over the sign of the speed too; ties keep the gear and go straight. Moves
+# whose end has an unreached nearest node (the solver's state constraint) are not taken.
+# Within 2 rho of the target the exact CS to the point in the present gear (forward, or
+# backwards: the forward CS of the flipped heading) ends the path when it is free and not
+# longer than the remaining value (+5 %).
+
+
+@njit(cache=True)
+def _gear_value(gears, g, h, dth, x, y, th, big):
+    """Value in gear ``g`` (0 forward, 1 reverse) at a pose: tricubic, trilinear near
+    unreached nodes, ``big`` if the node nearest to the pose is unreached."""
+    phi = gears[g]
+    if _trilinear_renorm(phi, h, dth, x, y, th, big, True) >= 0.5 * big:
+        return big
+    v = _tricubic(phi, h, dth, x, y, th, big)
+    if v >= 0.5 * big:
+        return _trilinear_renorm(phi, h, dth, x, y, th, big, False)
+    return v
+
+
+@njit(cache=True)
+def _rs_follow(gears, h, dth, big, free, sx, sy, sth, tx, ty, rho, ds, tol, finish, cost,
+               max_steps):
+    """The Reeds-Shepp follower (see the section comment). Returns (poses (n, 3), gears
+    (n,) of the move arriving at each pose (+1 forward, -1 reverse; the first repeats the
+    first move's), reached, cs_side, cs_alpha, cs_gear): when cs_side != 0 the CS
+    completion from the last pose (in gear cs_gear) is still to be appended."""
+    two_pi = 2.0 * math.pi
+    xs = np.empty(max_steps + 1)
+    ys = np.empty(max_steps + 1)
+    ts = np.empty(max_steps + 1)
+    gs = np.empty(max_steps + 1, dtype=np.int64)
+    x = sx
+    y = sy
+    th = sth % two_pi
+    v_f = _gear_value(gears, 0, h, dth, x, y, th, big)
+    v_b = _gear_value(gears, 1, h, dth, x, y, th, big)
+    g = 0 if v_f <= v_b else 1
+    xs[0] = x
+    ys[0] = y
+    ts[0] = th
+    gs[0] = 1 - 2 * g
+    n = 1
+    for _ in range(max_steps):
+        d = math.hypot(tx - x, ty - y)
+        if d <= tol:
+            return xs[:n], ys[:n], ts[:n], gs[:n], True, 0, 0.0, 0
+        if d <= finish:
+            rem = _gear_value(gears, g, h, dth, x, y, th, big)
+            hd = th if g == 0 else th + math.pi
+            cl, side, alpha = _cs_numba(x, y, hd, tx, ty, rho)
+            if cl < math.inf and cl <= rem + max(1.0, 0.05 * rem):
+                ok = True
+                m = max(int(math.ceil(cl / (0.25 * h))), 1)  # noqa: RUF046 (numba)
+                for q in range(1, m + 1):
+                    s = cl * q / m
+                    if s <= rho * alpha:
+                        px, py, _ = _arc_point(x, y, hd, side, s, rho)
+                    else:
+                        ax, ay, at = _arc_point(x, y, hd, side, rho * alpha, rho)
+                        px = ax + (s - rho * alpha) * math.cos(at)
+                        py = ay + (s - rho * alpha) * math.sin(at)
+                    fx = px / h
+                    fy = py / h
+                    j0 = int(fx)
+                    i0 = int(fy)
+                    if (fx < 0.0 or fy < 0.0 or j0 + 1 >= free.shape[1]
+                            or i0 + 1 >= free.shape[0]):
+                        ok = False
+                        break
+                    if not (free[i0, j0] and free[i0 + 1, j0] and free[i0, j0 + 1]
+                            and free[i0 + 1, j0 + 1]):
+                        ok = False
+                        break
+                if ok:
+                    return xs[:n], ys[:n], ts[:n], gs[:n], True, side, alpha, 1 - 2 * g
+        best = big
+        bx = 0.0
+        by = 0.0
+        bt = 0.0
+        bg = -1
+        for gg in (g, 1 - g):
+            sgn = 1.0 if gg == 0 else -1.0
+            for u in (0, 1, -1):
+                nx_, ny_, nt_ = _arc_point(x, y, th, u, sgn * ds, rho)
+                nt_ %= two_pi
+                val = _gear_value(gears, gg, h, dth, nx_, ny_, nt_, big)
+                if val >= 0.5 * big:
+                    continue
+                c = ds + val + (cost if gg != g else 0.0)
+                if c < best - 1e-9:
+                    best = c
+                    bx = nx_
+                    by = ny_
+                    bt = nt_
+                    bg = gg
+        if bg < 0:
+            break
+        x = bx
+        y = by
+        th = bt
+        g = bg
+        xs[n] = x
+        ys[n] = y
+        ts[n] = th
+        gs[n] = 1 - 2 * g
+        n += 1
+    return xs[:n], ys[:n], ts[:n], gs[:n], False, 0, 0.0, 0
+
+
+def extract_path_rs(
+    vf: ValueFunction,
+    start: tuple[float, float, float],
+    settings: PathSettings | None = None,
+    clearance: object | None = None,
+) -> Path:
+    """The optimal path of the Reeds-Shepp car (``vf.gears`` required) from ``start`` to
+    ``vf.target``: :class:`Path` with ``directions`` (+1 forward, -1 reverse per pose, the
+    gear of the move arriving there). ``reached`` requires the clearance ``settings.margin``
+    along the chords every h/4 when ``clearance`` is given (as :func:`extract_path`)."""
+    if vf.gears is None:
+        raise ValueError("extract_path_rs needs a value function solved with reverse=True")
+    st = settings or PathSettings()
+    rho = vf.settings.rho
+    ds = st.step if st.step is not None else vf.h
+    finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
+    x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
+    v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
+    max_steps = int((st.max_length_factor * min(v0, 1e4) + 50.0) / ds) + 1
+    xs, ys, ts, gs, reached, side, alpha, cs_gear = _rs_follow(
+        vf.gears, vf.h, vf.dtheta, vf.big, np.ascontiguousarray(vf.free), x, y, th,
+        vf.target[0], vf.target[1], rho, ds, st.tol, finish, float(vf.settings.switch_cost),
+        max_steps if v0 < 0.5 * vf.big else 0)
+    poses = np.stack([xs, ys, ts], axis=1)
+    dirs = np.asarray(gs, dtype=np.int64)
+    if len(dirs) > 1:
+        dirs[0] = dirs[1]
+    if side != 0:
+        p = poses[-1]
+        flip = math.pi if cs_gear < 0 else 0.0
+        seg = _sample_cs((float(p[0]), float(p[1]), float(p[2]) + flip), vf.target, rho,
+                         int(side), float(alpha), ds)
+        seg[:, 2] = (seg[:, 2] - flip) % (2 * math.pi)
+        poses = np.vstack([poses, seg])
+        dirs = np.concatenate([dirs, np.full(len(seg), int(cs_gear))])
+        if len(dirs) == len(seg) + 1:
+            dirs[0] = int(cs_gear)
+    if reached and clearance is not None and callable(clearance):
+        margin = st.margin
+        c0 = float(np.asarray(clearance(np.array([[x, y]])), dtype=float)[0])
+        margin = max(0.0, min(margin, c0 - 0.5 * vf.h))
+        reached = bool(np.asarray(clearance(_dense(poses, 0.25 * vf.h)), dtype=float).min()
+                       > margin)
+    length = float(_arc_lengths(poses, rho).sum()) if len(poses) > 1 else 0.0
+    if clearance is not None and callable(clearance):
+        cl = np.asarray(clearance(poses[:, :2]), dtype=float)
+        min_cl = float(cl.min()) if cl.size else math.inf
+    else:
+        min_cl = _grid_clearance(vf.free, vf.h, poses[:, :2])
+    return Path(poses=poses, length=length, value=v0, min_clearance=min_cl, reached=reached,
+                directions=dirs)
