@@ -27,6 +27,12 @@ def register(sub: Any) -> None:
     p.add_argument("--rho", type=float, default=15.0, metavar="R", help="min turning radius, cm")
     p.add_argument("--grid", default="1,5", metavar="H,DTHETA_DEG")
     p.add_argument("--scheme", default=None, metavar="NAME")
+    p.add_argument("--reverse", action="store_true",
+                   help="the car may also drive backwards (Reeds-Shepp value function; each "
+                        "change of direction costs --switch-cost)")
+    p.add_argument("--switch-cost", type=float, default=10.0, metavar="CM",
+                   help="with --reverse: cost of each change of direction, cm of travel "
+                        "(default 10)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(run=run)
 
@@ -57,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         load_arena,
     )
     from groundstation.planning.hj import SCHEMES, HJSettings, solve_value_function, warm_up
-    from groundstation.planning.paths import PathSettings, extract_path
+    from groundstation.planning.paths import PathSettings, extract_path, extract_path_rs
 
     try:
         arena = load_arena(args.arena)
@@ -88,8 +94,11 @@ def run(args: argparse.Namespace) -> int:
     if nodes > MAX_GRID_NODES:
         raise CliError(f"--grid {args.grid}: {nodes:.3g} grid nodes, at most "
                        f"{MAX_GRID_NODES:.0e} (a coarser H or DTHETA_DEG)")
+    if not (args.switch_cost >= 0 and math.isfinite(args.switch_cost)):
+        raise CliError(f"--switch-cost: must be finite and >= 0, got {args.switch_cost:g}")
     try:
-        settings = HJSettings(rho=args.rho, dtheta_deg=dth, scheme=scheme)
+        settings = HJSettings(rho=args.rho, dtheta_deg=dth, scheme=scheme,
+                              reverse=bool(args.reverse), switch_cost=float(args.switch_cost))
     except ValueError as exc:
         raise CliError(f"--grid: {exc}") from exc
     free = inflate(arena, h, CAR_HALF_WIDTH + 0.5 * h)
@@ -103,8 +112,9 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for sx, sy, sdeg in starts:
         # paths keep the car's half width from every obstacle and wall (samples every h/4)
-        p = extract_path(vf, (sx, sy, math.radians(sdeg)), PathSettings(margin=CAR_HALF_WIDTH),
-                         clearance=cl)
+        extract = extract_path_rs if args.reverse else extract_path
+        p = extract(vf, (sx, sy, math.radians(sdeg)), PathSettings(margin=CAR_HALF_WIDTH),
+                    clearance=cl)
         reachable = p.value < 0.5 * vf.big
         path = [[round(float(q[0]), 4), round(float(q[1]), 4),
                  round(math.degrees(float(q[2])) % 360.0, 3)] for q in p.poses]
@@ -115,10 +125,14 @@ def run(args: argparse.Namespace) -> int:
             "path_length": round(p.length, 4),
             "min_clearance": round(p.min_clearance, 4) if np.isfinite(p.min_clearance) else None,
             "reached": bool(p.reached),
+            **({"directions": [int(d) for d in p.directions], "switches": p.switches}
+               if p.directions is not None else {}),
         })
     out = {"solve_s": round(vf.solve_s, 4), "jit_s": round(jit_s, 3), "passes": vf.passes,
            "grid": [h, dth],
-           "scheme": scheme, "rho": args.rho, "target": [tx, ty], "results": results}
+           "scheme": scheme, "rho": args.rho, "target": [tx, ty], "reverse": bool(args.reverse),
+           **({"switch_cost": float(args.switch_cost)} if args.reverse else {}),
+           "results": results}
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
@@ -126,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"solve {vf.solve_s:.3f} s, {vf.passes} passes, {scheme}, grid {h:g} cm x {dth:g} deg")
         for r in results:
             v = "unreachable" if r["value"] is None else f"{r['value']:.2f} cm"
+            sw = f", {r['switches']} changes of direction" if "switches" in r else ""
             print(f"start {r['start']}: value {v}, path {r['path_length']:.2f} cm, "
-                  f"min clearance {r['min_clearance']}, reached {r['reached']}")
+                  f"min clearance {r['min_clearance']}, reached {r['reached']}{sw}")
     return 0

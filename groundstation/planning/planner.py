@@ -29,12 +29,29 @@ __all__ = ["HJPlanner", "PathPlan", "PathPlanner", "PlannerSettings", "trace_pat
 @dataclass(frozen=True)
 class PathPlan:
     """A path from a pose to a target: ``poses`` (n, 3) x cm, y cm, theta rad, ``length`` cm,
-    ``min_clearance`` cm."""
+    ``min_clearance`` cm; ``directions`` (n,) +1 forward / -1 reverse, the direction of the
+    move arriving at each pose (None: all forward; only a planner with ``reverse`` makes
+    reverse moves)."""
 
     poses: np.ndarray
     length: float
     min_clearance: float
     target: tuple[float, float]
+    directions: np.ndarray | None = None
+
+    def segments(self) -> list[tuple[int, np.ndarray]]:
+        """The path split where the direction changes: [(direction, poses (m, 3))], each
+        segment starting at the pose where the previous one ended (the car stops there)."""
+        if self.directions is None or len(self.poses) < 2:
+            return [(1, self.poses)]
+        d = np.asarray(self.directions)
+        out: list[tuple[int, np.ndarray]] = []
+        a = 0
+        for i in range(2, len(d) + 1):
+            if i == len(d) or d[i] != d[a + 1]:
+                out.append((int(d[a + 1]), self.poses[a:i]))
+                a = i - 1
+        return out
 
 
 class PathPlanner(Protocol):
@@ -85,6 +102,11 @@ class PlannerSettings:
     """Arc length over which the three controls are compared, cm."""
     cache: int = 32
     """Value functions kept (LRU)."""
+    reverse: bool = False
+    """Plan for a car that also drives backwards (Reeds-Shepp; ``HJSettings.reverse``):
+    paths may back out of places too narrow to turn in."""
+    switch_cost: float = 10.0
+    """With ``reverse``: the cost of each change of direction, cm of travel."""
 
 
 def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
@@ -168,7 +190,8 @@ class HJPlanner:
             yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
             free = binary_opening(free, structure=(xx * xx + yy * yy) <= r * r + r)
         self.free = free
-        self.hj = HJSettings(rho=settings.rho, dtheta_deg=settings.dtheta_deg)
+        self.hj = HJSettings(rho=settings.rho, dtheta_deg=settings.dtheta_deg,
+                             reverse=settings.reverse, switch_cost=settings.switch_cost)
         self._cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
         self._lock = threading.Lock()
         self.solves = 0
@@ -212,6 +235,8 @@ class HJPlanner:
         """The optimal path from ``pose``: :func:`groundstation.planning.paths.extract_path` (the
         numerics' integrator of (16)-(17)), falling back to :func:`trace_path`."""
         p: np.ndarray | None = None
+        if prepared.gears is not None:
+            return self._extract_rs(prepared, pose)
         try:
             from groundstation.planning.paths import extract_path
 
@@ -229,6 +254,23 @@ class HJPlanner:
         seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
         clr = clearance_at(self.arena, p[:, :2])
         return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target)
+
+    def _extract_rs(self, prepared: ValueFunction, pose: tuple[float, float, float]
+                    ) -> PathPlan | None:
+        """:meth:`extract` for the Reeds-Shepp value function (forward and reverse moves)."""
+        from groundstation.planning.paths import extract_path_rs
+
+        res = extract_path_rs(prepared, pose, clearance=self._clearance)
+        if not res.reached or len(res.poses) < 2:
+            return None
+        p = np.asarray(res.poses, dtype=float)
+        d = np.asarray(res.directions, dtype=np.int64)
+        if math.hypot(p[0, 0] - pose[0], p[0, 1] - pose[1]) > 1e-6:
+            p = np.vstack([np.asarray(pose, dtype=float)[None, :], p])
+            d = np.concatenate([d[:1], d])
+        seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
+        clr = clearance_at(self.arena, p[:, :2])
+        return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target, directions=d)
 
     def _clearance(self, pts: np.ndarray) -> np.ndarray:
         """Clearance beyond the planner's inflation less 1.5 cm (> 0: the tag centre may be
