@@ -84,6 +84,10 @@ class HJSettings:
             is a short turn and then straight are fixed at that exact length, cm (see
             ``_exact_nodes``); ``None`` = 3 r_t; <= r_t: none.
         exact_angle: the longest such turn, radians.
+        band_eps: a change that marks the node's dependents for the banded passes, cm;
+            ``None`` = tol / 2 (see :func:`_gauss_seidel`).
+        band_frac: the passes are banded once a pass changes fewer than this fraction of the
+            nodes it updates by more than ``band_eps`` (0: never).
         reverse: the Reeds-Shepp car: it may also drive backwards (see the module docstring).
         switch_cost: with ``reverse``, the cost of each change of direction (a stop and a
             gear change), cm of travel.
@@ -100,6 +104,8 @@ class HJSettings:
     exact_angle: float = 0.35
     reverse: bool = False
     switch_cost: float = 10.0
+    band_eps: float | None = None
+    band_frac: float = 0.3
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -113,6 +119,10 @@ class HJSettings:
             raise ValueError(f"scheme must be one of {SCHEMES}, not {self.scheme!r}")
         if self.target_radius is not None and not self.target_radius > 0:
             raise ValueError("target_radius must be > 0")
+        if not (0.0 <= self.band_frac <= 1.0):
+            raise ValueError("band_frac must be in [0, 1]")
+        if self.band_eps is not None and not self.band_eps >= 0:
+            raise ValueError("band_eps must be >= 0")
         if self.reverse and round(n) % 2:
             raise ValueError("reverse needs an even number of headings (360 / dtheta)")
         if not (self.switch_cost >= 0 and math.isfinite(self.switch_cost)):
@@ -405,7 +415,7 @@ def _classify(f, active, off):
 
 @njit(cache=True)
 def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-                  xoff, xcost):
+                  xoff, xcost, roff, band_eps, band_frac):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -416,7 +426,14 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     distinct terms: ``sw`` (ntheta, 2) their merged weights, the first at ``off[k, 1, 0]``,
     the second at ``soff`` (ntheta,), used by the fast update. Reversing (``xcost`` finite):
     one more candidate, ``xcost + phi`` of the node's twin in the other gear at flat offset
-    ``xoff[k]`` (the change of direction). Returns (passes, max change in the last pass)."""
+    ``xoff[k]`` (the change of direction).
+
+    The band: once a pass changes fewer than ``band_frac`` of the updated nodes by more than
+    ``band_eps``, the next pass marks the dependents of every node it changes by more than
+    ``band_eps`` (the nodes whose stencil uses it, at flat offsets ``roff[k]`` from a node of
+    plane k; 0 = none) and the passes after it update only marked nodes (a node marked
+    ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
+    pass, node updates)."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
@@ -424,8 +441,17 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     change = 0.0
     p = 0
     rev = xcost < np.inf
+    nr = roff.shape[1]
+    mark = np.zeros(1, dtype=np.uint8)
+    track = False       # this pass marks dependents
+    banded = False      # this pass updates marked nodes only
+    updates = 0
     for p in range(max_passes):
         change = 0.0
+        nchanged = 0
+        nupd = 0
+        if track and mark.size == 1:
+            mark = np.zeros(f.size, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             t0 = tau[k, 0]
@@ -459,6 +485,7 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
             w22 = tw[k, 2, 2]
             w23 = tw[k, 2, 3]
             xo = xoff[k]
+            ro = roff[k]
             # The straight foot lies on the next grid line across the dominant direction of
             # motion; the turning feet lie in other planes. Lines across that direction are
             # therefore independent: sweep them in the direction of motion (outer loop) and
@@ -497,6 +524,11 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                         c = act[idx]
                         if c == 0:
                             continue
+                        if banded:
+                            if mark[idx] == 0:
+                                continue
+                            mark[idx] = 0
+                        nupd += 1
                         old = f[idx]
                         if c == 1:
                             v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
@@ -519,9 +551,19 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                             d = old - best
                             if d > change:
                                 change = d
+                            if d > band_eps:
+                                nchanged += 1
+                                if track:
+                                    for r in range(nr):
+                                        if ro[r] != 0:
+                                            mark[idx + ro[r]] = 1
+        updates += nupd
         if change <= tol:
-            return p + 1, change
-    return p + 1, change
+            return p + 1, change, updates
+        banded = track
+        if not track and nchanged < band_frac * nupd:
+            track = True
+    return p + 1, change, updates
 
 
 @njit(cache=True)
@@ -686,6 +728,26 @@ def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: n
     return phi_p, active, int(removed)
 
 
+def _dependents(off: np.ndarray, tk: np.ndarray, xoff: np.ndarray) -> np.ndarray:
+    """(nplanes, R) int64: the flat offsets, from a node of plane k, of the nodes whose
+    stencil uses it (its twin too when reversing); 0 pads."""
+    nplanes = off.shape[0]
+    sets: list[set[int]] = [set() for _ in range(nplanes)]
+    for ky in range(nplanes):
+        for a in range(3):
+            for m in range(off.shape[2]):
+                sets[int(tk[ky, a, m])].add(-int(off[ky, a, m]))
+    for k in range(nplanes):
+        if xoff[k] != 0:
+            sets[k].add(int(xoff[k]))
+        sets[k].discard(0)
+    width = max(len(q) for q in sets)
+    out = np.zeros((nplanes, width), dtype=np.int64)
+    for k, q in enumerate(sets):
+        out[k, :len(q)] = sorted(q)
+    return out
+
+
 def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool):
     """:func:`_stencils` for the planes of the solve: forward only (``ntheta`` planes), or
     forward then reverse gear (``2 ntheta``). A reverse-gear plane of body heading theta
@@ -778,11 +840,16 @@ def solve_value_function(
         soff[k] = others[0] if others.size else o0
         sw[k, 1] = 1.0 - sw[k, 0]
     xcost = float(st.switch_cost) if rev else math.inf
-    passes, change = _gauss_seidel(phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
-                                   float(st.tol), int(st.max_passes), xoff, xcost)
+    roff = _dependents(off, tk, xoff)
+    band_eps = 0.5 * st.tol if st.band_eps is None else float(st.band_eps)
+    passes, change, updates = _gauss_seidel(
+        phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict, float(st.tol),
+        int(st.max_passes), xoff, xcost, roff, band_eps, float(st.band_frac))
     t2 = time.perf_counter()
     dt = t2 - t0
-    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1}
+    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1,
+             "node_updates": float(updates),
+             "active_nodes": float(np.count_nonzero(active))}
     both = np.asarray(phi_p[inner], dtype=np.float64)
     both[~(both < 0.5 * st.big)] = st.big
     gears = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import io
+import itertools
 import json
 import math
 from contextlib import redirect_stdout
@@ -106,7 +107,7 @@ LANE = Arena("dead-end-lane", (120.0, 100.0),
 
 def _dense(poses: np.ndarray) -> np.ndarray:
     pts = [poses[:1, :2]]
-    for a, b in zip(poses[:-1], poses[1:], strict=True):
+    for a, b in itertools.pairwise(poses):
         n = max(math.ceil(math.hypot(*(b[:2] - a[:2])) / 0.1), 1)
         t = np.arange(1, n + 1) / n
         pts.append(a[None, :2] + t[:, None] * (b[None, :2] - a[None, :2]))
