@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -154,12 +155,14 @@ def _poisson_times(cls: Any, settings: Any, free: np.ndarray, h: float) -> tuple
 
 
 def run() -> str:
+    import groundstation.planning.hj as hj_mod
     from groundstation.planning.arena import free_mask, inflate, load_arena
     from groundstation.planning.hj import HJSettings, solve_value_function, warm_up
     from groundstation.planning.paths import extract_path
     from groundstation.planning.poisson import PoissonSettings, PoissonSolver
 
     rows: list[tuple[str, str, str, str, str]] = []
+    growth: list[tuple[str, str, str, str, str]] = []
     jit = _jit_compile_s()
     prev = _one_core()
     try:
@@ -167,14 +170,47 @@ def run() -> str:
         arena = load_arena(ARENA)
         free = inflate(arena, 1.0, MARGIN)
         grid = "141 x 141 x 72"
-        t_sl, vf_sl = _median_time(lambda: solve_value_function(free, 1.0, TARGET, HJSettings()), 5)
+        former = HJSettings(band_frac=0.0, exact_radius=0.0)
+
+        def former_solve() -> Any:
+            hj_mod._VIABLE.clear()       # the former solver ran viability on every solve
+            return solve_value_function(free, 1.0, TARGET, former)
+
+        def first_solve() -> Any:
+            hj_mod._VIABLE.clear()
+            return solve_value_function(free, 1.0, TARGET, HJSettings())
+
+        t_sl, vf_sl = _median_time(lambda: solve_value_function(free, 1.0, TARGET, HJSettings()), 7)
+        t_old, vf_old = _median_time(former_solve, 5)
+        t_first, _ = _median_time(first_solve, 5)
         t_up, vf_up = _median_time(
             lambda: solve_value_function(free, 1.0, TARGET, HJSettings(scheme="upwind")), 3)
         sl_passes = vf_sl.passes
         up_passes = vf_up.passes
-        rows.append((f"HJ semi-Lagrangian, paper-like, warm, 1 core ({sl_passes} passes)", grid,
-                     f"{t_sl * 1e3:.0f} ms", f"upwind {t_up * 1e3:.0f} ms ({up_passes} passes)",
-                     f"{t_up / t_sl:.2f}x faster"))
+        upd = vf_sl.stats["node_updates"] / vf_sl.stats["active_nodes"]
+        rows.append((f"HJ semi-Lagrangian (banded passes), paper-like, warm, 1 core "
+                     f"({sl_passes} passes, {upd:.1f} updates per node)", grid,
+                     f"{t_sl * 1e3:.0f} ms", f"former solver {t_old * 1e3:.0f} ms "
+                     f"({vf_old.passes} full passes)", f"{t_old / t_sl:.2f}x faster"))
+        rows.append(("HJ, first target on a mask (viability computed, then cached per mask)",
+                     grid, f"{t_first * 1e3:.0f} ms", f"former solver {t_old * 1e3:.0f} ms",
+                     f"{t_old / t_first:.2f}x faster"))
+        rows.append((f"HJ upwind (the paper's scheme, {up_passes} passes)", grid,
+                     f"{t_up * 1e3:.0f} ms", f"semi-Lagrangian {t_sl * 1e3:.0f} ms",
+                     f"{t_up / t_sl:.2f}x slower"))
+        rs = HJSettings(reverse=True)
+        t_rs, vf_rs = _median_time(lambda: solve_value_function(free, 1.0, TARGET, rs), 3)
+        rows.append((f"HJ Reeds-Shepp (reverse, switch cost {rs.switch_cost:g} cm; 2 x 72 "
+                     f"planes, {vf_rs.passes} passes)", grid, f"{t_rs * 1e3:.0f} ms",
+                     f"forward only {t_sl * 1e3:.0f} ms", f"{t_rs / t_sl:.2f}x"))
+        for hh in (2.0, 1.0, 0.5):
+            fr_h = inflate(arena, hh, 1.9 + 0.5 * hh)
+            n_runs = 3 if hh < 1 else 5
+            t_h, vf_h = _median_time(functools.partial(solve_value_function, fr_h, hh, TARGET,
+                                                       HJSettings()), n_runs)
+            nt, ny, nx = vf_h.phi.shape
+            growth.append((f"{hh:g} cm x 5 deg", f"{nx} x {ny} x {nt}", f"{nx * ny * nt / 1e6:.2f}",
+                           f"{t_h * 1e3:.0f} ms", f"{vf_h.passes}"))
         rows.append(("HJ kernels JIT compile (fresh cache, both schemes)", "tiny", f"{jit:.1f} s",
                      "-", "-"))
         start = (15.0, 15.0, math.radians(45.0))
@@ -224,6 +260,10 @@ def run() -> str:
         "|---|---|---|---|---|",
     ]
     lines += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows]
+    lines += ["", "HJ growth with the grid (paper-like arena, obstacles inflated by 1.9 + h/2 cm, "
+              "default settings, 1 core, warm):", "",
+              "| grid | nodes | million nodes | median | passes |", "|---|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in growth]
     if peer_note:
         lines += ["", peer_note]
     return "\n".join(lines)

@@ -25,13 +25,17 @@ Sweeps: every pass visits every theta plane (alternately ascending and descendin
 right and left turns propagate all around the circle in one pass); each plane is swept line
 by line across its dominant direction of motion, in the direction of motion (so straight
 motion is resolved in one sweep; the nodes of a line do not depend on each other). Passes
-repeat until no value changes by more than ``tol`` (0.01 cm; ~19 passes on the paper-like
-arena).
+repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
+arena). Once few nodes still change, the passes are banded: only the dependents of nodes
+that changed are updated (``band_frac``, ``band_eps``; 11.8 instead of 19 updates a node).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
 ``phi = |x - x_t|`` (the remaining straight distance), the others are solved for like any
 node, so ``phi`` approximates the travel to the *point* rather than to the disk's rim.
+Nodes within ``3 r_t`` whose shortest path to the point is a short turn and then straight
+are fixed at that exact length too (``exact_radius``): this removes most of the error of
+interpolating the cone-shaped value near the target (median 0.42 -> 0.22 cm).
 
 Obstacles (state constraints): non-free nodes hold +inf in the kernel. A candidate move
 counts when the node nearest to its foot is viable and interpolates over its viable terms
@@ -40,6 +44,13 @@ counts when the node nearest to its foot is viable and interpolates over its via
 about h/2 (the foot's cell may overlap the obstacle), so callers inflate the obstacles by an
 extra h/2. Unreached nodes (and all non-free nodes) hold the large finite value
 ``settings.big`` in the result.
+
+Reeds-Shepp (``reverse=True``): the car may also drive backwards, each change of direction
+costing ``switch_cost`` cm. The state gains the gear, (2 ntheta) planes: forward, then
+reverse, where a reverse plane of heading theta moves like a forward plane of heading
+theta + pi; every node also has the candidate ``switch_cost + phi`` of its twin in the other
+gear (the Hamiltonian minimizes over the sign of the speed). ``ValueFunction.gears`` holds
+both, ``phi`` their minimum.
 
 Pure: numpy and numba; the kernel is compiled with ``cache=True`` (first call in a fresh
 environment compiles, see :func:`warm_up`).

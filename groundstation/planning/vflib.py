@@ -2,7 +2,7 @@
 
 The paper precomputes the value function (13)-(14) for targets on a lattice of free points
 about 12.7 cm apart and, at run time, snaps a requested target to the nearest lattice point.
-Our default ("on demand") solves for the exact target instead (``groundstation.planning.hj``, ~0.3 s);
+Our default ("on demand") solves for the exact target instead (``groundstation.planning.hj``, ~0.15-0.2 s);
 this module provides the paper's mode for comparison and for slow machines.
 
 Storage: ``np.savez_compressed`` with phi quantized to uint16 in steps of ``QUANT`` cm (0.01 cm;

@@ -53,8 +53,9 @@ def test_free_space_default_grid_matches_exact_cs_value() -> None:
     err = np.abs(vf.value_at(poses) - refs)
     assert np.median(err) <= 1.5
     assert np.percentile(err, 90) <= 2.5
-    # and it is an honest number, not a loose bound (measured: median ~0.42 cm)
-    assert np.median(err) <= 0.8
+    # and it is an honest number, not a loose bound (measured: median 0.22 cm with the exact
+    # values near the target, 0.42 cm without; issue 18 asks for <= 0.4 cm)
+    assert np.median(err) <= 0.4
 
 
 def test_halving_h_and_dtheta_roughly_halves_the_error() -> None:

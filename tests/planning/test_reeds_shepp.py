@@ -141,8 +141,8 @@ def test_every_start_in_a_dead_end_lane_backs_out_to_a_target_outside() -> None:
         # the value counts the switches' cost (the follower may add a little)
         assert p.length + COST * p.switches <= 1.25 * p.value + 2.0, s
     # forward only, every start facing the closed end (and more) is stuck
-    assert stuck_forward >= 30
-    assert switched >= 10
+    assert stuck_forward >= 70                         # measured: 75 of 120
+    assert switched >= 20                              # measured: 30
 
 
 def test_planner_option_and_plan_cli_back_out() -> None:
