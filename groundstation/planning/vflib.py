@@ -148,6 +148,9 @@ def build_library(
     """Solve (13)-(14) for every lattice point (see :func:`lattice_points`); ``progress(done,
     total)`` is called after each solve (None: silent)."""
     st = settings or HJSettings()
+    if st.reverse:
+        raise ValueError("a value-function library holds forward-only value functions "
+                         "(reverse=False)")
     pts = lattice_points(free, h, spacing)
     ntheta = st.ntheta
     ny, nx = free.shape
