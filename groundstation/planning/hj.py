@@ -27,7 +27,7 @@ by line across its dominant direction of motion, in the direction of motion (so 
 motion is resolved in one sweep; the nodes of a line do not depend on each other). Passes
 repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
 arena). Once few nodes still change, the passes are banded: only the dependents of nodes
-that changed are updated (``band_frac``, ``band_eps``; 11.8 instead of 19 updates a node).
+that changed are updated (``band_frac``, ``band_eps``; 10.7 instead of 19 updates a node).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
