@@ -25,13 +25,17 @@ Sweeps: every pass visits every theta plane (alternately ascending and descendin
 right and left turns propagate all around the circle in one pass); each plane is swept line
 by line across its dominant direction of motion, in the direction of motion (so straight
 motion is resolved in one sweep; the nodes of a line do not depend on each other). Passes
-repeat until no value changes by more than ``tol`` (0.01 cm; ~19 passes on the paper-like
-arena).
+repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
+arena). Once few nodes still change, the passes are banded: only the dependents of nodes
+that changed are updated (``band_frac``, ``band_eps``; 10.7 instead of 19 updates a node).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
 ``phi = |x - x_t|`` (the remaining straight distance), the others are solved for like any
 node, so ``phi`` approximates the travel to the *point* rather than to the disk's rim.
+Nodes within ``3 r_t`` whose shortest path to the point is a short turn and then straight
+are fixed at that exact length too (``exact_radius``): this removes most of the error of
+interpolating the cone-shaped value near the target (median 0.42 -> 0.22 cm).
 
 Obstacles (state constraints): non-free nodes hold +inf in the kernel. A candidate move
 counts when the node nearest to its foot is viable and interpolates over its viable terms
@@ -41,6 +45,13 @@ about h/2 (the foot's cell may overlap the obstacle), so callers inflate the obs
 extra h/2. Unreached nodes (and all non-free nodes) hold the large finite value
 ``settings.big`` in the result.
 
+Reeds-Shepp (``reverse=True``): the car may also drive backwards, each change of direction
+costing ``switch_cost`` cm. The state gains the gear, (2 ntheta) planes: forward, then
+reverse, where a reverse plane of heading theta moves like a forward plane of heading
+theta + pi; every node also has the candidate ``switch_cost + phi`` of its twin in the other
+gear (the Hamiltonian minimizes over the sign of the speed). ``ValueFunction.gears`` holds
+both, ``phi`` their minimum.
+
 Pure: numpy and numba; the kernel is compiled with ``cache=True`` (first call in a fresh
 environment compiles, see :func:`warm_up`).
 """
@@ -49,7 +60,9 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +91,17 @@ class HJSettings:
         tol: stop when no value changes by more than this in a pass, cm.
         max_passes: bound on the number of passes.
         big: value of unreached and non-free nodes, cm.
+        exact_radius: nodes up to this distance from the target whose shortest path to it
+            is a short turn and then straight are fixed at that exact length, cm (see
+            ``_exact_nodes``); ``None`` = 3 r_t; <= r_t: none.
+        exact_angle: the longest such turn, radians.
+        band_eps: a change that marks the node's dependents for the banded passes, cm;
+            ``None`` = tol / 2 (see :func:`_gauss_seidel`).
+        band_frac: the passes are banded once a pass changes fewer than this fraction of the
+            nodes it updates by more than ``band_eps`` (0: never).
+        reverse: the Reeds-Shepp car: it may also drive backwards (see the module docstring).
+        switch_cost: with ``reverse``, the cost of each change of direction (a stop and a
+            gear change), cm of travel.
     """
 
     rho: float = 15.0
@@ -87,6 +111,12 @@ class HJSettings:
     tol: float = 1e-2
     max_passes: int = 1000
     big: float = 1e6
+    exact_radius: float | None = None
+    exact_angle: float = 0.35
+    reverse: bool = False
+    switch_cost: float = 10.0
+    band_eps: float | None = None
+    band_frac: float = 0.3
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -100,6 +130,14 @@ class HJSettings:
             raise ValueError(f"scheme must be one of {SCHEMES}, not {self.scheme!r}")
         if self.target_radius is not None and not self.target_radius > 0:
             raise ValueError("target_radius must be > 0")
+        if not (0.0 <= self.band_frac <= 1.0):
+            raise ValueError("band_frac must be in [0, 1]")
+        if self.band_eps is not None and not self.band_eps >= 0:
+            raise ValueError("band_eps must be >= 0")
+        if self.reverse and round(n) % 2:
+            raise ValueError("reverse needs an even number of headings (360 / dtheta)")
+        if not (self.switch_cost >= 0 and math.isfinite(self.switch_cost)):
+            raise ValueError("switch_cost must be finite and >= 0")
 
     @property
     def ntheta(self) -> int:
@@ -122,6 +160,9 @@ class ValueFunction:
         converged: whether the last pass changed no value by more than ``tol``.
         solve_s: wall time of the kernels, s (viability + sweeps; not JIT compilation).
         stats: timings and counts of the solve's stages.
+        gears: with ``settings.reverse``: (2, ntheta, ny, nx) float64, the value in forward
+            gear (index 0) and in reverse gear (1), cm; ``phi`` is their minimum (a standing
+            car picks its gear freely). None for the forward-only car.
     """
 
     phi: np.ndarray
@@ -135,6 +176,7 @@ class ValueFunction:
     converged: bool
     solve_s: float = field(default=0.0, compare=False)
     stats: dict[str, float] = field(default_factory=dict, compare=False)
+    gears: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def ntheta(self) -> int:
@@ -292,14 +334,16 @@ def _candidate_slow(f, idx, t, o0, o1, o2, o3, w0, w1, w2, w3, strict):
 
 
 @njit(cache=True)
-def _viability(f, fixed, off, tk, strict):
-    """In place on ``f`` (ntheta, nyp, nxp), finite = viable, +inf = not.
+def _viability(f, fixed, off, tk, strict, deps, xoff):
+    """In place on ``f`` (nplanes, nyp, nxp), finite = viable, +inf = not.
 
     A node stays viable while some control's foot has a viable nearest node (term 0;
-    ``strict``) or while any stencil term is viable (not ``strict``); ``fixed`` (target)
-    nodes stay viable. Worklist algorithm: each node counts its viable term slots; a node
-    whose count drops to 0 dies and decrements the nodes that use it. O(nodes * terms).
-    Returns the number of nodes removed."""
+    ``strict``) or while any stencil term is viable (not ``strict``), or (``xoff[k] != 0``,
+    reversing) while its twin in the other gear at flat offset ``xoff[k]`` is viable;
+    ``fixed`` (target) nodes stay viable. ``deps[k]`` lists the planes whose stencils may
+    use plane k. Worklist algorithm: each node counts its viable term slots; a node whose
+    count drops to 0 dies and decrements the nodes that use it. O(nodes * terms). Returns
+    the number of nodes removed."""
     ntheta, nyp, nxp = f.shape
     v = f.reshape(ntheta * nyp * nxp)
     fx = fixed.reshape(ntheta * nyp * nxp)
@@ -310,6 +354,7 @@ def _viability(f, fixed, off, tk, strict):
     stack = np.empty(n, dtype=np.int64)
     top = 0
     for k in range(ntheta):
+        xo = xoff[k]
         for idx in range(k * plane, (k + 1) * plane):
             if v[idx] == np.inf or fx[idx]:
                 continue
@@ -318,6 +363,8 @@ def _viability(f, fixed, off, tk, strict):
                 for m in range(mterms):
                     if v[idx + off[k, a, m]] < np.inf:
                         c += 1
+            if xo != 0 and v[idx + xo] < np.inf:
+                c += 1
             count[idx] = c
             if c == 0:
                 stack[top] = idx
@@ -329,8 +376,8 @@ def _viability(f, fixed, off, tk, strict):
         top -= 1
         x = stack[top]
         kx = x // plane
-        for dk in range(-1, 2):
-            k = (kx + dk) % ntheta
+        for dq in range(deps.shape[1]):
+            k = deps[kx, dq]
             for a in range(3):
                 for m in range(mterms):
                     if tk[k, a, m] != kx:
@@ -346,6 +393,16 @@ def _viability(f, fixed, off, tk, strict):
                         stack[top] = dep
                         top += 1
                         removed += 1
+        xo = xoff[kx]
+        if xo != 0:
+            dep = x + xo       # the twin uses x (the switch is symmetric)
+            if v[dep] < np.inf and not fx[dep]:
+                count[dep] -= 1
+                if count[dep] == 0:
+                    v[dep] = np.inf
+                    stack[top] = dep
+                    top += 1
+                    removed += 1
     return removed
 
 
@@ -368,7 +425,8 @@ def _classify(f, active, off):
 
 
 @njit(cache=True)
-def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes):
+def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+                  xoff, xcost, roff, band_eps, band_frac):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -377,16 +435,34 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     NT) are flat index offsets (plane and node) of the stencil terms relative to the node
     updated, ``tw`` their weights (all > 0, summing to 1). The straight move has at most two
     distinct terms: ``sw`` (ntheta, 2) their merged weights, the first at ``off[k, 1, 0]``,
-    the second at ``soff`` (ntheta,), used by the fast update. Returns (passes, max change in
-    the last pass)."""
+    the second at ``soff`` (ntheta,), used by the fast update. Reversing (``xcost`` finite):
+    one more candidate, ``xcost + phi`` of the node's twin in the other gear at flat offset
+    ``xoff[k]`` (the change of direction).
+
+    The band: once a pass changes fewer than ``band_frac`` of the updated nodes by more than
+    ``band_eps``, the next pass marks the dependents of every node it changes by more than
+    ``band_eps`` (the nodes whose stencil uses it, at flat offsets ``roff[k]`` from a node of
+    plane k; 0 = none) and the passes after it update only marked nodes (a node marked
+    ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
+    pass, node updates)."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
     plane = nyp * nxp
     change = 0.0
     p = 0
+    rev = xcost < np.inf
+    nr = roff.shape[1]
+    mark = np.zeros(1, dtype=np.uint8)
+    track = False       # this pass marks dependents
+    banded = False      # this pass updates marked nodes only
+    updates = 0
     for p in range(max_passes):
         change = 0.0
+        nchanged = 0
+        nupd = 0
+        if track and mark.size == 1:
+            mark = np.zeros(f.size, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             t0 = tau[k, 0]
@@ -419,6 +495,8 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
             w21 = tw[k, 2, 1]
             w22 = tw[k, 2, 2]
             w23 = tw[k, 2, 3]
+            xo = xoff[k]
+            ro = roff[k]
             # The straight foot lies on the next grid line across the dominant direction of
             # motion; the turning feet lie in other planes. Lines across that direction are
             # therefore independent: sweep them in the direction of motion (outer loop) and
@@ -457,6 +535,11 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                         c = act[idx]
                         if c == 0:
                             continue
+                        if banded:
+                            if mark[idx] == 0:
+                                continue
+                            mark[idx] = 0
+                        nupd += 1
                         old = f[idx]
                         if c == 1:
                             v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
@@ -472,14 +555,26 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                             v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
                                                  strict)
                         best = min(v0, v1, v2)
+                        if rev:
+                            best = min(best, xcost + f[idx + xo])
                         if best < old:
                             f[idx] = best
                             d = old - best
                             if d > change:
                                 change = d
+                            if d > band_eps:
+                                nchanged += 1
+                                if track:
+                                    for r in range(nr):
+                                        if ro[r] != 0:
+                                            mark[idx + ro[r]] = 1
+        updates += nupd
         if change <= tol:
-            return p + 1, change
-    return p + 1, change
+            return p + 1, change, updates
+        banded = track
+        if not track and nchanged < band_frac * nupd:
+            track = True
+    return p + 1, change, updates
 
 
 @njit(cache=True)
@@ -532,31 +627,156 @@ def _trilinear_many(phi, h, dth, poses, big):
 
 def _target_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
                   r_t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(ntheta, ny, nx) bool of fixed nodes and their values (the distance to the target).
+    """The fixed nodes as indices (m, 3) = (k, i, j) and their values (m,), the distance to
+    the target, cm.
 
     Fixed: the free nodes within ``r_t`` of the target whose heading points into the
     target's half plane (and the target node for every heading), at ``phi = distance``.
     Requiring the exact CS value instead (the target outside a turning circle) leaves too
     few (node, heading) pairs for the scheme to converge (see docs/numerics.md, "Measurements behind the choices")."""
     ny, nx = free.shape
-    fixed = np.zeros((ntheta, ny, nx), dtype=bool)
-    g = np.zeros((ntheta, ny, nx))
     # only the disk's bounding box
     j0 = max(math.floor((target[0] - r_t) / h), 0)
     j1 = min(math.ceil((target[0] + r_t) / h), nx - 1)
     i0 = max(math.floor((target[1] - r_t) / h), 0)
     i1 = min(math.ceil((target[1] + r_t) / h), ny - 1)
     if j1 < j0 or i1 < i0:
-        return fixed, g
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0)
     X, Y = np.meshgrid(np.arange(j0, j1 + 1) * h, np.arange(i0, i1 + 1) * h)
     dx, dy = target[0] - X, target[1] - Y
     d = np.hypot(dx, dy)
     disk = (d <= r_t) & free[i0:i1 + 1, j0:j1 + 1]
     th = np.arange(ntheta) * (2 * np.pi / ntheta)
     facing = (np.cos(th)[:, None, None] * dx[None] + np.sin(th)[:, None, None] * dy[None]) >= 0.0
-    fixed[:, i0:i1 + 1, j0:j1 + 1] = disk[None] & (facing | (d[None] < 1e-9))
-    g[:, i0:i1 + 1, j0:j1 + 1] = d[None]
-    return fixed, g
+    k, i, j = np.nonzero(disk[None] & (facing | (d[None] < 1e-9)))
+    return np.stack([k, i + i0, j + j0], axis=1).astype(np.int64), d[i, j]
+
+
+def _exact_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, float],
+                 r_t: float, r_x: float, rho: float, alpha_max: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes fixed at their exact value near the target, as indices (m, 3) = (k, i, j),
+    and those values (m,): the free nodes with ``r_t < distance <= r_x`` whose shortest path to the
+    point is a short turn towards it (turned angle <= ``alpha_max``, target outside that
+    turning circle) and then straight (CS; its length, cm). This removes most of the cone's
+    interpolation error near the target (as exact initialization around a point source does
+    for the eikonal equation; docs/numerics.md). None are fixed unless the whole disk of
+    radius ``r_x + h`` around the target is free (the CS paths stay in free space)."""
+    ny, nx = free.shape
+    none = np.zeros((0, 3), dtype=np.int64), np.zeros(0)
+    if r_x <= r_t:
+        return none
+    R = r_x + h
+    j0, j1 = math.floor((target[0] - R) / h), math.ceil((target[0] + R) / h)
+    i0, i1 = math.floor((target[1] - R) / h), math.ceil((target[1] + R) / h)
+    if j0 < 0 or i0 < 0 or j1 > nx - 1 or i1 > ny - 1:
+        return none
+    X, Y = np.meshgrid(np.arange(j0, j1 + 1) * h, np.arange(i0, i1 + 1) * h)
+    dx, dy = target[0] - X, target[1] - Y
+    d = np.hypot(dx, dy)
+    if not free[i0:i1 + 1, j0:j1 + 1][d <= R].all():
+        return none
+    th = (np.arange(ntheta) * (2 * np.pi / ntheta))[:, None, None]
+    lx = np.cos(th) * dx[None] + np.sin(th) * dy[None]         # ahead, cm
+    ly = np.abs(-np.sin(th) * dx[None] + np.cos(th) * dy[None])  # to the side turned to
+    dc = np.hypot(lx, ly - rho)
+    ok = (dc >= rho) & (lx > 0) & ((d > r_t) & (d <= r_x))[None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        straight = np.sqrt(np.maximum(dc * dc - rho * rho, 0.0))
+        psi = np.arctan2(ly - rho, lx) - np.arccos(np.minimum(rho / dc, 1.0))
+    alpha = np.mod(psi + np.pi / 2, 2 * np.pi)
+    ok &= alpha <= alpha_max
+    k, i, j = np.nonzero(ok)
+    return (np.stack([k, i + i0, j + j0], axis=1).astype(np.int64),
+            (rho * alpha + straight)[k, i, j])
+
+
+_VIABLE: OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray, int]] = OrderedDict()
+_VIABLE_LOCK = threading.Lock()
+
+
+def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: np.ndarray,
+                  strict: bool, pad: int, ntheta: int, big: float, deps: np.ndarray,
+                  xoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The padded start values (ntheta, ny + 2 pad, nx + 2 pad) float64 (+inf at non-free
+    and doomed nodes, ``big`` elsewhere), the node classes (uint8: 0 not updated, 1 fast, 2
+    near obstacles) and the number of doomed nodes, for the fixed nodes ``fix_flat`` (flat
+    padded indices; the caller sets their values and class 0).
+
+    Viability does not depend on the target as long as its fixed nodes survive without being
+    fixed (then the greatest viable set with them fixed is the same one), so it is computed
+    once per mask and stencil and copied afterwards (two masks kept)."""
+    ny, nx = free.shape
+    nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    key = (free.shape, free.tobytes(), off.tobytes(), xoff.tobytes(), strict, big)
+    with _VIABLE_LOCK:
+        hit = _VIABLE.get(key)
+        if hit is not None:
+            _VIABLE.move_to_end(key)
+    if hit is None:
+        phi0 = np.full((ntheta, nyp, nxp), np.inf)
+        phi0[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
+        removed = _viability(phi0, np.zeros(phi0.shape, dtype=np.bool_), off, tk, strict, deps,
+                             xoff)
+        act0 = np.isfinite(phi0).view(np.uint8).copy()
+        _classify(phi0, act0, off)
+        hit = (phi0, act0, int(removed))
+        with _VIABLE_LOCK:
+            _VIABLE[key] = hit
+            while len(_VIABLE) > 2:
+                _VIABLE.popitem(last=False)
+    phi0, act0, removed = hit
+    if np.all(np.isfinite(phi0.reshape(-1)[fix_flat])):
+        return phi0.copy(), act0.copy(), removed
+    # a fixed node is doomed without being fixed (a target close to a wall): from scratch
+    fixed_p = np.zeros(phi0.shape, dtype=np.bool_)
+    fixed_p.reshape(-1)[fix_flat] = True
+    phi_p = np.full(phi0.shape, np.inf)
+    phi_p[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
+    removed = _viability(phi_p, fixed_p, off, tk, strict, deps, xoff)
+    active = (np.isfinite(phi_p) & ~fixed_p).view(np.uint8).copy()
+    _classify(phi_p, active, off)
+    return phi_p, active, int(removed)
+
+
+def _dependents(off: np.ndarray, tk: np.ndarray, xoff: np.ndarray) -> np.ndarray:
+    """(nplanes, R) int64: the flat offsets, from a node of plane k, of the nodes whose
+    stencil uses it (its twin too when reversing); 0 pads."""
+    nplanes = off.shape[0]
+    sets: list[set[int]] = [set() for _ in range(nplanes)]
+    for ky in range(nplanes):
+        for a in range(3):
+            for m in range(off.shape[2]):
+                sets[int(tk[ky, a, m])].add(-int(off[ky, a, m]))
+    for k in range(nplanes):
+        if xoff[k] != 0:
+            sets[k].add(int(xoff[k]))
+        sets[k].discard(0)
+    width = max(len(q) for q in sets)
+    out = np.zeros((nplanes, width), dtype=np.int64)
+    for k, q in enumerate(sets):
+        out[k, :len(q)] = sorted(q)
+    return out
+
+
+def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool):
+    """:func:`_stencils` for the planes of the solve: forward only (``ntheta`` planes), or
+    forward then reverse gear (``2 ntheta``). A reverse-gear plane of body heading theta
+    moves like a forward plane of heading theta + pi (its stencil, with the term planes
+    rotated back by pi into the reverse gear). Also the direction of motion (cos, sin) per
+    plane, the planes each plane's stencil may use (the worklist's dependents) and the flat
+    twin offsets (0 without reverse) are derived by the caller."""
+    tau, tk, tdi, tdj, tw = _stencils(ntheta, h, rho, scheme)
+    th = np.arange(ntheta) * (2 * np.pi / ntheta)
+    mc, ms = np.cos(th), np.sin(th)
+    if not reverse:
+        return tau, tk, tdi, tdj, tw, mc, ms
+    half = ntheta // 2
+    src = (np.arange(ntheta) + half) % ntheta
+    tk_b = ntheta + (tk[src] - half) % ntheta
+    return (np.concatenate([tau, tau[src]]), np.concatenate([tk, tk_b]),
+            np.concatenate([tdi, tdi[src]]), np.concatenate([tdj, tdj[src]]),
+            np.concatenate([tw, tw[src]]), np.concatenate([mc, -mc]), np.concatenate([ms, -ms]))
 
 
 def solve_value_function(
@@ -565,7 +785,8 @@ def solve_value_function(
     target: tuple[float, float],
     settings: HJSettings | None = None,
 ) -> ValueFunction:
-    """Solve (13)-(14) for the target point on the free mask (ny, nx) of spacing ``h`` cm.
+    """Solve (13)-(14) for the target point on the free mask (ny, nx) of spacing ``h`` cm
+    (with ``settings.reverse``: the Reeds-Shepp car, see the module docstring).
 
     Raises ValueError if the target's disk holds no free node.
     """
@@ -576,58 +797,87 @@ def solve_value_function(
     r_t = st.target_radius if st.target_radius is not None else 2.0 * h
     if r_t < 2.0 * h - 1e-12:
         raise ValueError("target_radius must be >= 2 h")
-    tau, tk, tdi, tdj, tw = _stencils(ntheta, h, st.rho, st.scheme)
-    fixed, g = _target_nodes(free, h, ntheta, target, r_t)
-    if not fixed.any():
+    rev = bool(st.reverse)
+    tau, tk, tdi, tdj, tw, cs, sn = _gear_stencils(ntheta, h, st.rho, st.scheme, rev)
+    nplanes = tau.shape[0]
+    fix_a, g_a = _target_nodes(free, h, ntheta, target, r_t)
+    r_x = st.exact_radius if st.exact_radius is not None else 3.0 * r_t
+    fix_b, g_b = _exact_nodes(free, h, ntheta, target, r_t, r_x, st.rho, st.exact_angle)
+    if not len(fix_a):
         raise ValueError(f"target ({target[0]:g}, {target[1]:g}) has no free node within "
                          f"{r_t:g} cm")
+    fix = np.concatenate([fix_a, fix_b])
+    g_fix = np.concatenate([g_a, g_b])
+    if rev:   # the reverse gear's fixed nodes: those of the forward plane of heading + pi
+        fb = fix.copy()
+        fb[:, 0] = ntheta + (fix[:, 0] - ntheta // 2) % ntheta
+        fix = np.concatenate([fix, fb])
+        g_fix = np.concatenate([g_fix, g_fix])
     # pad by the stencil's reach with non-free (+inf) nodes: no bounds checks in the kernel
     pad = int(max(np.abs(tdi).max(), np.abs(tdj).max())) + 1
     nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    plane = nyp * nxp
     inner = (slice(None), slice(pad, pad + ny), slice(pad, pad + nx))
-    ks = np.arange(ntheta)[:, None, None]
-    off = ((tk - ks) * (nyp * nxp) + tdi * nxp + tdj).astype(np.int64)
-    th = np.arange(ntheta) * (2 * np.pi / ntheta)
-    cs, sn = np.cos(th), np.sin(th)
+    ks = np.arange(nplanes)[:, None, None]
+    off = ((tk - ks) * plane + tdi * nxp + tdj).astype(np.int64)
     cs[np.abs(cs) < 1e-12] = 0.0
     sn[np.abs(sn) < 1e-12] = 0.0
+    kk = np.arange(nplanes)
+    gear0 = (kk // ntheta) * ntheta
+    kl = kk % ntheta
+    deps = np.stack([gear0 + (kl - 1) % ntheta, kk, gear0 + (kl + 1) % ntheta], axis=1)
+    xoff = np.zeros(nplanes, dtype=np.int64)
+    if rev:
+        xoff[:ntheta] = ntheta * plane
+        xoff[ntheta:] = -ntheta * plane
     # viability: nodes from which no control's foot lies nearest to a viable node are doomed
     # (heading into a wall or obstacle too closely): they are +inf like obstacles; every other
     # free node starts at the finite ``big`` and decreases to its value (or stays ``big``).
-    fixed_p = np.zeros((ntheta, nyp, nxp), dtype=np.bool_)
-    fixed_p[inner] = fixed
-    phi_p = np.full((ntheta, nyp, nxp), np.inf)
-    phi_p[inner] = np.where(free[None], float(st.big), np.inf)
+    fix_flat = (fix[:, 0] * nyp + fix[:, 1] + pad) * nxp + fix[:, 2] + pad
     t0 = time.perf_counter()
     strict = st.scheme == "semi-lagrangian"
-    removed = _viability(phi_p, fixed_p, off, tk, strict)
-    phi_p[fixed_p] = g[fixed]
-    active = np.where(np.isfinite(phi_p) & ~fixed_p, 1, 0).astype(np.uint8)
-    _classify(phi_p, active, off)
+    phi_p, active, removed = _viable_start(free, fix_flat, off, tk, strict, pad, nplanes,
+                                           float(st.big), deps, xoff)
+    phi_p.reshape(-1)[fix_flat] = g_fix
+    active.reshape(-1)[fix_flat] = 0
     t1 = time.perf_counter()
     # the straight move's (at most) two distinct terms, merged, for the fast update
-    sw = np.zeros((ntheta, 2))
-    soff = np.zeros(ntheta, dtype=np.int64)
-    for k in range(ntheta):
+    sw = np.zeros((nplanes, 2))
+    soff = np.zeros(nplanes, dtype=np.int64)
+    for k in range(nplanes):
         o0 = off[k, 1, 0]
         sw[k, 0] = tw[k, 1][off[k, 1] == o0].sum()
         others = off[k, 1][off[k, 1] != o0]
         soff[k] = others[0] if others.size else o0
         sw[k, 1] = 1.0 - sw[k, 0]
-    passes, change = _gauss_seidel(phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
-                                   float(st.tol), int(st.max_passes))
+    xcost = float(st.switch_cost) if rev else math.inf
+    roff = _dependents(off, tk, xoff)
+    band_eps = 0.5 * st.tol if st.band_eps is None else float(st.band_eps)
+    passes, change, updates = _gauss_seidel(
+        phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict, float(st.tol),
+        int(st.max_passes), xoff, xcost, roff, band_eps, float(st.band_frac))
     t2 = time.perf_counter()
     dt = t2 - t0
-    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1}
-    phi = np.ascontiguousarray(phi_p[inner])
-    phi[~(phi < 0.5 * st.big)] = st.big
+    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1,
+             "node_updates": float(updates),
+             "active_nodes": float(np.count_nonzero(active))}
+    both = np.asarray(phi_p[inner], dtype=np.float64)
+    both[~(both < 0.5 * st.big)] = st.big
+    gears = None
+    if rev:
+        gears = np.ascontiguousarray(both.reshape(2, ntheta, ny, nx))
+        phi = np.minimum(gears[0], gears[1])
+        gears.setflags(write=False)
+    else:
+        phi = np.ascontiguousarray(both)
     phi.setflags(write=False)
     fr = free.copy()
     fr.setflags(write=False)
     return ValueFunction(phi=phi, h=float(h), dtheta=2 * np.pi / ntheta,
                          target=(float(target[0]), float(target[1])), target_radius=float(r_t),
                          free=fr, settings=st, passes=int(passes),
-                         converged=bool(change <= st.tol), solve_s=dt, stats=stats)
+                         converged=bool(change <= st.tol), solve_s=dt, stats=stats,
+                         gears=gears)
 
 
 def warm_up() -> float:
@@ -640,3 +890,4 @@ def warm_up() -> float:
                                                                      scheme=scheme))
         vf.value_at(np.array([[6.0, 6.0, 0.3]]))
     return time.perf_counter() - t0
+
