@@ -275,6 +275,17 @@ class Executive:
     def finished(self) -> bool:
         return self.phase in (Phase.DONE, Phase.FAILED)
 
+    def finish(self, now: float, reason: str) -> None:
+        """End the mission as done at ``now`` for a reason from outside (a team's shared
+        posterior was settled by another car): the car stops; nothing if already ended."""
+        if self.finished:
+            return
+        self._primitives = []
+        self._dwell = None
+        if self.phase in (Phase.WAIT_POSE, Phase.DWELL):
+            self._set_phase(now, Phase.DECIDE)
+        self._apply_decision(now, Decision(done=True, reason=reason))
+
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:
         self.decision = d

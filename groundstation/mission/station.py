@@ -183,14 +183,17 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
                   settings: MissionSettings, say: Callable[[str], None] = print,
                   log: Any = None, process_worker: bool = False,
                   camera_calibration: str | Path | None = None,
-                  sensor_offset: tuple[float, float] | None = None) -> Station:
+                  sensor_offset: tuple[float, float] | None = None,
+                  worker: JobRunner | None = None) -> Station:
     """Everything but the I/O; ``start`` (x, y cm, theta rad) is the expected start pose (the
     strategies' prior uses it; None: the arena's centre). ``process_worker``: run strategy and
     planner in a child process (real time) instead of a thread (lockstep).
     ``camera_calibration``: the lens file (``calibrate camera fit``) for the tracker; None:
     testbed.toml's ``camera.calibration`` if it names one, else no lens correction.
     ``sensor_offset`` (forward, left) cm overrides the testbed's ``[car] sensor_offset``
-    (None: the testbed's; tests use it to show what ignoring the offset costs)."""
+    (None: the testbed's; tests use it to show what ignoring the offset costs).
+    ``worker``: the planning worker to use instead of building one (a team's cars share one
+    brain: :mod:`groundstation.mission.team`)."""
     from calibration import load_calibration
     from calibration.floormap import load_floor
     from calibration.model import SignalModel
@@ -210,9 +213,10 @@ def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: s
     tracker = TagTracker(testbed, None if lens_path is None else load_lens(lens_path))
     settings = settings.for_car(testbed.car)
     bspec = BrainSpec(str(arena_path), str(floor_path), str(cal_path), start, settings)
-    worker: JobRunner
     planner: HJPlanner | None = None
-    if process_worker:
+    if worker is not None:
+        pass
+    elif process_worker:
         worker = ProcessWorker(bspec)
     else:
         brain = build_brain(bspec)

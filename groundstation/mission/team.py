@@ -1,0 +1,477 @@
+"""Several cars, one posterior (issue 19): the team's shared brain and the lockstep driver of
+a team mission (``groundstation sim --cars N``).
+
+- :class:`TeamBrain` is a :class:`~groundstation.mission.brain.Brain` whose strategy is the
+  shared :class:`~groundstation.planning.discovery.team.TeamBayes` (one posterior fed by every
+  car's samples and stops, targets chosen jointly) and whose HJ planner serves every car (a
+  value function depends on the target only, so the cars share its cache).
+- :class:`TeamWorker` runs that brain on one worker thread; :meth:`TeamWorker.runner` gives
+  each car's executive its own :class:`~groundstation.mission.contracts.JobRunner`
+  (:class:`CarRunner`), which tags the car's jobs with its index (:class:`CarJob`) and hands
+  back only that car's results. Each car keeps its own executive, controller, link (and its
+  0.5 s failsafe), tracker and phase machine: losing one car's link or tag holds that car only.
+- :func:`simulate_team` runs N ``firmware-sim --lockstep`` processes (one per car) on one
+  virtual clock, keeps the cars apart (:func:`~groundstation.control.separation.
+  separation_holds`), ends every car's mission when the shared posterior is settled, and
+  reports the team's time, the error and the separations measured from the true poses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from groundstation.mission.brain import Brain, BrainSpec
+from groundstation.mission.contracts import (
+    EstimateJob,
+    EstimateResult,
+    Job,
+    JobResult,
+    Result,
+    StatsJob,
+    StatsResult,
+)
+from groundstation.mission.worker import Worker
+from groundstation.planning.discovery.team import TeamBayes, TeamSettings
+
+__all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamWorker", "build_team_brain",
+           "simulate_team", "team_starts"]
+
+
+@dataclass(frozen=True)
+class CarJob:
+    """One car's job for the team brain."""
+
+    car: int
+    job: Job
+    kind: ClassVar[str] = "car"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", self.job.kind)   # the worker's statistics by kind
+
+
+class TeamBrain(Brain):
+    """A brain whose strategy is a :class:`TeamBayes`: :meth:`run` takes :class:`CarJob`."""
+
+    strategy: TeamBayes
+
+    def run(self, job: Job | CarJob) -> Result:  # type: ignore[override]
+        if isinstance(job, CarJob):
+            self.strategy.for_car(job.car)
+            return super().run(job.job)
+        return super().run(job)
+
+
+def build_team_brain(spec: BrainSpec, team: TeamSettings) -> TeamBrain:
+    """The team's brain from a :class:`~groundstation.mission.brain.BrainSpec` (as
+    :func:`~groundstation.mission.station.build_brain` builds one car's, with the Bayesian
+    mode shared by the team)."""
+    from calibration import load_calibration
+    from calibration.floormap import load_floor
+    from calibration.model import SignalModel
+    from groundstation.mission.station import InputError, discovery_problem
+    from groundstation.planning.arena import load_arena
+    from groundstation.planning.discovery import BayesSettings
+    from groundstation.planning.hj import warm_up
+    from groundstation.planning.planner import HJPlanner
+
+    settings = spec.settings
+    if settings.algorithm != "bayes":
+        raise InputError(f"--cars {team.cars}: a team shares the Bayesian posterior; "
+                         f"--algorithm {settings.algorithm} has none")
+    warm_up()
+    arena = dataclasses.replace(load_arena(spec.arena_path), source=None)
+    model = SignalModel(load_calibration(spec.cal_path), load_floor(spec.floor_path).map)
+    planner = HJPlanner(arena, settings.planner)
+    start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
+    planner.home = (float(start[0]), float(start[1]))
+    problem = discovery_problem(arena, settings, model, planner, start)
+    return TeamBrain(TeamBayes(problem, BayesSettings(), team), planner)
+
+
+class TeamWorker:
+    """One worker thread for the team's brain; one :class:`CarRunner` per car."""
+
+    def __init__(self, brain: TeamBrain, cars: int) -> None:
+        self.brain = brain
+        self.worker = Worker(name="team-planner", brain=brain)
+        self._inbox: list[list[JobResult]] = [[] for _ in range(cars)]
+        self._submitted = [0] * cars
+        self._collected = [0] * cars
+        self._lock = threading.Lock()
+
+    def runner(self, car: int) -> CarRunner:
+        return CarRunner(self, car)
+
+    def _submit(self, car: int, job: Job, tag: Any, urgent: bool) -> None:
+        with self._lock:
+            self._submitted[car] += 1
+        self.worker.submit(CarJob(car, job), tag=(car, tag), urgent=urgent)  # type: ignore[arg-type]
+
+    def _poll(self, car: int) -> list[JobResult]:
+        with self._lock:
+            for r in self.worker.poll():
+                c, tag = r.tag
+                inner = r.job.job if isinstance(r.job, CarJob) else r.job
+                self._inbox[c].append(JobResult(inner, r.value, r.error, tag))
+            out, self._inbox[car] = self._inbox[car], []
+            self._collected[car] += len(out)
+            return out
+
+    def pending(self, car: int) -> int:
+        with self._lock:
+            return self._submitted[car] - self._collected[car]
+
+    def call(self, car: int, job: Job) -> Result:
+        return self.worker.call(CarJob(car, job))  # type: ignore[arg-type]
+
+    def close(self, wait_s: float = 5.0) -> None:
+        self.worker.close(wait_s)
+
+
+class CarRunner:
+    """One car's view of the team worker (the executive's
+    :class:`~groundstation.mission.contracts.JobRunner`)."""
+
+    def __init__(self, team: TeamWorker, car: int) -> None:
+        self.team = team
+        self.car = car
+
+    @property
+    def busy_s(self) -> dict[str, float]:
+        return self.team.worker.busy_s
+
+    @property
+    def max_s(self) -> dict[str, float]:
+        return self.team.worker.max_s
+
+    @property
+    def name(self) -> str:
+        return self.team.worker.name
+
+    @property
+    def pending(self) -> int:
+        return self.team.pending(self.car)
+
+    def submit(self, job: Job, tag: Any = None, urgent: bool = False) -> None:
+        self.team._submit(self.car, job, tag, urgent)
+
+    def poll(self) -> list[JobResult]:
+        return self.team._poll(self.car)
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        return self.team.worker.wait_idle(timeout)
+
+    def call(self, job: Job) -> Result:
+        return self.team.call(self.car, job)
+
+    def close(self, wait_s: float = 5.0) -> None:
+        """The team worker is closed by its owner, once."""
+
+
+# ------------------------------------------------------------------------------ starts
+def team_starts(arena: Any, start: tuple[float, float, float], n: int,
+                clearance_cm: float = 18.0, spacing_cm: float = 24.0, grid_cm: float = 2.0
+                ) -> list[tuple[float, float, float]]:
+    """Start poses (x cm, y cm, theta DEGREES) of ``n`` cars launched from one place: the
+    first at ``start``, each next one at the free point (``clearance_cm`` from walls and
+    obstacles, on a ``grid_cm`` grid) nearest to ``start`` that is at least ``spacing_cm``
+    from every start chosen before, with ``start``'s heading. The team starts where one car
+    would (a fair comparison: what the team gains is parallel measuring, not a better
+    place). Deterministic; ValueError when the cars do not fit."""
+    from groundstation.planning.arena import clearance_at
+
+    out = [(float(start[0]), float(start[1]), float(start[2]))]
+    if n <= 1:
+        return out
+    xs = np.arange(clearance_cm, arena.width - clearance_cm + 1e-9, grid_cm)
+    ys = np.arange(clearance_cm, arena.height - clearance_cm + 1e-9, grid_cm)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    pts = pts[clearance_at(arena, pts) >= clearance_cm]
+    order = np.argsort(np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]), kind="stable")
+    for k in order:
+        if len(out) == n:
+            break
+        x, y = float(pts[k, 0]), float(pts[k, 1])
+        if all(math.hypot(x - sx, y - sy) >= spacing_cm for sx, sy, _ in out):
+            out.append((x, y, float(start[2])))
+    if len(out) < n:
+        raise ValueError(f"{n} cars do not fit {spacing_cm} cm apart in the free space")
+    return out
+
+
+# ---------------------------------------------------------------------------- lockstep
+@dataclass
+class _Car:
+    index: int
+    station: Any
+    link: Any
+    car_end: Any
+    sim: Any
+    frames: Any
+    tx: bytes = b""
+    truth: tuple[float, float, float] | None = None
+    truth_pts: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    collisions: int = 0
+    min_clear: float = math.inf
+    lost_frames: int = 0
+    stopping: int = 0
+
+
+def simulate_team(*, arena: str | Path, source: tuple[float, float],
+                  starts: Sequence[tuple[float, float, float]], strength: float = 1.0,
+                  seed: int = 0, work: str | Path | None = None, testbed: str | Path | None = None,
+                  settings: Any = None, team: TeamSettings | None = None,
+                  say: Callable[[str], None] = print, cache: str | Path | None = None,
+                  frame_every: int = 1, emulator_args: list[str] | None = None,
+                  safety_cm: float = 20.0, hard_cm: float = 10.0) -> dict[str, Any]:
+    """One team mission in lockstep: ``len(starts)`` cars (x cm, y cm, theta degrees each),
+    one ``firmware-sim --lockstep`` per car, one shared posterior. Returns the result dict:
+    ``cars``, ``phase`` (done when the shared posterior was settled), ``estimate``,
+    ``error_cm``, ``travel_s`` (the team's mission time, s: from the first command to the
+    decision that ended it), ``collisions`` (with obstacles, from the emulators, plus contacts
+    between car bodies from the true poses), ``car_contacts``, ``min_separation_cm``,
+    ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car``, ``success``."""
+    from groundstation.clock import VirtualClock
+    from groundstation.control.separation import bodies_overlap, min_separation, separation_holds
+    from groundstation.mission.lockstep import (
+        _LOCKSTEP_IDS,
+        DEFAULT_TESTBED,
+        STEPS_PER_S,
+        SUCCESS_CM,
+        _adc_args,
+        _truth_travel,
+        render_floor,
+    )
+    from groundstation.mission.station import InputError, MissionSettings, build_station
+    from groundstation.planning.arena import clearance_at, load_arena
+    from groundstation.sim.emucal import emulator_calibration
+    from groundstation.sim.lockstep import LockstepClient
+    from groundstation.vision.sources import FrameStats
+    from groundstation.vision.testbed import load_testbed
+    from protocol.transports import open_transport
+
+    wall0 = time.perf_counter()
+    n = len(starts)
+    team = team or TeamSettings(cars=n)
+    if team.cars != n:
+        team = dataclasses.replace(team, cars=n)
+    testbed = testbed or DEFAULT_TESTBED
+    st_settings = settings or MissionSettings(algorithm="bayes")
+    true_arena = load_arena(arena)
+    if not (0 <= source[0] <= true_arena.width and 0 <= source[1] <= true_arena.height):
+        raise InputError(f"--source {source[0]},{source[1]}: outside the arena")
+    if clearance_at(true_arena, np.array([source]))[0] <= 0:
+        raise InputError(f"--source {source[0]},{source[1]}: inside an obstacle of {arena}")
+    tb = load_testbed(testbed)
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    if work is None:
+        tmp = tempfile.TemporaryDirectory(prefix="gs-team-")
+        work_dir = Path(tmp.name)
+    else:
+        work_dir = Path(work)
+        work_dir.mkdir(parents=True, exist_ok=True)
+    cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
+    cars: list[_Car] = []
+    tw: TeamWorker | None = None
+    try:
+        floor = render_floor(arena, source, strength, work_dir / "floor")
+        extra = list(emulator_args or [])
+        cal = emulator_calibration(cache_dir, testbed, emulator_args=_adc_args(extra), say=say)
+        clock = VirtualClock()
+        x0, y0, th0 = starts[0]
+        car_settings = st_settings.for_car(tb.car)
+        spec = BrainSpec(str(arena), str(floor), str(cal), (x0, y0, math.radians(th0)),
+                         car_settings)
+        tw = TeamWorker(build_team_brain(spec, team), n)
+        for i, (x, y, th) in enumerate(starts):
+            def car_say(s: str, i: int = i) -> None:
+                say(f"car {i} {s}")
+            station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
+                                    testbed_path=testbed, start=(x, y, math.radians(th)),
+                                    settings=st_settings, say=car_say, worker=tw.runner(i))
+            url = f"memory://team-{id(station):x}-{next(_LOCKSTEP_IDS)}"
+            car_end = open_transport(url, role="car")
+            from groundstation.mission.ground import LinkSide
+            link = LinkSide(station.executive, url, clock)
+            args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
+                    "--start", f"{x},{y},{th}", "--seed", str(seed * 101 + i), *extra]
+            sim = LockstepClient(args)
+            cars.append(_Car(i, station, link, car_end, sim, FrameStats(None)))
+            cars[-1].tx = car_end.read(0.0)
+        result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
+                           separation_holds, bodies_overlap, min_separation, clearance_at,
+                           true_arena)
+        est = result["estimate"]
+        result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
+        result["travel_cm"] = float(sum(_truth_travel(c.truth_pts) for c in cars))
+    finally:
+        for c in cars:
+            c.sim.close()
+            c.link.close()
+            c.car_end.close()
+        if tw is not None:
+            tw.close()
+        if tmp is not None:
+            tmp.cleanup()
+    result["source"] = [float(source[0]), float(source[1])]
+    result["starts"] = [list(s) for s in starts]
+    result["success"] = bool(result["phase"] == "done" and result["error_cm"] <= SUCCESS_CM
+                             and result["collisions"] == 0)
+    result["wall_s"] = time.perf_counter() - wall0
+    result["seed"] = seed
+    return result
+
+
+def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, steps_per_s: int,
+              tb: Any, safety_cm: float, hard_cm: float, separation_holds: Any,
+              bodies_overlap: Any, min_separation: Any, clearance_at: Any,
+              true_arena: Any) -> dict[str, Any]:
+    import cv2
+
+    k = 0
+    t_prev = 0
+    min_sep = math.inf
+    contacts = 0
+    touching: set[tuple[int, int]] = set()
+    team_done: tuple[float, int, str] | None = None
+    length, half_width = tb.car.length, tb.car.half_width
+    while True:
+        k += 1
+        t_next = round(k * 1000 / steps_per_s)
+        want_frame = (k % frame_every) == 0
+        now = clock.monotonic()
+        for c in cars:
+            st = c.sim.step(t_next - t_prev, c.tx, frame=want_frame, truth=True)
+            now = st.t_ms / 1000.0
+            if st.truth is not None:
+                tr = st.truth
+                c.truth = (float(tr["x"]), float(tr["y"]), math.radians(float(tr["theta_deg"])))
+                c.truth_pts.append((c.truth[0], c.truth[1]))
+                cl = float(clearance_at(true_arena, np.array([[tr["x"], tr["y"]]]))[0])
+                c.min_clear = min(c.min_clear, cl)
+                c.collisions = int(tr["collisions"])
+            ex = c.station.executive
+            if st.jpeg:
+                img = cv2.imdecode(np.frombuffer(st.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+                if img is not None:
+                    t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
+                    ex.pose_latency = c.frames.arrived(now, t_cap, st.frame_n)
+                    res = c.station.tracker.process(img, t_cap)
+                    if res.pose is not None:
+                        ex.on_pose(res.pose)
+                    else:
+                        c.lost_frames += 1
+            if st.radio:
+                c.car_end.write(st.radio)
+        t_prev = t_next
+        if now > clock.monotonic():
+            clock.jump_to(now)
+        truths = [c.truth for c in cars if c.truth is not None]
+        if len(truths) == len(cars):
+            min_sep = min(min_sep, min_separation(truths))
+            for a in range(len(cars)):
+                for b in range(a + 1, len(cars)):
+                    ta, tb_ = cars[a].truth, cars[b].truth
+                    assert ta is not None and tb_ is not None
+                    hit = bodies_overlap(ta, tb_, length, half_width)
+                    if hit and (a, b) not in touching:
+                        contacts += 1
+                        touching.add((a, b))
+                    elif not hit:
+                        touching.discard((a, b))
+        for c in cars:
+            c.link.poll(0.0)
+        tw.worker.wait_idle()
+        if team_done is None:
+            for c in cars:
+                ex = c.station.executive
+                if str(ex.phase) == "done":
+                    team_done = (now, c.index, ex._finish_reason)
+                    break
+        if team_done is not None:
+            for c in cars:
+                c.station.executive.finish(now, f"team: car {team_done[1]}'s decision "
+                                           f"({team_done[2]})")
+        poses = []
+        for c in cars:
+            p = c.station.executive.poses.latest
+            poses.append(None if p is None else (p.x, p.y, p.theta))
+        holds = separation_holds(poses, safety_cm, hard_cm)
+        for c in cars:
+            ex = c.station.executive
+            if ex.finished:
+                c.stopping += 1
+                c.link.command(0.0, 0.0)
+                c.tx = c.car_end.read(0.0)
+                continue
+            kc, vc = ex.tick(now, link_ok=c.link.healthy, car_hold=holds[c.index])
+            ex.record.commands += 1
+            tw.worker.wait_idle()
+            c.link.command(kc, vc)
+            c.tx = c.car_end.read(0.0)
+        if all(c.stopping > steps_per_s // 2 for c in cars):
+            break
+    finals = [c.sim.quit() for c in cars]
+    per_car = []
+    for c, fin in zip(cars, finals, strict=True):
+        c.collisions = int(fin.get("collisions", c.collisions))
+        s = c.station.executive.summary()
+        per_car.append({
+            "car": c.index, "phase": s["phase"], "stops": s["stops"],
+            "travel_cm": _travel(c.truth_pts), "collisions": c.collisions,
+            "min_clearance_cm": c.min_clear if math.isfinite(c.min_clear) else None,
+            "holds": s["holds"], "tracker_lost_frames": c.lost_frames,
+            "error": s["error"]})
+    est_r = tw.call(0, EstimateJob())
+    assert isinstance(est_r, EstimateResult)
+    est = est_r.estimate
+    stats = tw.call(0, StatsJob())
+    assert isinstance(stats, StatsResult)
+    t0s = [c.station.executive.t0 for c in cars if c.station.executive.t0 is not None]
+    t_first = min(t0s) if t0s else 0.0
+    t_end = team_done[0] if team_done is not None else t_prev / 1000.0
+    phases = {p["phase"] for p in per_car}
+    phase = "done" if team_done is not None else ("failed" if "failed" in phases else
+                                                  "unfinished")
+    obstacle_hits = sum(c.collisions for c in cars)
+    strategy = tw.brain.strategy
+    return {
+        "cars": len(cars),
+        "phase": phase,
+        "finish_reason": "" if team_done is None else team_done[2],
+        "finished_by": None if team_done is None else team_done[1],
+        "estimate": [float(est.position[0]), float(est.position[1])],
+        "strength_estimate": float(est.strength),
+        "region_area_cm2": float(est.region_area),
+        "stops": len(strategy.stops),
+        "stops_per_car": [strategy.car_stops.get(i, 0) for i in range(len(cars))],
+        "travel_s": float(t_end - t_first),
+        "collisions": obstacle_hits + contacts,
+        "obstacle_collisions": obstacle_hits,
+        "car_contacts": contacts,
+        "min_separation_cm": float(min_sep) if math.isfinite(min_sep) else None,
+        "min_clearance_cm": min((p["min_clearance_cm"] for p in per_car
+                                 if p["min_clearance_cm"] is not None), default=None),
+        "hj_solves": stats.hj_solves,
+        "virtual_s": t_prev / 1000.0,
+        "per_car": per_car,
+    }
+
+
+def _travel(points: list[tuple[float, float]]) -> float:
+    if len(points) < 2:
+        return 0.0
+    a = np.asarray(points)
+    return float(np.sum(np.hypot(np.diff(a[:, 0]), np.diff(a[:, 1]))))
+
