@@ -36,6 +36,12 @@ def register(sub: Any) -> None:
                    help="testbed description for both sides (default: config/testbed.toml)")
     p.add_argument("--camera-calibration", metavar="camera.toml",
                    help="lens calibration for the tracker (calibrate camera fit)")
+    p.add_argument("--cars", type=int, default=1, metavar="N",
+                   help="a team of N cars (one firmware-sim each) sharing one posterior "
+                        "(Bayesian mode; docs/mission.md, 'Several cars'); default 1")
+    p.add_argument("--team-start", action="append", default=None, metavar="X,Y,THETA_DEG",
+                   help="with --cars: car 1's, 2's, ... start (repeat; default: beside "
+                        "--start, 24 cm apart)")
     p.set_defaults(run=run)
 
 
@@ -80,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     station = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
     algorithm = args.algorithm or station.settings.algorithm
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
+    if args.cars != 1 or args.team_start:
+        return _run_team(args, source, start, station, algorithm, say)
     try:
         result = simulate(arena=args.arena, source=source, start=start,
                           settings=station.settings,
@@ -106,6 +114,67 @@ def run(args: argparse.Namespace) -> int:
         print(f"estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error {result['error_cm']:.2f} cm, "
               f"{result['stops']} stops, travel {result['travel_cm']:.0f} cm in "
               f"{result['travel_s']:.1f} s, collisions {result['collisions']}, "
+              f"{'success' if result['success'] else 'FAILED'} (wall {result['wall_s']:.1f} s)",
+              file=sys.stderr if args.json == "-" else sys.stdout)
+    return 0 if result["phase"] == "done" else 1
+
+
+def _run_team(args: argparse.Namespace, source: tuple[float, float],
+              start: tuple[float, float, float], station: Any, algorithm: str,
+              say: Any) -> int:
+    """``sim --cars N``: a team mission (groundstation.mission.team.simulate_team)."""
+    import dataclasses
+
+    from groundstation.errors import UsageError as CliError
+    from groundstation.mission.station import InputError, parse_pose
+    from groundstation.mission.team import simulate_team, team_starts
+    from groundstation.planning.arena import ArenaError, load_arena
+    from groundstation.sim.lockstep import LockstepError
+
+    if not 1 <= args.cars <= 8:
+        raise CliError(f"--cars {args.cars}: must be 1..8")
+    if algorithm != "bayes":
+        raise CliError(f"--cars {args.cars}: a team shares the Bayesian posterior; "
+                       f"--algorithm {algorithm} has none")
+    for flag in ("faults", "log", "report"):
+        if getattr(args, flag):
+            raise CliError(f"--{flag} is not supported with --cars yet")
+    try:
+        arena = load_arena(args.arena)
+        if args.team_start:
+            if len(args.team_start) != args.cars - 1:
+                raise CliError(f"--team-start given {len(args.team_start)} times for "
+                               f"--cars {args.cars}: need {args.cars - 1}")
+            starts = [start] + [parse_pose(t, "--team-start") for t in args.team_start]
+        else:
+            try:
+                starts = team_starts(arena, start, args.cars)
+            except ValueError as exc:
+                raise CliError(f"--cars {args.cars}: {exc}") from None
+        result = simulate_team(
+            arena=args.arena, source=source, starts=starts, strength=args.strength,
+            seed=args.seed, work=args.work, say=say,
+            settings=dataclasses.replace(station.settings, algorithm=algorithm),
+            **({"testbed": args.testbed} if args.testbed else {}),
+            emulator_args=(["--camera-model", args.camera_model] if args.camera_model
+                           else None))
+    except (InputError, ArenaError) as exc:
+        raise CliError(str(exc)) from None
+    except LockstepError as exc:
+        raise CliError(f"emulator: {exc}") from None
+    text = json.dumps(_jsonable(result), indent=2)
+    if args.json == "-":
+        print(text)
+    elif args.json:
+        Path(args.json).write_text(text + "\n")
+    if not args.quiet:
+        est = result["estimate"]
+        ms = result["min_separation_cm"]
+        print(f"{result['cars']} cars: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error "
+              f"{result['error_cm']:.2f} cm, {result['stops']} stops "
+              f"({'+'.join(str(k) for k in result['stops_per_car'])}), mission "
+              f"{result['travel_s']:.1f} s, collisions {result['collisions']}, min separation "
+              f"{'-' if ms is None else f'{ms:.1f}'} cm, "
               f"{'success' if result['success'] else 'FAILED'} (wall {result['wall_s']:.1f} s)",
               file=sys.stderr if args.json == "-" else sys.stdout)
     return 0 if result["phase"] == "done" else 1
