@@ -61,6 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
     dec.add_argument("--follow-hello", action="store_true", default=None,
                      help="rebind to the boot_id of each Hello received (the car's frames; "
                      "default on with --link --role ground)")
+    rt = sub.add_parser("router", help="a Zenoh router joining several cars' links "
+                        "(prints one JSON line {\"ready\": ...}, runs until killed)")
+    rt.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT[,ENDPOINT]",
+                    help="endpoints to listen on (default tcp/127.0.0.1:7447)")
     echo = sub.add_parser("echo", help="link test peer: Ping -> Pong, anything else echoed")
     echo.add_argument("--link", metavar="URL", required=True, help="transport URL to serve")
     echo.add_argument("--role", choices=("ground", "car"), default="car",
@@ -266,6 +270,25 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from protocol.transports.zenoh_router import ZenohRouter
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    router = ZenohRouter([e for e in args.listen.split(",") if e])
+    print(json.dumps({"ready": True, "listen": router.listen}), flush=True)
+    try:
+        stop.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        router.close()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -275,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_encode(args.key_file, args.boot_id)
         if args.command == "echo":
             return cmd_echo(args)
+        if args.command == "router":
+            return cmd_router(args)
         return cmd_decode(args)
     except UsageError as e:
         print(f"python -m protocol {args.command}: {e}", file=sys.stderr)
