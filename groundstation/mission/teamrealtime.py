@@ -1,0 +1,222 @@
+"""A team mission against live cars (issue 19): several radio links and cameras, one
+posterior, on the real clock (``groundstation demo --cars N``).
+
+Every car has its own :class:`~groundstation.mission.ground.LinkSide` (its own link manager,
+session and the car's own 0.5 s watchdog), its own camera thread and tracker, its own
+executive; the team shares one planning worker thread (:class:`~groundstation.mission.team.
+TeamWorker`: one posterior, targets chosen jointly, one HJ planner). The control loop polls
+every link, sends each car a command after each of its ADC packets and at least every
+``period_s``, and holds a car whose way is taken by another (:func:`~groundstation.control.
+separation.separation_holds`). A car whose link or tag is lost is held by its own executive
+(link not healthy, no pose) while the others carry on; when the shared posterior is settled
+every car's mission ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from groundstation.clock import RealClock, VirtualClock
+from groundstation.mission.ground import LinkSide
+from groundstation.mission.realtime import DEFAULT_CAMERA_LATENCY_S, RealtimeOptions, _Camera
+from groundstation.mission.station import MissionSettings, build_station
+from groundstation.mission.team import TeamWorker, build_team_brain
+from groundstation.planning.discovery.team import TeamSettings
+
+__all__ = ["run_team_mission"]
+
+
+@dataclass
+class _Live:
+    index: int
+    station: Any
+    side: Any
+    source: Any
+    cam: Any
+    poses: queue.Queue[Any]
+    got_adc: list[bool] = field(default_factory=lambda: [False])
+    rx_t: list[float] = field(default_factory=list)
+    latency: list[float] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    next_cmd: float = 0.0
+
+
+def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str | Path,
+                     floor: str | Path, calibration: str | Path, testbed: str | Path,
+                     settings: MissionSettings, starts: Sequence[tuple[float, float, float]],
+                     say: Callable[[str], None] = print,
+                     options: RealtimeOptions = RealtimeOptions(process_worker=False),
+                     speedup: float = 1.0, team: TeamSettings | None = None,
+                     safety_cm: float = 20.0, hard_cm: float = 10.0,
+                     stop_event: threading.Event | None = None) -> dict[str, Any]:
+    """Run the team's mission in real time; ``links[i]``, ``cameras[i]``, ``starts[i]``
+    (x cm, y cm, theta rad) are car ``i``'s. Returns the summary: ``phase`` ("done" when the
+    shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
+    ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
+    ``adc_to_command_ms`` over all cars."""
+    from groundstation.control.separation import separation_holds
+    from groundstation.io.link import LinkSettings
+    from groundstation.mission.brain import BrainSpec
+    from groundstation.mission.contracts import EstimateJob, EstimateResult
+    from groundstation.vision.sources import open_source
+    from groundstation.vision.testbed import load_testbed
+
+    n = len(links)
+    if not (len(cameras) == len(starts) == n >= 1):
+        raise ValueError("one link, camera and start per car")
+    team = team or TeamSettings(cars=n)
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    clock: Any = RealClock() if speedup == 1.0 else VirtualClock(rate=speedup)
+    tb = load_testbed(testbed)
+    spec = BrainSpec(str(arena), str(floor), str(calibration), starts[0],
+                     settings.for_car(tb.car))
+    tw = TeamWorker(build_team_brain(spec, team), n)
+    lat_ms = tb.camera.latency_ms
+    cam_latency = (DEFAULT_CAMERA_LATENCY_S if lat_ms is None else lat_ms / 1000.0) * speedup
+    cars: list[_Live] = []
+    team_done: tuple[float, int, str] | None = None
+    t_start = clock.monotonic()
+    try:
+        for i in range(n):
+            def car_say(s: str, i: int = i) -> None:
+                say(f"car {i} {s}")
+            station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
+                                    testbed_path=testbed, start=starts[i], settings=settings,
+                                    say=car_say, worker=tw.runner(i))
+            got: list[bool] = [False]
+            rx_t: list[float] = []
+            events: list[str] = []
+
+            def on_adc(rx: Any, got: list[bool] = got, rx_t: list[float] = rx_t) -> None:
+                got[0] = True
+                rx_t.append(rx.t)
+
+            def on_event(ev: Any, events: list[str] = events, i: int = i) -> None:
+                events.append(ev.kind)
+                if ev.kind in ("up", "lost", "peer_restarted", "transport_lost", "peer_back"):
+                    say(f"car {i} link {ev.kind}" + (f": {ev.detail}" if ev.detail else ""))
+
+            side = LinkSide(station.executive, links[i], clock, LinkSettings(),
+                            on_event=on_event, on_adc_frame=on_adc)
+            source = open_source(cameras[i], clock)
+            poses: queue.Queue[Any] = queue.Queue()
+            cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
+                          latency_s=cam_latency)
+            live = _Live(i, station, side, source, cam, poses, got, rx_t, [], events,
+                         next_cmd=t_start)
+            cars.append(live)
+            station.executive.pose_latency = cam_latency
+            cam.start()
+        t_start = clock.monotonic()
+        while not all(c.station.executive.finished for c in cars):
+            if stop_event is not None and stop_event.is_set():
+                for c in cars:
+                    if not c.station.executive.finished:
+                        c.station.executive._fail(clock.monotonic(), "stopped by the operator")
+                break
+            for c in cars:
+                c.side.poll(0.002)
+                ex = c.station.executive
+                while True:
+                    try:
+                        p = c.poses.get_nowait()
+                    except queue.Empty:
+                        break
+                    ex.on_pose(p)
+                    ex.pose_latency = c.cam.stats.latency_s
+            now = clock.monotonic()
+            if team_done is None:
+                for c in cars:
+                    if str(c.station.executive.phase) == "done":
+                        team_done = (now, c.index, c.station.executive._finish_reason)
+                        break
+            if team_done is not None:
+                for c in cars:
+                    c.station.executive.finish(now, f"team: car {team_done[1]}'s decision "
+                                               f"({team_done[2]})")
+            latest = []
+            for c in cars:
+                p = c.station.executive.poses.latest
+                latest.append(None if p is None else (p.x, p.y, p.theta))
+            holds = separation_holds(latest, safety_cm, hard_cm)
+            for c in cars:
+                ex = c.station.executive
+                if ex.finished:
+                    continue
+                now = clock.monotonic()
+                if c.got_adc[0] or now >= c.next_cmd:
+                    k, v = ex.tick(now, link_ok=c.side.healthy, car_hold=holds[c.index])
+                    ex.record.commands += 1
+                    sent = c.side.command(k, v)
+                    if c.got_adc[0] and c.rx_t:
+                        t_done = c.side.command_sent_at
+                        if sent and t_done is not None:
+                            c.latency.extend((t_done - t) / speedup for t in c.rx_t)
+                        c.rx_t.clear()
+                    c.got_adc[0] = False
+                    c.next_cmd = now + options.period_s
+                    if now - t_start > settings.max_time:
+                        ex._fail(now, "team mission time limit")
+    finally:
+        for _ in range(options.stop_repeats):
+            for c in cars:
+                with contextlib.suppress(Exception):
+                    c.side.command(0.0, 0.0)
+                    c.side.poll(0.005)
+        for c in cars:
+            c.cam.stop.set()
+        for c in cars:
+            c.cam.join(timeout=2.0)
+            c.source.close()
+        sys.setswitchinterval(old_switch)
+    per_car = []
+    lat_all: list[float] = []
+    for c in cars:
+        s: dict[str, Any] = {}
+        with contextlib.suppress(Exception):
+            s = c.station.executive.summary()
+        snap = c.side.link.snapshot() if c.side.link is not None else None
+        c.side.close()
+        lat = sorted(c.latency)
+        lat_all += lat
+        per_car.append({
+            "car": c.index, "phase": s.get("phase"), "stops": s.get("stops"),
+            "error": s.get("error"), "holds": s.get("holds"),
+            "link_events": c.events, "camera_frames": c.cam.frames,
+            "link_frames": None if snap is None else snap.frames,
+            "adc_to_command_ms": _quantiles(lat)})
+    est_r = tw.call(0, EstimateJob())
+    assert isinstance(est_r, EstimateResult)
+    est = est_r.estimate
+    strategy = tw.brain.strategy
+    tw.close()
+    t0s = [c.station.executive.t0 for c in cars if c.station.executive.t0 is not None]
+    t_first = min(t0s) if t0s else t_start
+    return {
+        "cars": n,
+        "phase": "done" if team_done is not None else "failed",
+        "finish_reason": "" if team_done is None else team_done[2],
+        "finished_by": None if team_done is None else team_done[1],
+        "estimate": [float(est.position[0]), float(est.position[1])],
+        "stops": len(strategy.stops),
+        "stops_per_car": [strategy.car_stops.get(i, 0) for i in range(n)],
+        "travel_s": None if team_done is None else float(team_done[0] - t_first),
+        "per_car": per_car,
+        "adc_to_command_ms": _quantiles(sorted(lat_all)),
+        "wall_s": clock.monotonic() - t_start,
+    }
+
+
+def _quantiles(lat: list[float]) -> dict[str, Any]:
+    def q(p: float) -> float | None:
+        return 1000.0 * lat[min(len(lat) - 1, int(p * len(lat)))] if lat else None
+    return {"p50": q(0.5), "p99": q(0.99), "n": len(lat)}
+

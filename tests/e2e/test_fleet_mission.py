@@ -1,0 +1,116 @@
+"""A team mission in real time over a Zenoh router (issue 19): a router process, two
+``firmware-sim`` processes (car ids 1 and 2, key prefixes ``.../car/1`` and ``.../car/2``,
+clients of the router, each with its camera), the ground station's team mission (one link,
+camera and executive per car, one posterior). Mid-mission the router is restarted (both
+links come back), then car 2's emulator is killed: its car is held, car 1 finishes the
+mission and the estimate is right."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from groundstation.mission.lockstep import DEFAULT_TESTBED
+from groundstation.mission.station import MissionSettings
+from groundstation.mission.teamrealtime import run_team_mission
+from groundstation.sim.emuproc import EmulatorProcess, free_port
+from tests.e2e.harness import ARENA, SOURCE, Prepared, prepare
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+STARTS = [(15.0, 15.0, 45.0), (15.0, 40.0, 45.0)]
+
+
+def _router(port: int) -> subprocess.Popen[str]:
+    p = subprocess.Popen([sys.executable, "-m", "protocol", "router", "--listen",
+                          f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    assert json.loads(p.stdout.readline())["ready"]
+    return p
+
+
+def _stop(p: subprocess.Popen[str]) -> None:
+    p.terminate()
+    try:
+        p.wait(10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+
+
+@pytest.fixture(scope="module")
+def prep(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
+    return prepare(tmp_path_factory.mktemp("fleet-prep"))
+
+
+def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
+        prep: Prepared, tmp_path: Path) -> None:
+    port = free_port()
+    base = f"fleet{os.getpid()}/car"
+    router = _router(port)
+    emus: list[EmulatorProcess] = []
+    lines: list[str] = []
+    result: dict[str, Any] = {}
+    try:
+        for i, (x, y, th) in enumerate(STARTS):
+            car_id = i + 1
+            url = f"zenoh://{base}/{car_id}?mode=client&connect=tcp/127.0.0.1:{port}"
+            emu = EmulatorProcess(url, [
+                "--arena", str(ARENA), "--floor", str(prep.floor), "--start", f"{x},{y},{th}",
+                "--seed", str(car_id), "--car-id", str(car_id),
+                "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl")])
+            emu.start(stderr=open(tmp_path / f"emu-{car_id}.err", "w"))  # noqa: SIM115
+            emu.ground_link = url
+            emus.append(emu)
+        th = threading.Thread(target=lambda: result.update(run_team_mission(
+            links=[e.ground_link for e in emus], cameras=[e.camera_url for e in emus],
+            arena=ARENA, floor=prep.floor, calibration=prep.cal, testbed=DEFAULT_TESTBED,
+            settings=MissionSettings(algorithm="bayes", max_time=120.0),
+            starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append)),
+            daemon=True)
+        th.start()
+
+        def wait_for(cond: Any, timeout: float, what: str) -> None:
+            deadline = time.monotonic() + timeout
+            while not cond():
+                assert th.is_alive(), "\n".join(lines[-20:])
+                assert time.monotonic() < deadline, f"{what}:\n" + "\n".join(lines[-20:])
+                time.sleep(0.02)
+
+        # both cars measured at their starts and one is on its way: restart the router
+        wait_for(lambda: any("driving" in ln for ln in lines), 120, "no car drove")
+        n_up = [sum(ln.startswith(f"car {i} link up") for ln in lines) for i in (0, 1)]
+        _stop(router)
+        wait_for(lambda: all(any(ln.startswith(f"car {i} link lost") for ln in lines)
+                             for i in (0, 1)), 10, "the links were not lost")
+        router = _router(port)
+        wait_for(lambda: all(sum(ln.startswith(f"car {i} link up") for ln in lines) > n_up[i]
+                             for i in (0, 1)), 30, "the links did not come back")
+        # car 2's emulator dies: car 1 finishes the mission
+        emus[1].kill()
+        th.join(timeout=200)
+        assert not th.is_alive(), "\n".join(lines[-20:])
+    finally:
+        for e in emus:
+            e.stop()
+        _stop(router)
+        (tmp_path / "mission.txt").write_text("\n".join(lines) + "\n")
+    assert result["phase"] == "done", "\n".join(lines[-20:])
+    assert result["finished_by"] == 0
+    err = math.hypot(result["estimate"][0] - SOURCE[0], result["estimate"][1] - SOURCE[1])
+    assert err <= 6.0, (result["estimate"], "\n".join(lines[-20:]))
+    lost_car = result["per_car"][1]
+    assert "lost" in lost_car["link_events"]
+    assert result["per_car"][0]["phase"] == "done"
+    p99 = result["adc_to_command_ms"]["p99"]
+    print(f"team mission {result['travel_s']:.1f} s, {result['stops_per_car']} stops, "
+          f"error {err:.2f} cm, ADC-to-command p99 {p99:.2f} ms")
