@@ -220,9 +220,12 @@ class ProcessWorker:
     ``busy_s``, ``max_s``); one stream of jobs: the child is one thread.
     """
 
-    def __init__(self, spec: BrainSpec, timeout_s: float = 600.0) -> None:
+    def __init__(self, spec: Any, timeout_s: float = 600.0,
+                 module: str = "groundstation.mission.child") -> None:
+        """``spec`` is what the child ``module`` builds its brain from (a
+        :class:`BrainSpec` for ``groundstation.mission.child``)."""
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "groundstation.mission.child"],
+            [sys.executable, "-m", module],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._out = self.proc.stdin

@@ -43,7 +43,8 @@ from groundstation.mission.contracts import (
 from groundstation.mission.worker import Worker
 from groundstation.planning.discovery.team import TeamBayes, TeamSettings
 
-__all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamWorker", "build_team_brain",
+__all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_from_spec",
+           "build_team_brain",
            "simulate_team", "team_starts"]
 
 
@@ -59,12 +60,30 @@ class CarJob:
         object.__setattr__(self, "kind", self.job.kind)   # the worker's statistics by kind
 
 
+@dataclass(frozen=True)
+class TeamStatsJob:
+    """The team's counters (stops in all, per car)."""
+
+    kind: ClassVar[str] = "team-stats"
+
+
+@dataclass(frozen=True)
+class TeamStatsResult:
+    stops: int
+    stops_per_car: tuple[int, ...]
+
+
 class TeamBrain(Brain):
-    """A brain whose strategy is a :class:`TeamBayes`: :meth:`run` takes :class:`CarJob`."""
+    """A brain whose strategy is a :class:`TeamBayes`: :meth:`run` takes :class:`CarJob`
+    and :class:`TeamStatsJob`."""
 
     strategy: TeamBayes
 
-    def run(self, job: Job | CarJob) -> Result:  # type: ignore[override]
+    def run(self, job: Job | CarJob | TeamStatsJob) -> Result:  # type: ignore[override]
+        if isinstance(job, TeamStatsJob):
+            st = self.strategy
+            return TeamStatsResult(  # type: ignore[return-value]
+                len(st.stops), tuple(st.car_stops.get(i, 0) for i in range(st.team.cars)))
         if isinstance(job, CarJob):
             self.strategy.for_car(job.car)
             return super().run(job.job)
@@ -98,12 +117,35 @@ def build_team_brain(spec: BrainSpec, team: TeamSettings) -> TeamBrain:
     return TeamBrain(TeamBayes(problem, BayesSettings(), team), planner)
 
 
-class TeamWorker:
-    """One worker thread for the team's brain; one :class:`CarRunner` per car."""
+@dataclass(frozen=True)
+class TeamSpec:
+    """How the team's planning child builds its brain."""
 
-    def __init__(self, brain: TeamBrain, cars: int) -> None:
+    brain: BrainSpec
+    team: TeamSettings
+
+
+def build_from_spec(spec: TeamSpec) -> TeamBrain:
+    return build_team_brain(spec.brain, spec.team)
+
+
+class TeamWorker:
+    """The team's brain on one worker: a thread in this process (``brain``, lockstep) or a
+    child process (``spec``: :class:`TeamSpec`, real time, so that the estimator never holds
+    the control loop's GIL); one :class:`CarRunner` per car. ``brain`` is None with a child
+    (the strategy lives there)."""
+
+    worker: Any
+
+    def __init__(self, brain: TeamBrain | None, cars: int, spec: TeamSpec | None = None
+                 ) -> None:
         self.brain = brain
-        self.worker = Worker(name="team-planner", brain=brain)
+        if spec is not None:
+            from groundstation.mission.brain import ProcessWorker
+            self.worker = ProcessWorker(spec, module="groundstation.mission.teamchild")
+        else:
+            assert brain is not None
+            self.worker = Worker(name="team-planner", brain=brain)
         self._inbox: list[list[JobResult]] = [[] for _ in range(cars)]
         self._submitted = [0] * cars
         self._collected = [0] * cars
@@ -120,6 +162,10 @@ class TeamWorker:
     def _poll(self, car: int) -> list[JobResult]:
         with self._lock:
             for r in self.worker.poll():
+                if not isinstance(r.tag, tuple):     # the child is gone: every car hears it
+                    for box in self._inbox:
+                        box.append(r)
+                    continue
                 c, tag = r.tag
                 inner = r.job.job if isinstance(r.job, CarJob) else r.job
                 self._inbox[c].append(JobResult(inner, r.value, r.error, tag))
@@ -132,7 +178,12 @@ class TeamWorker:
             return self._submitted[car] - self._collected[car]
 
     def call(self, car: int, job: Job) -> Result:
-        return self.worker.call(CarJob(car, job))  # type: ignore[arg-type]
+        return self.worker.call(CarJob(car, job))  # type: ignore[no-any-return]
+
+    def team_stats(self) -> TeamStatsResult:
+        r = self.worker.call(TeamStatsJob())
+        assert isinstance(r, TeamStatsResult)
+        return r
 
     def close(self, wait_s: float = 5.0) -> None:
         self.worker.close(wait_s)
@@ -445,7 +496,7 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
     phase = "done" if team_done is not None else ("failed" if "failed" in phases else
                                                   "unfinished")
     obstacle_hits = sum(c.collisions for c in cars)
-    strategy = tw.brain.strategy
+    ts = tw.team_stats()
     return {
         "cars": len(cars),
         "phase": phase,
@@ -454,8 +505,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         "estimate": [float(est.position[0]), float(est.position[1])],
         "strength_estimate": float(est.strength),
         "region_area_cm2": float(est.region_area),
-        "stops": len(strategy.stops),
-        "stops_per_car": [strategy.car_stops.get(i, 0) for i in range(len(cars))],
+        "stops": ts.stops,
+        "stops_per_car": list(ts.stops_per_car),
         "travel_s": float(t_end - t_first),
         "collisions": obstacle_hits + contacts,
         "obstacle_collisions": obstacle_hits,

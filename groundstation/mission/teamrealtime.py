@@ -27,7 +27,7 @@ from groundstation.clock import RealClock, VirtualClock
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.realtime import DEFAULT_CAMERA_LATENCY_S, RealtimeOptions, _Camera
 from groundstation.mission.station import MissionSettings, build_station
-from groundstation.mission.team import TeamWorker, build_team_brain
+from groundstation.mission.team import TeamSpec, TeamWorker, build_team_brain
 from groundstation.planning.discovery.team import TeamSettings
 
 __all__ = ["run_team_mission"]
@@ -52,7 +52,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                      floor: str | Path, calibration: str | Path, testbed: str | Path,
                      settings: MissionSettings, starts: Sequence[tuple[float, float, float]],
                      say: Callable[[str], None] = print,
-                     options: RealtimeOptions = RealtimeOptions(process_worker=False),
+                     options: RealtimeOptions = RealtimeOptions(),
                      speedup: float = 1.0, team: TeamSettings | None = None,
                      safety_cm: float = 20.0, hard_cm: float = 10.0,
                      stop_event: threading.Event | None = None) -> dict[str, Any]:
@@ -78,7 +78,8 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     tb = load_testbed(testbed)
     spec = BrainSpec(str(arena), str(floor), str(calibration), starts[0],
                      settings.for_car(tb.car))
-    tw = TeamWorker(build_team_brain(spec, team), n)
+    tw = (TeamWorker(None, n, spec=TeamSpec(spec, team)) if options.process_worker
+          else TeamWorker(build_team_brain(spec, team), n))
     lat_ms = tb.camera.latency_ms
     cam_latency = (DEFAULT_CAMERA_LATENCY_S if lat_ms is None else lat_ms / 1000.0) * speedup
     cars: list[_Live] = []
@@ -122,16 +123,6 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     if not c.station.executive.finished:
                         c.station.executive._fail(clock.monotonic(), "stopped by the operator")
                 break
-            for c in cars:
-                c.side.poll(0.002)
-                ex = c.station.executive
-                while True:
-                    try:
-                        p = c.poses.get_nowait()
-                    except queue.Empty:
-                        break
-                    ex.on_pose(p)
-                    ex.pose_latency = c.cam.stats.latency_s
             now = clock.monotonic()
             if team_done is None:
                 for c in cars:
@@ -148,7 +139,17 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 latest.append(None if p is None else (p.x, p.y, p.theta))
             holds = separation_holds(latest, safety_cm, hard_cm)
             for c in cars:
+                # each car's command right after its own link was read: a reading's effect
+                # does not wait for the other cars' links
+                c.side.poll(0.002)
                 ex = c.station.executive
+                while True:
+                    try:
+                        p = c.poses.get_nowait()
+                    except queue.Empty:
+                        break
+                    ex.on_pose(p)
+                    ex.pose_latency = c.cam.stats.latency_s
                 if ex.finished:
                     continue
                 now = clock.monotonic()
@@ -196,7 +197,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     est_r = tw.call(0, EstimateJob())
     assert isinstance(est_r, EstimateResult)
     est = est_r.estimate
-    strategy = tw.brain.strategy
+    ts = tw.team_stats()
     tw.close()
     t0s = [c.station.executive.t0 for c in cars if c.station.executive.t0 is not None]
     t_first = min(t0s) if t0s else t_start
@@ -206,8 +207,8 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         "finish_reason": "" if team_done is None else team_done[2],
         "finished_by": None if team_done is None else team_done[1],
         "estimate": [float(est.position[0]), float(est.position[1])],
-        "stops": len(strategy.stops),
-        "stops_per_car": [strategy.car_stops.get(i, 0) for i in range(n)],
+        "stops": ts.stops,
+        "stops_per_car": list(ts.stops_per_car),
         "travel_s": None if team_done is None else float(team_done[0] - t_first),
         "per_car": per_car,
         "adc_to_command_ms": _quantiles(sorted(lat_all)),
