@@ -79,7 +79,7 @@ class TeamBrain(Brain):
 
     strategy: TeamBayes
 
-    def run(self, job: Job | CarJob | TeamStatsJob) -> Result:  # type: ignore[override]
+    def run(self, job: Job | CarJob | TeamStatsJob) -> Result:
         if isinstance(job, TeamStatsJob):
             st = self.strategy
             return TeamStatsResult(  # type: ignore[return-value]
@@ -157,7 +157,7 @@ class TeamWorker:
     def _submit(self, car: int, job: Job, tag: Any, urgent: bool) -> None:
         with self._lock:
             self._submitted[car] += 1
-        self.worker.submit(CarJob(car, job), tag=(car, tag), urgent=urgent)  # type: ignore[arg-type]
+        self.worker.submit(CarJob(car, job), tag=(car, tag), urgent=urgent)
 
     def _poll(self, car: int) -> list[JobResult]:
         with self._lock:
@@ -178,7 +178,7 @@ class TeamWorker:
             return self._submitted[car] - self._collected[car]
 
     def call(self, car: int, job: Job) -> Result:
-        return self.worker.call(CarJob(car, job))  # type: ignore[no-any-return]
+        return self.worker.call(CarJob(car, job))
 
     def team_stats(self) -> TeamStatsResult:
         r = self.worker.call(TeamStatsJob())
@@ -196,14 +196,9 @@ class CarRunner:
     def __init__(self, team: TeamWorker, car: int) -> None:
         self.team = team
         self.car = car
-
-    @property
-    def busy_s(self) -> dict[str, float]:
-        return self.team.worker.busy_s
-
-    @property
-    def max_s(self) -> dict[str, float]:
-        return self.team.worker.max_s
+        #: the team worker's own statistics (shared by the cars)
+        self.busy_s: dict[str, float] = team.worker.busy_s
+        self.max_s: dict[str, float] = team.worker.max_s
 
     @property
     def name(self) -> str:

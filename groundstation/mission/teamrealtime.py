@@ -52,7 +52,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                      floor: str | Path, calibration: str | Path, testbed: str | Path,
                      settings: MissionSettings, starts: Sequence[tuple[float, float, float]],
                      say: Callable[[str], None] = print,
-                     options: RealtimeOptions = RealtimeOptions(),
+                     options: RealtimeOptions | None = None,
                      speedup: float = 1.0, team: TeamSettings | None = None,
                      safety_cm: float = 20.0, hard_cm: float = 10.0,
                      stop_event: threading.Event | None = None) -> dict[str, Any]:
@@ -68,6 +68,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     from groundstation.vision.sources import open_source
     from groundstation.vision.testbed import load_testbed
 
+    options = options or RealtimeOptions()
     n = len(links)
     if not (len(cameras) == len(starts) == n >= 1):
         raise ValueError("one link, camera and start per car")

@@ -61,28 +61,28 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
     lines: list[str] = []
     result: dict[str, Any] = {}
     try:
-        for i, (x, y, th) in enumerate(STARTS):
+        for i, (x, y, deg) in enumerate(STARTS):
             car_id = i + 1
             url = f"zenoh://{base}/{car_id}?mode=client&connect=tcp/127.0.0.1:{port}"
             emu = EmulatorProcess(url, [
-                "--arena", str(ARENA), "--floor", str(prep.floor), "--start", f"{x},{y},{th}",
+                "--arena", str(ARENA), "--floor", str(prep.floor), "--start", f"{x},{y},{deg}",
                 "--seed", str(car_id), "--car-id", str(car_id),
                 "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl")])
             emu.start(stderr=open(tmp_path / f"emu-{car_id}.err", "w"))  # noqa: SIM115
             emu.ground_link = url
             emus.append(emu)
-        th = threading.Thread(target=lambda: result.update(run_team_mission(
+        runner = threading.Thread(target=lambda: result.update(run_team_mission(
             links=[e.ground_link for e in emus], cameras=[e.camera_url for e in emus],
             arena=ARENA, floor=prep.floor, calibration=prep.cal, testbed=DEFAULT_TESTBED,
             settings=MissionSettings(algorithm="bayes", max_time=120.0),
             starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append)),
             daemon=True)
-        th.start()
+        runner.start()
 
         def wait_for(cond: Any, timeout: float, what: str) -> None:
             deadline = time.monotonic() + timeout
             while not cond():
-                assert th.is_alive(), "\n".join(lines[-20:])
+                assert runner.is_alive(), "\n".join(lines[-20:])
                 assert time.monotonic() < deadline, f"{what}:\n" + "\n".join(lines[-20:])
                 time.sleep(0.02)
 
@@ -97,8 +97,8 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
                              for i in (0, 1)), 30, "the links did not come back")
         # car 2's emulator dies: car 1 finishes the mission
         emus[1].kill()
-        th.join(timeout=200)
-        assert not th.is_alive(), "\n".join(lines[-20:])
+        runner.join(timeout=200)
+        assert not runner.is_alive(), "\n".join(lines[-20:])
     finally:
         for e in emus:
             e.stop()

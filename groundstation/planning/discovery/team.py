@@ -129,10 +129,11 @@ class TeamBayes(Bayes):
         if not assigned or not self.team.condition:
             return self.leg_information()
         g = self.geo
+        ny, nx = self.shape
         idx = []
         for tx, ty in assigned:
             i, j = round(ty / self.h), round(tx / self.h)
-            if 0 <= i < g.index.shape[0] and 0 <= j < g.index.shape[1] and g.index[i, j] >= 0:
+            if 0 <= i < ny and 0 <= j < nx and g.index[i, j] >= 0:
                 idx.append(int(g.index[i, j]))
         if not idx:
             return self.leg_information()

@@ -1,0 +1,61 @@
+"""Inter-car separation holds and the car-body contact test (pure)."""
+
+from __future__ import annotations
+
+import math
+
+from groundstation.control.separation import (
+    ahead,
+    bodies_overlap,
+    min_separation,
+    separation_holds,
+)
+
+
+def test_ahead_is_the_half_plane_in_front() -> None:
+    assert ahead((0.0, 0.0, 0.0), (10.0, 1.0, 0.0))
+    assert not ahead((0.0, 0.0, 0.0), (-10.0, 0.0, 0.0))
+    assert ahead((0.0, 0.0, math.pi / 2), (0.0, 5.0, 0.0))
+
+
+def test_a_car_holds_only_for_a_car_ahead_within_its_safety_distance() -> None:
+    # car 1 drives towards car 0 from behind; car 0 faces away
+    poses = [(50.0, 50.0, 0.0), (35.0, 50.0, 0.0)]
+    assert separation_holds(poses, 20.0, 8.0) == ["", "separation: car 0 15 cm ahead"]
+    assert separation_holds(poses, 14.0, 8.0) == ["", ""]          # out of range
+    # head-on: the lower index keeps its right of way, unless they are very close
+    head_on = [(50.0, 50.0, 0.0), (65.0, 50.0, math.pi)]
+    assert separation_holds(head_on, 20.0, 8.0) == ["", "separation: car 0 15 cm ahead"]
+    close = [(50.0, 50.0, 0.0), (56.0, 50.0, math.pi)]
+    assert all(h for h in separation_holds(close, 20.0, 8.0))
+    # unknown poses neither hold nor block
+    assert separation_holds([None, (35.0, 50.0, 0.0)], 20.0, 8.0) == ["", ""]
+
+
+def test_bodies_overlap_against_a_sampled_reference() -> None:
+    L, W = 7.0, 1.9
+
+    def inside(p: tuple[float, float, float], x: float, y: float) -> bool:
+        c, s = math.cos(p[2]), math.sin(p[2])
+        a = (x - p[0]) * c + (y - p[1]) * s
+        b = -(x - p[0]) * s + (y - p[1]) * c
+        return abs(a) <= L / 2 and abs(b) <= W
+
+    def slow(p: tuple[float, float, float], q: tuple[float, float, float]) -> bool:
+        c, s = math.cos(p[2]), math.sin(p[2])
+        for i in range(41):
+            for j in range(13):
+                a, b = -L / 2 + L * i / 40, -W + 2 * W * j / 12
+                if inside(q, p[0] + a * c - b * s, p[1] + a * s + b * c):
+                    return True
+        return False
+
+    p = (0.0, 0.0, 0.3)
+    for q in [(7.2, 0.0, 0.0), (6.5, 1.0, 0.3), (0.0, 3.7, 0.3), (0.0, 4.2, 0.3),
+              (3.0, 3.0, 1.2), (5.5, 4.5, 2.0), (0.5, 0.5, 1.57), (9.0, 0.0, 1.57)]:
+        assert bodies_overlap(p, q, L, W) == slow(p, q), q
+
+
+def test_min_separation() -> None:
+    assert min_separation([(0.0, 0.0, 0.0)]) == math.inf
+    assert min_separation([(0.0, 0.0, 0.0), (3.0, 4.0, 1.0), (30.0, 0.0, 0.0)]) == 5.0
