@@ -15,39 +15,43 @@ from __future__ import annotations
 import math
 import os
 import statistics
+from pathlib import Path
 from typing import Any
 
 from groundstation.eval.scorecard import arena_start, scorecard_arenas
+from groundstation.mission.station import MissionSettings
 from groundstation.mission.team import simulate_team, team_starts
 from groundstation.planning.arena import load_arena
 
 SUCCESS_CM = 5.0
 
 
-def team_row(arena: Any, cars: int, seed: int) -> dict[str, Any]:
+def team_row(arena: Any, cars: int, seed: int, spread: bool = False) -> dict[str, Any]:
     """One team mission on ``arena`` (a path) as a row."""
     a = load_arena(arena)
     assert a.source is not None
     st = arena_start(arena)
-    starts = team_starts(a, (st[0], st[1], math.degrees(st[2])), cars)
-    r = simulate_team(arena=arena, source=(float(a.source.position[0]),
+    starts = team_starts(a, (st[0], st[1], math.degrees(st[2])), cars, spread=spread)
+    r = simulate_team(arena=arena, settings=MissionSettings(algorithm="bayes", max_time=150.0),
+                      source=(float(a.source.position[0]),
                                            float(a.source.position[1])),
                       starts=starts, strength=float(a.source.strength), seed=seed,
                       say=lambda _s: None)
     ok = r["phase"] == "done" and r["error_cm"] <= SUCCESS_CM and r["collisions"] == 0
-    return {"arena": a.name, "cars": cars, "seed": seed, "phase": r["phase"],
+    return {"arena": a.name, "cars": cars, "seed": seed, "phase": r["phase"], "spread": spread,
             "error_cm": r["error_cm"], "time_s": r["travel_s"], "stops": r["stops"],
             "collisions": r["collisions"], "car_contacts": r["car_contacts"],
             "min_separation_cm": r["min_separation_cm"],
             "min_clearance_cm": r["min_clearance_cm"], "success": ok, "wall_s": r["wall_s"]}
 
 
-def study(cars: list[int], seeds: int, say: Any = print) -> list[dict[str, Any]]:
+def study(cars: list[int], seeds: int, say: Any = print, spread: bool = False
+          ) -> list[dict[str, Any]]:
     rows = []
     for arena in scorecard_arenas():
         for seed in range(seeds):
             for n in cars:
-                row = team_row(arena, n, seed)
+                row = team_row(arena, n, seed, spread and n > 1)
                 rows.append(row)
                 say(f"[team] {row['arena']} N={n} seed {seed}: {row['phase']}, error "
                     f"{row['error_cm']:.2f} cm, {row['time_s']:.1f} s, {row['stops']} stops, "
@@ -56,14 +60,17 @@ def study(cars: list[int], seeds: int, say: Any = print) -> list[dict[str, Any]]
     return rows
 
 
-def table(rows: list[dict[str, Any]], cars: list[int], seeds: int) -> str:
+def table(rows: list[dict[str, Any]], cars: list[int], seeds: int, spread: bool = False
+          ) -> str:
     base: dict[tuple[str, int], float] = {(r["arena"], r["seed"]): r["time_s"]
                                           for r in rows if r["cars"] == 1}
     lines = [
-        "## Several cars, one posterior (lockstep team scorecard)",
+        "### " + ("Placed around the floor" if spread else "Launched together"),
         "",
-        f"`python -m benchmarks --only team`: whole lockstep missions on the scorecard arenas, "
-        f"{seeds} seed(s) each, the cars launched beside the arena's start. Mission time: "
+        f"Whole lockstep missions on the scorecard arenas, {seeds} seed(s) each; "
+        + ("car 0 at the arena's start, each other car at the free point farthest from the "
+           "cars placed before (heading to the centre)" if spread else
+           "the cars launched beside the arena's start, 24 cm apart") + ". Mission time: "
         "from the first command to the decision that ended the mission (virtual s). Ratio: "
         "the median over missions of (team time / one car's time on the same arena and "
         "seed, measured in the same run).",
@@ -96,13 +103,70 @@ def table(rows: list[dict[str, Any]], cars: list[int], seeds: int) -> str:
     return "\n".join(lines)
 
 
+def latency(cars: int, work: Path) -> dict[str, Any]:
+    """A real-time team mission of ``cars`` cars over a Zenoh router (one ``firmware-sim``
+    each, with its camera; the team's brain in its planning child): the summary of
+    :func:`~groundstation.mission.teamrealtime.run_team_mission`."""
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, render_floor
+    from groundstation.mission.station import MissionSettings
+    from groundstation.mission.teamrealtime import run_team_mission
+    from groundstation.sim.emucal import emulator_calibration
+    from groundstation.sim.fleet import Fleet
+
+    arena = Path(__file__).resolve().parents[1] / "arenas" / "paper-like.toml"
+    a = load_arena(arena)
+    assert a.source is not None
+    floor = render_floor(arena, (float(a.source.position[0]), float(a.source.position[1])),
+                         1.0, work / "floor")
+    cal = emulator_calibration(work / "cache", DEFAULT_TESTBED, say=lambda _s: None)
+    starts = team_starts(a, (15.0, 15.0, 45.0), cars)
+    with open(work / f"emu-{cars}.err", "w") as err, Fleet(
+            ["--arena", str(arena), "--floor", str(floor)], starts,
+            prefix=f"bench{os.getpid()}/car").start(stderr=err) as fl:
+        return run_team_mission(
+            links=fl.links, cameras=fl.cameras, arena=arena, floor=floor, calibration=cal,
+            testbed=DEFAULT_TESTBED, settings=MissionSettings(algorithm="bayes", max_time=60.0),
+            starts=[(x, y, math.radians(t)) for x, y, t in starts], say=lambda _s: None)
+
+
+def latency_table(work: Path) -> str:
+    lines = ["### ADC-to-command latency with several cars (real time, over a Zenoh router)",
+             "",
+             "The real-time team mission on the paper-like arena (cars launched beside "
+             "(15, 15), one `firmware-sim` each with its 30 fps camera, all on one router); "
+             "from the link manager's read of a frame holding an ADC batch to the write of "
+             "the command computed after it, over all cars' batches. 1 car is the baseline "
+             "of the same run.", "",
+             "| cars | batches | p50 ms | p99 ms | mission s | phase |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for n in (1, 4):
+        s = latency(n, work)
+        q = s["adc_to_command_ms"]
+        ts = s["travel_s"]
+        lines.append(f"| {n} | {q['n']} | {q['p50']:.2f} | {q['p99']:.2f} "
+                     f"| {'-' if ts is None else f'{ts:.1f}'} | {s['phase']} |")
+    return "\n".join(lines)
+
+
 def run() -> str:
+    import tempfile
+
     seeds = int(os.environ.get("TEAM_SEEDS", "1"))
     cars = [int(c) for c in os.environ.get("TEAM_CARS", "1,2,4").split(",")]
-    if seeds <= 0:
-        return "## Several cars, one posterior\n\nskipped (TEAM_SEEDS=0)"
-    rows = study(cars, seeds)
-    return table(rows, cars, seeds)
+    parts = ["## Several cars, one posterior (issue 19)\n\n`python -m benchmarks --only team` "
+             "(`TEAM_SEEDS`, `TEAM_CARS`, `TEAM_LAYOUTS=together,spread`, `TEAM_LATENCY=0` "
+             "to skip the real-time part)."]
+    layouts = os.environ.get("TEAM_LAYOUTS", "together,spread").split(",")
+    if seeds > 0:
+        for lay in layouts:
+            rows = study(cars, seeds, spread=lay == "spread")
+            parts.append(table(rows, cars, seeds, spread=lay == "spread"))
+    else:
+        parts.append("## Several cars, one posterior\n\nscorecard skipped (TEAM_SEEDS=0)")
+    if os.environ.get("TEAM_LATENCY", "1") != "0":
+        with tempfile.TemporaryDirectory(prefix="bench-team-") as d:
+            parts.append(latency_table(Path(d)))
+    return "\n\n".join(parts)
 
 
 if __name__ == "__main__":

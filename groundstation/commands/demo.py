@@ -36,6 +36,9 @@ def register(sub: Any) -> None:
     add_view_args(p)
     p.add_argument("--station", metavar="station.toml", default=None,
                    help="the ground station's settings (see docs/testbed.md)")
+    p.add_argument("--cars", type=int, default=1, metavar="N",
+                   help="a team of N emulated cars on one Zenoh router, one posterior "
+                        "(docs/mission.md, 'Several cars'); default 1")
     p.set_defaults(run=run)
 
 
@@ -49,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.commands.viewargs import view_options
 
     view = view_options(args, PAPER_SOURCE)
+    if args.cars != 1:
+        return _run_team_demo(args)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -208,3 +213,73 @@ def _last_truth(path: Path) -> dict[str, Any] | None:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(0)
+
+
+def _run_team_demo(args: argparse.Namespace) -> int:
+    """``demo --cars N``: a router, N emulators (one process each), the team mission."""
+    import dataclasses
+
+    from groundstation.errors import UsageError as CliError
+    from groundstation.eval.report import jsonable
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, render_floor
+    from groundstation.mission.stationfile import load_station
+    from groundstation.mission.team import team_starts
+    from groundstation.mission.teamrealtime import run_team_mission
+    from groundstation.planning.arena import load_arena
+    from groundstation.sim.emucal import emulator_calibration
+    from groundstation.sim.fleet import Fleet
+    from groundstation.vision.testbed import load_testbed
+
+    if not 1 <= args.cars <= 8:
+        raise CliError(f"--cars {args.cars}: must be 1..8")
+    if args.algorithm != "bayes":
+        raise CliError(f"--cars {args.cars}: a team shares the Bayesian posterior; "
+                       f"--algorithm {args.algorithm} has none")
+    if args.link != "zenoh" or args.faults:
+        raise CliError(f"--cars {args.cars}: a team runs over Zenoh, without --faults")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    t0 = time.perf_counter()
+    tb = load_testbed(DEFAULT_TESTBED)
+    station_cfg = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
+    starts = team_starts(load_arena(PAPER_ARENA), PAPER_START, args.cars)
+    print(f"demo: {args.cars} cars on arena {PAPER_ARENA.stem} from "
+          + ", ".join(f"({x:.0f}, {y:.0f})" for x, y, _ in starts)
+          + "; the live view and the MCAP log are one-car only for now", flush=True)
+    floor = render_floor(PAPER_ARENA, PAPER_SOURCE, 1.0, out / "floor")
+    cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=print)
+    stop = threading.Event()
+    old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    old_int = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        with open(out / "firmware-sim.log", "w") as err, Fleet(
+                ["--arena", str(PAPER_ARENA), "--floor", str(floor), "--testbed",
+                 str(DEFAULT_TESTBED), "--speedup", str(args.speedup)], starts,
+                truth_dir=out, seed=args.seed).start(stderr=err) as fleet:
+            print(f"demo: router {fleet.router.endpoint}; links "
+                  + ", ".join(fleet.links), flush=True)
+            s = run_team_mission(
+                links=fleet.links, cameras=fleet.cameras, arena=PAPER_ARENA, floor=floor,
+                calibration=cal, testbed=DEFAULT_TESTBED,
+                settings=dataclasses.replace(station_cfg.settings, algorithm="bayes"),
+                starts=[(x, y, math.radians(t)) for x, y, t in starts],
+                say=lambda line: print(line, flush=True), speedup=args.speedup,
+                stop_event=stop)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
+    est = s["estimate"]
+    s["error_cm"] = float(math.hypot(est[0] - PAPER_SOURCE[0], est[1] - PAPER_SOURCE[1]))
+    finals = [_last_truth(out / f"truth-car{i + 1}.jsonl") for i in range(args.cars)]
+    s["collisions"] = sum(int(f.get("collisions", 0)) for f in finals if f)
+    s["success"] = bool(s["phase"] == "done" and s["error_cm"] <= 6.0 and not s["collisions"])
+    (out / "summary.json").write_text(json.dumps(jsonable(s), indent=2) + "\n")
+    print(f"demo: {args.cars} cars: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error "
+          f"{s['error_cm']:.2f} cm, {s['stops']} stops, mission {s['travel_s'] or 0:.1f} s, "
+          f"ADC-to-command p99 {s['adc_to_command_ms']['p99'] or 0:.2f} ms, "
+          f"{'success' if s['success'] else 'FAILED'}; summary in {out}/ "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 0 if s["success"] else 1

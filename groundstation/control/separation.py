@@ -26,18 +26,30 @@ def ahead(p: Pose3, q: Pose3, half_angle_deg: float = 100.0) -> bool:
     return d <= math.radians(half_angle_deg)
 
 
-def separation_holds(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: float
-                     ) -> list[str]:
+def separation_holds(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: float,
+                     directions: Sequence[int] | None = None) -> list[str]:
     """One hold reason per car ("" = free to drive), from the cars' latest poses (x cm,
-    y cm, theta rad; None = unknown, never blocks and is never held here)."""
+    y cm, theta rad; None = unknown, never blocks and is never held here).
+
+    ``directions[i]`` is the way car ``i`` drives (+1 forward, -1 reversing, 0 standing:
+    taken as forward); "ahead" is then behind the car when it reverses. The reason names the
+    other car only (not the distance), so that a hold is one event, not one per tick."""
     n = len(poses)
+    dirs = list(directions) if directions is not None else [1] * n
     out = [""] * n
+
+    def facing(k: int) -> Pose3 | None:
+        p = poses[k]
+        if p is None:
+            return None
+        return (p[0], p[1], p[2] + (math.pi if dirs[k] < 0 else 0.0))
+
     for i in range(n):
-        p = poses[i]
+        p = facing(i)
         if p is None:
             continue
         for j in range(n):
-            q = poses[j]
+            q = facing(j)
             if j == i or q is None:
                 continue
             d = math.hypot(q[0] - p[0], q[1] - p[1])
@@ -45,7 +57,7 @@ def separation_holds(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: f
                 continue
             mutual = ahead(q, p)
             if not mutual or j < i or d < hard_cm:
-                out[i] = f"separation: car {j} {d:.0f} cm ahead"
+                out[i] = f"separation: car {j} in the way"
                 break
     return out
 

@@ -226,14 +226,17 @@ class CarRunner:
 
 # ------------------------------------------------------------------------------ starts
 def team_starts(arena: Any, start: tuple[float, float, float], n: int,
-                clearance_cm: float = 18.0, spacing_cm: float = 24.0, grid_cm: float = 2.0
-                ) -> list[tuple[float, float, float]]:
-    """Start poses (x cm, y cm, theta DEGREES) of ``n`` cars launched from one place: the
-    first at ``start``, each next one at the free point (``clearance_cm`` from walls and
-    obstacles, on a ``grid_cm`` grid) nearest to ``start`` that is at least ``spacing_cm``
-    from every start chosen before, with ``start``'s heading. The team starts where one car
-    would (a fair comparison: what the team gains is parallel measuring, not a better
-    place). Deterministic; ValueError when the cars do not fit."""
+                clearance_cm: float = 18.0, spacing_cm: float = 24.0, grid_cm: float = 2.0,
+                spread: bool = False) -> list[tuple[float, float, float]]:
+    """Start poses (x cm, y cm, theta DEGREES) of ``n`` cars, the first at ``start``.
+
+    Launched together (default): each next car at the free point (``clearance_cm`` from
+    walls and obstacles, on a ``grid_cm`` grid) nearest to ``start`` that is at least
+    ``spacing_cm`` from every start chosen before, with ``start``'s heading: the team starts
+    where one car would, so what it gains is parallel measuring, not a better place.
+    ``spread``: each next car at the free point farthest from the starts chosen before,
+    heading to the arena's centre (a team placed around the floor). Deterministic;
+    ValueError when the cars do not fit."""
     from groundstation.planning.arena import clearance_at
 
     out = [(float(start[0]), float(start[1]), float(start[2]))]
@@ -244,6 +247,16 @@ def team_starts(arena: Any, start: tuple[float, float, float], n: int,
     gx, gy = np.meshgrid(xs, ys)
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
     pts = pts[clearance_at(arena, pts) >= clearance_cm]
+    if spread:
+        for _ in range(n - 1):
+            d = np.full(pts.shape[0], np.inf)
+            for sx, sy, _t in out:
+                d = np.minimum(d, np.hypot(pts[:, 0] - sx, pts[:, 1] - sy))
+            k = int(np.argmax(d))
+            x, y = float(pts[k, 0]), float(pts[k, 1])
+            th = math.degrees(math.atan2(arena.height / 2 - y, arena.width / 2 - x))
+            out.append((x, y, round(th, 1)))
+        return out
     order = np.argsort(np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]), kind="stable")
     for k in order:
         if len(out) == n:
@@ -272,6 +285,7 @@ class _Car:
     min_clear: float = math.inf
     lost_frames: int = 0
     stopping: int = 0
+    direction: int = 0
 
 
 def simulate_team(*, arena: str | Path, source: tuple[float, float],
@@ -453,7 +467,7 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         for c in cars:
             p = c.station.executive.poses.latest
             poses.append(None if p is None else (p.x, p.y, p.theta))
-        holds = separation_holds(poses, safety_cm, hard_cm)
+        holds = separation_holds(poses, safety_cm, hard_cm, [c.direction for c in cars])
         for c in cars:
             ex = c.station.executive
             if ex.finished:
@@ -462,6 +476,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
                 c.tx = c.car_end.read(0.0)
                 continue
             kc, vc = ex.tick(now, link_ok=c.link.healthy, car_hold=holds[c.index])
+            if vc != 0.0:      # held at 0: the way it was going
+                c.direction = 1 if vc > 0 else -1
             ex.record.commands += 1
             tw.worker.wait_idle()
             c.link.command(kc, vc)

@@ -46,6 +46,7 @@ class _Live:
     latency: list[float] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     next_cmd: float = 0.0
+    direction: int = 0
 
 
 def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str | Path,
@@ -138,7 +139,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
             for c in cars:
                 p = c.station.executive.poses.latest
                 latest.append(None if p is None else (p.x, p.y, p.theta))
-            holds = separation_holds(latest, safety_cm, hard_cm)
+            holds = separation_holds(latest, safety_cm, hard_cm, [c.direction for c in cars])
             for c in cars:
                 # each car's command right after its own link was read: a reading's effect
                 # does not wait for the other cars' links
@@ -156,6 +157,8 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 now = clock.monotonic()
                 if c.got_adc[0] or now >= c.next_cmd:
                     k, v = ex.tick(now, link_ok=c.side.healthy, car_hold=holds[c.index])
+                    if v != 0.0:      # held at 0: the way it was going
+                        c.direction = 1 if v > 0 else -1
                     ex.record.commands += 1
                     sent = c.side.command(k, v)
                     if c.got_adc[0] and c.rx_t:

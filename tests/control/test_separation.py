@@ -21,13 +21,18 @@ def test_ahead_is_the_half_plane_in_front() -> None:
 def test_a_car_holds_only_for_a_car_ahead_within_its_safety_distance() -> None:
     # car 1 drives towards car 0 from behind; car 0 faces away
     poses = [(50.0, 50.0, 0.0), (35.0, 50.0, 0.0)]
-    assert separation_holds(poses, 20.0, 8.0) == ["", "separation: car 0 15 cm ahead"]
+    assert separation_holds(poses, 20.0, 8.0) == ["", "separation: car 0 in the way"]
     assert separation_holds(poses, 14.0, 8.0) == ["", ""]          # out of range
     # head-on: the lower index keeps its right of way, unless they are very close
     head_on = [(50.0, 50.0, 0.0), (65.0, 50.0, math.pi)]
-    assert separation_holds(head_on, 20.0, 8.0) == ["", "separation: car 0 15 cm ahead"]
+    assert separation_holds(head_on, 20.0, 8.0) == ["", "separation: car 0 in the way"]
     close = [(50.0, 50.0, 0.0), (56.0, 50.0, math.pi)]
     assert all(h for h in separation_holds(close, 20.0, 8.0))
+    # reversing, "ahead" is behind the car
+    rev = [(50.0, 50.0, math.pi), (65.0, 50.0, 0.0)]     # car 0 backs towards car 1
+    assert separation_holds(rev, 20.0, 8.0, directions=[-1, 0]) == [
+        "separation: car 1 in the way", ""]
+    assert separation_holds(rev, 20.0, 8.0, directions=[1, 0]) == ["", ""]
     # unknown poses neither hold nor block
     assert separation_holds([None, (35.0, 50.0, 0.0)], 20.0, 8.0) == ["", ""]
 
