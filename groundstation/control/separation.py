@@ -14,7 +14,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-__all__ = ["ahead", "bodies_overlap", "min_separation", "separation_holds"]
+__all__ = ["GiveWay", "ahead", "bodies_overlap", "min_separation", "separation_blockers",
+           "separation_holds"]
 
 Pose3 = tuple[float, float, float]
 
@@ -34,9 +35,16 @@ def separation_holds(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: f
     ``directions[i]`` is the way car ``i`` drives (+1 forward, -1 reversing, 0 standing:
     taken as forward); "ahead" is then behind the car when it reverses. The reason names the
     other car only (not the distance), so that a hold is one event, not one per tick."""
+    return ["" if j is None else f"separation: car {j} in the way"
+            for j in separation_blockers(poses, safety_cm, hard_cm, directions)]
+
+
+def separation_blockers(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: float,
+                        directions: Sequence[int] | None = None) -> list[int | None]:
+    """The car that holds each car (None: free); see :func:`separation_holds`."""
     n = len(poses)
     dirs = list(directions) if directions is not None else [1] * n
-    out = [""] * n
+    out: list[int | None] = [None] * n
 
     def facing(k: int) -> Pose3 | None:
         p = poses[k]
@@ -57,9 +65,39 @@ def separation_holds(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm: f
                 continue
             mutual = ahead(q, p)
             if not mutual or j < i or d < hard_cm:
-                out[i] = f"separation: car {j} in the way"
+                out[i] = j
                 break
     return out
+
+
+class GiveWay:
+    """Breaks the standstills that holds alone cannot: a car held for ``after_s`` by a car
+    that is itself held by it (each in the other's way, closer than the hard distance) gives
+    way if it has the higher index; any car held for ``3 * after_s`` gives way. Giving way
+    is the driver's to do (the executive backs the car off ``distance`` cm, away from the
+    other, and plans its leg again)."""
+
+    def __init__(self, cars: int, after_s: float = 2.0) -> None:
+        self.after_s = after_s
+        self._since: list[float | None] = [None] * cars
+
+    def update(self, now: float, blockers: Sequence[int | None]) -> list[bool]:
+        """Which cars should give way now (their timers restart)."""
+        out = [False] * len(blockers)
+        for i, j in enumerate(blockers):
+            if j is None:
+                self._since[i] = None
+                continue
+            t0 = self._since[i]
+            if t0 is None:
+                self._since[i] = now
+                continue
+            held = now - t0
+            deadlock = blockers[j] == i and i > j
+            if (deadlock and held >= self.after_s) or held >= 3 * self.after_s:
+                out[i] = True
+                self._since[i] = None
+        return out
 
 
 def _corners(p: Pose3, length: float, half_width: float) -> list[tuple[float, float]]:

@@ -286,6 +286,21 @@ class Executive:
             self._set_phase(now, Phase.DECIDE)
         self._apply_decision(now, Decision(done=True, reason=reason))
 
+    def give_way(self, now: float, distance: float, direction: int, why: str) -> bool:
+        """Back the car off ``distance`` cm in ``direction`` (+1 forward, -1 reverse; a
+        straight maneuver, clearance-checked by the controller) and plan the leg to the same
+        target again from there: a team's car making room for another. Only while driving or
+        planning a leg; returns whether it did."""
+        if self.phase not in (Phase.DRIVE, Phase.PLAN) or self._target is None \
+                or direction not in (1, -1) or not distance > 0:
+            return False
+        self._primitives = []
+        self._replan_after_maneuver = True
+        self._set_phase(now, Phase.MANEUVER, f"giving way ({why}): {distance:.0f} cm "
+                        + ("forward" if direction > 0 else "back"))
+        self.ctrl.maneuver(Maneuver(0.0, direction, distance))
+        return True
+
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:
         self.decision = d

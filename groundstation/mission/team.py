@@ -303,7 +303,11 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
     between car bodies from the true poses), ``car_contacts``, ``min_separation_cm``,
     ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car``, ``success``."""
     from groundstation.clock import VirtualClock
-    from groundstation.control.separation import bodies_overlap, min_separation, separation_holds
+    from groundstation.control.separation import (
+        bodies_overlap,
+        min_separation,
+        separation_blockers,
+    )
     from groundstation.mission.lockstep import (
         _LOCKSTEP_IDS,
         DEFAULT_TESTBED,
@@ -370,7 +374,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
             cars.append(_Car(i, station, link, car_end, sim, FrameStats(None)))
             cars[-1].tx = car_end.read(0.0)
         result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
-                           separation_holds, bodies_overlap, min_separation, clearance_at,
+                           separation_blockers, bodies_overlap, min_separation, clearance_at,
                            true_arena)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
@@ -394,11 +398,14 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
 
 
 def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, steps_per_s: int,
-              tb: Any, safety_cm: float, hard_cm: float, separation_holds: Any,
+              tb: Any, safety_cm: float, hard_cm: float, separation_blockers: Any,
               bodies_overlap: Any, min_separation: Any, clearance_at: Any,
               true_arena: Any) -> dict[str, Any]:
     import cv2
 
+    from groundstation.control.separation import GiveWay
+
+    give_way = GiveWay(len(cars))
     k = 0
     t_prev = 0
     min_sep = math.inf
@@ -467,7 +474,12 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         for c in cars:
             p = c.station.executive.poses.latest
             poses.append(None if p is None else (p.x, p.y, p.theta))
-        holds = separation_holds(poses, safety_cm, hard_cm, [c.direction for c in cars])
+        blockers = separation_blockers(poses, safety_cm, hard_cm, [c.direction for c in cars])
+        holds = ["" if j is None else f"separation: car {j} in the way" for j in blockers]
+        for c, go in zip(cars, give_way.update(now, blockers), strict=True):
+            if go:
+                c.station.executive.give_way(now, 12.0, -c.direction or -1,
+                                             f"car {blockers[c.index]} in the way")
         for c in cars:
             ex = c.station.executive
             if ex.finished:

@@ -62,7 +62,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
     ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
     ``adc_to_command_ms`` over all cars."""
-    from groundstation.control.separation import separation_holds
+    from groundstation.control.separation import GiveWay, separation_blockers
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
     from groundstation.mission.contracts import EstimateJob, EstimateResult
@@ -87,6 +87,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
+    give_way = GiveWay(n, after_s=2.0 * speedup)
     try:
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:
@@ -139,7 +140,13 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
             for c in cars:
                 p = c.station.executive.poses.latest
                 latest.append(None if p is None else (p.x, p.y, p.theta))
-            holds = separation_holds(latest, safety_cm, hard_cm, [c.direction for c in cars])
+            blockers = separation_blockers(latest, safety_cm, hard_cm,
+                                           [c.direction for c in cars])
+            holds = ["" if j is None else f"separation: car {j} in the way" for j in blockers]
+            for c, go in zip(cars, give_way.update(now, blockers), strict=True):
+                if go:
+                    c.station.executive.give_way(now, 12.0, -c.direction or -1,
+                                                 f"car {blockers[c.index]} in the way")
             for c in cars:
                 # each car's command right after its own link was read: a reading's effect
                 # does not wait for the other cars' links
