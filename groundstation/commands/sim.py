@@ -125,6 +125,8 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
     """``sim --cars N``: a team mission (groundstation.mission.team.simulate_team)."""
     import dataclasses
 
+    import numpy as np
+
     from groundstation.errors import UsageError as CliError
     from groundstation.mission.station import InputError, parse_pose
     from groundstation.mission.team import simulate_team, team_starts
@@ -146,6 +148,13 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
                 raise CliError(f"--team-start given {len(args.team_start)} times for "
                                f"--cars {args.cars}: need {args.cars - 1}")
             starts = [start] + [parse_pose(t, "--team-start") for t in args.team_start]
+            from groundstation.planning.arena import clearance_at
+
+            for (x, y, _t), flag in zip(starts, ["--start"] + ["--team-start"] * len(
+                    args.team_start), strict=True):
+                if not (0 <= x <= arena.width and 0 <= y <= arena.height) or \
+                        clearance_at(arena, np.array([[x, y]]))[0] <= 0:
+                    raise CliError(f"{flag} {x:g},{y:g}: outside the arena or in an obstacle")
         else:
             try:
                 starts = team_starts(arena, start, args.cars)
