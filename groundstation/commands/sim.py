@@ -138,7 +138,7 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
     if algorithm != "bayes":
         raise CliError(f"--cars {args.cars}: a team shares the Bayesian posterior; "
                        f"--algorithm {algorithm} has none")
-    for flag in ("faults", "log", "report"):
+    for flag in ("faults", "report"):
         if getattr(args, flag):
             raise CliError(f"--{flag} is not supported with --cars yet")
     try:
@@ -162,7 +162,7 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
                 raise CliError(f"--cars {args.cars}: {exc}") from None
         result = simulate_team(
             arena=args.arena, source=source, starts=starts, strength=args.strength,
-            seed=args.seed, work=args.work, say=say,
+            seed=args.seed, work=args.work, say=say, log_path=args.log,
             settings=dataclasses.replace(station.settings, algorithm=algorithm),
             **({"testbed": args.testbed} if args.testbed else {}),
             emulator_args=(["--camera-model", args.camera_model] if args.camera_model

@@ -19,6 +19,7 @@ a team mission (``groundstation sim --cars N``).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tempfile
 import threading
@@ -278,6 +279,7 @@ class _Car:
     car_end: Any
     sim: Any
     frames: Any
+    log: Any = None
     tx: bytes = b""
     truth: tuple[float, float, float] | None = None
     truth_pts: list[tuple[float, float]] = dataclasses.field(default_factory=list)
@@ -294,14 +296,19 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
                   settings: Any = None, team: TeamSettings | None = None,
                   say: Callable[[str], None] = print, cache: str | Path | None = None,
                   frame_every: int = 1, emulator_args: list[str] | None = None,
-                  safety_cm: float = 20.0, hard_cm: float = 10.0) -> dict[str, Any]:
+                  safety_cm: float = 20.0, hard_cm: float = 10.0,
+                  log_path: str | Path | None = None) -> dict[str, Any]:
     """One team mission in lockstep: ``len(starts)`` cars (x cm, y cm, theta degrees each),
     one ``firmware-sim --lockstep`` per car, one shared posterior. Returns the result dict:
     ``cars``, ``phase`` (done when the shared posterior was settled), ``estimate``,
     ``error_cm``, ``travel_s`` (the team's mission time, s: from the first command to the
     decision that ended it), ``collisions`` (with obstacles, from the emulators, plus contacts
     between car bodies from the true poses), ``car_contacts``, ``min_separation_cm``,
-    ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car``, ``success``."""
+    ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car``, ``success``.
+
+    ``log_path``: one MCAP log of the whole team, each car's channels under ``/car<id>``
+    (car ids 1..N: :class:`~groundstation.io.log.CarLog`) and the result on
+    ``/team/summary``."""
     from groundstation.clock import VirtualClock
     from groundstation.control.separation import (
         bodies_overlap,
@@ -348,11 +355,20 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
     cache_dir = Path(cache) if cache is not None else Path(tempfile.gettempdir()) / "gs-cache"
     cars: list[_Car] = []
     tw: TeamWorker | None = None
+    log: Any = None
     try:
         floor = render_floor(arena, source, strength, work_dir / "floor")
         extra = list(emulator_args or [])
         cal = emulator_calibration(cache_dir, testbed, emulator_args=_adc_args(extra), say=say)
         clock = VirtualClock()
+        if log_path is not None:
+            from groundstation.io.log import LogWriter
+            from groundstation.mission.lockstep import mission_metadata
+            md = mission_metadata(mode="sim-team", algorithm="bayes", arena=arena, floor=floor,
+                                  calibration=cal, testbed=testbed, start=starts[0],
+                                  source=source)
+            md["team_starts"] = json.dumps([list(s) for s in starts])
+            log = LogWriter(log_path, clock, metadata=md)
         x0, y0, th0 = starts[0]
         car_settings = st_settings.for_car(tb.car)
         spec = BrainSpec(str(arena), str(floor), str(cal), (x0, y0, math.radians(th0)),
@@ -361,17 +377,20 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
         for i, (x, y, th) in enumerate(starts):
             def car_say(s: str, i: int = i) -> None:
                 say(f"car {i} {s}")
+            from groundstation.io.log import CarLog
+            car_log = None if log is None else CarLog(log, i + 1)
             station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                     testbed_path=testbed, start=(x, y, math.radians(th)),
-                                    settings=st_settings, say=car_say, worker=tw.runner(i))
+                                    settings=st_settings, say=car_say, worker=tw.runner(i),
+                                    log=car_log)
             url = f"memory://team-{id(station):x}-{next(_LOCKSTEP_IDS)}"
             car_end = open_transport(url, role="car")
             from groundstation.mission.ground import LinkSide
-            link = LinkSide(station.executive, url, clock)
+            link = LinkSide(station.executive, url, clock, log=car_log)
             args = ["--arena", str(arena), "--floor", str(floor), "--testbed", str(testbed),
                     "--start", f"{x},{y},{th}", "--seed", str(seed * 101 + i), *extra]
             sim = LockstepClient(args)
-            cars.append(_Car(i, station, link, car_end, sim, FrameStats(None)))
+            cars.append(_Car(i, station, link, car_end, sim, FrameStats(car_log), car_log))
             cars[-1].tx = car_end.read(0.0)
         result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
                            separation_blockers, bodies_overlap, min_separation, clearance_at,
@@ -379,7 +398,13 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         result["travel_cm"] = float(sum(_truth_travel(c.truth_pts) for c in cars))
+        if log is not None:
+            log.register("/team/summary", {"title": "groundstation.TeamSummary",
+                                           "type": "object", "additionalProperties": True})
+            log.write("/team/summary", result)
     finally:
+        if log is not None:
+            log.close()
         for c in cars:
             c.sim.close()
             c.link.close()
@@ -435,6 +460,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
                     t_cap = now if st.frame_t_ms is None else st.frame_t_ms / 1000.0
                     ex.pose_latency = c.frames.arrived(now, t_cap, st.frame_n)
                     res = c.station.tracker.process(img, t_cap)
+                    if c.log is not None:
+                        c.log.log_track(res)
                     if res.pose is not None:
                         ex.on_pose(res.pose)
                     else:

@@ -279,3 +279,30 @@ def test_background_writer_keeps_order_and_never_blocks_the_caller(tmp_path: Pat
     assert log.write_errors == 0
     with pytest.raises(ValueError):
         log.log_text("after close")
+
+
+def test_a_teams_log_has_every_cars_channels_under_its_id(tmp_path: Path) -> None:
+    from groundstation.io.log import CarLog
+
+    clock = VirtualClock()
+    path = tmp_path / "team.mcap"
+    with LogWriter(path, clock) as base:
+        cars = {i: CarLog(base, i) for i in (1, 2)}
+        for k in range(3):
+            clock.jump_to(float(k + 1))
+            for i, log in cars.items():
+                log.log_pose(_Pose(float(k), 10.0 * i, 5.0, 0.1))
+                log.log_text(f"car {i} step {k}")
+        cars[2].register("/mission/stop", {"title": "Stop", "type": "object"})
+        cars[2].write("/mission/stop", {"index": 1})
+        cars[1].close()          # a car's view does not close the team's log
+        base.log_text("team")
+    got = read_log(path)
+    assert got.complete
+    for i in (1, 2):
+        poses = got.topic(f"/car{i}/tracker/pose")
+        assert [r.data["x"] for r in poses] == [10.0 * i] * 3
+        assert len(got.topic(f"/car{i}/log")) == 3
+    assert [r.data for r in got.topic("/car2/mission/stop")] == [{"index": 1}]
+    assert not got.topic("/car1/mission/stop") and not got.topic("/pose")
+    assert len(got.topic("/log")) == 1

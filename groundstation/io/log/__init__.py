@@ -41,13 +41,14 @@ from groundstation.io.log.schemas import (
     PoseLike,
     to_jsonable,
 )
-from groundstation.io.log.writer import LogWriter
+from groundstation.io.log.writer import CarLog, LogWriter
 
 __all__ = [
     "FLOOR_FRAME",
     "FOXGLOVE_LOG_SCHEMA",
     "LOG_LEVELS",
     "POSE_IN_FRAME_SCHEMA",
+    "CarLog",
     "LogContents",
     "LogRecord",
     "LogWriter",

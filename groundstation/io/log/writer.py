@@ -348,3 +348,41 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class CarLog(LogWriter):
+    """One car's view of a team's log (issue 19): the same channels as a one-car log, each
+    under ``/car<id>`` (``/car2/pose``, ``/car2/link/rx``, ``/car2/mission/stop``, ...), all
+    written into ``base``. Use it wherever a :class:`LogWriter` is taken; closing it does
+    nothing (the team closes ``base`` once)."""
+
+    def __init__(self, base: LogWriter, car_id: int) -> None:   # no file of its own
+        self._base = base
+        self.car_id = int(car_id)
+        self.prefix = f"/car{self.car_id}"
+        self.clock = base.clock
+
+    @property
+    def messages_written(self) -> int:  # type: ignore[override]
+        return self._base.messages_written
+
+    def register(self, topic: str, schema: Mapping[str, Any], name: str | None = None) -> None:
+        self._base.register(self.prefix + topic, schema, name)
+
+    def _write(self, topic: str, data: Any, wall_ns: int | None) -> None:
+        full = self.prefix + topic
+        if full not in self._base._channels:
+            schema = _STANDARD_CHANNELS.get(topic)
+            if schema is None:
+                raise KeyError(f"topic {topic!r} is not registered")
+            self._base.register(full, schema)
+        self._base._write(full, data, wall_ns)
+
+    def maybe_flush(self) -> None:
+        self._base.maybe_flush()
+
+    def flush(self) -> None:
+        self._base.flush()
+
+    def close(self) -> None:
+        """The team's log is closed by its owner."""
