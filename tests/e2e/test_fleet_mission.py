@@ -23,7 +23,7 @@ from groundstation.mission.lockstep import DEFAULT_TESTBED
 from groundstation.mission.station import MissionSettings
 from groundstation.mission.teamrealtime import run_team_mission
 from groundstation.sim.emuproc import EmulatorProcess, free_port
-from tests.e2e.harness import ARENA, SOURCE, Prepared, prepare
+from tests.e2e.harness import ARENA, SOURCE, SPEEDUP, Prepared
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -49,7 +49,17 @@ def _stop(p: subprocess.Popen[str]) -> None:
 
 @pytest.fixture(scope="module")
 def prep(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
-    return prepare(tmp_path_factory.mktemp("fleet-prep"))
+    """The floor, and the emulated car's calibration from the cache ``groundstation sim``
+    uses by default (made once by whichever test needs it first)."""
+    import tempfile
+
+    from groundstation.mission.lockstep import render_floor
+    from groundstation.sim.emucal import emulator_calibration
+
+    floor = render_floor(ARENA, SOURCE, 1.0, tmp_path_factory.mktemp("fleet-prep") / "floor")
+    cal = emulator_calibration(Path(tempfile.gettempdir()) / "gs-cache", DEFAULT_TESTBED,
+                               say=lambda _s: None)
+    return Prepared(floor, cal)
 
 
 def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
@@ -67,7 +77,8 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
             emu = EmulatorProcess(url, [
                 "--arena", str(ARENA), "--floor", str(prep.floor), "--start", f"{x},{y},{deg}",
                 "--seed", str(car_id), "--car-id", str(car_id),
-                "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl")])
+                "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl"),
+                "--speedup", str(SPEEDUP)])
             emu.start(stderr=open(tmp_path / f"emu-{car_id}.err", "w"))  # noqa: SIM115
             emu.ground_link = url
             emus.append(emu)
@@ -75,7 +86,8 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
             links=[e.ground_link for e in emus], cameras=[e.camera_url for e in emus],
             arena=ARENA, floor=prep.floor, calibration=prep.cal, testbed=DEFAULT_TESTBED,
             settings=MissionSettings(algorithm="bayes", max_time=120.0),
-            starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append)),
+            starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append,
+            speedup=SPEEDUP)),
             daemon=True)
         runner.start()
 
