@@ -46,9 +46,11 @@ from groundstation.planning.discovery import (
     ReciprocitySettings,
     make_strategy,
 )
+from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG
 from groundstation.planning.discovery.common import (
     Geodesic,
     bilinear,
+    earlier_nearby,
     integrate_primitive,
     primitive_points,
 )
@@ -514,6 +516,16 @@ def scorecard_arenas(folder: str | Path | None = None) -> list[Path]:
     return out + sorted(f.glob("score-*.toml"))
 
 
+def repeat_stops(r: RunResult) -> int:
+    """Stops of a harness run that measured a point for the third time or more (within
+    ``REPEAT_RADIUS_CM`` of two earlier stops) without their decision's reason saying so
+    (the no-stall rule; a mission's summary counts the same as ``repeat_stops_unexplained``).
+    ``r.decisions[k]`` led to stop k."""
+    near = earlier_nearby(r.stop_points, REPEAT_RADIUS_CM)
+    return int(sum(1 for k, n in enumerate(near)
+                   if n >= 2 and REPEAT_TAG not in r.decisions[k].reason))
+
+
 def mission_available() -> bool:
     """Is the mission engineer's whole-mission ``groundstation.mission.simulate`` there?"""
     try:
@@ -563,6 +575,7 @@ def run_one(
             "strength_estimate": float(res.get("strength_estimate") or math.nan),
             "wall_s": float(res.get("wall_s", math.nan)),
             "phase": str(res.get("phase", "")),
+            "repeat_stops": int(res.get("repeat_stops_unexplained", 0)),
         }
     w = world or build_world(arena)
     r = run_harness(w, algorithm, start, seed)
@@ -579,6 +592,7 @@ def run_one(
         "strength_estimate": r.strength_estimate,
         "wall_s": r.wall_s,
         "phase": r.reason,
+        "repeat_stops": repeat_stops(r),
     }
 
 
@@ -677,6 +691,7 @@ def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "median_stops": float(np.median([r["stops"] for r in sel])),
                 "median_travel_cm": float(np.median([r["travel_cm"] for r in sel])),
                 "collisions": int(sum(r["collisions"] for r in sel)),
+                "repeat_runs": int(sum(1 for r in sel if r.get("repeat_stops", 0) > 0)),
             }
         )
     return out
@@ -694,14 +709,15 @@ def scorecard_markdown(summary: Sequence[dict[str, Any]], engine: str, seeds: in
         f"{SUCCESS_CM:g} cm.",
         "",
         "| arena | algorithm | runs | success | <= 6 cm | median error cm | p95 error cm | "
-        "median stops | median travel cm | collisions |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "median stops | median travel cm | collisions | runs with unexplained repeat stops |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summary:
         lines.append(
             f"| {s['arena']} | {s['algorithm']} | {s['runs']} | {s['success']:.0%} | "
             f"{s['within_6cm']:.0%} | {s['median_error_cm']:.2f} | {s['p95_error_cm']:.2f} | "
-            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} |"
+            f"{s['median_stops']:.1f} | {s['median_travel_cm']:.0f} | {s['collisions']} | "
+            f"{s.get('repeat_runs', 0)} |"
         )
     return "\n".join(lines)
 

@@ -38,6 +38,7 @@ from groundstation.mission.contracts import (
     PlacedSample,
     PlanJob,
     PlanResult,
+    RejectJob,
     Result,
     SamplesJob,
     SamplesResult,
@@ -46,7 +47,14 @@ from groundstation.mission.contracts import (
     StopJob,
     XYTheta,
 )
-from groundstation.planning.discovery.api import Decision, Strategy
+from groundstation.planning.discovery.api import (
+    REPEAT_RADIUS_CM,
+    REPEAT_TAG,
+    Decision,
+    Primitive,
+    Strategy,
+)
+from groundstation.planning.discovery.common import integrate_primitive
 from groundstation.planning.planner import PathPlan, PathPlanner
 
 __all__ = ["Brain", "BrainSpec", "ProcessWorker"]
@@ -56,9 +64,16 @@ class Brain:
     """Strategy + planner: :meth:`run` answers the jobs the executive submits (one
     :mod:`~groundstation.mission.contracts` dataclass each)."""
 
+    #: how many times in a row a decision that would repeat a stop is handed back to the
+    #: strategy before the mission ends (the no-stall rule)
+    MAX_REPEAT_REJECTS = 5
+
     def __init__(self, strategy: Strategy, planner: PathPlanner | None) -> None:
         self.strategy = strategy
         self.planner = planner
+        #: the stops measured so far (x, y cm), for the no-stall rule
+        self.stops: list[tuple[float, float]] = []
+        self._pose: tuple[float, float, float] | None = None   # the pose of the last stop
 
     @property
     def name(self) -> str:
@@ -75,6 +90,8 @@ class Brain:
                 return self.stop(job)
             case PlanJob(target=target, pose=pose, clearance_min=clearance_min):
                 return self.plan(target, pose, clearance_min)
+            case RejectJob(point=point, why=why):
+                return self._decided(self._no_repeat(self.reject(point, why), self._pose))
             case ExtractJob(target=target, pose=pose):
                 return ExtractResult(self._planner().extract(self._planner().prepare(target),
                                                              pose))
@@ -109,8 +126,56 @@ class Brain:
     def stop(self, job: StopJob) -> DecisionResult:
         if job.pose is not None:
             self.strategy.observe_pose(job.pose)
+        self.stops.append((float(job.x), float(job.y)))
         d = self.strategy.observe_stop(job.x, job.y, job.u, job.sigma, job.saturated, job.n)
-        return self._decided(d)
+        pose = job.pose if job.pose is not None else (float(job.x), float(job.y), 0.0)
+        self._pose = pose
+        return self._decided(self._no_repeat(d, pose))
+
+    def reject(self, point: tuple[float, float], why: str) -> Decision:
+        """The strategy's next-best decision after ``point`` was rejected; a strategy without
+        ``reject_target`` ends the mission with that reason."""
+        fn = getattr(self.strategy, "reject_target", None)
+        if fn is None:
+            return Decision(done=True, reason=f"{why}; the strategy has no other choice")
+        d: Decision = fn(point, why)
+        return d
+
+    def next_stop(self, d: Decision, pose: tuple[float, float, float] | None
+                  ) -> tuple[float, float] | None:
+        """Where ``d`` will measure next (x, y cm): its target, or the end of its maneuver
+        from ``pose`` (None: done, or a maneuver with no pose to start from)."""
+        if d.target is not None:
+            return (float(d.target[0]), float(d.target[1]))
+        if d.maneuver is None:
+            return None
+        if pose is None:
+            return None
+        p = pose
+        for prim in d.maneuver:
+            p = integrate_primitive(p, Primitive(prim.curvature, prim.direction, prim.distance))
+        return (p[0], p[1])
+
+    def _no_repeat(self, d: Decision, pose: tuple[float, float, float] | None) -> Decision:
+        """The no-stall rule (``docs/discovery.md``): a decision whose next stop would be the
+        third within ``REPEAT_RADIUS_CM`` of one point goes back to the strategy (up to
+        ``MAX_REPEAT_REJECTS`` times), unless its reason says it repeats on purpose
+        (``REPEAT_TAG``); then the mission ends, saying why."""
+        for tries in range(self.MAX_REPEAT_REJECTS + 1):
+            pt = self.next_stop(d, pose)
+            if pt is None or REPEAT_TAG in d.reason:
+                return d
+            n = sum(1 for sx, sy in self.stops
+                    if (sx - pt[0]) ** 2 + (sy - pt[1]) ** 2 < REPEAT_RADIUS_CM ** 2)
+            if n < 2:
+                return d
+            why = (f"a stop at ({pt[0]:.1f}, {pt[1]:.1f}) cm would be number {n + 1} within "
+                   f"{REPEAT_RADIUS_CM:g} cm of one point")
+            if tries == self.MAX_REPEAT_REJECTS:
+                return Decision(done=True, reason=f"no stall: {why}, and so was every "
+                                f"alternative the strategy offered")
+            d = self.reject(pt, why)
+        return d
 
     def plan(self, target: tuple[float, float], pose: XYTheta | None,
              clearance_min: float) -> PlanResult:

@@ -39,6 +39,7 @@ __all__ = [
     "PlacedSample",
     "PlanJob",
     "PlanResult",
+    "RejectJob",
     "Reporter",
     "Result",
     "SamplesJob",
@@ -65,6 +66,8 @@ class StopRecord:
     adc: float
     decision: str
     target: tuple[float, float] | None
+    #: why the car measured here: the reason of the decision that led to this stop
+    reason: str = ""
 
 
 @dataclass
@@ -79,6 +82,8 @@ class MissionRecord:
     planned: list[np.ndarray] = field(default_factory=list)
     holds: list[tuple[float, str]] = field(default_factory=list)
     phases: list[tuple[float, str]] = field(default_factory=list)
+    #: targets the mission could not use (no-stall rule): t, x, y, why
+    rejected: list[tuple[float, float, float, str]] = field(default_factory=list)
     commands: int = 0
     min_clearance: float = math.inf
 
@@ -196,6 +201,17 @@ class ExtractJob:
 
 
 @dataclass(frozen=True)
+class RejectJob:
+    """The last decision cannot be carried out at ``point`` (x, y cm; ``why`` says why: the
+    target is unreachable, or a stop there would repeat earlier ones): the strategy's
+    next-best decision (``Strategy.reject_target``; the no-stall rule)."""
+
+    point: tuple[float, float]
+    why: str
+    kind: ClassVar[str] = "reject"
+
+
+@dataclass(frozen=True)
 class EstimateJob:
     """The strategy's current estimate."""
 
@@ -209,7 +225,8 @@ class StatsJob:
     kind: ClassVar[str] = "stats"
 
 
-Job = FirstJob | SamplesJob | StopJob | PlanJob | ExtractJob | EstimateJob | StatsJob
+Job = (FirstJob | SamplesJob | StopJob | PlanJob | ExtractJob | RejectJob | EstimateJob
+       | StatsJob)
 
 
 # ----------------------------------------------------------------------------- results

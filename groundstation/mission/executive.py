@@ -53,13 +53,15 @@ from groundstation.mission.contracts import (
     PlacedSample,
     PlanJob,
     PlanResult,
+    RejectJob,
     SamplesJob,
     SamplesResult,
     StopJob,
     StopRecord,
 )
 from groundstation.mission.timeline import PoseHistory
-from groundstation.planning.discovery.api import Decision, Estimate
+from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG, Decision, Estimate
+from groundstation.planning.discovery.common import earlier_nearby
 
 __all__ = ["Executive", "SampleModel"]
 
@@ -126,6 +128,12 @@ class Executive:
         self._finish_reason = ""
         self.last_estimate: Estimate | None = None
         self._backed_off = 0
+        #: unreachable targets handed back to the strategy in a row (the no-stall rule)
+        self._rejects = 0
+        #: after this many in a row the mission ends, saying so
+        self.max_rejects = 12
+        #: the reason of the decision being carried out (each stop records it)
+        self._leg_reason = ""
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
         self._pending_samples: list[PlacedSample] = []
@@ -278,6 +286,8 @@ class Executive:
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:
         self.decision = d
+        if not d.done:
+            self._leg_reason = d.reason
         if d.done:
             self.t_end = now
             self.ctrl.idle()
@@ -321,6 +331,8 @@ class Executive:
                 "sigma": [b[3] for b in batch], "saturated": [b[4] for b in batch]})
 
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
+        if self.phase == Phase.PLAN:    # a next-best target after a rejected one
+            self._say(now, note)
         self._set_phase(now, Phase.PLAN, note)
         self.ctrl.idle()
         latest = self.poses.latest
@@ -360,7 +372,7 @@ class Executive:
             self._fail(now, f"{r.kind}: {type(r.error).__name__}: {r.error}")
             return
         job, value = r.job, r.value
-        if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob):
+        if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob | RejectJob):
             d, est = value.decision, value.estimate
             self.last_estimate = est
             if isinstance(job, StopJob):
@@ -368,7 +380,8 @@ class Executive:
                 self.record.stops.append(StopRecord(
                     idx, now, res.x, res.y, res.u, res.sigma, res.n, res.saturated, res.adc,
                     "done" if d.done else ("target" if d.target is not None else "maneuver"),
-                    None if d.target is None else (float(d.target[0]), float(d.target[1]))))
+                    None if d.target is None else (float(d.target[0]), float(d.target[1])),
+                    self._leg_reason))
                 if self.log is not None:
                     self._log_estimate(now, est)
                     self.log_event("/mission/stop", {
@@ -376,7 +389,8 @@ class Executive:
                         "sigma": res.sigma, "n": res.n, "saturated": res.saturated,
                         "adc": res.adc, "t0": res.t0, "t1": res.t1,
                         "decision": self.record.stops[-1].decision,
-                        "target": self.record.stops[-1].target})
+                        "target": self.record.stops[-1].target,
+                        "reason": self._leg_reason})
             self._apply_decision(now, d)
         elif isinstance(value, SamplesResult):
             # the strategy found the source mid-leg (a sample job carries a decision only
@@ -404,11 +418,10 @@ class Executive:
                     self._replan_after_maneuver = True
                     self.ctrl.maneuver(Maneuver(back[0], -1, back[1]))
                     return
-                self._say(now, "target unreachable from here (or a dead end the car could not "
-                          "leave); measuring where the car is")
-                self._start_dwell(now)
+                self._reject(now, value.target)
                 return
             self._backed_off = 0
+            self._rejects = 0
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
             self._set_phase(now, Phase.DRIVE, f"driving {plan.length:.0f} cm "
@@ -423,6 +436,35 @@ class Executive:
                 return
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
+
+    def _reject(self, now: float, target: tuple[float, float]) -> None:
+        """The no-stall rule for a target the planner cannot reach (or from which the car
+        could not get back): hand it back to the strategy for its next-best decision, or end
+        the mission after ``max_rejects`` in a row. Measuring where the car stands instead
+        would repeat the last stop and, for Algorithm 1, lead to the same target again."""
+        why = (f"target ({target[0]:.1f}, {target[1]:.1f}) cm unreachable from here "
+               "(or a dead end the car could not leave)")
+        self.record.rejected.append((now, float(target[0]), float(target[1]), why))
+        self.log_event("/mission/reject", {"t": now, "x": float(target[0]),
+                                           "y": float(target[1]), "why": why})
+        self._rejects += 1
+        if self._rejects > self.max_rejects:
+            self._apply_decision(now, Decision(
+                done=True, reason=f"no stall: {self._rejects} targets in a row unreachable"))
+            return
+        self._say(now, f"{why}: asking the strategy for its next-best choice")
+        self.worker.submit(RejectJob((float(target[0]), float(target[1])), why), urgent=True)
+
+    def repeat_stops(self) -> int:
+        """Stops that measured a point for the third time or more (within
+        ``REPEAT_RADIUS_CM`` of two earlier stops) without their decision saying so
+        (``REPEAT_TAG`` in its reason): the no-stall rule's count, 0 in a good mission."""
+        st = self.record.stops
+        if not st:
+            return 0
+        near = earlier_nearby(np.array([[s.x, s.y] for s in st]), REPEAT_RADIUS_CM)
+        return int(sum(1 for s, k in zip(st, near, strict=True)
+                       if k >= 2 and REPEAT_TAG not in s.reason))
 
     def _estimate(self) -> Estimate:
         res = self.worker.call(EstimateJob())
@@ -527,6 +569,8 @@ class Executive:
             "travel_cm": float(self.ctrl.travel),
             "travel_s": float(t1 - t0),
             "replans": len(self.record.replans),
+            "rejected_targets": len(self.record.rejected),
+            "repeat_stops_unexplained": self.repeat_stops(),
             "holds": len(self.record.holds),
             "commands": self.record.commands,
             "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},
@@ -534,6 +578,7 @@ class Executive:
             "min_clearance_cm": (float(self.record.min_clearance)
                                  if math.isfinite(self.record.min_clearance) else None),
             "measurements": [{"x": s.x, "y": s.y, "u": s.u, "sigma": s.sigma, "n": s.n,
-                              "saturated": s.saturated, "adc": s.adc} for s in
+                              "saturated": s.saturated, "adc": s.adc, "reason": s.reason}
+                             for s in
                              self.record.stops],
         }

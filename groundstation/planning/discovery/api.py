@@ -25,6 +25,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 __all__ = [
+    "REJECT_RADIUS_CM",
+    "REPEAT_RADIUS_CM",
+    "REPEAT_TAG",
     "AdcModel",
     "Decision",
     "DiscoveryProblem",
@@ -49,6 +52,20 @@ class GreenSolver(Protocol):
     """
 
     def solve_many(self, points_xy: np.ndarray) -> np.ndarray: ...
+
+
+#: Two stops closer than this (cm) measure "the same point" for the no-stall rule: a third
+#: stop within it of two earlier ones adds no information unless its decision says why
+#: (``docs/discovery.md``, "No stall").
+REPEAT_RADIUS_CM = 2.0
+
+#: A decision that knowingly leads to a stop within ``REPEAT_RADIUS_CM`` of earlier stops
+#: says so with this word in its ``reason`` (the scorecard counts the stops that do not).
+REPEAT_TAG = "repeat"
+
+#: A rejected target (unreachable, or a stop that would add nothing) excludes the candidate
+#: points within this distance of it (cm) from the strategy's later choices.
+REJECT_RADIUS_CM = 4.0
 
 
 #: Optional travel-time oracle: ``travel_time(pose, targets)`` with ``pose = (x, y, theta)``
@@ -236,4 +253,13 @@ class Strategy(Protocol):
 
     def estimate(self) -> Estimate:
         """The current estimate."""
+        ...
+
+    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+        """The last decision cannot be carried out: ``point`` (x, y cm; a target, or the end
+        of a maneuver) is unreachable from the car's pose, or a stop there would repeat
+        earlier ones (``why`` says which, for the reason). The strategy excludes the points
+        within ``REJECT_RADIUS_CM`` of it from then on and returns its next-best decision, or
+        ``done`` with an honest reason when it has none (the no-stall rule,
+        ``docs/discovery.md``)."""
         ...

@@ -14,7 +14,9 @@ from groundstation.planning.discovery.api import DiscoveryProblem, Primitive
 
 __all__ = [
     "Geodesic",
+    "away_from",
     "bilinear",
+    "earlier_nearby",
     "integrate_primitive",
     "node_xy",
     "primitive_free",
@@ -48,6 +50,29 @@ def bilinear(field: np.ndarray, h: float, points_xy: np.ndarray) -> np.ndarray:
         + f[..., i0 + 1, j0] * (1 - tx) * ty
         + f[..., i0 + 1, j0 + 1] * tx * ty
     )
+
+
+def away_from(
+    X: np.ndarray, Y: np.ndarray, points: list[tuple[float, float]], radius: float
+) -> np.ndarray:
+    """(ny, nx) bool: the nodes (coordinates ``X``, ``Y`` cm) at least ``radius`` cm from
+    every point of ``points`` (all True when there are none)."""
+    out = np.ones(X.shape, dtype=bool)
+    for px, py in points:
+        out &= (X - px) ** 2 + (Y - py) ** 2 >= radius * radius
+    return out
+
+
+def earlier_nearby(points_xy: np.ndarray, radius: float) -> np.ndarray:
+    """For each stop k of ``points_xy`` (m, 2) cm: how many earlier stops lie within
+    ``radius`` cm of it, (m,) int. A stop with 2 or more measures a point for the third time
+    (the no-stall rule, ``docs/discovery.md``)."""
+    p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    out = np.zeros(p.shape[0], dtype=np.int64)
+    for k in range(1, p.shape[0]):
+        d = np.hypot(p[:k, 0] - p[k, 0], p[:k, 1] - p[k, 1])
+        out[k] = int(np.sum(d < radius))
+    return out
 
 
 def reachable_mask(problem: DiscoveryProblem) -> np.ndarray:

@@ -14,6 +14,12 @@ States (each ends with a stop measurement):
   (among those that stay reachable); its end point is z_{k+1,1}.
 
 Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is that point.
+
+No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
+mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
+points within ``REJECT_RADIUS_CM`` of it; a rejected step takes the next-best of the six
+actions, anything else the next exploration point, and with nothing left the search ends with
+that reason.
 """
 
 from __future__ import annotations
@@ -22,8 +28,15 @@ import math
 
 import numpy as np
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate, Primitive
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+    Primitive,
+)
 from groundstation.planning.discovery.common import (
+    away_from,
     integrate_primitive,
     node_xy,
     primitive_free,
@@ -85,6 +98,7 @@ class Gradient:
         self._probe: list[tuple[float, float, float]] = []
         self._pending: Primitive | None = None
         self.final: tuple[float, float] | None = None
+        self.rejected: list[tuple[float, float]] = []  # points the mission could not use
         self.samples = 0
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
@@ -174,10 +188,36 @@ class Gradient:
             return Decision(done=False, maneuver=(step,), reason="bang-bang step up the gradient")
         raise RuntimeError(f"observe_stop in state {self.state!r}")
 
+    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+        """No stall (see the module docstring): the next-best step, or exploration."""
+        self.rejected.append((float(point[0]), float(point[1])))
+        self._pending = None
+        if self.state == "step" and self.gradients:
+            g = np.array(self.gradients[-1][2:])
+            step = self._best_action(g)
+            if step is not None:
+                self._pending = step
+                return Decision(done=False, maneuver=(step,),
+                                reason=f"next-best bang-bang step ({why})")
+        x, y, _ = self.pose
+        if not self.explore_points or math.hypot(x - self.explore_points[-1][0],
+                                                 y - self.explore_points[-1][1]) > 1e-6:
+            self.explore_points.append((x, y))
+        d = self._explore()
+        if d.done:
+            return Decision(done=True, reason=f"{why}; {d.reason}")
+        return Decision(done=False, target=d.target, reason=f"{d.reason} ({why})")
+
+    def _allowed(self, x: float, y: float) -> bool:
+        """Is (x, y) cm at least ``REJECT_RADIUS_CM`` from every rejected point?"""
+        r2 = REJECT_RADIUS_CM * REJECT_RADIUS_CM
+        return all((x - px) ** 2 + (y - py) ** 2 >= r2 for px, py in self.rejected)
+
     def _first_free(self, prims: list[Primitive]) -> Primitive | None:
         """The first of ``prims`` whose arc from the current pose stays reachable."""
         for p in prims:
-            if primitive_free(self.reachable, self.h, self.pose, p):
+            ex, ey, _ = integrate_primitive(self.pose, p)
+            if self._allowed(ex, ey) and primitive_free(self.reachable, self.h, self.pose, p):
                 return p
         return None
 
@@ -189,6 +229,8 @@ class Gradient:
             if not primitive_free(self.reachable, self.h, self.pose, prim):
                 continue
             ex, ey, _ = integrate_primitive(self.pose, prim)
+            if not self._allowed(ex, ey):
+                continue
             ang = math.atan2(ey - self.pose[1], ex - self.pose[0])
             dev = abs((ang - gdir + math.pi) % (2 * math.pi) - math.pi)
             if best is None or dev < best[0]:
@@ -199,9 +241,8 @@ class Gradient:
         s = self.settings
         self.state = "explore"
         x, y, th = self.pose
-        far = np.ones(self.free.shape, dtype=bool)
-        for p in self.explore_points:
-            far &= (self.X - p[0]) ** 2 + (self.Y - p[1]) ** 2 >= s.d * s.d
+        far = away_from(self.X, self.Y, self.explore_points, s.d)
+        far &= away_from(self.X, self.Y, self.rejected, REJECT_RADIUS_CM)
         cand = self.reachable & far
         if not cand.any():
             self.final = (x, y)

@@ -14,6 +14,12 @@ Per stop k at z_k with reading I_k:
   the nearest reachable node at least ``d`` from every earlier z,
 * estimate: ``argmax P_M`` over the free nodes.
 
+No stall (not in the paper; ``docs/discovery.md``): when the mission cannot carry out
+``z_{k+1}`` (the planner finds it unreachable, or a stop there would be the third within 2 cm),
+:meth:`Reciprocity.reject_target` excludes the nodes within ``REJECT_RADIUS_CM`` of it and
+takes the next node by the same rule (step 13 on what is left), so the paper's choice is kept
+wherever it can be driven to; with nothing left the mission ends with that reason.
+
 The strength c is the problem's assumed strength (the paper assumes it known).
 """
 
@@ -25,8 +31,13 @@ import numpy as np
 import scipy.ndimage as ndi
 from scipy.special import logsumexp
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
-from groundstation.planning.discovery.common import node_xy, reachable_mask
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+)
+from groundstation.planning.discovery.common import away_from, node_xy, reachable_mask
 from groundstation.planning.discovery.settings import ReciprocitySettings
 
 __all__ = ["Reciprocity", "imaging_function", "region_area"]
@@ -74,6 +85,7 @@ class Reciprocity:
         self.region = np.zeros(self.free.shape, dtype=bool)
         self.pieces = 0  # connected pieces of the region
         self.next_point: tuple[float, float] | None = None
+        self.rejected: list[tuple[float, float]] = []  # targets the mission could not use
         self.samples = 0
         self.pose = problem.start
 
@@ -130,13 +142,28 @@ class Reciprocity:
             return Decision(done=True, reason="no admissible next observing location")
         return Decision(done=False, target=nxt, reason=f"z_{m + 1}: nearest in {{v_k > I_k}}")
 
+    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+        """No stall: ``point`` cannot be used (``why``); the next node by step 13's rule
+        among those at least ``REJECT_RADIUS_CM`` from every rejected point, or ``done``."""
+        self.rejected.append((float(point[0]), float(point[1])))
+        m = len(self.points)
+        if not self.levels:
+            self.next_point = None
+            return Decision(done=True, reason=f"{why}; no stop measured yet")
+        nxt = self.choose_next(self.levels[-1], self.intensities[-1])
+        self.next_point = nxt
+        if nxt is None:
+            return Decision(done=True, reason=f"{why}; no admissible observing location "
+                            f"left ({len(self.rejected)} rejected)")
+        return Decision(done=False, target=nxt,
+                        reason=f"z_{m + 1}: next-best in {{v_k > I_k}} ({why})")
+
     def choose_next(self, v: np.ndarray, intensity: float) -> tuple[float, float] | None:
         """Step 13 of Algorithm 1 (see the module docstring). Returns (x, y) cm or None."""
         s = self.settings
         zk = self.points[-1]
-        far = np.ones(self.free.shape, dtype=bool)
-        for p in self.points:
-            far &= (self.X - p[0]) ** 2 + (self.Y - p[1]) ** 2 >= s.d * s.d
+        far = away_from(self.X, self.Y, self.points, s.d)
+        far &= away_from(self.X, self.Y, self.rejected, REJECT_RADIUS_CM)
         dist = np.hypot(self.X - zk[0], self.Y - zk[1])
         for cand in (self.reachable & far & (v > intensity), self.reachable & far):
             if not cand.any():

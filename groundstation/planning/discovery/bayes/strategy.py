@@ -41,6 +41,7 @@ density region is smaller than ``area_tol``; the check runs mid-leg too.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from typing import Any
@@ -49,7 +50,12 @@ import numpy as np
 import scipy.sparse.csgraph as csgraph
 from scipy.special import log_ndtr, ndtr
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+)
 from groundstation.planning.discovery.bayes.information import (
     hpd_region,
     pairwise_information,
@@ -85,6 +91,7 @@ class Bayes:
         self.free = np.asarray(problem.free, dtype=bool)
         self.shape = self.free.shape
         self.reachable = reachable_mask(problem)
+        self.rejected: list[tuple[float, float]] = []  # targets the mission could not use
         X, Y = node_xy(self.shape, self.h)
         self.X, self.Y = X, Y
         self.fi, self.fj = np.nonzero(self.free)
@@ -843,6 +850,13 @@ class Bayes:
             out[c] = pairwise_information(f[pts], prec, w)
         return out
 
+    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+        """No stall (``api.Strategy.reject_target``): candidates within ``REJECT_RADIUS_CM``
+        of ``point`` are dropped for good, and the next-best target is chosen."""
+        self.rejected.append((float(point[0]), float(point[1])))
+        d = self._decide()
+        return dataclasses.replace(d, reason=f"{d.reason} ({why})")
+
     def next_target(self) -> tuple[tuple[float, float] | None, str]:
         """The candidate whose leg (samples on the way and the stop at its end) has the
         largest expected information gain per second, and why."""
@@ -852,6 +866,8 @@ class Bayes:
         tt = self.travel_times()
         x, y, _ = self.pose
         near = np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) < s.min_target_distance
+        for rx, ry in self.rejected:   # the no-stall rule (reject_target)
+            near |= np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry) < REJECT_RADIUS_CM
         ok = np.isfinite(tt) & ~near
         if not ok.any():
             return None, "no reachable candidate"
