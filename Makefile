@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean firmware firmware-cross firmware-compilers firmware-arduino firmware-arduino-build chromium
+.PHONY: demo test lint bench clean suitesparse firmware firmware-cross firmware-compilers firmware-arduino firmware-arduino-build chromium
 
 # The car's firmware (firmware/, C99). The host library the emulator loads is built on first
 # use by firmware_sim.cbuild (`make firmware` builds it now); firmware-cross compiles the core
@@ -19,9 +19,18 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
+$(STAMP): pyproject.toml | $(BIN)/python suitesparse
 	$(BIN)/python -m pip install --quiet -e '.[test,cluster]'
+	$(BIN)/python -m pip install --quiet -e '.[cholmod]' || \
+	  echo "scikit-sparse did not build: the Poisson solver falls back to its other backends"
 	touch $@
+
+# CHOLMOD (SuiteSparse) for the Poisson solves: scikit-sparse has no wheel and builds against
+# Debian's libsuitesparse-dev (5.x, hence scikit-sparse < 0.5); optional, see docs/numerics.md.
+suitesparse:
+	@test -f /usr/include/suitesparse/cholmod.h || \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libsuitesparse-dev) || \
+	  echo "libsuitesparse-dev not installed: the Poisson solver falls back to its other backends"
 
 $(BENCH_STAMP): $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[test,cluster,bench]'

@@ -153,11 +153,46 @@ def _poisson_times(cls: Any, settings: Any, free: np.ndarray, h: float) -> tuple
     return tf, ts
 
 
+def poisson_rows(arena: Any) -> list[tuple[str, str, str, str, str]]:
+    """The Poisson growth table: factor and one solve at 141^2 .. 561^2 for each backend,
+    beside SuperLU (MMD_AT_PLUS_A, the sparse direct baseline) measured in the same run."""
+    from groundstation.planning import poisson
+    from groundstation.planning.arena import free_mask
+    from groundstation.planning.poisson import PoissonSettings, PoissonSolver
+
+    have_cholmod = poisson._cholmod() is not None
+    rows: list[tuple[str, str, str, str, str]] = []
+    for h, n in ((1.0, 141), (0.5, 281), (0.25, 561)):
+        fm = free_mask(arena, h)
+        backends = [("superlu", PoissonSettings(backend="superlu", permc_spec="MMD_AT_PLUS_A")),
+                    ("capacitance", PoissonSettings(backend="capacitance")),
+                    ("COLAMD", PoissonSettings(backend="superlu", permc_spec="COLAMD"))]
+        if have_cholmod:
+            backends.insert(0, ("cholmod", PoissonSettings(backend="cholmod")))
+        res = {name: _poisson_times(PoissonSolver, st, fm, h) for name, st in backends}
+        tf, ts = res["superlu"]
+        names = {"cholmod": "CHOLMOD simplicial LDL^T, AMD (the default when installed)",
+                 "capacitance": "capacitance matrix + DST",
+                 "COLAMD": "SuperLU, COLAMD"}
+        for key, label in names.items():
+            if key not in res:
+                continue
+            f, sv = res[key]
+            rows.append((f"Poisson factor ({label})", f"{n} x {n}", f"{f * 1e3:.0f} ms",
+                         f"SuperLU MMD_AT_PLUS_A {tf * 1e3:.0f} ms", f"{tf / f:.2f}x"))
+            rows.append((f"Poisson solve, one point source ({label})", f"{n} x {n}",
+                         f"{sv * 1e3:.2f} ms", f"SuperLU MMD_AT_PLUS_A {ts * 1e3:.2f} ms",
+                         f"{ts / sv:.2f}x"))
+        if not have_cholmod:
+            rows.append(("Poisson (CHOLMOD)", f"{n} x {n}", "-", "-",
+                         "scikit-sparse not installed"))
+    return rows
+
+
 def run() -> str:
-    from groundstation.planning.arena import free_mask, inflate, load_arena
+    from groundstation.planning.arena import inflate, load_arena
     from groundstation.planning.hj import HJSettings, solve_value_function, warm_up
     from groundstation.planning.paths import extract_path
-    from groundstation.planning.poisson import PoissonSettings, PoissonSolver
 
     rows: list[tuple[str, str, str, str, str]] = []
     jit = _jit_compile_s()
@@ -181,24 +216,7 @@ def run() -> str:
         t_path, p = _median_time(lambda: extract_path(vf_sl, start), 5)
         rows.append(("path (16)-(17) from (15, 15, 45 deg)", grid, f"{t_path * 1e3:.1f} ms",
                      "-", f"length {p.length:.1f} cm"))
-        for h, n in ((1.0, 141), (0.25, 561)):
-            fm = free_mask(arena, h)
-            res = {name: _poisson_times(PoissonSolver, st, fm, h) for name, st in (
-                ("capacitance", PoissonSettings(backend="capacitance")),
-                ("MMD_AT_PLUS_A", PoissonSettings(backend="superlu", permc_spec="MMD_AT_PLUS_A")),
-                ("COLAMD", PoissonSettings(backend="superlu", permc_spec="COLAMD")))}
-            (cf, cs), (tf, ts), (bf, bs) = (res["capacitance"], res["MMD_AT_PLUS_A"],
-                                            res["COLAMD"])
-            rows.append(("Poisson factor (capacitance matrix + DST, the default)", f"{n} x {n}",
-                         f"{cf * 1e3:.0f} ms", f"SuperLU MMD_AT_PLUS_A {tf * 1e3:.0f} ms",
-                         f"{tf / cf:.2f}x"))
-            rows.append(("Poisson solve, one point source (capacitance + DST)", f"{n} x {n}",
-                         f"{cs * 1e3:.2f} ms", f"SuperLU MMD_AT_PLUS_A {ts * 1e3:.2f} ms",
-                         f"{ts / cs:.2f}x"))
-            rows.append(("Poisson factor (SuperLU, MMD_AT_PLUS_A)", f"{n} x {n}",
-                         f"{tf * 1e3:.0f} ms", f"COLAMD {bf * 1e3:.0f} ms", f"{bf / tf:.2f}x"))
-            rows.append(("Poisson solve (SuperLU, MMD_AT_PLUS_A)", f"{n} x {n}",
-                         f"{ts * 1e3:.2f} ms", f"COLAMD {bs * 1e3:.2f} ms", f"{bs / ts:.2f}x"))
+        rows += poisson_rows(arena)
     finally:
         if prev is not None:
             os.sched_setaffinity(0, prev)

@@ -32,8 +32,16 @@ Two backends give the same discrete solution (to round-off, checked in the tests
     the same 1-D Green's functions, so a solve is one capacitance back-substitution and one
     FFT pair.
 
-``"auto"`` (the default) takes the capacitance method when |B| is at most
-``max_capacitance`` and SuperLU otherwise.
+``"cholmod"``
+    the sparse Cholesky factorization ``A = L L^T`` of CHOLMOD (SuiteSparse, through
+    scikit-sparse's ``sksparse.cholmod``; optional: it needs the SuiteSparse library), with
+    the AMD fill-reducing ordering and a simplicial LDL^T factor (``cholmod_mode``,
+    ``cholmod_ordering``); a solve is CHOLMOD's pair of triangular solves. On the 141 x 141
+    paper-like grid the simplicial factor has 0.30 M nonzeros (SuperLU's and CHOLMOD's
+    supernodal ~0.49 M) and solves in ~0.4 ms against ~1.0 ms (``docs/benchmarks.md``).
+
+``"auto"`` (the default) takes CHOLMOD when ``sksparse`` imports, else the capacitance method
+when |B| is at most ``max_capacitance``, and SuperLU otherwise.
 
 Pure: numpy and scipy only. See ``docs/numerics.md`` for timings and why.
 """
@@ -54,14 +62,30 @@ import threadpoolctl
 
 __all__ = ["BACKENDS", "PoissonSettings", "PoissonSolver", "sample"]
 
-BACKENDS = ("auto", "capacitance", "superlu")
+BACKENDS = ("auto", "capacitance", "cholmod", "superlu")
+
+
+def _cholmod() -> object | None:
+    """The ``sksparse.cholmod`` module, or None when scikit-sparse (or SuiteSparse) is
+    missing: the ``"auto"`` backend then falls back to the capacitance method or SuperLU."""
+    try:
+        import sksparse.cholmod as cholmod
+    except ImportError:
+        return None
+    return cholmod
+
 
 @dataclass(frozen=True)
 class PoissonSettings:
     """Factorization settings.
 
     Attributes:
-        backend: ``"auto"``, ``"capacitance"`` or ``"superlu"`` (see the module docstring).
+        backend: ``"auto"``, ``"capacitance"``, ``"cholmod"`` or ``"superlu"`` (see the
+            module docstring).
+        cholmod_mode: CHOLMOD's ``mode``: ``"simplicial"`` (measured fastest for these
+            solves: docs/benchmarks.md) or ``"supernodal"``.
+        cholmod_ordering: CHOLMOD's fill-reducing ``ordering_method`` (``"amd"``,
+            ``"metis"``, ``"nesdis"``, ``"colamd"``, ``"best"``).
         permc_spec: SuperLU column ordering (``MMD_AT_PLUS_A``; why: docs/numerics.md).
         symmetric_mode: SuperLU's symmetric mode with diagonal pivoting (A is SPD).
         max_capacitance: largest capacitance system |B| the ``"auto"`` backend accepts
@@ -73,6 +97,8 @@ class PoissonSettings:
     """
 
     backend: str = "auto"
+    cholmod_mode: str = "simplicial"
+    cholmod_ordering: str = "amd"
     permc_spec: str = "MMD_AT_PLUS_A"
     symmetric_mode: bool = True
     max_capacitance: int = 6000
@@ -208,12 +234,21 @@ class PoissonSolver:
         self.matrix = A
         self._lu: spla.SuperLU | None = None
         self._cap: _Capacitance | _Transposed | None = None
+        self._chol: object | None = None
         backend = self.settings.backend
+        cholmod = _cholmod() if backend in ("auto", "cholmod") else None
+        if backend == "cholmod" and cholmod is None:
+            raise ValueError("backend 'cholmod' needs scikit-sparse (pip install "
+                             "scikit-sparse; it builds against libsuitesparse-dev)")
         with _blas(self.settings.blas_threads):
-            if backend in ("auto", "capacitance"):
+            if cholmod is not None:
+                self._chol = cholmod.cholesky(  # type: ignore[attr-defined]
+                    A, mode=self.settings.cholmod_mode,
+                    ordering_method=self.settings.cholmod_ordering)
+            elif backend in ("auto", "capacitance"):
                 self._cap = _Capacitance.build(free, self.settings,
                                                strict=backend == "capacitance")
-            if self._cap is None:
+            if self._cap is None and self._chol is None:
                 opts = {"SymmetricMode": True} if self.settings.symmetric_mode else {}
                 self._lu = spla.splu(
                     A,
@@ -221,8 +256,9 @@ class PoissonSolver:
                     diag_pivot_thresh=0.0 if self.settings.symmetric_mode else 1.0,
                     options=opts,
                 )
-        #: the backend in use: "capacitance" or "superlu"
-        self.backend = "capacitance" if self._cap is not None else "superlu"
+        #: the backend in use: "cholmod", "capacitance" or "superlu"
+        self.backend = ("cholmod" if self._chol is not None else
+                        "capacitance" if self._cap is not None else "superlu")
 
     # -- right-hand sides -------------------------------------------------------------------
     def delta_nodes(
@@ -287,8 +323,14 @@ class PoissonSolver:
             if self._cap is not None:
                 b = np.where(self.free, f * (self.h * self.h), 0.0)
                 return self._cap.solve_grid(b[None])[0]
-            assert self._lu is not None
-            return self._to_grid(self._lu.solve(f[self.free] * (self.h * self.h)))
+            return self._to_grid(self._factor_solve(f[self.free] * (self.h * self.h)))
+
+    def _factor_solve(self, b: np.ndarray) -> np.ndarray:
+        """``A^{-1} b`` for free-node vectors (n,) or (n, m) with the sparse factor in use."""
+        if self._chol is not None:
+            return np.asarray(self._chol(b))  # type: ignore[operator]
+        assert self._lu is not None
+        return np.asarray(self._lu.solve(b))
 
     def solve(
         self, point_xy: Sequence[float] | np.ndarray, strength: float = 1.0, spread: str = "bilinear"
@@ -311,8 +353,7 @@ class PoissonSolver:
             for col, nd in enumerate(nodes):
                 for i, j, wt in nd:
                     B[self.index[i, j], col] += wt
-            assert self._lu is not None
-            return self._to_grid(self._lu.solve(B * float(strength)))
+            return self._to_grid(self._factor_solve(B * float(strength)))
 
     def u_at(self, u: np.ndarray, points_xy: np.ndarray) -> np.ndarray:
         """Bilinear samples of a grid field ``u`` (ny, nx) at points (m, 2) cm: (m,)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from groundstation.planning import poisson
 from groundstation.planning.arena import Arena, Grid, free_mask, load_arena
 from groundstation.planning.poisson import PoissonSettings, PoissonSolver, sample
 from tests.planning.greens import green_disk, green_square
@@ -185,10 +186,39 @@ def test_rectangle_green_matches_the_dense_inverse_across_bands() -> None:
 
 def test_auto_falls_back_and_strict_capacitance_says_why() -> None:
     free, h = _masks()["maze"]
+    have = poisson._cholmod() is not None
     s = PoissonSolver(free, h, PoissonSettings(max_capacitance=10))
-    assert s.backend == "superlu"
+    assert s.backend == ("cholmod" if have else "superlu")
     with pytest.raises(ValueError, match="max_capacitance 10"):
         PoissonSolver(free, h, PoissonSettings(backend="capacitance", max_capacitance=10))
     with pytest.raises(ValueError, match="backend must be one of"):
-        PoissonSolver(free, h, PoissonSettings(backend="cholmod"))
+        PoissonSolver(free, h, PoissonSettings(backend="umfpack"))
+    assert PoissonSolver(free, h).backend == ("cholmod" if have else "capacitance")
+
+
+def test_without_scikit_sparse_auto_falls_back_and_cholmod_says_why(monkeypatch) -> None:
+    free, h = _masks()["maze"]
+    monkeypatch.setattr(poisson, "_cholmod", lambda: None)    # as when the import fails
     assert PoissonSolver(free, h).backend == "capacitance"
+    assert PoissonSolver(free, h, PoissonSettings(max_capacitance=10)).backend == "superlu"
+    with pytest.raises(ValueError, match="needs scikit-sparse"):
+        PoissonSolver(free, h, PoissonSettings(backend="cholmod"))
+
+
+@pytest.mark.skipif(poisson._cholmod() is None, reason="scikit-sparse (CHOLMOD) not installed")
+@pytest.mark.parametrize("name", ["paper-like", "maze", "wide-edge"])
+@pytest.mark.parametrize("mode", ["simplicial", "supernodal"])
+def test_cholmod_backend_equals_superlu(name: str, mode: str) -> None:
+    free, h = _masks()[name]
+    ch = PoissonSolver(free, h, PoissonSettings(backend="cholmod", cholmod_mode=mode))
+    ref = PoissonSolver(free, h, PoissonSettings(backend="superlu"))
+    assert ch.backend == "cholmod"
+    fi, fj = np.nonzero(free)
+    rng = np.random.default_rng(3)
+    pts = np.stack([fj * h, fi * h], axis=1)[rng.choice(fi.size, 5, replace=False)] + 0.3 * h
+    pts = np.array([p for p in pts if free[round(p[1] / h), round(p[0] / h)]])
+    a, b = ch.solve_many(pts, 1.7), ref.solve_many(pts, 1.7)
+    assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max()
+    f = rng.normal(size=free.shape)
+    np.testing.assert_allclose(ch.solve_rhs(f), ref.solve_rhs(f), rtol=0, atol=1e-10 *
+                               np.abs(ref.solve_rhs(f)).max())
