@@ -90,8 +90,9 @@ class Brain:
                 return self.stop(job)
             case PlanJob(target=target, pose=pose, clearance_min=clearance_min):
                 return self.plan(target, pose, clearance_min)
-            case RejectJob(point=point, why=why):
-                return self._decided(self._no_repeat(self.reject(point, why), self._pose))
+            case RejectJob(point=point, why=why, repeat=repeat):
+                return self._decided(self._no_repeat(self.reject(point, why, repeat),
+                                                     self._pose))
             case ExtractJob(target=target, pose=pose):
                 return ExtractResult(self._planner().extract(self._planner().prepare(target),
                                                              pose))
@@ -132,13 +133,13 @@ class Brain:
         self._pose = pose
         return self._decided(self._no_repeat(d, pose))
 
-    def reject(self, point: tuple[float, float], why: str) -> Decision:
+    def reject(self, point: tuple[float, float], why: str, repeat: bool = False) -> Decision:
         """The strategy's next-best decision after ``point`` was rejected; a strategy without
         ``reject_target`` ends the mission with that reason."""
         fn = getattr(self.strategy, "reject_target", None)
         if fn is None:
             return Decision(done=True, reason=f"{why}; the strategy has no other choice")
-        d: Decision = fn(point, why)
+        d: Decision = fn(point, why, repeat)
         return d
 
     def next_stop(self, d: Decision, pose: tuple[float, float, float] | None
@@ -174,7 +175,7 @@ class Brain:
             if tries == self.MAX_REPEAT_REJECTS:
                 return Decision(done=True, reason=f"no stall: {why}, and so was every "
                                 f"alternative the strategy offered")
-            d = self.reject(pt, why)
+            d = self.reject(pt, why, repeat=True)
         return d
 
     def plan(self, target: tuple[float, float], pose: XYTheta | None,

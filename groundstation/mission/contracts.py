@@ -208,6 +208,7 @@ class RejectJob:
 
     point: tuple[float, float]
     why: str
+    repeat: bool = False
     kind: ClassVar[str] = "reject"
 
 

@@ -20,7 +20,13 @@ from groundstation.mission.brain import Brain
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
 from groundstation.planning.arena import Arena, free_mask
-from groundstation.planning.discovery import Decision, DiscoveryProblem, Estimate, make_strategy
+from groundstation.planning.discovery import (
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+    ReciprocitySettings,
+    make_strategy,
+)
 from groundstation.planning.planner import PathPlan
 from groundstation.planning.poisson import PoissonSolver, sample
 
@@ -252,3 +258,114 @@ def test_a_sample_newer_than_every_pose_waits_for_the_next_one(idle_worker: Work
     assert xs == [10.5, 11.0]                        # interpolated (was 10.0, 10.0)
     ex.on_adc(1.5, (502,), 0.05)                     # 0.4 s past the newest pose
     assert len(ex.record.samples) == 2
+
+
+class FencedPlanner(OpenFloorPlanner):
+    """The open-floor planner that finds no path to any target left of ``x_min`` (and no
+    back-off): the targets a lane or a dead end makes unreachable."""
+
+    def __init__(self, x_min: float) -> None:
+        self.x_min = x_min
+
+    def extract(self, prepared: tuple[float, float], pose: tuple[float, float, float]
+                ) -> PathPlan | None:  # type: ignore[override]
+        if prepared[0] < self.x_min:
+            return None
+        return super().extract(prepared, pose)
+
+
+def _reciprocity_mission(world, planner: OpenFloorPlanner) -> tuple[Executive, list[str]]:
+    free, solver, u_true = world
+    start = (50.0, 50.0, math.radians(45.0))
+    problem = DiscoveryProblem(free=free, h=H, green=solver, start=start, strength=1.0,
+                               speed=10.0, u_saturation=(1023 - 100) / 1500.0)
+    # three stops are enough to see what happens after an unreachable target
+    strategy = make_strategy("reciprocity", problem, ReciprocitySettings(max_measurements=3))
+    clearance = ClearanceMap.from_free_mask(free, H)
+    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
+    worker = Worker(brain=Brain(strategy, planner))
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
+                   max_time=900.0, clearance=clearance)
+    _drive(ex, ctrl, worker, u_true, start)
+    return ex, lines
+
+
+def test_an_unreachable_target_gives_the_next_best_not_a_repeat_stop(world) -> None:
+    ex, lines = _reciprocity_mission(world, FencedPlanner(x_min=52.0))
+    s = ex.summary()
+    assert ex.phase == "done", "\n".join(lines)
+    assert s["rejected_targets"] >= 1, "\n".join(lines)
+    assert any("asking the strategy for its next-best choice" in ln for ln in lines)
+    assert s["repeat_stops_unexplained"] == 0
+    # every stop after the first is at a target the planner could reach, each a new place
+    xs = [m["x"] for m in s["measurements"]]
+    assert all(x >= 52.0 - 2.0 for x in xs[1:]), s["measurements"]
+    assert all(r[1] < 52.0 for r in ex.record.rejected)
+    pts = np.array([[m["x"], m["y"]] for m in s["measurements"]])
+    d = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    assert np.all(d[np.triu_indices(len(pts), 1)] > 2.0), s["measurements"]
+    assert all(m["reason"] for m in s["measurements"])
+
+
+def test_nothing_reachable_ends_the_mission_with_the_reason(world) -> None:
+    ex, lines = _reciprocity_mission(world, FencedPlanner(x_min=1e9))
+    s = ex.summary()
+    assert ex.phase == "done", "\n".join(lines)
+    assert s["stops"] == 1, "\n".join(lines)          # the start, never measured again
+    assert "no stall" in s["finish_reason"] and "unreachable" in s["finish_reason"]
+    assert s["rejected_targets"] == ex.max_rejects + 1
+
+
+class MeasureHere:
+    """A strategy that only ever asks to measure where the car stands (and cannot choose
+    anything else): the stall the no-stall rule stops."""
+
+    name = "here"
+
+    def __init__(self, reason: str = "measure here") -> None:
+        self.reason = reason
+        self.stops = 0
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        return Decision(done=False, maneuver=(), reason=self.reason)
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        pass
+
+    def observe_stop(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                     n: int) -> Decision:
+        self.stops += 1
+        if self.stops >= 6:
+            return Decision(done=True, reason="six stops")
+        return Decision(done=False, maneuver=(), reason=self.reason)
+
+    def observe_sample(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                       t: float) -> Decision | None:
+        return None
+
+    def estimate(self) -> Estimate:
+        return Estimate(position=SOURCE, strength=1.0, region_area=1.0, stops=self.stops,
+                        samples_used=0)
+
+
+@pytest.mark.parametrize("reason", ["measure here", "repeat: on purpose"])
+def test_a_third_stop_at_one_point_needs_a_reason(world, reason: str) -> None:
+    free, _solver, u_true = world
+    start = (50.0, 50.0, math.radians(45.0))
+    clearance = ClearanceMap.from_free_mask(free, H)
+    ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
+    worker = Worker(brain=Brain(MeasureHere(reason), OpenFloorPlanner()))
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
+                   max_time=900.0, clearance=clearance)
+    _drive(ex, ctrl, worker, u_true, start)
+    s = ex.summary()
+    assert ex.phase == "done", "\n".join(lines)
+    assert s["repeat_stops_unexplained"] == 0
+    if reason.startswith("repeat"):
+        assert s["stops"] == 6 and s["finish_reason"] == "six stops"
+    else:
+        assert s["stops"] == 2, "\n".join(lines)
+        assert "would be number 3 within 2 cm" in s["finish_reason"]
+        assert "no other choice" in s["finish_reason"]

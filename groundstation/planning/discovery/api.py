@@ -255,10 +255,11 @@ class Strategy(Protocol):
         """The current estimate."""
         ...
 
-    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
         """The last decision cannot be carried out: ``point`` (x, y cm; a target, or the end
-        of a maneuver) is unreachable from the car's pose, or a stop there would repeat
-        earlier ones (``why`` says which, for the reason). The strategy excludes the points
+        of a maneuver) is unreachable from the car's pose, or (``repeat``) a stop there would
+        repeat earlier ones; ``why`` says which, for the reason. The strategy excludes the points
         within ``REJECT_RADIUS_CM`` of it from then on and returns its next-best decision, or
         ``done`` with an honest reason when it has none (the no-stall rule,
         ``docs/discovery.md``)."""

@@ -17,9 +17,10 @@ Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is
 
 No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
 mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
-points within ``REJECT_RADIUS_CM`` of it; a rejected step takes the next-best of the six
-actions, anything else the next exploration point, and with nothing left the search ends with
-that reason.
+points within ``REJECT_RADIUS_CM`` of it. A repeat once the gradient phase has begun ends the
+search at the strongest stop (the ascent circles the maximum it can resolve); an unreachable
+step takes the next-best of the six actions, a probe the other probe, anything else the next
+exploration point, and with nothing left the search ends with that reason.
 """
 
 from __future__ import annotations
@@ -139,37 +140,23 @@ class Gradient:
         if len(self.stops) >= s.max_stops:
             self.final = (x, y)
             return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
+        strong = u >= self.i_max or (
+            saturated
+            and self.problem.u_saturation is not None
+            and self.i_max >= self.problem.u_saturation
+        )
+        if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
+            self.final = (x, y)
+            return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
         if self.state in ("measure1", "explore", "step"):
-            if u >= self.i_max or (
-                saturated
-                and self.problem.u_saturation is not None
-                and self.i_max >= self.problem.u_saturation
-            ):
-                self.final = (x, y)
-                return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
             if u < self.i_min:
                 self.explore_points.append((x, y))
                 return self._explore()
             self._probe = [(x, y, u)]
-            k = 1.0 / self.problem.turning_radius
-            first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
-            if first is None:  # no room to back up: explore instead
-                self.explore_points.append((x, y))
-                return self._explore()
-            self.state = "probe2"
-            self._pending = first
-            return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
+            return self._probe_reverse()
         if self.state == "probe2":
             self._probe.append((x, y, u))
-            k = 1.0 / self.problem.turning_radius
-            side = self._first_free([Primitive(c, d, s.probe) for d in (1, -1) for c in (k, -k)])
-            if side is None:  # boxed in: explore instead
-                self.explore_points.append(self._probe[0][:2])
-                return self._explore()
-            prim = side
-            self.state = "probe3"
-            self._pending = prim
-            return Decision(done=False, maneuver=(prim,), reason="z_k,3: forward and to the side")
+            return self._probe_side()
         if self.state == "probe3":
             self._probe.append((x, y, u))
             pts = np.array([p[:2] for p in self._probe])
@@ -179,26 +166,84 @@ class Gradient:
             if g is None or not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
                 g = np.array([math.cos(self.pose[2]), math.sin(self.pose[2])])
             self.gradients.append((x1, y1, float(g[0]), float(g[1])))
-            step = self._best_action(g)
-            if step is None:
-                self.final = (x, y)
-                return Decision(done=True, reason="no bang-bang action stays reachable")
-            self.state = "step"
-            self._pending = step
-            return Decision(done=False, maneuver=(step,), reason="bang-bang step up the gradient")
+            return self._step(g, "bang-bang step up the gradient")
         raise RuntimeError(f"observe_stop in state {self.state!r}")
 
-    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
-        """No stall (see the module docstring): the next-best step, or exploration."""
+    def _probe_reverse(self) -> Decision:
+        """z_{k,2}: "a little in reverse" (straight, else at full lock)."""
+        s = self.settings
+        k = 1.0 / self.problem.turning_radius
+        first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
+        if first is None:  # no room to back up: explore instead
+            self.explore_points.append(self._probe[0][:2])
+            return self._explore()
+        self.state = "probe2"
+        self._pending = first
+        return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
+
+    def _probe_side(self) -> Decision:
+        """z_{k,3}: "a little forward and to the side" (full lock, ``probe_side`` cm)."""
+        s = self.settings
+        k = 1.0 / self.problem.turning_radius
+        side_len = s.probe if s.probe_side is None else s.probe_side
+        side = self._first_free([Primitive(c, d, side_len) for d in (1, -1) for c in (k, -k)])
+        if side is None:  # boxed in: explore instead
+            self.explore_points.append(self._probe[0][:2])
+            return self._explore()
+        self.state = "probe3"
+        self._pending = side
+        return Decision(done=False, maneuver=(side,), reason="z_k,3: forward and to the side")
+
+    def _step(self, g: np.ndarray, reason: str) -> Decision:
+        """z_{k+1,1}: the bang-bang action up the gradient ``g`` (2,) (units of u per cm)."""
+        x, y, _ = self.pose
+        step = self._best_action(g)
+        if step is None:
+            self.final = (x, y)
+            return Decision(done=True, reason="no bang-bang action stays reachable")
+        self.state = "step"
+        self._pending = step
+        return Decision(done=False, maneuver=(step,), reason=reason)
+
+    def step_length(self, g: np.ndarray) -> float:
+        """The step's arc length, cm: ``step``, or with ``step_mode = "scaled"`` the distance
+        to a free-space point source of the assumed strength c with that gradient,
+        ``c / (2 pi |g|)``, times ``step_gain``, within [``step_min``, ``step_max``]."""
+        s = self.settings
+        if s.step_mode == "fixed":
+            return float(s.step)
+        gn = float(np.hypot(g[0], g[1]))
+        if not gn > 0:
+            return float(s.step)
+        r = self.problem.strength / (2.0 * math.pi * gn)
+        return float(min(max(s.step_gain * r, s.step_min), s.step_max))
+
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
+        """No stall (see the module docstring): the next-best step, or the other probe; when
+        there is none, a repeat ends the search at the strongest stop (the ascent circles the
+        maximum it can resolve) and anything else explores on."""
         self.rejected.append((float(point[0]), float(point[1])))
         self._pending = None
         if self.state == "step" and self.gradients:
-            g = np.array(self.gradients[-1][2:])
-            step = self._best_action(g)
-            if step is not None:
-                self._pending = step
-                return Decision(done=False, maneuver=(step,),
-                                reason=f"next-best bang-bang step ({why})")
+            d = self._step(np.array(self.gradients[-1][2:]), f"next-best bang-bang step ({why})")
+            if not d.done:
+                return d
+        elif self.state == "probe2" and self._probe:
+            self._probe = self._probe[:1]
+            d = self._probe_reverse()
+            if d.maneuver is not None:
+                return d
+        elif self.state == "probe3" and len(self._probe) >= 2:
+            self._probe = self._probe[:2]
+            d = self._probe_side()
+            if d.maneuver is not None:
+                return d
+        if repeat and self.gradients:
+            best = max(self.stops, key=lambda st: st[2])
+            self.final = (best[0], best[1])
+            return Decision(done=True, reason=f"the ascent circles its maximum ({why}): "
+                            f"the strongest stop, I = {best[2]:.4g}")
         x, y, _ = self.pose
         if not self.explore_points or math.hypot(x - self.explore_points[-1][0],
                                                  y - self.explore_points[-1][1]) > 1e-6:
@@ -225,7 +270,7 @@ class Gradient:
         """The bang-bang action whose displacement is nearest in direction to ``g``."""
         gdir = math.atan2(float(g[1]), float(g[0]))
         best: tuple[float, Primitive] | None = None
-        for prim in bang_bang_actions(self.problem.turning_radius, self.settings.step):
+        for prim in bang_bang_actions(self.problem.turning_radius, self.step_length(g)):
             if not primitive_free(self.reachable, self.h, self.pose, prim):
                 continue
             ex, ey, _ = integrate_primitive(self.pose, prim)

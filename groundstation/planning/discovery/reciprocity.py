@@ -142,7 +142,8 @@ class Reciprocity:
             return Decision(done=True, reason="no admissible next observing location")
         return Decision(done=False, target=nxt, reason=f"z_{m + 1}: nearest in {{v_k > I_k}}")
 
-    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
         """No stall: ``point`` cannot be used (``why``); the next node by step 13's rule
         among those at least ``REJECT_RADIUS_CM`` from every rejected point, or ``done``."""
         self.rejected.append((float(point[0]), float(point[1])))

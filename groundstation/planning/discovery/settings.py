@@ -60,8 +60,17 @@ class GradientSettings:
         d: separation of the exploration stops while the signal is weak, cm.
         probe: arc length of each of the two gradient probes, cm (reverse, then forward to
             the side at full lock).
-        step: arc length of one bang-bang step, cm.
+        step: arc length of one bang-bang step, cm (``step_mode = "fixed"``).
         max_stops: give up after this many stops.
+        probe_side: arc length of the side probe z_{k,3}, cm; None: ``probe`` (the paper's
+            "a little": then z_{k,3} ends 1.2 cm beside z_{k,1} and the plane's cross-track
+            slope rests on that baseline).
+        step_mode: ``"fixed"`` (every step ``step`` cm) or ``"scaled"`` (see
+            ``Gradient.step_length``: ``step_gain`` times the free-space distance
+            ``c / (2 pi |grad u|)``, within [``step_min``, ``step_max``]).
+        step_gain, step_min, step_max: see ``step_mode``.
+        stop_at_any_stop: the I_max test on every stop, the probes' too (False: on the
+            z_{k,1} only, as the pseudo-code reads).
     """
 
     i_min: float | None = None
@@ -72,6 +81,12 @@ class GradientSettings:
     probe: float = 6.0
     step: float = 8.0
     max_stops: int = 120
+    probe_side: float | None = None
+    step_mode: str = "fixed"
+    step_gain: float = 0.7
+    step_min: float = 4.0
+    step_max: float = 30.0
+    stop_at_any_stop: bool = False
 
 
 @dataclass(frozen=True)

@@ -850,7 +850,8 @@ class Bayes:
             out[c] = pairwise_information(f[pts], prec, w)
         return out
 
-    def reject_target(self, point: tuple[float, float], why: str) -> Decision:
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
         """No stall (``api.Strategy.reject_target``): candidates within ``REJECT_RADIUS_CM``
         of ``point`` are dropped for good, and the next-best target is chosen."""
         self.rejected.append((float(point[0]), float(point[1])))
