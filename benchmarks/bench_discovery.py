@@ -22,14 +22,16 @@ import numpy as np
 from groundstation.eval.scorecard import (
     HarnessSettings,
     _geodesic_path,
+    arena_start,
     build_world,
     fig3_adc,
+    run_harness,
     run_scorecard,
     scorecard_arenas,
     scorecard_markdown,
     summary_rows,
 )
-from groundstation.planning.discovery import BayesSettings, make_strategy
+from groundstation.planning.discovery import BayesSettings, GradientSettings, make_strategy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -142,6 +144,33 @@ def _timings() -> list[tuple[str, str, float, float]]:
     ]
 
 
+def algorithm2_paper_experiment(seeds: int) -> list[str]:
+    """The paper's Algorithm 2 experiment on the harness: the paper-like arena from the
+    paper's start (15, 15, 45 deg), sigma = 12 ADC, ``seeds`` seeds, for each preset of
+    :meth:`GradientSettings.preset`. Target: <= 20 samplings and >= 90 % within 5 cm."""
+    arena = ROOT / "arenas" / "paper-like.toml"
+    w = build_world(arena)
+    start = arena_start(arena)
+    lines = [
+        "| preset | seeds | within 5 cm | <= 20 samplings | both | median error cm | "
+        "median samplings | max samplings |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in ("paper", "fast"):
+        e, n = [], []
+        for seed in range(seeds):
+            r = run_harness(w, "gradient", start, seed, GradientSettings.preset(name))
+            e.append(r.error_cm)
+            n.append(r.stops)
+        ea, na = np.array(e), np.array(n)
+        lines.append(
+            f"| {name} | {seeds} | {np.mean(ea <= 5):.0%} | {np.mean(na <= 20):.0%} | "
+            f"{np.mean((ea <= 5) & (na <= 20)):.0%} | {np.median(ea):.2f} | "
+            f"{np.median(na):.0f} | {na.max()} |"
+        )
+    return lines
+
+
 def run() -> str:
     rows = _timings()
     lines = [
@@ -176,14 +205,27 @@ def run() -> str:
         "",
         fig_note,
     ]
+    g_seeds = int(os.environ.get("DISCOVERY_GRADIENT_SEEDS", "40"))
+    lines += [
+        "",
+        "### Algorithm 2, the paper's experiment (harness)",
+        "",
+        "Paper-like arena from the paper's start (15, 15, 45 deg), sigma = 12 ADC; a sampling "
+        "is a stop (the paper: 8 signal measurements and 5 gradients, 18 samplings, 5.0 cm). "
+        "Target: <= 20 samplings and >= 90 % within 5 cm.",
+        "",
+        *algorithm2_paper_experiment(g_seeds),
+    ]
     # the same arenas in whole lockstep missions (emulated car, camera, tracker, calibration,
-    # HJ planner, controller): the Bayesian mode only, a few seeds (~25 s a mission)
+    # HJ planner, controller): the Bayesian mode and Algorithm 1, a few seeds (~25-45 s a
+    # mission); the last column is the no-stall rule's check
     mseeds = int(os.environ.get("DISCOVERY_MISSION_SEEDS", "2"))
+    malgs = tuple(os.environ.get("DISCOVERY_MISSION_ALGORITHMS", "bayes,reciprocity").split(","))
     if mseeds > 0:
-        mres = run_scorecard(arenas, mseeds, ("bayes",), "mission")
+        mres = run_scorecard(arenas, mseeds, malgs, "mission")
         lines += [
             "",
-            "### Discovery scorecard, whole missions (Bayesian mode)",
+            f"### Discovery scorecard, whole missions ({', '.join(malgs)})",
             "",
             scorecard_markdown(summary_rows(mres), "mission", mseeds),
         ]

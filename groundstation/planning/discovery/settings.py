@@ -88,6 +88,23 @@ class GradientSettings:
     step_max: float = 30.0
     stop_at_any_stop: bool = False
 
+    @classmethod
+    def preset(cls, name: str) -> GradientSettings:
+        """A named preset (``docs/discovery.md``, "Algorithm 2"):
+
+        * ``"paper"``: Algorithm 2 as the paper's pseudo-code reads (the defaults): 6 cm
+          probes, 8 cm bang-bang steps, the I_max test on the z_{k,1} only;
+        * ``"fast"``: a 12 cm side probe, steps of 0.7 times the free-space distance
+          ``c / (2 pi |grad u|)`` within 4-30 cm, the I_max test on every stop (2-3x fewer
+          stops; on the paper-like arena from the paper's start more accurate too, on the
+          other scorecard arenas not: the measurements are in docs/discovery.md).
+        """
+        if name == "paper":
+            return cls()
+        if name == "fast":
+            return cls(probe_side=12.0, step_mode="scaled", stop_at_any_stop=True)
+        raise ValueError(f"no gradient preset {name!r}: choose paper or fast")
+
 
 @dataclass(frozen=True)
 class BayesSettings:
