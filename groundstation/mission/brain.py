@@ -74,6 +74,7 @@ class Brain:
         #: the stops measured so far (x, y cm), for the no-stall rule
         self.stops: list[tuple[float, float]] = []
         self._pose: tuple[float, float, float] | None = None   # the pose of the last stop
+        self._rejected: list[tuple[tuple[float, float], str]] = []   # since the last result
 
     @property
     def name(self) -> str:
@@ -110,7 +111,8 @@ class Brain:
         return self.planner
 
     def _decided(self, d: Decision) -> DecisionResult:
-        return DecisionResult(d, self.strategy.estimate())
+        rejected, self._rejected = tuple(self._rejected), []
+        return DecisionResult(d, self.strategy.estimate(), rejected)
 
     def samples(self, batch: tuple[PlacedSample, ...]) -> SamplesResult:
         """Feed calibrated samples to the strategy. When it answers ``done`` to one of them
@@ -175,6 +177,7 @@ class Brain:
             if tries == self.MAX_REPEAT_REJECTS:
                 return Decision(done=True, reason=f"no stall: {why}, and so was every "
                                 f"alternative the strategy offered")
+            self._rejected.append((pt, why))
             d = self.reject(pt, why, repeat=True)
         return d
 

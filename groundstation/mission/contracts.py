@@ -238,6 +238,9 @@ class DecisionResult:
 
     decision: Decision
     estimate: Estimate
+    #: the decisions the brain handed back to the strategy before this one because their
+    #: stop would have repeated earlier ones (the no-stall rule): (point, why) each
+    rejected: tuple[tuple[tuple[float, float], str], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -375,6 +375,8 @@ class Executive:
         if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob | RejectJob):
             d, est = value.decision, value.estimate
             self.last_estimate = est
+            for point, why in value.rejected:    # the brain's no-stall refusals, for the log
+                self._log_reject(now, point, why, repeat=True)
             if isinstance(job, StopJob):
                 idx, res = r.tag
                 self.record.stops.append(StopRecord(
@@ -444,9 +446,7 @@ class Executive:
         would repeat the last stop and, for Algorithm 1, lead to the same target again."""
         why = (f"target ({target[0]:.1f}, {target[1]:.1f}) cm unreachable from here "
                "(or a dead end the car could not leave)")
-        self.record.rejected.append((now, float(target[0]), float(target[1]), why))
-        self.log_event("/mission/reject", {"t": now, "x": float(target[0]),
-                                           "y": float(target[1]), "why": why})
+        self._log_reject(now, target, why, repeat=False)
         self._rejects += 1
         if self._rejects > self.max_rejects:
             self._apply_decision(now, Decision(
@@ -454,6 +454,17 @@ class Executive:
             return
         self._say(now, f"{why}: asking the strategy for its next-best choice")
         self.worker.submit(RejectJob((float(target[0]), float(target[1])), why), urgent=True)
+
+    def _log_reject(self, now: float, point: tuple[float, float], why: str,
+                    repeat: bool) -> None:
+        """Record and log one decision handed back to the strategy (``/mission/reject``:
+        ``replay`` hands it back again at the same place in the stops' order)."""
+        self.record.rejected.append((now, float(point[0]), float(point[1]), why))
+        self.log_event("/mission/reject", {"t": now, "x": float(point[0]), "y": float(point[1]),
+                                           "why": why, "repeat": repeat,
+                                           "stops_before": self._stop_index})
+        if repeat:
+            self._say(now, f"no stall: {why}; the strategy chose again")
 
     def repeat_stops(self) -> int:
         """Stops that measured a point for the third time or more (within

@@ -77,7 +77,8 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
                          "missing); it was not written by groundstation sim/run/demo")
     alg = algorithm or md.get("algorithm", "bayes")
     contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
-                                     "/mission/target", "/mission/samples"])
+                                     "/mission/target", "/mission/samples",
+                                     "/mission/reject"])
     settings = MissionSettings(algorithm=alg)
     with tempfile.TemporaryDirectory(prefix="gs-replay-") as tmp:
         arena_p = Path(tmp) / "arena.toml"
@@ -141,6 +142,9 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
     samples.sort()
     record.samples = [(t, x, y, u, s, b) for t, x, y, u, s, b, _ in samples]
     stops_logged = [r.data for r in contents.topic("/mission/stop")]
+    rejects: dict[int, list[dict[str, Any]]] = {}
+    for r in contents.topic("/mission/reject"):
+        rejects.setdefault(int(r.data.get("stops_before", 0)), []).append(r.data)
     targets_logged = [(float(r.data["x"]), float(r.data["y"]), float(r.data["t"]))
                       for r in contents.topic("/mission/target")]
 
@@ -185,6 +189,11 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
         if ps is not None:
             strat.observe_pose((ps.x, ps.y, ps.theta))
         decision = strat.observe_stop(x, y, u, sig_u, satf >= 0.5, n)
+        # the decisions the live mission handed back after this stop (the no-stall rule), in
+        # their order; the last one answered is the decision carried out
+        for rj in rejects.get(k + 1, []):
+            decision = strat.reject_target((float(rj["x"]), float(rj["y"])), str(rj["why"]),
+                                           bool(rj.get("repeat", False)))
         strat.estimate()      # as the live "stop" job does
         kind = "done" if decision.done else ("target" if decision.target is not None
                                              else "maneuver")

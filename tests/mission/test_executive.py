@@ -369,3 +369,5 @@ def test_a_third_stop_at_one_point_needs_a_reason(world, reason: str) -> None:
         assert s["stops"] == 2, "\n".join(lines)
         assert "would be number 3 within 2 cm" in s["finish_reason"]
         assert "no other choice" in s["finish_reason"]
+        assert len(ex.record.rejected) == 1 and "within 2 cm" in ex.record.rejected[0][3]
+        assert any("no stall:" in ln for ln in lines)
