@@ -95,3 +95,9 @@ def test_scorecard_arenas_and_summary() -> None:
     assert s["median_stops"] == 3.0 and s["median_travel_cm"] == 20.0
     md = scorecard_markdown(summary_rows(rows), "harness", 3)
     assert "NOT whole missions" in md and "| a | bayes | 3 |" in md
+    assert s["repeat_runs"] == 0 and md.splitlines()[4].endswith("| 0 |")
+    rows[1]["repeat_stops"] = 2
+    (s,) = [r for r in summary_rows(rows) if r["arena"] == "a"]
+    assert s["repeat_runs"] == 1
+    assert "runs with unexplained repeat stops" in scorecard_markdown(summary_rows(rows),
+                                                                     "harness", 3)

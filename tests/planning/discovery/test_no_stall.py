@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.planning.discovery import DiscoveryProblem, make_strategy
+from groundstation.eval.scorecard import RunResult, repeat_stops
+from groundstation.planning.discovery import Decision, DiscoveryProblem, make_strategy
 from groundstation.planning.discovery.api import REJECT_RADIUS_CM
 from groundstation.planning.discovery.common import earlier_nearby
 from tests.planning.discovery.reference import DenseGreen, box_mask, sample
@@ -31,6 +32,17 @@ def test_earlier_nearby_counts_earlier_stops_within_the_radius() -> None:
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.5], [10.0, 0.0], [0.5, 0.5]])
     np.testing.assert_array_equal(earlier_nearby(pts, 2.0), [0, 1, 2, 0, 3])
     assert earlier_nearby(np.zeros((0, 2)), 2.0).shape == (0,)
+
+
+def test_harness_counts_third_stops_at_a_point_without_a_repeat_reason() -> None:
+    pts = np.array([[10.0, 10.0], [10.5, 10.0], [30.0, 30.0], [10.0, 11.0], [10.2, 10.4]])
+    reasons = ["start", "a", "b", "c", "repeat: on purpose"]
+    r = RunResult(arena="a", algorithm="x", seed=0, estimate=(0.0, 0.0), error_cm=0.0,
+                  stops=5, samples_used=0, travel_cm=0.0, travel_s=0.0, collisions=0,
+                  min_clearance_cm=1.0, success=True, wall_s=0.0, strength_estimate=1.0,
+                  reason="", stop_points=pts,
+                  decisions=[Decision(done=False, maneuver=(), reason=t) for t in reasons])
+    assert repeat_stops(r) == 1        # the 4th stop; the 5th says why
 
 
 def test_reciprocity_rejected_targets_give_the_next_nearest_then_done(
