@@ -54,6 +54,7 @@ from groundstation.planning.discovery.common import (
     integrate_primitive,
     primitive_points,
 )
+from groundstation.planning.discovery.nostall import RepeatGuard
 from groundstation.planning.poisson import PoissonSolver
 
 __all__ = [
@@ -388,6 +389,7 @@ def run_harness(
     rng = np.random.default_rng(seed)
     strat = make_strategy(algorithm, world.problem(start, assumed_strength), strategy_settings)
     car = _Car(world, start, rng, strat)
+    guard = RepeatGuard(strat)      # the mission's no-stall check of every decision
     d = strat.first_target(start)
     decisions = [d]
     meas: list[dict[str, float]] = []
@@ -413,7 +415,8 @@ def run_harness(
         strat.observe_pose(car.pose)
         x, y, u, su, sat, n = car.stop()
         meas.append({"x": x, "y": y, "u": u, "sigma_u": su, "saturated": float(sat)})
-        d = strat.observe_stop(x, y, u, su, sat, n)
+        guard.add_stop(x, y)
+        d = guard.check(strat.observe_stop(x, y, u, su, sat, n), car.pose)
         decisions.append(d)
     else:
         reason = "harness: decision budget"

@@ -47,14 +47,8 @@ from groundstation.mission.contracts import (
     StopJob,
     XYTheta,
 )
-from groundstation.planning.discovery.api import (
-    REPEAT_RADIUS_CM,
-    REPEAT_TAG,
-    Decision,
-    Primitive,
-    Strategy,
-)
-from groundstation.planning.discovery.common import integrate_primitive
+from groundstation.planning.discovery.api import Decision, Strategy
+from groundstation.planning.discovery.nostall import RepeatGuard, reject
 from groundstation.planning.planner import PathPlan, PathPlanner
 
 __all__ = ["Brain", "BrainSpec", "ProcessWorker"]
@@ -64,17 +58,12 @@ class Brain:
     """Strategy + planner: :meth:`run` answers the jobs the executive submits (one
     :mod:`~groundstation.mission.contracts` dataclass each)."""
 
-    #: how many times in a row a decision that would repeat a stop is handed back to the
-    #: strategy before the mission ends (the no-stall rule)
-    MAX_REPEAT_REJECTS = 5
-
     def __init__(self, strategy: Strategy, planner: PathPlanner | None) -> None:
         self.strategy = strategy
         self.planner = planner
-        #: the stops measured so far (x, y cm), for the no-stall rule
-        self.stops: list[tuple[float, float]] = []
+        #: the no-stall rule's check of every decision against the stops so far
+        self.guard = RepeatGuard(strategy)
         self._pose: tuple[float, float, float] | None = None   # the pose of the last stop
-        self._rejected: list[tuple[tuple[float, float], str]] = []   # since the last result
 
     @property
     def name(self) -> str:
@@ -111,8 +100,7 @@ class Brain:
         return self.planner
 
     def _decided(self, d: Decision) -> DecisionResult:
-        rejected, self._rejected = tuple(self._rejected), []
-        return DecisionResult(d, self.strategy.estimate(), rejected)
+        return DecisionResult(d, self.strategy.estimate(), self.guard.take_rejected())
 
     def samples(self, batch: tuple[PlacedSample, ...]) -> SamplesResult:
         """Feed calibrated samples to the strategy. When it answers ``done`` to one of them
@@ -129,57 +117,19 @@ class Brain:
     def stop(self, job: StopJob) -> DecisionResult:
         if job.pose is not None:
             self.strategy.observe_pose(job.pose)
-        self.stops.append((float(job.x), float(job.y)))
+        self.guard.add_stop(job.x, job.y)
         d = self.strategy.observe_stop(job.x, job.y, job.u, job.sigma, job.saturated, job.n)
         pose = job.pose if job.pose is not None else (float(job.x), float(job.y), 0.0)
         self._pose = pose
         return self._decided(self._no_repeat(d, pose))
 
     def reject(self, point: tuple[float, float], why: str, repeat: bool = False) -> Decision:
-        """The strategy's next-best decision after ``point`` was rejected; a strategy without
-        ``reject_target`` ends the mission with that reason."""
-        fn = getattr(self.strategy, "reject_target", None)
-        if fn is None:
-            return Decision(done=True, reason=f"{why}; the strategy has no other choice")
-        d: Decision = fn(point, why, repeat)
-        return d
-
-    def next_stop(self, d: Decision, pose: tuple[float, float, float] | None
-                  ) -> tuple[float, float] | None:
-        """Where ``d`` will measure next (x, y cm): its target, or the end of its maneuver
-        from ``pose`` (None: done, or a maneuver with no pose to start from)."""
-        if d.target is not None:
-            return (float(d.target[0]), float(d.target[1]))
-        if d.maneuver is None:
-            return None
-        if pose is None:
-            return None
-        p = pose
-        for prim in d.maneuver:
-            p = integrate_primitive(p, Primitive(prim.curvature, prim.direction, prim.distance))
-        return (p[0], p[1])
+        """The strategy's next-best decision after ``point`` was rejected (``nostall.reject``)."""
+        return reject(self.strategy, point, why, repeat)
 
     def _no_repeat(self, d: Decision, pose: tuple[float, float, float] | None) -> Decision:
-        """The no-stall rule (``docs/discovery.md``): a decision whose next stop would be the
-        third within ``REPEAT_RADIUS_CM`` of one point goes back to the strategy (up to
-        ``MAX_REPEAT_REJECTS`` times), unless its reason says it repeats on purpose
-        (``REPEAT_TAG``); then the mission ends, saying why."""
-        for tries in range(self.MAX_REPEAT_REJECTS + 1):
-            pt = self.next_stop(d, pose)
-            if pt is None or REPEAT_TAG in d.reason:
-                return d
-            n = sum(1 for sx, sy in self.stops
-                    if (sx - pt[0]) ** 2 + (sy - pt[1]) ** 2 < REPEAT_RADIUS_CM ** 2)
-            if n < 2:
-                return d
-            why = (f"a stop at ({pt[0]:.1f}, {pt[1]:.1f}) cm would be number {n + 1} within "
-                   f"{REPEAT_RADIUS_CM:g} cm of one point")
-            if tries == self.MAX_REPEAT_REJECTS:
-                return Decision(done=True, reason=f"no stall: {why}, and so was every "
-                                f"alternative the strategy offered")
-            self._rejected.append((pt, why))
-            d = self.reject(pt, why, repeat=True)
-        return d
+        """The no-stall rule's repeat check (``RepeatGuard.check``)."""
+        return self.guard.check(d, pose)
 
     def plan(self, target: tuple[float, float], pose: XYTheta | None,
              clearance_min: float) -> PlanResult:
