@@ -132,6 +132,9 @@ class Executive:
         self._rejects = 0
         #: after this many in a row the mission ends, saying so
         self.max_rejects = 12
+        #: a path ending farther than this from its target does not reach it (cm): the planner
+        #: may move a target next to an obstacle by a few cm, never by more
+        self.reach_tolerance = 6.0
         #: the reason of the decision being carried out (each stop records it)
         self._leg_reason = ""
         self._replan_after_maneuver = False
@@ -410,6 +413,14 @@ class Executive:
                 return
             self._prepared = value.target
             plan, back = value.plan, value.backoff
+            if plan is not None and len(plan.poses) >= 2 and not self._reaches(plan.poses,
+                                                                             value.target):
+                # a path that stops short (the planner's fallback tracer gave up): driving it
+                # would measure where the car already is, again
+                self._say(now, f"the path ends {self._short_by(plan.poses, value.target):.0f} "
+                          "cm short of the target")
+                self._reject(now, value.target)
+                return
             if plan is None or len(plan.poses) < 2:
                 if self._backed_off < 3 and back is not None:
                     # Facing an obstacle too closely: reverse out, then plan again.
@@ -454,6 +465,27 @@ class Executive:
             return
         self._say(now, f"{why}: asking the strategy for its next-best choice")
         self.worker.submit(RejectJob((float(target[0]), float(target[1])), why), urgent=True)
+
+    def _short_by(self, poses: np.ndarray, target: tuple[float, float]) -> float:
+        """How far (cm) the end of ``poses`` (n, 3) lies from ``target``."""
+        return float(math.hypot(poses[-1][0] - target[0], poses[-1][1] - target[1]))
+
+    def _reaches(self, poses: np.ndarray, target: tuple[float, float]) -> bool:
+        """Does the path ``poses`` (n, 3) end within ``reach_tolerance`` cm of ``target``?"""
+        return self._short_by(poses, target) <= self.reach_tolerance
+
+    def _repeats_here(self, x: float, y: float) -> bool:
+        """Would a stop with the sensor at (x, y) cm, away from the leg's target, be the
+        third within
+        ``REPEAT_RADIUS_CM`` of one point (and the leg's reason does not ask for it)?"""
+        tgt = self._target
+        if tgt is None or REPEAT_TAG in self._leg_reason:
+            return False
+        if math.hypot(x - tgt[0], y - tgt[1]) <= REPEAT_RADIUS_CM:
+            return False
+        r2 = REPEAT_RADIUS_CM ** 2
+        return sum(1 for s in self.record.stops
+                   if (s.x - x) ** 2 + (s.y - y) ** 2 < r2) >= 2
 
     def _log_reject(self, now: float, point: tuple[float, float], why: str,
                     repeat: bool) -> None:
@@ -533,7 +565,17 @@ class Executive:
                 self._say(now, "resuming")
             self._last_hold = out.hold
         if self.phase == Phase.DRIVE:
-            if out.arrived:
+            if out.arrived and pose is not None and self._target is not None and \
+                    self._repeats_here(*sensor_point(pose.x, pose.y, pose.theta,
+                                                     self.sensor_offset)):
+                # arrived at the end of a path that does not reach the target, where two stops
+                # were measured already: a third would add nothing (the no-stall rule)
+                self.ctrl.idle()
+                self._say(now, f"arrived at ({pose.x:.1f}, {pose.y:.1f}) cm, short of the "
+                          "target, where two stops were measured already")
+                self._set_phase(now, Phase.PLAN)
+                self._reject(now, self._target)
+            elif out.arrived:
                 self._start_dwell(now)
             elif out.replan and not self._extracting and self._prepared is not None \
                     and pose is not None:

@@ -262,15 +262,21 @@ def test_a_sample_newer_than_every_pose_waits_for_the_next_one(idle_worker: Work
 
 class FencedPlanner(OpenFloorPlanner):
     """The open-floor planner that finds no path to any target left of ``x_min`` (and no
-    back-off): the targets a lane or a dead end makes unreachable."""
+    back-off): the targets a lane or a dead end makes unreachable. ``short``: it returns a
+    1 cm path there instead (what a path tracer that gives up returns)."""
 
-    def __init__(self, x_min: float) -> None:
+    def __init__(self, x_min: float, short: bool = False) -> None:
         self.x_min = x_min
+        self.short = short
 
     def extract(self, prepared: tuple[float, float], pose: tuple[float, float, float]
                 ) -> PathPlan | None:  # type: ignore[override]
         if prepared[0] < self.x_min:
-            return None
+            if not self.short:
+                return None
+            x, y, th = pose
+            poses = np.array([[x, y, th], [x + math.cos(th), y + math.sin(th), th]])
+            return PathPlan(poses, 1.0, 10.0, prepared)
         return super().extract(prepared, pose)
 
 
@@ -291,12 +297,15 @@ def _reciprocity_mission(world, planner: OpenFloorPlanner) -> tuple[Executive, l
     return ex, lines
 
 
-def test_an_unreachable_target_gives_the_next_best_not_a_repeat_stop(world) -> None:
-    ex, lines = _reciprocity_mission(world, FencedPlanner(x_min=52.0))
+@pytest.mark.parametrize("short", [False, True])
+def test_an_unreachable_target_gives_the_next_best_not_a_repeat_stop(world, short: bool
+                                                                       ) -> None:
+    ex, lines = _reciprocity_mission(world, FencedPlanner(x_min=52.0, short=short))
     s = ex.summary()
     assert ex.phase == "done", "\n".join(lines)
     assert s["rejected_targets"] >= 1, "\n".join(lines)
     assert any("asking the strategy for its next-best choice" in ln for ln in lines)
+    assert any("short of the target" in ln for ln in lines) == short
     assert s["repeat_stops_unexplained"] == 0
     # every stop after the first is at a target the planner could reach, each a new place
     xs = [m["x"] for m in s["measurements"]]
