@@ -17,10 +17,10 @@ Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is
 
 No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
 mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
-points within ``REJECT_RADIUS_CM`` of it. A repeat once the gradient phase has begun ends the
-search at the strongest stop (the ascent circles the maximum it can resolve); an unreachable
-step takes the next-best of the six actions, a probe the other probe, anything else the next
-exploration point, and with nothing left the search ends with that reason.
+points within ``REJECT_RADIUS_CM`` of an unreachable point: an unreachable step takes the
+next-best of the six actions, a probe the other probe, an exploration point the next one, and
+with nothing left the search ends with that reason. A repeating step or probe is kept and its
+reason says ``repeat`` (the ascent circles the maximum it can resolve, as the paper's does).
 """
 
 from __future__ import annotations
@@ -99,7 +99,8 @@ class Gradient:
         self._probe: list[tuple[float, float, float]] = []
         self._pending: Primitive | None = None
         self.final: tuple[float, float] | None = None
-        self.rejected: list[tuple[float, float]] = []  # points the mission could not use
+        #: points the mission could not reach, each with the radius it excludes (cm)
+        self.rejected: list[tuple[float, float, float]] = []
         self.samples = 0
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
@@ -220,30 +221,30 @@ class Gradient:
 
     def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
                       ) -> Decision:
-        """No stall (see the module docstring): the next-best step, or the other probe; when
-        there is none, a repeat ends the search at the strongest stop (the ascent circles the
-        maximum it can resolve) and anything else explores on."""
-        self.rejected.append((float(point[0]), float(point[1])))
+        """No stall (see the module docstring). A repeating step or probe is kept and says so
+        (``repeat: ...``): near the source the paper's ascent circles the maximum it can
+        resolve, and every way of cutting that short measured worse (harness, paper-like,
+        seeds 0-19: the strongest stop as the estimate 20 % within 5 cm, the next-best action
+        30 %, keeping the paper's move 52 % over seeds 0-39; docs/discovery.md). An
+        unreachable step takes the next-best action, a probe the other probe, anything else
+        the next exploration point."""
+        if repeat and self._pending is not None:
+            return Decision(done=False, maneuver=(self._pending,),
+                            reason=f"repeat: {why}; the paper's ascent circles its maximum")
+        self.rejected.append((float(point[0]), float(point[1]), REJECT_RADIUS_CM))
         self._pending = None
-        if self.state == "step" and self.gradients:
+        d: Decision | None = None
+        state = self.state
+        if state == "step" and self.gradients:
             d = self._step(np.array(self.gradients[-1][2:]), f"next-best bang-bang step ({why})")
-            if not d.done:
-                return d
-        elif self.state == "probe2" and self._probe:
+        elif state == "probe2" and self._probe:
             self._probe = self._probe[:1]
             d = self._probe_reverse()
-            if d.maneuver is not None:
-                return d
-        elif self.state == "probe3" and len(self._probe) >= 2:
+        elif state == "probe3" and len(self._probe) >= 2:
             self._probe = self._probe[:2]
             d = self._probe_side()
-            if d.maneuver is not None:
-                return d
-        if repeat and self.gradients:
-            best = max(self.stops, key=lambda st: st[2])
-            self.final = (best[0], best[1])
-            return Decision(done=True, reason=f"the ascent circles its maximum ({why}): "
-                            f"the strongest stop, I = {best[2]:.4g}")
+        if d is not None and d.maneuver is not None and self.state == state:
+            return d
         x, y, _ = self.pose
         if not self.explore_points or math.hypot(x - self.explore_points[-1][0],
                                                  y - self.explore_points[-1][1]) > 1e-6:
@@ -254,9 +255,8 @@ class Gradient:
         return Decision(done=False, target=d.target, reason=f"{d.reason} ({why})")
 
     def _allowed(self, x: float, y: float) -> bool:
-        """Is (x, y) cm at least ``REJECT_RADIUS_CM`` from every rejected point?"""
-        r2 = REJECT_RADIUS_CM * REJECT_RADIUS_CM
-        return all((x - px) ** 2 + (y - py) ** 2 >= r2 for px, py in self.rejected)
+        """Is (x, y) cm outside the radius of every rejected point?"""
+        return all((x - px) ** 2 + (y - py) ** 2 >= r * r for px, py, r in self.rejected)
 
     def _first_free(self, prims: list[Primitive]) -> Primitive | None:
         """The first of ``prims`` whose arc from the current pose stays reachable."""
@@ -287,7 +287,8 @@ class Gradient:
         self.state = "explore"
         x, y, th = self.pose
         far = away_from(self.X, self.Y, self.explore_points, s.d)
-        far &= away_from(self.X, self.Y, self.rejected, REJECT_RADIUS_CM)
+        for px, py, r in self.rejected:
+            far &= away_from(self.X, self.Y, [(px, py)], r)
         cand = self.reachable & far
         if not cand.any():
             self.final = (x, y)

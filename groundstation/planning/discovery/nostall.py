@@ -2,7 +2,7 @@
 
 A :class:`RepeatGuard` sees every stop and every decision of one mission (the mission's
 ``Brain`` and the scorecard's harness hold one each): a decision whose next stop would lie
-within ``REPEAT_RADIUS_CM`` of two stops already measured goes back to the strategy
+within ``REPEAT_RADIUS_CM`` (plus ``MARGIN_CM``) of two stops already measured goes back to the strategy
 (``Strategy.reject_target(point, why, repeat=True)``) until it offers one that does not, at
 most ``max_rejects`` times; then the mission ends, saying why. A decision whose reason
 contains ``REPEAT_TAG`` repeats on purpose and passes. Pure: no I/O, no clock.
@@ -51,8 +51,15 @@ class RepeatGuard:
     """See the module docstring. ``stops``: the stops measured so far (x, y cm);
     ``rejected``: the refusals since the last :meth:`take_rejected`, (point, why) each."""
 
+    #: the check's margin over ``REPEAT_RADIUS_CM`` (cm). A maneuver's end is dead-reckoned
+    #: and a stop's position is a noisy mean, so a predicted 2.1 cm can be a measured 1.9;
+    #: but 1 cm stopped Algorithm 2's paper geometry (an 8 cm step, then a 6 cm reverse probe
+    #: that ends 2.5 cm from the last z_{k,1} and z_{k,3}) after 7 stops, 42 cm off
+    #: (paper-like, harness, seed 0), so the check is exact
+    MARGIN_CM = 0.0
+
     def __init__(self, strategy: Strategy, max_rejects: int = 5,
-                 radius: float = REPEAT_RADIUS_CM) -> None:
+                 radius: float = REPEAT_RADIUS_CM + MARGIN_CM) -> None:
         self.strategy = strategy
         self.max_rejects = max_rejects
         self.radius = radius
