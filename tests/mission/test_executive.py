@@ -179,6 +179,10 @@ class MidLegStrategy:
         return Estimate(position=SOURCE, strength=1.0, region_area=1.0, stops=self.stops,
                         samples_used=self.leg_samples)
 
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
+        return Decision(done=True, reason=why)
+
 
 def test_a_mid_leg_done_ends_the_leg_there(world) -> None:
     free, _solver, u_true = world
@@ -269,8 +273,8 @@ class FencedPlanner(OpenFloorPlanner):
         self.x_min = x_min
         self.short = short
 
-    def extract(self, prepared: tuple[float, float], pose: tuple[float, float, float]
-                ) -> PathPlan | None:  # type: ignore[override]
+    def extract(self, prepared: tuple[float, float],  # type: ignore[override]
+                pose: tuple[float, float, float]) -> PathPlan | None:
         if prepared[0] < self.x_min:
             if not self.short:
                 return None
@@ -364,7 +368,8 @@ def test_a_third_stop_at_one_point_needs_a_reason(world, reason: str) -> None:
     start = (50.0, 50.0, math.radians(45.0))
     clearance = ClearanceMap.from_free_mask(free, H)
     ctrl = Controller(ControllerSettings(dwell=0.5), clearance)
-    worker = Worker(brain=Brain(MeasureHere(reason), OpenFloorPlanner()))
+    # deliberately without reject_target: the brain must end the mission itself
+    worker = Worker(brain=Brain(MeasureHere(reason), OpenFloorPlanner()))  # type: ignore[arg-type]
     lines: list[str] = []
     ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
                    max_time=900.0, clearance=clearance)

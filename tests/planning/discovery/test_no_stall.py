@@ -12,6 +12,8 @@ from groundstation.eval.scorecard import RunResult, repeat_stops
 from groundstation.planning.discovery import Decision, DiscoveryProblem, make_strategy
 from groundstation.planning.discovery.api import REJECT_RADIUS_CM
 from groundstation.planning.discovery.common import earlier_nearby
+from groundstation.planning.discovery.gradient import Gradient
+from groundstation.planning.discovery.reciprocity import Reciprocity
 from tests.planning.discovery.reference import DenseGreen, box_mask, sample
 
 H = 2.0
@@ -51,6 +53,7 @@ def test_reciprocity_rejected_targets_give_the_next_nearest_then_done(
     free, green = world
     u = green.field(SOURCE, 1.0)
     s = make_strategy("reciprocity", _problem(free, green))
+    assert isinstance(s, Reciprocity)
     s.first_target((6.0, 6.0, 0.0))
     z = (6.0, 6.0)
     d = s.observe_stop(*z, sample(u, H, z), 1e-4, False, 15)
@@ -77,6 +80,7 @@ def test_gradient_rejected_exploration_point_gives_another(
 ) -> None:
     free, green = world
     s = make_strategy("gradient", _problem(free, green))
+    assert isinstance(s, Gradient)
     s.first_target((6.0, 6.0, 0.0))
     d = s.observe_stop(6.0, 6.0, 1e-9, 1e-10, False, 15)   # weak: explore
     assert d.target is not None
