@@ -487,6 +487,21 @@ class Executive:
         return sum(1 for s in self.record.stops
                    if (s.x - x) ** 2 + (s.y - y) ** 2 < r2) >= 2
 
+    def _note_repeat(self, now: float, x: float, y: float) -> None:
+        """A maneuver (dead-reckoned by the strategy, checked by the brain against its
+        predicted end) ended with the sensor at (x, y) cm within ``REPEAT_RADIUS_CM`` of two
+        earlier stops: the stop is still measured (the strategy's state machine expects it),
+        and its reason says so (``REPEAT_TAG``)."""
+        if REPEAT_TAG in self._leg_reason:
+            return
+        r2 = REPEAT_RADIUS_CM ** 2
+        n = sum(1 for s in self.record.stops if (s.x - x) ** 2 + (s.y - y) ** 2 < r2)
+        if n >= 2:
+            self._leg_reason = (f"{REPEAT_TAG}: the maneuver ended at ({x:.1f}, {y:.1f}) cm, "
+                                f"within {REPEAT_RADIUS_CM:g} cm of {n} stops "
+                                f"({self._leg_reason})")
+            self._say(now, f"no stall: {self._leg_reason}")
+
     def _log_reject(self, now: float, point: tuple[float, float], why: str,
                     repeat: bool) -> None:
         """Record and log one decision handed back to the strategy (``/mission/reject``:
@@ -593,6 +608,9 @@ class Executive:
                     self._replan_after_maneuver = False
                     self._plan(now, self._target, note="planning again")
                 else:
+                    if pose is not None:
+                        self._note_repeat(now, *sensor_point(pose.x, pose.y, pose.theta,
+                                                             self.sensor_offset))
                     self._start_dwell(now)
         elif self.phase == Phase.DWELL and out.dwell_done:
             self._finish_dwell(now)
