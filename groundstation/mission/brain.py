@@ -38,6 +38,7 @@ from groundstation.mission.contracts import (
     PlacedSample,
     PlanJob,
     PlanResult,
+    RejectJob,
     Result,
     SamplesJob,
     SamplesResult,
@@ -47,6 +48,7 @@ from groundstation.mission.contracts import (
     XYTheta,
 )
 from groundstation.planning.discovery.api import Decision, Strategy
+from groundstation.planning.discovery.nostall import RepeatGuard, reject
 from groundstation.planning.planner import PathPlan, PathPlanner
 
 __all__ = ["Brain", "BrainSpec", "ProcessWorker"]
@@ -59,6 +61,9 @@ class Brain:
     def __init__(self, strategy: Strategy, planner: PathPlanner | None) -> None:
         self.strategy = strategy
         self.planner = planner
+        #: the no-stall rule's check of every decision against the stops so far
+        self.guard = RepeatGuard(strategy)
+        self._pose: tuple[float, float, float] | None = None   # the pose of the last stop
 
     @property
     def name(self) -> str:
@@ -75,6 +80,9 @@ class Brain:
                 return self.stop(job)
             case PlanJob(target=target, pose=pose, clearance_min=clearance_min):
                 return self.plan(target, pose, clearance_min)
+            case RejectJob(point=point, why=why, repeat=repeat):
+                return self._decided(self._no_repeat(self.reject(point, why, repeat),
+                                                     self._pose))
             case ExtractJob(target=target, pose=pose):
                 return ExtractResult(self._planner().extract(self._planner().prepare(target),
                                                              pose))
@@ -92,7 +100,7 @@ class Brain:
         return self.planner
 
     def _decided(self, d: Decision) -> DecisionResult:
-        return DecisionResult(d, self.strategy.estimate())
+        return DecisionResult(d, self.strategy.estimate(), self.guard.take_rejected())
 
     def samples(self, batch: tuple[PlacedSample, ...]) -> SamplesResult:
         """Feed calibrated samples to the strategy. When it answers ``done`` to one of them
@@ -109,8 +117,19 @@ class Brain:
     def stop(self, job: StopJob) -> DecisionResult:
         if job.pose is not None:
             self.strategy.observe_pose(job.pose)
+        self.guard.add_stop(job.x, job.y)
         d = self.strategy.observe_stop(job.x, job.y, job.u, job.sigma, job.saturated, job.n)
-        return self._decided(d)
+        pose = job.pose if job.pose is not None else (float(job.x), float(job.y), 0.0)
+        self._pose = pose
+        return self._decided(self._no_repeat(d, pose))
+
+    def reject(self, point: tuple[float, float], why: str, repeat: bool = False) -> Decision:
+        """The strategy's next-best decision after ``point`` was rejected (``nostall.reject``)."""
+        return reject(self.strategy, point, why, repeat)
+
+    def _no_repeat(self, d: Decision, pose: tuple[float, float, float] | None) -> Decision:
+        """The no-stall rule's repeat check (``RepeatGuard.check``)."""
+        return self.guard.check(d, pose)
 
     def plan(self, target: tuple[float, float], pose: XYTheta | None,
              clearance_min: float) -> PlanResult:

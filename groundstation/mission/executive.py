@@ -53,13 +53,15 @@ from groundstation.mission.contracts import (
     PlacedSample,
     PlanJob,
     PlanResult,
+    RejectJob,
     SamplesJob,
     SamplesResult,
     StopJob,
     StopRecord,
 )
 from groundstation.mission.timeline import PoseHistory
-from groundstation.planning.discovery.api import Decision, Estimate
+from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG, Decision, Estimate
+from groundstation.planning.discovery.common import earlier_nearby
 
 __all__ = ["Executive", "SampleModel"]
 
@@ -126,6 +128,15 @@ class Executive:
         self._finish_reason = ""
         self.last_estimate: Estimate | None = None
         self._backed_off = 0
+        #: unreachable targets handed back to the strategy in a row (the no-stall rule)
+        self._rejects = 0
+        #: after this many in a row the mission ends, saying so
+        self.max_rejects = 12
+        #: a path ending farther than this from its target does not reach it (cm): the planner
+        #: may move a target next to an obstacle by a few cm, never by more
+        self.reach_tolerance = 6.0
+        #: the reason of the decision being carried out (each stop records it)
+        self._leg_reason = ""
         self._replan_after_maneuver = False
         self.backoff_cm = 8.0
         self._pending_samples: list[PlacedSample] = []
@@ -304,6 +315,8 @@ class Executive:
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:
         self.decision = d
+        if not d.done:
+            self._leg_reason = d.reason
         if d.done:
             self.t_end = now
             self.ctrl.idle()
@@ -347,6 +360,8 @@ class Executive:
                 "sigma": [b[3] for b in batch], "saturated": [b[4] for b in batch]})
 
     def _plan(self, now: float, tgt: tuple[float, float], note: str) -> None:
+        if self.phase == Phase.PLAN:    # a next-best target after a rejected one
+            self._say(now, note)
         self._set_phase(now, Phase.PLAN, note)
         self.ctrl.idle()
         latest = self.poses.latest
@@ -386,15 +401,18 @@ class Executive:
             self._fail(now, f"{r.kind}: {type(r.error).__name__}: {r.error}")
             return
         job, value = r.job, r.value
-        if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob):
+        if isinstance(value, DecisionResult) and isinstance(job, FirstJob | StopJob | RejectJob):
             d, est = value.decision, value.estimate
             self.last_estimate = est
+            for point, why in value.rejected:    # the brain's no-stall refusals, for the log
+                self._log_reject(now, point, why, repeat=True)
             if isinstance(job, StopJob):
                 idx, res = r.tag
                 self.record.stops.append(StopRecord(
                     idx, now, res.x, res.y, res.u, res.sigma, res.n, res.saturated, res.adc,
                     "done" if d.done else ("target" if d.target is not None else "maneuver"),
-                    None if d.target is None else (float(d.target[0]), float(d.target[1]))))
+                    None if d.target is None else (float(d.target[0]), float(d.target[1])),
+                    self._leg_reason))
                 if self.log is not None:
                     self._log_estimate(now, est)
                     self.log_event("/mission/stop", {
@@ -402,7 +420,8 @@ class Executive:
                         "sigma": res.sigma, "n": res.n, "saturated": res.saturated,
                         "adc": res.adc, "t0": res.t0, "t1": res.t1,
                         "decision": self.record.stops[-1].decision,
-                        "target": self.record.stops[-1].target})
+                        "target": self.record.stops[-1].target,
+                        "reason": self._leg_reason})
             self._apply_decision(now, d)
         elif isinstance(value, SamplesResult):
             # the strategy found the source mid-leg (a sample job carries a decision only
@@ -420,6 +439,14 @@ class Executive:
                 return
             self._prepared = value.target
             plan, back = value.plan, value.backoff
+            if plan is not None and len(plan.poses) >= 2 and not self._reaches(plan.poses,
+                                                                             value.target):
+                # a path that stops short (the planner's fallback tracer gave up): driving it
+                # would measure where the car already is, again
+                self._say(now, f"the path ends {self._short_by(plan.poses, value.target):.0f} "
+                          "cm short of the target")
+                self._reject(now, value.target)
+                return
             if plan is None or len(plan.poses) < 2:
                 if self._backed_off < 3 and back is not None:
                     # Facing an obstacle too closely: reverse out, then plan again.
@@ -430,11 +457,10 @@ class Executive:
                     self._replan_after_maneuver = True
                     self.ctrl.maneuver(Maneuver(back[0], -1, back[1]))
                     return
-                self._say(now, "target unreachable from here (or a dead end the car could not "
-                          "leave); measuring where the car is")
-                self._start_dwell(now)
+                self._reject(now, value.target)
                 return
             self._backed_off = 0
+            self._rejects = 0
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
             self._set_phase(now, Phase.DRIVE, f"driving {plan.length:.0f} cm "
@@ -449,6 +475,80 @@ class Executive:
                 return
             self.record.planned.append(plan.poses)
             self.ctrl.follow(plan.poses)
+
+    def _reject(self, now: float, target: tuple[float, float]) -> None:
+        """The no-stall rule for a target the planner cannot reach (or from which the car
+        could not get back): hand it back to the strategy for its next-best decision, or end
+        the mission after ``max_rejects`` in a row. Measuring where the car stands instead
+        would repeat the last stop and, for Algorithm 1, lead to the same target again."""
+        why = (f"target ({target[0]:.1f}, {target[1]:.1f}) cm unreachable from here "
+               "(or a dead end the car could not leave)")
+        self._log_reject(now, target, why, repeat=False)
+        self._rejects += 1
+        if self._rejects > self.max_rejects:
+            self._apply_decision(now, Decision(
+                done=True, reason=f"no stall: {self._rejects} targets in a row unreachable"))
+            return
+        self._say(now, f"{why}: asking the strategy for its next-best choice")
+        self.worker.submit(RejectJob((float(target[0]), float(target[1])), why), urgent=True)
+
+    def _short_by(self, poses: np.ndarray, target: tuple[float, float]) -> float:
+        """How far (cm) the end of ``poses`` (n, 3) lies from ``target``."""
+        return float(math.hypot(poses[-1][0] - target[0], poses[-1][1] - target[1]))
+
+    def _reaches(self, poses: np.ndarray, target: tuple[float, float]) -> bool:
+        """Does the path ``poses`` (n, 3) end within ``reach_tolerance`` cm of ``target``?"""
+        return self._short_by(poses, target) <= self.reach_tolerance
+
+    def _repeats_here(self, x: float, y: float) -> bool:
+        """Would a stop with the sensor at (x, y) cm, away from the leg's target, be the
+        third within
+        ``REPEAT_RADIUS_CM`` of one point (and the leg's reason does not ask for it)?"""
+        tgt = self._target
+        if tgt is None or REPEAT_TAG in self._leg_reason:
+            return False
+        if math.hypot(x - tgt[0], y - tgt[1]) <= REPEAT_RADIUS_CM:
+            return False
+        r2 = REPEAT_RADIUS_CM ** 2
+        return sum(1 for s in self.record.stops
+                   if (s.x - x) ** 2 + (s.y - y) ** 2 < r2) >= 2
+
+    def _note_repeat(self, now: float, x: float, y: float) -> None:
+        """A maneuver (dead-reckoned by the strategy, checked by the brain against its
+        predicted end) ended with the sensor at (x, y) cm within ``REPEAT_RADIUS_CM`` of two
+        earlier stops: the stop is still measured (the strategy's state machine expects it),
+        and its reason says so (``REPEAT_TAG``)."""
+        if REPEAT_TAG in self._leg_reason:
+            return
+        r2 = REPEAT_RADIUS_CM ** 2
+        n = sum(1 for s in self.record.stops if (s.x - x) ** 2 + (s.y - y) ** 2 < r2)
+        if n >= 2:
+            self._leg_reason = (f"{REPEAT_TAG}: the maneuver ended at ({x:.1f}, {y:.1f}) cm, "
+                                f"within {REPEAT_RADIUS_CM:g} cm of {n} stops "
+                                f"({self._leg_reason})")
+            self._say(now, f"no stall: {self._leg_reason}")
+
+    def _log_reject(self, now: float, point: tuple[float, float], why: str,
+                    repeat: bool) -> None:
+        """Record and log one decision handed back to the strategy (``/mission/reject``:
+        ``replay`` hands it back again at the same place in the stops' order)."""
+        self.record.rejected.append((now, float(point[0]), float(point[1]), why))
+        self.log_event("/mission/reject", {"t": now, "x": float(point[0]), "y": float(point[1]),
+                                           "why": why, "repeat": repeat,
+                                           "stops_before": self._stop_index})
+        if repeat:
+            self._say(now, f"no stall: {why}; the strategy chose again")
+
+    def repeat_stops(self) -> int:
+        """Stops that measured a point for the third time or more (within
+        ``REPEAT_RADIUS_CM`` of two earlier stops) without their decision saying so
+        (``REPEAT_TAG`` in its reason): the no-stall rule's count, 0 in a good mission."""
+        st = self.record.stops
+        if not st:
+            return 0
+        near = earlier_nearby(np.array([[s.x, s.y] for s in st]), REPEAT_RADIUS_CM)
+        return int(sum(1 for s, k in zip(st, near, strict=True)
+                       if k >= 2 and REPEAT_TAG not in s.reason))
 
     def _estimate(self) -> Estimate:
         res = self.worker.call(EstimateJob())
@@ -506,7 +606,17 @@ class Executive:
                 self._say(now, "resuming")
             self._last_hold = out.hold
         if self.phase == Phase.DRIVE:
-            if out.arrived:
+            if out.arrived and pose is not None and self._target is not None and \
+                    self._repeats_here(*sensor_point(pose.x, pose.y, pose.theta,
+                                                     self.sensor_offset)):
+                # arrived at the end of a path that does not reach the target, where two stops
+                # were measured already: a third would add nothing (the no-stall rule)
+                self.ctrl.idle()
+                self._say(now, f"arrived at ({pose.x:.1f}, {pose.y:.1f}) cm, short of the "
+                          "target, where two stops were measured already")
+                self._set_phase(now, Phase.PLAN)
+                self._reject(now, self._target)
+            elif out.arrived:
                 self._start_dwell(now)
             elif out.replan and not self._extracting and self._prepared is not None \
                     and pose is not None:
@@ -524,6 +634,9 @@ class Executive:
                     self._replan_after_maneuver = False
                     self._plan(now, self._target, note="planning again")
                 else:
+                    if pose is not None:
+                        self._note_repeat(now, *sensor_point(pose.x, pose.y, pose.theta,
+                                                             self.sensor_offset))
                     self._start_dwell(now)
         elif self.phase == Phase.DWELL and out.dwell_done:
             self._finish_dwell(now)
@@ -553,6 +666,8 @@ class Executive:
             "travel_cm": float(self.ctrl.travel),
             "travel_s": float(t1 - t0),
             "replans": len(self.record.replans),
+            "rejected_targets": len(self.record.rejected),
+            "repeat_stops_unexplained": self.repeat_stops(),
             "holds": len(self.record.holds),
             "commands": self.record.commands,
             "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},
@@ -560,7 +675,8 @@ class Executive:
             "min_clearance_cm": (float(self.record.min_clearance)
                                  if math.isfinite(self.record.min_clearance) else None),
             "measurements": [{"x": s.x, "y": s.y, "u": s.u, "sigma": s.sigma, "n": s.n,
-                              "saturated": s.saturated, "adc": s.adc} for s in
+                              "saturated": s.saturated, "adc": s.adc, "reason": s.reason}
+                             for s in
                              self.record.stops],
             # several sources (bayes-multi): each estimate (x, y, c) and P(K = 1, 2, ...)
             "sources_estimate": [[float(v) for v in src] for src in est.sources],

@@ -14,6 +14,13 @@ States (each ends with a stop measurement):
   (among those that stay reachable); its end point is z_{k+1,1}.
 
 Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is that point.
+
+No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
+mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
+points within ``REJECT_RADIUS_CM`` of an unreachable point: an unreachable step takes the
+next-best of the six actions, a probe the other probe, an exploration point the next one, and
+with nothing left the search ends with that reason. A repeating step or probe is kept and its
+reason says ``repeat`` (the ascent circles the maximum it can resolve, as the paper's does).
 """
 
 from __future__ import annotations
@@ -22,8 +29,15 @@ import math
 
 import numpy as np
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate, Primitive
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+    Primitive,
+)
 from groundstation.planning.discovery.common import (
+    away_from,
     integrate_primitive,
     node_xy,
     primitive_free,
@@ -85,6 +99,8 @@ class Gradient:
         self._probe: list[tuple[float, float, float]] = []
         self._pending: Primitive | None = None
         self.final: tuple[float, float] | None = None
+        #: points the mission could not reach, each with the radius it excludes (cm)
+        self.rejected: list[tuple[float, float, float]] = []
         self.samples = 0
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
@@ -125,37 +141,23 @@ class Gradient:
         if len(self.stops) >= s.max_stops:
             self.final = (x, y)
             return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
+        strong = u >= self.i_max or (
+            saturated
+            and self.problem.u_saturation is not None
+            and self.i_max >= self.problem.u_saturation
+        )
+        if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
+            self.final = (x, y)
+            return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
         if self.state in ("measure1", "explore", "step"):
-            if u >= self.i_max or (
-                saturated
-                and self.problem.u_saturation is not None
-                and self.i_max >= self.problem.u_saturation
-            ):
-                self.final = (x, y)
-                return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
             if u < self.i_min:
                 self.explore_points.append((x, y))
                 return self._explore()
             self._probe = [(x, y, u)]
-            k = 1.0 / self.problem.turning_radius
-            first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
-            if first is None:  # no room to back up: explore instead
-                self.explore_points.append((x, y))
-                return self._explore()
-            self.state = "probe2"
-            self._pending = first
-            return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
+            return self._probe_reverse()
         if self.state == "probe2":
             self._probe.append((x, y, u))
-            k = 1.0 / self.problem.turning_radius
-            side = self._first_free([Primitive(c, d, s.probe) for d in (1, -1) for c in (k, -k)])
-            if side is None:  # boxed in: explore instead
-                self.explore_points.append(self._probe[0][:2])
-                return self._explore()
-            prim = side
-            self.state = "probe3"
-            self._pending = prim
-            return Decision(done=False, maneuver=(prim,), reason="z_k,3: forward and to the side")
+            return self._probe_side()
         if self.state == "probe3":
             self._probe.append((x, y, u))
             pts = np.array([p[:2] for p in self._probe])
@@ -165,19 +167,102 @@ class Gradient:
             if g is None or not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
                 g = np.array([math.cos(self.pose[2]), math.sin(self.pose[2])])
             self.gradients.append((x1, y1, float(g[0]), float(g[1])))
-            step = self._best_action(g)
-            if step is None:
-                self.final = (x, y)
-                return Decision(done=True, reason="no bang-bang action stays reachable")
-            self.state = "step"
-            self._pending = step
-            return Decision(done=False, maneuver=(step,), reason="bang-bang step up the gradient")
+            return self._step(g, "bang-bang step up the gradient")
         raise RuntimeError(f"observe_stop in state {self.state!r}")
+
+    def _probe_reverse(self) -> Decision:
+        """z_{k,2}: "a little in reverse" (straight, else at full lock)."""
+        s = self.settings
+        k = 1.0 / self.problem.turning_radius
+        first = self._first_free([Primitive(c, -1, s.probe) for c in (0.0, k, -k)])
+        if first is None:  # no room to back up: explore instead
+            self.explore_points.append(self._probe[0][:2])
+            return self._explore()
+        self.state = "probe2"
+        self._pending = first
+        return Decision(done=False, maneuver=(first,), reason="z_k,2: a little in reverse")
+
+    def _probe_side(self) -> Decision:
+        """z_{k,3}: "a little forward and to the side" (full lock, ``probe_side`` cm)."""
+        s = self.settings
+        k = 1.0 / self.problem.turning_radius
+        side_len = s.probe if s.probe_side is None else s.probe_side
+        side = self._first_free([Primitive(c, d, side_len) for d in (1, -1) for c in (k, -k)])
+        if side is None:  # boxed in: explore instead
+            self.explore_points.append(self._probe[0][:2])
+            return self._explore()
+        self.state = "probe3"
+        self._pending = side
+        return Decision(done=False, maneuver=(side,), reason="z_k,3: forward and to the side")
+
+    def _step(self, g: np.ndarray, reason: str) -> Decision:
+        """z_{k+1,1}: the bang-bang action up the gradient ``g`` (2,) (units of u per cm)."""
+        x, y, _ = self.pose
+        step = self._best_action(g)
+        if step is None:
+            self.final = (x, y)
+            return Decision(done=True, reason="no bang-bang action stays reachable")
+        self.state = "step"
+        self._pending = step
+        return Decision(done=False, maneuver=(step,), reason=reason)
+
+    def step_length(self, g: np.ndarray) -> float:
+        """The step's arc length, cm: ``step``, or with ``step_mode = "scaled"`` the distance
+        to a free-space point source of the assumed strength c with that gradient,
+        ``c / (2 pi |g|)``, times ``step_gain``, within [``step_min``, ``step_max``]."""
+        s = self.settings
+        if s.step_mode == "fixed":
+            return float(s.step)
+        gn = float(np.hypot(g[0], g[1]))
+        if not gn > 0:
+            return float(s.step)
+        r = self.problem.strength / (2.0 * math.pi * gn)
+        return float(min(max(s.step_gain * r, s.step_min), s.step_max))
+
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
+        """No stall (see the module docstring). A repeating step or probe is kept and says so
+        (``repeat: ...``): near the source the paper's ascent circles the maximum it can
+        resolve, and every way of cutting that short measured worse (harness, paper-like,
+        seeds 0-19: the strongest stop as the estimate 20 % within 5 cm, the next-best action
+        30 %, keeping the paper's move 52 % over seeds 0-39; docs/discovery.md). An
+        unreachable step takes the next-best action, a probe the other probe, anything else
+        the next exploration point."""
+        if repeat and self._pending is not None:
+            return Decision(done=False, maneuver=(self._pending,),
+                            reason=f"repeat: {why}; the paper's ascent circles its maximum")
+        self.rejected.append((float(point[0]), float(point[1]), REJECT_RADIUS_CM))
+        self._pending = None
+        d: Decision | None = None
+        state = self.state
+        if state == "step" and self.gradients:
+            d = self._step(np.array(self.gradients[-1][2:]), f"next-best bang-bang step ({why})")
+        elif state == "probe2" and self._probe:
+            self._probe = self._probe[:1]
+            d = self._probe_reverse()
+        elif state == "probe3" and len(self._probe) >= 2:
+            self._probe = self._probe[:2]
+            d = self._probe_side()
+        if d is not None and d.maneuver is not None and self.state == state:
+            return d
+        x, y, _ = self.pose
+        if not self.explore_points or math.hypot(x - self.explore_points[-1][0],
+                                                 y - self.explore_points[-1][1]) > 1e-6:
+            self.explore_points.append((x, y))
+        d = self._explore()
+        if d.done:
+            return Decision(done=True, reason=f"{why}; {d.reason}")
+        return Decision(done=False, target=d.target, reason=f"{d.reason} ({why})")
+
+    def _allowed(self, x: float, y: float) -> bool:
+        """Is (x, y) cm outside the radius of every rejected point?"""
+        return all((x - px) ** 2 + (y - py) ** 2 >= r * r for px, py, r in self.rejected)
 
     def _first_free(self, prims: list[Primitive]) -> Primitive | None:
         """The first of ``prims`` whose arc from the current pose stays reachable."""
         for p in prims:
-            if primitive_free(self.reachable, self.h, self.pose, p):
+            ex, ey, _ = integrate_primitive(self.pose, p)
+            if self._allowed(ex, ey) and primitive_free(self.reachable, self.h, self.pose, p):
                 return p
         return None
 
@@ -185,10 +270,12 @@ class Gradient:
         """The bang-bang action whose displacement is nearest in direction to ``g``."""
         gdir = math.atan2(float(g[1]), float(g[0]))
         best: tuple[float, Primitive] | None = None
-        for prim in bang_bang_actions(self.problem.turning_radius, self.settings.step):
+        for prim in bang_bang_actions(self.problem.turning_radius, self.step_length(g)):
             if not primitive_free(self.reachable, self.h, self.pose, prim):
                 continue
             ex, ey, _ = integrate_primitive(self.pose, prim)
+            if not self._allowed(ex, ey):
+                continue
             ang = math.atan2(ey - self.pose[1], ex - self.pose[0])
             dev = abs((ang - gdir + math.pi) % (2 * math.pi) - math.pi)
             if best is None or dev < best[0]:
@@ -199,9 +286,9 @@ class Gradient:
         s = self.settings
         self.state = "explore"
         x, y, th = self.pose
-        far = np.ones(self.free.shape, dtype=bool)
-        for p in self.explore_points:
-            far &= (self.X - p[0]) ** 2 + (self.Y - p[1]) ** 2 >= s.d * s.d
+        far = away_from(self.X, self.Y, self.explore_points, s.d)
+        for px, py, r in self.rejected:
+            far &= away_from(self.X, self.Y, [(px, py)], r)
         cand = self.reachable & far
         if not cand.any():
             self.final = (x, y)
