@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem
+from groundstation.planning.discovery.api import REJECT_RADIUS_CM, Decision, DiscoveryProblem
 from groundstation.planning.discovery.bayes.information import pairwise_information
 from groundstation.planning.discovery.bayes.strategy import Bayes
 from groundstation.planning.discovery.settings import BayesSettings
@@ -203,6 +203,8 @@ class TeamBayes(Bayes):
         x, y, _ = self.pose
         cx, cy = self.cand_xy[:, 0], self.cand_xy[:, 1]
         near = np.hypot(cx - x, cy - y) < s.min_target_distance
+        for rx, ry in self.rejected:   # the no-stall rule (Bayes.reject_target)
+            near |= np.hypot(cx - rx, cy - ry) < REJECT_RADIUS_CM
         targets, positions = self._others()
         apart = np.ones(cx.shape, dtype=bool)
         for ox, oy in targets + positions:

@@ -96,3 +96,26 @@ def test_targets_keep_apart_from_the_other_cars(world: tuple[np.ndarray, DenseGr
     assert team.car_stops == {0: 1, 1: 1} and len(team.stops) == 2
     with pytest.raises(ValueError):
         team.for_car(2)
+
+
+def test_a_rejected_target_is_never_offered_again_in_a_team(
+        world: tuple[np.ndarray, DenseGreen]) -> None:
+    """The no-stall rule holds for a team's car too: after ``reject_target`` the car's next
+    target is elsewhere (REJECT_RADIUS_CM), and so is every later one."""
+    from groundstation.planning.discovery.api import REJECT_RADIUS_CM
+
+    free, green = world
+    team = TeamBayes(_problem(free, green), SETTINGS, TeamSettings(cars=2))
+    team.for_car(1)
+    team.first_target((6.0, 30.0, 0.0))
+    team.for_car(0)
+    team.first_target((6.0, 6.0, 0.0))
+    _feed(team, green, [(6.0 + k, 6.0 + 0.5 * k) for k in range(10)])
+    u0 = sample(green.field(SOURCE, 1.0), H, (6.0, 6.0))
+    first = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30)
+    assert first.target is not None
+    again = team.reject_target(first.target, "unreachable (test)")
+    assert again.target is not None and "unreachable (test)" in again.reason
+    assert math.dist(again.target, first.target) >= REJECT_RADIUS_CM
+    t, _why = team.next_target()
+    assert t is not None and math.dist(t, first.target) >= REJECT_RADIUS_CM
