@@ -22,7 +22,6 @@ does, before every job). With one car it decides exactly as :class:`Bayes`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,33 +141,12 @@ class TeamBayes(Bayes):
         s = self.settings
         m = self.cand_xy.shape[0]
         legs = self.legs()[1]
-        hyp, w = self.hypotheses()
-        if self.W > 0:
-            lmean = self._gauss_part()[1][hyp]
-            lvar = 1.0 / self.W
-        else:
-            lmean = np.full(hyp.size, 0.5 * (self.l_lo + self.l_hi))
-            lvar = (self.l_hi - self.l_lo) ** 2 / 12.0
         ends = self._cand_node
         used = np.unique(np.concatenate([ends[ends >= 0], extra, *[nd for nd, _ in legs]]))
         pos = np.full(self._geo_ij[0].size, -1, dtype=np.int64)
         pos[used] = np.arange(used.size)
-        rows = self._hypothesis_rows(hyp)[:, used]
-        lng = np.log(np.maximum(rows, _TINY)).T + lmean[None, :]
+        f, w, var_model, noise = self._predicted(used)
         n_bin = max(1.0, s.bin_cm / (self.problem.speed / s.sample_rate_hz))
-        if self._adc is not None:
-            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
-            grid = x0 + dx * np.arange(tab.size)
-            f = np.minimum(np.interp(lng, grid, tab), adc_sat)
-            var_model = (np.interp(lng, grid, slope) ** 2 @ w) * (model_rel**2 + lvar)
-            noise = sigma * sigma
-        else:
-            tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
-            hi = self._lc_hi if self._lc_hi is not None else math.inf
-            lo = self._lc_lo if self._lc_lo is not None else -math.inf
-            f = np.clip(lng, lo, hi)
-            var_model = np.full(lng.shape[0], s.model_error**2 + lvar)
-            noise = tau_s**2
         var_move = noise / n_bin + var_model
         var_stop = noise / s.stop_samples + var_model
         ex = pos[extra]
