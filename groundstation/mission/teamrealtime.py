@@ -49,6 +49,15 @@ class _Live:
     direction: int = 0
 
 
+def _first_done(cars: Sequence[_Live], now: float) -> tuple[float, int, str] | None:
+    """(now, car, reason) of the first car whose executive is done (its decision settled the
+    shared posterior), else None."""
+    for c in cars:
+        if str(c.station.executive.phase) == "done":
+            return (now, c.index, c.station.executive._finish_reason)
+    return None
+
+
 def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str | Path,
                      floor: str | Path, calibration: str | Path, testbed: str | Path,
                      settings: MissionSettings, starts: Sequence[tuple[float, float, float]],
@@ -128,10 +137,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 break
             now = clock.monotonic()
             if team_done is None:
-                for c in cars:
-                    if str(c.station.executive.phase) == "done":
-                        team_done = (now, c.index, c.station.executive._finish_reason)
-                        break
+                team_done = _first_done(cars, now)
             if team_done is not None:
                 for c in cars:
                     c.station.executive.finish(now, f"team: car {team_done[1]}'s decision "
@@ -177,6 +183,10 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     c.next_cmd = now + options.period_s
                     if now - t_start > settings.max_time:
                         ex._fail(now, "team mission time limit")
+            if team_done is None:
+                # a car whose decision settled the posterior this round (with one car the
+                # loop ends right after it, before its top could see it)
+                team_done = _first_done(cars, clock.monotonic())
     finally:
         for _ in range(options.stop_repeats):
             for c in cars:
