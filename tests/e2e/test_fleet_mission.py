@@ -126,3 +126,35 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
     p99 = result["adc_to_command_ms"]["p99"]
     print(f"team mission {result['travel_s']:.1f} s, {result['stops_per_car']} stops, "
           f"error {err:.2f} cm, ADC-to-command p99 {p99:.2f} ms")
+
+
+def test_a_team_of_one_car_ends_done(prep: Prepared, tmp_path: Path) -> None:
+    """``demo --cars 1``'s path: a one-car team over the router ends ``done`` when its car's
+    decision settles the posterior (it once ended ``failed``: the loop stopped with the
+    car before the check for the first done car could see it)."""
+    port = free_port()
+    router = _router(port)
+    url = f"zenoh://solo{os.getpid()}/car/1?mode=client&connect=tcp/127.0.0.1:{port}"
+    x, y, deg = STARTS[0]
+    emu = EmulatorProcess(url, ["--arena", str(ARENA), "--floor", str(prep.floor), "--start",
+                                f"{x},{y},{deg}", "--seed", "1", "--car-id", "1",
+                                "--speedup", str(SPEEDUP)])
+    lines: list[str] = []
+    try:
+        with open(tmp_path / "emu.err", "w") as err:
+            emu.start(stderr=err)
+            emu.ground_link = url
+            result = run_team_mission(
+                links=[url], cameras=[emu.camera_url], arena=ARENA, floor=prep.floor,
+                calibration=prep.cal, testbed=DEFAULT_TESTBED,
+                settings=MissionSettings(algorithm="bayes", max_time=120.0),
+                starts=[(x, y, math.radians(deg))], say=lines.append, speedup=SPEEDUP)
+    finally:
+        emu.stop()
+        _stop(router)
+        (tmp_path / "mission.txt").write_text("\n".join(lines) + "\n")
+    assert result["per_car"][0]["phase"] == "done", "\n".join(lines[-20:])
+    assert result["phase"] == "done" and result["finished_by"] == 0, result["finish_reason"]
+    assert result["travel_s"] is not None and result["travel_s"] > 0
+    err_cm = math.hypot(result["estimate"][0] - SOURCE[0], result["estimate"][1] - SOURCE[1])
+    assert err_cm <= 6.0, result["estimate"]
