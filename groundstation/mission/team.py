@@ -45,8 +45,24 @@ from groundstation.mission.worker import Worker
 from groundstation.planning.discovery.team import TeamBayes, TeamSettings
 
 __all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_from_spec",
-           "build_team_brain",
+           "build_team_brain", "finish_team", "first_done",
            "simulate_team", "team_starts"]
+
+
+def first_done(executives: Sequence[Any], now: float) -> tuple[float, int, str] | None:
+    """(now, car index, reason) of the first car whose executive is done (its decision
+    settled the shared posterior), else None."""
+    for i, ex in enumerate(executives):
+        if str(ex.phase) == "done":
+            return (now, i, ex._finish_reason)
+    return None
+
+
+def finish_team(executives: Sequence[Any], now: float, done: tuple[float, int, str]) -> None:
+    """End every car's mission with the deciding car's reason (``done`` from
+    :func:`first_done`)."""
+    for ex in executives:
+        ex.finish(now, f"team: car {done[1]}'s decision ({done[2]})")
 
 
 @dataclass(frozen=True)
@@ -488,15 +504,9 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
             c.link.poll(0.0)
         tw.worker.wait_idle()
         if team_done is None:
-            for c in cars:
-                ex = c.station.executive
-                if str(ex.phase) == "done":
-                    team_done = (now, c.index, ex._finish_reason)
-                    break
+            team_done = first_done([c.station.executive for c in cars], now)
         if team_done is not None:
-            for c in cars:
-                c.station.executive.finish(now, f"team: car {team_done[1]}'s decision "
-                                           f"({team_done[2]})")
+            finish_team([c.station.executive for c in cars], now, team_done)
         poses = []
         for c in cars:
             p = c.station.executive.poses.latest

@@ -27,7 +27,13 @@ from groundstation.clock import RealClock, VirtualClock
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.realtime import DEFAULT_CAMERA_LATENCY_S, RealtimeOptions, _Camera
 from groundstation.mission.station import MissionSettings, build_station
-from groundstation.mission.team import TeamSpec, TeamWorker, build_team_brain
+from groundstation.mission.team import (
+    TeamSpec,
+    TeamWorker,
+    build_team_brain,
+    finish_team,
+    first_done,
+)
 from groundstation.planning.discovery.team import TeamSettings
 
 __all__ = ["run_team_mission"]
@@ -47,15 +53,6 @@ class _Live:
     events: list[str] = field(default_factory=list)
     next_cmd: float = 0.0
     direction: int = 0
-
-
-def _first_done(cars: Sequence[_Live], now: float) -> tuple[float, int, str] | None:
-    """(now, car, reason) of the first car whose executive is done (its decision settled the
-    shared posterior), else None."""
-    for c in cars:
-        if str(c.station.executive.phase) == "done":
-            return (now, c.index, c.station.executive._finish_reason)
-    return None
 
 
 def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str | Path,
@@ -137,11 +134,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 break
             now = clock.monotonic()
             if team_done is None:
-                team_done = _first_done(cars, now)
+                team_done = first_done([c.station.executive for c in cars], now)
             if team_done is not None:
-                for c in cars:
-                    c.station.executive.finish(now, f"team: car {team_done[1]}'s decision "
-                                               f"({team_done[2]})")
+                finish_team([c.station.executive for c in cars], now, team_done)
             latest = []
             for c in cars:
                 p = c.station.executive.poses.latest
@@ -186,7 +181,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
             if team_done is None:
                 # a car whose decision settled the posterior this round (with one car the
                 # loop ends right after it, before its top could see it)
-                team_done = _first_done(cars, clock.monotonic())
+                team_done = first_done([c.station.executive for c in cars], clock.monotonic())
     finally:
         for _ in range(options.stop_repeats):
             for c in cars:
