@@ -64,6 +64,15 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _write_json(dest: str | None, result: dict[str, Any]) -> None:
+    """The result as JSON to ``dest`` (``-``: stdout; None: nowhere)."""
+    text = json.dumps(_jsonable(result), indent=2)
+    if dest == "-":
+        print(text)
+    elif dest:
+        Path(dest).write_text(text + "\n")
+
+
 def run(args: argparse.Namespace) -> int:
     from groundstation.commands.arena import parse_source
     from groundstation.errors import UsageError as CliError
@@ -117,11 +126,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     except LockstepError as exc:
         raise CliError(f"emulator: {exc}") from None
-    text = json.dumps(_jsonable(result), indent=2)
-    if args.json == "-":
-        print(text)
-    elif args.json:
-        Path(args.json).write_text(text + "\n")
+    _write_json(args.json, result)
     if not args.quiet and result.get("sources_estimate"):
         pk = ", ".join(f"P(K={k})={p:.3f}" for k, p in enumerate(result["k_posterior"], 1))
         errs = result.get("source_errors_cm") or []
@@ -193,11 +198,7 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
         raise CliError(str(exc)) from None
     except LockstepError as exc:
         raise CliError(f"emulator: {exc}") from None
-    text = json.dumps(_jsonable(result), indent=2)
-    if args.json == "-":
-        print(text)
-    elif args.json:
-        Path(args.json).write_text(text + "\n")
+    _write_json(args.json, result)
     if not args.quiet:
         est = result["estimate"]
         ms = result["min_separation_cm"]
