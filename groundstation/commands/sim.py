@@ -165,9 +165,12 @@ def _run_team(args: argparse.Namespace, source: tuple[float, float],
     if algorithm != "bayes":
         raise CliError(f"--cars {args.cars}: a team shares the Bayesian posterior; "
                        f"--algorithm {algorithm} has none")
-    for flag in ("faults", "report"):
+    for flag in ("faults", "report", "camera_jpeg", "camera_calibration"):
         if getattr(args, flag):
-            raise CliError(f"--{flag} is not supported with --cars yet")
+            raise CliError(f"--{flag.replace('_', '-')} is not supported with --cars yet")
+    if len(args.source) > 1:
+        raise CliError(f"--source given {len(args.source)} times: a team mission has one "
+                       "source (several sources: --algorithm bayes-multi, one car)")
     try:
         arena = load_arena(args.arena)
         if args.team_start:
