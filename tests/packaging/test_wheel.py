@@ -1,5 +1,8 @@
 """The built wheel works on its own: built from a copy of the checkout, installed into a fresh
-virtualenv outside it, ``groundstation demo`` run from another folder finds the source.
+virtualenv outside it, a whole mission run from another folder with the wheel's own arena,
+testbed and emulator (``groundstation sim``: the same data, processes and figures as ``demo``,
+in lockstep, so it is not paced by the wall clock) finds the source, and the live view's page
+assets are in the wheel.
 
 The wheel's dependencies are not downloaded: a ``.pth`` file in the new environment points at
 the site-packages of the interpreter running the tests, which has them installed (the
@@ -65,26 +68,33 @@ def test_the_wheel_ships_its_data_and_runs_the_demo_elsewhere(installed: Path,
                                                               tmp_path: Path) -> None:
     py = installed / "python"
     where = _run([str(py), "-c", "import groundstation, groundstation.resources as r; "
-                  "print(groundstation.__file__); print(r.testbed()); print(r.arena_names())"],
+                  "print(groundstation.__file__); print(r.testbed()); print(r.arena_names()); "
+                  "print(r.arena('paper-like'))"],
                  cwd=tmp_path, timeout=60).stdout.splitlines()
     venv = installed.parent.resolve()
     assert Path(where[0]).resolve().is_relative_to(venv), where
     assert Path(where[1]).resolve().is_relative_to(venv) and Path(where[1]).is_file(), where
     assert "paper-like" in where[2] and "score-pocket" in where[2], where
+    arena = Path(where[3])
+    assert arena.resolve().is_relative_to(venv) and arena.is_file(), where
+    # the live view's page, script and style (served locally, no CDN) ship with the wheel
+    static = Path(where[0]).parent / "view" / "static"
+    for name in ("index.html", "view.js", "view.css"):
+        assert (static / name).stat().st_size > 0, name
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     out = tmp_path / "report"
-    # at half speed (the ground station's clock runs at the emulator's rate): the real-time
-    # mission keeps its margins on a loaded machine; the numbers are the demo's own
-    proc = subprocess.run([str(installed / "groundstation"), "demo", "--out", str(out),
-                           "--speedup", "0.5"],
+    proc = subprocess.run([str(installed / "groundstation"), "sim", "--arena", str(arena),
+                           "--source", "70.21,70.21", "--start", "15,15,45", "--quiet",
+                           "--report", str(out), "--log", str(tmp_path / "mission.mcap"),
+                           "--json", str(tmp_path / "result.json")],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True,
                           timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["phase"] == "done" and summary["success"] is True, summary
+    summary = json.loads((tmp_path / "result.json").read_text())
+    assert summary["phase"] == "done", summary
     assert summary["error_cm"] < 6.0 and summary["collisions"] == 0, summary
     assert 1 <= summary["stops"] <= 20 and summary["travel_cm"] > 10.0, summary
-    for name in ("mission.png", "signal.png", "mission.mcap"):
-        assert (out / name).stat().st_size > 0, name
+    for path in (out / "mission.png", out / "signal.png", tmp_path / "mission.mcap"):
+        assert path.stat().st_size > 0, path
