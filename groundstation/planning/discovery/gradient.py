@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import log_ndtr
 
 from groundstation.planning.discovery.api import (
     REJECT_RADIUS_CM,
@@ -38,6 +39,7 @@ from groundstation.planning.discovery.api import (
 )
 from groundstation.planning.discovery.common import (
     away_from,
+    bilinear,
     integrate_primitive,
     node_xy,
     primitive_free,
@@ -102,6 +104,15 @@ class Gradient:
         #: points the mission could not reach, each with the radius it excludes (cm)
         self.rejected: list[tuple[float, float, float]] = []
         self.samples = 0
+        #: per stop: saturated, samples averaged (the fit's censoring and noise)
+        self._stop_sat: list[bool] = []
+        self._stop_n: list[int] = []
+        #: Green's function rows G(z_k, .) (ny, nx) of the stops the fit uses, by stop index
+        self._rows: dict[int, np.ndarray] = {}
+        #: the step length the fit chose (cm), else None: ``step_length``
+        self._fit_step: float | None = None
+        #: the source points the fit gave (x, y cm), for the record
+        self.fits: list[tuple[float, float]] = []
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
         self.pose = pose
@@ -138,6 +149,8 @@ class Gradient:
         self.samples += int(n_samples)
         self._update_pose(x, y)
         self.stops.append((x, y, u, self.state))
+        self._stop_sat.append(bool(saturated))
+        self._stop_n.append(max(1, int(n_samples)))
         if len(self.stops) >= s.max_stops:
             self.final = (x, y)
             return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
@@ -148,7 +161,14 @@ class Gradient:
         )
         if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
             self.final = (x, y)
-            return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
+            reason = f"I = {u:.4g} >= I_max"
+            if s.refine:
+                p = self.fit_source(center=(x, y), radius=s.refine_radius)
+                if p is not None:
+                    self.final = p
+                    reason += (f"; refined to ({p[0]:.1f}, {p[1]:.1f}), the best fit of "
+                               f"{len(self._rows)} stops")
+            return Decision(done=True, reason=reason)
         if self.state in ("measure1", "explore", "step"):
             if u < self.i_min:
                 self.explore_points.append((x, y))
@@ -166,8 +186,15 @@ class Gradient:
             x1, y1 = self._probe[0][:2]
             if g is None or not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
                 g = np.array([math.cos(self.pose[2]), math.sin(self.pose[2])])
+            why = "bang-bang step up the gradient"
+            self._fit_step = None
+            if s.gradient_mode == "fit":
+                fg = self._fit_gradient()
+                if fg is not None:
+                    g, self._fit_step = fg
+                    why = "bang-bang step up the fitted field's gradient"
             self.gradients.append((x1, y1, float(g[0]), float(g[1])))
-            return self._step(g, "bang-bang step up the gradient")
+            return self._step(g, why)
         raise RuntimeError(f"observe_stop in state {self.state!r}")
 
     def _probe_reverse(self) -> Decision:
@@ -211,6 +238,8 @@ class Gradient:
         to a free-space point source of the assumed strength c with that gradient,
         ``c / (2 pi |g|)``, times ``step_gain``, within [``step_min``, ``step_max``]."""
         s = self.settings
+        if self._fit_step is not None:
+            return self._fit_step
         if s.step_mode == "fixed":
             return float(s.step)
         gn = float(np.hypot(g[0], g[1]))
@@ -218,6 +247,107 @@ class Gradient:
             return float(s.step)
         r = self.problem.strength / (2.0 * math.pi * gn)
         return float(min(max(s.step_gain * r, s.step_min), s.step_max))
+
+    def _fit_stops(self) -> list[int]:
+        """Indices of the stops the fit uses: readings of at least I_min, or saturated."""
+        return [k for k, st in enumerate(self.stops)
+                if st[2] >= self.i_min or self._stop_sat[k]]
+
+    def fit_source(self, center: tuple[float, float] | None = None,
+                   radius: float | None = None) -> tuple[float, float] | None:
+        """The source point (x, y) cm whose field ``c G(., s)`` best fits the stops'
+        readings (not in the paper; ``docs/discovery.md``, "Algorithm 2"), or None without
+        the problem's ``adc_model`` or enough readings.
+
+        The readings of at least I_min (and the saturated ones) are compared in ADC through
+        the problem's :class:`AdcModel`: a stop's mean ADC is ``adc_mean(c G(z_k, s))`` plus
+        Gaussian noise of sd ``sqrt(sigma_adc^2 / n + (e * d ADC / d ln u)^2)`` (e =
+        ``fit_model_error``); a saturated stop says only ``ADC >= adc_saturation`` (a
+        censored term, ``log Phi``). By reciprocity G(z_k, s) = G(s, z_k), so one adjoint
+        solve per stop gives its prediction for every s. The log-likelihood is maximized over
+        the free nodes (within ``radius`` of ``center`` when given), then on a 0.25 cm
+        lattice within one node of the best (bilinear in the rows)."""
+        am = self.problem.adc_model
+        if am is None:
+            return None
+        idx = self._fit_stops()
+        if not idx:
+            return None
+        new = [k for k in idx if k not in self._rows]
+        if new:
+            rows = self.problem.green.solve_many(np.array([self.stops[k][:2] for k in new]))
+            for k, r in zip(new, rows, strict=True):
+                self._rows[k] = np.asarray(r, dtype=float)
+        rows = np.stack([self._rows[k] for k in idx])          # (m, ny, nx)
+        cand = self.free.copy()
+        if center is not None and radius is not None:
+            cand &= np.hypot(self.X - center[0], self.Y - center[1]) <= radius
+        if not cand.any():
+            return None
+        pts = np.stack([self.X[cand], self.Y[cand]], axis=1)  # (C, 2)
+        ll = self._fit_loglik(idx, rows[:, cand])
+        best = pts[int(np.argmax(ll))]
+        d = np.arange(-self.h, self.h + 1e-9, 0.25)
+        gx, gy = np.meshgrid(best[0] + d, best[1] + d)
+        fine = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        if center is not None and radius is not None:
+            fine = fine[np.hypot(fine[:, 0] - center[0], fine[:, 1] - center[1]) <= radius]
+        if len(fine):
+            llf = self._fit_loglik(idx, bilinear(rows, self.h, fine))
+            if float(llf.max()) > float(ll.max()):
+                best = fine[int(np.argmax(llf))]
+        p = (float(best[0]), float(best[1]))
+        self.fits.append(p)
+        return p
+
+    def _fit_loglik(self, idx: list[int], g: np.ndarray) -> np.ndarray:
+        """Log-likelihood (C,) of the stops ``idx`` (m) for the candidate sources whose
+        Green's function values at the stops are ``g`` (m, C)."""
+        am = self.problem.adc_model
+        assert am is not None
+        c = float(self.problem.strength)
+        usat = self.problem.u_saturation if self.problem.u_saturation is not None else self.i_max
+        sign = 1.0 if float(am.adc_mean(np.array([usat]))[0]) >= float(
+            am.adc_mean(np.array([1e-3 * usat]))[0]) else -1.0
+        pred = sign * np.asarray(am.adc_mean(np.maximum(c * g, 1e-12)), dtype=float)
+        ll = np.zeros(g.shape[1])
+        e = self.settings.fit_model_error
+        for row, k in enumerate(idx):
+            u, n = self.stops[k][2], self._stop_n[k]
+            sd0 = float(am.sigma_adc) / math.sqrt(n)
+            if self._stop_sat[k]:
+                ll += log_ndtr((pred[row] - sign * float(am.adc_saturation)) / sd0)
+                continue
+            lo, obs, hi = (sign * np.asarray(am.adc_mean(np.array([u * 0.99, u, u / 0.99])),
+                                             dtype=float))
+            slope = (hi - lo) / (2 * math.log(1 / 0.99))
+            sd = math.sqrt(sd0 * sd0 + (e * slope) ** 2)
+            ll -= 0.5 * ((pred[row] - obs) / sd) ** 2
+        return ll
+
+    def _fit_gradient(self) -> tuple[np.ndarray, float] | None:
+        """``gradient_mode = "fit"``: the gradient (2,) at the pose of the field of the
+        best-fitting source point s (one more adjoint solve: G(s, .)) and the step length,
+        the distance to s within [``step_min``, ``step_max``] cm; None before
+        ``fit_min_stops`` readings or without an ``adc_model``."""
+        s = self.settings
+        if len(self._fit_stops()) < s.fit_min_stops:
+            return None
+        p = self.fit_source()
+        if p is None:
+            return None
+        x, y, _ = self.pose
+        dist = math.hypot(p[0] - x, p[1] - y)
+        field = np.asarray(self.problem.green.solve_many(np.array([p]))[0], dtype=float)
+        e = 0.5 * self.h
+        q = np.array([[x + e, y], [x - e, y], [x, y + e], [x, y - e]])
+        v = bilinear(field, self.h, q)
+        g = np.array([v[0] - v[1], v[2] - v[3]]) / (2 * e)
+        if not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
+            if dist == 0.0:
+                return None
+            g = np.array([p[0] - x, p[1] - y])
+        return g, float(min(max(dist, s.step_min), s.step_max))
 
     def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
                       ) -> Decision:

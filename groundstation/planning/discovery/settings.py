@@ -71,6 +71,22 @@ class GradientSettings:
         step_gain, step_min, step_max: see ``step_mode``.
         stop_at_any_stop: the I_max test on every stop, the probes' too (False: on the
             z_{k,1} only, as the pseudo-code reads).
+        gradient_mode: ``"plane"`` (the paper: the plane through the three readings of the
+            cycle) or ``"fit"`` (not in the paper: the gradient at z_{k,3} of the field
+            ``c G(., s)`` of the source point s that best fits every stop's ADC reading so
+            far, see ``Gradient.fit_source``; the step is then the distance to s, within
+            [``step_min``, ``step_max``]). Needs the problem's ``adc_model``; without it, or
+            before ``fit_min_stops`` readings of at least I_min, the plane.
+        refine: once the I_max test fires, report the best-fitting source point within
+            ``refine_radius`` cm of the final stop instead of the stop itself (not in the
+            paper: the readings saturate within ~6 cm of the source, so the stop alone lands
+            anywhere in that disk). Needs the problem's ``adc_model``.
+        refine_radius: see ``refine``, cm.
+        fit_min_stops: readings of at least I_min (or saturated) before ``gradient_mode =
+            "fit"`` takes over from the plane.
+        fit_model_error: relative model error of u in the fit (the model's grid, the
+            floor's gray quantization), added in quadrature to the stop's ADC noise through
+            the sensor curve's slope d ADC / d ln u.
     """
 
     i_min: float | None = None
@@ -87,6 +103,11 @@ class GradientSettings:
     step_min: float = 4.0
     step_max: float = 30.0
     stop_at_any_stop: bool = False
+    gradient_mode: str = "plane"
+    refine: bool = False
+    refine_radius: float = 10.0
+    fit_min_stops: int = 3
+    fit_model_error: float = 0.03
 
     @classmethod
     def preset(cls, name: str) -> GradientSettings:
