@@ -113,6 +113,9 @@ class Gradient:
         self._fit_step: float | None = None
         #: the source points the fit gave (x, y cm), for the record
         self.fits: list[tuple[float, float]] = []
+        #: ``refine``: the stop where the I_max test fired (x, y cm), extra stops left
+        self._refine_center: tuple[float, float] | None = None
+        self._refine_left = 0
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
         self.pose = pose
@@ -159,15 +162,15 @@ class Gradient:
             and self.problem.u_saturation is not None
             and self.i_max >= self.problem.u_saturation
         )
+        if self.state == "refine":
+            return self._refine(f"refine stop: I = {u:.4g}")
         if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
             self.final = (x, y)
             reason = f"I = {u:.4g} >= I_max"
-            if s.refine:
-                p = self.fit_source(center=(x, y), radius=s.refine_radius)
-                if p is not None:
-                    self.final = p
-                    reason += (f"; refined to ({p[0]:.1f}, {p[1]:.1f}), the best fit of "
-                               f"{len(self._rows)} stops")
+            if s.refine and self.problem.adc_model is not None:
+                self._refine_center = (x, y)
+                self._refine_left = s.refine_stops
+                return self._refine(reason)
             return Decision(done=True, reason=reason)
         if self.state in ("measure1", "explore", "step"):
             if u < self.i_min:
@@ -247,6 +250,29 @@ class Gradient:
             return float(s.step)
         r = self.problem.strength / (2.0 * math.pi * gn)
         return float(min(max(s.step_gain * r, s.step_min), s.step_max))
+
+    def _refine(self, reason: str) -> Decision:
+        """``refine``: the estimate is the best fit within ``refine_radius`` of the stop where
+        the I_max test fired; while ``refine_stops`` extra stops are left and the fit lies
+        more than ``refine_move`` cm from the last stop, measure there (the HJ planner drives
+        to it) and fit again."""
+        s = self.settings
+        x, y = self.stops[-1][:2]
+        p = self.fit_source(center=self._refine_center, radius=s.refine_radius)
+        if p is None:
+            self.final = (x, y)
+            return Decision(done=True, reason=reason)
+        self.final = p
+        reason += f"; the best fit of {len(self._rows)} stops: ({p[0]:.1f}, {p[1]:.1f})"
+        i = int(np.clip(round(p[1] / self.h), 0, self.free.shape[0] - 1))
+        j = int(np.clip(round(p[0] / self.h), 0, self.free.shape[1] - 1))
+        if (self._refine_left > 0 and len(self.stops) < s.max_stops
+                and math.hypot(p[0] - x, p[1] - y) > s.refine_move
+                and self.reachable[i, j] and self._allowed(*p)):
+            self._refine_left -= 1
+            self.state = "refine"
+            return Decision(done=False, target=p, reason=f"{reason}; measure there")
+        return Decision(done=True, reason=reason)
 
     def _fit_stops(self) -> list[int]:
         """Indices of the stops the fit uses: readings of at least I_min, or saturated."""
@@ -363,6 +389,8 @@ class Gradient:
                             reason=f"repeat: {why}; the paper's ascent circles its maximum")
         self.rejected.append((float(point[0]), float(point[1]), REJECT_RADIUS_CM))
         self._pending = None
+        if self.state == "refine":  # the estimate stands (the fit)
+            return Decision(done=True, reason=f"{why}; the estimate is the fit")
         d: Decision | None = None
         state = self.state
         if state == "step" and self.gradients:
