@@ -116,6 +116,8 @@ class Gradient:
         #: ``refine``: the stop where the I_max test fired (x, y cm), extra stops left
         self._refine_center: tuple[float, float] | None = None
         self._refine_left = 0
+        #: the last fit's candidate nodes (C, 2) cm and their log-likelihood (C,)
+        self._last_fit: tuple[np.ndarray, np.ndarray] | None = None
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
         self.pose = pose
@@ -253,9 +255,11 @@ class Gradient:
 
     def _refine(self, reason: str) -> Decision:
         """``refine``: the estimate is the best fit within ``refine_radius`` of the stop where
-        the I_max test fired; while ``refine_stops`` extra stops are left and the fit lies
-        more than ``refine_move`` cm from the last stop, measure there (the HJ planner drives
-        to it) and fit again."""
+        the I_max test fired. While ``refine_stops`` extra stops are left and the source
+        points that fit nearly as well (log-likelihood within ``PLAUSIBLE_LL`` of the best)
+        spread more than ``refine_spread`` cm (rms, weighted by their likelihood) around
+        it, measure where their predicted readings differ most (see ``_refine_target``; the
+        HJ planner drives there) and fit again."""
         s = self.settings
         x, y = self.stops[-1][:2]
         p = self.fit_source(center=self._refine_center, radius=s.refine_radius)
@@ -264,15 +268,61 @@ class Gradient:
             return Decision(done=True, reason=reason)
         self.final = p
         reason += f"; the best fit of {len(self._rows)} stops: ({p[0]:.1f}, {p[1]:.1f})"
-        i = int(np.clip(round(p[1] / self.h), 0, self.free.shape[0] - 1))
-        j = int(np.clip(round(p[0] / self.h), 0, self.free.shape[1] - 1))
-        if (self._refine_left > 0 and len(self.stops) < s.max_stops
-                and math.hypot(p[0] - x, p[1] - y) > s.refine_move
-                and self.reachable[i, j] and self._allowed(*p)):
-            self._refine_left -= 1
-            self.state = "refine"
-            return Decision(done=False, target=p, reason=f"{reason}; measure there")
-        return Decision(done=True, reason=reason)
+        if self._refine_left <= 0 or len(self.stops) >= s.max_stops:
+            return Decision(done=True, reason=reason)
+        assert self._last_fit is not None
+        pts, ll = self._last_fit
+        keep = ll >= float(ll.max()) - self.PLAUSIBLE_LL
+        wts = np.exp(ll[keep] - float(ll.max()))
+        wts /= wts.sum()
+        src = pts[keep]
+        spread = math.sqrt(float(np.sum(wts * ((src[:, 0] - p[0]) ** 2
+                                                + (src[:, 1] - p[1]) ** 2))))
+        if spread <= s.refine_spread:
+            return Decision(done=True, reason=f"{reason} (spread {spread:.1f} cm)")
+        t = self._refine_target(p, src, wts)
+        if t is None:
+            return Decision(done=True, reason=reason)
+        self._refine_left -= 1
+        self.state = "refine"
+        return Decision(done=False, target=t,
+                        reason=f"{reason}, spread {spread:.1f} cm; measure where the fits "
+                               f"differ most")
+
+    #: log-likelihood below the best within which a source point counts as plausible
+    PLAUSIBLE_LL = 4.6
+
+    def _refine_target(self, p: tuple[float, float], src: np.ndarray,
+                       wts: np.ndarray) -> tuple[float, float] | None:
+        """The refine stop: of the reachable points on rings of 6-18 cm around the fit ``p``
+        (and ``p`` itself), away from the earlier stops, the one where the readings the
+        plausible source points ``src`` (n, 2) cm with weights ``wts`` (n,) predict vary the
+        most (their weighted ADC variance); None when no point is left."""
+        am = self.problem.adc_model
+        assert am is not None
+        ang = np.linspace(0.0, 2 * math.pi, 17)[:-1]
+        ring = [np.array([p])] + [
+            np.stack([p[0] + r * np.cos(ang), p[1] + r * np.sin(ang)], axis=1)
+            for r in (6.0, 10.0, 14.0, 18.0)]
+        cand = np.concatenate(ring)
+        i = np.rint(cand[:, 1] / self.h).astype(int)
+        j = np.rint(cand[:, 0] / self.h).astype(int)
+        ok = (i >= 0) & (i < self.free.shape[0]) & (j >= 0) & (j < self.free.shape[1])
+        cand, i, j = cand[ok], i[ok], j[ok]
+        ok = self.reachable[i, j]
+        ok &= np.array([self._allowed(cx, cy) for cx, cy in cand], dtype=bool)
+        for sx, sy, *_ in self.stops:
+            ok &= np.hypot(cand[:, 0] - sx, cand[:, 1] - sy) > 2.0
+        cand = cand[ok]
+        if not len(cand):
+            return None
+        rows = np.asarray(self.problem.green.solve_many(cand), dtype=float)  # (m, ny, nx)
+        pred = np.asarray(am.adc_mean(np.maximum(
+            self.problem.strength * bilinear(rows, self.h, src), 1e-12)), dtype=float)  # (m, n)
+        mean = pred @ wts
+        var = ((pred - mean[:, None]) ** 2) @ wts
+        k = int(np.argmax(var))
+        return (float(cand[k, 0]), float(cand[k, 1]))
 
     def _fit_stops(self) -> list[int]:
         """Indices of the stops the fit uses: readings of at least I_min, or saturated."""
@@ -312,6 +362,7 @@ class Gradient:
             return None
         pts = np.stack([self.X[cand], self.Y[cand]], axis=1)  # (C, 2)
         ll = self._fit_loglik(idx, rows[:, cand])
+        self._last_fit = (pts, ll)
         best = pts[int(np.argmax(ll))]
         d = np.arange(-self.h, self.h + 1e-9, 0.25)
         gx, gy = np.meshgrid(best[0] + d, best[1] + d)

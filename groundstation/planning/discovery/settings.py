@@ -82,10 +82,11 @@ class GradientSettings:
             paper: the readings saturate within ~6 cm of the source, so the stop alone lands
             anywhere in that disk). Needs the problem's ``adc_model``.
         refine_radius: see ``refine``, cm.
-        refine_stops: with ``refine``, up to this many extra stops, each at the fitted
-            point (driven to with the planner) when it lies more than ``refine_move`` cm
-            from the last stop, the fit repeated after each.
-        refine_move: see ``refine_stops``, cm.
+        refine_stops: with ``refine``, up to this many extra stops while the source
+            points that fit nearly as well spread more than ``refine_spread`` cm, each where
+            their predicted readings differ most (``Gradient._refine``), the fit repeated
+            after each.
+        refine_spread: see ``refine_stops``, cm (rms).
         fit_min_stops: readings of at least I_min (or saturated) before ``gradient_mode =
             "fit"`` takes over from the plane.
         fit_model_error: relative model error of u in the fit (the model's grid, the
@@ -111,7 +112,7 @@ class GradientSettings:
     refine: bool = False
     refine_radius: float = 10.0
     refine_stops: int = 0
-    refine_move: float = 2.0
+    refine_spread: float = 1.5
     fit_min_stops: int = 3
     fit_model_error: float = 0.03
 
