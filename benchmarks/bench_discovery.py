@@ -287,10 +287,16 @@ def _multi_timings() -> list[tuple[str, str, float, float]]:
     ]
 
 
+#: Algorithm 2's presets in the tables below (``GradientSettings.preset``)
+GRADIENT_PRESETS = ("paper", "fast", "fit")
+
+
 def algorithm2_paper_experiment(seeds: int) -> list[str]:
     """The paper's Algorithm 2 experiment on the harness: the paper-like arena from the
-    paper's start (15, 15, 45 deg), sigma = 12 ADC, ``seeds`` seeds, for each preset of
-    :meth:`GradientSettings.preset`. Target: <= 20 samplings and >= 90 % within 5 cm."""
+    paper's start (15, 15, 45 deg), sigma = 12 ADC, for each preset of
+    :meth:`GradientSettings.preset`, on seeds 0 .. seeds-1 (the ones the presets were
+    tuned on) and the held-out seeds .. 2 seeds-1. Target: <= 20 samplings and >= 90 %
+    within 5 cm."""
     arena = ROOT / "arenas" / "paper-like.toml"
     w = build_world(arena)
     start = arena_start(arena)
@@ -299,18 +305,42 @@ def algorithm2_paper_experiment(seeds: int) -> list[str]:
         "median samplings | max samplings |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name in ("paper", "fast"):
-        e, n = [], []
-        for seed in range(seeds):
-            r = run_harness(w, "gradient", start, seed, GradientSettings.preset(name))
-            e.append(r.error_cm)
-            n.append(r.stops)
-        ea, na = np.array(e), np.array(n)
-        lines.append(
-            f"| {name} | {seeds} | {np.mean(ea <= 5):.0%} | {np.mean(na <= 20):.0%} | "
-            f"{np.mean((ea <= 5) & (na <= 20)):.0%} | {np.median(ea):.2f} | "
-            f"{np.median(na):.0f} | {na.max()} |"
-        )
+    for name in GRADIENT_PRESETS:
+        for lo in (0, seeds):
+            e, n = [], []
+            for seed in range(lo, lo + seeds):
+                r = run_harness(w, "gradient", start, seed, GradientSettings.preset(name))
+                e.append(r.error_cm)
+                n.append(r.stops)
+            ea, na = np.array(e), np.array(n)
+            lines.append(
+                f"| {name} | {lo}-{lo + seeds - 1} | {np.mean(ea <= 5):.0%} | "
+                f"{np.mean(na <= 20):.0%} | {np.mean((ea <= 5) & (na <= 20)):.0%} | "
+                f"{np.median(ea):.2f} | {np.median(na):.0f} | {na.max()} |"
+            )
+    return lines
+
+
+def algorithm2_other_arenas(seeds: int) -> list[str]:
+    """Algorithm 2's presets on the other scorecard arenas (harness, each arena's start,
+    seeds 0 .. seeds-1): within 5 cm and the median stops."""
+    lines = [
+        "| arena | " + " | ".join(f"{p}: within 5 cm, median stops" for p in GRADIENT_PRESETS)
+        + " |",
+        "|---|" + "---|" * len(GRADIENT_PRESETS),
+    ]
+    for arena in scorecard_arenas(ROOT / "arenas"):
+        if arena.name == "paper-like.toml":
+            continue
+        w = build_world(arena)
+        start = arena_start(arena)
+        cells = []
+        for name in GRADIENT_PRESETS:
+            rs = [run_harness(w, "gradient", start, seed, GradientSettings.preset(name))
+                  for seed in range(seeds)]
+            cells.append(f"{np.mean([r.error_cm <= 5 for r in rs]):.0%}, "
+                         f"{np.median([r.stops for r in rs]):.0f}")
+        lines.append(f"| {arena.stem} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -368,6 +398,11 @@ def run() -> str:
         "Target: <= 20 samplings and >= 90 % within 5 cm.",
         "",
         *algorithm2_paper_experiment(g_seeds),
+        "",
+        "The other scorecard arenas (harness, seeds 0-"
+        f"{int(os.environ.get('DISCOVERY_GRADIENT_OTHER_SEEDS', '6')) - 1}):",
+        "",
+        *algorithm2_other_arenas(int(os.environ.get("DISCOVERY_GRADIENT_OTHER_SEEDS", "6"))),
     ]
     # the same arenas in whole lockstep missions (emulated car, camera, tracker, calibration,
     # HJ planner, controller): the Bayesian mode and Algorithm 1, a few seeds (~25-45 s a

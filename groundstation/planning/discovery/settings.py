@@ -125,13 +125,22 @@ class GradientSettings:
         * ``"fast"``: a 12 cm side probe, steps of 0.7 times the free-space distance
           ``c / (2 pi |grad u|)`` within 4-30 cm, the I_max test on every stop (2-3x fewer
           stops; on the paper-like arena from the paper's start more accurate too, on the
-          other scorecard arenas not: the measurements are in docs/discovery.md).
+          other scorecard arenas not: the measurements are in docs/discovery.md);
+        * ``"fit"``: ``"fast"`` with the known signal model fitted to the stops' ADC readings
+          (not in the paper): the steps go up the fitted field's gradient
+          (``gradient_mode = "fit"``), and once the I_max test fires the estimate is the
+          best fit near that stop, with at most one extra stop where the plausible fits
+          disagree most (``refine``, ``refine_stops = 1``). Needs the problem's
+          ``adc_model``; without one it is ``"fast"``.
         """
         if name == "paper":
             return cls()
         if name == "fast":
             return cls(probe_side=12.0, step_mode="scaled", stop_at_any_stop=True)
-        raise ValueError(f"no gradient preset {name!r}: choose paper or fast")
+        if name == "fit":
+            return cls(probe_side=12.0, step_mode="scaled", stop_at_any_stop=True,
+                       gradient_mode="fit", refine=True, refine_stops=1)
+        raise ValueError(f"no gradient preset {name!r}: choose paper, fast or fit")
 
 
 @dataclass(frozen=True)
