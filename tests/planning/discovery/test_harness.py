@@ -19,7 +19,7 @@ from groundstation.eval.scorecard import (
     scorecard_markdown,
     summary_rows,
 )
-from groundstation.planning.discovery import ReciprocitySettings
+from groundstation.planning.discovery import GradientSettings, ReciprocitySettings
 
 ROOT = Path(__file__).resolve().parents[3]
 PAPER = ROOT / "arenas" / "paper-like.toml"
@@ -71,6 +71,11 @@ def test_reciprocity_and_gradient_runs(world: World) -> None:
     g = run_harness(world, "gradient", START, seed=0)
     assert g.reason.startswith("I = ") and g.error_cm < 6.0 and g.collisions == 0
     assert len(g.strategy.gradients) >= 1
+    # the "fit" preset: the source fitted to the stops' ADC readings (steps and estimate)
+    f = run_harness(world, "gradient", START, seed=0,
+                    strategy_settings=GradientSettings.preset("fit"))
+    assert "best fit" in f.reason and f.error_cm < 3.0 and f.stops <= 20
+    assert f.collisions == 0 and len(f.strategy.fits) >= 3
 
 
 def test_scorecard_arenas_and_summary() -> None:
