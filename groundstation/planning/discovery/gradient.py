@@ -15,6 +15,14 @@ States (each ends with a stop measurement):
 
 Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is that point.
 
+The signal-model fit (not in the paper; ``GradientSettings.preset("fit")``,
+``docs/discovery.md``): :meth:`Gradient.fit_source` fits the source point to the stops' ADC
+readings through the arena's Green's function and the problem's ``adc_model``; with
+``gradient_mode = "fit"`` the steps go up the fitted field's gradient, and with ``refine``
+the estimate is the fit near the stop where the I_max test fired (the readings saturate
+within ~6 cm of the source, so the stop alone lands anywhere in that disk), after at most
+``refine_stops`` extra stops where the plausible fits disagree most.
+
 No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
 mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
 points within ``REJECT_RADIUS_CM`` of an unreachable point: an unreachable step takes the
