@@ -164,6 +164,8 @@ class Gradient:
         self.stops.append((x, y, u, self.state))
         self._stop_sat.append(bool(saturated))
         self._stop_n.append(max(1, int(n_samples)))
+        if self.state == "refine":
+            return self._refine(f"refine stop: I = {u:.4g}")
         if len(self.stops) >= s.max_stops:
             self.final = (x, y)
             return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
@@ -172,8 +174,6 @@ class Gradient:
             and self.problem.u_saturation is not None
             and self.i_max >= self.problem.u_saturation
         )
-        if self.state == "refine":
-            return self._refine(f"refine stop: I = {u:.4g}")
         if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
             self.final = (x, y)
             reason = f"I = {u:.4g} >= I_max"
