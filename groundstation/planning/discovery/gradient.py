@@ -15,6 +15,14 @@ States (each ends with a stop measurement):
 
 Stop when a z_{k,1} reading reaches ``I_max`` (or is saturated); the estimate is that point.
 
+The signal-model fit (not in the paper; ``GradientSettings.preset("fit")``,
+``docs/discovery.md``): :meth:`Gradient.fit_source` fits the source point to the stops' ADC
+readings through the arena's Green's function and the problem's ``adc_model``; with
+``gradient_mode = "fit"`` the steps go up the fitted field's gradient, and with ``refine``
+the estimate is the fit near the stop where the I_max test fired (the readings saturate
+within ~6 cm of the source, so the stop alone lands anywhere in that disk), after at most
+``refine_stops`` extra stops where the plausible fits disagree most.
+
 No stall (not in the paper; ``docs/discovery.md``): :meth:`Gradient.reject_target` (the
 mission cannot reach the point, or a stop there would be the third within 2 cm) excludes the
 points within ``REJECT_RADIUS_CM`` of an unreachable point: an unreachable step takes the
@@ -28,6 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import log_ndtr
 
 from groundstation.planning.discovery.api import (
     REJECT_RADIUS_CM,
@@ -38,6 +47,7 @@ from groundstation.planning.discovery.api import (
 )
 from groundstation.planning.discovery.common import (
     away_from,
+    bilinear,
     integrate_primitive,
     node_xy,
     primitive_free,
@@ -102,6 +112,20 @@ class Gradient:
         #: points the mission could not reach, each with the radius it excludes (cm)
         self.rejected: list[tuple[float, float, float]] = []
         self.samples = 0
+        #: per stop: saturated, samples averaged (the fit's censoring and noise)
+        self._stop_sat: list[bool] = []
+        self._stop_n: list[int] = []
+        #: Green's function rows G(z_k, .) (ny, nx) of the stops the fit uses, by stop index
+        self._rows: dict[int, np.ndarray] = {}
+        #: the step length the fit chose (cm), else None: ``step_length``
+        self._fit_step: float | None = None
+        #: the source points the fit gave (x, y cm), for the record
+        self.fits: list[tuple[float, float]] = []
+        #: ``refine``: the stop where the I_max test fired (x, y cm), extra stops left
+        self._refine_center: tuple[float, float] | None = None
+        self._refine_left = 0
+        #: the last fit's candidate nodes (C, 2) cm and their log-likelihood (C,)
+        self._last_fit: tuple[np.ndarray, np.ndarray] | None = None
 
     def first_target(self, pose: tuple[float, float, float]) -> Decision:
         self.pose = pose
@@ -138,6 +162,10 @@ class Gradient:
         self.samples += int(n_samples)
         self._update_pose(x, y)
         self.stops.append((x, y, u, self.state))
+        self._stop_sat.append(bool(saturated))
+        self._stop_n.append(max(1, int(n_samples)))
+        if self.state == "refine":
+            return self._refine(f"refine stop: I = {u:.4g}")
         if len(self.stops) >= s.max_stops:
             self.final = (x, y)
             return Decision(done=True, reason=f"budget: {len(self.stops)} stops")
@@ -148,7 +176,12 @@ class Gradient:
         )
         if strong and (self.state in ("measure1", "explore", "step") or s.stop_at_any_stop):
             self.final = (x, y)
-            return Decision(done=True, reason=f"I = {u:.4g} >= I_max")
+            reason = f"I = {u:.4g} >= I_max"
+            if s.refine and self.problem.adc_model is not None:
+                self._refine_center = (x, y)
+                self._refine_left = s.refine_stops
+                return self._refine(reason)
+            return Decision(done=True, reason=reason)
         if self.state in ("measure1", "explore", "step"):
             if u < self.i_min:
                 self.explore_points.append((x, y))
@@ -166,8 +199,15 @@ class Gradient:
             x1, y1 = self._probe[0][:2]
             if g is None or not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
                 g = np.array([math.cos(self.pose[2]), math.sin(self.pose[2])])
+            why = "bang-bang step up the gradient"
+            self._fit_step = None
+            if s.gradient_mode == "fit":
+                fg = self._fit_gradient()
+                if fg is not None:
+                    g, self._fit_step = fg
+                    why = "bang-bang step up the fitted field's gradient"
             self.gradients.append((x1, y1, float(g[0]), float(g[1])))
-            return self._step(g, "bang-bang step up the gradient")
+            return self._step(g, why)
         raise RuntimeError(f"observe_stop in state {self.state!r}")
 
     def _probe_reverse(self) -> Decision:
@@ -211,6 +251,8 @@ class Gradient:
         to a free-space point source of the assumed strength c with that gradient,
         ``c / (2 pi |g|)``, times ``step_gain``, within [``step_min``, ``step_max``]."""
         s = self.settings
+        if self._fit_step is not None:
+            return self._fit_step
         if s.step_mode == "fixed":
             return float(s.step)
         gn = float(np.hypot(g[0], g[1]))
@@ -218,6 +260,179 @@ class Gradient:
             return float(s.step)
         r = self.problem.strength / (2.0 * math.pi * gn)
         return float(min(max(s.step_gain * r, s.step_min), s.step_max))
+
+    def _refine(self, reason: str) -> Decision:
+        """``refine``: the estimate is the best fit within ``refine_radius`` of the stop where
+        the I_max test fired. While ``refine_stops`` extra stops are left and the source
+        points that fit nearly as well (log-likelihood within ``PLAUSIBLE_LL`` of the best)
+        spread more than ``refine_spread`` cm (rms, weighted by their likelihood) around
+        it, measure where their predicted readings differ most (see ``_refine_target``; the
+        HJ planner drives there) and fit again."""
+        s = self.settings
+        x, y = self.stops[-1][:2]
+        p = self.fit_source(center=self._refine_center, radius=s.refine_radius)
+        if p is None:
+            self.final = (x, y)
+            return Decision(done=True, reason=reason)
+        self.final = p
+        reason += f"; the best fit of {len(self._rows)} stops: ({p[0]:.1f}, {p[1]:.1f})"
+        if self._refine_left <= 0 or len(self.stops) >= s.max_stops:
+            return Decision(done=True, reason=reason)
+        assert self._last_fit is not None
+        pts, ll = self._last_fit
+        keep = ll >= float(ll.max()) - self.PLAUSIBLE_LL
+        wts = np.exp(ll[keep] - float(ll.max()))
+        wts /= wts.sum()
+        src = pts[keep]
+        spread = math.sqrt(float(np.sum(wts * ((src[:, 0] - p[0]) ** 2
+                                                + (src[:, 1] - p[1]) ** 2))))
+        if spread <= s.refine_spread:
+            return Decision(done=True, reason=f"{reason} (spread {spread:.1f} cm)")
+        t = self._refine_target(p, src, wts)
+        if t is None:
+            return Decision(done=True, reason=reason)
+        self._refine_left -= 1
+        self.state = "refine"
+        return Decision(done=False, target=t,
+                        reason=f"{reason}, spread {spread:.1f} cm; measure where the fits "
+                               f"differ most")
+
+    #: log-likelihood below the best within which a source point counts as plausible
+    PLAUSIBLE_LL = 4.6
+
+    def _refine_target(self, p: tuple[float, float], src: np.ndarray,
+                       wts: np.ndarray) -> tuple[float, float] | None:
+        """The refine stop: of the reachable points on rings of 6-18 cm around the fit ``p``
+        (and ``p`` itself), away from the earlier stops, the one where the readings the
+        plausible source points ``src`` (n, 2) cm with weights ``wts`` (n,) predict vary the
+        most (their weighted ADC variance); None when no point is left."""
+        am = self.problem.adc_model
+        assert am is not None
+        ang = np.linspace(0.0, 2 * math.pi, 17)[:-1]
+        ring = [np.array([p])] + [
+            np.stack([p[0] + r * np.cos(ang), p[1] + r * np.sin(ang)], axis=1)
+            for r in (6.0, 10.0, 14.0, 18.0)]
+        cand = np.concatenate(ring)
+        i = np.rint(cand[:, 1] / self.h).astype(int)
+        j = np.rint(cand[:, 0] / self.h).astype(int)
+        ok = (i >= 0) & (i < self.free.shape[0]) & (j >= 0) & (j < self.free.shape[1])
+        cand, i, j = cand[ok], i[ok], j[ok]
+        ok = self.reachable[i, j]
+        ok &= np.array([self._allowed(cx, cy) for cx, cy in cand], dtype=bool)
+        for sx, sy, *_ in self.stops:
+            ok &= np.hypot(cand[:, 0] - sx, cand[:, 1] - sy) > 2.0
+        cand = cand[ok]
+        if not len(cand):
+            return None
+        rows = np.asarray(self.problem.green.solve_many(cand), dtype=float)  # (m, ny, nx)
+        pred = np.asarray(am.adc_mean(np.maximum(
+            self.problem.strength * bilinear(rows, self.h, src), 1e-12)), dtype=float)  # (m, n)
+        mean = pred @ wts
+        var = ((pred - mean[:, None]) ** 2) @ wts
+        k = int(np.argmax(var))
+        return (float(cand[k, 0]), float(cand[k, 1]))
+
+    def _fit_stops(self) -> list[int]:
+        """Indices of the stops the fit uses: readings of at least I_min, or saturated."""
+        return [k for k, st in enumerate(self.stops)
+                if st[2] >= self.i_min or self._stop_sat[k]]
+
+    def fit_source(self, center: tuple[float, float] | None = None,
+                   radius: float | None = None) -> tuple[float, float] | None:
+        """The source point (x, y) cm whose field ``c G(., s)`` best fits the stops'
+        readings (not in the paper; ``docs/discovery.md``, "Algorithm 2"), or None without
+        the problem's ``adc_model`` or enough readings.
+
+        The readings of at least I_min (and the saturated ones) are compared in ADC through
+        the problem's :class:`AdcModel`: a stop's mean ADC is ``adc_mean(c G(z_k, s))`` plus
+        Gaussian noise of sd ``sqrt(sigma_adc^2 / n + (e * d ADC / d ln u)^2)`` (e =
+        ``fit_model_error``); a saturated stop says only ``ADC >= adc_saturation`` (a
+        censored term, ``log Phi``). By reciprocity G(z_k, s) = G(s, z_k), so one adjoint
+        solve per stop gives its prediction for every s. The log-likelihood is maximized over
+        the free nodes (within ``radius`` of ``center`` when given), then on a 0.25 cm
+        lattice within one node of the best (bilinear in the rows)."""
+        am = self.problem.adc_model
+        if am is None:
+            return None
+        idx = self._fit_stops()
+        if not idx:
+            return None
+        new = [k for k in idx if k not in self._rows]
+        if new:
+            rows = self.problem.green.solve_many(np.array([self.stops[k][:2] for k in new]))
+            for k, r in zip(new, rows, strict=True):
+                self._rows[k] = np.asarray(r, dtype=float)
+        rows = np.stack([self._rows[k] for k in idx])          # (m, ny, nx)
+        cand = self.free.copy()
+        if center is not None and radius is not None:
+            cand &= np.hypot(self.X - center[0], self.Y - center[1]) <= radius
+        if not cand.any():
+            return None
+        pts = np.stack([self.X[cand], self.Y[cand]], axis=1)  # (C, 2)
+        ll = self._fit_loglik(idx, rows[:, cand])
+        self._last_fit = (pts, ll)
+        best = pts[int(np.argmax(ll))]
+        d = np.arange(-self.h, self.h + 1e-9, 0.25)
+        gx, gy = np.meshgrid(best[0] + d, best[1] + d)
+        fine = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        if center is not None and radius is not None:
+            fine = fine[np.hypot(fine[:, 0] - center[0], fine[:, 1] - center[1]) <= radius]
+        if len(fine):
+            llf = self._fit_loglik(idx, bilinear(rows, self.h, fine))
+            if float(llf.max()) > float(ll.max()):
+                best = fine[int(np.argmax(llf))]
+        p = (float(best[0]), float(best[1]))
+        self.fits.append(p)
+        return p
+
+    def _fit_loglik(self, idx: list[int], g: np.ndarray) -> np.ndarray:
+        """Log-likelihood (C,) of the stops ``idx`` (m) for the candidate sources whose
+        Green's function values at the stops are ``g`` (m, C)."""
+        am = self.problem.adc_model
+        assert am is not None
+        c = float(self.problem.strength)
+        usat = self.problem.u_saturation if self.problem.u_saturation is not None else self.i_max
+        sign = 1.0 if float(am.adc_mean(np.array([usat]))[0]) >= float(
+            am.adc_mean(np.array([1e-3 * usat]))[0]) else -1.0
+        pred = sign * np.asarray(am.adc_mean(np.maximum(c * g, 1e-12)), dtype=float)
+        ll = np.zeros(g.shape[1])
+        e = self.settings.fit_model_error
+        for row, k in enumerate(idx):
+            u, n = self.stops[k][2], self._stop_n[k]
+            sd0 = float(am.sigma_adc) / math.sqrt(n)
+            if self._stop_sat[k]:
+                ll += log_ndtr((pred[row] - sign * float(am.adc_saturation)) / sd0)
+                continue
+            lo, obs, hi = (sign * np.asarray(am.adc_mean(np.array([u * 0.99, u, u / 0.99])),
+                                             dtype=float))
+            slope = (hi - lo) / (2 * math.log(1 / 0.99))
+            sd = math.sqrt(sd0 * sd0 + (e * slope) ** 2)
+            ll -= 0.5 * ((pred[row] - obs) / sd) ** 2
+        return ll
+
+    def _fit_gradient(self) -> tuple[np.ndarray, float] | None:
+        """``gradient_mode = "fit"``: the gradient (2,) at the pose of the field of the
+        best-fitting source point s (one more adjoint solve: G(s, .)) and the step length,
+        the distance to s within [``step_min``, ``step_max``] cm; None before
+        ``fit_min_stops`` readings or without an ``adc_model``."""
+        s = self.settings
+        if len(self._fit_stops()) < s.fit_min_stops:
+            return None
+        p = self.fit_source()
+        if p is None:
+            return None
+        x, y, _ = self.pose
+        dist = math.hypot(p[0] - x, p[1] - y)
+        field = np.asarray(self.problem.green.solve_many(np.array([p]))[0], dtype=float)
+        e = 0.5 * self.h
+        q = np.array([[x + e, y], [x - e, y], [x, y + e], [x, y - e]])
+        v = bilinear(field, self.h, q)
+        g = np.array([v[0] - v[1], v[2] - v[3]]) / (2 * e)
+        if not np.all(np.isfinite(g)) or float(np.hypot(*g)) == 0.0:
+            if dist == 0.0:
+                return None
+            g = np.array([p[0] - x, p[1] - y])
+        return g, float(min(max(dist, s.step_min), s.step_max))
 
     def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
                       ) -> Decision:
@@ -233,6 +448,8 @@ class Gradient:
                             reason=f"repeat: {why}; the paper's ascent circles its maximum")
         self.rejected.append((float(point[0]), float(point[1]), REJECT_RADIUS_CM))
         self._pending = None
+        if self.state == "refine":  # the estimate stands (the fit)
+            return Decision(done=True, reason=f"{why}; the estimate is the fit")
         d: Decision | None = None
         state = self.state
         if state == "step" and self.gradients:
