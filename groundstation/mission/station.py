@@ -57,6 +57,8 @@ def parse_pose(text: str, flag: str) -> tuple[float, float, float]:
 @dataclass(frozen=True)
 class MissionSettings:
     algorithm: str = "bayes"
+    gradient_preset: str = "paper"
+    """Algorithm 2's settings (``GradientSettings.preset``: paper, fast or fit)."""
     discovery_h: float = 1.0
     """Grid of the Poisson problem the discovery strategies work on, cm."""
     target_clearance: float = 7.0
@@ -176,7 +178,12 @@ def build_brain(spec: BrainSpec) -> Brain:
     if settings.algorithm not in strat_settings:
         raise InputError(f"--algorithm {settings.algorithm!r}: choose one of "
                          f"{', '.join(strat_settings)}")
-    return Brain(make_strategy(settings.algorithm, problem), planner)
+    try:
+        grad = GradientSettings.preset(settings.gradient_preset)
+    except ValueError as exc:
+        raise InputError(f"gradient preset: {exc}") from None
+    return Brain(make_strategy(settings.algorithm, problem,
+                               grad if settings.algorithm == "gradient" else None), planner)
 
 
 def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,

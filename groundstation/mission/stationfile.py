@@ -23,7 +23,8 @@ copied into the MCAP log's metadata (``station_toml``). Documented in ``docs/tes
     latency = 0.045         # s, exposure to arrival of a frame; poses are dated back by it
                             # (default: the measured one, else 45 ms)
     [discovery]
-    algorithm = "bayes"     # reciprocity | gradient | bayes
+    algorithm = "bayes"     # reciprocity | gradient | bayes | bayes-multi
+    gradient_preset = "paper"   # Algorithm 2's settings: paper | fast | fit (docs/discovery.md)
     grid = 1.0              # cm, the strategies' Poisson grid
     strength = 1.0          # the source strength the strategies assume
     max_time = 600.0        # s, mission time limit
@@ -44,9 +45,11 @@ from groundstation.mission.station import MissionSettings
 __all__ = ["ALGORITHMS", "StationConfig", "StationError", "load_station"]
 
 ALGORITHMS = ("reciprocity", "gradient", "bayes", "bayes-multi")
+#: Algorithm 2's named settings (``GradientSettings.preset``)
+GRADIENT_PRESETS = ("paper", "fast", "fit")
 
 #: table -> field -> (kind, low, high, low_inclusive): "float" fields are finite numbers in
-#: [low, high] (or (low, high] when not low_inclusive); "str" fields are one of ALGORITHMS
+#: [low, high] (or (low, high] when not low_inclusive); "str" fields are one of _CHOICES
 _FIELDS: dict[str, dict[str, tuple[str, float, float, bool]]] = {
     "drive": {"speed": ("float", 0.0, 100.0, False),
               "maneuver_speed": ("float", 0.0, 100.0, False),
@@ -55,10 +58,16 @@ _FIELDS: dict[str, dict[str, tuple[str, float, float, bool]]] = {
     "clearance": {"targets": ("float", 0.0, 50.0, True)},
     "camera": {"latency": ("float", 0.0, 2.0, True)},
     "discovery": {"algorithm": ("str", 0, 0, True),
+                  "gradient_preset": ("str", 0, 0, True),
                   "grid": ("float", 0.25, 10.0, True),
                   "strength": ("float", 0.0, 1e6, False),
                   "max_time": ("float", 0.0, 86400.0, False)},
 }
+
+
+#: the values a "str" field may take
+_CHOICES: dict[str, tuple[str, ...]] = {"algorithm": ALGORITHMS,
+                                        "gradient_preset": GRADIENT_PRESETS}
 
 
 class StationError(InputError):
@@ -87,8 +96,8 @@ def _check(path: str, table: str, name: str, v: Any) -> Any:
     kind, lo, hi, lo_incl = _FIELDS[table][name]
     where = f"{path}: field '{table}.{name}'"
     if kind == "str":
-        if v not in ALGORITHMS:
-            raise StationError(f"{where} must be one of {', '.join(ALGORITHMS)}, got {v!r}")
+        if v not in _CHOICES[name]:
+            raise StationError(f"{where} must be one of {', '.join(_CHOICES[name])}, got {v!r}")
         return v
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise StationError(f"{where} must be a finite number, got {v!r}")
@@ -147,6 +156,7 @@ def load_station(path: str | Path | None, *, max_speed: float | None = None,
         settings, controller=ctrl,
         **({"target_clearance": clear["targets"]} if "targets" in clear else {}),
         **({"algorithm": disc["algorithm"]} if "algorithm" in disc else {}),
+        **({"gradient_preset": disc["gradient_preset"]} if "gradient_preset" in disc else {}),
         **({"discovery_h": disc["grid"]} if "grid" in disc else {}),
         **({"strength": disc["strength"]} if "strength" in disc else {}),
         **({"max_time": disc["max_time"]} if "max_time" in disc else {}))

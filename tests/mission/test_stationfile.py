@@ -25,6 +25,7 @@ targets = 9.0
 latency = 0.08
 [discovery]
 algorithm = "gradient"
+gradient_preset = "fit"
 grid = 2.0
 strength = 2.5
 max_time = 300.0
@@ -45,6 +46,7 @@ def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
             s.controller.settle) == (8.5, 5.0, 1.5, 0.2)
     assert s.target_clearance == 9.0
     assert (s.algorithm, s.discovery_h, s.strength, s.max_time) == ("gradient", 2.0, 2.5, 300.0)
+    assert s.gradient_preset == "fit" and MissionSettings().gradient_preset == "paper"
     assert cfg.camera_latency_s == 0.08
     assert cfg.text == FULL
     # a partial file keeps the defaults of the rest
@@ -63,6 +65,7 @@ def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
     ("[drive]\nsped = 5\n", "drive.sped"),
     ("[camera]\nlatency = 3.0\n", "camera.latency"),
     ("[discovery]\nalgorithm = 'random'\n", "discovery.algorithm"),
+    ("[discovery]\ngradient_preset = 'quick'\n", "discovery.gradient_preset"),
     ("[clearance]\ntargets = 2.0\n", "clearance.targets"),   # below the planner's 6 cm
     ("[radio]\nbaud = 9600\n", "radio"),
     ("format = 2\n", "format"),
