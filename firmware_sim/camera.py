@@ -247,6 +247,10 @@ class Camera:
                                ).astype(np.int16) for _ in range(4)]
         self._pad = pad
         self._board: tuple[Any, np.ndarray, float] | None = None
+        #: buffers prepared by :meth:`prefill`, each with the noise key (ms) it holds
+        self._prefilled: list[tuple[np.ndarray, int]] = []
+        self._tag_f32 = self._tag_img.astype(np.float32)
+        self._ones_tag = np.ones(self._tag_img.shape, np.float32)
 
     def _aim_rotation(self) -> np.ndarray:
         """World -> camera rotation before the small unknown tilt and roll: looking straight
@@ -469,17 +473,16 @@ class Camera:
         m = to_roi @ self.plane_homography(self.testbed.roof_tag_height, self.canvas_K) \
             @ self._marker_to_plane(self._tag_img.shape[0], self.testbed.roof_tag.size,
                                     x, y, theta)
-        tag_l = cv2.warpPerspective(self._tag_img.astype(np.float32), m, (rw, rh),
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=0)
-        tag_a = cv2.warpPerspective(np.ones(self._tag_img.shape, np.float32), m, (rw, rh),
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=0)
+        tag_l = cv2.warpPerspective(self._tag_f32, m, (rw, rh), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        tag_a = cv2.warpPerspective(self._ones_tag, m, (rw, rh), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         lum = lum * (1 - tag_a) + tag_l          # tag_l is already premultiplied (0 outside)
         cov = cov * (1 - tag_a) + tag_a
         lo = (x1 - x0, y1 - y0)
-        return (cv2.resize(lum, lo, interpolation=cv2.INTER_AREA),
-                cv2.resize(cov, lo, interpolation=cv2.INTER_AREA))
+        # both reduced in one two-channel pass (area averaging is per channel: the same values)
+        both = cv2.resize(cv2.merge([lum, cov]), lo, interpolation=cv2.INTER_AREA)
+        return both[..., 0], both[..., 1]
 
     def _car_canvas(self, x: float, y: float, theta: float, v: float, kappa: float
                     ) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray] | None:
@@ -529,14 +532,16 @@ class Camera:
 
     def render(self, x: float, y: float, theta: float, t: float = 0.0, *,
                tag_visible: bool = True, color: bool = False, v: float = 0.0,
-               kappa: float = 0.0) -> np.ndarray:
+               kappa: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
         """A frame with the car's reference point at (x, y) cm and heading ``theta`` (rad,
         counter-clockwise from +x) at time ``t`` (s; selects the pixel noise
         deterministically, drives the auto-exposure wander). ``v`` (cm/s) and ``kappa`` (1/cm)
         are the car's speed and curvature at ``t`` (for rolling shutter and motion blur; ``t``
         is when the image's middle row is half exposed). ``tag_visible=False`` leaves the car
         (and its tag) out of the frame, as when a hand or a cable hides it (occlusion).
-        Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``."""
+        Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``. ``out`` (gray only): a
+        C-contiguous (720, 1280) uint8 buffer the frame is written into (and returned); when
+        :meth:`prefill` prepared it for the same ``t``, only the car's region is drawn."""
         w, h = self.size
         patch: tuple[int, int, np.ndarray] | None = None      # (x0, y0, int16 pixels)
         if tag_visible:
@@ -567,33 +572,86 @@ class Camera:
                     out_r = self._blur(region * self._gain[by0:by1, bx0:bx1])
                     patch = (sx0, sy0, np.rint(
                         out_r[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0]).astype(np.int16))
-        return self._finish(self._bg16, t, color, patch)
+        return self._finish(self._bg16, t, color, patch, out)
 
-    def _finish(self, frame: np.ndarray, t: float, color: bool,
-                patch: tuple[int, int, np.ndarray] | None = None) -> np.ndarray:
-        """Auto-exposure gain, pixel noise, clipping: int16 (H, W) -> uint8 frame. ``patch``
-        (x0, y0, int16 pixels (h, w)) replaces that region of ``frame`` first (``frame``
-        itself, the static background, is never written)."""
+    @staticmethod
+    def _noise_key(t: float) -> int:
+        return round(t * 1000.0) & 0xFFFFFFFF
+
+    def _noise_at(self, t: float) -> np.ndarray:
+        """The pixel noise of the frame at ``t`` (s): (H, W) int16, a view of a noise tile at
+        an offset drawn from (seed, t in ms)."""
         w, h = self.size
-        md = self.model
-        if md.ae_drift > 0:
-            if patch is not None:
-                frame = frame.copy()
-                x0, y0, px = patch
-                frame[y0:y0 + px.shape[0], x0:x0 + px.shape[1]] = px
-                patch = None
-            g = 1.0 + md.ae_drift * math.sin(2 * math.pi * t / md.ae_period_s + self.seed)
-            frame = (frame.astype(np.float32) * g).astype(np.int16)
-        rng = np.random.default_rng((self.seed, round(t * 1000.0) & 0xFFFFFFFF))
+        rng = np.random.default_rng((self.seed, self._noise_key(t)))
         k = int(rng.integers(0, len(self._noise)))
         dx, dy = (int(v) for v in rng.integers(0, self._pad, 2))
-        noise = self._noise[k][dy:dy + h, dx:dx + w]
-        # int16 + int16 saturated to uint8: the same as np.clip(a + b, 0, 255), one pass
-        out = cv2.add(frame, noise, dtype=cv2.CV_8U)
+        return self._noise[k][dy:dy + h, dx:dx + w]
+
+    def _gained(self, frame: np.ndarray, t: float) -> np.ndarray:
+        """The auto-exposure gain at ``t`` applied to int16 pixels (per pixel; a region gives
+        the region of the whole frame's result)."""
+        md = self.model
+        if md.ae_drift <= 0:
+            return frame
+        g = 1.0 + md.ae_drift * math.sin(2 * math.pi * t / md.ae_period_s + self.seed)
+        return (frame.astype(np.float32) * g).astype(np.int16)
+
+    def _check_out(self, out: np.ndarray) -> None:
+        w, h = self.size
+        if out.shape != (h, w) or out.dtype != np.uint8 or not out.flags.c_contiguous \
+                or not out.flags.writeable:
+            raise ValueError(f"out: a writable C-contiguous ({h}, {w}) uint8 buffer, got "
+                             f"{out.shape} {out.dtype}")
+
+    def prefill(self, out: np.ndarray, t: float) -> None:
+        """Prepare ``out`` for the frame at ``t`` (s) ahead of time: everything of the frame
+        that does not depend on the car (the static background with the lighting, the gain
+        and the pixel noise of ``t``). A later ``render(..., t, out=out)`` at the same ``t``
+        (the same array object, not written meanwhile) then draws only the car's region into
+        it: the frame is the same, byte for byte, as one rendered at once. (The lockstep
+        server prefills the next frame while the ground station tracks the current one.)"""
+        self._check_out(out)
+        self._take_prefilled(out)
+        cv2.add(self._gained(self._bg16, t), self._noise_at(t), dst=out, dtype=cv2.CV_8U)
+        self._prefilled.append((out, self._noise_key(t)))
+
+    def _take_prefilled(self, out: np.ndarray) -> int | None:
+        """The noise key ``out`` was prefilled for (forgotten now), or None."""
+        for i, (buf, key) in enumerate(self._prefilled):
+            if buf is out:
+                del self._prefilled[i]
+                return key
+        return None
+
+    def forget_prefilled(self) -> None:
+        """Forget every :meth:`prefill` (call before unmapping or reusing its buffers)."""
+        self._prefilled.clear()
+
+    def _finish(self, frame: np.ndarray, t: float, color: bool,
+                patch: tuple[int, int, np.ndarray] | None = None,
+                out: np.ndarray | None = None) -> np.ndarray:
+        """Auto-exposure gain, pixel noise, clipping: int16 (H, W) -> uint8 frame. ``patch``
+        (x0, y0, int16 pixels (h, w)) replaces that region of ``frame`` first (``frame``
+        itself, the static background, is never written). Gain, noise and clipping act per
+        pixel, so the patch is finished on its own over the finished frame. ``out``: the
+        uint8 buffer to write (see :meth:`render`); a prefilled one (:meth:`prefill` at the
+        same ``t``, ``frame`` the background) is not finished again outside the patch."""
+        noise = self._noise_at(t)
+        if out is not None:
+            if color:
+                raise ValueError("out: gray frames only")
+            self._check_out(out)
+            key = self._take_prefilled(out)
+            if key != self._noise_key(t) or frame is not self._bg16:
+                # int16 + int16 saturated to uint8: the same as np.clip(a + b, 0, 255)
+                cv2.add(self._gained(frame, t), noise, dst=out, dtype=cv2.CV_8U)
+        else:
+            out = cv2.add(self._gained(frame, t), noise, dtype=cv2.CV_8U)
         if patch is not None:
             x0, y0, px = patch
             ph, pw = px.shape
-            out[y0:y0 + ph, x0:x0 + pw] = cv2.add(px, noise[y0:y0 + ph, x0:x0 + pw],
+            out[y0:y0 + ph, x0:x0 + pw] = cv2.add(self._gained(px, t),
+                                                  noise[y0:y0 + ph, x0:x0 + pw],
                                                   dtype=cv2.CV_8U)
         return cv2.cvtColor(out, cv2.COLOR_GRAY2BGR) if color else out
 

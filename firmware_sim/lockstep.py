@@ -13,7 +13,12 @@ client -> server
   0x04 MAP    UTF-8 path of a file of at least width * height bytes (best on a RAM file
               system) that the server maps: a STEP with want bit 3 (and bit 2) then writes the
               raw frame there instead of into the STEPPED message (frame blob empty, stamp
-              "shared": true), so that no frame crosses the pipe
+              "shared": true, "slot": the frame's slot), so that no frame crosses the pipe.
+              A file of 2 * width * height bytes or more holds two frame slots (slot i at
+              byte i * width * height), used in turn: while the client reads the frame of one
+              slot the server prepares the next frame's background, lighting and noise in the
+              other (the car is drawn into it at the next STEP), so the client must be done
+              with a frame by the STEP after next. A smaller file: one slot (0)
 server -> client
   0x10 READY  u32 exchange version (1) | UTF-8 JSON (link, camera resolution, car limits)
   0x11 STEPPED u64 t_ms | u32 n | n radio bytes from the car | u32 m | m bytes JPEG
@@ -98,6 +103,9 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
         "start": list(world.vehicle.pose)}
     write_message(fout, READY, struct.pack("<I", VERSION) + json.dumps(info).encode())
     shared: mmap.mmap | None = None
+    slots: list[np.ndarray] = []     # the mapped file's frame slots, (H, W) uint8 views
+    handed = -1                      # the slot of the frame the client got last
+    advances: list[int] = []         # the last STEPs' advances (ms), to guess the next one
     try:
         while True:
             try:
@@ -114,21 +122,24 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                     raise LockstepError(f"STEP of {adv} ms: at most {MAX_STEP_MS} ms a step")
                 world.send_to_car(p[9:])
                 world.step(adv)
+                advances = [*advances[-2:], adv]
                 radio = world.read_from_car()
                 jpg, meta = b"", b""
+                into_slot = bool(want & WANT_FRAME and want & WANT_RAW and want & WANT_SHARED)
+                if into_slot and shared is None:
+                    raise LockstepError("STEP wants a shared frame before MAP")
                 if want & WANT_FRAME and world.camera:
-                    cap = world.camera_frame()
+                    nxt = (handed + 1) % max(1, len(slots))
+                    cap = world.camera_frame(out=slots[nxt] if into_slot else None)
                     if cap is not None:
                         img = cap[0]
                         raw = bool(want & WANT_RAW)
                         stamp: dict[str, Any] = {"t_ms": cap[1], "n": cap[2],
                                                  "format": "gray8" if raw else "jpeg",
                                                  "shape": list(img.shape[:2])}
-                        if raw and want & WANT_SHARED:
-                            if shared is None:
-                                raise LockstepError("STEP wants a shared frame before MAP")
-                            shared[:img.nbytes] = np.ascontiguousarray(img).data.cast("B")
+                        if into_slot:     # rendered straight into the slot
                             stamp["shared"] = True
+                            stamp["slot"] = handed = nxt
                         elif raw:       # the rendered bytes as they are (no JPEG)
                             jpg = img.tobytes()
                         else:
@@ -137,6 +148,8 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                 truth = json.dumps(world.truth_now()).encode() if want & WANT_TRUTH else b""
                 write_message(fout, STEPPED, struct.pack("<Q", world.t_ms) + _blob(radio)
                               + _blob(jpg) + _blob(truth) + _blob(meta))
+                if into_slot and len(slots) == 2 and world.camera is not None:
+                    _prefill_next(world, slots[(handed + 1) % 2], advances)
             elif kind == PLACE:
                 if len(p) != 24:
                     raise LockstepError(f"PLACE payload of {len(p)} bytes, need 24")
@@ -147,7 +160,11 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
                     raise LockstepError(str(e)) from None
                 write_message(fout, PLACED, struct.pack("<Q", world.t_ms))
             elif kind == MAP:
+                if world.camera is not None:
+                    world.camera.forget_prefilled()     # they hold views of the old map
+                slots, handed = [], -1
                 shared = _map(world, p, shared)
+                slots = _slots(world, shared)
                 write_message(fout, MAPPED, struct.pack("<Q", world.t_ms))
             elif kind == QUIT:
                 write_message(fout, BYE, json.dumps(world.truth_now()).encode())
@@ -158,12 +175,37 @@ def serve(world: World, fin: IO[bytes], fout: IO[bytes]) -> int:
         write_message(fout, ERROR, str(e).encode())
         return 2
     finally:
+        slots = []
+        if world.camera is not None:
+            world.camera.forget_prefilled()
         if shared is not None:
-            shared.close()
+            with contextlib.suppress(BufferError):     # a frame view may still be alive
+                shared.close()
+
+
+def _prefill_next(world: World, slot: np.ndarray, advances: list[int]) -> None:
+    """Prepare ``slot`` for the frame the next STEP will most likely ask for (see
+    :meth:`Camera.prefill`): the next advance guessed as the one three STEPs ago (30 fps
+    steps of round(k * 1000 / 30) ms repeat 33, 34, 33), else the last one. A wrong guess
+    costs only time: the frame is then rendered whole."""
+    assert world.camera is not None
+    guess = advances[-3] if len(advances) >= 3 else advances[-1]
+    t_ms = world.next_frame_ms(world.t_ms + guess)
+    if t_ms is not None:
+        world.camera.prefill(slot, t_ms / 1000.0)
+
+
+def _slots(world: World, shared: mmap.mmap) -> list[np.ndarray]:
+    """The mapped file's frame slots: (H, W) uint8 views, one or two."""
+    assert world.camera is not None
+    w, h = world.camera.size
+    return [np.frombuffer(shared, np.uint8, count=w * h, offset=i * w * h).reshape(h, w)
+            for i in range(min(2, len(shared) // (w * h)))]
 
 
 def _map(world: World, payload: bytes, old: mmap.mmap | None) -> mmap.mmap:
-    """MAP: the client's frame file, mapped (shared, read-write)."""
+    """MAP: the client's frame file, mapped (shared, read-write): the whole file when it
+    holds two frames, else one frame's bytes."""
     if world.camera is None:
         raise LockstepError("MAP: this world has no camera")
     try:
@@ -173,9 +215,10 @@ def _map(world: World, payload: bytes, old: mmap.mmap | None) -> mmap.mmap:
     w, h = world.camera.size
     try:
         with open(path, "r+b") as fh:
-            if fh.seek(0, 2) < w * h:
+            size = fh.seek(0, 2)
+            if size < w * h:
                 raise LockstepError(f"MAP {path}: smaller than a {w} x {h} frame")
-            m = mmap.mmap(fh.fileno(), w * h)
+            m = mmap.mmap(fh.fileno(), w * h * (2 if size >= 2 * w * h else 1))
     except OSError as exc:
         raise LockstepError(f"MAP {path}: cannot open ({exc.strerror})") from None
     if old is not None:

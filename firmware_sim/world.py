@@ -418,14 +418,28 @@ class World:
         while len(self._captures) > 64:
             self._captures.popleft()
 
-    def camera_frame(self, color: bool = False) -> tuple[np.ndarray, int, int] | None:
+    def next_frame_ms(self, t_ms: int) -> int | None:
+        """The capture time (ms) of the frame :meth:`camera_frame` would hand out if the world
+        stood at ``t_ms`` now (a guess of what comes next, for :meth:`Camera.prefill`; a frame
+        captured later than now with the delayed camera cannot have arrived within its
+        latency, so only the frames captured already count). None: no camera, or nothing."""
+        if self.camera is None:
+            return None
+        if not self.camera_delayed:
+            return int(t_ms)
+        ready = [c.t_ms for c in self._captures if c.deliver_ms <= t_ms]
+        return max(ready) if ready else None
+
+    def camera_frame(self, color: bool = False, out: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, int, int] | None:
         """The newest frame that has reached the ground station by now and was not handed
         out yet, as (image, capture time ms, frame number); older undelivered ones are
         skipped (a live source keeps only the newest). Without latency or drops: the frame
-        now. None when nothing new has arrived."""
+        now. None when nothing new has arrived. ``out``: the (H, W) uint8 buffer to render
+        into (see :meth:`Camera.render`)."""
         if not self.camera_delayed:
             n = self.frames_rendered
-            return self.frame(color), self.t_ms, n
+            return self.frame(color, out=out), self.t_ms, n
         assert self.camera is not None
         ready = [c for c in self._captures if c.deliver_ms <= self.t_ms]
         if not ready:
@@ -439,11 +453,12 @@ class World:
                     "theta_deg": round(math.degrees(th), 3), "tag_visible": cap.visible,
                     "n": cap.n, "delivered_ms": self.t_ms})
         img = self.camera.render(x, y, th, cap.t_ms / 1000.0, tag_visible=cap.visible,
-                                 color=color, v=cap.v, kappa=cap.kappa)
+                                 color=color, v=cap.v, kappa=cap.kappa, out=out)
         return img, cap.t_ms, cap.n
 
-    def frame(self, color: bool = False) -> np.ndarray:
-        """The overhead camera's frame at the current time and true pose."""
+    def frame(self, color: bool = False, out: np.ndarray | None = None) -> np.ndarray:
+        """The overhead camera's frame at the current time and true pose (rendered into
+        ``out`` if given, see :meth:`Camera.render`)."""
         if self.camera is None:
             raise RuntimeError("this world has no camera (WorldSettings.camera=False)")
         x, y, th = self.vehicle.pose
@@ -453,7 +468,7 @@ class World:
                     "theta_deg": round(math.degrees(th), 3), "tag_visible": vis})
         st = self.vehicle.state
         return self.camera.render(x, y, th, self.t_ms / 1000.0, tag_visible=vis, color=color,
-                                  v=st.v, kappa=st.kappa)
+                                  v=st.v, kappa=st.kappa, out=out)
 
     def frame_jpeg(self) -> bytes:
         assert self.camera is not None

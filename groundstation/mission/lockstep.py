@@ -322,8 +322,9 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
             k += 1
             t_next = round(k * 1000 / STEPS_PER_S)
             want_frame = (k % frame_every) == 0
+            # view: the tracker is done with the frame before the next step
             st = sim.step(t_next - t_prev, tx, frame=want_frame and camera, truth=True,
-                          raw=not jpeg_frames)
+                          raw=not jpeg_frames, view=True)
             t_prev = t_next
             now = st.t_ms / 1000.0
             if now > clock.monotonic():
@@ -354,9 +355,6 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
             if st.radio:
                 car_end.write(st.radio)
             link.poll(0.0)
-            w0 = time.perf_counter()
-            worker.wait_idle()
-            waited += time.perf_counter() - w0
             if ex.finished:
                 stopping += 1
                 link.command(0.0, 0.0)
@@ -364,11 +362,14 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
                 if stopping > STEPS_PER_S // 2:
                     break
                 continue
-            kc, vc = ex.tick(now, link_ok=link.healthy)
-            ex.record.commands += 1
+            # The jobs the last tick submitted ran meanwhile (beside this step's emulator
+            # work, tracking and link): nothing before the tick reads their results, so
+            # waiting here, not right after the tick, changes nothing but the wall time.
             w0 = time.perf_counter()
             worker.wait_idle()
             waited += time.perf_counter() - w0
+            kc, vc = ex.tick(now, link_ok=link.healthy)
+            ex.record.commands += 1
             link.command(kc, vc)
             tx = car_end.read(0.0)
         final = sim.quit()

@@ -7,7 +7,8 @@ The emulator runs as a subprocess; the two meet only as bytes on its stdin/stdou
 client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes`` (want bit 0:
 a frame, bit 1: the truth, bit 2: the frame raw), ``0x02 PLACE f64 x | f64 y | f64 theta_deg``,
 ``0x03 QUIT``, ``0x04 MAP path`` (a file the server maps; STEP want bit 3: the raw frame is
-written there instead of into STEPPED);
+written there instead of into STEPPED; a file of two frames holds two slots, used in turn, the
+stamp's ``slot`` says which);
 server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
 blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``,
 ``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x14 MAPPED u64 t_ms``, ``0x1F ERROR reason``.
@@ -127,6 +128,8 @@ class LockstepClient:
         self._frames: mmap.mmap | None = None
         self._frames_path: str | None = None
         self._frames_shape = (0, 0)
+        self._frames_slots = 0
+        self._slot_views: list[np.ndarray] = []
         self.version = 0
         self.info: dict[str, Any] = {}
         self._ready = False
@@ -183,10 +186,13 @@ class LockstepClient:
 
     # ------------------------------------------------------------------ requests
     def step(self, advance_ms: int, radio: bytes = b"", *, frame: bool = False,
-             truth: bool = False, raw: bool = False) -> Stepped:
+             truth: bool = False, raw: bool = False, view: bool = False) -> Stepped:
         """Radio bytes enter the car now; the world advances ``advance_ms``; returns what
         reached the ground station meanwhile, the camera frame (JPEG; with ``raw`` the
-        rendered gray bytes, no encode or decode) and the truth."""
+        rendered gray bytes, no encode or decode) and the truth. ``view``: a shared frame
+        (``map_frames``) comes as a read-only view of its slot instead of a copy, valid until
+        the step after next (the emulator renders the next frame into the other slot and
+        the one after into this one); for a caller that is done with each frame at once."""
         want = ((WANT_FRAME if frame else 0) | (WANT_TRUTH if truth else 0)
                 | (WANT_RAW if raw else 0)
                 | (WANT_SHARED if raw and self._frames is not None else 0))
@@ -210,30 +216,43 @@ class LockstepClient:
         pixels = None
         if stamp.get("shared") and self._frames is not None:
             h, w = self._frames_shape
-            # a copy: the emulator writes the next frame into the same file
-            pixels = np.frombuffer(self._frames, np.uint8, count=h * w).reshape(h, w).copy()
+            slot = int(stamp.get("slot", 0))
+            if not 0 <= slot < self._frames_slots:
+                raise LockstepError(f"firmware-sim: frame in slot {slot}, the file has "
+                                    f"{self._frames_slots}")
+            pixels = self._slot_views[slot]
+            if not view:    # a copy: the emulator writes later frames into the same file
+                pixels = pixels.copy()
         return Stepped(int(t), parts[0], parts[1], json.loads(parts[2]) if parts[2] else None,
                        stamp.get("t_ms"), stamp.get("n"),
                        None if shape is None else (int(shape[0]), int(shape[1])), pixels)
 
-    def map_frames(self) -> bool:
+    def map_frames(self, slots: int = 2) -> bool:
         """Share a frame file with the emulator (on a RAM file system when there is one), so
         that ``step(raw=True)`` frames are written there instead of crossing the pipe (a
-        1280 x 720 frame is 0.9 MB). False when the emulator has no camera."""
+        1280 x 720 frame is 0.9 MB). ``slots`` 2: room for two frames, which the emulator
+        uses in turn, preparing the next frame while this side reads the current one; 1: one
+        frame. False when the emulator has no camera."""
         cam = self.info.get("camera")
         if not cam:
             return False
+        if slots not in (1, 2):
+            raise ValueError(f"map_frames: slots must be 1 or 2, not {slots}")
         w, h = int(cam[0]), int(cam[1])
         shm = "/dev/shm"
         fd, path = tempfile.mkstemp(prefix="gs-lockstep-", suffix=".gray",
                                     dir=shm if os.path.isdir(shm) else None)
         try:
-            os.ftruncate(fd, w * h)
-            self._frames = mmap.mmap(fd, w * h)
+            os.ftruncate(fd, slots * w * h)
+            self._frames = mmap.mmap(fd, slots * w * h, access=mmap.ACCESS_READ)
         finally:
             os.close(fd)
         self._frames_path = path
         self._frames_shape = (h, w)
+        self._frames_slots = slots
+        self._slot_views = [np.frombuffer(self._frames, np.uint8, count=w * h,
+                                          offset=i * w * h).reshape(h, w)
+                            for i in range(slots)]
         self._write(MAP, path.encode())
         kind, _ = self._read()
         if kind != MAPPED:
@@ -274,6 +293,7 @@ class LockstepClient:
         for fh in (self.proc.stdout, self._errfile):
             if fh is not None:
                 fh.close()
+        self._slot_views = []
         if self._frames is not None:
             with contextlib.suppress(BufferError):
                 self._frames.close()
