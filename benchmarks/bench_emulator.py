@@ -79,11 +79,11 @@ def _median(f: object, n: int = RUNS) -> float:
     return statistics.median(f() for _ in range(n))
 
 
-def _cpu() -> float:
+def _cpu() -> tuple[float, float]:
     """CPU s of this process (the ground station and its planning thread) and of its
     waited-for children (the emulator, waited for when the mission ends)."""
     t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+    return t.user + t.system, t.children_user + t.children_system
 
 
 def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
@@ -102,13 +102,15 @@ def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
              cache=folder / "cache", say=lambda _m: None, camera=False)
     for _ in range(MISSION_RUNS):
         for label, kw in MISSION_MODES:
-            c0, t0 = _cpu(), time.perf_counter()
+            (g0, e0), t0 = _cpu(), time.perf_counter()
             r = simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)),
                          algorithm="bayes", cache=folder / "cache", say=lambda _m: None,
                          camera=kw.get("camera", True),
                          jpeg_frames=kw.get("jpeg_frames", False))
             r["bench_wall_s"] = time.perf_counter() - t0
-            r["bench_cpu_s"] = _cpu() - c0
+            g1, e1 = _cpu()
+            r["bench_cpu_gs_s"], r["bench_cpu_emu_s"] = g1 - g0, e1 - e0
+            r["bench_cpu_s"] = r["bench_cpu_gs_s"] + r["bench_cpu_emu_s"]
             out[label].append(r)
     return out
 
@@ -138,7 +140,9 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
             f"{speed[label]:.2f}x | {speed[label] / speed[base_label]:.2f} | "
             f"{loop[label]:.1f}x | {loop[label] / loop[base_label]:.2f} | "
             f"{med(r['bench_cpu_s'] for r in rs):.1f} s ({cpu[label]:.2f} sim s / CPU s; "
-            f"{cpu[label] / cpu[base_label]:.2f}) | {track} | "
+            f"{cpu[label] / cpu[base_label]:.2f}) | "
+            f"{med(r['bench_cpu_gs_s'] / r['virtual_s'] for r in rs):.3f} / "
+            f"{med(r['bench_cpu_emu_s'] / r['virtual_s'] for r in rs):.3f} | {track} | "
             f"{med(r['error_cm'] for r in rs):.2f} cm, {r0['stops']} stops, "
             f"{'success' if all(r['success'] for r in rs) else 'FAILED'} |")
     cam = MISSION_MODES[1][0]
@@ -172,6 +176,24 @@ def run() -> str:
             return (time.perf_counter() - t0) / len(poses)
 
         frame = cam_obj.render(*poses[0], 0.0)
+        slots = [np.zeros_like(frame), np.zeros_like(frame)]
+
+        def prefill_all() -> float:
+            t0 = time.perf_counter()
+            for i in range(len(poses)):
+                cam_obj.prefill(slots[i % 2], i / 30)
+            return (time.perf_counter() - t0) / len(poses)
+
+        def prefilled_all() -> float:
+            """The car's region into a slot prefilled for the frame's time (what the
+            lockstep server does while the ground station waits)."""
+            total = 0.0
+            for i, p in enumerate(poses):
+                cam_obj.prefill(slots[i % 2], i / 30)
+                t0 = time.perf_counter()
+                cam_obj.render(*p, i / 30, out=slots[i % 2])
+                total += time.perf_counter() - t0
+            return total / len(poses)
 
         def jpeg_all() -> float:
             t0 = time.perf_counter()
@@ -185,6 +207,8 @@ def run() -> str:
             return time.perf_counter() - t0
 
         render = _median(render_all, 5)
+        prefill = _median(prefill_all, 5)
+        prefilled = _median(prefilled_all, 5)
         jpg = _median(jpeg_all, 5)
         setup = _median(build, 3)
     rows = [
@@ -196,6 +220,12 @@ def run() -> str:
          f"{SIM_S / cam_jpeg:.1f} sim s / wall s", f"{no_cam / cam_jpeg:.2f} of no-camera speed"),
         ("render one frame", "1280 x 720 gray", f"{render * 1000:.2f} ms",
          f"{render / jpg:.2f} x one JPEG encode"),
+        ("render into a slot prefilled for its time (the car's region only: what a "
+         "lockstep STEP waits for)", "1280 x 720 gray", f"{prefilled * 1000:.2f} ms",
+         f"{prefilled / render:.2f} x one render"),
+        ("prefill a slot (background, lighting, noise of the next frame; while the ground "
+         "station tracks)", "1280 x 720 gray", f"{prefill * 1000:.2f} ms",
+         f"{prefill / render:.2f} x one render"),
         ("JPEG encode one frame (baseline)", "1280 x 720, q 90", f"{jpg * 1000:.2f} ms", "1.00"),
         ("build a World with camera", "1400 x 1400 floor", f"{setup * 1000:.0f} ms",
          f"{setup / render:.0f} x one render"),
@@ -210,8 +240,13 @@ def run() -> str:
               f"JPEG encoding costs {jpg * 1000:.1f} ms more. At 30 frames per simulated second "
               "the camera, not the physics or the firmware, sets the lockstep speed of the "
               "World alone. In a whole mission the frames go raw (no JPEG) through a file "
-              "both processes map, and the tracker searches a region around the predicted "
-              f"tag; whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
+              "both processes map, with two frame slots: while the ground station tracks the "
+              "frame in one, the emulator prefills the other with the next frame's "
+              "background, lighting and noise, so that a STEP waits only for the car's "
+              "region; the ground station reads the slot without a copy, the tracker "
+              "searches a region around the predicted tag, and the planning worker's jobs "
+              "run beside the next step (the loop waits for them just before the tick); "
+              f"whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
               "'planning waits out' divides the simulated time by the lockstep loop's wall "
               "time minus the time it waited for the planning worker (HJ solves, Bayesian "
               "decisions and updates), which costs no simulated time."]
@@ -221,8 +256,9 @@ def run() -> str:
               "setup included):", "",
               "| mission | simulated | wall (of which waiting for planning) | sim s / wall s "
               "| ratio to no camera | lockstep alone, planning waits out | ratio | CPU, both "
-              "processes (ratio) | tracking error median / p95 | estimate |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "processes (ratio) | CPU s per sim s: ground station (planning thread "
+              "included) / emulator | tracking error median / p95 | estimate |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     lines += m_rows
     lines += ["", "### Growth table: lockstep speed with and without the camera", "",
               "| what | measured |", "|---|---|", *growth]

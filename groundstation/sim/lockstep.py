@@ -215,7 +215,6 @@ class LockstepClient:
         shape = stamp.get("shape") if stamp.get("format") == "gray8" else None
         pixels = None
         if stamp.get("shared") and self._frames is not None:
-            h, w = self._frames_shape
             slot = int(stamp.get("slot", 0))
             if not 0 <= slot < self._frames_slots:
                 raise LockstepError(f"firmware-sim: frame in slot {slot}, the file has "

@@ -6,6 +6,7 @@ no-camera speed baseline of ``simulate`` runs a whole mission without rendering 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -35,24 +36,45 @@ def floor(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _session(floor: Path, mode: str) -> tuple[Stepped, list[Stepped]]:
     """Drive 1 s straight on, then ask for frames: (a frame after the drive,
-    frames of the next three 1/30 s steps)."""
+    frames of the next three 1/30 s steps, then of three more steps of 33, 34, 33 ms;
+    with mode "shared" those three read as views of the file's two slots, checked here to
+    alternate and handed back as copies taken at once)."""
     args = ["--arena", str(ARENA), "--floor", str(floor), "--testbed", str(DEFAULT_TESTBED),
             "--start", "45,55,0", "--seed", "7"]
     enc = Encoder()
     with LockstepClient(args) as sim:
-        if mode == "shared":
-            assert sim.map_frames()
+        if mode in ("shared", "shared1"):
+            assert sim.map_frames(slots=1 if mode == "shared1" else 2)
         raw = mode != "jpeg"
         for cid in range(1, 11):
             sim.step(100, enc.encode(Command(0x5E55_1D01, cid, 0.0, 12.0), 0))
         first = sim.step(0, frame=True, truth=True, raw=raw)
         more = [sim.step(33, frame=True, truth=True, raw=raw) for _ in range(3)]
+        pix = []
+        for adv in (33, 34, 33):
+            v = sim.step(adv, frame=True, raw=raw, view=True)
+            p = v.image()
+            assert p is not None
+            pix.append(p)
+            more.append(dataclasses.replace(v, pixels=p.copy()))      # copied at once
+        if mode == "shared":
+            a, b, c = pix
+            assert not np.shares_memory(a, b) and np.shares_memory(a, c)   # slot 0, 1, 0
+            assert not a.flags.writeable
     return first, more
 
 
 def test_raw_shared_and_jpeg_frames_are_the_same_picture(floor: Path) -> None:
-    by_mode = {m: _session(floor, m) for m in ("pipe", "shared", "jpeg")}
+    by_mode = {m: _session(floor, m) for m in ("pipe", "shared", "shared1", "jpeg")}
     pipe, shared, jpeg = (by_mode[m][0] for m in ("pipe", "shared", "jpeg"))
+    # every frame the same bytes through the pipe, the two-slot file (the emulator prefills
+    # the next frame's background and noise in the other slot) and a one-slot file
+    for i, st in enumerate(by_mode["pipe"][1]):
+        want = st.image()
+        assert want is not None
+        for m in ("shared", "shared1"):
+            got = by_mode[m][1][i].image()
+            assert got is not None and np.array_equal(got, want), (m, i)
     assert pipe.raw_shape == (720, 1280) and len(pipe.jpeg) == 720 * 1280
     assert shared.pixels is not None and shared.jpeg == b""          # nothing in the pipe
     assert jpeg.raw_shape is None and 0 < len(jpeg.jpeg) < 720 * 1280 // 2
@@ -63,7 +85,7 @@ def test_raw_shared_and_jpeg_frames_are_the_same_picture(floor: Path) -> None:
     assert 0 < float(diff.mean()) < 2.5 and int(diff.max()) < 40    # JPEG's loss only
     assert pipe.frame_t_ms == shared.frame_t_ms == jpeg.frame_t_ms == pipe.t_ms
     # the car drove: later frames differ from the first where the car is, not elsewhere
-    later = by_mode["shared"][1][-1].image()
+    later = by_mode["shared"][1][2].image()
     assert later is not None
     moved = np.abs(later.astype(np.int16) - b.astype(np.int16)) > 20
     assert 50 < int(moved.sum()) < 720 * 1280 // 50
@@ -73,7 +95,7 @@ def test_the_tracker_finds_the_car_on_raw_frames_where_the_emulator_says(floor: 
     first, more = _session(floor, "shared")
     tracker = TagTracker(load_testbed(DEFAULT_TESTBED))
     errs = []
-    for st in (first, *more):
+    for st in (first, *more[:3]):
         img = st.image()
         assert img is not None and st.truth is not None
         res = tracker.process(img, st.t_ms / 1000.0)

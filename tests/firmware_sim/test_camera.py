@@ -68,6 +68,35 @@ def test_frame_format(cam: Camera) -> None:
     assert dec is not None and dec.shape == (720, 1280)
 
 
+@pytest.mark.parametrize("model", ["ideal", "webcam"])
+def test_a_frame_rendered_into_a_prefilled_buffer_is_the_same_frame(floor_toml: Path,
+                                                                    model: str) -> None:
+    """The lockstep server's two slots: the background, lighting, gain and noise of the next
+    frame prefilled ahead of time, the car drawn at the STEP; byte for byte the frame rendered
+    at once (moving, still, hidden car; a prefill for another time is rendered whole)."""
+    from firmware_sim.camera import camera_model_from
+
+    c = make_camera(floor_toml, model=camera_model_from(model), seed=4)
+    slots = [np.zeros((720, 1280), np.uint8) for _ in range(2)]
+    for i, (x, y, th, v, vis) in enumerate([(40.0, 50.0, 0.3, 15.0, True),
+                                             (41.0, 50.5, 0.35, 15.0, True),
+                                             (90.0, 100.0, -2.0, 0.0, True),
+                                             (90.0, 100.0, -2.0, 0.0, False),
+                                             (20.0, 120.0, 1.5, 8.0, True)]):
+        t = i / 30
+        want = c.render(x, y, th, t, v=v, kappa=0.01, tag_visible=vis)
+        buf = slots[i % 2]
+        c.prefill(buf, t if i != 4 else t + 1 / 30)        # the last one guessed wrong
+        got = c.render(x, y, th, t, v=v, kappa=0.01, tag_visible=vis, out=buf)
+        assert got is buf and np.array_equal(got, want), i
+    c.prefill(slots[0], 1.0)
+    other = slots[0].copy()                  # another object over other memory: all of it
+    assert np.array_equal(c.render(60.0, 60.0, 0.0, 1.0, out=other), c.render(60.0, 60.0, 0.0,
+                                                                               1.0))
+    with pytest.raises(ValueError, match="uint8"):
+        c.prefill(np.zeros((720, 1280), np.int16), 0.0)
+
+
 def test_pose_recovered_within_3mm_across_arena(cam: Camera) -> None:
     det = _detector(cam)
     rng = np.random.default_rng(11)
