@@ -249,6 +249,7 @@ class Camera:
         self._board: tuple[Any, np.ndarray, float] | None = None
         #: buffers prepared by :meth:`prefill`, each with the noise key (ms) it holds
         self._prefilled: list[tuple[np.ndarray, int]] = []
+        self._last_noise: tuple[int, np.ndarray] | None = None
         self._tag_f32 = self._tag_img.astype(np.float32)
         self._ones_tag = np.ones(self._tag_img.shape, np.float32)
 
@@ -581,11 +582,17 @@ class Camera:
     def _noise_at(self, t: float) -> np.ndarray:
         """The pixel noise of the frame at ``t`` (s): (H, W) int16, a view of a noise tile at
         an offset drawn from (seed, t in ms)."""
+        key = self._noise_key(t)
+        last = self._last_noise          # the prefill's, asked again when the car is drawn
+        if last is not None and last[0] == key:
+            return last[1]
         w, h = self.size
-        rng = np.random.default_rng((self.seed, self._noise_key(t)))
+        rng = np.random.default_rng((self.seed, key))
         k = int(rng.integers(0, len(self._noise)))
         dx, dy = (int(v) for v in rng.integers(0, self._pad, 2))
-        return self._noise[k][dy:dy + h, dx:dx + w]
+        noise = self._noise[k][dy:dy + h, dx:dx + w]
+        self._last_noise = (key, noise)
+        return noise
 
     def _gained(self, frame: np.ndarray, t: float) -> np.ndarray:
         """The auto-exposure gain at ``t`` applied to int16 pixels (per pixel; a region gives

@@ -276,16 +276,28 @@ def parallax_correct(floor_pts: np.ndarray, nadir: tuple[float, float], camera_h
         (camera_height - height) / camera_height)
 
 
+@functools.lru_cache(maxsize=8)
+def _model_corners(size: float) -> np.ndarray:
+    m = square_corners((0.0, 0.0), size)
+    m.flags.writeable = False
+    return m
+
+
+def _fit_xy_theta(q: np.ndarray, size: float) -> tuple[float, float, float]:
+    """:func:`fit_pose` without the residual (x, y, theta): the same arithmetic."""
+    m = _model_corners(size)
+    mean = q.mean(axis=0)
+    qc = q - mean
+    cross = float(np.sum(m[:, 0] * qc[:, 1] - m[:, 1] * qc[:, 0]))
+    dot = float(np.sum(m[:, 0] * qc[:, 0] + m[:, 1] * qc[:, 1]))
+    return float(mean[0]), float(mean[1]), math.atan2(cross, dot)
+
+
 def fit_pose(points: np.ndarray, size: float) -> tuple[float, float, float, float]:
     """Least-squares similarity fit of a square tag's model corners (OpenCV order, side
     ``size``) to observed floor corners (4, 2). Returns (x, y, theta, rms residual cm)."""
     q = np.asarray(points, dtype=np.float64).reshape(4, 2)
-    m = square_corners((0.0, 0.0), size)
-    qc = q - q.mean(axis=0)
-    cross = float(np.sum(m[:, 0] * qc[:, 1] - m[:, 1] * qc[:, 0]))
-    dot = float(np.sum(m[:, 0] * qc[:, 0] + m[:, 1] * qc[:, 1]))
-    theta = math.atan2(cross, dot)
-    cx, cy = q.mean(axis=0)
+    cx, cy, theta = _fit_xy_theta(q, size)
     fitted = square_corners((float(cx), float(cy)), size, theta)
     rms = float(np.sqrt(np.mean(np.sum((fitted - q) ** 2, axis=1))))
     return float(cx), float(cy), theta, rms
@@ -393,7 +405,7 @@ class TagTracker:
     def _pose_from(self, corners: np.ndarray, t: float) -> Pose:
         tag = self.testbed.roof_tag
         pts = self.image_to_floor(corners, tag.height)
-        x, y, theta, _ = fit_pose(pts, tag.size)
+        x, y, theta = _fit_xy_theta(pts.reshape(4, 2), tag.size)    # the residual unused
         return Pose(t=t, x=x, y=y, theta=theta)
 
     def _choose(self, det: Detection, t: float) -> tuple[Pose | None, Pose | None]:
