@@ -478,8 +478,9 @@ class Camera:
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         tag_a = cv2.warpPerspective(self._ones_tag, m, (rw, rh), flags=cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        lum = lum * (1 - tag_a) + tag_l          # tag_l is already premultiplied (0 outside)
-        cov = cov * (1 - tag_a) + tag_a
+        keep = 1 - tag_a
+        lum = lum * keep + tag_l          # tag_l is already premultiplied (0 outside)
+        cov = cov * keep + tag_a
         lo = (x1 - x0, y1 - y0)
         # both reduced in one two-channel pass (area averaging is per channel: the same values)
         both = cv2.resize(cv2.merge([lum, cov]), lo, interpolation=cv2.INTER_AREA)
@@ -513,10 +514,14 @@ class Camera:
         offsets = [t_row(0.5 * (edges[i] + edges[i + 1])) for i in range(n_band)]             if n_band > 1 else [t_row(0.5 * (guess[1] + guess[3])) if readout > 0 else 0.0]
         poses = [[advance_pose(x, y, theta, v, kappa, dt + te) for te in t_exp]
                  for dt in offsets]
-        roi = self._car_roi([p for band in poses for p in band])
+        flat = [p for band in poses for p in band]
+        roi = guess if flat == [(x, y, theta)] else self._car_roi(flat)
         x0, y0, x1, y1 = roi
         if x1 - x0 < 4 or y1 - y0 < 4:
             return None
+        if len(flat) == 1:           # one band, one exposure: the mean of one layer is it
+            lb, cb = self._car_layer(*flat[0], roi)
+            return roi, lb, cb
         lum = np.zeros((y1 - y0, x1 - x0), np.float32)
         cov = np.zeros_like(lum)
         cuts = np.clip(np.rint(edges).astype(int), y0, y1)
