@@ -25,10 +25,11 @@ import pytest
 
 from groundstation.cli import main
 from groundstation.planning.arena import Arena, Polygon, clearance_at, inflate
-from groundstation.planning.hj import HJSettings, solve_value_function
+from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
 from groundstation.planning.paths import PathSettings, extract_path_rs
 from groundstation.planning.planner import HJPlanner, PlannerSettings
 from tests.planning.dubins_ref import circle_margin, cs_length, dubins_point_length
+from tests.planning.rs_ref import rs_point_lengths
 
 RHO = 15.0
 COST = 10.0
@@ -68,11 +69,70 @@ def _exact_starts(target: tuple[float, float], band: float, n: int, R: float, se
     return np.array(poses), np.array(refs)
 
 
+FREE_L = 100.0
+FREE_TARGET = (FREE_L / 2 + 0.3, FREE_L / 2 + 0.1)
+
+
+@functools.lru_cache(maxsize=2)
+def _free_vf(cost: float) -> ValueFunction:
+    """The Reeds-Shepp value function in a free 100 cm square, 1 cm x 5 deg (cached)."""
+    return solve_value_function(_free_square(FREE_L, 1.0), 1.0, FREE_TARGET,
+                                HJSettings(rho=RHO, reverse=True, switch_cost=cost))
+
+
+def _stats(err: np.ndarray) -> str:
+    a = np.abs(err)
+    return (f"median {np.median(a):.3f} p90 {np.percentile(a, 90):.3f} max {a.max():.3f} "
+            f"signed min {err.min():.3f} cm")
+
+
+def test_free_space_against_the_exact_reeds_shepp_words() -> None:
+    """Against tests/planning/rs_ref.py (the 48 Reeds-Shepp words, minimum over the final
+    heading): with no switch cost the reference is exact everywhere; with the default cost
+    the best word plus the cost per cusp (or a forward / backward Dubins path) is an upper
+    bound, exact where the value is not lower (the solver never is)."""
+    tgt = FREE_TARGET
+    rng = np.random.default_rng(4)
+    m = 150
+    r = 30.0 * np.sqrt(rng.uniform(0.04, 1.0, m))
+    a = rng.uniform(0, 2 * math.pi, m)
+    poses = np.c_[tgt[0] + r * np.cos(a), tgt[1] + r * np.sin(a), rng.uniform(0, 2 * math.pi, m)]
+    vf0 = _free_vf(0.0)
+    assert vf0.converged
+    err = vf0.value_at(poses) - rs_point_lengths(poses, tgt, RHO)
+    # measured: median 0.36, p90 0.86, max 1.06 cm (-0.09 the lowest)
+    a0 = np.abs(err)
+    assert np.median(a0) <= 0.5, _stats(err)
+    assert np.percentile(a0, 90) <= 1.2 and a0.max() <= 1.6, _stats(err)
+    # with the switch cost: starts off the turning circles' rims (the target disk of the
+    # solver is reached along them where the point is not; docs/numerics.md)
+    vf = _free_vf(COST)
+    band = vf.target_radius + 3 * vf.h
+    keep = [min(circle_margin(tuple(p), tgt, RHO),
+                circle_margin((p[0], p[1], p[2] + math.pi), tgt, RHO)) >= band for p in poses]
+    q = poses[np.array(keep)]
+    words = rs_point_lengths(q, tgt, RHO, COST)
+    dub = np.array([min(dubins_point_length(tuple(p), tgt, RHO, 360),
+                        dubins_point_length((p[0], p[1], p[2] + math.pi), tgt, RHO, 360))
+                    for p in q])
+    assert np.all(words <= dub + 1e-6)        # the words hold the cusp-free paths too
+    err = vf.value_at(q) - np.minimum(words, dub)
+    cusp = words < dub - 1e-6                 # a change of direction pays
+    # measured (76 starts): median 0.17, p90 1.44, max 1.79 cm, never below (+0.03); the
+    # 33 whose best word has a cusp: median 1.24 cm, p90 1.54 cm
+    print("no switch cost:", _stats(vf0.value_at(poses) - rs_point_lengths(poses, tgt, RHO)))
+    print(f"switch cost {COST:g} ({len(q)} starts, {cusp.sum()} with a cusp):", _stats(err),
+          "| with a cusp:", _stats(err[cusp]))
+    assert len(q) >= 60 and cusp.sum() >= 25, (len(q), cusp.sum())
+    assert err.min() >= -0.2, _stats(err)
+    assert np.median(np.abs(err)) <= 0.5, _stats(err)
+    assert np.median(np.abs(err[cusp])) <= 2.0 and np.abs(err).max() <= 2.5, _stats(err[cusp])
+
+
 def test_free_space_matches_the_exact_reeds_shepp_value() -> None:
-    L, R = 100.0, 30.0
-    tgt = (L / 2 + 0.3, L / 2 + 0.1)
-    vf = solve_value_function(_free_square(L, 1.0), 1.0, tgt,
-                              HJSettings(rho=RHO, reverse=True, switch_cost=COST))
+    L, R = FREE_L, 30.0
+    tgt = FREE_TARGET
+    vf = _free_vf(COST)
     assert vf.converged and vf.gears is not None and vf.gears.shape == (2, 72, 101, 101)
     assert np.array_equal(vf.phi, np.minimum(vf.gears[0], vf.gears[1]))
     poses, refs = _exact_starts(tgt, vf.target_radius + 3 * vf.h, 150, R, seed=4)
