@@ -26,6 +26,7 @@ known correction of 8.11); written from the equations, then verified by integrat
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
 
@@ -225,7 +226,7 @@ def word_end(word: Word, rho: float = 1.0,
 def cusps(word: Word, tol: float = 1e-9) -> int:
     """Changes of direction along ``word`` (segments shorter than ``tol`` skipped)."""
     signs = [1 if s > 0 else -1 for _, s in word if abs(s) > tol]
-    return sum(1 for a, b in zip(signs, signs[1:], strict=False) if a != b)
+    return sum(1 for a, b in itertools.pairwise(signs) if a != b)
 
 
 def _local(start: tuple[float, float, float], goal: tuple[float, float, float],

@@ -81,18 +81,23 @@ def test_known_values() -> None:
     assert cusps(w) >= 1
 
 
+def _moved(p: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``p`` rotated by 0.7 rad about the origin and shifted by (5, -3) cm."""
+    c, s = math.cos(0.7), math.sin(0.7)
+    return (c * p[0] - s * p[1] + 5.0, s * p[0] + c * p[1] - 3.0, p[2] + 0.7)
+
+
 def test_symmetries() -> None:
     rng = np.random.default_rng(2)
     for _ in range(25):
-        a = tuple(rng.uniform(-40, 40, 2)) + (float(rng.uniform(-math.pi, math.pi)),)
-        b = tuple(rng.uniform(-40, 40, 2)) + (float(rng.uniform(-math.pi, math.pi)),)
+        ax, ay, bx, by = (float(v) for v in rng.uniform(-40, 40, 4))
+        a = (ax, ay, float(rng.uniform(-math.pi, math.pi)))
+        b = (bx, by, float(rng.uniform(-math.pi, math.pi)))
         d = rs_length(a, b, RHO)
         assert rs_length(b, a, RHO) == pytest.approx(d, rel=1e-9, abs=1e-9)   # reversible
         # the same problem in another frame: rotated and shifted
-        c, s = math.cos(0.7), math.sin(0.7)
-        def move(p: tuple[float, float, float]) -> tuple[float, float, float]:
-            return (c * p[0] - s * p[1] + 5.0, s * p[0] + c * p[1] - 3.0, p[2] + 0.7)
-        assert rs_length(move(a), move(b), RHO) == pytest.approx(d, rel=1e-9, abs=1e-9)
+        ma, mb = _moved(a), _moved(b)
+        assert rs_length(ma, mb, RHO) == pytest.approx(d, rel=1e-9, abs=1e-9)
         # mirror image
         assert rs_length((a[0], -a[1], -a[2]), (b[0], -b[1], -b[2]), RHO) == \
             pytest.approx(d, rel=1e-9, abs=1e-9)
