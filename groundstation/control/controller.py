@@ -4,8 +4,9 @@ The :class:`Controller` turns the latest pose of the car into a steering setpoin
 ``(curvature, speed)`` at every control tick (the executive calls :meth:`Controller.update` at
 >= 10 Hz and sends the result as a ``Command``). Its modes:
 
-- ``FOLLOW``: pure pursuit along the current HJ path towards a measurement target. It asks for a
-  new path (``replan``) every ``replan_distance`` cm of travel and whenever the car strays more
+- ``FOLLOW``: pure pursuit along the current HJ path towards a measurement target, forwards
+  or (a Reeds-Shepp plan's reverse segment, ``follow(path, direction=-1)``) backwards. It asks
+  for a new path (``replan``) every ``replan_distance`` cm of travel and whenever the car strays more
   than ``stray_distance`` cm from the path (the paper's blue circles), and reports ``arrived``
   when the car has reached the end of the path.
 - ``MANEUVER``: one of Algorithm 2's primitives (curvature, direction, distance) driven open
@@ -213,6 +214,7 @@ class Controller:
         self._since_replan = 0.0
         self._replan_pending = False
         self._last_pos: tuple[float, float] | None = None
+        self._dir = 1                           # direction of the path followed: +1 / -1
         self._maneuver: Maneuver | None = None
         self._maneuver_done_dist = 0.0
         self._travel = 0.0                      # total measured travel, cm
@@ -228,17 +230,27 @@ class Controller:
         """Total measured travel since construction, cm."""
         return self._travel
 
+    @property
+    def direction(self) -> int:
+        """Direction of the path being followed (or last followed): +1 forward, -1 reverse."""
+        return self._dir
+
     def idle(self) -> None:
         self.mode = Mode.IDLE
         self.path = None
         self._maneuver = None
         self.dwell = None
 
-    def follow(self, path: np.ndarray) -> None:
-        """Follow ``path`` ([n, 2+] floor points, first near the car, last at the target)."""
+    def follow(self, path: np.ndarray, direction: int = 1) -> None:
+        """Follow ``path`` ([n, 2+] floor points, first near the car, last at the target)
+        driving forwards (``direction`` +1) or backwards (-1: pure pursuit of the path behind
+        the car, the speed negative; a reverse segment of a Reeds-Shepp plan)."""
         p = np.asarray(path, dtype=np.float64)
         if p.ndim != 2 or p.shape[0] < 1 or p.shape[1] < 2:
             raise ValueError("path must be an array [n, 2] or [n, 3] with n >= 1")
+        if direction not in (1, -1):
+            raise ValueError(f"follow: direction must be +1 or -1, got {direction}")
+        self._dir = int(direction)
         self.path = p[:, :2].copy()
         seg = np.hypot(np.diff(self.path[:, 0]), np.diff(self.path[:, 1]))
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
@@ -324,17 +336,23 @@ class Controller:
         q = self.path[i] + f * (self.path[i + 1] - self.path[i])
         return float(q[0]), float(q[1])
 
-    def _pursuit(self, pose: Pose, gx: float, gy: float) -> float:
+    def _pursuit(self, pose: Pose, gx: float, gy: float, direction: int = 1) -> float:
+        """The pure-pursuit curvature (1/cm) towards (gx, gy). Backwards (``direction``
+        -1) the car pursues with its tail: the forward rule for the heading turned by pi,
+        whose curvature is the command's with the opposite sign (theta' = curvature x
+        signed speed)."""
         dx, dy = gx - pose.x, gy - pose.y
         dist = math.hypot(dx, dy)
         kmax = 1.0 / self.s.rho
         if dist < 1e-6:
             return 0.0
-        alpha = wrap_angle(math.atan2(dy, dx) - pose.theta)
+        heading = pose.theta if direction > 0 else pose.theta + math.pi
+        alpha = wrap_angle(math.atan2(dy, dx) - heading)
         if abs(alpha) > math.pi / 2:
-            return math.copysign(kmax, alpha)
-        k = 2.0 * math.sin(alpha) / dist
-        return max(-kmax, min(kmax, k))
+            k = math.copysign(kmax, alpha)
+        else:
+            k = max(-kmax, min(kmax, 2.0 * math.sin(alpha) / dist))
+        return k if direction > 0 else -k
 
     def _safe(self, now: float, pose: Pose, k: float, v: float, mode: Mode,
               **events: object) -> ControlOutput:
@@ -413,7 +431,8 @@ class Controller:
                 self._replan_pending = True
                 return ControlOutput(0.0, 0.0, Mode.FOLLOW, replan=True,
                                      replan_reason="recovered")
-            out = self._safe(now, pose, self._recovery_k, -self.s.maneuver_speed, Mode.FOLLOW)
+            out = self._safe(now, pose, self._recovery_k, -self._dir * self.s.maneuver_speed,
+                             Mode.FOLLOW)
             if out.hold == "blocked":
                 self._recovering = False
             return out
@@ -442,11 +461,12 @@ class Controller:
             if replan:
                 self._replan_pending = True
         gx, gy = self._lookahead_point(along)
-        k = self._pursuit(pose, gx, gy)
+        k = self._pursuit(pose, gx, gy, self._dir)
         remaining = max(0.0, total - along) if not past_end else d_end
         v = self.s.speed
         if remaining < self.s.slow_radius:
             v = max(self.s.min_speed, self.s.speed * remaining / self.s.slow_radius)
+        v *= self._dir
         out = self._safe(now, pose, k, v, Mode.FOLLOW, replan=replan, replan_reason=reason,
                          cross_track=xtrack)
         if out.hold == "blocked":
@@ -454,7 +474,8 @@ class Controller:
                     and now - self._blocked_since >= self.s.blocked_recovery_s:
                 kmax = 1.0 / self.s.rho
                 for kb in (0.0, kmax, -kmax):
-                    if self.arc_clear(pose, kb, -self.s.maneuver_speed) >= self.s.clearance_min:
+                    if self.arc_clear(pose, kb, -self._dir * self.s.maneuver_speed) \
+                            >= self.s.clearance_min:
                         self._recovering = True
                         self._recovery_k = kb
                         self._maneuver_done_dist = 0.0

@@ -62,6 +62,7 @@ from groundstation.mission.contracts import (
 from groundstation.mission.timeline import PoseHistory
 from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG, Decision, Estimate
 from groundstation.planning.discovery.common import earlier_nearby
+from groundstation.planning.planner import PathPlan
 
 __all__ = ["Executive", "SampleModel"]
 
@@ -76,6 +77,12 @@ class SampleModel(Protocol):
 #: ADC counts the executive tabulates (10-bit readings, 0..1023)
 ADC_COUNTS = 1024
 
+
+
+def _length(poses: np.ndarray) -> float:
+    """Length of the polyline ``poses`` (n, 2+), cm."""
+    p = np.asarray(poses, dtype=float)
+    return float(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])).sum()) if len(p) > 1 else 0.0
 
 
 def sensor_point(x: float, y: float, theta: float,
@@ -120,6 +127,8 @@ class Executive:
         self._prepared: tuple[float, float] | None = None
         self._extracting = False
         self._primitives: list[Maneuver] = []
+        #: the rest of a Reeds-Shepp plan after the segment being driven: (direction, poses)
+        self._segments: list[tuple[int, np.ndarray]] = []
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -462,9 +471,13 @@ class Executive:
             self._backed_off = 0
             self._rejects = 0
             self.record.planned.append(plan.poses)
-            self.ctrl.follow(plan.poses)
+            n_seg = self._follow_plan(plan)
+            rev = plan.directions is not None and bool(np.any(np.asarray(plan.directions) < 0))
             self._set_phase(now, Phase.DRIVE, f"driving {plan.length:.0f} cm "
-                            f"(min clearance {plan.min_clearance:.1f} cm)")
+                            f"(min clearance {plan.min_clearance:.1f} cm)"
+                            + (f", reversing where it pays: {n_seg} segment(s), starting "
+                               + ("forward" if self.ctrl.direction > 0 else "in reverse")
+                               if rev else ""))
         elif isinstance(value, ExtractResult):
             self._extracting = False
             plan = value.plan
@@ -474,7 +487,20 @@ class Executive:
                 self.ctrl.replan_failed()
                 return
             self.record.planned.append(plan.poses)
-            self.ctrl.follow(plan.poses)
+            self._follow_plan(plan)
+
+    def _follow_plan(self, plan: PathPlan) -> int:
+        """Hand ``plan`` to the controller: all of it (a forward plan), or its first segment
+        with its direction, the others kept for the changes of direction (a Reeds-Shepp plan:
+        ``PathPlan.segments``). Returns the number of segments."""
+        segs = plan.segments() if plan.directions is not None else [(1, plan.poses)]
+        # a segment shorter than the arrival tolerance would end as soon as it starts
+        keep = [q for q in segs if _length(q[1]) > self.ctrl.s.arrive_tolerance]
+        segs = keep or segs[-1:]
+        direction, first = segs[0]
+        self._segments = list(segs[1:])
+        self.ctrl.follow(first, direction=direction)
+        return len(segs)
 
     def _reject(self, now: float, target: tuple[float, float]) -> None:
         """The no-stall rule for a target the planner cannot reach (or from which the car
@@ -606,7 +632,13 @@ class Executive:
                 self._say(now, "resuming")
             self._last_hold = out.hold
         if self.phase == Phase.DRIVE:
-            if out.arrived and pose is not None and self._target is not None and \
+            if out.arrived and self._segments:
+                # a change of direction of a Reeds-Shepp plan: the next segment from here
+                direction, seg = self._segments.pop(0)
+                self.ctrl.follow(seg, direction=direction)
+                self._say(now, "changing direction: " + ("forward" if direction > 0 else
+                                                         "reverse") + f" for {_length(seg):.0f} cm")
+            elif out.arrived and pose is not None and self._target is not None and \
                     self._repeats_here(*sensor_point(pose.x, pose.y, pose.theta,
                                                      self.sensor_offset)):
                 # arrived at the end of a path that does not reach the target, where two stops

@@ -771,6 +771,122 @@ def _rs_follow(gears, h, dth, big, free, sx, sy, sth, tx, ty, rho, ds, tol, fini
     return xs[:n], ys[:n], ts[:n], gs[:n], False, 0, 0.0, 0
 
 
+def _search_rs(vf: ValueFunction, cr: np.ndarray, r: float, margin: float,
+               start: tuple[float, float, float], ds: float, tol: float, finish: float,
+               weight: float, max_exp: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The Reeds-Shepp fallback search from ``start`` (best-first in ``g + weight * phi``
+    over (pose, gear): ``g`` the length driven plus ``switch_cost`` per change of direction,
+    ``phi`` that gear's value at the move's end; the three moves of ``ds`` in either gear,
+    each checked against the clearance raster ``cr`` (spacing ``r``) with ``margin``; each
+    (gear, x, y, theta) cell of (h/2, h/2, dtheta/2) expanded once; the CS to the point,
+    in either gear, tried within ``finish`` of the target). Returns (poses (n, 3),
+    directions (n,)) or None if nothing arrives within ``max_exp`` expansions."""
+    import heapq
+
+    gears = vf.gears
+    assert gears is not None
+    h, dth, big = vf.h, vf.dtheta, vf.big
+    rho = vf.settings.rho
+    cost = float(vf.settings.switch_cost)
+    tx, ty = vf.target
+    two_pi = 2.0 * math.pi
+    xs: list[float] = [float(start[0])]
+    ys: list[float] = [float(start[1])]
+    ts: list[float] = [float(start[2]) % two_pi]
+    gs: list[int] = []
+    par: list[int] = [-1]
+    gc: list[float] = [0.0]
+    v0 = [_gear_value(gears, q, h, dth, xs[0], ys[0], ts[0], big) for q in (0, 1)]
+    g0 = 0 if v0[0] <= v0[1] else 1
+    gs.append(g0)
+    heap: list[tuple[float, int]] = [(weight * min(v0), 0)]
+    # the start may stand in either gear: its twin costs nothing
+    xs.append(xs[0])
+    ys.append(ys[0])
+    ts.append(ts[0])
+    gs.append(1 - g0)
+    par.append(-1)
+    gc.append(0.0)
+    heap.append((weight * v0[1 - g0], 1))
+    heapq.heapify(heap)
+    closed: set[tuple[int, int, int, int]] = set()
+    cell, cth = 0.5 * h, 0.5 * dth
+    goal = -1
+    finish_cs: tuple[int, int, float, int] | None = None
+    expanded = 0
+    while heap and expanded < max_exp:
+        _, a = heapq.heappop(heap)
+        x, y, th, g = xs[a], ys[a], ts[a], gs[a]
+        key = (g, int(x // cell), int(y // cell), int(th // cth))
+        if key in closed:
+            continue
+        closed.add(key)
+        expanded += 1
+        d = math.hypot(tx - x, ty - y)
+        if d <= tol:
+            goal = a
+            break
+        if d <= finish:
+            hd = th if g == 0 else th + math.pi
+            cl, side, alpha = _cs_numba(x, y, hd, tx, ty, rho)
+            if cl < math.inf:
+                ax, ay, at = _arc_point(x, y, hd, side, rho * alpha, rho)
+                if (alpha <= 0.0 or _clear_move(cr, r, margin, x, y, hd, side, rho * alpha, rho)) \
+                        and (cl - rho * alpha <= 0.0
+                             or _clear_move(cr, r, margin, ax, ay, at, 0, cl - rho * alpha, rho)):
+                    goal, finish_cs = a, (a, int(side), float(alpha), 1 - 2 * g)
+                    break
+        for gg in (g, 1 - g):
+            sgn = 1.0 if gg == 0 else -1.0
+            extra = ds + (cost if gg != g else 0.0)
+            for u in (0, 1, -1):
+                if gg == 0:
+                    ok = _clear_move(cr, r, margin, x, y, th, u, ds, rho)
+                else:
+                    ok = _clear_move(cr, r, margin, x, y, th + math.pi, -u, ds, rho)
+                if not ok:
+                    continue
+                nx_, ny_, nt_ = _arc_point(x, y, th, u, sgn * ds, rho)
+                nt_ %= two_pi
+                val = _gear_value(gears, gg, h, dth, nx_, ny_, nt_, big)
+                if val >= 0.5 * big:
+                    continue
+                nk = (gg, int(nx_ // cell), int(ny_ // cell), int(nt_ // cth))
+                if nk in closed:
+                    continue
+                xs.append(nx_)
+                ys.append(ny_)
+                ts.append(nt_)
+                gs.append(gg)
+                par.append(a)
+                gc.append(gc[a] + extra)
+                heapq.heappush(heap, (gc[-1] + weight * val, len(xs) - 1))
+    if goal < 0:
+        return None
+    chain = []
+    q = goal
+    while q >= 0:
+        chain.append(q)
+        q = par[q]
+    chain.reverse()
+    poses = np.array([[xs[q], ys[q], ts[q]] for q in chain])
+    dirs = np.array([1 - 2 * gs[q] for q in chain], dtype=np.int64)
+    if len(dirs) > 1:
+        dirs[0] = dirs[1]
+    if finish_cs is not None:
+        _, side, alpha, direction = finish_cs
+        p = poses[-1]
+        flip = math.pi if direction < 0 else 0.0
+        seg = _sample_cs((float(p[0]), float(p[1]), float(p[2]) + flip), vf.target, rho,
+                         side, alpha, ds)
+        seg[:, 2] = (seg[:, 2] - flip) % two_pi
+        if len(poses) == 1:
+            dirs[0] = direction
+        poses = np.vstack([poses, seg])
+        dirs = np.concatenate([dirs, np.full(len(seg), direction, dtype=np.int64)])
+    return poses, dirs
+
+
 def extract_path_rs(
     vf: ValueFunction,
     start: tuple[float, float, float],
@@ -808,13 +924,28 @@ def extract_path_rs(
         dirs = np.concatenate([dirs, np.full(len(seg), int(cs_gear))])
         if len(dirs) == len(seg) + 1:
             dirs[0] = int(cs_gear)
-    if reached and clearance is not None and callable(clearance):
-        margin = st.margin
+    margin = st.margin
+    if clearance is not None and callable(clearance):
         c0 = float(np.asarray(clearance(np.array([[x, y]])), dtype=float)[0])
         margin = max(0.0, min(margin, c0 - 0.5 * vf.h))
+    if reached and clearance is not None and callable(clearance):
         reached = bool(np.asarray(clearance(_dense(poses, 0.25 * vf.h)), dtype=float).min()
                        > margin)
     length = float(_arc_lengths(poses, rho).sum()) if len(poses) > 1 else 0.0
+    cost = float(vf.settings.switch_cost)
+    switches = int(np.count_nonzero(np.diff(dirs))) if len(dirs) > 1 else 0
+    if v0 < 0.5 * vf.big and (not reached or length + cost * switches
+                              > 1.25 * v0 + 2.0 * cost + 2.0):
+        # the greedy follower stalled (or dithered between the gears, where the value lets
+        # a characteristic slide past a corner): the best-first search over the same moves
+        cr, r = _clearance_raster(vf, clearance)
+        found = _search_rs(vf, cr, r, margin if clearance is not None else 0.5 * vf.h,
+                           (x, y, th), max(ds, vf.h), st.tol, finish, st.search_weight,
+                           min(st.search_expansions, 50_000))
+        if found is not None:
+            poses, dirs = found
+            reached = True
+            length = float(_arc_lengths(poses, rho).sum()) if len(poses) > 1 else 0.0
     if clearance is not None and callable(clearance):
         cl = np.asarray(clearance(poses[:, :2]), dtype=float)
         min_cl = float(cl.min()) if cl.size else math.inf

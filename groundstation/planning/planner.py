@@ -7,10 +7,20 @@ characteristics (16)-(17): from the pose, each step of ``ds`` cm takes the contr
 (right, straight, left at curvature ``1/rho``) whose arc of ``probe`` cm lands on the lowest
 value, which is the bang-bang rule ``theta' = -sign(phi_theta) / rho`` evaluated on the
 interpolated value function, until the pose lies within the target disk.
+
+Reversing where it pays (``PlannerSettings.reverse_fallback``, on by default): when no forward
+path exists from the car's pose (its forward value is infinite, or the extraction finds no
+path), the planner solves the Reeds-Shepp value function of the same target (forward and
+reverse gear, a cost per change of direction; solved only then, and cached) and returns its
+plan, whose ``directions`` mark the reverse moves; the executive drives it segment by segment
+(:meth:`PathPlan.segments`). With ``reverse_margin`` finite it also does so when the forward
+value exceeds the Reeds-Shepp one by more than that margin. Wherever a forward path exists
+(and the margin is infinite, the default) nothing changes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections import OrderedDict
@@ -106,7 +116,17 @@ class PlannerSettings:
     """Plan for a car that also drives backwards (Reeds-Shepp; ``HJSettings.reverse``):
     paths may back out of places too narrow to turn in."""
     switch_cost: float = 10.0
-    """With ``reverse``: the cost of each change of direction, cm of travel."""
+    """With ``reverse`` (or the fallback): the cost of each change of direction, cm of
+    travel."""
+    reverse_fallback: bool = True
+    """Where no forward path exists from the pose, plan for the Reeds-Shepp car instead (a
+    second value function of the target, solved only then): the car backs out of places too
+    narrow to turn in (module docstring)."""
+    reverse_margin: float = math.inf
+    """With ``reverse_fallback``: also take the Reeds-Shepp plan where the forward value
+    exceeds the Reeds-Shepp value by more than this, cm (inf: only where no forward path
+    exists; a finite margin solves the second value function for every leg whose forward value
+    exceeds the straight distance by the margin)."""
 
 
 def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
@@ -192,7 +212,11 @@ class HJPlanner:
         self.free = free
         self.hj = HJSettings(rho=settings.rho, dtheta_deg=settings.dtheta_deg,
                              reverse=settings.reverse, switch_cost=settings.switch_cost)
+        self.hj_rs = dataclasses.replace(self.hj, reverse=True)
         self._cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
+        self._rs_cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
+        #: Reeds-Shepp plans returned by :meth:`extract` in place of a forward one
+        self.reverse_plans = 0
         self._lock = threading.Lock()
         self.solves = 0
         self.solve_s = 0.0
@@ -230,13 +254,59 @@ class HJPlanner:
                 self._cache.popitem(last=False)
         return vf
 
+    def prepare_reverse(self, target: tuple[float, float]) -> ValueFunction:
+        """The Reeds-Shepp value function (``HJSettings.reverse``) of ``target``, a point
+        of the free mask (a forward value function's ``target``); cached like :meth:`prepare`."""
+        key = (round(target[0], 1), round(target[1], 1))
+        with self._lock:
+            vf = self._rs_cache.get(key)
+            if vf is not None:
+                self._rs_cache.move_to_end(key)
+                return vf
+        vf = solve_value_function(self.free, self.s.h, target, self.hj_rs)
+        with self._lock:
+            self.solves += 1
+            self.solve_s += vf.solve_s
+            self._rs_cache[key] = vf
+            while len(self._rs_cache) > max(2, self.s.cache // 4):
+                self._rs_cache.popitem(last=False)
+        return vf
+
     def extract(self, prepared: ValueFunction, pose: tuple[float, float, float]
                 ) -> PathPlan | None:
         """The optimal path from ``pose``: :func:`groundstation.planning.paths.extract_path` (the
-        numerics' integrator of (16)-(17)), falling back to :func:`trace_path`."""
-        p: np.ndarray | None = None
+        numerics' integrator of (16)-(17)), falling back to :func:`trace_path`; where that finds
+        none (or, with a finite ``reverse_margin``, where reversing saves more than it), the
+        Reeds-Shepp plan of the same target (``reverse_fallback``; module docstring)."""
         if prepared.gears is not None:
             return self._extract_rs(prepared, pose)
+        plan = self._extract_forward(prepared, pose)
+        if not self.s.reverse_fallback or self.s.reverse:
+            return plan
+        if plan is not None:
+            if not math.isfinite(self.s.reverse_margin):
+                return plan
+            v_f = float(prepared.value_at(np.array([pose]))[0])
+            d = math.hypot(prepared.target[0] - pose[0], prepared.target[1] - pose[1])
+            if not v_f > d + self.s.reverse_margin:
+                return plan                  # no Reeds-Shepp path can save the margin
+            rs_vf = self.prepare_reverse(prepared.target)
+            v_r = float(rs_vf.value_at(np.array([pose]))[0])
+            if not v_r + self.s.reverse_margin < v_f:
+                return plan
+        else:
+            rs_vf = self.prepare_reverse(prepared.target)
+        rs = self._extract_rs(rs_vf, pose)
+        if rs is None:
+            return plan
+        with self._lock:
+            self.reverse_plans += 1
+        return rs
+
+    def _extract_forward(self, prepared: ValueFunction, pose: tuple[float, float, float]
+                         ) -> PathPlan | None:
+        """:meth:`extract` for the forward-only value function."""
+        p: np.ndarray | None = None
         try:
             from groundstation.planning.paths import extract_path
 
@@ -361,6 +431,10 @@ class HJPlanner:
                     out[i] = math.hypot(tx - pose[0], ty - pose[1]) / speed
                 else:
                     v = float(vf.value_at(np.array([pose]))[0])
+                    rs = None if v < 0.5 * vf.big else self._rs_cache.get(
+                        (round(vf.target[0], 1), round(vf.target[1], 1)))
+                    if rs is not None:       # no forward path; the Reeds-Shepp one counts
+                        v = float(rs.value_at(np.array([pose]))[0])
                     out[i] = v / speed if v < 0.5 * vf.big else math.inf
             return out
         return tt

@@ -19,7 +19,8 @@ from groundstation.geometry import ClearanceMap, Pose, arc_points
 from groundstation.mission.brain import Brain
 from groundstation.mission.executive import Executive
 from groundstation.mission.worker import Worker
-from groundstation.planning.arena import Arena, free_mask
+from groundstation.planning.arena import Arena, Polygon, free_mask
+from groundstation.planning.arena import clearance as arena_clearance
 from groundstation.planning.discovery import (
     Decision,
     DiscoveryProblem,
@@ -27,7 +28,7 @@ from groundstation.planning.discovery import (
     ReciprocitySettings,
     make_strategy,
 )
-from groundstation.planning.planner import PathPlan
+from groundstation.planning.planner import HJPlanner, PathPlan, PlannerSettings
 from groundstation.planning.poisson import PoissonSolver, sample
 
 H = 2.0
@@ -385,3 +386,84 @@ def test_a_third_stop_at_one_point_needs_a_reason(world, reason: str) -> None:
         assert "no other choice" in s["finish_reason"]
         assert len(ex.record.rejected) == 1 and "within 2 cm" in ex.record.rejected[0][3]
         assert any("no stall:" in ln for ln in lines)
+
+
+class GoThere:
+    """Sends the car to one target and is done after the stop there."""
+
+    name = "go-there"
+
+    def __init__(self, target: tuple[float, float]) -> None:
+        self.target = target
+        self.stops = 0
+
+    def first_target(self, pose: tuple[float, float, float]) -> Decision:
+        return Decision(done=False, target=self.target, reason="out of the lane")
+
+    def observe_pose(self, pose: tuple[float, float, float]) -> None:
+        pass
+
+    def observe_stop(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                     n: int) -> Decision:
+        self.stops += 1
+        return Decision(done=True, reason="measured there")
+
+    def observe_sample(self, x: float, y: float, u: float, sigma: float, saturated: bool,
+                       t: float) -> Decision | None:
+        return None
+
+    def estimate(self) -> Estimate:
+        return Estimate(position=self.target, strength=1.0, region_area=1.0, stops=self.stops,
+                        samples_used=0)
+
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
+        return Decision(done=True, reason=f"rejected: {why}")
+
+
+def _lane() -> Arena:
+    """A dead-end lane 1.5 turning radii (22.5 cm) wide, 120 cm long, from x = 40 cm to the
+    east wall: too long for the executive's back-off (straight, at most 60 cm, then one arc)."""
+    w = 0.75 * 15.0
+
+    def rect(x0: float, y0: float, x1: float, y1: float) -> Polygon:
+        return Polygon(((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
+
+    return Arena("dead-end-lane", (160.0, 100.0),
+                 (rect(40, 0, 160, 50 - w), rect(40, 50 + w, 160, 100)))
+
+
+@pytest.mark.parametrize("fallback", [True, False])
+def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool) -> None:
+    """The real HJ planner: no forward path leaves the lane (it is too narrow to turn in), so
+    the planner hands over its Reeds-Shepp plan and the controller drives its reverse
+    segment (negative speeds) out of the lane to the target. Without the fallback the target
+    is unreachable (the back-off finds no way out) and the mission ends saying so."""
+    arena = _lane()
+    start, target = (135.0, 50.0, 0.0), (15.0, 30.0)
+    planner = HJPlanner(arena, PlannerSettings(reverse_fallback=fallback))
+    clearance = ClearanceMap(arena_clearance(arena, 1.0), 1.0)
+    ctrl = Controller(ControllerSettings(dwell=0.3), clearance)
+    worker = Worker(brain=Brain(GoThere(target), planner))   # type: ignore[arg-type]
+    lines: list[str] = []
+    ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
+                   max_time=300.0, clearance=clearance)
+    u = np.zeros((round(100 / H) + 1, round(160 / H) + 1))
+    _drive(ex, ctrl, worker, u, start, t_max=300.0)
+    s = ex.summary()
+    log = "\n".join(lines)
+    assert ex.phase == "done", log
+    if not fallback:
+        assert s["stops"] == 0 and "rejected" in s["finish_reason"], log
+        assert planner.reverse_plans == 0 and s["travel_cm"] < 1.0
+        return
+    assert s["stops"] == 1 and s["finish_reason"] == "measured there", log
+    m = s["measurements"][0]
+    assert math.hypot(m["x"] - target[0], m["y"] - target[1]) <= 6.0, log
+    assert planner.reverse_plans >= 1 and "reversing where it pays" in log
+    # the car really drove backwards: displacement against its heading, out of the lane
+    p = np.array([q[1:] for q in ex.record.path])
+    step = np.diff(p[:, :2], axis=0)
+    back = np.einsum("ij,ij->i", step, np.c_[np.cos(p[:-1, 2]), np.sin(p[:-1, 2])]) < -1e-3
+    assert np.hypot(step[back, 0], step[back, 1]).sum() > 20.0
+    assert s["min_clearance_cm"] > 3.0 and s["holds"] == 0, log
