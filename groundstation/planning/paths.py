@@ -905,6 +905,9 @@ def extract_path_rs(
     finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
     x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
     v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
+    if not v0 < 0.5 * vf.big:    # next to unreached nodes: the interpolation renormalized
+        v0 = min(float(_gear_value(vf.gears, q, vf.h, vf.dtheta, x, y, th, vf.big))
+                 for q in (0, 1))
     max_steps = int((st.max_length_factor * min(v0, 1e4) + 50.0) / ds) + 1
     xs, ys, ts, gs, reached, side, alpha, cs_gear = _rs_follow(
         vf.gears, vf.h, vf.dtheta, vf.big, np.ascontiguousarray(vf.free), x, y, th,

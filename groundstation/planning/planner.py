@@ -14,8 +14,11 @@ path), the planner solves the Reeds-Shepp value function of the same target (for
 reverse gear, a cost per change of direction; solved only then, and cached) and returns its
 plan, whose ``directions`` mark the reverse moves; the executive drives it segment by segment
 (:meth:`PathPlan.segments`). With ``reverse_margin`` finite it also does so when the forward
-value exceeds the Reeds-Shepp one by more than that margin. Wherever a forward path exists
-(and the margin is infinite, the default) nothing changes.
+value exceeds the Reeds-Shepp one by more than that margin. Once a target's Reeds-Shepp value
+is solved, later paths to it (the replans on the way) compare both values at no cost and take
+the Reeds-Shepp plan where it saves more than ``switch_cost`` (or the margin). For a target
+whose every path started where a forward path existed (and an infinite margin, the default)
+nothing changes.
 """
 
 from __future__ import annotations
@@ -284,15 +287,24 @@ class HJPlanner:
         if not self.s.reverse_fallback or self.s.reverse:
             return plan
         if plan is not None:
-            if not math.isfinite(self.s.reverse_margin):
+            # a leg that needed reversing has its Reeds-Shepp value solved already: it is
+            # compared at no cost (else a replan on the way out, where a forward path
+            # exists again, would turn a short reverse into a long forward loop)
+            key = (round(prepared.target[0], 1), round(prepared.target[1], 1))
+            with self._lock:
+                cached = self._rs_cache.get(key)
+            margin = self.s.reverse_margin
+            if cached is None and not math.isfinite(margin):
                 return plan
-            v_f = float(prepared.value_at(np.array([pose]))[0])
+            v_f = float(_values(prepared, np.array([pose]))[0])
             d = math.hypot(prepared.target[0] - pose[0], prepared.target[1] - pose[1])
-            if not v_f > d + self.s.reverse_margin:
+            if cached is None and not v_f > d + margin:
                 return plan                  # no Reeds-Shepp path can save the margin
-            rs_vf = self.prepare_reverse(prepared.target)
-            v_r = float(rs_vf.value_at(np.array([pose]))[0])
-            if not v_r + self.s.reverse_margin < v_f:
+            rs_vf = cached if cached is not None else self.prepare_reverse(prepared.target)
+            if not math.isfinite(margin):
+                margin = self.s.switch_cost
+            v_r = float(_values(rs_vf, np.array([pose]))[0])
+            if not v_r + margin < v_f:
                 return plan
         else:
             rs_vf = self.prepare_reverse(prepared.target)

@@ -217,8 +217,21 @@ def test_planner_option_and_plan_cli_back_out() -> None:
     assert sum(len(q) for _, q in segs) == len(plan.poses) + len(segs) - 1
     assert math.hypot(plan.poses[-1, 0] - 15.0, plan.poses[-1, 1] - 30.0) <= 2.5
     assert plan.min_clearance > 4.0
-    assert HJPlanner(LANE).extract(HJPlanner(LANE).prepare((15.0, 30.0)),
-                                   (100.0, 50.0, 0.0)) is None
+    # forward only (the fallback off): no way out
+    fwd = HJPlanner(LANE, PlannerSettings(reverse_fallback=False))
+    assert fwd.extract(fwd.prepare((15.0, 30.0)), (100.0, 50.0, 0.0)) is None
+    # the mission's default: the forward value function, then the Reeds-Shepp one only
+    # where no forward path exists (and once solved, where it saves the switch cost)
+    auto = HJPlanner(LANE)
+    vf_f = auto.prepare((15.0, 30.0))
+    open_floor = auto.extract(vf_f, (10.0, 80.0, -math.pi / 2))
+    assert open_floor is not None and open_floor.directions is None and auto.solves == 1
+    out = auto.extract(vf_f, (100.0, 50.0, 0.0))
+    assert out is not None and out.directions is not None and (out.directions < 0).any()
+    assert auto.solves == 2 and auto.reverse_plans == 1
+    assert math.hypot(out.poses[-1, 0] - 15.0, out.poses[-1, 1] - 30.0) <= 2.5
+    tt = auto.travel_time(10.0)(((100.0, 50.0, 0.0)), np.array([[15.0, 30.0]]))  # type: ignore[operator]
+    assert 9.0 < float(tt[0]) < 12.0          # the Reeds-Shepp value, not inf
     # groundstation plan --reverse: out of the paper-like arena's U, nose in
     buf = io.StringIO()
     with redirect_stdout(buf):
