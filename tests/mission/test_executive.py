@@ -444,7 +444,7 @@ def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool)
     planner = HJPlanner(arena, PlannerSettings(reverse_fallback=fallback))
     clearance = ClearanceMap(arena_clearance(arena, 1.0), 1.0)
     ctrl = Controller(ControllerSettings(dwell=0.3), clearance)
-    worker = Worker(brain=Brain(GoThere(target), planner))   # type: ignore[arg-type]
+    worker = Worker(brain=Brain(GoThere(target), planner))
     lines: list[str] = []
     ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
                    max_time=300.0, clearance=clearance)

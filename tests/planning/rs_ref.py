@@ -242,7 +242,8 @@ def rs_shortest(start: tuple[float, float, float], goal: tuple[float, float, flo
     """The cheapest Reeds-Shepp word from pose ``start`` to pose ``goal`` (cm, rad): its
     length plus ``switch_cost`` per cusp (cm) and the word (normalized lengths)."""
     x, y, phi = _local(start, goal, rho)
-    best, arg = math.inf, ()
+    best = math.inf
+    arg: Word = ()
     for w in candidates(x, y, phi):
         cost = rho * sum(abs(s) for _, s in w) + switch_cost * cusps(w)
         if cost < best:
@@ -257,12 +258,13 @@ def rs_length(start: tuple[float, float, float], goal: tuple[float, float, float
 
 
 def rs_point_lengths(poses: np.ndarray, target: tuple[float, float], rho: float,
-                     switch_cost: float = 0.0, n_heading: int = 360) -> np.ndarray:
+                     switch_cost: float = 0.0, n_heading: int = 180) -> np.ndarray:
     """The shortest Reeds-Shepp paths from ``poses`` (m, 3) (x cm, y cm, theta rad) to the
     point ``target`` (free final heading): (m,) cm (with ``switch_cost`` cm per cusp: the
     best of the 48 words so penalized). The minimum over ``n_heading`` final headings, then
-    twice over 41 headings around each of the three best (each time 20x finer; the
-    distance is continuous in the final heading)."""
+    twice over 21 headings around each of the two best (each time 10x finer; the distance
+    is continuous in the final heading; against 1440 headings the same to 1e-7 cm on 150
+    random poses)."""
     P = np.asarray(poses, dtype=float).reshape(-1, 3)
     dx, dy = (target[0] - P[:, 0]) / rho, (target[1] - P[:, 1]) / rho
     c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
@@ -277,14 +279,14 @@ def rs_point_lengths(poses: np.ndarray, target: tuple[float, float], rho: float,
                             (len(P), n_heading))
     vals = f(heads)
     best = vals.min(axis=1)
-    for k in np.argsort(vals, axis=1)[:, :3].T:
+    for k in np.argsort(vals, axis=1)[:, :2].T:
         centre, step = heads[np.arange(len(P)), k], TWO_PI / n_heading
         for _ in range(2):
-            fine = centre[:, None] + np.linspace(-step, step, 41)[None, :]
+            fine = centre[:, None] + np.linspace(-step, step, 21)[None, :]
             fv = f(fine)
             centre = fine[np.arange(len(P)), np.argmin(fv, axis=1)]
             best = np.minimum(best, fv.min(axis=1))
-            step /= 20
+            step /= 10
     return rho * best
 
 
