@@ -160,3 +160,32 @@ def test_dwell_averages_samples_in_its_window_only() -> None:
     assert not ctrl.update(6.2, None).dwell_done
     out = ctrl.update(6.31, None)
     assert out.dwell_done and out.speed == 0.0
+
+
+def test_follows_a_path_behind_the_car_in_reverse() -> None:
+    """``follow(path, direction=-1)``: the car backs along an arc behind it, the speed
+    negative all the way, within 1 cm of the path, and arrives at its end with the path's
+    heading there."""
+    ctrl = Controller(ControllerSettings(), open_floor())
+    # 40 cm backwards from (100, 70) heading 0 at curvature 1/30 cm
+    path = arc_points(100.0, 70.0, 0.0, 1 / 30, -40.0, step=0.5)
+    ctrl.follow(path, direction=-1)
+    assert ctrl.direction == -1
+    pose = Pose(x=100.0, y=70.0, theta=0.0, t=0.0)
+    speeds, dev = [], []
+    for _ in range(400):
+        out = ctrl.update(pose.t, pose)
+        if out.arrived:
+            break
+        speeds.append(out.speed)
+        dev.append(float(np.min(np.hypot(path[:, 0] - pose.x, path[:, 1] - pose.y))))
+        pose = drive(pose, out.curvature, out.speed)
+    else:
+        raise AssertionError("did not arrive")
+    assert max(speeds) < 0 and min(speeds) >= -ctrl.s.speed
+    assert max(dev) < 1.0                                  # stays on the path
+    assert math.hypot(pose.x - path[-1, 0], pose.y - path[-1, 1]) <= 2.0
+    # it backed up: the heading is the path's (turned by -40/30 rad), not its reverse
+    assert abs(math.remainder(pose.theta + 40.0 / 30.0, 2 * math.pi)) < 0.15
+    with pytest.raises(ValueError, match="direction"):
+        ctrl.follow(path, direction=0)
