@@ -776,15 +776,21 @@ def _search_rs(vf: ValueFunction, cr: np.ndarray, r: float, margin: float,
                weight: float, max_exp: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The Reeds-Shepp fallback search from ``start`` (best-first in ``g + weight * phi``
     over (pose, gear): ``g`` the length driven plus ``switch_cost`` per change of direction,
-    ``phi`` that gear's value at the move's end; the three moves of ``ds`` in either gear,
+    ``phi`` that gear's barrier-extended value (:func:`extended_phi`) at the move's end; the
+    three moves of ``ds`` in either gear,
     each checked against the clearance raster ``cr`` (spacing ``r``) with ``margin``; each
     (gear, x, y, theta) cell of (h/2, h/2, dtheta/2) expanded once; the CS to the point,
     in either gear, tried within ``finish`` of the target). Returns (poses (n, 3),
     directions (n,)) or None if nothing arrives within ``max_exp`` expansions."""
+    import dataclasses
     import heapq
 
-    gears = vf.gears
-    assert gears is not None
+    assert vf.gears is not None
+    # each gear's value with the barrier of extended_phi: a start or a move a little inside
+    # the unreached rim (the car closer to a wall than the inflation) still has a value, and
+    # the value rises steeply into the unreachable region
+    gears = np.stack([extended_phi(dataclasses.replace(vf, phi=vf.gears[q], gears=None))
+                      for q in (0, 1)])
     h, dth, big = vf.h, vf.dtheta, vf.big
     rho = vf.settings.rho
     cost = float(vf.settings.switch_cost)
@@ -937,14 +943,16 @@ def extract_path_rs(
     length = float(_arc_lengths(poses, rho).sum()) if len(poses) > 1 else 0.0
     cost = float(vf.settings.switch_cost)
     switches = int(np.count_nonzero(np.diff(dirs))) if len(dirs) > 1 else 0
-    if v0 < 0.5 * vf.big and (not reached or length + cost * switches
-                              > 1.25 * v0 + 2.0 * cost + 2.0):
+    known = v0 < 0.5 * vf.big
+    if not reached or (known and length + cost * switches > 1.25 * v0 + 2.0 * cost + 2.0):
         # the greedy follower stalled (or dithered between the gears, where the value lets
-        # a characteristic slide past a corner): the best-first search over the same moves
+        # a characteristic slide past a corner), or the start lies next to unreached nodes
+        # (a car closer to a wall than the planner's inflation): the best-first search over
+        # the same moves (a short one from such a start)
         cr, r = _clearance_raster(vf, clearance)
         found = _search_rs(vf, cr, r, margin if clearance is not None else 0.5 * vf.h,
                            (x, y, th), max(ds, vf.h), st.tol, finish, st.search_weight,
-                           min(st.search_expansions, 50_000))
+                           min(st.search_expansions, 50_000 if known else 5_000))
         if found is not None:
             poses, dirs = found
             reached = True
