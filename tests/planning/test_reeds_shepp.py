@@ -232,6 +232,16 @@ def test_planner_option_and_plan_cli_back_out() -> None:
     assert math.hypot(out.poses[-1, 0] - 15.0, out.poses[-1, 1] - 30.0) <= 2.5
     tt = auto.travel_time(10.0)(((100.0, 50.0, 0.0)), np.array([[15.0, 30.0]]))  # type: ignore[operator]
     assert 9.0 < float(tt[0]) < 12.0          # the Reeds-Shepp value, not inf
+    # a finite reverse_margin: on the open floor, the target 22 cm behind the car is reached
+    # straight backwards instead of by a forward loop; 22 cm ahead it is driven forwards
+    # without solving the second value function
+    m = HJPlanner(LANE, PlannerSettings(reverse_margin=20.0))
+    vf_m = m.prepare((15.0, 30.0))
+    ahead = m.extract(vf_m, (15.0, 8.0, math.pi / 2))
+    assert ahead is not None and ahead.directions is None and m.solves == 1
+    behind = m.extract(vf_m, (15.0, 52.0, math.pi / 2))
+    assert behind is not None and behind.directions is not None and m.solves == 2
+    assert (behind.directions < 0).all() and behind.length == pytest.approx(22.0, abs=1.5)
     # groundstation plan --reverse: out of the paper-like arena's U, nose in
     buf = io.StringIO()
     with redirect_stdout(buf):
