@@ -14,11 +14,12 @@ path), the planner solves the Reeds-Shepp value function of the same target (for
 reverse gear, a cost per change of direction; solved only then, and cached) and returns its
 plan, whose ``directions`` mark the reverse moves; the executive drives it segment by segment
 (:meth:`PathPlan.segments`). With ``reverse_margin`` finite it also does so when the forward
-value exceeds the Reeds-Shepp one by more than that margin. Once a target's Reeds-Shepp value
-is solved, later paths to it (the replans on the way) compare both values at no cost and take
-the Reeds-Shepp plan where it saves more than ``switch_cost`` (or the margin). For a target
-whose every path started where a forward path existed (and an infinite margin, the default)
-nothing changes.
+value exceeds the Reeds-Shepp one by more than that margin (100 cm by default: detours round
+obstacles, never an open floor's loop). Once a target's Reeds-Shepp value is solved, later
+paths to it (the replans on the way) compare both values at no cost and take the Reeds-Shepp
+plan where it saves more than the margin, or, once a path to it has reversed (or with an
+infinite margin), more than ``switch_cost``. Wherever a forward path exists that is not that
+much longer, nothing changes.
 """
 
 from __future__ import annotations
@@ -125,11 +126,13 @@ class PlannerSettings:
     """Where no forward path exists from the pose, plan for the Reeds-Shepp car instead (a
     second value function of the target, solved only then): the car backs out of places too
     narrow to turn in (module docstring)."""
-    reverse_margin: float = math.inf
+    reverse_margin: float = 100.0
     """With ``reverse_fallback``: also take the Reeds-Shepp plan where the forward value
-    exceeds the Reeds-Shepp value by more than this, cm (inf: only where no forward path
-    exists; a finite margin solves the second value function for every leg whose forward value
-    exceeds the straight distance by the margin)."""
+    exceeds the Reeds-Shepp value by more than this, cm; the second value function is solved
+    for a leg only when its forward value exceeds the straight distance by the margin. 100 cm
+    is more than any forward loop on an open floor costs (2 pi rho = 94 cm), so only detours
+    round obstacles qualify (a pocket mission drove a 303 cm forward loop to a target 16 cm
+    behind the car); inf: only where no forward path exists."""
 
 
 def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
@@ -220,6 +223,8 @@ class HJPlanner:
         self._rs_cache: OrderedDict[tuple[float, float], ValueFunction] = OrderedDict()
         #: Reeds-Shepp plans returned by :meth:`extract` in place of a forward one
         self.reverse_plans = 0
+        #: targets (rounded) whose paths reversed already: later ones compare with switch_cost
+        self._rs_used: set[tuple[float, float]] = set()
         self._lock = threading.Lock()
         self.solves = 0
         self.solve_s = 0.0
@@ -301,8 +306,8 @@ class HJPlanner:
             if cached is None and not v_f > d + margin:
                 return plan                  # no Reeds-Shepp path can save the margin
             rs_vf = cached if cached is not None else self.prepare_reverse(prepared.target)
-            if not math.isfinite(margin):
-                margin = self.s.switch_cost
+            if not math.isfinite(margin) or key in self._rs_used:
+                margin = self.s.switch_cost  # a leg that reverses already: stay with it
             v_r = float(_values(rs_vf, np.array([pose]))[0])
             if not v_r + margin < v_f:
                 return plan
@@ -313,6 +318,7 @@ class HJPlanner:
             return plan
         with self._lock:
             self.reverse_plans += 1
+            self._rs_used.add((round(rs_vf.target[0], 1), round(rs_vf.target[1], 1)))
         return rs
 
     def _extract_forward(self, prepared: ValueFunction, pose: tuple[float, float, float]

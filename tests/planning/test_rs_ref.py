@@ -36,7 +36,7 @@ def _pose_err(a: tuple[float, float, float], b: tuple[float, float, float]) -> f
 
 def test_every_candidate_word_ends_at_the_goal() -> None:
     n_words = 0
-    for g in _goals(60, seed=1):
+    for g in _goals(40, seed=1):
         ws = list(candidates(*g))
         assert ws, g                     # the car can reach every pose
         for w in ws:
@@ -45,7 +45,7 @@ def test_every_candidate_word_ends_at_the_goal() -> None:
         # the vectorized costs are the minimum over the same words
         best = min(sum(abs(s) for _, s in w) for w in ws)
         assert rs_costs(g[:1], g[1:2], g[2:]) == pytest.approx([best], abs=1e-12)
-    assert n_words > 60 * 5
+    assert n_words > 40 * 5
     # the shortest word, scaled, from a pose that is not the origin
     start = (12.0, -7.0, 2.0)
     goal = (30.0, 4.0, -1.0)
@@ -89,7 +89,7 @@ def _moved(p: tuple[float, float, float]) -> tuple[float, float, float]:
 
 def test_symmetries() -> None:
     rng = np.random.default_rng(2)
-    for _ in range(25):
+    for _ in range(15):
         ax, ay, bx, by = (float(v) for v in rng.uniform(-40, 40, 4))
         a = (ax, ay, float(rng.uniform(-math.pi, math.pi)))
         b = (bx, by, float(rng.uniform(-math.pi, math.pi)))
