@@ -42,7 +42,12 @@ counts when the node nearest to its foot is viable and interpolates over its via
 (renormalized); nodes from which no move qualifies are removed first by a worklist pass
 (``_viability``: heading into a wall too closely) and hold +inf too. This rule is lenient by
 about h/2 (the foot's cell may overlap the obstacle), so callers inflate the obstacles by an
-extra h/2. Unreached nodes (and all non-free nodes) hold the large finite value
+extra h/2; along walls it lets characteristics slide by up to h/2 a step (finite values
+without a path, docs/numerics.md). ``foot_rule="level-set"`` also judges the foot's own
+position: a level-set viability function (``_level_viability``: the least over the controls
+of the greatest signed distance to the free region's boundary along the future path,
+``LV_PASSES`` passes) dooms the nodes where it is >= 0 and a move counts only where its
+interpolation at the foot is < 0. Unreached nodes (and all non-free nodes) hold the large finite value
 ``settings.big`` in the result.
 
 Reeds-Shepp (``reverse=True``): the car may also drive backwards, each change of direction
@@ -66,6 +71,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.ndimage as ndi
 from numba import njit
 
 __all__ = [
@@ -77,6 +83,7 @@ __all__ = [
 ]
 
 SCHEMES = ("semi-lagrangian", "upwind")
+FOOT_RULES = ("nearest", "level-set")
 
 
 @dataclass(frozen=True)
@@ -102,6 +109,11 @@ class HJSettings:
         reverse: the Reeds-Shepp car: it may also drive backwards (see the module docstring).
         switch_cost: with ``reverse``, the cost of each change of direction (a stop and a
             gear change), cm of travel.
+        foot_rule: the state constraint of the semi-Lagrangian scheme: ``"nearest"``
+            (default: a move counts when the node nearest to its foot is viable) or
+            ``"level-set"`` (also the level-set viability function < 0 at the foot's own
+            position; fewer finite values without a path, slower first solve on a mask and
+            some real paths closed, see docs/numerics.md).
     """
 
     rho: float = 15.0
@@ -117,6 +129,7 @@ class HJSettings:
     switch_cost: float = 10.0
     band_eps: float | None = None
     band_frac: float = 0.3
+    foot_rule: str = "nearest"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -138,6 +151,10 @@ class HJSettings:
             raise ValueError("reverse needs an even number of headings (360 / dtheta)")
         if not (self.switch_cost >= 0 and math.isfinite(self.switch_cost)):
             raise ValueError("switch_cost must be finite and >= 0")
+        if self.foot_rule not in FOOT_RULES:
+            raise ValueError(f"foot_rule must be one of {FOOT_RULES}, not {self.foot_rule!r}")
+        if self.foot_rule == "level-set" and self.scheme != "semi-lagrangian":
+            raise ValueError("foot_rule 'level-set' needs the semi-Lagrangian scheme")
 
     @property
     def ntheta(self) -> int:
@@ -202,6 +219,10 @@ class ValueFunction:
 
 #: Each control a in (right, straight, left) of plane k: up to NT terms (plane, di, dj, w).
 NT = 4
+#: Gauss-Seidel passes of the level-set viability (:func:`_level_viability`): a finite
+#: horizon, as the infinite one erodes the viable set by interpolation diffusion
+#: (docs/numerics.md); the doomed set changes by < 1 % after 30.
+LV_PASSES = 30
 #: Rows per block when a plane is swept column by column (cache blocking).
 BLOCK = 16
 
@@ -305,17 +326,18 @@ def _stencils(ntheta: int, h: float, rho: float, scheme: str):
 
 
 @njit(cache=True)
-def _candidate_slow(f, idx, t, o0, o1, o2, o3, w0, w1, w2, w3, strict):
-    """One candidate near obstacles: the interpolation renormalized over the viable (finite)
-    terms; +inf if none is, or (``strict``) if the foot's nearest node (term 0) is not."""
-    a0 = f[idx + o0]
+def _candidate_slow(f, idx, t, o0, o1, o2, o3, w0, w1, w2, w3, allowed):
+    """One candidate near obstacles: +inf unless ``allowed`` (the foot itself is viable, see
+    :func:`_foot_flags`), else the interpolation renormalized over the viable (finite)
+    terms; +inf if none is."""
+    if not allowed:
+        return np.inf
     num = 0.0
     den = 0.0
-    if a0 < np.inf:
-        num = w0 * a0
+    a = f[idx + o0]
+    if a < np.inf:
+        num = w0 * a
         den = w0
-    elif strict:
-        return np.inf
     a = f[idx + o1]
     if a < np.inf:
         num += w1 * a
@@ -404,6 +426,91 @@ def _viability(f, fixed, off, tk, strict, deps, xoff):
                     top += 1
                     removed += 1
     return removed
+
+
+@njit(cache=True)
+def _level_viability(w, fixed, off, tw, cs, sn, xoff, tol, max_passes):
+    """In place on ``w`` (nplanes, nyp, nxp), cm: the level-set viability function, the
+    least over the controls of the greatest ``g`` along the future path (Bokanowski, Forcadel
+    and Zidani's formulation of state constraints), by Gauss-Seidel passes of
+
+        w = max(g, min_a sum_n tw[a, n] w(foot_an)),   and the twin's w when reversing,
+
+    from ``w = g`` on entry (g < 0 in the free region: minus the distance to its boundary;
+    > 0 outside). A node is viable when ``w < 0``: some path from it keeps ``g < 0``
+    forever or reaches a ``fixed`` (target) node, which keeps its ``g``. ``w`` is
+    continuous, so its interpolation at a foot judges the foot's own position (no node
+    rule, no renormalization). Nodes with ``g >= 0`` keep ``g``. ``cs``, ``sn`` (nplanes,)
+    the direction of motion (sweep order). Passes alternate the plane order until no value
+    rises by more than ``tol``; returns the number of passes."""
+    nplanes, nyp, nxp = w.shape
+    v = w.reshape(nplanes * nyp * nxp)
+    fx = fixed.reshape(nplanes * nyp * nxp)
+    plane = nyp * nxp
+    todo = np.zeros(v.size, dtype=np.bool_)
+    for idx in range(v.size):
+        todo[idx] = v[idx] < 0.0 and not fx[idx]
+    p = 0
+    for p in range(max_passes):
+        change = 0.0
+        for kk in range(nplanes):
+            k = kk if p % 2 == 0 else nplanes - 1 - kk
+            xo = xoff[k]
+            i_first, i_step = (nyp - 1, -1) if sn[k] > 0 else (0, 1)
+            j_first, j_step = (nxp - 1, -1) if cs[k] > 0 else (0, 1)
+            for ii in range(nyp):
+                row = k * plane + (i_first + i_step * ii) * nxp
+                for jj in range(nxp):
+                    idx = row + j_first + j_step * jj
+                    if not todo[idx]:
+                        continue
+                    best = np.inf
+                    for a in range(3):
+                        q = 0.0
+                        for m in range(4):
+                            q += tw[k, a, m] * v[idx + off[k, a, m]]
+                        if q < best:
+                            best = q
+                    if xo != 0 and v[idx + xo] < best:
+                        best = v[idx + xo]
+                    old = v[idx]
+                    if best > old:
+                        v[idx] = best
+                        if best - old > change:
+                            change = best - old
+        if change <= tol:
+            break
+    return p + 1
+
+
+@njit(cache=True)
+def _foot_flags(w, phi, active, off, tw, level):
+    """In place: for the nodes of class 2 (``active``), the bits 4, 8, 16 are set when the
+    right, straight, left move may be taken: the node nearest to its foot is viable (finite
+    in ``phi``, (nplanes, nyp, nxp)) and (``level``) the level-set function ``w`` (same
+    shape), interpolated at the foot's own position, is < 0. Nodes of class 1 need none
+    (all their terms are viable, so are their feet)."""
+    nplanes, nyp, nxp = phi.shape
+    v = w.reshape(w.size)
+    f = phi.reshape(nplanes * nyp * nxp)
+    act = active.reshape(nplanes * nyp * nxp)
+    plane = nyp * nxp
+    for k in range(nplanes):
+        for idx in range(k * plane, (k + 1) * plane):
+            if act[idx] != 2:
+                continue
+            c = 2
+            for a in range(3):
+                if f[idx + off[k, a, 0]] == np.inf:
+                    continue
+                if level:
+                    q = 0.0
+                    for m in range(4):
+                        q += tw[k, a, m] * v[idx + off[k, a, m]]
+                    if q >= 0.0:
+                        continue
+                c |= 4 << a
+            act[idx] = c
 
 
 @njit(cache=True)
@@ -549,11 +656,11 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                                   + w22 * f[idx + o22] + w23 * f[idx + o23])
                         else:
                             v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
-                                                 strict)
+                                                 c & 4)
                             v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13,
-                                                 strict)
+                                                 c & 8)
                             v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
-                                                 strict)
+                                                 c & 16)
                         best = min(v0, v1, v2)
                         if rev:
                             best = min(best, xcost + f[idx + xo])
@@ -691,52 +798,93 @@ def _exact_nodes(free: np.ndarray, h: float, ntheta: int, target: tuple[float, f
             (rho * alpha + straight)[k, i, j])
 
 
-_VIABLE: OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray, int]] = OrderedDict()
+_VIABLE: OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray, int, int]] = OrderedDict()
 _VIABLE_LOCK = threading.Lock()
 
 
+def _boundary_distance(free_p: np.ndarray, h: float) -> np.ndarray:
+    """``g`` (nyp, nxp) cm of the padded free mask: minus the distance from a free node to the
+    boundary of the free region, plus that distance from a non-free node, the boundary
+    taken halfway between a free and a non-free node (Euclidean distance transforms)."""
+    d_in = ndi.distance_transform_edt(free_p)
+    d_out = ndi.distance_transform_edt(~free_p)
+    return np.where(free_p, 0.5 - d_in, d_out - 0.5) * h
+
+
+def _doomed(free: np.ndarray, fixed_p: np.ndarray, off: np.ndarray, tk: np.ndarray,
+            tw: np.ndarray, cs: np.ndarray, sn: np.ndarray, strict: bool, pad: int,
+            nplanes: int, big: float, deps: np.ndarray, xoff: np.ndarray, h: float,
+            level: bool) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Start values, classes, doomed nodes and level-set passes (0: none) for the fixed
+    nodes ``fixed_p`` (padded bool, kept viable); see :func:`_viable_start`."""
+    ny, nx = free.shape
+    nyp, nxp = ny + 2 * pad, nx + 2 * pad
+    phi = np.full((nplanes, nyp, nxp), np.inf)
+    phi[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
+    passes = 0
+    w = np.zeros((1, 1, 1))
+    if level:
+        free_p = np.zeros((nyp, nxp), dtype=bool)
+        free_p[pad:pad + ny, pad:pad + nx] = free
+        w = np.ascontiguousarray(np.broadcast_to(_boundary_distance(free_p, h),
+                                                 (nplanes, nyp, nxp)))
+        passes = _level_viability(w, fixed_p, off, tw, cs, sn, xoff, 1e-3 * h, LV_PASSES)
+        doomed = (w >= 0.0) & np.isfinite(phi) & ~fixed_p
+        phi[doomed] = np.inf
+        removed = int(np.count_nonzero(doomed))
+    else:
+        removed = 0
+    removed += int(_viability(phi, fixed_p, off, tk, strict, deps, xoff))
+    active = (np.isfinite(phi) & ~fixed_p).view(np.uint8).copy()
+    _classify(phi, active, off)
+    if strict:
+        _foot_flags(w, phi, active, off, tw, level)
+    else:
+        active[active == 2] = 2 | 4 | 8 | 16
+    return phi, active, removed, passes
+
+
 def _viable_start(free: np.ndarray, fix_flat: np.ndarray, off: np.ndarray, tk: np.ndarray,
-                  strict: bool, pad: int, ntheta: int, big: float, deps: np.ndarray,
-                  xoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """The padded start values (ntheta, ny + 2 pad, nx + 2 pad) float64 (+inf at non-free
-    and doomed nodes, ``big`` elsewhere), the node classes (uint8: 0 not updated, 1 fast, 2
-    near obstacles) and the number of doomed nodes, for the fixed nodes ``fix_flat`` (flat
+                  tw: np.ndarray, cs: np.ndarray, sn: np.ndarray, strict: bool, pad: int,
+                  nplanes: int, big: float, deps: np.ndarray, xoff: np.ndarray, h: float,
+                  level: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The padded start values (nplanes, ny + 2 pad, nx + 2 pad) float64 (+inf at non-free
+    and doomed nodes, ``big`` elsewhere), the node classes (uint8: 0 not updated, 1 fast,
+    else near obstacles: 2 | 4, 8, 16 when the right, straight, left move may be taken), the
+    number of doomed nodes and the level-set passes, for the fixed nodes ``fix_flat`` (flat
     padded indices; the caller sets their values and class 0).
+
+    Semi-Lagrangian (``strict``): the worklist :func:`_viability` dooms the nodes from which
+    no move's nearest foot node is viable, and a move may be taken when that node is viable;
+    with ``level`` (``foot_rule="level-set"``) also where the level-set viability function
+    (:func:`_level_viability`) is >= 0, and a move only when it is < 0 at its foot. Upwind:
+    the worklist with any viable term, every move may be taken.
 
     Viability does not depend on the target as long as its fixed nodes survive without being
     fixed (then the greatest viable set with them fixed is the same one), so it is computed
     once per mask and stencil and copied afterwards (two masks kept)."""
-    ny, nx = free.shape
-    nyp, nxp = ny + 2 * pad, nx + 2 * pad
-    key = (free.shape, free.tobytes(), off.tobytes(), xoff.tobytes(), strict, big)
+    key = (free.shape, free.tobytes(), off.tobytes(), tw.tobytes(), xoff.tobytes(), strict,
+           big, h, level)
     with _VIABLE_LOCK:
         hit = _VIABLE.get(key)
         if hit is not None:
             _VIABLE.move_to_end(key)
     if hit is None:
-        phi0 = np.full((ntheta, nyp, nxp), np.inf)
-        phi0[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
-        removed = _viability(phi0, np.zeros(phi0.shape, dtype=np.bool_), off, tk, strict, deps,
-                             xoff)
-        act0 = np.isfinite(phi0).view(np.uint8).copy()
-        _classify(phi0, act0, off)
-        hit = (phi0, act0, int(removed))
+        hit = _doomed(free, np.zeros((nplanes, free.shape[0] + 2 * pad, free.shape[1] + 2 * pad),
+                                     dtype=np.bool_), off, tk, tw, cs, sn, strict, pad, nplanes,
+                      big, deps, xoff, h, level)
         with _VIABLE_LOCK:
             _VIABLE[key] = hit
             while len(_VIABLE) > 2:
                 _VIABLE.popitem(last=False)
-    phi0, act0, removed = hit
+    phi0, act0, removed, passes = hit
     if np.all(np.isfinite(phi0.reshape(-1)[fix_flat])):
-        return phi0.copy(), act0.copy(), removed
+        return phi0.copy(), act0.copy(), removed, passes
     # a fixed node is doomed without being fixed (a target close to a wall): from scratch
     fixed_p = np.zeros(phi0.shape, dtype=np.bool_)
     fixed_p.reshape(-1)[fix_flat] = True
-    phi_p = np.full(phi0.shape, np.inf)
-    phi_p[:, pad:pad + ny, pad:pad + nx] = np.where(free, big, np.inf)[None]
-    removed = _viability(phi_p, fixed_p, off, tk, strict, deps, xoff)
-    active = (np.isfinite(phi_p) & ~fixed_p).view(np.uint8).copy()
-    _classify(phi_p, active, off)
-    return phi_p, active, int(removed)
+    return _doomed(free, fixed_p, off, tk, tw, cs, sn, strict, pad, nplanes, big, deps, xoff, h,
+                   level)
 
 
 def _dependents(off: np.ndarray, tk: np.ndarray, xoff: np.ndarray) -> np.ndarray:
@@ -836,8 +984,9 @@ def solve_value_function(
     fix_flat = (fix[:, 0] * nyp + fix[:, 1] + pad) * nxp + fix[:, 2] + pad
     t0 = time.perf_counter()
     strict = st.scheme == "semi-lagrangian"
-    phi_p, active, removed = _viable_start(free, fix_flat, off, tk, strict, pad, nplanes,
-                                           float(st.big), deps, xoff)
+    phi_p, active, removed, lv_passes = _viable_start(free, fix_flat, off, tk, tw, cs, sn, strict,
+                                                      pad, nplanes, float(st.big), deps, xoff,
+                                                      float(h), st.foot_rule == "level-set")
     phi_p.reshape(-1)[fix_flat] = g_fix
     active.reshape(-1)[fix_flat] = 0
     t1 = time.perf_counter()
@@ -858,7 +1007,8 @@ def solve_value_function(
         int(st.max_passes), xoff, xcost, roff, band_eps, float(st.band_frac))
     t2 = time.perf_counter()
     dt = t2 - t0
-    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1,
+    stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed),
+             "viability_passes": float(lv_passes), "sweeps_s": t2 - t1,
              "node_updates": float(updates),
              "active_nodes": float(np.count_nonzero(active))}
     both = np.asarray(phi_p[inner], dtype=np.float64)

@@ -163,7 +163,27 @@ def test_the_issue_arena_start_below_the_wall_goes_through_the_gap() -> None:
 @pytest.mark.xfail(strict=True, reason="the HJ state constraint (nearest foot node viable, "
                    "interpolation renormalized over viable nodes) lets the car slide along walls "
                    "and turn tighter than rho there: finite values where no path exists "
-                   "(docs/numerics.md, 'What did not reach its target')")
+                   "(docs/numerics.md, 'What did not reach its target'; foot_rule='level-set' "
+                   "leaves 4 of 27 but closes real paths)")
 def test_no_finite_value_without_a_path() -> None:
     bad = {CASES[k][0].name: _run(k).false_values for k in range(len(CASES))}
     assert not any(bad.values()), bad
+
+
+def test_level_set_foot_rule_removes_the_wall_and_post_false_values() -> None:
+    """``foot_rule="level-set"`` (viability judged at the foot's own position) gives no finite
+    value at the starts of the issue's arena where the default rule's value is finite without
+    a path (5 of them, measured), and still reaches through the 8 cm gap."""
+    arena, target = CASES[0]
+    false = _run(0).false_values
+    assert len(false) >= 3
+    vf = solve_value_function(inflate(arena, H, HALF + 0.5 * H), H, target,
+                              HJSettings(rho=RHO, foot_rule="level-set"))
+    poses = np.array([(x, y, math.radians(d)) for x, y, d in false])
+    assert np.all(vf.value_at(poses) >= 0.5 * vf.big)
+    s = (60.0, 20.0, math.radians(90.0))
+    v = float(vf.value_at(np.array([s]))[0])
+    p = extract_path(vf, s, PathSettings(margin=HALF), clearance=functools.partial(clearance_at, arena))
+    assert p.reached and _good(p.poses, arena, target)
+    assert 50.0 < p.poses[np.argmin(np.abs(p.poses[:, 1] - 50.0))][0] < 58.0
+    assert p.length <= 1.05 * v
