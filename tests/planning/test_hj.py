@@ -113,6 +113,10 @@ def test_target_and_unreached_values_and_settings_validation() -> None:
         HJSettings(dtheta_deg=7.0)
     with pytest.raises(ValueError, match="scheme"):
         HJSettings(scheme="eno")
+    with pytest.raises(ValueError, match="foot_rule"):
+        HJSettings(foot_rule="nearest-node")
+    with pytest.raises(ValueError, match="semi-Lagrangian"):
+        HJSettings(scheme="upwind", foot_rule="level-set")
     blocked = free.copy()
     blocked[25:36, 25:36] = False
     with pytest.raises(ValueError, match="no free node"):
