@@ -68,6 +68,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from groundstation.planning._atomics import cpu_yield, load_acquire, store_release
+
 __all__ = [
     "SCHEMES",
     "HJSettings",
@@ -102,6 +104,8 @@ class HJSettings:
         reverse: the Reeds-Shepp car: it may also drive backwards (see the module docstring).
         switch_cost: with ``reverse``, the cost of each change of direction (a stop and a
             gear change), cm of travel.
+        threads: sweep on this many threads (a wavefront over the theta planes in the serial
+            order: the same values and passes as one thread; see :func:`_gs_wavefront`).
     """
 
     rho: float = 15.0
@@ -117,6 +121,7 @@ class HJSettings:
     switch_cost: float = 10.0
     band_eps: float | None = None
     band_frac: float = 0.3
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -138,6 +143,8 @@ class HJSettings:
             raise ValueError("reverse needs an even number of headings (360 / dtheta)")
         if not (self.switch_cost >= 0 and math.isfinite(self.switch_cost)):
             raise ValueError("switch_cost must be finite and >= 0")
+        if not (isinstance(self.threads, int) and self.threads >= 1):
+            raise ValueError("threads must be an integer >= 1")
 
     @property
     def ntheta(self) -> int:
@@ -424,6 +431,109 @@ def _classify(f, active, off):
                         act[idx] = 2
 
 
+@njit(cache=True, inline="always")
+def _plane_terms(k, tau, off, tw, sw, soff):
+    """Plane k's stencil as tuples for :func:`_update`: (costs (3,), term offsets (12,),
+    term weights (12,), merged straight weights (2,), second straight offset)."""
+    return ((tau[k, 0], tau[k, 1], tau[k, 2]),
+            (off[k, 0, 0], off[k, 0, 1], off[k, 0, 2], off[k, 0, 3],
+             off[k, 1, 0], off[k, 1, 1], off[k, 1, 2], off[k, 1, 3],
+             off[k, 2, 0], off[k, 2, 1], off[k, 2, 2], off[k, 2, 3]),
+            (tw[k, 0, 0], tw[k, 0, 1], tw[k, 0, 2], tw[k, 0, 3],
+             tw[k, 1, 0], tw[k, 1, 1], tw[k, 1, 2], tw[k, 1, 3],
+             tw[k, 2, 0], tw[k, 2, 1], tw[k, 2, 2], tw[k, 2, 3]),
+            (sw[k, 0], sw[k, 1]), soff[k])
+
+
+@njit(cache=True)
+def _plane_order(k, cs, sn, nyp, nxp, pad):
+    """The sweep order of plane k (see :func:`_gauss_seidel`): (n_outer, n_inner, o_mult,
+    s_inner, o_first, o_step, inner0, bsize, rows_down). Lines ``o_first + o_step * oo``
+    (times ``o_mult``) for oo in range(n_outer), their nodes ``inner0 + q * s_inner``, q in
+    blocks of ``bsize``; ``rows_down``: the plane's rows (y) are visited from the top down.
+    The straight foot lies on the next grid line across the dominant direction of motion; the
+    turning feet lie in other planes. Lines across that direction are therefore independent:
+    sweep them in the direction of motion (outer loop) and update each line's nodes without
+    a dependency chain (inner loop; also downstream, for the upwind scheme's same-plane
+    terms). Lines across x (columns) are strided in memory: they are processed in blocks of
+    BLOCK rows so that the working set of the three planes stays in cache."""
+    ny_in = nyp - 2 * pad
+    nx_in = nxp - 2 * pad
+    if abs(cs[k]) >= abs(sn[k]):
+        n_outer, n_inner = nx_in, ny_in
+        o_mult, s_inner = 1, nxp
+        o_down, i_down = cs[k] > 0, sn[k] > 0
+        o_lo, o_hi, i_lo, i_hi = pad, nxp - 1 - pad, pad, nyp - 1 - pad
+        rows_down = i_down
+    else:
+        n_outer, n_inner = ny_in, nx_in
+        o_mult, s_inner = nxp, 1
+        o_down, i_down = sn[k] > 0, cs[k] > 0
+        o_lo, o_hi, i_lo, i_hi = pad, nyp - 1 - pad, pad, nxp - 1 - pad
+        rows_down = o_down
+    if o_down:
+        o_first, o_step = o_hi, -1
+    else:
+        o_first, o_step = o_lo, 1
+    if i_down:
+        inner0, s_inner = i_hi * s_inner, -s_inner
+    else:
+        inner0 = i_lo * s_inner
+    bsize = BLOCK if o_mult == 1 else n_inner
+    return n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize, rows_down
+
+
+@njit(cache=True, inline="always")
+def _line(f, act, mark, line, s_inner, b0, b1, banded, track, tt, oo, ww, uu, q11, strict,
+          xcost, xo, ro, band_eps):
+    """The nodes ``line + q * s_inner`` for q in [b0, b1) of one line of a sweep, each by the
+    node rule. Returns (max change, number changed by more than ``band_eps``, number
+    updated)."""
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    u10, u11 = uu
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    for q in range(b0, b1):
+        idx = line + q * s_inner
+        c = act[idx]
+        if c == 0:
+            continue
+        if banded:
+            if mark[idx] == 0:
+                continue
+            mark[idx] = 0
+        nupd += 1
+        old = f[idx]
+        if c == 1:
+            v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
+                  + w02 * f[idx + o02] + w03 * f[idx + o03])
+            v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+            v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
+                  + w22 * f[idx + o22] + w23 * f[idx + o23])
+        else:
+            v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03, strict)
+            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, strict)
+            v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23, strict)
+        best = min(v0, v1, v2)
+        if xcost < np.inf:
+            best = min(best, xcost + f[idx + xo])
+        if best < old:
+            f[idx] = best
+            d = old - best
+            if d > change:
+                change = d
+            if d > band_eps:
+                nchanged += 1
+                if track:
+                    for r in range(ro.shape[0]):
+                        if ro[r] != 0:
+                            mark[idx + ro[r]] = 1
+    return change, nchanged, nupd
+
+
 @njit(cache=True)
 def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                   xoff, xcost, roff, band_eps, band_frac):
@@ -437,7 +547,9 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     distinct terms: ``sw`` (ntheta, 2) their merged weights, the first at ``off[k, 1, 0]``,
     the second at ``soff`` (ntheta,), used by the fast update. Reversing (``xcost`` finite):
     one more candidate, ``xcost + phi`` of the node's twin in the other gear at flat offset
-    ``xoff[k]`` (the change of direction).
+    ``xoff[k]`` (the change of direction). Planes in order (ascending in even passes,
+    descending in odd ones), each in the order of :func:`_plane_order`; the node rule is
+    :func:`_update`.
 
     The band: once a pass changes fewer than ``band_frac`` of the updated nodes by more than
     ``band_eps``, the next pass marks the dependents of every node it changes by more than
@@ -451,8 +563,6 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     plane = nyp * nxp
     change = 0.0
     p = 0
-    rev = xcost < np.inf
-    nr = roff.shape[1]
     mark = np.zeros(1, dtype=np.uint8)
     track = False       # this pass marks dependents
     banded = False      # this pass updates marked nodes only
@@ -465,109 +575,22 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
             mark = np.zeros(f.size, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
-            t0 = tau[k, 0]
-            t1 = tau[k, 1]
-            t2 = tau[k, 2]
-            o00 = off[k, 0, 0]
-            o01 = off[k, 0, 1]
-            o02 = off[k, 0, 2]
-            o03 = off[k, 0, 3]
-            o10 = off[k, 1, 0]
-            o11 = off[k, 1, 1]
-            o12 = off[k, 1, 2]
-            o13 = off[k, 1, 3]
-            o20 = off[k, 2, 0]
-            o21 = off[k, 2, 1]
-            o22 = off[k, 2, 2]
-            o23 = off[k, 2, 3]
-            w00 = tw[k, 0, 0]
-            w01 = tw[k, 0, 1]
-            w02 = tw[k, 0, 2]
-            w03 = tw[k, 0, 3]
-            w10 = tw[k, 1, 0]
-            w11 = tw[k, 1, 1]
-            w12 = tw[k, 1, 2]
-            w13 = tw[k, 1, 3]
-            u10 = sw[k, 0]
-            u11 = sw[k, 1]
-            q11 = soff[k]
-            w20 = tw[k, 2, 0]
-            w21 = tw[k, 2, 1]
-            w22 = tw[k, 2, 2]
-            w23 = tw[k, 2, 3]
+            tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
             xo = xoff[k]
             ro = roff[k]
-            # The straight foot lies on the next grid line across the dominant direction of
-            # motion; the turning feet lie in other planes. Lines across that direction are
-            # therefore independent: sweep them in the direction of motion (outer loop) and
-            # update each line's nodes without a dependency chain (inner loop).
-            ny_in = nyp - 2 * pad
-            nx_in = nxp - 2 * pad
-            # (inner direction also downstream, for the upwind scheme's same-plane terms)
-            if abs(cs[k]) >= abs(sn[k]):
-                n_outer, n_inner = nx_in, ny_in
-                o_mult, s_inner = 1, nxp
-                o_down, i_down = cs[k] > 0, sn[k] > 0
-                o_lo, o_hi, i_lo, i_hi = pad, nxp - 1 - pad, pad, nyp - 1 - pad
-            else:
-                n_outer, n_inner = ny_in, nx_in
-                o_mult, s_inner = nxp, 1
-                o_down, i_down = sn[k] > 0, cs[k] > 0
-                o_lo, o_hi, i_lo, i_hi = pad, nyp - 1 - pad, pad, nxp - 1 - pad
-            if o_down:
-                o_first, o_step = o_hi, -1
-            else:
-                o_first, o_step = o_lo, 1
-            if i_down:
-                inner0, s_inner = i_hi * s_inner, -s_inner
-            else:
-                inner0 = i_lo * s_inner
+            (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+             _) = _plane_order(k, cs, sn, nyp, nxp, pad)
             base = k * plane
-            # lines across x (columns) are strided in memory: process them in blocks of
-            # BLOCK rows so that the working set of the three planes stays in cache
-            bsize = BLOCK if o_mult == 1 else n_inner
             for b0 in range(0, n_inner, bsize):
                 b1 = min(b0 + bsize, n_inner)
                 for oo in range(n_outer):
                     line = base + (o_first + o_step * oo) * o_mult + inner0
-                    for q in range(b0, b1):
-                        idx = line + q * s_inner
-                        c = act[idx]
-                        if c == 0:
-                            continue
-                        if banded:
-                            if mark[idx] == 0:
-                                continue
-                            mark[idx] = 0
-                        nupd += 1
-                        old = f[idx]
-                        if c == 1:
-                            v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
-                                  + w02 * f[idx + o02] + w03 * f[idx + o03])
-                            v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
-                            v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
-                                  + w22 * f[idx + o22] + w23 * f[idx + o23])
-                        else:
-                            v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
-                                                 strict)
-                            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13,
-                                                 strict)
-                            v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
-                                                 strict)
-                        best = min(v0, v1, v2)
-                        if rev:
-                            best = min(best, xcost + f[idx + xo])
-                        if best < old:
-                            f[idx] = best
-                            d = old - best
-                            if d > change:
-                                change = d
-                            if d > band_eps:
-                                nchanged += 1
-                                if track:
-                                    for r in range(nr):
-                                        if ro[r] != 0:
-                                            mark[idx + ro[r]] = 1
+                    ch, nc, nu = _line(f, act, mark, line, s_inner, b0, b1, banded, track,
+                                       tt, to, ww, uu, q11, strict, xcost, xo, ro, band_eps)
+                    if ch > change:
+                        change = ch
+                    nchanged += nc
+                    nupd += nu
         updates += nupd
         if change <= tol:
             return p + 1, change, updates
@@ -575,6 +598,140 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates
+
+
+@njit(cache=True, nogil=True)
+def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
+                  tol, max_passes, xoff, xcost, roff, band_eps, band_frac, reach, mark, prog,
+                  done, pstats):
+    """One thread's share of :func:`_gauss_seidel` on ``nthreads`` threads, in the serial
+    order: the planes of a pass are taken in turn (sweep position s by thread s % nthreads)
+    and each plane's nodes are updated only once the plane before it in the pass has
+    finished every row within ``reach`` rows (the largest row offset of a stencil term) of
+    them. A node of plane s reads planes s - 1 and s + 1 (and planes that are not being swept
+    at that time: the twin gear, the periodic wrap), so it sees the new values of plane s - 1
+    and the old values of plane s + 1 exactly as in the serial order; the band's marks as
+    well (same nodes, same order). The values, passes and updates are those of the serial
+    solve, bit for bit.
+
+    ``mark`` (nodes,) uint8 zeros; ``prog`` (nplanes,) int64 zeros: plane position s has
+    finished ``prog[s] - p (ny + 1)`` rows in pass p (acquire/release); ``done``
+    (nthreads,) int64 zeros: passes finished per thread (the barrier between passes);
+    ``pstats`` (2, nthreads, 3) float64: per pass parity and thread, (max change, changed,
+    updated), from which every thread takes the same decision. Returns (passes, max change
+    in the last pass, node updates)."""
+    nplanes, nyp, nxp = phi.shape
+    f = phi.reshape(nplanes * nyp * nxp)
+    act = active.reshape(nplanes * nyp * nxp)
+    plane = nyp * nxp
+    ny = nyp - 2 * pad
+    change = 0.0
+    p = 0
+    track = False
+    banded = False
+    updates = 0
+    for p in range(max_passes):
+        my_change = 0.0
+        my_changed = 0
+        my_upd = 0
+        stamp = p * (ny + 1)
+        for s in range(tid, nplanes, nthreads):
+            k = s if p % 2 == 0 else nplanes - 1 - s
+            kp = s - 1 if p % 2 == 0 else nplanes - s      # the plane before it in the pass
+            tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
+            xo = xoff[k]
+            ro = roff[k]
+            (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+             rows_down) = _plane_order(k, cs, sn, nyp, nxp, pad)
+            prev_down = False
+            if s > 0:
+                prev_down = _plane_order(kp, cs, sn, nyp, nxp, pad)[8]
+            base = k * plane
+            for b0 in range(0, n_inner, bsize):
+                b1 = min(b0 + bsize, n_inner)
+                for oo in range(n_outer):
+                    if s > 0 and (oo == 0 or o_mult != 1):
+                        # the rows [r0, r1] (unpadded) about to be updated: this block's
+                        # (columns swept in blocks of rows) or this line's (rows swept)
+                        if o_mult == 1:
+                            r0, r1 = (ny - b1, ny - 1 - b0) if rows_down else (b0, b1 - 1)
+                        else:
+                            r0 = r1 = (ny - 1 - oo) if rows_down else oo
+                        lo = max(r0 - reach, 0)
+                        hi = min(r1 + reach, ny - 1)
+                        need = ny - lo if prev_down else hi + 1
+                        if load_acquire(prog, s - 1) < stamp + need:
+                            while load_acquire(prog, s - 1) < stamp + need:
+                                cpu_yield()
+                    line = base + (o_first + o_step * oo) * o_mult + inner0
+                    ch, nc, nu = _line(f, act, mark, line, s_inner, b0, b1, banded, track,
+                                       tt, to, ww, uu, q11, strict, xcost, xo, ro, band_eps)
+                    if ch > my_change:
+                        my_change = ch
+                    my_changed += nc
+                    my_upd += nu
+                    if o_mult != 1:
+                        store_release(prog, s, stamp + oo + 1)
+                if o_mult == 1:
+                    store_release(prog, s, stamp + b1)
+            store_release(prog, s, stamp + ny)
+        # barrier: every thread's statistics of this pass, then the same decision
+        par = p % 2
+        pstats[par, tid, 0] = my_change
+        pstats[par, tid, 1] = my_changed
+        pstats[par, tid, 2] = my_upd
+        store_release(done, tid, p + 1)
+        for t in range(nthreads):
+            if load_acquire(done, t) < p + 1:
+                while load_acquire(done, t) < p + 1:
+                    cpu_yield()
+        change = 0.0
+        nchanged = 0
+        nupd = 0
+        for t in range(nthreads):
+            change = max(change, pstats[par, t, 0])
+            nchanged += int(pstats[par, t, 1])
+            nupd += int(pstats[par, t, 2])
+        updates += nupd
+        if change <= tol:
+            return p + 1, change, updates
+        banded = track
+        if not track and nchanged < band_frac * nupd:
+            track = True
+    return p + 1, change, updates
+
+
+def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *args: object,
+                          reach: int) -> tuple[int, float, int]:
+    """:func:`_gauss_seidel` (same arguments after ``active``) on ``nthreads`` threads (this
+    one and ``nthreads - 1`` started for the solve), by :func:`_gs_wavefront`: the same
+    values, passes and updates."""
+    nplanes = phi.shape[0]
+    mark = np.zeros(phi.size, dtype=np.uint8)
+    prog = np.zeros(nplanes, dtype=np.int64)
+    done = np.zeros(nthreads, dtype=np.int64)
+    pstats = np.zeros((2, nthreads, 3))
+    out: list[tuple[int, float, int] | BaseException | None] = [None] * nthreads
+
+    def run(tid: int) -> None:
+        try:
+            out[tid] = _gs_wavefront(tid, nthreads, phi, active, *args, reach, mark, prog,
+                                     done, pstats)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            out[tid] = e
+
+    helpers = [threading.Thread(target=run, args=(t,), daemon=True) for t in range(1, nthreads)]
+    for th in helpers:
+        th.start()
+    run(0)
+    for th in helpers:
+        th.join()
+    for r in out:
+        if isinstance(r, BaseException):
+            raise r
+    res = out[0]
+    assert isinstance(res, tuple)
+    return int(res[0]), float(res[1]), int(res[2])
 
 
 @njit(cache=True)
@@ -853,9 +1010,14 @@ def solve_value_function(
     xcost = float(st.switch_cost) if rev else math.inf
     roff = _dependents(off, tk, xoff)
     band_eps = 0.5 * st.tol if st.band_eps is None else float(st.band_eps)
-    passes, change, updates = _gauss_seidel(
-        phi_p, active, tau, off, tw, sw, soff, cs, sn, pad, strict, float(st.tol),
-        int(st.max_passes), xoff, xcost, roff, band_eps, float(st.band_frac))
+    gs_args = (tau, off, tw, sw, soff, cs, sn, pad, strict, float(st.tol), int(st.max_passes),
+               xoff, xcost, roff, band_eps, float(st.band_frac))
+    nthreads = min(st.threads, nplanes // 4)
+    if nthreads > 1:
+        passes, change, updates = _gauss_seidel_threads(
+            nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
+    else:
+        passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
     t2 = time.perf_counter()
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1,

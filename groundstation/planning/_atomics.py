@@ -1,0 +1,60 @@
+"""Acquire/release loads and stores on int64 arrays, and a yield, for numba ``nogil`` kernels
+that run on several threads at once (numba has no atomics of its own).
+
+``load_acquire(a, i)`` is an LLVM ``load atomic acquire`` of ``a[i]`` (int64, 1-d): it is
+never hoisted out of a spin loop, and no later memory access of the thread moves before it.
+``store_release(a, i, v)`` is a ``store atomic release``: every earlier store of the thread
+is visible to a thread whose acquire load sees ``v``. ``cpu_yield()`` calls the C library's
+``sched_yield`` (a thread waiting for another gives up its core: the machine may be
+loaded). No bounds checks: the caller passes valid indices.
+"""
+
+from __future__ import annotations
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+__all__ = ["cpu_yield", "load_acquire", "store_release"]
+
+
+@intrinsic
+def load_acquire(typingctx, arr, i):  # type: ignore[no-untyped-def]
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return types.int64(arr, i), codegen
+
+
+@intrinsic
+def store_release(typingctx, arr, i, v):  # type: ignore[no-untyped-def]
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        val = context.cast(builder, args[2], sig.args[2], types.int64)
+        builder.store_atomic(val, ptr, "release", 8)
+        return context.get_dummy_value()
+
+    return types.void(arr, i, v), codegen
+
+
+@intrinsic
+def cpu_yield(typingctx):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        fnty = ir.FunctionType(ir.IntType(32), [])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "sched_yield")
+        builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.void(), codegen
