@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -127,3 +128,28 @@ def test_solver_tolerance_changes_values_by_little() -> None:
     assert np.array_equal(a.reached(), m)
     assert np.abs(a.phi - b.phi)[m].max() <= 0.05
     assert a.passes < b.passes
+
+
+def test_two_threads_give_the_one_thread_values_passes_and_updates_exactly() -> None:
+    """The wavefront over the theta planes keeps the serial Gauss-Seidel order, so every
+    value is the same float, bit for bit: paper-like arena with obstacles at the default
+    grid, the Reeds-Shepp car (two gears) and the upwind scheme on a coarser one."""
+    from groundstation.planning.arena import inflate, load_arena
+
+    arena = load_arena("arenas/paper-like.toml")
+    cases = [(1.0, HJSettings()), (2.0, HJSettings(reverse=True)),
+             (2.0, HJSettings(scheme="upwind", dtheta_deg=10.0))]
+    for h, st in cases:
+        free = inflate(arena, h, 1.9 + h / 2)
+        one = solve_value_function(free, h, (70.21, 70.21), st)
+        two = solve_value_function(free, h, (70.21, 70.21), replace(st, threads=2))
+        assert one.settings.threads == 1 and two.settings.threads == 2
+        assert np.array_equal(one.phi, two.phi), (h, st)
+        assert one.passes == two.passes and one.converged and two.converged
+        assert one.stats["node_updates"] == two.stats["node_updates"]
+        if st.reverse:
+            assert one.gears is not None and two.gears is not None
+            assert np.array_equal(one.gears, two.gears)
+        assert np.count_nonzero(one.reached()) > 0.5 * one.phi.size   # a real solve
+    with pytest.raises(ValueError, match="threads"):
+        HJSettings(threads=0)
