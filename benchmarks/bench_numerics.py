@@ -190,6 +190,38 @@ def poisson_rows(arena: Any) -> list[tuple[str, str, str, str, str]]:
     return rows
 
 
+def hj_threads_rows(free: np.ndarray, n: int = 11) -> list[tuple[str, str, str, str, str]]:
+    """HJ on 2 threads (the wavefront, ``HJSettings(threads=2)``) against 1 thread in the same
+    run on both cores, alternating the two (the machine is shared: a run of one must not
+    meet a quieter moment than the other's). Medians of wall and CPU time (all threads),
+    the load average before and after; the values must be the same bit for bit."""
+    from groundstation.planning.hj import HJSettings, solve_value_function
+
+    st1, st2 = HJSettings(threads=1), HJSettings(threads=2)
+    one = solve_value_function(free, 1.0, TARGET, st1)
+    two = solve_value_function(free, 1.0, TARGET, st2)
+    if not (np.array_equal(one.phi, two.phi) and one.passes == two.passes):
+        raise AssertionError("HJ on 2 threads differs from 1 thread")
+    wall: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[float]] = {1: [], 2: []}
+    load0 = os.getloadavg()[0]
+    for r in range(n):
+        for t in ((1, 2) if r % 2 == 0 else (2, 1)):
+            c0, t0 = time.process_time(), time.perf_counter()
+            solve_value_function(free, 1.0, TARGET, st1 if t == 1 else st2)
+            wall[t].append(time.perf_counter() - t0)
+            cpu[t].append(time.process_time() - c0)
+    load1 = os.getloadavg()[0]
+    w1, w2 = statistics.median(wall[1]), statistics.median(wall[2])
+    c1, c2 = statistics.median(cpu[1]), statistics.median(cpu[2])
+    grid = "141 x 141 x 72"
+    note = f"{one.passes} passes both, values identical, load {load0:.1f} -> {load1:.1f}"
+    return [(f"HJ on 2 threads (wavefront over the planes), wall time ({note})", grid,
+             f"{w2 * 1e3:.0f} ms", f"1 thread {w1 * 1e3:.0f} ms", f"{w1 / w2:.2f}x faster"),
+            ("HJ on 2 threads, CPU time (both threads, spinning included)", grid,
+             f"{c2 * 1e3:.0f} ms", f"1 thread {c1 * 1e3:.0f} ms", f"{c2 / c1:.2f}x the CPU")]
+
+
 def run() -> str:
     import groundstation.planning.hj as hj_mod
     from groundstation.planning.arena import inflate, load_arena
@@ -256,6 +288,7 @@ def run() -> str:
     finally:
         if prev is not None:
             os.sched_setaffinity(0, prev)
+    rows += hj_threads_rows(free)
     peer = _peer(timeout_s=900.0)
     if isinstance(peer, dict):
         rows.append(("peer: hj_reachability (JAX CPU, 1 core) reach-avoid tube to convergence",

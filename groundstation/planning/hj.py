@@ -484,53 +484,58 @@ def _plane_order(k, cs, sn, nyp, nxp, pad):
 
 
 @njit(cache=True, inline="always")
-def _line(f, act, mark, line, s_inner, b0, b1, banded, track, tt, oo, ww, uu, q11, strict,
-          xcost, xo, ro, band_eps):
-    """The nodes ``line + q * s_inner`` for q in [b0, b1) of one line of a sweep, each by the
-    node rule. Returns (max change, number changed by more than ``band_eps``, number
-    updated)."""
+def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob, b0, b1,
+           banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps):
+    """Lines oa .. ob - 1 of a plane's sweep (:func:`_plane_order`; line ``l`` starts at the
+    flat index ``base + (o_first + o_step * l) * o_mult + inner0``), nodes q in [b0, b1)
+    of each (at ``q * s_inner``), each by the node rule: the one update of every sweep.
+    Returns (max change, number changed by more than ``band_eps``, number updated)."""
     t0, t1, t2 = tt
     o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
     w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
     u10, u11 = uu
+    rev = xcost < np.inf
+    nr = ro.shape[0]
     change = 0.0
     nchanged = 0
     nupd = 0
-    for q in range(b0, b1):
-        idx = line + q * s_inner
-        c = act[idx]
-        if c == 0:
-            continue
-        if banded:
-            if mark[idx] == 0:
+    for ln in range(oa, ob):
+        line = base + (o_first + o_step * ln) * o_mult + inner0
+        for q in range(b0, b1):
+            idx = line + q * s_inner
+            c = act[idx]
+            if c == 0:
                 continue
-            mark[idx] = 0
-        nupd += 1
-        old = f[idx]
-        if c == 1:
-            v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
-                  + w02 * f[idx + o02] + w03 * f[idx + o03])
-            v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
-            v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
-                  + w22 * f[idx + o22] + w23 * f[idx + o23])
-        else:
-            v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03, strict)
-            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, strict)
-            v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23, strict)
-        best = min(v0, v1, v2)
-        if xcost < np.inf:
-            best = min(best, xcost + f[idx + xo])
-        if best < old:
-            f[idx] = best
-            d = old - best
-            if d > change:
-                change = d
-            if d > band_eps:
-                nchanged += 1
-                if track:
-                    for r in range(ro.shape[0]):
-                        if ro[r] != 0:
-                            mark[idx + ro[r]] = 1
+            if banded:
+                if mark[idx] == 0:
+                    continue
+                mark[idx] = 0
+            nupd += 1
+            old = f[idx]
+            if c == 1:
+                v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
+                      + w02 * f[idx + o02] + w03 * f[idx + o03])
+                v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+                v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
+                      + w22 * f[idx + o22] + w23 * f[idx + o23])
+            else:
+                v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03, strict)
+                v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, strict)
+                v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23, strict)
+            best = min(v0, v1, v2)
+            if rev:
+                best = min(best, xcost + f[idx + xo])
+            if best < old:
+                f[idx] = best
+                d = old - best
+                if d > change:
+                    change = d
+                if d > band_eps:
+                    nchanged += 1
+                    if track:
+                        for r in range(nr):
+                            if ro[r] != 0:
+                                mark[idx + ro[r]] = 1
     return change, nchanged, nupd
 
 
@@ -583,14 +588,13 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
             base = k * plane
             for b0 in range(0, n_inner, bsize):
                 b1 = min(b0 + bsize, n_inner)
-                for oo in range(n_outer):
-                    line = base + (o_first + o_step * oo) * o_mult + inner0
-                    ch, nc, nu = _line(f, act, mark, line, s_inner, b0, b1, banded, track,
-                                       tt, to, ww, uu, q11, strict, xcost, xo, ro, band_eps)
-                    if ch > change:
-                        change = ch
-                    nchanged += nc
-                    nupd += nu
+                ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
+                                    s_inner, 0, n_outer, b0, b1, banded, track, tt, to, ww, uu,
+                                    q11, strict, xcost, xo, ro, band_eps)
+                if ch > change:
+                    change = ch
+                nchanged += nc
+                nupd += nu
         updates += nupd
         if change <= tol:
             return p + 1, change, updates
@@ -663,9 +667,9 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
                         if load_acquire(prog, s - 1) < stamp + need:
                             while load_acquire(prog, s - 1) < stamp + need:
                                 cpu_yield()
-                    line = base + (o_first + o_step * oo) * o_mult + inner0
-                    ch, nc, nu = _line(f, act, mark, line, s_inner, b0, b1, banded, track,
-                                       tt, to, ww, uu, q11, strict, xcost, xo, ro, band_eps)
+                    ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
+                                        s_inner, oo, oo + 1, b0, b1, banded, track, tt, to,
+                                        ww, uu, q11, strict, xcost, xo, ro, band_eps)
                     if ch > my_change:
                         my_change = ch
                     my_changed += nc
