@@ -6,17 +6,22 @@ never hoisted out of a spin loop, and no later memory access of the thread moves
 ``store_release(a, i, v)`` is a ``store atomic release``: every earlier store of the thread
 is visible to a thread whose acquire load sees ``v``. ``cpu_yield()`` calls the C library's
 ``sched_yield`` (a thread waiting for another gives up its core: the machine may be
-loaded). No bounds checks: the caller passes valid indices.
+loaded); ``cpu_relax()`` is the spin-wait hint (x86 ``pause``; nothing elsewhere). No
+bounds checks: the caller passes valid indices.
 """
 
 from __future__ import annotations
+
+import platform
 
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-__all__ = ["cpu_yield", "load_acquire", "store_release"]
+__all__ = ["cpu_relax", "cpu_yield", "load_acquire", "store_release"]
+
+_X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 
 
 @intrinsic
@@ -55,6 +60,18 @@ def cpu_yield(typingctx):  # type: ignore[no-untyped-def]
         fnty = ir.FunctionType(ir.IntType(32), [])
         fn = cgutils.get_or_insert_function(builder.module, fnty, "sched_yield")
         builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.void(), codegen
+
+
+@intrinsic
+def cpu_relax(typingctx):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        if _X86:   # the spin-wait hint (LLVM's intrinsic for x86 ``pause``); else nothing
+            fnty = ir.FunctionType(ir.VoidType(), [])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse2.pause")
+            builder.call(fn, [])
         return context.get_dummy_value()
 
     return types.void(), codegen

@@ -68,7 +68,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from groundstation.planning._atomics import cpu_yield, load_acquire, store_release
+from groundstation.planning._atomics import cpu_relax, cpu_yield, load_acquire, store_release
 
 __all__ = [
     "SCHEMES",
@@ -604,6 +604,26 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     return p + 1, change, updates
 
 
+#: Spins (x86 ``pause``, ~20-50 ns each) before a waiting thread yields its core.
+SPINS = 2000
+
+
+@njit(cache=True, nogil=True)
+def _wait(counters, i, value):
+    """Wait until ``counters[i] >= value`` (int64, acquire): spin ``SPINS`` times, then yield
+    the core between looks (the other thread may have been descheduled). Returns the number
+    of yields."""
+    for _ in range(SPINS):
+        if load_acquire(counters, i) >= value:
+            return 0
+        cpu_relax()
+    n = 0
+    while load_acquire(counters, i) < value:
+        cpu_yield()
+        n += 1
+    return n
+
+
 @njit(cache=True, nogil=True)
 def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
                   tol, max_passes, xoff, xcost, roff, band_eps, band_frac, reach, mark, prog,
@@ -623,7 +643,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
     (nthreads,) int64 zeros: passes finished per thread (the barrier between passes);
     ``pstats`` (2, nthreads, 3) float64: per pass parity and thread, (max change, changed,
     updated), from which every thread takes the same decision. Returns (passes, max change
-    in the last pass, node updates)."""
+    in the last pass, node updates, this thread's waits: the times it yielded its core)."""
     nplanes, nyp, nxp = phi.shape
     f = phi.reshape(nplanes * nyp * nxp)
     act = active.reshape(nplanes * nyp * nxp)
@@ -634,6 +654,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
     track = False
     banded = False
     updates = 0
+    my_yields = 0
     for p in range(max_passes):
         my_change = 0.0
         my_changed = 0
@@ -664,9 +685,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
                         lo = max(r0 - reach, 0)
                         hi = min(r1 + reach, ny - 1)
                         need = ny - lo if prev_down else hi + 1
-                        if load_acquire(prog, s - 1) < stamp + need:
-                            while load_acquire(prog, s - 1) < stamp + need:
-                                cpu_yield()
+                        my_yields += _wait(prog, s - 1, stamp + need)
                     ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                         s_inner, oo, oo + 1, b0, b1, banded, track, tt, to,
                                         ww, uu, q11, strict, xcost, xo, ro, band_eps)
@@ -686,9 +705,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
         pstats[par, tid, 2] = my_upd
         store_release(done, tid, p + 1)
         for t in range(nthreads):
-            if load_acquire(done, t) < p + 1:
-                while load_acquire(done, t) < p + 1:
-                    cpu_yield()
+            my_yields += _wait(done, t, p + 1)
         change = 0.0
         nchanged = 0
         nupd = 0
@@ -698,24 +715,24 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
             nupd += int(pstats[par, t, 2])
         updates += nupd
         if change <= tol:
-            return p + 1, change, updates
+            return p + 1, change, updates, my_yields
         banded = track
         if not track and nchanged < band_frac * nupd:
             track = True
-    return p + 1, change, updates
+    return p + 1, change, updates, my_yields
 
 
 def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *args: object,
-                          reach: int) -> tuple[int, float, int]:
+                          reach: int) -> tuple[int, float, int, int]:
     """:func:`_gauss_seidel` (same arguments after ``active``) on ``nthreads`` threads (this
     one and ``nthreads - 1`` started for the solve), by :func:`_gs_wavefront`: the same
-    values, passes and updates."""
+    values, passes and updates; also the waits of all threads (yields)."""
     nplanes = phi.shape[0]
     mark = np.zeros(phi.size, dtype=np.uint8)
     prog = np.zeros(nplanes, dtype=np.int64)
     done = np.zeros(nthreads, dtype=np.int64)
     pstats = np.zeros((2, nthreads, 3))
-    out: list[tuple[int, float, int] | BaseException | None] = [None] * nthreads
+    out: list[tuple[int, float, int, int] | BaseException | None] = [None] * nthreads
 
     def run(tid: int) -> None:
         try:
@@ -735,7 +752,8 @@ def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *a
             raise r
     res = out[0]
     assert isinstance(res, tuple)
-    return int(res[0]), float(res[1]), int(res[2])
+    waits = sum(int(r[3]) for r in out if isinstance(r, tuple))
+    return int(res[0]), float(res[1]), int(res[2]), waits
 
 
 @njit(cache=True)
@@ -1016,9 +1034,10 @@ def solve_value_function(
     band_eps = 0.5 * st.tol if st.band_eps is None else float(st.band_eps)
     gs_args = (tau, off, tw, sw, soff, cs, sn, pad, strict, float(st.tol), int(st.max_passes),
                xoff, xcost, roff, band_eps, float(st.band_frac))
-    nthreads = min(st.threads, nplanes // 4)
+    nthreads = max(min(st.threads, nplanes // 4), 1)
+    waits = 0
     if nthreads > 1:
-        passes, change, updates = _gauss_seidel_threads(
+        passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
     else:
         passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
@@ -1026,7 +1045,8 @@ def solve_value_function(
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed), "sweeps_s": t2 - t1,
              "node_updates": float(updates),
-             "active_nodes": float(np.count_nonzero(active))}
+             "active_nodes": float(np.count_nonzero(active)), "threads": float(nthreads),
+             "thread_waits": float(waits)}
     both = np.asarray(phi_p[inner], dtype=np.float64)
     both[~(both < 0.5 * st.big)] = st.big
     gears = None
