@@ -604,16 +604,17 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     return p + 1, change, updates
 
 
-#: Spins (x86 ``pause``, ~20-50 ns each) before a waiting thread yields its core.
-SPINS = 2000
+#: Spins (x86 ``pause``, ~20-50 ns each) before a waiting thread yields its core: on the
+#: loaded machine 1000 cost 1.3x the CPU time of 0 and 100 the same as 0 (docs/numerics.md).
+SPINS = 100
 
 
 @njit(cache=True, nogil=True)
-def _wait(counters, i, value):
-    """Wait until ``counters[i] >= value`` (int64, acquire): spin ``SPINS`` times, then yield
+def _wait(counters, i, value, spins):
+    """Wait until ``counters[i] >= value`` (int64, acquire): spin ``spins`` times, then yield
     the core between looks (the other thread may have been descheduled). Returns the number
     of yields."""
-    for _ in range(SPINS):
+    for _ in range(spins):
         if load_acquire(counters, i) >= value:
             return 0
         cpu_relax()
@@ -627,7 +628,7 @@ def _wait(counters, i, value):
 @njit(cache=True, nogil=True)
 def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict,
                   tol, max_passes, xoff, xcost, roff, band_eps, band_frac, reach, mark, prog,
-                  done, pstats):
+                  done, pstats, spins):
     """One thread's share of :func:`_gauss_seidel` on ``nthreads`` threads, in the serial
     order: the planes of a pass are taken in turn (sweep position s by thread s % nthreads)
     and each plane's nodes are updated only once the plane before it in the pass has
@@ -685,7 +686,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
                         lo = max(r0 - reach, 0)
                         hi = min(r1 + reach, ny - 1)
                         need = ny - lo if prev_down else hi + 1
-                        my_yields += _wait(prog, s - 1, stamp + need)
+                        my_yields += _wait(prog, s - 1, stamp + need, spins)
                     ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                         s_inner, oo, oo + 1, b0, b1, banded, track, tt, to,
                                         ww, uu, q11, strict, xcost, xo, ro, band_eps)
@@ -705,7 +706,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
         pstats[par, tid, 2] = my_upd
         store_release(done, tid, p + 1)
         for t in range(nthreads):
-            my_yields += _wait(done, t, p + 1)
+            my_yields += _wait(done, t, p + 1, spins)
         change = 0.0
         nchanged = 0
         nupd = 0
@@ -723,7 +724,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
 
 
 def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *args: object,
-                          reach: int) -> tuple[int, float, int, int]:
+                          reach: int, spins: int = SPINS) -> tuple[int, float, int, int]:
     """:func:`_gauss_seidel` (same arguments after ``active``) on ``nthreads`` threads (this
     one and ``nthreads - 1`` started for the solve), by :func:`_gs_wavefront`: the same
     values, passes and updates; also the waits of all threads (yields)."""
@@ -737,7 +738,7 @@ def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *a
     def run(tid: int) -> None:
         try:
             out[tid] = _gs_wavefront(tid, nthreads, phi, active, *args, reach, mark, prog,
-                                     done, pstats)
+                                     done, pstats, spins)
         except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
             out[tid] = e
 
