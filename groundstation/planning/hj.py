@@ -483,7 +483,7 @@ def _plane_order(k, cs, sn, nyp, nxp, pad):
     return n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize, rows_down
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob, b0, b1,
            banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps):
     """Lines oa .. ob - 1 of a plane's sweep (:func:`_plane_order`; line ``l`` starts at the
