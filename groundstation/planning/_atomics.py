@@ -13,6 +13,7 @@ bounds checks: the caller passes valid indices.
 from __future__ import annotations
 
 import platform
+from typing import Any
 
 from llvmlite import ir
 from numba import types
@@ -25,11 +26,11 @@ _X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 
 
 @intrinsic
-def load_acquire(typingctx, arr, i):  # type: ignore[no-untyped-def]
+def _load_acquire(typingctx, arr, i):
     if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
         return None
 
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, sig, args):
         aryty = sig.args[0]
         ary = context.make_array(aryty)(context, builder, args[0])
         ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
@@ -39,11 +40,11 @@ def load_acquire(typingctx, arr, i):  # type: ignore[no-untyped-def]
 
 
 @intrinsic
-def store_release(typingctx, arr, i, v):  # type: ignore[no-untyped-def]
+def _store_release(typingctx, arr, i, v):
     if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
         return None
 
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, sig, args):
         aryty = sig.args[0]
         ary = context.make_array(aryty)(context, builder, args[0])
         ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
@@ -55,8 +56,8 @@ def store_release(typingctx, arr, i, v):  # type: ignore[no-untyped-def]
 
 
 @intrinsic
-def cpu_yield(typingctx):  # type: ignore[no-untyped-def]
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+def _cpu_yield(typingctx):
+    def codegen(context, builder, sig, args):
         fnty = ir.FunctionType(ir.IntType(32), [])
         fn = cgutils.get_or_insert_function(builder.module, fnty, "sched_yield")
         builder.call(fn, [])
@@ -66,8 +67,8 @@ def cpu_yield(typingctx):  # type: ignore[no-untyped-def]
 
 
 @intrinsic
-def cpu_relax(typingctx):  # type: ignore[no-untyped-def]
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+def _cpu_relax(typingctx):
+    def codegen(context, builder, sig, args):
         if _X86:   # the spin-wait hint (LLVM's intrinsic for x86 ``pause``); else nothing
             fnty = ir.FunctionType(ir.VoidType(), [])
             fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse2.pause")
@@ -75,3 +76,11 @@ def cpu_relax(typingctx):  # type: ignore[no-untyped-def]
         return context.get_dummy_value()
 
     return types.void(), codegen
+
+
+# numba's intrinsics take the typing context first; callers (numba kernels) do not pass it
+load_acquire: Any = _load_acquire
+store_release: Any = _store_release
+cpu_yield: Any = _cpu_yield
+cpu_relax: Any = _cpu_relax
+

@@ -28,6 +28,9 @@ motion is resolved in one sweep; the nodes of a line do not depend on each other
 repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
 arena). Once few nodes still change, the passes are banded: only the dependents of nodes
 that changed are updated (``band_frac``, ``band_eps``; 10.7 instead of 19 updates a node).
+``threads = 2`` runs the same passes on two threads as a wavefront over the planes that keeps
+this order exactly (the same values bit for bit; :func:`_gs_wavefront`); it is off by
+default: on the loaded 2-core machine it was not faster (docs/numerics.md).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
@@ -64,6 +67,7 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -734,12 +738,13 @@ def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *a
     done = np.zeros(nthreads, dtype=np.int64)
     pstats = np.zeros((2, nthreads, 3))
     out: list[tuple[int, float, int, int] | BaseException | None] = [None] * nthreads
+    kernel: Any = _gs_wavefront
 
     def run(tid: int) -> None:
         try:
-            out[tid] = _gs_wavefront(tid, nthreads, phi, active, *args, reach, mark, prog,
-                                     done, pstats, spins)
-        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            out[tid] = kernel(tid, nthreads, phi, active, *args, reach, mark, prog, done,
+                              pstats, spins)
+        except BaseException as e:   # re-raised in the caller's thread
             out[tid] = e
 
     helpers = [threading.Thread(target=run, args=(t,), daemon=True) for t in range(1, nthreads)]
