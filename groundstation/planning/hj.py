@@ -637,11 +637,13 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
     order: the planes of a pass are taken in turn (sweep position s by thread s % nthreads)
     and each plane's nodes are updated only once the plane before it in the pass has
     finished every row within ``reach`` rows (the largest row offset of a stencil term) of
-    them. A node of plane s reads planes s - 1 and s + 1 (and planes that are not being swept
-    at that time: the twin gear, the periodic wrap), so it sees the new values of plane s - 1
-    and the old values of plane s + 1 exactly as in the serial order; the band's marks as
-    well (same nodes, same order). The values, passes and updates are those of the serial
-    solve, bit for bit.
+    them. A node of the plane at position s reads the planes at positions s - 1 and s + 1
+    (its arcs' feet) and planes that no thread sweeps at that time (the twin gear, the
+    periodic wrap), and the plane at s + 1 waits for it in turn, so it sees the new values
+    of s - 1 and the old values of s + 1 exactly as in the serial order; the band's marks
+    as well (same nodes, same order). The values, passes and updates are those of the
+    serial solve, bit for bit. No deadlock: position s waits only for s - 1, whose thread
+    waits only for s - 2, which that thread has finished.
 
     ``mark`` (nodes,) uint8 zeros; ``prog`` (nplanes,) int64 zeros: plane position s has
     finished ``prog[s] - p (ny + 1)`` rows in pass p (acquire/release); ``done``
