@@ -203,11 +203,6 @@ class BayesMultiSettings:
             single-source posterior runs beside the multi-source one on the same samples,
             with these settings: when K = 1 is the most probable, its estimate and its 95 %
             region (the single-source mode's, today's accuracy) answer.
-        multi_censor_gray_hi: the multi-source likelihood's right-censoring starts this many
-            print levels below saturation (10, not the single-source 30: it has no ADC
-            likelihood near the flat top, and with 30 the readings within several cm of a
-            source all predict "censored" under every hypothesis, so no leg there looks
-            informative and one strong source between two is never driven to).
         k_max: largest number of sources (1..3).
         cell_cm: spacing of the position cells of the hypotheses, cm (pairs and triples of
             cells; the estimate is then refined on the grid's nodes).
@@ -218,24 +213,36 @@ class BayesMultiSettings:
         k_confidence: stop once the posterior of the most probable K reaches it ...
         spread_cm: ... and every source's position posterior (given that K) has an rms
             radius below this, cm (the cell's own spread included).
-        refine_window: nodes each side of a source searched by the coordinate descent that
-            refines the best hypothesis of each K on the grid's nodes.
         min_stops: take at least this many stops before stopping (two sources near each
             other look like one from far away).
-        irls: fit twice, the second time with each uncensored bin's sd at the geometric
-            mean of its reading and the first fit's prediction (one IRLS step towards the
-            log-normal likelihood). Off: on the paper-like arena, 2 seeds, it turned a
-            5-6-stop K = 2 success into a 12-stop K = 1 failure (docs/discovery.md).
+        lin_adc_sd: an ADC bin enters the linear first stage (its mean ADC inverted through
+            the curve) when its sd in ln u is below this; flat-top bins only the exact stages.
+        newton_iters: Newton iterations of each hypothesis' strengths (exact stages).
+        stage_two: per K, how many best hypotheses of the linear stage the exact likelihood
+            scores (K = 1: every cell).
+        fine_mass: the cell tuples holding this share of each K's mass are split into the
+            nodes of their footprints (stage three) ...
+        fine_tuples: ... at most this many per K ...
+        fine_cm: ... on sites this far apart, cm (each standing for its share of the cell).
+        polish_window: the best hypothesis of each K is polished on the grid's nodes by
+            coordinate descent, this many nodes each side of each source (its estimate).
+        strength_var: variance of ln c added to the model error of the readings the
+            hypotheses predict (decisions).
     """
 
     base: BayesSettings = BayesSettings()
-    multi_censor_gray_hi: float = 10.0
     k_max: int = 3
     cell_cm: float = 4.0
     min_separation: float = 8.0
     triple_cells: int = 40
     k_confidence: float = 0.99
     spread_cm: float = 3.5
-    refine_window: int = 4
     min_stops: int = 4
-    irls: bool = False
+    lin_adc_sd: float = 0.5
+    newton_iters: int = 8
+    stage_two: tuple[int, int, int] = (0, 3000, 1000)
+    fine_mass: float = 0.999
+    fine_tuples: tuple[int, int, int] = (30, 30, 3)
+    fine_cm: float = 2.0
+    polish_window: int = 2
+    strength_var: float = 0.0025

@@ -3,6 +3,7 @@ Bayesian modes, against slow references; a small harness study of the acceptance
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -80,23 +81,62 @@ def test_number_of_sources_positions_and_strengths(
     assert g.sum() == pytest.approx(1.0) and not g[~free].any()
 
 
-def test_pair_kernel_matches_the_slow_reference(world: tuple[np.ndarray, DenseGreen]) -> None:
+def test_exact_likelihood_kernel_matches_the_slow_reference(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    """fit_tuples (Newton in ln c on the bins' own terms: log-normal, censored, the ADC
+    bins' tables) against the likelihood written out from the single-source mode's bins and
+    maximized by scipy; its Laplace evidence against a quadrature over ln c."""
+    from scipy.optimize import minimize
+    from scipy.special import log_ndtr
+
+    from groundstation.planning.discovery import AdcModel
+
     free, green = world
     truth = [(30.1, 30.9, 1.0), (13.2, 15.3, 0.5)]
     u = np.sum([c * green.field((x, y), 1.0) for x, y, c in truth], axis=0)
-    b = _multi(free, green)
-    _feed(b, u, _serpentine()[::25], seed=2, rel=0.3)
+    usat = 0.6 * float(sample(u, H, (30.1, 30.9)))
+    adc = AdcModel(adc_mean=lambda q: 900.0 * (1.0 - np.exp(-np.asarray(q) / usat)),
+                   sigma_adc=8.0, adc_saturation=900.0 * (1.0 - math.exp(-1.0)))
+    prob = dataclasses.replace(_problem(free, green), u_saturation=usat,
+                               u_floor=usat * 0.05, adc_model=adc)
+    b = BayesMulti(prob, BayesMultiSettings(base=BayesSettings(sample_lattice=None),
+                                            triple_cells=16))
+    rng = np.random.default_rng(4)
+    for k, (x, y) in enumerate(_serpentine()[::3]):
+        uz = sample(u, H, (x, y)) * math.exp(rng.normal(0, 0.05))
+        b.observe_sample(float(x), float(y), uz, 0.05 * uz, bool(uz >= usat), k / 30)
+    b._process()
+    assert b._obs and b._adc_obs and b._cens_obs  # every kind of bin is there
+
+    def rows(pts: list[tuple[float, ...]]) -> np.ndarray:
+        return np.array([green.solve_many(np.array([p[:2]]))[0][free] for p in pts])
+
+    g_all = [rows(o) for o in (b._obs, b._cens_obs, b._adc_obs)]
+
+    def ref_ll(nodes: np.ndarray, lc: np.ndarray) -> float:
+        c = np.exp(lc)
+        gu, gc, ga = (g[:, nodes] for g in g_all)
+        o, cz = np.array(b._obs), np.array(b._cens_obs)
+        ll = -0.5 * float(np.sum(o[:, 3] * (o[:, 2] - np.log(gu @ c)) ** 2))
+        ll += float(log_ndtr(cz[:, 4] * (np.log(gc @ c) - cz[:, 2]) / cz[:, 3]).sum())
+        return ll + float(b._adc_loglik(np.log(ga @ c), np.zeros(1))[0])
+
     f = b.fit()
-    cells, lw = f.cells[1], f.logw[1]
-    assert cells.shape[1] == 2 and cells.shape[0] > 11
-    # the kernel's log evidence of the pairs, up to the common normalization
-    top = np.argsort(lw)[::-1][[0, 1, 5, 10]]
-    ref = np.array([b.tuple_loglik(b.cell_node[cells[t]])[1] for t in top])
-    got = lw[top]
-    np.testing.assert_allclose(got - got[0], ref - ref[0], atol=1e-6)
-    # and the refinement never ends below its start
-    _, ll, _ = b._refine_nodes(b.cell_node[cells[top[0]]])
-    assert ll >= b.tuple_loglik(b.cell_node[cells[top[0]]])[0] - 1e-9
+    lo, hi = b.l_lo, b.l_hi
+    for k, j in ((2, 0), (2, 7), (1, 0)):
+        nodes = f.nodes[k - 1][np.argsort(f.logw[k - 1])[::-1][j]]
+        ll, lev, c = b.tuple_loglik(nodes)
+        best = max((minimize(lambda x: -ref_ll(nodes, x), np.full(k, x0), method="L-BFGS-B",
+                             bounds=[(lo, hi)] * k) for x0 in (lo + 0.5, hi - 0.5)),
+                   key=lambda r: -r.fun)
+        assert ll == pytest.approx(-best.fun, abs=2e-3)
+        assert ref_ll(nodes, np.log(c)) == pytest.approx(ll, abs=1e-4)
+        if k == 1:
+            grid = np.linspace(lo, hi, 2001)
+            lg = np.array([ref_ll(nodes, np.array([g])) for g in grid])
+            quad = float(lg.max() + np.log(np.trapezoid(np.exp(lg - lg.max()), grid)))
+            assert lev == pytest.approx(min(quad - math.log(hi - lo), ll), abs=0.05)
 
 
 def _bayes(free: np.ndarray, green: DenseGreen) -> Bayes:

@@ -14,6 +14,7 @@ import numba
 import numpy as np
 
 __all__ = [
+    "fit_tuples",
     "leg_bins",
     "legs_information",
     "pair_evidence",
@@ -405,3 +406,183 @@ def triple_evidence(
                 cs[k, 0], cs[k, 1], cs[k, 2] = cc[0], cc[1], cc[2]
                 k += 1
     return tr[:k], lev[:k], lls[:k], cs[:k]
+
+
+@numba.njit(cache=False)
+def _log_ndtr1(z: float) -> float:  # pragma: no cover - compiled
+    """log Phi(z), with the asymptotic expansion in the far lower tail."""
+    if z > -20.0:
+        return math.log(0.5 * math.erfc(-z / math.sqrt(2.0)))
+    return -0.5 * z * z - math.log(-z) - 0.5 * math.log(2.0 * math.pi)
+
+
+@numba.njit(cache=False)
+def _tuple_terms(
+    GT: np.ndarray, nodes: np.ndarray, lc: np.ndarray, kind: np.ndarray, pa: np.ndarray,
+    pb: np.ndarray, pc: np.ndarray, tab: np.ndarray, x0: float, dx: float,
+    grad: np.ndarray, hess: np.ndarray, gn: np.ndarray,
+) -> float:  # pragma: no cover - compiled
+    """The exact log-likelihood of sources at ``nodes`` with ln strengths ``lc`` (K,), and
+    its gradient ``grad`` (K,), Hessian ``hess`` (K, K) and Gauss-Newton part ``gn`` (K, K)
+    in ``lc`` (filled in place). See :func:`fit_tuples` for the bins."""
+    K = nodes.shape[0]
+    B = kind.shape[0]
+    c = np.empty(K)
+    wk = np.empty(K)
+    for k in range(K):
+        c[k] = math.exp(lc[k])
+        grad[k] = 0.0
+        for m in range(K):
+            hess[k, m] = 0.0
+            gn[k, m] = 0.0
+    nt = tab.shape[1]
+    ll = 0.0
+    for i in range(B):
+        pred = 0.0
+        for k in range(K):
+            wk[k] = c[k] * GT[nodes[k], i]
+            pred += wk[k]
+        if pred < 1e-300:
+            pred = 1e-300
+        eta = math.log(pred)
+        for k in range(K):
+            wk[k] /= pred
+        kd = kind[i]
+        if kd == 0:  # uncensored, log-normal: pa = ln u, pb = tau
+            r = (pa[i] - eta) / pb[i]
+            li = -0.5 * r * r
+            g = r / pb[i]
+            h = -1.0 / (pb[i] * pb[i])
+        elif kd == 1:  # censored at pa with tau pb on side pc
+            z = pc[i] * (eta - pa[i]) / pb[i]
+            li = _log_ndtr1(z)
+            lam = math.exp(-0.5 * z * z - 0.5 * math.log(2.0 * math.pi) - li)
+            g = pc[i] * lam / pb[i]
+            h = -lam * (z + lam) / (pb[i] * pb[i])
+        else:  # ADC bin: tabulated in eta (row pc of tab: value, d/deta, d2/deta2)
+            # second-order Taylor from the nearest grid point (held beyond the ends)
+            row = int(pc[i])
+            t = (eta - x0) / dx
+            if t <= 0.0:
+                li, g, h = tab[3 * row, 0], 0.0, 0.0
+            elif t >= nt - 1:
+                li, g, h = tab[3 * row, nt - 1], 0.0, 0.0
+            else:
+                j = int(t + 0.5)
+                dl = (t - j) * dx
+                d1, d2 = tab[3 * row + 1, j], tab[3 * row + 2, j]
+                li = tab[3 * row, j] + dl * (d1 + 0.5 * dl * d2)
+                g = d1 + dl * d2
+                h = d2
+        ll += li
+        hn = h if h < 0.0 else 0.0
+        for k in range(K):
+            grad[k] += g * wk[k]
+            for m in range(K):
+                gn[k, m] += hn * wk[k] * wk[m]
+                hess[k, m] += h * wk[k] * wk[m] - g * wk[k] * wk[m]
+            hess[k, k] += g * wk[k]
+    return ll
+
+
+@numba.njit(cache=False)
+def _neg_definite(M: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Whether the symmetric M (K <= 3) is negative definite (Sylvester on -M)."""
+    K = M.shape[0]
+    if -M[0, 0] <= 0.0:
+        return False
+    if K >= 2 and M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] <= 0.0:
+        return False
+    if K >= 3 and -np.linalg.det(M) <= 0.0:
+        return False
+    return True
+
+
+@numba.njit(cache=False)
+def fit_tuples(
+    GT: np.ndarray, kind: np.ndarray, pa: np.ndarray, pb: np.ndarray, pc: np.ndarray,
+    tab: np.ndarray, x0: float, dx: float, hyps: np.ndarray, l0: np.ndarray, l_lo: float,
+    l_hi: float, iters: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Every hypothesis' exact log-likelihood, its ln strengths fitted in the box, and its
+    log evidence with the strengths integrated out.
+
+    The bins (B of them): ``kind`` 0, uncensored, ``-1/2 ((pa - eta) / pb)^2`` (pa = mean
+    ln u, pb = tau); 1, censored, ``log Phi(pc (eta - pa) / pb)`` (pa = level, pb = tau,
+    pc = +1 above / -1 below); 2, an ADC bin, rows ``3 pc .. 3 pc + 2`` of ``tab`` (its
+    log-likelihood and two derivatives on the uniform eta grid x0 + dx j), with
+    ``eta = ln sum_k c_k G(z_i, x_k)``.
+
+    Args:
+        GT: (n, B) G(z_i, node) node-major.
+        hyps: (P, K) free-node indices of each hypothesis' sources.
+        l0: (P, K) starting ln strengths.
+        l_lo, l_hi: the box of ln c (the prior is uniform on it per source).
+        iters: Newton iterations (damped, projected on the box).
+
+    Returns:
+        (log-likelihood at the fit (P,), log evidence (P,): the fit plus the Laplace factor
+        ``K/2 ln 2 pi - 1/2 ln det(-H) + sum_k ln(box mass_k) - K ln(l_hi - l_lo)`` capped at
+        0, fitted ln c (P, K)).
+    """
+    P, K = hyps.shape
+    lls = np.empty(P)
+    lev = np.empty(P)
+    lout = np.empty((P, K))
+    grad = np.empty(K)
+    hess = np.empty((K, K))
+    gn = np.empty((K, K))
+    g2 = np.empty(K)
+    h2 = np.empty((K, K))
+    gn2 = np.empty((K, K))
+    lr = l_hi - l_lo
+    for p in range(P):
+        nd = hyps[p]
+        lc = np.empty(K)
+        for k in range(K):
+            lc[k] = min(max(l0[p, k], l_lo), l_hi)
+        ll = _tuple_terms(GT, nd, lc, kind, pa, pb, pc, tab, x0, dx, grad, hess, gn)
+        for _ in range(iters):
+            M = -hess if _neg_definite(hess) else -gn
+            for k in range(K):
+                M[k, k] += 1e-9 + 1e-6 * abs(M[k, k])
+            step = np.linalg.solve(M, grad)
+            done = False
+            for _half in range(8):
+                trial = np.empty(K)
+                moved = 0.0
+                for k in range(K):
+                    trial[k] = min(max(lc[k] + step[k], l_lo), l_hi)
+                    moved = max(moved, abs(trial[k] - lc[k]))
+                if moved < 1e-7:
+                    done = True
+                    break
+                l2 = _tuple_terms(GT, nd, trial, kind, pa, pb, pc, tab, x0, dx, g2, h2, gn2)
+                if l2 >= ll:
+                    ll = l2
+                    for k in range(K):
+                        lc[k] = trial[k]
+                        grad[k] = g2[k]
+                        for m in range(K):
+                            hess[k, m] = h2[k, m]
+                            gn[k, m] = gn2[k, m]
+                    break
+                for k in range(K):
+                    step[k] *= 0.5
+            if done:
+                break
+        M = -hess if _neg_definite(hess) else -gn
+        for k in range(K):
+            M[k, k] += 1e-9 + 1e-6 * abs(M[k, k])
+        det = np.linalg.det(M)
+        if det < 1e-300:
+            det = 1e-300
+        Mi = np.linalg.inv(M)
+        lf = 0.5 * K * math.log(2.0 * math.pi) - 0.5 * math.log(det) - K * math.log(lr)
+        for k in range(K):
+            lf += _log_mass(lc[k], math.sqrt(max(Mi[k, k], 0.0)), l_lo, l_hi)
+        lls[p] = ll
+        lev[p] = ll + min(lf, 0.0)
+        for k in range(K):
+            lout[p, k] = lc[k]
+    return lls, lev, lout

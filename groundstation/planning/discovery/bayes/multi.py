@@ -1,58 +1,57 @@
 """The Bayesian mode over an unknown number of sources (``bayes-multi``): K = 1..3 sources,
 each with its own unknown strength, a posterior per K with its evidence.
 
-Model. The signal is linear in the sources, ``u(z) = sum_k c_k G(S_k, z)``, so the adjoint
-solves at the sample points (reciprocity: one row ``G(z, .)`` per bin, as in the
-single-source mode) give every term. A bin's reading (the mean of the samples within
-``bin_cm``, noise ``tau`` relative as in :class:`.strategy.Bayes`) is taken as Gaussian in u
-with standard deviation ``tau * u_obs``: then for fixed source positions the
-log-likelihood is quadratic in the strengths, ``-1/2 |b - A c|^2`` with
-``a_i(x) = G(z_i, x) / (tau_i u_i)``, ``b_i = 1 / tau_i``, and all of it is in
-``Q = A^T A``, ``v = A^T b`` over the position cells. Readings at or below the darkest print
-(``u <= L``) enter softly as ``u ~ N(L / 2, L^2)`` (flat below L, a penalty above), those at
-or above the censoring level below saturation (``u >= L``) exactly as a censored reading
-``log Phi((ln u_pred - ln L) / tau)`` at the fitted strengths, for the best hypotheses
-(stage two) and in the refinement.
+Model. The signal is linear in the sources, ``u(z) = sum_k c_k G(S_k, z)``, and the
+likelihood is the single-source mode's (:class:`.strategy.Bayes`) for that sum: the same bins
+(the single-source posterior runs beside this one and this class keeps each bin's row
+``G(z_i, .)``, one exact solve per bin, by reciprocity): uncensored bins log-normal,
+``-1/2 ((ln u_i - ln sum_k c_k G_ik) / tau_i)^2``; censored bins ``log Phi``; near the flat
+top of the sensor curve (with an ``adc_model``) the ADC bins' own likelihood (Gaussian in ADC,
+saturated readings censored there), tabulated per bin in ``ln sum_k c_k G_ik``.
 
-Evidence. Positions are cells of a ``cell_cm`` lattice of the free nodes (a uniform prior
-over cells, pairs at least ``min_separation`` apart, triples of the ``triple_cells`` best
-cells); strengths are log-uniform on ``strength_range`` times the problem's strength and
-integrated out per hypothesis (the fit in the box, a Laplace factor with each strength's
-Gaussian mass in the box). ``log Z_K`` is the log-sum over K's hypotheses minus the log of
-their number (the position prior), plus a discretization correction: the best hypothesis
-of each K is refined on the grid's nodes by coordinate descent (no solves: the bins' rows
-are on every node) and its log-likelihood gain added to ``log Z_K``, so that one source
-between cells does not look like two. ``P(K) ~ Z_K`` (uniform prior over K).
+Evidence. Positions are uniform over the free nodes, strengths log-uniform on
+``strength_range`` times the problem's strength, integrated out per hypothesis (Laplace in
+ln c with each strength's mass in the box, :func:`.kernels.fit_tuples`). The sum over
+positions runs in three stages: (1) cells of a ``cell_cm`` lattice, every cell, every pair
+at least ``min_separation`` apart and the triples of the ``triple_cells`` best cells, under a
+linear surrogate (Gaussian in u, so the strengths have a closed form: ``Q = A^T A``,
+``v = A^T b``); (2) the best of each K under the exact likelihood, at the cells' centres;
+(3) the cell tuples that hold ``fine_mass`` of each K's mass split into the nodes of their
+footprints, so that their evidence is the sum over nodes (a peak narrower than a cell is
+neither missed nor over-counted) and the estimate lies on the nodes. ``P(K) ~ Z_K`` (uniform
+prior over K).
 
 Decisions. As in :class:`.strategy.Bayes` (whose machinery this class reuses): the
 candidate whose leg has the largest expected information gain per second, the hypotheses
-now drawn from the joint posterior over (K, positions, strengths), so a leg that tells one
-source from two counts as much as one that narrows a position. Stop once ``P(K_map) >=
-k_confidence`` and each of its sources' position posterior has an rms radius below
-``spread_cm`` (after ``min_stops`` stops).
+drawn from the joint posterior over (K, positions, strengths) and their readings predicted
+in ADC space, so a leg that tells one source from two counts as much as one that narrows a
+position. Stop once ``P(K_map) >= k_confidence`` and each of its sources' position posterior
+has an rms radius below ``spread_cm`` (after ``min_stops`` stops); with K = 1 the
+single-source posterior's own estimate and 95 % region answer.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.special import log_ndtr, logsumexp, ndtr
+from scipy.special import logsumexp
 
 from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
-from groundstation.planning.discovery.bayes.kernels import pair_evidence, triple_evidence
+from groundstation.planning.discovery.bayes.kernels import (
+    fit_tuples,
+    pair_evidence,
+    triple_evidence,
+    uniform_interp,
+)
 from groundstation.planning.discovery.bayes.likelihood import _TINY
-from groundstation.planning.discovery.bayes.strategy import SOLVE_CHUNK, Bayes
+from groundstation.planning.discovery.bayes.strategy import Bayes
 from groundstation.planning.discovery.settings import BayesMultiSettings
 
 __all__ = ["BayesMulti", "MultiFit", "match_sources"]
-
-#: stage two (the censored readings) runs on this many best pairs / triples
-STAGE_TWO = 20000
 
 
 def _top(x: np.ndarray, k: int) -> np.ndarray:
@@ -65,20 +64,23 @@ def _top(x: np.ndarray, k: int) -> np.ndarray:
 
 
 class MultiFit:
-    """The posterior at one moment: per K its hypotheses (cells (P, K) into the cell list,
-    strengths (P, K), log weights (P,) normalized over all K), ``log_z`` (k_max,) and
-    ``pk`` (k_max,), the refined best hypothesis of each K (free-node indices (K,),
-    strengths (K,))."""
+    """The posterior at one moment. Per K (lists of length k_max): the hypotheses' sources
+    as free-node indices ``nodes`` (P, K), their fitted strengths ``strengths`` (P, K),
+    log weights ``logw`` (P,) normalized over all K, ``coarse`` (P,) (True: a cell's
+    centre standing for its cell, False: a node of the fine stage), the best hypothesis'
+    index ``best`` and its sources' rms radius ``spread`` (K,) cm; ``log_z`` and ``pk``
+    (k_max,)."""
 
     def __init__(self) -> None:
-        self.cells: list[np.ndarray] = []
+        self.nodes: list[np.ndarray] = []
         self.strengths: list[np.ndarray] = []
         self.logw: list[np.ndarray] = []
+        self.coarse: list[np.ndarray] = []
+        self.best: list[int] = []
+        self.spread: list[np.ndarray] = []
+        self.polished: list[tuple[np.ndarray, np.ndarray]] = []
         self.log_z = np.zeros(0)
         self.pk = np.zeros(0)
-        self.best_nodes: list[np.ndarray] = []
-        self.best_c: list[np.ndarray] = []
-        self.spread: list[np.ndarray] = []  # per K: rms radius of each source (K,), cm
 
 
 class BayesMulti(Bayes):
@@ -89,13 +91,22 @@ class BayesMulti(Bayes):
     def __init__(self, problem: DiscoveryProblem, settings: BayesMultiSettings):
         if not 1 <= settings.k_max <= 3:
             raise ValueError(f"k_max must be 1, 2 or 3, not {settings.k_max}")
+        # the bins of the single-source posterior, with their rows (filled by _solve_pending)
+        self._mkind: list[int] = []
+        self._mpar: list[tuple[float, float, float]] = []
+        self._mrows: list[np.ndarray] = []
+        self._mtabs: list[np.ndarray] = []
+        self._mlin: list[tuple[float, float] | None] = []  # ADC bins: (ln u, sd) or None
+        self._stash_adc = False
         super().__init__(problem, settings.base)
         self.msettings = settings
         ms = settings
         self.c_lo = problem.strength * settings.base.strength_range[0]
         self.c_hi = problem.strength * settings.base.strength_range[1]
-        # position cells: free nodes on a cell_cm lattice
+        # position cells: free nodes on a cell_cm lattice; each stands for the nodes of its
+        # step x step footprint (the fine stage's nodes)
         step = max(1, round(ms.cell_cm / self.h))
+        self._step = step
         lat = np.zeros(self.shape, dtype=bool)
         lat[step // 2 :: step, step // 2 :: step] = True
         lat &= self.free
@@ -105,79 +116,76 @@ class BayesMulti(Bayes):
         self.cell_node = self._node_index[ci, cj]  # (nc,) free-node index of each cell
         self.cell_xy = self.nodes[self.cell_node]
         self.cell_var = (step * self.h) ** 2 / 6.0  # a cell's own spread, cm^2 (two axes)
-        # bins: uncensored (x, y, ln u, tau), low (x, y, level), high (x, y, level, tau)
-        self._ub: list[tuple[float, float, float, float]] = []
-        self._lb: list[tuple[float, float, float]] = []
-        self._hb: list[tuple[float, float, float, float]] = []
-        self._urows: list[np.ndarray] = []
-        self._lrows: list[np.ndarray] = []
-        self._hrows_c: list[np.ndarray] = []
-        self._mtaus: list[float] = []
+        ny, nx = self.shape
+        fstep = max(1, min(step, round(ms.fine_cm / self.h)))
+        off = np.arange(0, step, fstep) - step // 2 + fstep // 2
+        fp = np.full((ci.size, off.size * off.size), -1, dtype=np.int64)
+        for a, (di, dj) in enumerate(itertools.product(off, off)):
+            ii, jj = ci + di, cj + dj
+            ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
+            fp[ok, a] = self._node_index[ii[ok], jj[ok]]
+        self._footprint = fp  # (nc, sites) free-node indices of the fine sites (-1: none)
         self._fit_cache: MultiFit | None = None
-        self._sys_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._uref: np.ndarray | None = None  # the reference u of the uncensored bins' sd
-        self._cell_fields: OrderedDict[int, np.ndarray] = OrderedDict()
-        # the multi-source likelihood's own right-censoring level
-        usat, ufl = problem.u_saturation, problem.u_floor
-        self._m_hi = self._lc_hi
-        if usat is not None and ufl is not None and settings.base.print_levels and usat > ufl:
-            step_l = (math.log(usat) - math.log(ufl)) / settings.base.print_levels
-            self._m_hi = math.log(usat) - settings.multi_censor_gray_hi * step_l
+        self._nbins_fit = -1
 
-    # -- data -------------------------------------------------------------------------------
+    # -- data: the single-source mode's bins, their rows kept ---------------------------------
+    def _apply_pending_adc(self) -> None:
+        self._stash_adc = True
+        try:
+            super()._apply_pending_adc()
+        finally:
+            self._stash_adc = False
+
+    def _solve_pending(self, pend: list[Any]) -> tuple[list[Any], np.ndarray]:
+        """As :meth:`Bayes._solve_pending`, keeping every bin and its row for the
+        multi-source likelihood: uncensored (kind 0: ln u, tau), censored (1: level, tau,
+        side) and ADC bins (2: their log-likelihood tabulated in ln u)."""
+        kept, rows = super()._solve_pending(pend)
+        for p, row in zip(kept, rows, strict=True):
+            if self._stash_adc:
+                self._add_adc_bin(p)
+            elif int(p[4]) == 0:
+                self._mkind.append(0)
+                self._mpar.append((float(p[2]), float(p[3]), 0.0))
+                self._mlin.append(None)
+            else:
+                self._mkind.append(1)
+                self._mpar.append((float(p[2]), float(p[3]), float(p[4])))
+                self._mlin.append(None)
+            self._mrows.append(np.asarray(row, dtype=np.float32))
+        return kept, rows
+
+    def _add_adc_bin(self, obs: tuple[float, float, int, float, int]) -> None:
+        """An ADC bin: its log-likelihood and two derivatives on the ADC table's ln u grid
+        (the same term as the single-source mode's, of ``ln(sum_k c_k G)``), and for the
+        linear first stage its reading in ln u with an sd (None when its readings are on
+        the flat top)."""
+        assert self._adc is not None
+        x0, dx, tab, slope, sigma, _, _ = self._adc
+        grid = x0 + dx * np.arange(tab.size)
+        ll = self._adc_loglik(grid, np.zeros(1), [obs])[0]
+        d1 = np.gradient(ll, dx)
+        d2 = np.gradient(d1, dx)
+        self._mkind.append(2)
+        self._mpar.append((0.0, 0.0, float(len(self._mtabs))))
+        self._mtabs.append(np.stack([ll, d1, d2]))
+        n_u, mean = int(obs[2]), float(obs[3])
+        lin = None
+        if n_u > 0:
+            j = int(np.searchsorted(tab, mean))
+            if 0 < j < tab.size and slope[j] > 0:
+                xa = float(grid[j])
+                v = sigma * sigma / n_u + float(slope[j]) ** 2 * float(
+                    self._adc_rel2(np.array([xa]))[0])
+                sd = math.sqrt(v) / float(slope[j])
+                if sd < self.msettings.lin_adc_sd:
+                    lin = (xa, sd)
+        self._mlin.append(lin)
+
     def _process(self) -> None:
-        """Bin the queued samples (uncensored, low, high; each bin one exact solve)."""
-        if not self._queue:
-            return
-        q = list(self._queue)
-        # the single-source posterior on the same samples (K = 1's estimate and region)
         Bayes._process(self)
-        self._queue = []  # (the single-source mode counted samples_used)
-        s = self.settings
-        bins: list[tuple[int, list[tuple[float, float, float, float]]]] = []
-        for x, y, u, sigma_u, saturated in q:
-            if not u > 0 or not self._point_free(np.array([[x, y]]))[0]:
-                continue
-            lu = math.log(u)
-            rel = float(sigma_u) / u
-            hi = bool(saturated) or (self._m_hi is not None and lu >= self._m_hi)
-            lo = not hi and self._lc_lo is not None and lu <= self._lc_lo
-            kind = 1 if hi else (-1 if lo else 0)
-            if bins and bins[-1][0] == kind and math.hypot(
-                x - bins[-1][1][0][0], y - bins[-1][1][0][1]
-            ) <= s.bin_cm:
-                bins[-1][1].append((x, y, lu, rel * rel))
-            else:
-                bins.append((kind, [(x, y, lu, rel * rel)]))
-        if not bins:
-            return
-        pts = np.array([[np.mean([b[0] for b in bb]), np.mean([b[1] for b in bb])]
-                        for _, bb in bins])
-        rows = self._solve(pts)  # (m, n) float32
-        for (kind, bb), p, row in zip(bins, pts, rows, strict=True):
-            arr = np.array(bb)
-            n = len(bb)
-            x, y = float(p[0]), float(p[1])
-            if kind == 0:
-                lu = float(arr[:, 2].mean())
-                tau = self._tau(math.exp(lu), float(arr[:, 3].mean()), n)
-                self._ub.append((x, y, lu, tau))
-                self._urows.append(row)
-                self._mtaus.append(math.sqrt(float(arr[:, 3].mean())))
-            elif kind < 0:
-                level = self._lc_lo if self._lc_lo is not None else float(arr[:, 2].mean())
-                self._lb.append((x, y, float(level)))
-                self._lrows.append(row)
-            else:
-                level = self._m_hi if self._m_hi is not None else float(arr[:, 2].mean())
-                tau = self._tau(math.exp(level), float(arr[:, 3].mean()), n)
-                self._hb.append((x, y, float(level), tau))
-                self._hrows_c.append(row)
-        self._fit_cache = None
-        self._sys_cache = None
-        self._uref = None
-        self._post = None
-        self._refined = None
+        if len(self._mkind) != self._nbins_fit:
+            self._fit_cache = None
 
     def observe_sample(
         self, x: float, y: float, u: float, sigma_u: float, saturated: bool, t_s: float
@@ -187,289 +195,239 @@ class BayesMulti(Bayes):
         self.path_pts.append((float(x), float(y)))
         return None
 
-    # -- the linear-Gaussian system ---------------------------------------------------------
-    def _system(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(A (B, n) float64 over the free nodes, b (B,), high rows (Bh, n), high (Bh, 2):
-        level and tau): the uncensored bins and the soft low bins (centre L/2, sd L); the
-        high bins enter only through their censored term (a soft term there would pull the
-        strengths down to the level). Cached until new bins arrive."""
-        if self._sys_cache is not None:
-            return self._sys_cache
+    def _bins(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                             np.ndarray]:
+        """(GT (n, B) float32 node-major, kind (B,), pa, pb, pc (B,), tables (3 Ba, T))."""
+        B = len(self._mkind)
+        GT = (np.ascontiguousarray(np.stack(self._mrows, axis=1)) if B
+              else np.zeros((self.n, 0), dtype=np.float32))
+        par = np.array(self._mpar, dtype=float).reshape(-1, 3)
+        tabs = (np.ascontiguousarray(np.concatenate(self._mtabs, axis=0)) if self._mtabs
+                else np.zeros((3, 2)))
+        return (GT, np.array(self._mkind, dtype=np.int64), np.ascontiguousarray(par[:, 0]),
+                np.ascontiguousarray(par[:, 1]), np.ascontiguousarray(par[:, 2]), tabs)
+
+    def _linear_system(self) -> tuple[np.ndarray, np.ndarray]:
+        """The first stage's surrogate, Gaussian in u: (A (B', n), b (B',)) with rows
+        ``G(z_i, .) / (s_i u_i)`` and ``b_i = 1 / s_i`` (s_i the bin's sd in ln u): the
+        uncensored bins, the ADC bins off the flat top (their reading inverted through the
+        curve), the low bins softly (``u ~ N(L / 2, L^2)``). The censored high bins and the
+        flat-top ADC bins enter only the exact second stage."""
         a_rows, b = [], []
-        uref = self._uref if self._uref is not None and self._uref.size == len(self._ub) \
-            else np.exp([u[2] for u in self._ub])
-        for (_, _, lu, tau), row, ur in zip(self._ub, self._urows, uref, strict=True):
-            # sd tau * u_ref: u_ref = u_obs on the first pass, then the geometric mean of the
-            # reading and the best fit's prediction (IRLS towards the log-normal likelihood)
-            a_rows.append(row / (tau * ur))
-            b.append(math.exp(lu) / (tau * ur))
-        for (_, _, level), row in zip(self._lb, self._lrows, strict=True):
-            a_rows.append(row / math.exp(level))
-            b.append(0.5)
+        for kd, (pa, pb, pc), lin, row in zip(self._mkind, self._mpar, self._mlin,
+                                               self._mrows, strict=True):
+            if kd == 0:
+                a_rows.append(row / (pb * math.exp(pa)))
+                b.append(1.0 / pb)
+            elif kd == 1 and pc < 0:
+                a_rows.append(row / math.exp(pa))
+                b.append(0.5)
+            elif kd == 2 and lin is not None:
+                a_rows.append(row / (lin[1] * math.exp(lin[0])))
+                b.append(1.0 / lin[1])
         A = np.array(a_rows, dtype=np.float64).reshape(-1, self.n)
-        H = np.array(self._hrows_c, dtype=np.float64).reshape(-1, self.n)
-        hl = np.array([[h[2], h[3]] for h in self._hb], dtype=float).reshape(-1, 2)
-        self._sys_cache = (A, np.array(b, dtype=float), H, hl)
-        # node-major copies for the refinement's column look-ups
-        self._AT = np.ascontiguousarray(A.T)
-        self._HT = np.ascontiguousarray(H.T)
-        return self._sys_cache
+        return A, np.array(b, dtype=float)
 
-    def _high_term(self, hl: np.ndarray, pred_h: np.ndarray) -> np.ndarray:
-        """Censored log-likelihood of the high bins for predictions ``pred_h`` (Bh, P)
-        (u at the high bins' points under P hypotheses): (P,)."""
-        if not hl.shape[0]:
-            return np.zeros(pred_h.shape[1])
-        z = (np.log(np.maximum(pred_h, _TINY)) - hl[:, 0][:, None]) / hl[:, 1][:, None]
-        return np.asarray(log_ndtr(z).sum(axis=0))
+    def _exact(self, data: tuple[np.ndarray, ...], hyps: np.ndarray, l0: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`.kernels.fit_tuples` on the bins ``data`` (from :meth:`_bins`)."""
+        GT, kind, pa, pb, pc, tabs = data
+        x0, dx = (self._adc[0], self._adc[1]) if self._adc is not None else (0.0, 1.0)
+        return fit_tuples(GT, kind, pa, pb, pc, tabs, float(x0), float(dx),
+                          np.ascontiguousarray(hyps, dtype=np.int64),
+                          np.ascontiguousarray(l0, dtype=np.float64), float(self.l_lo),
+                          float(self.l_hi), int(self.msettings.newton_iters))
 
-    def tuple_loglik(self, nodes: np.ndarray) -> tuple[float, float, np.ndarray]:
-        """The log-likelihood of sources at the free nodes ``nodes`` (K,), the strengths
-        fitted in the box and integrated out: (log-likelihood at the fit, log evidence
-        given the positions, strengths (K,)). The slow exact reference of the kernels."""
-        _, b, _, hl = self._system()
-        cols = self._AT[nodes].T
-        M = cols.T @ cols
-        ridge = 1e-9 * float(np.mean(np.diag(M))) + 1e-300
-        M = M + ridge * np.eye(len(nodes))
-        v = cols.T @ b
-        ahat = np.linalg.solve(M, v)
-        c = np.clip(ahat, self.c_lo, self.c_hi)
-        r = float(b @ b - 2 * c @ v + c @ M @ c)
-        ll = -0.5 * max(r, 0.0)
-        if hl.shape[0]:
-            ll += float(self._high_term(hl, (c @ self._HT[nodes])[:, None])[0])
-        Mi = np.linalg.inv(M)
-        sd = np.sqrt(np.maximum(np.diag(Mi), 0.0))
-        mass = ndtr((self.c_hi - ahat) / sd) - ndtr((self.c_lo - ahat) / sd)
-        lr = math.log(self.c_hi / self.c_lo)
-        lf = (0.5 * len(nodes) * math.log(2 * math.pi) - 0.5 * math.log(np.linalg.det(M))
-              + float(np.log(np.maximum(mass, 1e-300)).sum()) - float(np.log(c).sum())
-              - len(nodes) * lr)
-        return ll, ll + min(lf, 0.0), c
+    def tuple_loglik(self, nodes: np.ndarray, c0: np.ndarray | None = None
+                     ) -> tuple[float, float, np.ndarray]:
+        """Sources at the free nodes ``nodes`` (K,) under the exact likelihood: (log-
+        likelihood at the fitted strengths, log evidence given the positions, strengths
+        (K,)), fitted from ``c0`` (default: the geometric middle of the box)."""
+        nd = np.asarray(nodes, dtype=np.int64)[None, :]
+        l0 = (np.full(nd.shape, 0.5 * (self.l_lo + self.l_hi)) if c0 is None
+              else np.log(np.asarray(c0, dtype=float))[None, :])
+        ll, lev, lc = self._exact(self._bins(), nd, l0)
+        return float(ll[0]), float(lev[0]), np.exp(lc[0])
 
-    def exact_loglik(self, nodes: np.ndarray, c0: np.ndarray) -> tuple[float, np.ndarray]:
-        """The log-likelihood of sources at the free nodes ``nodes`` (K,) in the model's own
-        terms -- uncensored bins log-normal, ``-1/2 ((ln u_i - ln sum_k c_k G_ik) / tau_i)^2``,
-        low bins soft, high bins censored -- maximized over the strengths in the box from
-        ``c0`` (L-BFGS-B in ln c): (log-likelihood, strengths (K,))."""
-        from scipy.optimize import minimize
+    # -- the posterior over K and positions -------------------------------------------------
+    def fit(self) -> MultiFit:
+        """The posterior over (K, positions, strengths) from every bin so far (cached).
 
-        nd = np.asarray(nodes, dtype=np.int64)
-        gu = np.array([r[nd] for r in self._urows], dtype=float).reshape(-1, nd.size)
-        lu = np.array([b[2] for b in self._ub], dtype=float)
-        tu = np.array([b[3] for b in self._ub], dtype=float)
-        gl = np.array([r[nd] for r in self._lrows], dtype=float).reshape(-1, nd.size)
-        ll_lo = np.exp(np.array([b[2] for b in self._lb], dtype=float))
-        gh = np.array([r[nd] for r in self._hrows_c], dtype=float).reshape(-1, nd.size)
-        hl = np.array([[b[2], b[3]] for b in self._hb], dtype=float).reshape(-1, 2)
-
-        def negll(lc: np.ndarray) -> float:
-            c = np.exp(lc)
-            out = 0.0
-            if gu.size:
-                pred = np.maximum(gu @ c, _TINY)
-                out += 0.5 * float(np.sum(((lu - np.log(pred)) / tu) ** 2))
-            if gl.size:
-                out += 0.5 * float(np.sum(((gl @ c - 0.5 * ll_lo) / ll_lo) ** 2))
-            if gh.size:
-                z = (np.log(np.maximum(gh @ c, _TINY)) - hl[:, 0]) / hl[:, 1]
-                out -= float(log_ndtr(z).sum())
+        Three stages: (1) every cell, pair of cells and triple of the best cells under the
+        linear surrogate (:meth:`_linear_system`; strengths in closed form); (2) the best of
+        each K under the exact likelihood (:func:`.kernels.fit_tuples`: log-normal
+        uncensored bins, censored bins, the ADC bins' own likelihood), strengths fitted in
+        ln c and integrated out (Laplace); (3) the cell tuples holding most of each K's
+        mass split into their footprints' nodes (exact likelihood again), so each such
+        cell's evidence is the average over its nodes and the estimate is on the nodes.
+        ``log Z_K`` is the log-sum of K's weights under the uniform position prior."""
+        self._process()
+        if self._fit_cache is not None:
+            return self._fit_cache
+        ms = self.msettings
+        out = MultiFit()
+        cn, nc = self.cell_node, self.cell_node.size
+        self._nbins_fit = len(self._mkind)
+        A, b = self._linear_system()
+        if not self._mkind or A.shape[0] == 0:
+            # nothing measured: the prior (K = 1, positions uniform)
+            for k in range(1, ms.k_max + 1):
+                nodes = cn[:, None] if k == 1 else np.zeros((0, k), dtype=np.int64)
+                out.nodes.append(nodes)
+                out.strengths.append(np.full(nodes.shape, math.sqrt(self.c_lo * self.c_hi)))
+                out.logw.append(np.full(nodes.shape[0], -math.log(max(nc, 1))))
+                out.coarse.append(np.ones(nodes.shape[0], dtype=bool))
+                out.best.append(0)
+                out.spread.append(np.full(k, np.inf))
+                out.polished.append((cn[:k].copy(), np.ones(k)))
+            out.log_z = np.array([0.0] + [-np.inf] * (ms.k_max - 1))
+            out.pk = np.exp(out.log_z - logsumexp(out.log_z))
+            self._fit_cache = out
             return out
+        data = self._bins()
+        Ac = A[:, cn]
+        Q = Ac.T @ Ac
+        v = Ac.T @ b
+        bb = float(b @ b)
+        ridge = 1e-9 * float(np.mean(np.diag(Q))) + 1e-300
+        # stage 1: K = 1 every cell, pairs, triples of the best cells (linear surrogate)
+        m1 = np.diag(Q) + ridge
+        c1 = np.clip(v / m1, self.c_lo, self.c_hi)
+        ll1 = -0.5 * np.maximum(bb - 2 * c1 * v + c1 * c1 * m1, 0.0)
+        stage1: list[tuple[np.ndarray, np.ndarray, float]] = [
+            (np.arange(nc)[:, None], c1[:, None], float(nc))]
+        lin_score = [ll1]
+        if ms.k_max >= 2:
+            pairs, lev2, _, p1, p2, n2 = pair_evidence(
+                Q, v, bb, self.cell_xy, ms.min_separation**2, self.c_lo, self.c_hi, ridge)
+            top = _top(lev2, ms.stage_two[1])
+            stage1.append((pairs[top], np.stack([p1[top], p2[top]], axis=1), float(n2)))
+            lin_score.append(lev2[top])
+        if ms.k_max >= 3:
+            score = ll1.copy()
+            if len(stage1) > 1 and stage1[1][0].shape[0]:
+                pr, lv = stage1[1][0], lin_score[1]
+                np.maximum.at(score, pr[:, 0], lv)
+                np.maximum.at(score, pr[:, 1], lv)
+            cells = np.argsort(score)[::-1][: ms.triple_cells]
+            tr, lev3, _, c3 = triple_evidence(
+                Q, v, bb, cells.astype(np.int64), self.cell_xy, ms.min_separation**2,
+                self.c_lo, self.c_hi, ridge)
+            top = _top(lev3, ms.stage_two[2])
+            n2 = stage1[1][2] if len(stage1) > 1 else 1.0
+            frac = n2 / max(1, nc * (nc - 1) // 2)
+            n3 = max(1.0, math.comb(nc, 3) * frac**3)
+            stage1.append((tr[top], c3[top], n3))
+        fp = self._footprint
+        lfp = math.log(self._footprint.shape[1])
+        for k, (cells_k, cs_k, count) in enumerate(stage1, start=1):
+            if not cells_k.shape[0]:
+                out.nodes.append(np.zeros((0, k), dtype=np.int64))
+                out.strengths.append(np.zeros((0, k)))
+                out.logw.append(np.zeros(0))
+                out.coarse.append(np.zeros(0, dtype=bool))
+                continue
+            # stage 2: the exact likelihood at the cells' centres
+            ll_k, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            lw_k = lev_k - math.log(count)
+            # stage 3: the tuples with most of the mass, on their footprints' nodes
+            order = np.argsort(lw_k)[::-1]
+            w = np.exp(lw_k[order] - lw_k[order[0]])
+            cum = np.cumsum(w) / w.sum()
+            nsel = min(int(np.searchsorted(cum, ms.fine_mass)) + 1, ms.fine_tuples[k - 1])
+            sel = order[:nsel]
+            fine_n, fine_l = [], []
+            for t in sel:
+                combos = np.array(list(itertools.product(*[fp[c] for c in cells_k[t]])),
+                                  dtype=np.int64).reshape(-1, k)
+                combos = combos[(combos >= 0).all(axis=1)]
+                if k > 1 and combos.size:
+                    xy = self.nodes[combos]
+                    ok = np.ones(combos.shape[0], dtype=bool)
+                    for a, bq in itertools.combinations(range(k), 2):
+                        ok &= np.sum((xy[:, a] - xy[:, bq]) ** 2, axis=1) >= ms.min_separation**2
+                    combos = combos[ok]
+                fine_n.append(combos)
+                fine_l.append(np.repeat(lc_k[t][None, :], combos.shape[0], axis=0))
+            fn = np.concatenate(fine_n) if fine_n else np.zeros((0, k), dtype=np.int64)
+            fl = np.concatenate(fine_l) if fine_l else np.zeros((0, k))
+            _, fev, flc = self._exact(data, fn, fl)
+            keep = np.ones(cells_k.shape[0], dtype=bool)
+            keep[sel] = False
+            out.nodes.append(np.concatenate([cn[cells_k[keep]], fn]))
+            out.strengths.append(np.exp(np.concatenate([lc_k[keep], flc])))
+            out.logw.append(np.concatenate([lw_k[keep], fev - math.log(count) - k * lfp]))
+            out.coarse.append(np.concatenate([np.ones(int(keep.sum()), dtype=bool),
+                                              np.zeros(fn.shape[0], dtype=bool)]))
+        log_z = [float(logsumexp(lw)) if lw.size else -np.inf for lw in out.logw]
+        while len(log_z) < ms.k_max:
+            k = len(log_z) + 1
+            log_z.append(-np.inf)
+            out.nodes.append(np.zeros((0, k), dtype=np.int64))
+            out.strengths.append(np.zeros((0, k)))
+            out.logw.append(np.zeros(0))
+            out.coarse.append(np.zeros(0, dtype=bool))
+        out.log_z = np.array(log_z)
+        tot = float(logsumexp(out.log_z))
+        out.pk = np.exp(out.log_z - tot)
+        out.logw = [lw - tot for lw in out.logw]
+        out.best = [int(np.argmax(lw)) if lw.size else 0 for lw in out.logw]
+        out.polished = [self._polish(data, out.nodes[k][out.best[k]],
+                                     np.log(out.strengths[k][out.best[k]]))
+                        if out.logw[k].size else (np.zeros(k + 1, dtype=np.int64),
+                                                   np.ones(k + 1))
+                        for k in range(ms.k_max)]
+        out.spread = [self._spread(out, k)[0] for k in range(1, ms.k_max + 1)]
+        self._fit_cache = out
+        return out
 
-        x0 = np.log(np.clip(c0, self.c_lo, self.c_hi))
-        bounds = [(math.log(self.c_lo), math.log(self.c_hi))] * nd.size
-        res = minimize(negll, x0, method="L-BFGS-B", bounds=bounds)
-        x = res.x if res.fun <= negll(x0) else x0
-        return -float(min(res.fun, negll(x0))), np.exp(x)
-
-    def _refine_nodes(self, nodes: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        """Coordinate descent of the positions on the grid's nodes from ``nodes`` (K,)
-        (``refine_window`` nodes each side, two sweeps): (nodes, log-likelihood, c)."""
-        w = self.msettings.refine_window
+    def _polish(self, data: tuple[np.ndarray, ...], nodes: np.ndarray, lc: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Coordinate descent of the best hypothesis' sources on the grid's nodes
+        (``polish_window`` nodes each side, up to three sweeps; exact likelihood):
+        (free-node indices (K,), strengths (K,))."""
+        ms = self.msettings
+        w = ms.polish_window
         ny, nx = self.shape
-        best = np.array(nodes, dtype=np.int64)
-        ll, _, c = self.tuple_loglik(best)
-        for _ in range(2):
+        best, bl = np.array(nodes, dtype=np.int64), np.array(lc, dtype=float)
+        ll = float(self._exact(data, best[None, :], bl[None, :])[0][0])
+        for _ in range(3):
             moved = False
             for k in range(best.size):
                 i0, j0 = int(self.fi[best[k]]), int(self.fj[best[k]])
                 ii, jj = np.mgrid[max(0, i0 - w) : min(ny, i0 + w + 1),
                                   max(0, j0 - w) : min(nx, j0 + w + 1)]
                 cand = self._node_index[ii.ravel(), jj.ravel()]
-                for nd in cand[cand >= 0]:
-                    if nd == best[k]:
-                        continue
-                    trial = best.copy()
-                    trial[k] = nd
-                    if best.size > 1:
-                        others = np.delete(self.nodes[trial], k, axis=0)
-                        if np.min(np.hypot(*(others - self.nodes[nd]).T)) < (
-                            self.msettings.min_separation
-                        ):
-                            continue
-                    l2, _, c2 = self.tuple_loglik(trial)
-                    if l2 > ll + 1e-9:
-                        best, ll, c, moved = trial, l2, c2, True
+                cand = cand[(cand >= 0) & (cand != best[k])]
+                if best.size > 1 and cand.size:
+                    others = np.delete(self.nodes[best], k, axis=0)
+                    d2 = np.min(np.sum((self.nodes[cand][:, None] - others[None]) ** 2, axis=2),
+                                axis=1)
+                    cand = cand[d2 >= ms.min_separation**2]
+                if not cand.size:
+                    continue
+                trial = np.repeat(best[None, :], cand.size, axis=0)
+                trial[:, k] = cand
+                lls, _, lcs = self._exact(data, trial, np.repeat(bl[None, :], cand.size, 0))
+                j = int(np.argmax(lls))
+                if lls[j] > ll + 1e-9:
+                    best, bl, ll, moved = trial[j], lcs[j], float(lls[j]), True
             if not moved:
                 break
-        return best, ll, c
+        return best, np.exp(bl)
 
-    # -- the posterior over K and positions -------------------------------------------------
-    def fit(self) -> MultiFit:
-        """The posterior over (K, positions, strengths) from every bin so far (cached); with
-        ``irls`` two passes, the second with each uncensored bin's sd at the geometric mean of its reading
-        and the first pass's best prediction (one IRLS step towards the log-normal
-        likelihood: with the reading alone as the scale, a prediction 10x too high costs 15x
-        what it costs in ln u and one 10x too low a sixth)."""
-        self._process()
-        if self._fit_cache is not None:
-            return self._fit_cache
-        self._uref = None
-        first = self._fit_once()
-        if (self.msettings.irls and self._ub and first.log_z.size
-                and np.isfinite(first.log_z).any()):
-            k = int(np.argmax(first.pk)) + 1
-            nd, c = first.best_nodes[k - 1], first.best_c[k - 1]
-            pred = np.array([float(r[nd] @ c) for r in self._urows])
-            uobs = np.exp([u[2] for u in self._ub])
-            self._uref = np.sqrt(uobs * np.clip(pred, 1e-3 * uobs, 1e3 * uobs))
-            self._sys_cache = None
-            first = self._fit_once()
-        self._fit_cache = first
-        return first
-
-    def _fit_once(self) -> MultiFit:
-        """One pass of :meth:`fit` with the current reference scales."""
-        ms = self.msettings
-        out = MultiFit()
-        A, b, H, hl = self._system()
-        cn = self.cell_node
-        nc = cn.size
-        if A.shape[0] == 0:
-            # nothing measured: the prior (K uniform, positions uniform)
-            for k in range(1, ms.k_max + 1):
-                cells = np.arange(nc)[:, None].repeat(k, axis=1) if k == 1 else np.zeros(
-                    (0, k), dtype=np.int64)
-                out.cells.append(cells)
-                out.strengths.append(np.full(cells.shape, math.sqrt(self.c_lo * self.c_hi)))
-                out.logw.append(np.full(cells.shape[0], -math.log(max(nc, 1))))
-                out.best_nodes.append(cn[:k].copy())
-                out.best_c.append(np.ones(k))
-                out.spread.append(np.full(k, np.inf))
-            out.log_z = np.array([0.0] + [-np.inf] * (ms.k_max - 1))
-            out.pk = np.exp(out.log_z - logsumexp(out.log_z))
-            self._fit_cache = out
-            return out
-        Ac = A[:, cn]
-        Q = Ac.T @ Ac
-        v = Ac.T @ b
-        bb = float(b @ b)
-        ridge = 1e-9 * float(np.mean(np.diag(Q))) + 1e-300
-        Hc = H[:, cn]
-        lr = math.log(self.c_hi / self.c_lo)
-        log_z: list[float] = []
-        per_k: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
-        # K = 1: every cell
-        m1 = np.diag(Q) + ridge
-        a1 = v / m1
-        c1 = np.clip(a1, self.c_lo, self.c_hi)
-        ll1 = -0.5 * np.maximum(bb - 2 * c1 * v + c1 * c1 * m1, 0.0)
-        sd1 = 1.0 / np.sqrt(m1)
-        mass = ndtr((self.c_hi - a1) / sd1) - ndtr((self.c_lo - a1) / sd1)
-        lf = (0.5 * math.log(2 * math.pi) - 0.5 * np.log(m1) + np.log(np.maximum(mass, 1e-300))
-              - np.log(c1) - lr)
-        ll1 = ll1 + self._high_term(hl, Hc * c1[None, :])
-        lev1 = ll1 + np.minimum(lf, 0.0)
-        per_k.append((np.arange(nc)[:, None], c1[:, None], lev1, ll1, float(nc)))
-        if ms.k_max >= 2:
-            pairs, lev2, ll2, p1, p2, n2 = pair_evidence(
-                Q, v, bb, self.cell_xy, ms.min_separation**2, self.c_lo, self.c_hi, ridge
-            )
-            if pairs.shape[0]:
-                top = _top(lev2, STAGE_TWO)
-                pairs, lev2, ll2 = pairs[top], lev2[top], ll2[top]
-                cs = np.stack([p1[top], p2[top]], axis=1)
-                if Hc.shape[0]:
-                    pred = Hc[:, pairs[:, 0]] * cs[:, 0] + Hc[:, pairs[:, 1]] * cs[:, 1]
-                    t = self._high_term(hl, pred)
-                    lev2, ll2 = lev2 + t, ll2 + t
-                per_k.append((pairs, cs, lev2, ll2, float(n2)))
-        if ms.k_max >= 3:
-            # the best cells by their marginal under K = 1 and 2
-            score = np.full(nc, -np.inf)
-            score = np.maximum(score, lev1)
-            if len(per_k) > 1 and per_k[1][0].shape[0]:
-                pr, lv = per_k[1][0], per_k[1][2]
-                np.maximum.at(score, pr[:, 0], lv)
-                np.maximum.at(score, pr[:, 1], lv)
-            cells = np.argsort(score)[::-1][: ms.triple_cells]
-            tr, lev3, ll3, c3 = triple_evidence(
-                Q, v, bb, cells.astype(np.int64), self.cell_xy, ms.min_separation**2,
-                self.c_lo, self.c_hi, ridge,
-            )
-            if tr.shape[0]:
-                top = _top(lev3, STAGE_TWO)
-                tr, lev3, ll3, c3 = tr[top], lev3[top], ll3[top], c3[top]
-                if Hc.shape[0]:
-                    pred = sum(Hc[:, tr[:, k]] * c3[:, k] for k in range(3))
-                    t = self._high_term(hl, pred)
-                    lev3, ll3 = lev3 + t, ll3 + t
-                # all valid triples of all cells, for the position prior
-                frac = (per_k[1][4] / max(1, nc * (nc - 1) // 2)) if len(per_k) > 1 else 1.0
-                n3 = max(1.0, math.comb(nc, 3) * frac**3)
-                per_k.append((tr, c3, lev3, ll3, n3))
-        for k, (cells_k, cs_k, lev_k, ll_k, count) in enumerate(per_k, start=1):
-            if not lev_k.size:
-                log_z.append(-np.inf)
-                out.cells.append(cells_k)
-                out.strengths.append(cs_k)
-                out.logw.append(lev_k)
-                out.best_nodes.append(np.zeros(k, dtype=np.int64))
-                out.best_c.append(np.ones(k))
-                continue
-            lz = float(logsumexp(lev_k)) - math.log(count)
-            b0 = int(np.argmax(lev_k))
-            nodes, _, c_lin = self._refine_nodes(cn[cells_k[b0]])
-            ll_ref, c_ref = self.exact_loglik(nodes, c_lin)
-            # the correction: the refined best's exact (log-normal) log-likelihood in place
-            # of its cell's linearized one (the grid gives the Occam factors; K is chosen on
-            # the exact fit: the Gaussian in u forgives a prediction far below a reading)
-            lz += ll_ref - float(ll_k[b0])
-            log_z.append(lz)
-            out.cells.append(cells_k)
-            out.strengths.append(cs_k)
-            out.logw.append(lev_k - float(logsumexp(lev_k)) + lz)
-            out.best_nodes.append(nodes)
-            out.best_c.append(c_ref)
-        while len(log_z) < ms.k_max:
-            k = len(log_z) + 1
-            log_z.append(-np.inf)
-            out.cells.append(np.zeros((0, k), dtype=np.int64))
-            out.strengths.append(np.zeros((0, k)))
-            out.logw.append(np.zeros(0))
-            out.best_nodes.append(np.zeros(k, dtype=np.int64))
-            out.best_c.append(np.ones(k))
-        out.log_z = np.array(log_z)
-        tot = float(logsumexp(out.log_z))
-        out.pk = np.exp(out.log_z - tot)
-        out.logw = [lw - tot for lw in out.logw]
-        out.spread = [self._spread(out, k) for k in range(1, ms.k_max + 1)]
-        self._fit_cache = out
-        return out
-
-    def _spread(self, fit: MultiFit, k: int) -> np.ndarray:
-        """rms radius (K,) cm of each source of K's best hypothesis over K's posterior (the
-        hypotheses' sources matched to the best's by the cheapest assignment), with the
-        cells' own spread."""
-        cells, lw = fit.cells[k - 1], fit.logw[k - 1]
-        if not lw.size:
-            return np.full(k, np.inf)
+    def _matched(self, fit: MultiFit, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                        np.ndarray]:
+        """K's hypotheses with their sources matched to the best hypothesis' (the cheapest
+        assignment): (positions (P, K, 2) cm, ln strengths (P, K), weights (P,) summing to
+        1, coarse (P,)), hypotheses below 1e-6 of the best left out."""
+        lw = fit.logw[k - 1]
         w = np.exp(lw - lw.max())
         keep = w > 1e-6
-        cells, w = cells[keep], w[keep] / w[keep].sum()
-        ref = self.nodes[fit.best_nodes[k - 1]]  # (K, 2)
-        xy = self.cell_xy[cells]  # (P, K, 2)
+        xy = self.nodes[fit.nodes[k - 1][keep]]
+        ls = np.log(fit.strengths[k - 1][keep])
+        w, coarse = w[keep] / w[keep].sum(), fit.coarse[k - 1][keep]
+        ref = self.nodes[fit.nodes[k - 1][fit.best[k - 1]]]  # (K, 2)
         best_perm = np.tile(np.arange(k), (len(w), 1))
         best_cost = np.full(len(w), np.inf)
         for perm in itertools.permutations(range(k)):
@@ -477,25 +435,42 @@ class BayesMulti(Bayes):
             better = d < best_cost
             best_cost = np.where(better, d, best_cost)
             best_perm[better] = np.array(perm)
-        matched = np.take_along_axis(xy, best_perm[:, :, None], axis=1)  # (P, K, 2)
-        mean = np.einsum("p,pkd->kd", w, matched)
-        var = np.einsum("p,pk->k", w, np.sum((matched - mean[None]) ** 2, axis=2))
-        return np.asarray(np.sqrt(var + self.cell_var))
+        xy = np.take_along_axis(xy, best_perm[:, :, None], axis=1)
+        ls = np.take_along_axis(ls, best_perm, axis=1)
+        return xy, ls, w, coarse
+
+    def _spread(self, fit: MultiFit, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rms radius (K,) cm of each source over K's posterior, with the coarse cells' own
+        spread; the estimate: each source's posterior mean (K, 2) over the hypotheses whose
+        sources all lie within ``estimate_radius`` of the best's, and its strength (K,))."""
+        if not fit.logw[k - 1].size:
+            return np.full(k, np.inf), np.zeros((k, 2)), np.ones(k)
+        xy, ls, w, coarse = self._matched(fit, k)
+        mean = np.einsum("p,pkd->kd", w, xy)
+        var = np.einsum("p,pk->k", w, np.sum((xy - mean[None]) ** 2, axis=2))
+        var = var + float(w[coarse].sum()) * self.cell_var
+        ref = self.nodes[fit.nodes[k - 1][fit.best[k - 1]]]
+        near = np.all(np.sum((xy - ref[None]) ** 2, axis=2)
+                      <= self.settings.estimate_radius**2, axis=1)
+        wn = w[near] / w[near].sum()
+        est = np.einsum("p,pkd->kd", wn, xy[near])
+        return np.asarray(np.sqrt(var)), est, np.exp(wn @ ls[near])
 
     def k_posterior(self) -> np.ndarray:
         """P(K = 1..k_max) (k_max,)."""
         return self.fit().pk
 
     def sources(self) -> list[tuple[float, float, float]]:
-        """The most probable K's refined sources (x cm, y cm, c), strongest first."""
+        """The most probable K's sources (x cm, y cm, c), strongest first: for K = 1 the
+        single-source mode's refined estimate, else each source's local posterior mean."""
         f = self.fit()
         k = int(np.argmax(f.pk)) + 1
         if k == 1:
             x, y, c, _ = Bayes.refine(self)
             return [(float(x), float(y), float(c))]
-        xy = self.nodes[f.best_nodes[k - 1]]
+        nd, cs = f.polished[k - 1]
         out = [(float(p[0]), float(p[1]), float(c)) for p, c in
-               zip(xy, f.best_c[k - 1], strict=True)]
+               zip(self.nodes[nd], cs, strict=True)]
         return sorted(out, key=lambda t: -t[2])
 
     # -- decisions --------------------------------------------------------------------------
@@ -511,50 +486,43 @@ class BayesMulti(Bayes):
         return nodes, count / count.sum()
 
     def _hyp_list(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(cells (K,), strengths (K,)) of the concatenated hypotheses ``idx``."""
+        """(free-node indices (K,), strengths (K,)) of the concatenated hypotheses ``idx``."""
         f = self.fit()
         sizes = np.cumsum([0] + [lw.size for lw in f.logw])
         out = []
         for i in idx:
             k = int(np.searchsorted(sizes, i, side="right")) - 1
             j = int(i - sizes[k])
-            out.append((f.cells[k][j], f.strengths[k][j]))
+            out.append((f.nodes[k][j], f.strengths[k][j]))
         return out
 
-    def _cell_field(self, cells: list[int]) -> dict[int, np.ndarray]:
-        """G(cell, .) at the drivable nodes for these cells (float32, cached, batched)."""
-        missing = [c for c in dict.fromkeys(cells) if c not in self._cell_fields]
-        gi, gj = self._geo_ij
-        for a in range(0, len(missing), SOLVE_CHUNK):
-            ks = missing[a : a + SOLVE_CHUNK]
-            fields = self.problem.green.solve_many(self.cell_xy[ks])
-            for k, f in zip(ks, fields, strict=True):
-                self._cell_fields[k] = np.asarray(f[gi, gj], dtype=np.float32)
-        for c in cells:
-            self._cell_fields.move_to_end(c)
-        while len(self._cell_fields) > max(self.settings.row_cache, 3 * len(cells)):
-            self._cell_fields.popitem(last=False)
-        return {c: self._cell_fields[c] for c in cells}
-
     def _predicted(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """ln u that each hypothesis (K sources) predicts at the drivable nodes ``used``,
-        clipped at the censoring levels (U, H); weights; model variance; noise variance."""
+        """The readings each hypothesis (K sources) predicts at the drivable nodes ``used``
+        (U, H): in ADC with an ``adc_model`` (clipped at saturation; the variance from the
+        curve's slope), else ln u clipped at the censoring levels; weights (H,); model
+        variance (U,); noise variance of one sample (as :meth:`Bayes._predicted`)."""
         s = self.settings
         idx, w = self.hypotheses()
         hyps = self._hyp_list(idx)
-        flds = self._cell_field([int(c) for cells, _ in hyps for c in cells])
-        f = np.empty((used.size, len(hyps)))
-        for h, (cells, cs) in enumerate(hyps):
-            u = np.zeros(used.size)
-            for c, st in zip(cells, cs, strict=True):
-                u += st * flds[int(c)][used]
-            f[:, h] = np.log(np.maximum(u, _TINY))
-        hi = self._m_hi if self._m_hi is not None else math.inf
+        uniq = np.unique(np.concatenate([nd for nd, _ in hyps]))
+        rows = self._hypothesis_rows(uniq)[:, used]
+        where = {int(nd): r for r, nd in enumerate(uniq)}
+        u = np.zeros((used.size, len(hyps)))
+        for h, (nd, cs) in enumerate(hyps):
+            for node, c in zip(nd, cs, strict=True):
+                u[:, h] += c * rows[where[int(node)]]
+        lng = np.log(np.maximum(u, _TINY))
+        lvar = self.msettings.strength_var
+        if self._adc is not None:
+            x0, dx, tab, slope, sigma, adc_sat, model_rel = self._adc
+            f = np.minimum(uniform_interp(lng, x0, dx, tab), adc_sat)
+            var_model = (uniform_interp(lng, x0, dx, slope) ** 2 @ w) * (model_rel**2 + lvar)
+            return f, w, var_model, float(sigma * sigma)
+        tau_s = float(np.median(self.taus)) if self.taus else s.tau_guess
+        hi = self._lc_hi if self._lc_hi is not None else math.inf
         lo = self._lc_lo if self._lc_lo is not None else -math.inf
-        f = np.clip(f, lo, hi)
-        tau_s = float(np.median(self._mtaus)) if self._mtaus else s.tau_guess
-        var_model = np.full(used.size, s.model_error**2)
-        return f, w, var_model, tau_s**2
+        var_model = np.full(used.size, s.model_error**2 + lvar)
+        return np.clip(lng, lo, hi), w, var_model, tau_s**2
 
     def _decide(self) -> Decision:
         s, ms = self.settings, self.msettings
@@ -589,18 +557,17 @@ class BayesMulti(Bayes):
 
     def posterior_grid(self) -> np.ndarray:
         """The most probable K's source density on the grid (ny, nx): each hypothesis'
-        sources at their cells, weighted, normalized to 1 (0 off the free region)."""
+        sources at their nodes, weighted, normalized to 1 (0 off the free region)."""
         f = self.fit()
         k = int(np.argmax(f.pk)) + 1
-        cells, lw = f.cells[k - 1], f.logw[k - 1]
+        nodes, lw = f.nodes[k - 1], f.logw[k - 1]
         out = np.zeros(self.shape)
         if lw.size:
             w = np.exp(lw - lw.max())
-            dens = np.zeros(self.cell_node.size)
+            dens = np.zeros(self.n)
             for j in range(k):
-                np.add.at(dens, cells[:, j], w)
-            nd = self.cell_node
-            out[self.fi[nd], self.fj[nd]] = dens / dens.sum()
+                np.add.at(dens, nodes[:, j], w)
+            out[self.fi, self.fj] = dens / dens.sum()
         return out
 
     def estimate(self) -> Estimate:
