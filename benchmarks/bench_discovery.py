@@ -260,7 +260,7 @@ def _growth() -> list[tuple[str, str, float, float]]:
 
 def _multi_timings() -> list[tuple[str, str, float, float]]:
     """bayes-multi on the two-source paper-like world after four stops: one posterior over
-    K = 1..3 (pairs, triples, refinement) and one decision."""
+    K = 1..3 (cells, exact, fine sites, polish) and one decision."""
     from groundstation.eval.scorecard import run_harness, source_pair
 
     arena = ROOT / "arenas" / "paper-like.toml"
@@ -281,7 +281,7 @@ def _multi_timings() -> list[tuple[str, str, float, float]]:
     t_fit = _median_time(fit, 3)
     t_dec = _median_time(decide, 3)
     return [
-        ("bayes-multi: posterior over K = 1..3 (pairs, triples, refinement)",
+        ("bayes-multi: posterior over K = 1..3 (cells, exact, fine sites, polish)",
          f"h = 1 cm, {b.cell_node.size} cells", t_fit, t_fit / base),
         ("bayes-multi: next-target decision", "h = 1 cm", t_dec, t_dec / base),
     ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -109,7 +110,7 @@ def test_exact_likelihood_kernel_matches_the_slow_reference(
     b._process()
     assert b._obs and b._adc_obs and b._cens_obs  # every kind of bin is there
 
-    def rows(pts: list[tuple[float, ...]]) -> np.ndarray:
+    def rows(pts: Sequence[tuple[float, ...]]) -> np.ndarray:
         return np.array([green.solve_many(np.array([p[:2]]))[0][free] for p in pts])
 
     g_all = [rows(o) for o in (b._obs, b._cens_obs, b._adc_obs)]
@@ -127,7 +128,8 @@ def test_exact_likelihood_kernel_matches_the_slow_reference(
     for k, j in ((2, 0), (2, 7), (1, 0)):
         nodes = f.nodes[k - 1][np.argsort(f.logw[k - 1])[::-1][j]]
         ll, lev, c = b.tuple_loglik(nodes)
-        best = max((minimize(lambda x: -ref_ll(nodes, x), np.full(k, x0), method="L-BFGS-B",
+        best = max((minimize(lambda x, nd=nodes: -ref_ll(nd, x), np.full(k, x0),
+                             method="L-BFGS-B",
                              bounds=[(lo, hi)] * k) for x0 in (lo + 0.5, hi - 0.5)),
                    key=lambda r: -r.fun)
         assert ll == pytest.approx(-best.fun, abs=2e-3)

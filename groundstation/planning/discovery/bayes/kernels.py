@@ -493,9 +493,7 @@ def _neg_definite(M: np.ndarray) -> bool:  # pragma: no cover - compiled
         return False
     if K >= 2 and M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] <= 0.0:
         return False
-    if K >= 3 and -np.linalg.det(M) <= 0.0:
-        return False
-    return True
+    return K < 3 or -np.linalg.det(M) > 0.0
 
 
 @numba.njit(cache=False)

@@ -125,6 +125,9 @@ class BayesMulti(Bayes):
             ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
             fp[ok, a] = self._node_index[ii[ok], jj[ok]]
         self._footprint = fp  # (nc, sites) free-node indices of the fine sites (-1: none)
+        cgrid = np.full(((ny + step - 1) // step, (nx + step - 1) // step), -1, dtype=np.int64)
+        cgrid[ci // step, cj // step] = np.arange(ci.size)
+        self._cell_of_node = cgrid[self.fi // step, self.fj // step]  # (n,) -1: none
         self._fit_cache: MultiFit | None = None
         self._nbins_fit = -1
 
@@ -298,10 +301,10 @@ class BayesMulti(Bayes):
             (np.arange(nc)[:, None], c1[:, None], float(nc))]
         lin_score = [ll1]
         if ms.k_max >= 2:
-            pairs, lev2, _, p1, p2, n2 = pair_evidence(
+            pairs, lev2, _, p1, p2, n_pairs = pair_evidence(
                 Q, v, bb, self.cell_xy, ms.min_separation**2, self.c_lo, self.c_hi, ridge)
             top = _top(lev2, ms.stage_two[1])
-            stage1.append((pairs[top], np.stack([p1[top], p2[top]], axis=1), float(n2)))
+            stage1.append((pairs[top], np.stack([p1[top], p2[top]], axis=1), float(n_pairs)))
             lin_score.append(lev2[top])
         if ms.k_max >= 3:
             score = ll1.copy()
@@ -318,7 +321,6 @@ class BayesMulti(Bayes):
             frac = n2 / max(1, nc * (nc - 1) // 2)
             n3 = max(1.0, math.comb(nc, 3) * frac**3)
             stage1.append((tr[top], c3[top], n3))
-        fp = self._footprint
         lfp = math.log(self._footprint.shape[1])
         for k, (cells_k, cs_k, count) in enumerate(stage1, start=1):
             if not cells_k.shape[0]:
@@ -326,9 +328,10 @@ class BayesMulti(Bayes):
                 out.strengths.append(np.zeros((0, k)))
                 out.logw.append(np.zeros(0))
                 out.coarse.append(np.zeros(0, dtype=bool))
+                out.polished.append((np.zeros(k, dtype=np.int64), np.ones(k)))
                 continue
             # stage 2: the exact likelihood at the cells' centres
-            ll_k, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            _, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
             lw_k = lev_k - math.log(count)
             # stage 3: the tuples with most of the mass, on their footprints' nodes
             order = np.argsort(lw_k)[::-1]
@@ -336,29 +339,39 @@ class BayesMulti(Bayes):
             cum = np.cumsum(w) / w.sum()
             nsel = min(int(np.searchsorted(cum, ms.fine_mass)) + 1, ms.fine_tuples[k - 1])
             sel = order[:nsel]
-            fine_n, fine_l = [], []
-            for t in sel:
-                combos = np.array(list(itertools.product(*[fp[c] for c in cells_k[t]])),
-                                  dtype=np.int64).reshape(-1, k)
-                combos = combos[(combos >= 0).all(axis=1)]
-                if k > 1 and combos.size:
-                    xy = self.nodes[combos]
-                    ok = np.ones(combos.shape[0], dtype=bool)
-                    for a, bq in itertools.combinations(range(k), 2):
-                        ok &= np.sum((xy[:, a] - xy[:, bq]) ** 2, axis=1) >= ms.min_separation**2
-                    combos = combos[ok]
-                fine_n.append(combos)
-                fine_l.append(np.repeat(lc_k[t][None, :], combos.shape[0], axis=0))
-            fn = np.concatenate(fine_n) if fine_n else np.zeros((0, k), dtype=np.int64)
-            fl = np.concatenate(fine_l) if fine_l else np.zeros((0, k))
-            _, fev, flc = self._exact(data, fn, fl)
+            fine = [self._sites(data, cells_k[t], lc_k[t]) for t in sel]
+            done = {tuple(cells_k[t]) for t in sel}
             keep = np.ones(cells_k.shape[0], dtype=bool)
             keep[sel] = False
+            # the best site tuple polished on the nodes; when it lands in cells not yet split
+            # (the search's stages missed its mode), those are split too and it goes again
+            pol: tuple[np.ndarray, np.ndarray] = (cn[cells_k[order[0]]], np.exp(lc_k[order[0]]))
+            for _ in range(3):
+                allf = [(fn, fev, flc) for fn, fev, flc in fine if fn.shape[0]]
+                if not allf:
+                    break
+                fn = np.concatenate([f_[0] for f_ in allf])
+                fev = np.concatenate([f_[1] for f_ in allf])
+                flc = np.concatenate([f_[2] for f_ in allf])
+                j = int(np.argmax(fev))
+                pol = self._polish(data, fn[j], flc[j])
+                pc = self._cell_of_node[pol[0]]
+                key = tuple(int(c) for c in np.sort(pc))
+                if (pc < 0).any() or key in done:
+                    break
+                done.add(key)
+                same = np.all(np.sort(cells_k, axis=1) == np.array(key)[None, :], axis=1)
+                keep &= ~same
+                fine.append(self._sites(data, np.array(key), np.log(pol[1])))
+            fn = np.concatenate([f_[0] for f_ in fine]) if fine else np.zeros((0, k), np.int64)
+            fev = np.concatenate([f_[1] for f_ in fine]) if fine else np.zeros(0)
+            flc = np.concatenate([f_[2] for f_ in fine]) if fine else np.zeros((0, k))
             out.nodes.append(np.concatenate([cn[cells_k[keep]], fn]))
             out.strengths.append(np.exp(np.concatenate([lc_k[keep], flc])))
             out.logw.append(np.concatenate([lw_k[keep], fev - math.log(count) - k * lfp]))
             out.coarse.append(np.concatenate([np.ones(int(keep.sum()), dtype=bool),
                                               np.zeros(fn.shape[0], dtype=bool)]))
+            out.polished.append(pol)
         log_z = [float(logsumexp(lw)) if lw.size else -np.inf for lw in out.logw]
         while len(log_z) < ms.k_max:
             k = len(log_z) + 1
@@ -367,31 +380,49 @@ class BayesMulti(Bayes):
             out.strengths.append(np.zeros((0, k)))
             out.logw.append(np.zeros(0))
             out.coarse.append(np.zeros(0, dtype=bool))
+            out.polished.append((np.zeros(k, dtype=np.int64), np.ones(k)))
         out.log_z = np.array(log_z)
         tot = float(logsumexp(out.log_z))
         out.pk = np.exp(out.log_z - tot)
         out.logw = [lw - tot for lw in out.logw]
         out.best = [int(np.argmax(lw)) if lw.size else 0 for lw in out.logw]
-        out.polished = [self._polish(data, out.nodes[k][out.best[k]],
-                                     np.log(out.strengths[k][out.best[k]]))
-                        if out.logw[k].size else (np.zeros(k + 1, dtype=np.int64),
-                                                   np.ones(k + 1))
-                        for k in range(ms.k_max)]
         out.spread = [self._spread(out, k)[0] for k in range(1, ms.k_max + 1)]
         self._fit_cache = out
         return out
 
+    def _sites(self, data: tuple[np.ndarray, ...], cells: np.ndarray, lc: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stage three for one cell tuple (K,): every combination of its cells' fine sites
+        (sources ``min_separation`` apart) under the exact likelihood from ln strengths
+        ``lc`` (K,): (nodes (S, K), log evidence (S,), ln strengths (S, K))."""
+        ms = self.msettings
+        k = cells.size
+        fp = self._footprint
+        combos = np.array(list(itertools.product(*[fp[c] for c in cells])),
+                          dtype=np.int64).reshape(-1, k)
+        combos = combos[(combos >= 0).all(axis=1)]
+        if k > 1 and combos.size:
+            xy = self.nodes[combos]
+            ok = np.ones(combos.shape[0], dtype=bool)
+            for a, bq in itertools.combinations(range(k), 2):
+                ok &= np.sum((xy[:, a] - xy[:, bq]) ** 2, axis=1) >= ms.min_separation**2
+            combos = combos[ok]
+        _, fev, flc = self._exact(data, combos, np.repeat(np.asarray(lc)[None, :],
+                                                          combos.shape[0], axis=0))
+        return combos, fev, flc
+
     def _polish(self, data: tuple[np.ndarray, ...], nodes: np.ndarray, lc: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Coordinate descent of the best hypothesis' sources on the grid's nodes
-        (``polish_window`` nodes each side, up to three sweeps; exact likelihood):
+        (``polish_window`` nodes each side, sweeps until no source moves, at most 10; exact
+        likelihood):
         (free-node indices (K,), strengths (K,))."""
         ms = self.msettings
         w = ms.polish_window
         ny, nx = self.shape
         best, bl = np.array(nodes, dtype=np.int64), np.array(lc, dtype=float)
         ll = float(self._exact(data, best[None, :], bl[None, :])[0][0])
-        for _ in range(3):
+        for _ in range(10):
             moved = False
             for k in range(best.size):
                 i0, j0 = int(self.fi[best[k]]), int(self.fj[best[k]])
