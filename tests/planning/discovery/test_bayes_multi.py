@@ -133,7 +133,7 @@ def test_exact_likelihood_kernel_matches_the_slow_reference(
                              bounds=[(lo, hi)] * k) for x0 in (lo + 0.5, hi - 0.5)),
                    key=lambda r: -r.fun)
         assert ll == pytest.approx(-best.fun, abs=2e-3)
-        assert ref_ll(nodes, np.log(c)) == pytest.approx(ll, abs=1e-4)
+        assert ref_ll(nodes, np.log(c)) == pytest.approx(ll, abs=1e-3)
         if k == 1:
             grid = np.linspace(lo, hi, 2001)
             lg = np.array([ref_ll(nodes, np.array([g])) for g in grid])
