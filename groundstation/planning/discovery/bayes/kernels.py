@@ -23,7 +23,7 @@ __all__ = [
 ]
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def leg_bins(
     pred: np.ndarray, dist: np.ndarray, hop: float, ends: np.ndarray, root: int, bin_cm: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
@@ -97,7 +97,7 @@ def leg_bins(
     return ptr, nodes, bins
 
 
-@numba.njit(cache=False, fastmath=True)
+@numba.njit(cache=True, fastmath=True)
 def uniform_interp(
     x: np.ndarray, x0: float, dx: float, tab: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled
@@ -119,7 +119,7 @@ def uniform_interp(
     return out
 
 
-@numba.njit(cache=False, fastmath=True)
+@numba.njit(cache=True, fastmath=True)
 def legs_information(
     f: np.ndarray,
     ptr: np.ndarray,
@@ -206,7 +206,7 @@ def legs_information(
     return out
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _log_mass(chat: float, sd: float, lo: float, hi: float) -> float:  # pragma: no cover
     """log of the N(chat, sd^2) mass on [lo, hi]."""
     if sd <= 0.0:
@@ -216,13 +216,13 @@ def _log_mass(chat: float, sd: float, lo: float, hi: float) -> float:  # pragma:
     return math.log(max(m, 1e-300))
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _log_prior_c(c: float, log_range: float) -> float:  # pragma: no cover - compiled
     """log density of the log-uniform strength prior at c."""
     return -math.log(c) - log_range
 
 
-@numba.njit(cache=False, inline="always")
+@numba.njit(cache=True, inline="always")
 def _pair_ll(
     Q: np.ndarray, v: np.ndarray, bb: float, i: int, j: int, c_lo: float, c_hi: float,
     ridge: float,
@@ -241,7 +241,7 @@ def _pair_ll(
     return -0.5 * max(r, 0.0)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def pair_evidence(
     Q: np.ndarray,
     v: np.ndarray,
@@ -340,7 +340,7 @@ def pair_evidence(
     return pairs, lev, lls, c1s, c2s, nvalid
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def triple_evidence(
     Q: np.ndarray,
     v: np.ndarray,
@@ -408,7 +408,7 @@ def triple_evidence(
     return tr[:k], lev[:k], lls[:k], cs[:k]
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _log_ndtr1(z: float) -> float:  # pragma: no cover - compiled
     """log Phi(z), with the asymptotic expansion in the far lower tail."""
     if z > -20.0:
@@ -416,7 +416,7 @@ def _log_ndtr1(z: float) -> float:  # pragma: no cover - compiled
     return -0.5 * z * z - math.log(-z) - 0.5 * math.log(2.0 * math.pi)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _tuple_terms(
     GT: np.ndarray, nodes: np.ndarray, lc: np.ndarray, kind: np.ndarray, pa: np.ndarray,
     pb: np.ndarray, pc: np.ndarray, tab: np.ndarray, x0: float, dx: float,
@@ -485,7 +485,7 @@ def _tuple_terms(
     return ll
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _neg_definite(M: np.ndarray) -> bool:  # pragma: no cover - compiled
     """Whether the symmetric M (K <= 3) is negative definite (Sylvester on -M)."""
     K = M.shape[0]
@@ -496,7 +496,7 @@ def _neg_definite(M: np.ndarray) -> bool:  # pragma: no cover - compiled
     return K < 3 or -np.linalg.det(M) > 0.0
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def fit_tuples(
     GT: np.ndarray, kind: np.ndarray, pa: np.ndarray, pb: np.ndarray, pc: np.ndarray,
     tab: np.ndarray, x0: float, dx: float, hyps: np.ndarray, l0: np.ndarray, l_lo: float,

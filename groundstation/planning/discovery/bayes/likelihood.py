@@ -16,7 +16,7 @@ import numpy as np
 #: smallest probability kept before a logarithm
 _TINY = 1e-300
 
-@numba.njit(cache=False, fastmath=False)
+@numba.njit(cache=True, fastmath=False)
 def _accumulate(
     rows: np.ndarray, wts: np.ndarray, lu: float, w: float, s1: np.ndarray, s2: np.ndarray
 ) -> None:  # pragma: no cover - compiled
@@ -33,7 +33,7 @@ def _accumulate(
         s2[i] += w * a * a
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _log_ndtr_scalar(z: float) -> float:  # pragma: no cover - compiled
     if z > -20.0:
         return math.log(0.5 * math.erfc(-z / math.sqrt(2.0)))
@@ -41,7 +41,7 @@ def _log_ndtr_scalar(z: float) -> float:  # pragma: no cover - compiled
     return -0.5 * z * z - math.log(-z) - 0.5 * math.log(2.0 * math.pi)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _gauss_logpost(
     s1: np.ndarray, s2: np.ndarray, W: float, l_lo: float, l_hi: float, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
@@ -64,7 +64,7 @@ def _gauss_logpost(
         out[i] = -0.5 * r + lb + math.log1p(-math.exp(d))
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _cell_logmass(mu: float, sw: float, e0: float, e1: float) -> float:  # pragma: no cover
     """log of the N(mu, 1/sw^2) mass on [e0, e1] (up to the Gaussian's constant)."""
     if (e1 - mu) < 0.0:
@@ -77,7 +77,7 @@ def _cell_logmass(mu: float, sw: float, e0: float, e1: float) -> float:  # pragm
     return lb + math.log1p(-math.exp(d))
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _censored_logpost(
     s1: np.ndarray, s2: np.ndarray, W: float, edges: np.ndarray, lc: np.ndarray, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
@@ -140,7 +140,7 @@ def _censored_logpost(
         out[i] = -0.5 * r + mm + math.log(acc)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _censored_update(
     rows: np.ndarray,
     wts: np.ndarray,
@@ -162,7 +162,7 @@ def _censored_update(
             lc[j, i] += _log_ndtr_scalar(side * (l_mid[j] + lg - level) / tau)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _interp_uniform(x: float, x0: float, dx: float, tab: np.ndarray) -> float:  # pragma: no cover
     """Linear interpolation on a uniform table starting at x0 with step dx (held at the ends)."""
     t = (x - x0) / dx
@@ -176,7 +176,7 @@ def _interp_uniform(x: float, x0: float, dx: float, tab: np.ndarray) -> float:  
     return tab[k] * (1.0 - f) + tab[k + 1] * f
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _table_update(
     rows: np.ndarray, l_mid: np.ndarray, x0: float, dx: float, lltab: np.ndarray, lc: np.ndarray
 ) -> None:  # pragma: no cover - compiled
