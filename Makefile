@@ -52,8 +52,16 @@ ifeq ($(CHROMIUM),)
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
 endif
 
-test: lint firmware-cross chromium
-	$(BIN)/python -m pytest
+# tests/planning is CPU-bound and has no real-time test: it runs on the second core while the
+# linters, the cross-compiles and the package checks run (and fills numba's cache for the rest);
+# the rest of the suite runs after, alone, as its real-time tests need. Both must pass.
+test: $(STAMP)
+	@mkdir -p build
+	@$(BIN)/python -m pytest tests/planning > build/pytest-planning.log 2>&1 & p=$$!; \
+	  $(MAKE) --no-print-directory lint firmware-cross chromium; l=$$?; \
+	  wait $$p; s=$$?; echo "--- tests/planning (beside the linters):"; cat build/pytest-planning.log; \
+	  [ $$l -eq 0 ] && [ $$s -eq 0 ]
+	$(BIN)/python -m pytest --ignore=tests/planning
 
 firmware: $(STAMP)
 	$(BIN)/python -m firmware_sim.cbuild
