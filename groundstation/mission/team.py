@@ -46,7 +46,7 @@ from groundstation.planning.discovery.team import TeamBayes, TeamSettings
 
 __all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_from_spec",
            "build_team_brain", "finish_team", "first_done",
-           "simulate_team", "team_starts"]
+           "simulate_team", "team_separation", "team_starts"]
 
 
 def first_done(executives: Sequence[Any], now: float) -> tuple[float, int, str] | None:
@@ -63,6 +63,27 @@ def finish_team(executives: Sequence[Any], now: float, done: tuple[float, int, s
     :func:`first_done`)."""
     for ex in executives:
         ex.finish(now, f"team: car {done[1]}'s decision ({done[2]})")
+
+
+def team_separation(cars: Sequence[Any], now: float, give_way: Any, safety_cm: float,
+                    hard_cm: float) -> list[str]:
+    """Each car's separation hold at ``now`` ("" = free to drive), from the cars' latest
+    poses (:func:`~groundstation.control.separation.separation_blockers`); the cars that
+    :class:`~groundstation.control.separation.GiveWay` ``give_way`` says have waited long
+    enough back off 12 cm (``Executive.give_way``). A car has ``index``, ``direction`` and
+    ``station.executive``; the lockstep and the real-time team loops share this."""
+    from groundstation.control.separation import separation_blockers
+
+    poses = []
+    for c in cars:
+        p = c.station.executive.poses.latest
+        poses.append(None if p is None else (p.x, p.y, p.theta))
+    blockers = separation_blockers(poses, safety_cm, hard_cm, [c.direction for c in cars])
+    for c, go in zip(cars, give_way.update(now, blockers), strict=True):
+        if go:
+            c.station.executive.give_way(now, 12.0, -c.direction or -1,
+                                         f"car {blockers[c.index]} in the way")
+    return ["" if j is None else f"separation: car {j} in the way" for j in blockers]
 
 
 @dataclass(frozen=True)
@@ -326,11 +347,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
     (car ids 1..N: :class:`~groundstation.io.log.CarLog`) and the result on
     ``/team/summary``."""
     from groundstation.clock import VirtualClock
-    from groundstation.control.separation import (
-        bodies_overlap,
-        min_separation,
-        separation_blockers,
-    )
+    from groundstation.control.separation import bodies_overlap, min_separation
     from groundstation.mission.lockstep import (
         _LOCKSTEP_IDS,
         DEFAULT_TESTBED,
@@ -409,8 +426,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
             cars.append(_Car(i, station, link, car_end, sim, FrameStats(car_log), car_log))
             cars[-1].tx = car_end.read(0.0)
         result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
-                           separation_blockers, bodies_overlap, min_separation, clearance_at,
-                           true_arena)
+                           bodies_overlap, min_separation, clearance_at, true_arena)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         result["travel_cm"] = float(sum(_truth_travel(c.truth_pts) for c in cars))
@@ -439,8 +455,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
 
 
 def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, steps_per_s: int,
-              tb: Any, safety_cm: float, hard_cm: float, separation_blockers: Any,
-              bodies_overlap: Any, min_separation: Any, clearance_at: Any,
+              tb: Any, safety_cm: float, hard_cm: float, bodies_overlap: Any, min_separation: Any, clearance_at: Any,
               true_arena: Any) -> dict[str, Any]:
     import cv2
 
@@ -507,16 +522,7 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
             team_done = first_done([c.station.executive for c in cars], now)
         if team_done is not None:
             finish_team([c.station.executive for c in cars], now, team_done)
-        poses = []
-        for c in cars:
-            p = c.station.executive.poses.latest
-            poses.append(None if p is None else (p.x, p.y, p.theta))
-        blockers = separation_blockers(poses, safety_cm, hard_cm, [c.direction for c in cars])
-        holds = ["" if j is None else f"separation: car {j} in the way" for j in blockers]
-        for c, go in zip(cars, give_way.update(now, blockers), strict=True):
-            if go:
-                c.station.executive.give_way(now, 12.0, -c.direction or -1,
-                                             f"car {blockers[c.index]} in the way")
+        holds = team_separation(cars, now, give_way, safety_cm, hard_cm)
         for c in cars:
             ex = c.station.executive
             if ex.finished:

@@ -33,6 +33,7 @@ from groundstation.mission.team import (
     build_team_brain,
     finish_team,
     first_done,
+    team_separation,
 )
 from groundstation.planning.discovery.team import TeamSettings
 
@@ -68,7 +69,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
     ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
     ``adc_to_command_ms`` over all cars."""
-    from groundstation.control.separation import GiveWay, separation_blockers
+    from groundstation.control.separation import GiveWay
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
     from groundstation.mission.contracts import EstimateJob, EstimateResult
@@ -137,17 +138,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 team_done = first_done([c.station.executive for c in cars], now)
             if team_done is not None:
                 finish_team([c.station.executive for c in cars], now, team_done)
-            latest = []
-            for c in cars:
-                p = c.station.executive.poses.latest
-                latest.append(None if p is None else (p.x, p.y, p.theta))
-            blockers = separation_blockers(latest, safety_cm, hard_cm,
-                                           [c.direction for c in cars])
-            holds = ["" if j is None else f"separation: car {j} in the way" for j in blockers]
-            for c, go in zip(cars, give_way.update(now, blockers), strict=True):
-                if go:
-                    c.station.executive.give_way(now, 12.0, -c.direction or -1,
-                                                 f"car {blockers[c.index]} in the way")
+            holds = team_separation(cars, now, give_way, safety_cm, hard_cm)
             for c in cars:
                 # each car's command right after its own link was read: a reading's effect
                 # does not wait for the other cars' links
