@@ -20,6 +20,18 @@ PAPER_SOURCE = (70.21, 70.21)
 PAPER_START = (15.0, 15.0, 45.0)
 
 
+
+def _out_folder(path: str) -> Path:
+    """``--out``, created if missing (a one-line error when it cannot be)."""
+    from groundstation.errors import UsageError as CliError
+
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    return out
+
 def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="the whole mission against the emulator on this machine (no hardware)", description="The whole mission against the emulator on this machine (no hardware).")
 
@@ -54,11 +66,7 @@ def run(args: argparse.Namespace) -> int:
     view = view_options(args, PAPER_SOURCE)
     if args.cars != 1:
         return _run_team_demo(args)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    out = _out_folder(args.out)
     t0 = time.perf_counter()
     stop = threading.Event()
 
@@ -237,11 +245,7 @@ def _run_team_demo(args: argparse.Namespace) -> int:
                        f"--algorithm {args.algorithm} has none")
     if args.link != "zenoh" or args.faults:
         raise CliError(f"--cars {args.cars}: a team runs over Zenoh, without --faults")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    out = _out_folder(args.out)
     t0 = time.perf_counter()
     tb = load_testbed(DEFAULT_TESTBED)
     station_cfg = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
