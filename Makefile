@@ -52,16 +52,21 @@ ifeq ($(CHROMIUM),)
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
 endif
 
-# tests/planning is CPU-bound and has no real-time test: it runs on the second core while the
-# linters, the cross-compiles and the package checks run (and fills numba's cache for the rest);
-# the rest of the suite runs after, alone, as its real-time tests need. Both must pass.
+# CPU-bound tests with no real-time part (tests/planning, the C-vs-Python firmware sessions, the
+# log cut at every byte, bench-discovery's process pool and Dask cluster): they run on the second
+# core while the linters, the cross-compiles and the package checks run (and fill numba's cache
+# for the rest); the rest of the suite runs after, alone, as its real-time tests need. Both must
+# pass.
+BESIDE := tests/planning tests/firmware/test_differential.py tests/io/test_log_cuts.py \
+  tests/commands/test_bench_discovery.py
+
 test: $(STAMP)
 	@mkdir -p build
-	@$(BIN)/python -m pytest tests/planning > build/pytest-planning.log 2>&1 & p=$$!; \
+	@$(BIN)/python -m pytest $(BESIDE) > build/pytest-beside.log 2>&1 & p=$$!; \
 	  $(MAKE) --no-print-directory lint firmware-cross chromium; l=$$?; \
-	  wait $$p; s=$$?; echo "--- tests/planning (beside the linters):"; cat build/pytest-planning.log; \
+	  wait $$p; s=$$?; echo "--- $(BESIDE) (beside the linters):"; cat build/pytest-beside.log; \
 	  [ $$l -eq 0 ] && [ $$s -eq 0 ]
-	$(BIN)/python -m pytest --ignore=tests/planning
+	$(BIN)/python -m pytest $(addprefix --ignore=,$(BESIDE))
 
 firmware: $(STAMP)
 	$(BIN)/python -m firmware_sim.cbuild
