@@ -214,6 +214,16 @@ class ValueFunction:
     def big(self) -> float:
         return self.settings.big
 
+    @property
+    def arrival_radius(self) -> float:
+        """The distance from the target within which a pose counts as arrived for this value
+        function, cm: the target disk ``target_radius`` widened by one cell ``h``, as the
+        interpolation of a foot between a disk node and its neighbour reaches it (a turn that
+        passes 2.6 cm from the target has a finite value with r_t = 2 cm at h = 1;
+        docs/numerics.md). At the mission's h = 2 cm it is 6 cm, the mission's
+        ``reach_tolerance``. ``PathSettings(tol=None)`` uses it."""
+        return self.target_radius + self.h
+
     def reached(self) -> np.ndarray:
         """(ntheta, ny, nx) bool: nodes from which the target is reachable."""
         return self.phi < 0.5 * self.settings.big

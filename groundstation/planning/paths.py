@@ -51,7 +51,11 @@ class PathSettings:
     Attributes:
         step: arc-length step ds, cm; ``None`` = the grid spacing h (why: docs/numerics.md,
             "Measurements behind the choices").
-        tol: the path has reached the target when within this distance, cm.
+        tol: the path has reached the target when within this distance, cm; ``None`` = the
+            value function's own arrival radius (``vf.arrival_radius``: its target disk
+            widened by one cell, 3 h by default, the tolerance the value was solved for, so
+            that every finite value can be followed; a mission's ``reach_tolerance`` of 6 cm
+            at h = 2 cm, docs/numerics.md).
         finish_radius: distance from the target within which the exact CS completion is
             tried, cm; ``None`` = 2 rho.
         max_length_factor: give up after this many times phi(start) (plus 50 cm).
@@ -66,7 +70,7 @@ class PathSettings:
     """
 
     step: float | None = None
-    tol: float = 1.0
+    tol: float | None = 1.0
     finish_radius: float | None = None
     max_length_factor: float = 3.0
     margin: float = 0.0
@@ -74,7 +78,8 @@ class PathSettings:
     search_expansions: int = 200_000
 
     def __post_init__(self) -> None:
-        if (self.step is not None and not self.step > 0) or not self.tol > 0:
+        if (self.step is not None and not self.step > 0) or (self.tol is not None
+                                                              and not self.tol > 0):
             raise ValueError("step and tol must be > 0")
         if not (self.margin >= 0 and self.search_weight >= 1 and self.search_expansions > 0):
             raise ValueError("margin must be >= 0, search_weight >= 1, search_expansions > 0")
@@ -88,13 +93,19 @@ class Path:
         poses: (N, 3) float: x cm, y cm, theta rad, spaced ``step`` cm along the path (the
             exact CS completion, if used, is sampled at about the same spacing).
         length: arc length, cm.
-        value: phi at the start pose (trilinear), cm; ``big`` if unreached.
+        value: phi at the start pose (trilinear), cm, as the extraction vouches for it:
+            ``big`` if unreached, and also where the value function is finite but no
+            collision-free path follows it (``reason`` says so; the value function's state
+            constraint is lenient along walls, docs/numerics.md).
         min_clearance: least clearance along the poses, cm (exact geometric distance when an
             arena was given, else the distance to the nearest non-free node), ``inf`` if the
             path has no poses.
         reached: whether the path ends within ``tol`` of the target.
         directions: (N,) int, +1 forward / -1 reverse: the direction of the move arriving at
             each pose (the first repeats the first move's); None = all forward.
+        solver_value: phi at the start pose as solved (trilinear), cm; ``big`` if unreached.
+            Differs from ``value`` only where no path follows a finite value.
+        reason: why the path does not reach the target ("" when it does).
     """
 
     poses: np.ndarray
@@ -103,6 +114,8 @@ class Path:
     min_clearance: float
     reached: bool
     directions: np.ndarray | None = None
+    solver_value: float = math.nan
+    reason: str = ""
 
     @property
     def switches(self) -> int:
@@ -302,6 +315,7 @@ def extract_path(
     st = settings or PathSettings()
     rho = vf.settings.rho
     ds = st.step if st.step is not None else vf.h
+    tol = st.tol if st.tol is not None else vf.arrival_radius
     tgt = vf.target
     big = vf.big
     finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
@@ -317,7 +331,7 @@ def extract_path(
             max_steps = int((st.max_length_factor * v0 + 50.0) / ds) + 1
             for _ in range(max_steps):
                 d = math.hypot(tgt[0] - x, tgt[1] - y)
-                if d <= st.tol:
+                if d <= tol:
                     reached = True
                     break
                 if d <= finish:
@@ -354,7 +368,7 @@ def extract_path(
                 _, x, y, th = best
                 poses.append((x, y, th))
             else:
-                reached = math.hypot(tgt[0] - x, tgt[1] - y) <= st.tol
+                reached = math.hypot(tgt[0] - x, tgt[1] - y) <= tol
         return poses, reached
 
     # Attempts, first success wins: the characteristics at step h with the solver's state
@@ -383,7 +397,7 @@ def extract_path(
     if v0 < 0.5 * big and not (reached and valid(poses)):
         cr, r = _clearance_raster(vf, clearance)
         found = _search(vf, phi_e, cr, r, margin if clearance is not None else 0.0,
-                        (x, y, th), ds, st.tol, finish, st.search_weight, st.search_expansions)
+                        (x, y, th), ds, tol, finish, st.search_weight, st.search_expansions)
         if found is not None and valid(found):
             poses, reached = found, True
         else:
@@ -401,7 +415,25 @@ def extract_path(
         min_cl = float(cl.min()) if cl.size else math.inf
     else:
         min_cl = _grid_clearance(vf.free, vf.h, arr[:, :2])
-    return Path(poses=arr, length=length, value=v0, min_clearance=min_cl, reached=reached)
+    value, reason = _verdict(v0, reached, big, tol, clearance is not None and callable(clearance),
+                             margin)
+    return Path(poses=arr, length=length, value=value, min_clearance=min_cl, reached=reached,
+                solver_value=v0, reason=reason)
+
+
+def _verdict(v0: float, reached: bool, big: float, tol: float, exact: bool, margin: float
+             ) -> tuple[float, str]:
+    """The value an extraction vouches for and why the path does not reach: (value cm,
+    reason). A finite value that no attempt could follow becomes ``big`` (the value function's
+    state constraint lets characteristics slide along walls, so it is finite at some poses
+    with no path; docs/numerics.md): a caller never sees a finite value without a path."""
+    if reached:
+        return v0, ""
+    if not v0 < 0.5 * big:
+        return big, "unreachable: the value function is not finite at the start"
+    kept = f"keeping {margin:g} cm of clearance" if exact else "on the free mask"
+    return big, (f"no path: the value function is {v0:.1f} cm at the start but no "
+                 f"collision-free path {kept} follows it to within {tol:g} cm of the target")
 
 
 def _dense(poses: np.ndarray, spacing: float) -> np.ndarray:
@@ -908,6 +940,7 @@ def extract_path_rs(
     st = settings or PathSettings()
     rho = vf.settings.rho
     ds = st.step if st.step is not None else vf.h
+    tol = st.tol if st.tol is not None else vf.arrival_radius
     finish = st.finish_radius if st.finish_radius is not None else 2.0 * rho
     x, y, th = float(start[0]), float(start[1]), float(start[2]) % (2 * math.pi)
     v0 = float(vf.value_at(np.array([[x, y, th]]))[0])
@@ -917,7 +950,7 @@ def extract_path_rs(
     max_steps = int((st.max_length_factor * min(v0, 1e4) + 50.0) / ds) + 1
     xs, ys, ts, gs, reached, side, alpha, cs_gear = _rs_follow(
         vf.gears, vf.h, vf.dtheta, vf.big, np.ascontiguousarray(vf.free), x, y, th,
-        vf.target[0], vf.target[1], rho, ds, st.tol, finish, float(vf.settings.switch_cost),
+        vf.target[0], vf.target[1], rho, ds, tol, finish, float(vf.settings.switch_cost),
         max_steps if v0 < 0.5 * vf.big else 0)
     poses = np.stack([xs, ys, ts], axis=1)
     dirs = np.asarray(gs, dtype=np.int64)
@@ -951,7 +984,7 @@ def extract_path_rs(
         # the same moves (a short one from such a start)
         cr, r = _clearance_raster(vf, clearance)
         found = _search_rs(vf, cr, r, margin if clearance is not None else 0.5 * vf.h,
-                           (x, y, th), max(ds, vf.h), st.tol, finish, st.search_weight,
+                           (x, y, th), max(ds, vf.h), tol, finish, st.search_weight,
                            min(st.search_expansions, 50_000 if known else 5_000))
         if found is not None:
             poses, dirs = found
@@ -962,5 +995,7 @@ def extract_path_rs(
         min_cl = float(cl.min()) if cl.size else math.inf
     else:
         min_cl = _grid_clearance(vf.free, vf.h, poses[:, :2])
-    return Path(poses=poses, length=length, value=v0, min_clearance=min_cl, reached=reached,
-                directions=dirs)
+    value, reason = _verdict(v0, reached, vf.big, tol, clearance is not None and callable(clearance),
+                             margin)
+    return Path(poses=poses, length=length, value=value, min_clearance=min_cl, reached=reached,
+                directions=dirs, solver_value=v0, reason=reason)

@@ -6,7 +6,9 @@ right arc (radius rho) or a straight segment, each exactly, collision-checked ev
 a fine raster of the exact clearance. Each lattice cell (``cell`` cm, ``nth`` headings) is
 expanded once, by its cheapest arrival. Near the target, the exact CS shot to the point is
 tried (collision-checked the same way), derived here from the tangent construction in world
-coordinates. The search is A* with the Euclidean heuristic and
+coordinates. With a tolerance ``tol`` > 0, a path also ends where any of its collision-checked
+samples comes within ``tol`` of the target (the solver's target disk). The search is A* with
+the Euclidean heuristic and
 stops when the cheapest open f exceeds the best complete path: the result is a feasible path
 length, an upper bound that approaches the optimum as the lattice is refined. Shares no code
 with groundstation.planning.hj or groundstation.planning.paths.
@@ -109,7 +111,8 @@ def _cs_shot(x, y, th, tx, ty, rho, clear, res, margin):
 
 
 @njit(cache=True)
-def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_r, max_exp):
+def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_r, max_exp,
+            tol):
     ny = int(clear.shape[0] * res / cell) + 2
     nx = int(clear.shape[1] * res / cell) + 2
     closed = np.zeros((nth, ny, nx), dtype=np.bool_)
@@ -133,6 +136,8 @@ def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_
             c = _cs_shot(x, y, th, tx, ty, rho, clear, res, margin)
             if g + c < best:
                 best = g + c
+        if d <= tol and g < best:
+            best = g
         for u in (-1, 0, 1):
             ok = True
             for q in range(1, nsub + 1):
@@ -140,6 +145,8 @@ def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_
                 if not _ok(clear, res, margin, px, py):
                     ok = False
                     break
+                if math.hypot(tx - px, ty - py) <= tol and g + step * q / nsub < best:
+                    best = g + step * q / nsub
             if not ok:
                 continue
             nx2, ny2, nt2 = _move(x, y, th, u, step, rho)
@@ -157,12 +164,14 @@ def _search(sx, sy, sth, tx, ty, rho, clear, res, margin, step, cell, nth, shot_
 def lattice_length(arena: Arena, start: tuple[float, float, float], target: tuple[float, float],
                    rho: float, margin: float, *, clear: np.ndarray | None = None,
                    res: float = 0.25, step: float = 0.5, cell: float = 0.5, nth: int = 144,
-                   shot_r: float = 40.0, max_exp: int = 6_000_000) -> float:
+                   shot_r: float = 40.0, max_exp: int = 6_000_000, tol: float = 0.0) -> float:
     """Shortest forward path length (cm) found from ``start`` (x, y, theta rad) to the point
-    ``target`` keeping clearance > ``margin`` cm; inf if none."""
+    ``target`` (or to within ``tol`` cm of it) keeping clearance > ``margin`` cm; inf if
+    none."""
     if clear is None:
         clear = clearance_raster(arena, res)
     best, _ = _search(float(start[0]), float(start[1]), float(start[2]), float(target[0]),
                       float(target[1]), float(rho), clear, float(res), float(margin),
-                      float(step), float(cell), int(nth), float(shot_r), int(max_exp))
+                      float(step), float(cell), int(nth), float(shot_r), int(max_exp),
+                      float(tol))
     return float(best)
