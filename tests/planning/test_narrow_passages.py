@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from groundstation.planning.arena import Arena, Circle, Polygon, clearance_at, inflate
-from groundstation.planning.hj import HJSettings, solve_value_function
+from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
 from groundstation.planning.paths import PathSettings, extract_path
 from tests.planning.lattice_ref import clearance_raster, lattice_length
 
@@ -113,10 +113,16 @@ def _good(poses: np.ndarray, arena: Arena, target: tuple[float, float], tol: flo
 
 
 @functools.cache
+def _solve(k: int, foot_rule: str = "nearest") -> ValueFunction:
+    arena, target = CASES[k]
+    return solve_value_function(inflate(arena, H, HALF + 0.5 * H), H, target,
+                                HJSettings(rho=RHO, foot_rule=foot_rule))
+
+
+@functools.cache
 def _run(k: int, foot_rule: str = "nearest") -> Outcome:
     arena, target = CASES[k]
-    vf = solve_value_function(inflate(arena, H, HALF + 0.5 * H), H, target,
-                              HJSettings(rho=RHO, foot_rule=foot_rule))
+    vf = _solve(k, foot_rule)
     tol = vf.arrival_radius
     assert tol == 3 * H
     cl = functools.partial(clearance_at, arena)
@@ -162,7 +168,7 @@ def test_every_finite_value_that_has_a_path_gets_one(k: int) -> None:
 def test_the_issue_arena_start_below_the_wall_goes_through_the_gap() -> None:
     """The arena of issue 18: a path of 33 cm that stopped at the post, `reached: false`."""
     arena, target = CASES[0]
-    vf = solve_value_function(inflate(arena, H, HALF + 0.5 * H), H, target, HJSettings(rho=RHO))
+    vf = _solve(0)
     s = (60.0, 20.0, math.radians(90.0))
     v = float(vf.value_at(np.array([s]))[0])
     assert v < 0.5 * vf.big
@@ -196,8 +202,7 @@ def test_level_set_foot_rule_has_no_finite_value_without_a_path() -> None:
     assert len(_run(0).false_values) >= 3
     o = _run(0, "level-set")
     assert o.finite >= 100 and o.reached == o.finite and o.through >= 10
-    vf = solve_value_function(inflate(arena, H, HALF + 0.5 * H), H, target,
-                              HJSettings(rho=RHO, foot_rule="level-set"))
+    vf = _solve(0, "level-set")
     poses = np.array([(x, y, math.radians(d)) for x, y, d in _run(0).false_values])
     assert np.all(vf.value_at(poses) >= 0.5 * vf.big)
     s = (60.0, 20.0, math.radians(90.0))
