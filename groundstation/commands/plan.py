@@ -19,7 +19,11 @@ MAX_GRID_NODES = 2e7
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("plan", help="one HJ value-function solve and the optimal path from each start", description="One HJ value-function solve and the optimal path from each start.")
+    p = sub.add_parser("plan", help="one HJ value-function solve and the optimal path from each start", description="One HJ value-function solve and the optimal path from each start. A path "
+                       "reaches the target within the value function's arrival radius (its "
+                       "target disk of 2 H widened by one cell: 3 H); a start whose value is "
+                       "finite but which no collision-free path leaves reports value null and "
+                       "the reason.")
 
     p.add_argument("--arena", required=True, metavar="A.toml")
     p.add_argument("--target", required=True, metavar="X,Y")
@@ -112,9 +116,10 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for sx, sy, sdeg in starts:
         # paths keep the car's half width from every obstacle and wall (samples every h/4)
+        # and end within the value function's own arrival radius
         extract = extract_path_rs if args.reverse else extract_path
-        p = extract(vf, (sx, sy, math.radians(sdeg)), PathSettings(margin=CAR_HALF_WIDTH),
-                    clearance=cl)
+        p = extract(vf, (sx, sy, math.radians(sdeg)),
+                    PathSettings(margin=CAR_HALF_WIDTH, tol=None), clearance=cl)
         reachable = p.value < 0.5 * vf.big
         path = [[round(float(q[0]), 4), round(float(q[1]), 4),
                  round(math.degrees(float(q[2])) % 360.0, 3)] for q in p.poses]
@@ -125,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
             "path_length": round(p.length, 4),
             "min_clearance": round(p.min_clearance, 4) if np.isfinite(p.min_clearance) else None,
             "reached": bool(p.reached),
+            **({"reason": p.reason} if p.reason else {}),
             **({"directions": [int(d) for d in p.directions], "switches": p.switches}
                if p.directions is not None else {}),
         })
@@ -142,5 +148,6 @@ def run(args: argparse.Namespace) -> int:
             v = "unreachable" if r["value"] is None else f"{r['value']:.2f} cm"
             sw = f", {r['switches']} changes of direction" if "switches" in r else ""
             print(f"start {r['start']}: value {v}, path {r['path_length']:.2f} cm, "
-                  f"min clearance {r['min_clearance']}, reached {r['reached']}{sw}")
+                  f"min clearance {r['min_clearance']}, reached {r['reached']}{sw}"
+                  + (f" ({r['reason']})" if "reason" in r else ""))
     return 0
