@@ -19,7 +19,10 @@ travelled length + phi, each (x, y, theta) cell expanded once, every move checke
 lower bound of the exact clearance) finds it through gaps a node or two wide and around
 concave corners, where following the interpolated value stalls; then h/4, then h/4 on the
 barrier alone. An arrival must keep ``PathSettings.margin`` of clearance on samples every
-h/4 (see ``extract_path``).
+h/4 (see ``extract_path``). Where the value is finite but no attempt arrives, the path's
+``value`` is ``big`` and its ``reason`` says why (the solved value stays in
+``solver_value``): the value function is finite at some poses along walls with no path
+(docs/numerics.md), and a caller must not take such a value for a way to the target.
 
 Terminal phase: the value function is solved for a small disk around the target. Once within
 ``finish_radius`` (2 rho) of the target the exact shortest forward path to the point (turn,

@@ -21,13 +21,18 @@ path. With ``foot_rule="level-set"`` the value function itself has no such start
 from __future__ import annotations
 
 import functools
+import io
 import itertools
+import json
 import math
+from contextlib import redirect_stdout
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from groundstation.cli import main
 from groundstation.planning.arena import Arena, Circle, Polygon, clearance_at, inflate
 from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
 from groundstation.planning.paths import PathSettings, extract_path
@@ -211,3 +216,29 @@ def test_level_set_foot_rule_has_no_finite_value_without_a_path() -> None:
     assert p.reached and _good(p.poses, arena, target, 1.0)
     assert 50.0 < p.poses[np.argmin(np.abs(p.poses[:, 1] - 50.0))][0] < 58.0
     assert p.length <= 1.05 * v
+
+
+def test_plan_reports_no_value_and_the_reason_where_no_path_follows_a_finite_value(
+        tmp_path: Path) -> None:
+    """The issue's symptom was ``groundstation plan`` printing a finite value with
+    ``reached: false``: on the wall-and-post arena the start trapped below the wall (heading
+    west, no room to turn) now has value null and the reason; the start below the gap reaches
+    the target, within the arrival radius."""
+    f = tmp_path / "post-gap.toml"
+    f.write_text('name = "post-gap"\nsize = [100.0, 100.0]\n'
+                 '[[obstacles]]\nkind = "polygon"\npoints = [[0, 46], [50, 46], [50, 54], [0, 54]]\n'
+                 '[[obstacles]]\nkind = "circle"\ncenter = [64.0, 50.0]\nradius = 6.0\n'
+                 '[[obstacles]]\nkind = "polygon"\n'
+                 'points = [[78, 46], [100, 46], [100, 54], [78, 54]]\n')
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = main(["plan", "--arena", str(f), "--target", "30,85", "--start", "35,21,180",
+                   "--start", "60,20,90", "--grid", "1,5", "--json"])
+    assert rc == 0
+    trapped, through = json.loads(buf.getvalue())["results"]
+    assert (35.0, 21.0, 180.0) in _run(0).false_values
+    assert trapped["value"] is None and trapped["reached"] is False
+    assert trapped["reason"].startswith("no path: the value function is ")
+    assert through["reached"] is True and "reason" not in through
+    end = through["path"][-1]
+    assert math.hypot(end[0] - 30.0, end[1] - 85.0) <= 3 * H
