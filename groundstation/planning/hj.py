@@ -90,6 +90,7 @@ __all__ = [
 
 SCHEMES = ("semi-lagrangian", "upwind")
 FOOT_RULES = ("nearest", "level-set")
+SWEEP_KERNELS = ("vector", "scalar")
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,9 @@ class HJSettings:
             some real paths closed, see docs/numerics.md).
         threads: sweep on this many threads (a wavefront over the theta planes in the serial
             order: the same values and passes as one thread; see :func:`_gs_wavefront`).
+        sweep_kernel: one thread, semi-Lagrangian: ``"vector"`` (default: the full passes
+            vectorized over the nodes of a line, :func:`_gs_vector`) or ``"scalar"`` (the
+            former kernel); the same values bit for bit.
     """
 
     rho: float = 15.0
@@ -139,6 +143,7 @@ class HJSettings:
     band_frac: float = 0.3
     foot_rule: str = "nearest"
     threads: int = 1
+    sweep_kernel: str = "vector"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -166,6 +171,9 @@ class HJSettings:
             raise ValueError("foot_rule 'level-set' needs the semi-Lagrangian scheme")
         if not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError("threads must be an integer >= 1")
+        if self.sweep_kernel not in SWEEP_KERNELS:
+            raise ValueError(f"sweep_kernel must be one of {SWEEP_KERNELS}, "
+                             f"not {self.sweep_kernel!r}")
 
     @property
     def ntheta(self) -> int:
@@ -673,17 +681,28 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     plane k; 0 = none) and the passes after it update only marked nodes (a node marked
     ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
     pass, node updates)."""
+    return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+                      xoff, xcost, roff, band_eps, band_frac, 0, False, 0)
+
+
+@njit(cache=True)
+def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+               xoff, xcost, roff, band_eps, band_frac, p0, track0, updates0):
+    """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
+    ``updates0`` node updates and decided ``track0`` (this pass marks dependents; the
+    passes before it were full passes): so that :func:`_gs_vector`'s full passes can hand
+    over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
     plane = nyp * nxp
     change = 0.0
-    p = 0
+    p = p0
     mark = np.zeros(1, dtype=np.uint8)
-    track = False       # this pass marks dependents
+    track = track0      # this pass marks dependents
     banded = False      # this pass updates marked nodes only
-    updates = 0
-    for p in range(max_passes):
+    updates = updates0
+    for p in range(p0, max_passes):
         change = 0.0
         nchanged = 0
         nupd = 0
@@ -713,6 +732,220 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates
+
+
+@njit(cache=True)
+def _seg_candidates(f, buf, start, n, tt, oo, ww, uu, q11, xcost, xo):
+    """The fast update's best candidate for the ``n`` nodes at flat ``start .. start + n - 1``
+    (one run of a line, contiguous in memory) into ``buf[:n]``: reads only (other lines and
+    planes), so LLVM vectorizes it (the same operations in the same order as the scalar
+    :func:`_lines`, so the same floats). Not for nodes of class 2 (fixed up by the caller)."""
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    u10, u11 = uu
+    a0 = f[start + o00:start + o00 + n]
+    a1 = f[start + o01:start + o01 + n]
+    a2 = f[start + o02:start + o02 + n]
+    a3 = f[start + o03:start + o03 + n]
+    s0 = f[start + o10:start + o10 + n]
+    s1 = f[start + q11:start + q11 + n]
+    c0 = f[start + o20:start + o20 + n]
+    c1 = f[start + o21:start + o21 + n]
+    c2 = f[start + o22:start + o22 + n]
+    c3 = f[start + o23:start + o23 + n]
+    x = f[start + xo:start + xo + n]
+    for q in range(n):
+        v0 = t0 + w00 * a0[q] + w01 * a1[q] + w02 * a2[q] + w03 * a3[q]
+        v1 = t1 + u10 * s0[q] + u11 * s1[q]
+        v2 = t2 + w20 * c0[q] + w21 * c1[q] + w22 * c2[q] + w23 * c3[q]
+        buf[q] = min(min(v0, v1, v2), xcost + x[q])
+
+
+@njit(cache=True)
+def _seg_apply(f, act, buf, start, n, tt, oo, ww, xcost, xo, band_eps, ab):
+    """Write the run's new values (:func:`_seg_candidates`; class-2 nodes by
+    :func:`_candidate_slow`, at the flat term indices ``ab`` (n, 12) when given (a plane
+    whose turns land on a plane of the other layout), else at the offsets ``oo``).
+    Returns (max change, number changed by more than ``band_eps``, number updated)."""
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    absolute = ab.shape[0] > 1
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    for q in range(n):
+        idx = start + q
+        c = act[idx]
+        if c == 0:
+            continue
+        nupd += 1
+        best = buf[q]
+        if c != 1:
+            if absolute:
+                v0 = _candidate_slow(f, 0, t0, ab[q, 0], ab[q, 1], ab[q, 2], ab[q, 3],
+                                     w00, w01, w02, w03, c & 4)
+                v2 = _candidate_slow(f, 0, t2, ab[q, 8], ab[q, 9], ab[q, 10], ab[q, 11],
+                                     w20, w21, w22, w23, c & 16)
+            else:
+                v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03, c & 4)
+                v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23, c & 16)
+            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, c & 8)
+            best = min(min(v0, v1, v2), xcost + f[idx + xo])
+        old = f[idx]
+        if best < old:
+            f[idx] = best
+            d = old - best
+            if d > change:
+                change = d
+            if d > band_eps:
+                nchanged += 1
+    return change, nchanged, nupd
+
+
+@njit(cache=True)
+def _seg_cross(f, buf, ab, start, n, o, lo, k, tposed, tk, tdi, tdj, nyp, nxp, tt, oo, ww, uu,
+               q11, xcost, xo):
+    """:func:`_seg_candidates` for a plane whose turn feet lie on a plane of the other
+    layout (:func:`_gs_vector`): the turn terms' flat indices are computed per node (into
+    ``ab`` (n, 12); the run is line ``o`` of plane ``k``, inner coordinates ``lo ..``)."""
+    plane = nyp * nxp
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    u10, u11 = uu
+    for q in range(n):
+        if tposed[k]:
+            i, j = lo + q, o
+        else:
+            i, j = o, lo + q
+        for a in (0, 2):
+            for m in range(4):
+                kt = tk[k, a, m]
+                ii = i + tdi[k, a, m]
+                jj = j + tdj[k, a, m]
+                if tposed[kt]:
+                    ab[q, 4 * a + m] = kt * plane + jj * nyp + ii
+                else:
+                    ab[q, 4 * a + m] = kt * plane + ii * nxp + jj
+        idx = start + q
+        v0 = t0 + w00 * f[ab[q, 0]] + w01 * f[ab[q, 1]] + w02 * f[ab[q, 2]] + w03 * f[ab[q, 3]]
+        v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+        v2 = (t2 + w20 * f[ab[q, 8]] + w21 * f[ab[q, 9]] + w22 * f[ab[q, 10]]
+              + w23 * f[ab[q, 11]])
+        buf[q] = min(min(v0, v1, v2), xcost + f[idx + xo])
+
+
+@njit(cache=True)
+def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max_passes, xoffm,
+               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj):
+    """The full (unbanded) passes of :func:`_gauss_seidel` for the semi-Lagrangian scheme,
+    vectorized: the same updates in the same order, so the same values bit for bit.
+
+    ``f``, ``act`` (nplanes * nyp * nxp,): values and classes in the *mixed layout*: a plane
+    swept column by column (``tposed[k]``, |cos| >= |sin|) is stored transposed (flat
+    ``k * nyp * nxp + j * nyp + i``), the others as usual (``... + i * nxp + j``), so that
+    every line (a row, or a column's run of BLOCK rows) is contiguous and its nodes'
+    candidates are computed by one vectorized loop (:func:`_seg_candidates`). ``offm``,
+    ``soffm``, ``xoffm``: the offsets in that layout (valid where the term's plane has the
+    plane's layout); ``cross[k]``: plane k's turn feet lie on a plane of the other layout
+    (the pairs of planes at the diagonals), their indices computed per node from ``tk``,
+    ``tdi``, ``tdj`` (:func:`_seg_cross`). Runs passes until converged (``change <= tol``)
+    or until the band would start (:func:`_gauss_seidel`'s rule). Returns (passes made,
+    max change of the last, node updates, whether the band starts with the next pass)."""
+    nplanes = tau.shape[0]
+    plane = nyp * nxp
+    buf = np.empty(max(nyp, nxp))
+    ab = np.zeros((max(nyp, nxp), 12), dtype=np.int64)
+    no_ab = np.zeros((1, 12), dtype=np.int64)
+    change = 0.0
+    updates = 0
+    p = 0
+    for p in range(max_passes):
+        change = 0.0
+        nchanged = 0
+        nupd = 0
+        for kk in range(nplanes):
+            k = kk if p % 2 == 0 else nplanes - 1 - kk
+            tt, to, ww, uu, q11 = _plane_terms(k, tau, offm, tw, sw, soffm)
+            xo = xoffm[k]
+            (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+             _) = _plane_order(k, cs, sn, nyp, nxp, pad)
+            stride = nyp if tposed[k] else nxp
+            base = k * plane
+            for b0 in range(0, n_inner, bsize):
+                b1 = min(b0 + bsize, n_inner)
+                n = b1 - b0
+                lo = pad + n_inner - b1 if s_inner < 0 else pad + b0
+                for ln in range(n_outer):
+                    o = o_first + o_step * ln
+                    start = base + o * stride + lo
+                    if cross[k]:
+                        _seg_cross(f, buf, ab, start, n, o, lo, k, tposed, tk, tdi, tdj, nyp,
+                                   nxp, tt, to, ww, uu, q11, xcost, xo)
+                        ch, nc, nu = _seg_apply(f, act, buf, start, n, tt, to, ww, xcost, xo,
+                                                band_eps, ab)
+                    else:
+                        _seg_candidates(f, buf, start, n, tt, to, ww, uu, q11, xcost, xo)
+                        ch, nc, nu = _seg_apply(f, act, buf, start, n, tt, to, ww, xcost, xo,
+                                                band_eps, no_ab)
+                    if ch > change:
+                        change = ch
+                    nchanged += nc
+                    nupd += nu
+        updates += nupd
+        if change <= tol:
+            return p + 1, change, updates, False
+        if nchanged < band_frac * nupd:
+            return p + 1, change, updates, True
+    return p + 1, change, updates, False
+
+
+def _mixed_layout(off: np.ndarray, soff: np.ndarray, xoff: np.ndarray, tk: np.ndarray,
+                  tdi: np.ndarray, tdj: np.ndarray, cs: np.ndarray, sn: np.ndarray, nyp: int,
+                  nxp: int) -> tuple[np.ndarray, ...]:
+    """For :func:`_gs_vector`: which planes are stored transposed (nplanes,) bool, which
+    have turn terms on a plane of the other layout (nplanes,) bool, and the offsets ``off``
+    (nplanes, 3, NT), ``soff``, ``xoff`` (nplanes,) in the mixed layout."""
+    nplanes = off.shape[0]
+    plane = nyp * nxp
+    tposed = np.abs(cs) >= np.abs(sn)
+    ks = np.arange(nplanes)[:, None, None]
+    inplane = np.where(tposed[:, None, None], tdj * nyp + tdi, tdi * nxp + tdj)
+    offm = ((tk - ks) * plane + inplane).astype(np.int64)
+    cross = (tposed[tk] != tposed[:, None, None]).any(axis=(1, 2))
+    if (tposed[tk[:, 1]] != tposed[:, None]).any():
+        raise AssertionError("a straight move leaves its plane")
+    soffm = np.empty_like(soff)
+    for k in range(nplanes):
+        m = int(np.flatnonzero(off[k, 1] == soff[k])[0])
+        soffm[k] = offm[k, 1, m]
+    xoffm = xoff.copy()   # the twin gear's plane has the same layout (|cos|, |sin| alike)
+    if (xoff != 0).any():
+        tw_k = (np.arange(nplanes) + xoff // plane)
+        if (tposed[tw_k] != tposed).any():
+            raise AssertionError("a twin plane of the other layout")
+    return tposed, cross, offm, soffm, xoffm
+
+
+def _to_mixed(a: np.ndarray, tposed: np.ndarray) -> np.ndarray:
+    """(nplanes, nyp, nxp) -> flat (nplanes * nyp * nxp,) in the mixed layout."""
+    out = np.empty(a.shape, dtype=a.dtype)
+    out[~tposed] = a[~tposed]
+    flat = out.reshape(a.shape[0], -1)
+    for k in np.flatnonzero(tposed):
+        flat[k] = a[k].T.reshape(-1)
+    return out.reshape(-1)
+
+
+def _from_mixed(m: np.ndarray, out: np.ndarray, tposed: np.ndarray) -> None:
+    """Flat mixed layout -> ``out`` (nplanes, nyp, nxp), in place."""
+    nplanes, nyp, nxp = out.shape
+    flat = m.reshape(nplanes, -1)
+    out[~tposed] = flat[~tposed].reshape(-1, nyp, nxp)
+    for k in np.flatnonzero(tposed):
+        out[k] = flat[k].reshape(nxp, nyp).T
 
 
 #: Spins (x86 ``pause``, ~20-50 ns each) before a waiting thread yields its core: on the
@@ -834,6 +1067,28 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates, my_yields
+
+
+def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any, ...],
+                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray
+                         ) -> tuple[int, float, int]:
+    """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
+    ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
+    banded ones by :func:`_gs_resume`: the same values, passes and updates bit for bit."""
+    (tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes, xoff, xcost, roff, band_eps,
+     band_frac) = gs_args
+    nplanes, nyp, nxp = phi.shape
+    tposed, cross, offm, soffm, xoffm = _mixed_layout(off, soff, xoff, tk, tdi, tdj, cs, sn,
+                                                      nyp, nxp)
+    f = _to_mixed(phi, tposed)
+    act = _to_mixed(active, tposed)
+    passes, change, updates, band = _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs,
+                                               sn, pad, tol, max_passes, xoffm, xcost, band_eps,
+                                               band_frac, tposed, cross, tk, tdi, tdj)
+    _from_mixed(f, phi, tposed)
+    if band and passes < max_passes:
+        passes, change, updates = _gs_resume(phi, active, *gs_args, passes, True, updates)
+    return int(passes), float(change), int(updates)
 
 
 def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *args: object,
@@ -1196,6 +1451,8 @@ def solve_value_function(
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
+    elif strict and st.sweep_kernel == "vector":
+        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj)
     else:
         passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
     t2 = time.perf_counter()
