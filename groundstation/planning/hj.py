@@ -735,106 +735,102 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
 
 
 @njit(cache=True)
-def _seg_candidates(f, buf, start, n, tt, oo, ww, uu, q11, xcost, xo):
-    """The fast update's best candidate for the ``n`` nodes at flat ``start .. start + n - 1``
-    (one run of a line, contiguous in memory) into ``buf[:n]``: reads only (other lines and
-    planes), so LLVM vectorizes it (the same operations in the same order as the scalar
-    :func:`_lines`, so the same floats). Not for nodes of class 2 (fixed up by the caller)."""
-    t0, t1, t2 = tt
-    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
-    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
-    u10, u11 = uu
-    a0 = f[start + o00:start + o00 + n]
-    a1 = f[start + o01:start + o01 + n]
-    a2 = f[start + o02:start + o02 + n]
-    a3 = f[start + o03:start + o03 + n]
-    s0 = f[start + o10:start + o10 + n]
-    s1 = f[start + q11:start + q11 + n]
-    c0 = f[start + o20:start + o20 + n]
-    c1 = f[start + o21:start + o21 + n]
-    c2 = f[start + o22:start + o22 + n]
-    c3 = f[start + o23:start + o23 + n]
-    x = f[start + xo:start + xo + n]
-    for q in range(n):
-        v0 = t0 + w00 * a0[q] + w01 * a1[q] + w02 * a2[q] + w03 * a3[q]
-        v1 = t1 + u10 * s0[q] + u11 * s1[q]
-        v2 = t2 + w20 * c0[q] + w21 * c1[q] + w22 * c2[q] + w23 * c3[q]
-        buf[q] = min(min(v0, v1, v2), xcost + x[q])
-
-
-@njit(cache=True)
-def _seg_apply(f, act, buf, start, n, tt, oo, ww, xcost, xo, band_eps, ab):
-    """Write the run's new values (:func:`_seg_candidates`; class-2 nodes by
-    :func:`_candidate_slow`, at the flat term indices ``ab`` (n, 12) when given (a plane
-    whose turns land on a plane of the other layout), else at the offsets ``oo``).
-    Returns (max change, number changed by more than ``band_eps``, number updated)."""
-    t0, t1, t2 = tt
-    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
-    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
-    absolute = ab.shape[0] > 1
-    change = 0.0
-    nchanged = 0
-    nupd = 0
-    for q in range(n):
-        idx = start + q
-        c = act[idx]
-        if c == 0:
-            continue
-        nupd += 1
-        best = buf[q]
-        if c != 1:
-            if absolute:
-                v0 = _candidate_slow(f, 0, t0, ab[q, 0], ab[q, 1], ab[q, 2], ab[q, 3],
-                                     w00, w01, w02, w03, c & 4)
-                v2 = _candidate_slow(f, 0, t2, ab[q, 8], ab[q, 9], ab[q, 10], ab[q, 11],
-                                     w20, w21, w22, w23, c & 16)
-            else:
-                v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03, c & 4)
-                v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23, c & 16)
-            v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, c & 8)
-            best = min(min(v0, v1, v2), xcost + f[idx + xo])
-        old = f[idx]
-        if best < old:
-            f[idx] = best
-            d = old - best
-            if d > change:
-                change = d
-            if d > band_eps:
-                nchanged += 1
-    return change, nchanged, nupd
-
-
-@njit(cache=True)
-def _seg_cross(f, buf, ab, start, n, o, lo, k, tposed, tk, tdi, tdj, nyp, nxp, tt, oo, ww, uu,
-               q11, xcost, xo):
-    """:func:`_seg_candidates` for a plane whose turn feet lie on a plane of the other
-    layout (:func:`_gs_vector`): the turn terms' flat indices are computed per node (into
-    ``ab`` (n, 12); the run is line ``o`` of plane ``k``, inner coordinates ``lo ..``)."""
+def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, n, tt, oo, ww, uu,
+               q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp):
+    """Lines ``o_first + o_step * l`` (l < n_outer) of plane k in the mixed layout
+    (:func:`_gs_vector`; line o's run starts at flat ``base + o * stride + lo``, ``n`` nodes
+    contiguous), each by the node rule of :func:`_lines` (full pass). The fast update's
+    candidates of a run are computed first for all its nodes into ``buf`` by a loop that
+    only reads (other lines and planes: unsigned indices, so LLVM vectorizes it; the same
+    operations in the same order as :func:`_lines`, so the same floats); then the class-2
+    nodes by :func:`_candidate_slow` and the writes. ``cross``: the turn feet lie on a
+    plane of the other layout (strided there), their flat indices from ``tk``, ``tdi``,
+    ``tdj`` (into ``tb``, ``ts`` (8,) int64: first index and stride). Returns (max change, number changed by more than
+    ``band_eps``, number updated)."""
     plane = nyp * nxp
     t0, t1, t2 = tt
     o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
     w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
     u10, u11 = uu
-    for q in range(n):
-        if tposed[k]:
-            i, j = lo + q, o
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    for ln in range(n_outer):
+        o = o_first + o_step * ln
+        start = base + o * stride + lo
+        if cross:
+            # the turn terms of this run: flat index tb[r] + q * ts[r] (stride 1 on a plane of
+            # this layout, a line's stride on the other one)
+            i, j = (lo, o) if tposed[k] else (o, lo)
+            for a in range(2):
+                for m in range(4):
+                    r = 4 * a + m
+                    kt = tk[k, 2 * a, m]
+                    ii = i + tdi[k, 2 * a, m]
+                    jj = j + tdj[k, 2 * a, m]
+                    if tposed[kt]:
+                        tb[r] = kt * plane + jj * nyp + ii
+                        ts[r] = 1 if tposed[k] else nyp
+                    else:
+                        tb[r] = kt * plane + ii * nxp + jj
+                        ts[r] = nxp if tposed[k] else 1
+            for q in range(n):
+                idx = start + q
+                v0 = (t0 + w00 * f[tb[0] + q * ts[0]] + w01 * f[tb[1] + q * ts[1]]
+                      + w02 * f[tb[2] + q * ts[2]] + w03 * f[tb[3] + q * ts[3]])
+                v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+                v2 = (t2 + w20 * f[tb[4] + q * ts[4]] + w21 * f[tb[5] + q * ts[5]]
+                      + w22 * f[tb[6] + q * ts[6]] + w23 * f[tb[7] + q * ts[7]])
+                buf[q] = min(min(v0, v1, v2), xcost + f[idx + xo])
         else:
-            i, j = o, lo + q
-        for a in (0, 2):
-            for m in range(4):
-                kt = tk[k, a, m]
-                ii = i + tdi[k, a, m]
-                jj = j + tdj[k, a, m]
-                if tposed[kt]:
-                    ab[q, 4 * a + m] = kt * plane + jj * nyp + ii
+            a0 = np.uint64(start + o00)
+            a1 = np.uint64(start + o01)
+            a2 = np.uint64(start + o02)
+            a3 = np.uint64(start + o03)
+            s0 = np.uint64(start + o10)
+            s1 = np.uint64(start + q11)
+            c0 = np.uint64(start + o20)
+            c1 = np.uint64(start + o21)
+            c2 = np.uint64(start + o22)
+            c3 = np.uint64(start + o23)
+            x0 = np.uint64(start + xo)
+            for q in range(n):
+                u = np.uint64(q)
+                v0 = t0 + w00 * f[a0 + u] + w01 * f[a1 + u] + w02 * f[a2 + u] + w03 * f[a3 + u]
+                v1 = t1 + u10 * f[s0 + u] + u11 * f[s1 + u]
+                v2 = t2 + w20 * f[c0 + u] + w21 * f[c1 + u] + w22 * f[c2 + u] + w23 * f[c3 + u]
+                buf[u] = min(min(v0, v1, v2), xcost + f[x0 + u])
+        for q in range(n):
+            idx = start + q
+            c = act[idx]
+            if c == 0:
+                continue
+            nupd += 1
+            best = buf[q]
+            if c != 1:
+                if cross:
+                    v0 = _candidate_slow(f, 0, t0, tb[0] + q * ts[0], tb[1] + q * ts[1],
+                                         tb[2] + q * ts[2], tb[3] + q * ts[3],
+                                         w00, w01, w02, w03, c & 4)
+                    v2 = _candidate_slow(f, 0, t2, tb[4] + q * ts[4], tb[5] + q * ts[5],
+                                         tb[6] + q * ts[6], tb[7] + q * ts[7],
+                                         w20, w21, w22, w23, c & 16)
                 else:
-                    ab[q, 4 * a + m] = kt * plane + ii * nxp + jj
-        idx = start + q
-        v0 = t0 + w00 * f[ab[q, 0]] + w01 * f[ab[q, 1]] + w02 * f[ab[q, 2]] + w03 * f[ab[q, 3]]
-        v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
-        v2 = (t2 + w20 * f[ab[q, 8]] + w21 * f[ab[q, 9]] + w22 * f[ab[q, 10]]
-              + w23 * f[ab[q, 11]])
-        buf[q] = min(min(v0, v1, v2), xcost + f[idx + xo])
+                    v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
+                                         c & 4)
+                    v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
+                                         c & 16)
+                v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, c & 8)
+                best = min(min(v0, v1, v2), xcost + f[idx + xo])
+            old = f[idx]
+            if best < old:
+                f[idx] = best
+                d = old - best
+                if d > change:
+                    change = d
+                if d > band_eps:
+                    nchanged += 1
+    return change, nchanged, nupd
 
 
 @njit(cache=True)
@@ -847,18 +843,18 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     swept column by column (``tposed[k]``, |cos| >= |sin|) is stored transposed (flat
     ``k * nyp * nxp + j * nyp + i``), the others as usual (``... + i * nxp + j``), so that
     every line (a row, or a column's run of BLOCK rows) is contiguous and its nodes'
-    candidates are computed by one vectorized loop (:func:`_seg_candidates`). ``offm``,
+    candidates are computed by one vectorized loop (:func:`_vec_lines`). ``offm``,
     ``soffm``, ``xoffm``: the offsets in that layout (valid where the term's plane has the
     plane's layout); ``cross[k]``: plane k's turn feet lie on a plane of the other layout
     (the pairs of planes at the diagonals), their indices computed per node from ``tk``,
-    ``tdi``, ``tdj`` (:func:`_seg_cross`). Runs passes until converged (``change <= tol``)
+    ``tdi``, ``tdj``. Runs passes until converged (``change <= tol``)
     or until the band would start (:func:`_gauss_seidel`'s rule). Returns (passes made,
     max change of the last, node updates, whether the band starts with the next pass)."""
     nplanes = tau.shape[0]
     plane = nyp * nxp
     buf = np.empty(max(nyp, nxp))
-    ab = np.zeros((max(nyp, nxp), 12), dtype=np.int64)
-    no_ab = np.zeros((1, 12), dtype=np.int64)
+    tb = np.zeros(8, dtype=np.int64)
+    ts = np.zeros(8, dtype=np.int64)
     change = 0.0
     updates = 0
     p = 0
@@ -874,26 +870,20 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
              _) = _plane_order(k, cs, sn, nyp, nxp, pad)
             stride = nyp if tposed[k] else nxp
             base = k * plane
+            # whole lines: the scalar kernel's blocks of rows (column-swept planes) give the
+            # same values, as a node's straight foot lies in its block or in one swept before
+            bsize = n_inner
             for b0 in range(0, n_inner, bsize):
                 b1 = min(b0 + bsize, n_inner)
                 n = b1 - b0
                 lo = pad + n_inner - b1 if s_inner < 0 else pad + b0
-                for ln in range(n_outer):
-                    o = o_first + o_step * ln
-                    start = base + o * stride + lo
-                    if cross[k]:
-                        _seg_cross(f, buf, ab, start, n, o, lo, k, tposed, tk, tdi, tdj, nyp,
-                                   nxp, tt, to, ww, uu, q11, xcost, xo)
-                        ch, nc, nu = _seg_apply(f, act, buf, start, n, tt, to, ww, xcost, xo,
-                                                band_eps, ab)
-                    else:
-                        _seg_candidates(f, buf, start, n, tt, to, ww, uu, q11, xcost, xo)
-                        ch, nc, nu = _seg_apply(f, act, buf, start, n, tt, to, ww, xcost, xo,
-                                                band_eps, no_ab)
-                    if ch > change:
-                        change = ch
-                    nchanged += nc
-                    nupd += nu
+                ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
+                                        n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
+                                        band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp)
+                if ch > change:
+                    change = ch
+                nchanged += nc
+                nupd += nu
         updates += nupd
         if change <= tol:
             return p + 1, change, updates, False

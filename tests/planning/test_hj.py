@@ -137,7 +137,9 @@ def test_solver_tolerance_changes_values_by_little() -> None:
 def test_two_threads_give_the_one_thread_values_passes_and_updates_exactly() -> None:
     """The wavefront over the theta planes keeps the serial Gauss-Seidel order, so every
     value is the same float, bit for bit: paper-like arena with obstacles at the default
-    grid, the Reeds-Shepp car (two gears) and the upwind scheme on a coarser one."""
+    grid, the Reeds-Shepp car (two gears) and the upwind scheme on a coarser one. The
+    one-thread solves of the semi-Lagrangian scheme run the vectorized kernel (the
+    wavefront the scalar one), so this also checks the two kernels give the same floats."""
     from groundstation.planning.arena import inflate, load_arena
 
     arena = load_arena("arenas/paper-like.toml")
@@ -154,6 +156,15 @@ def test_two_threads_give_the_one_thread_values_passes_and_updates_exactly() -> 
         if st.reverse:
             assert one.gears is not None and two.gears is not None
             assert np.array_equal(one.gears, two.gears)
+            # and the one-thread vectorized kernel (default) against the scalar one (the
+            # wavefront above runs the scalar kernel): the same floats too
+            scalar = solve_value_function(free, h, (70.21, 70.21),
+                                          replace(st, sweep_kernel="scalar"))
+            assert one.settings.sweep_kernel == "vector"
+            assert scalar.gears is not None and np.array_equal(one.gears, scalar.gears)
+            assert scalar.stats["node_updates"] == one.stats["node_updates"]
         assert np.count_nonzero(one.reached()) > 0.5 * one.phi.size   # a real solve
     with pytest.raises(ValueError, match="threads"):
         HJSettings(threads=0)
+    with pytest.raises(ValueError, match="sweep_kernel"):
+        HJSettings(sweep_kernel="simd")
