@@ -682,15 +682,17 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
     pass, node updates)."""
     return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-                      xoff, xcost, roff, band_eps, band_frac, 0, False, 0)
+                      xoff, xcost, roff, band_eps, band_frac, 0, False, False,
+                      np.zeros(1, dtype=np.uint8), 0)
 
 
 @njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-               xoff, xcost, roff, band_eps, band_frac, p0, track0, updates0):
+               xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, updates0):
     """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
-    ``updates0`` node updates and decided ``track0`` (this pass marks dependents; the
-    passes before it were full passes): so that :func:`_gs_vector`'s full passes can hand
+    ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
+    ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
+    dummy (1,) array while there are none): so that :func:`_gs_vector`'s full passes hand
     over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
@@ -698,9 +700,9 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     plane = nyp * nxp
     change = 0.0
     p = p0
-    mark = np.zeros(1, dtype=np.uint8)
+    mark = mark0
     track = track0      # this pass marks dependents
-    banded = False      # this pass updates marked nodes only
+    banded = banded0    # this pass updates marked nodes only
     updates = updates0
     for p in range(p0, max_passes):
         change = 0.0
@@ -736,7 +738,8 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
 
 @njit(cache=True)
 def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, n, tt, oo, ww, uu,
-               q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp):
+               q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp, track, mark,
+               ro):
     """Lines ``o_first + o_step * l`` (l < n_outer) of plane k in the mixed layout
     (:func:`_gs_vector`; line o's run starts at flat ``base + o * stride + lo``, ``n`` nodes
     contiguous), each by the node rule of :func:`_lines` (full pass). The fast update's
@@ -745,7 +748,9 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
     operations in the same order as :func:`_lines`, so the same floats); then the class-2
     nodes by :func:`_candidate_slow` and the writes. ``cross``: the turn feet lie on a
     plane of the other layout (strided there), their flat indices from ``tk``, ``tdi``,
-    ``tdj`` (into ``tb``, ``ts`` (8,) int64: first index and stride). Returns (max change, number changed by more than
+    ``tdj`` (into ``tb``, ``ts`` (8,) int64: first index and stride). ``track``: mark the
+    dependents of a node changed by more than ``band_eps`` in ``mark`` (nodes,), which is in
+    the usual layout (flat offsets ``ro``, see :func:`_gauss_seidel`). Returns (max change, number changed by more than
     ``band_eps``, number updated)."""
     plane = nyp * nxp
     t0, t1, t2 = tt
@@ -830,12 +835,20 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
                     change = d
                 if d > band_eps:
                     nchanged += 1
+                    if track:
+                        if tposed[k]:
+                            nidx = k * plane + (lo + q) * nxp + o
+                        else:
+                            nidx = k * plane + o * nxp + lo + q
+                        for r in range(ro.shape[0]):
+                            if ro[r] != 0:
+                                mark[nidx + ro[r]] = 1
     return change, nchanged, nupd
 
 
 @njit(cache=True)
 def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max_passes, xoffm,
-               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj):
+               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj, roff, mark):
     """The full (unbanded) passes of :func:`_gauss_seidel` for the semi-Lagrangian scheme,
     vectorized: the same updates in the same order, so the same values bit for bit.
 
@@ -848,8 +861,10 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     plane's layout); ``cross[k]``: plane k's turn feet lie on a plane of the other layout
     (the pairs of planes at the diagonals), their indices computed per node from ``tk``,
     ``tdi``, ``tdj``. Runs passes until converged (``change <= tol``)
-    or until the band would start (:func:`_gauss_seidel`'s rule). Returns (passes made,
-    max change of the last, node updates, whether the band starts with the next pass)."""
+    or until the banded passes would start (:func:`_gauss_seidel`'s rule; the pass before
+    them, which marks the dependents in ``mark`` (nodes,) uint8 zeros in the usual layout,
+    is made here too). Returns (passes made, max change of the last, node updates, whether
+    the banded passes start with the next pass)."""
     nplanes = tau.shape[0]
     plane = nyp * nxp
     buf = np.empty(max(nyp, nxp))
@@ -857,6 +872,7 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     ts = np.zeros(8, dtype=np.int64)
     change = 0.0
     updates = 0
+    track = False
     p = 0
     for p in range(max_passes):
         change = 0.0
@@ -864,10 +880,11 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
         nupd = 0
         for kk in range(nplanes):
             k = kk if p % 2 == 0 else nplanes - 1 - kk
+            ro = roff[k]
             tt, to, ww, uu, q11 = _plane_terms(k, tau, offm, tw, sw, soffm)
             xo = xoffm[k]
-            (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
-             _) = _plane_order(k, cs, sn, nyp, nxp, pad)
+            n_outer, n_inner, _, s_inner, o_first, o_step, _, bsize, _ = _plane_order(
+                k, cs, sn, nyp, nxp, pad)
             stride = nyp if tposed[k] else nxp
             base = k * plane
             # whole lines: the scalar kernel's blocks of rows (column-swept planes) give the
@@ -879,7 +896,8 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
                 lo = pad + n_inner - b1 if s_inner < 0 else pad + b0
                 ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
                                         n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
-                                        band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp)
+                                        band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp,
+                                        track, mark, ro)
                 if ch > change:
                     change = ch
                 nchanged += nc
@@ -887,8 +905,10 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
         updates += nupd
         if change <= tol:
             return p + 1, change, updates, False
-        if nchanged < band_frac * nupd:
+        if track:
             return p + 1, change, updates, True
+        if nchanged < band_frac * nupd:
+            track = True
     return p + 1, change, updates, False
 
 
@@ -1064,20 +1084,23 @@ def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any
                          ) -> tuple[int, float, int]:
     """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
     ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
-    banded ones by :func:`_gs_resume`: the same values, passes and updates bit for bit."""
-    (tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes, xoff, xcost, roff, band_eps,
+    banded ones (a fraction of the nodes each) by :func:`_gs_resume`: the same values,
+    passes and updates bit for bit."""
+    (tau, off, tw, sw, soff, cs, sn, pad, _, tol, max_passes, xoff, xcost, roff, band_eps,
      band_frac) = gs_args
-    nplanes, nyp, nxp = phi.shape
+    nyp, nxp = phi.shape[1:]
     tposed, cross, offm, soffm, xoffm = _mixed_layout(off, soff, xoff, tk, tdi, tdj, cs, sn,
                                                       nyp, nxp)
     f = _to_mixed(phi, tposed)
     act = _to_mixed(active, tposed)
+    mark = np.zeros(phi.size, dtype=np.uint8)
     passes, change, updates, band = _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs,
                                                sn, pad, tol, max_passes, xoffm, xcost, band_eps,
-                                               band_frac, tposed, cross, tk, tdi, tdj)
+                                               band_frac, tposed, cross, tk, tdi, tdj, roff, mark)
     _from_mixed(f, phi, tposed)
     if band and passes < max_passes:
-        passes, change, updates = _gs_resume(phi, active, *gs_args, passes, True, updates)
+        passes, change, updates = _gs_resume(phi, active, *gs_args, passes, True, True, mark,
+                                             updates)
     return int(passes), float(change), int(updates)
 
 
