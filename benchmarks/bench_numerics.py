@@ -222,6 +222,40 @@ def hj_threads_rows(free: np.ndarray, n: int = 11) -> list[tuple[str, str, str, 
              f"{c2 * 1e3:.0f} ms", f"1 thread {c1 * 1e3:.0f} ms", f"{c2 / c1:.2f}x the CPU")]
 
 
+def hj_kernel_rows(free: np.ndarray, n: int = 15) -> list[tuple[str, str, str, str, str]]:
+    """The vectorized sweep kernel (``HJSettings(sweep_kernel="vector")``, default) against
+    the scalar one in the same run, alternated, one thread: CPU time of the solve
+    (``time.thread_time``, less sensitive to the shared machine than wall time), medians and
+    the spread of the per-pair ratios; the values, passes and node updates must be the same
+    bit for bit (so the load-independent counts do not change: the gain is per update)."""
+    from groundstation.planning.hj import HJSettings, solve_value_function
+
+    sts = {"scalar": HJSettings(sweep_kernel="scalar"), "vector": HJSettings()}
+    ref = {k: solve_value_function(free, 1.0, TARGET, st) for k, st in sts.items()}
+    a, b = ref["scalar"], ref["vector"]
+    if not (np.array_equal(a.phi, b.phi) and a.passes == b.passes
+            and a.stats["node_updates"] == b.stats["node_updates"]):
+        raise AssertionError("HJ vector kernel differs from the scalar one")
+    cpu: dict[str, list[float]] = {k: [] for k in sts}
+    load0 = os.getloadavg()[0]
+    for r in range(n):
+        for k in (("scalar", "vector") if r % 2 == 0 else ("vector", "scalar")):
+            c0 = time.thread_time()
+            solve_value_function(free, 1.0, TARGET, sts[k])
+            cpu[k].append(time.thread_time() - c0)
+    load1 = os.getloadavg()[0]
+    ratios = sorted(x / y for x, y in zip(cpu["scalar"], cpu["vector"], strict=True))
+    cs, cv = statistics.median(cpu["scalar"]), statistics.median(cpu["vector"])
+    q1, q3 = ratios[len(ratios) // 4], ratios[(3 * len(ratios)) // 4]
+    upd = b.stats["node_updates"]
+    note = (f"{b.passes} passes and {upd / 1e6:.2f} M node updates both, values identical, "
+            f"CPU time, median of {n} alternated, load {load0:.1f} -> {load1:.1f}")
+    return [(f"HJ vectorized sweep kernel, 1 thread ({note})", "141 x 141 x 72",
+             f"{cv * 1e3:.0f} ms ({cv / upd * 1e9:.1f} ns per update)",
+             f"scalar kernel {cs * 1e3:.0f} ms ({cs / upd * 1e9:.1f} ns)",
+             f"{statistics.median(ratios):.2f}x faster (quartiles {q1:.2f}-{q3:.2f})")]
+
+
 def run() -> str:
     import groundstation.planning.hj as hj_mod
     from groundstation.planning.arena import inflate, load_arena
@@ -259,6 +293,7 @@ def run() -> str:
                      f"({sl_passes} passes, {upd:.1f} updates per node)", grid,
                      f"{t_sl * 1e3:.0f} ms", f"former solver {t_old * 1e3:.0f} ms "
                      f"({vf_old.passes} full passes)", f"{t_old / t_sl:.2f}x faster"))
+        rows += hj_kernel_rows(free)
         rows.append(("HJ, first target on a mask (viability computed, then cached per mask)",
                      grid, f"{t_first * 1e3:.0f} ms", f"former solver {t_old * 1e3:.0f} ms",
                      f"{t_old / t_first:.2f}x faster"))
