@@ -28,6 +28,10 @@ motion is resolved in one sweep; the nodes of a line do not depend on each other
 repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
 arena). Once few nodes still change, the passes are banded: only the dependents of nodes
 that changed are updated (``band_frac``, ``band_eps``; 10.7 instead of 19 updates a node).
+On one thread the full passes of the semi-Lagrangian scheme run vectorized
+(``sweep_kernel="vector"``, :func:`_gs_vector`): the planes swept column by column are stored
+transposed for the solve, so every line is contiguous and its nodes' candidates are one SIMD
+loop (the same floats, passes and updates as the scalar kernel, ``sweep_kernel="scalar"``).
 ``threads = 2`` runs the same passes on two threads as a wavefront over the planes that keeps
 this order exactly (the same values bit for bit; :func:`_gs_wavefront`); it is off by
 default: on the loaded 2-core machine it was not faster (docs/numerics.md).
@@ -739,7 +743,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
 @njit(cache=True)
 def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, n, tt, oo, ww, uu,
                q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp, track, mark,
-               ro):
+               ro, span):
     """Lines ``o_first + o_step * l`` (l < n_outer) of plane k in the mixed layout
     (:func:`_gs_vector`; line o's run starts at flat ``base + o * stride + lo``, ``n`` nodes
     contiguous), each by the node rule of :func:`_lines` (full pass). The fast update's
@@ -750,7 +754,9 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
     plane of the other layout (strided there), their flat indices from ``tk``, ``tdi``,
     ``tdj`` (into ``tb``, ``ts`` (8,) int64: first index and stride). ``track``: mark the
     dependents of a node changed by more than ``band_eps`` in ``mark`` (nodes,), which is in
-    the usual layout (flat offsets ``ro``, see :func:`_gauss_seidel`). Returns (max change, number changed by more than
+    the usual layout (flat offsets ``ro``, see :func:`_gauss_seidel`). ``span`` (lines, 2)
+    int64: the first and one past the last node of line o's run that is updated (class >
+    0; the rest are skipped). Returns (max change, number changed by more than
     ``band_eps``, number updated)."""
     plane = nyp * nxp
     t0, t1, t2 = tt
@@ -762,11 +768,15 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
     nupd = 0
     for ln in range(n_outer):
         o = o_first + o_step * ln
-        start = base + o * stride + lo
+        q0, q1 = span[o, 0], span[o, 1]
+        if q1 <= q0:
+            continue
+        start = base + o * stride + lo + q0
+        n = q1 - q0
         if cross:
             # the turn terms of this run: flat index tb[r] + q * ts[r] (stride 1 on a plane of
             # this layout, a line's stride on the other one)
-            i, j = (lo, o) if tposed[k] else (o, lo)
+            i, j = (lo + q0, o) if tposed[k] else (o, lo + q0)
             for a in range(2):
                 for m in range(4):
                     r = 4 * a + m
@@ -837,9 +847,9 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
                     nchanged += 1
                     if track:
                         if tposed[k]:
-                            nidx = k * plane + (lo + q) * nxp + o
+                            nidx = k * plane + (lo + q0 + q) * nxp + o
                         else:
-                            nidx = k * plane + o * nxp + lo + q
+                            nidx = k * plane + o * nxp + lo + q0 + q
                         for r in range(ro.shape[0]):
                             if ro[r] != 0:
                                 mark[nidx + ro[r]] = 1
@@ -870,6 +880,21 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     buf = np.empty(max(nyp, nxp))
     tb = np.zeros(8, dtype=np.int64)
     ts = np.zeros(8, dtype=np.int64)
+    # per plane and line: the span of its run (inner coordinates from pad) holding the nodes
+    # that are updated
+    span = np.zeros((nplanes, max(nyp, nxp), 2), dtype=np.int64)
+    for k in range(nplanes):
+        stride = nyp if tposed[k] else nxp
+        for o in range(plane // stride):
+            first = stride
+            last = -1
+            for q in range(stride - 2 * pad):
+                if act[k * plane + o * stride + pad + q] != 0:
+                    if first == stride:
+                        first = q
+                    last = q
+            span[k, o, 0] = first
+            span[k, o, 1] = last + 1
     change = 0.0
     updates = 0
     track = False
@@ -897,7 +922,7 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
                 ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
                                         n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
                                         band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp,
-                                        track, mark, ro)
+                                        track, mark, ro, span[k])
                 if ch > change:
                     change = ch
                 nchanged += nc
