@@ -608,11 +608,15 @@ def _plane_order(k, cs, sn, nyp, nxp, pad):
 
 @njit(cache=True)
 def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob, b0, b1,
-           banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps):
+           banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps, rowmark, nxp):
     """Lines oa .. ob - 1 of a plane's sweep (:func:`_plane_order`; line ``l`` starts at the
     flat index ``base + (o_first + o_step * l) * o_mult + inner0``), nodes q in [b0, b1)
     of each (at ``q * s_inner``), each by the node rule: the one update of every sweep.
-    Returns (max change, number changed by more than ``band_eps``, number updated)."""
+    ``rowmark`` (nplanes * nyp,) uint8, or a dummy (1,) array: the grid rows (flat index //
+    nxp) holding a marked node (set with the marks; a banded pass skips the rows without,
+    i.e. the row planes' lines and the column planes' blocks of rows without a mark: the
+    same updates). Returns (max change, number changed by more than ``band_eps``, number
+    updated)."""
     t0, t1, t2 = tt
     o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
     w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
@@ -622,8 +626,24 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
     change = 0.0
     nchanged = 0
     nupd = 0
+    rows = rowmark.size > 1
+    if banded and rows and o_mult == 1:
+        # a block of rows of a column plane: skipped unless one of its rows has a mark
+        r0 = (base + inner0 + b0 * s_inner) // nxp
+        r1 = (base + inner0 + (b1 - 1) * s_inner) // nxp
+        hit = False
+        for r in range(min(r0, r1), max(r0, r1) + 1):
+            if rowmark[r] != 0:
+                hit = True
+                rowmark[r] = 0
+        if not hit:
+            return change, nchanged, nupd
     for ln in range(oa, ob):
         line = base + (o_first + o_step * ln) * o_mult + inner0
+        if banded and rows and o_mult != 1:
+            if rowmark[line // nxp] == 0:
+                continue
+            rowmark[line // nxp] = 0
         for q in range(b0, b1):
             idx = line + q * s_inner
             c = act[idx]
@@ -659,6 +679,8 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
                         for r in range(nr):
                             if ro[r] != 0:
                                 mark[idx + ro[r]] = 1
+                                if rows:
+                                    rowmark[(idx + ro[r]) // nxp] = 1
     return change, nchanged, nupd
 
 
@@ -687,16 +709,18 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     pass, node updates)."""
     return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                       xoff, xcost, roff, band_eps, band_frac, 0, False, False,
-                      np.zeros(1, dtype=np.uint8), 0)
+                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0)
 
 
 @njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-               xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, updates0):
+               xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
+               updates0):
     """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
     ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
     ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
-    dummy (1,) array while there are none): so that :func:`_gs_vector`'s full passes hand
+    dummy (1,) array while there are none; ``rowmark0`` the rows with marks, see
+    :func:`_lines`): so that :func:`_gs_vector`'s full passes hand
     over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
@@ -705,6 +729,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     change = 0.0
     p = p0
     mark = mark0
+    rowmark = rowmark0
     track = track0      # this pass marks dependents
     banded = banded0    # this pass updates marked nodes only
     updates = updates0
@@ -714,6 +739,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
         nupd = 0
         if track and mark.size == 1:
             mark = np.zeros(f.size, dtype=np.uint8)
+            rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
@@ -726,7 +752,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
                 b1 = min(b0 + bsize, n_inner)
                 ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                     s_inner, 0, n_outer, b0, b1, banded, track, tt, to, ww, uu,
-                                    q11, strict, xcost, xo, ro, band_eps)
+                                    q11, strict, xcost, xo, ro, band_eps, rowmark, nxp)
                 if ch > change:
                     change = ch
                 nchanged += nc
@@ -743,7 +769,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
 @njit(cache=True)
 def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, n, tt, oo, ww, uu,
                q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp, track, mark,
-               ro, span):
+               ro, span, rowmark):
     """Lines ``o_first + o_step * l`` (l < n_outer) of plane k in the mixed layout
     (:func:`_gs_vector`; line o's run starts at flat ``base + o * stride + lo``, ``n`` nodes
     contiguous), each by the node rule of :func:`_lines` (full pass). The fast update's
@@ -853,12 +879,13 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
                         for r in range(ro.shape[0]):
                             if ro[r] != 0:
                                 mark[nidx + ro[r]] = 1
+                                rowmark[(nidx + ro[r]) // nxp] = 1
     return change, nchanged, nupd
 
 
 @njit(cache=True)
 def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max_passes, xoffm,
-               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj, roff, mark):
+               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj, roff, mark, rowmark):
     """The full (unbanded) passes of :func:`_gauss_seidel` for the semi-Lagrangian scheme,
     vectorized: the same updates in the same order, so the same values bit for bit.
 
@@ -873,7 +900,7 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     ``tdi``, ``tdj``. Runs passes until converged (``change <= tol``)
     or until the banded passes would start (:func:`_gauss_seidel`'s rule; the pass before
     them, which marks the dependents in ``mark`` (nodes,) uint8 zeros in the usual layout,
-    is made here too). Returns (passes made, max change of the last, node updates, whether
+    and their rows in ``rowmark`` (see :func:`_lines`), is made here too). Returns (passes made, max change of the last, node updates, whether
     the banded passes start with the next pass)."""
     nplanes = tau.shape[0]
     plane = nyp * nxp
@@ -922,7 +949,7 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
                 ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
                                         n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
                                         band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp,
-                                        track, mark, ro, span[k])
+                                        track, mark, ro, span[k], rowmark)
                 if ch > change:
                     change = ch
                 nchanged += nc
@@ -1037,6 +1064,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
     banded = False
     updates = 0
     my_yields = 0
+    no_rows = np.zeros(1, dtype=np.uint8)   # no row flags: the threads share the marks
     for p in range(max_passes):
         my_change = 0.0
         my_changed = 0
@@ -1070,7 +1098,8 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
                         my_yields += _wait(prog, s - 1, stamp + need, spins)
                     ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                         s_inner, oo, oo + 1, b0, b1, banded, track, tt, to,
-                                        ww, uu, q11, strict, xcost, xo, ro, band_eps)
+                                        ww, uu, q11, strict, xcost, xo, ro, band_eps, no_rows,
+                                        nxp)
                     if ch > my_change:
                         my_change = ch
                     my_changed += nc
@@ -1119,13 +1148,15 @@ def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any
     f = _to_mixed(phi, tposed)
     act = _to_mixed(active, tposed)
     mark = np.zeros(phi.size, dtype=np.uint8)
+    rowmark = np.zeros(phi.shape[0] * nyp, dtype=np.uint8)
     passes, change, updates, band = _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs,
                                                sn, pad, tol, max_passes, xoffm, xcost, band_eps,
-                                               band_frac, tposed, cross, tk, tdi, tdj, roff, mark)
+                                               band_frac, tposed, cross, tk, tdi, tdj, roff, mark,
+                                               rowmark)
     _from_mixed(f, phi, tposed)
     if band and passes < max_passes:
         passes, change, updates = _gs_resume(phi, active, *gs_args, passes, True, True, mark,
-                                             updates)
+                                             rowmark, updates)
     return int(passes), float(change), int(updates)
 
 
