@@ -1155,8 +1155,9 @@ def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any
                                                rowmark)
     _from_mixed(f, phi, tposed)
     if band and passes < max_passes:
-        passes, change, updates = _gs_resume(phi, active, *gs_args, passes, True, True, mark,
-                                             rowmark, updates)
+        resume: Any = _gs_resume
+        passes, change, updates = resume(phi, active, *gs_args, passes, True, True, mark,
+                                         rowmark, updates)
     return int(passes), float(change), int(updates)
 
 
