@@ -28,6 +28,10 @@ motion is resolved in one sweep; the nodes of a line do not depend on each other
 repeat until no value changes by more than ``tol`` (0.01 cm; 19 passes on the paper-like
 arena). Once few nodes still change, the passes are banded: only the dependents of nodes
 that changed are updated (``band_frac``, ``band_eps``; 10.7 instead of 19 updates a node).
+On one thread the full passes of the semi-Lagrangian scheme run vectorized
+(``sweep_kernel="vector"``, :func:`_gs_vector`): the planes swept column by column are stored
+transposed for the solve, so every line is contiguous and its nodes' candidates are one SIMD
+loop (the same floats, passes and updates as the scalar kernel, ``sweep_kernel="scalar"``).
 ``threads = 2`` runs the same passes on two threads as a wavefront over the planes that keeps
 this order exactly (the same values bit for bit; :func:`_gs_wavefront`); it is off by
 default: on the loaded 2-core machine it was not faster (docs/numerics.md).
@@ -90,6 +94,7 @@ __all__ = [
 
 SCHEMES = ("semi-lagrangian", "upwind")
 FOOT_RULES = ("nearest", "level-set")
+SWEEP_KERNELS = ("vector", "scalar")
 
 
 @dataclass(frozen=True)
@@ -122,6 +127,9 @@ class HJSettings:
             some real paths closed, see docs/numerics.md).
         threads: sweep on this many threads (a wavefront over the theta planes in the serial
             order: the same values and passes as one thread; see :func:`_gs_wavefront`).
+        sweep_kernel: one thread, semi-Lagrangian: ``"vector"`` (default: the full passes
+            vectorized over the nodes of a line, :func:`_gs_vector`) or ``"scalar"`` (the
+            former kernel); the same values bit for bit.
     """
 
     rho: float = 15.0
@@ -139,6 +147,7 @@ class HJSettings:
     band_frac: float = 0.3
     foot_rule: str = "nearest"
     threads: int = 1
+    sweep_kernel: str = "vector"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -166,6 +175,9 @@ class HJSettings:
             raise ValueError("foot_rule 'level-set' needs the semi-Lagrangian scheme")
         if not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError("threads must be an integer >= 1")
+        if self.sweep_kernel not in SWEEP_KERNELS:
+            raise ValueError(f"sweep_kernel must be one of {SWEEP_KERNELS}, "
+                             f"not {self.sweep_kernel!r}")
 
     @property
     def ntheta(self) -> int:
@@ -606,11 +618,15 @@ def _plane_order(k, cs, sn, nyp, nxp, pad):
 
 @njit(cache=True)
 def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob, b0, b1,
-           banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps):
+           banded, track, tt, oo, ww, uu, q11, strict, xcost, xo, ro, band_eps, rowmark, nxp):
     """Lines oa .. ob - 1 of a plane's sweep (:func:`_plane_order`; line ``l`` starts at the
     flat index ``base + (o_first + o_step * l) * o_mult + inner0``), nodes q in [b0, b1)
     of each (at ``q * s_inner``), each by the node rule: the one update of every sweep.
-    Returns (max change, number changed by more than ``band_eps``, number updated)."""
+    ``rowmark`` (nplanes * nyp,) uint8, or a dummy (1,) array: the grid rows (flat index //
+    nxp) holding a marked node (set with the marks; a banded pass skips the rows without,
+    i.e. the row planes' lines and the column planes' blocks of rows without a mark: the
+    same updates). Returns (max change, number changed by more than ``band_eps``, number
+    updated)."""
     t0, t1, t2 = tt
     o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
     w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
@@ -620,8 +636,24 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
     change = 0.0
     nchanged = 0
     nupd = 0
+    rows = rowmark.size > 1
+    if banded and rows and o_mult == 1:
+        # a block of rows of a column plane: skipped unless one of its rows has a mark
+        r0 = (base + inner0 + b0 * s_inner) // nxp
+        r1 = (base + inner0 + (b1 - 1) * s_inner) // nxp
+        hit = False
+        for r in range(min(r0, r1), max(r0, r1) + 1):
+            if rowmark[r] != 0:
+                hit = True
+                rowmark[r] = 0
+        if not hit:
+            return change, nchanged, nupd
     for ln in range(oa, ob):
         line = base + (o_first + o_step * ln) * o_mult + inner0
+        if banded and rows and o_mult != 1:
+            if rowmark[line // nxp] == 0:
+                continue
+            rowmark[line // nxp] = 0
         for q in range(b0, b1):
             idx = line + q * s_inner
             c = act[idx]
@@ -657,6 +689,8 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
                         for r in range(nr):
                             if ro[r] != 0:
                                 mark[idx + ro[r]] = 1
+                                if rows:
+                                    rowmark[(idx + ro[r]) // nxp] = 1
     return change, nchanged, nupd
 
 
@@ -683,22 +717,39 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     plane k; 0 = none) and the passes after it update only marked nodes (a node marked
     ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
     pass, node updates)."""
+    return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+                      xoff, xcost, roff, band_eps, band_frac, 0, False, False,
+                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0)
+
+
+@njit(cache=True)
+def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
+               xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
+               updates0):
+    """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
+    ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
+    ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
+    dummy (1,) array while there are none; ``rowmark0`` the rows with marks, see
+    :func:`_lines`): so that :func:`_gs_vector`'s full passes hand
+    over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
     plane = nyp * nxp
     change = 0.0
-    p = 0
-    mark = np.zeros(1, dtype=np.uint8)
-    track = False       # this pass marks dependents
-    banded = False      # this pass updates marked nodes only
-    updates = 0
-    for p in range(max_passes):
+    p = p0
+    mark = mark0
+    rowmark = rowmark0
+    track = track0      # this pass marks dependents
+    banded = banded0    # this pass updates marked nodes only
+    updates = updates0
+    for p in range(p0, max_passes):
         change = 0.0
         nchanged = 0
         nupd = 0
         if track and mark.size == 1:
             mark = np.zeros(f.size, dtype=np.uint8)
+            rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
@@ -711,7 +762,7 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
                 b1 = min(b0 + bsize, n_inner)
                 ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                     s_inner, 0, n_outer, b0, b1, banded, track, tt, to, ww, uu,
-                                    q11, strict, xcost, xo, ro, band_eps)
+                                    q11, strict, xcost, xo, ro, band_eps, rowmark, nxp)
                 if ch > change:
                     change = ch
                 nchanged += nc
@@ -723,6 +774,250 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates
+
+
+@njit(cache=True)
+def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, n, tt, oo, ww, uu,
+               q11, xcost, xo, band_eps, cross, k, tposed, tk, tdi, tdj, nyp, nxp, track, mark,
+               ro, span, rowmark):
+    """Lines ``o_first + o_step * l`` (l < n_outer) of plane k in the mixed layout
+    (:func:`_gs_vector`; line o's run starts at flat ``base + o * stride + lo``, ``n`` nodes
+    contiguous), each by the node rule of :func:`_lines` (full pass). The fast update's
+    candidates of a run are computed first for all its nodes into ``buf`` by a loop that
+    only reads (other lines and planes: unsigned indices, so LLVM vectorizes it; the same
+    operations in the same order as :func:`_lines`, so the same floats); then the class-2
+    nodes by :func:`_candidate_slow` and the writes. ``cross``: the turn feet lie on a
+    plane of the other layout (strided there), their flat indices from ``tk``, ``tdi``,
+    ``tdj`` (into ``tb``, ``ts`` (8,) int64: first index and stride). ``track``: mark the
+    dependents of a node changed by more than ``band_eps`` in ``mark`` (nodes,), which is in
+    the usual layout (flat offsets ``ro``, see :func:`_gauss_seidel`). ``span`` (lines, 2)
+    int64: the first and one past the last node of line o's run that is updated (class >
+    0; the rest are skipped). Returns (max change, number changed by more than
+    ``band_eps``, number updated)."""
+    plane = nyp * nxp
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    u10, u11 = uu
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    for ln in range(n_outer):
+        o = o_first + o_step * ln
+        q0, q1 = span[o, 0], span[o, 1]
+        if q1 <= q0:
+            continue
+        start = base + o * stride + lo + q0
+        n = q1 - q0
+        if cross:
+            # the turn terms of this run: flat index tb[r] + q * ts[r] (stride 1 on a plane of
+            # this layout, a line's stride on the other one)
+            i, j = (lo + q0, o) if tposed[k] else (o, lo + q0)
+            for a in range(2):
+                for m in range(4):
+                    r = 4 * a + m
+                    kt = tk[k, 2 * a, m]
+                    ii = i + tdi[k, 2 * a, m]
+                    jj = j + tdj[k, 2 * a, m]
+                    if tposed[kt]:
+                        tb[r] = kt * plane + jj * nyp + ii
+                        ts[r] = 1 if tposed[k] else nyp
+                    else:
+                        tb[r] = kt * plane + ii * nxp + jj
+                        ts[r] = nxp if tposed[k] else 1
+            for q in range(n):
+                idx = start + q
+                v0 = (t0 + w00 * f[tb[0] + q * ts[0]] + w01 * f[tb[1] + q * ts[1]]
+                      + w02 * f[tb[2] + q * ts[2]] + w03 * f[tb[3] + q * ts[3]])
+                v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+                v2 = (t2 + w20 * f[tb[4] + q * ts[4]] + w21 * f[tb[5] + q * ts[5]]
+                      + w22 * f[tb[6] + q * ts[6]] + w23 * f[tb[7] + q * ts[7]])
+                buf[q] = min(min(v0, v1, v2), xcost + f[idx + xo])
+        else:
+            a0 = np.uint64(start + o00)
+            a1 = np.uint64(start + o01)
+            a2 = np.uint64(start + o02)
+            a3 = np.uint64(start + o03)
+            s0 = np.uint64(start + o10)
+            s1 = np.uint64(start + q11)
+            c0 = np.uint64(start + o20)
+            c1 = np.uint64(start + o21)
+            c2 = np.uint64(start + o22)
+            c3 = np.uint64(start + o23)
+            x0 = np.uint64(start + xo)
+            for q in range(n):
+                u = np.uint64(q)
+                v0 = t0 + w00 * f[a0 + u] + w01 * f[a1 + u] + w02 * f[a2 + u] + w03 * f[a3 + u]
+                v1 = t1 + u10 * f[s0 + u] + u11 * f[s1 + u]
+                v2 = t2 + w20 * f[c0 + u] + w21 * f[c1 + u] + w22 * f[c2 + u] + w23 * f[c3 + u]
+                buf[u] = min(min(v0, v1, v2), xcost + f[x0 + u])
+        for q in range(n):
+            idx = start + q
+            c = act[idx]
+            if c == 0:
+                continue
+            nupd += 1
+            best = buf[q]
+            if c != 1:
+                if cross:
+                    v0 = _candidate_slow(f, 0, t0, tb[0] + q * ts[0], tb[1] + q * ts[1],
+                                         tb[2] + q * ts[2], tb[3] + q * ts[3],
+                                         w00, w01, w02, w03, c & 4)
+                    v2 = _candidate_slow(f, 0, t2, tb[4] + q * ts[4], tb[5] + q * ts[5],
+                                         tb[6] + q * ts[6], tb[7] + q * ts[7],
+                                         w20, w21, w22, w23, c & 16)
+                else:
+                    v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02, w03,
+                                         c & 4)
+                    v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22, w23,
+                                         c & 16)
+                v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12, w13, c & 8)
+                best = min(min(v0, v1, v2), xcost + f[idx + xo])
+            old = f[idx]
+            if best < old:
+                f[idx] = best
+                d = old - best
+                if d > change:
+                    change = d
+                if d > band_eps:
+                    nchanged += 1
+                    if track:
+                        if tposed[k]:
+                            nidx = k * plane + (lo + q0 + q) * nxp + o
+                        else:
+                            nidx = k * plane + o * nxp + lo + q0 + q
+                        for r in range(ro.shape[0]):
+                            if ro[r] != 0:
+                                mark[nidx + ro[r]] = 1
+                                rowmark[(nidx + ro[r]) // nxp] = 1
+    return change, nchanged, nupd
+
+
+@njit(cache=True)
+def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max_passes, xoffm,
+               xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj, roff, mark, rowmark):
+    """The full (unbanded) passes of :func:`_gauss_seidel` for the semi-Lagrangian scheme,
+    vectorized: the same updates in the same order, so the same values bit for bit.
+
+    ``f``, ``act`` (nplanes * nyp * nxp,): values and classes in the *mixed layout*: a plane
+    swept column by column (``tposed[k]``, |cos| >= |sin|) is stored transposed (flat
+    ``k * nyp * nxp + j * nyp + i``), the others as usual (``... + i * nxp + j``), so that
+    every line (a row, or a column's run of BLOCK rows) is contiguous and its nodes'
+    candidates are computed by one vectorized loop (:func:`_vec_lines`). ``offm``,
+    ``soffm``, ``xoffm``: the offsets in that layout (valid where the term's plane has the
+    plane's layout); ``cross[k]``: plane k's turn feet lie on a plane of the other layout
+    (the pairs of planes at the diagonals), their indices computed per node from ``tk``,
+    ``tdi``, ``tdj``. Runs passes until converged (``change <= tol``)
+    or until the banded passes would start (:func:`_gauss_seidel`'s rule; the pass before
+    them, which marks the dependents in ``mark`` (nodes,) uint8 zeros in the usual layout,
+    and their rows in ``rowmark`` (see :func:`_lines`), is made here too). Returns (passes made, max change of the last, node updates, whether
+    the banded passes start with the next pass)."""
+    nplanes = tau.shape[0]
+    plane = nyp * nxp
+    buf = np.empty(max(nyp, nxp))
+    tb = np.zeros(8, dtype=np.int64)
+    ts = np.zeros(8, dtype=np.int64)
+    # per plane and line: the span of its run (inner coordinates from pad) holding the nodes
+    # that are updated
+    span = np.zeros((nplanes, max(nyp, nxp), 2), dtype=np.int64)
+    for k in range(nplanes):
+        stride = nyp if tposed[k] else nxp
+        for o in range(plane // stride):
+            first = stride
+            last = -1
+            for q in range(stride - 2 * pad):
+                if act[k * plane + o * stride + pad + q] != 0:
+                    if first == stride:
+                        first = q
+                    last = q
+            span[k, o, 0] = first
+            span[k, o, 1] = last + 1
+    change = 0.0
+    updates = 0
+    track = False
+    p = 0
+    for p in range(max_passes):
+        change = 0.0
+        nchanged = 0
+        nupd = 0
+        for kk in range(nplanes):
+            k = kk if p % 2 == 0 else nplanes - 1 - kk
+            ro = roff[k]
+            tt, to, ww, uu, q11 = _plane_terms(k, tau, offm, tw, sw, soffm)
+            xo = xoffm[k]
+            n_outer, n_inner, _, s_inner, o_first, o_step, _, bsize, _ = _plane_order(
+                k, cs, sn, nyp, nxp, pad)
+            stride = nyp if tposed[k] else nxp
+            base = k * plane
+            # whole lines: the scalar kernel's blocks of rows (column-swept planes) give the
+            # same values, as a node's straight foot lies in its block or in one swept before
+            bsize = n_inner
+            for b0 in range(0, n_inner, bsize):
+                b1 = min(b0 + bsize, n_inner)
+                n = b1 - b0
+                lo = pad + n_inner - b1 if s_inner < 0 else pad + b0
+                ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
+                                        n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
+                                        band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp,
+                                        track, mark, ro, span[k], rowmark)
+                if ch > change:
+                    change = ch
+                nchanged += nc
+                nupd += nu
+        updates += nupd
+        if change <= tol:
+            return p + 1, change, updates, False
+        if track:
+            return p + 1, change, updates, True
+        if nchanged < band_frac * nupd:
+            track = True
+    return p + 1, change, updates, False
+
+
+def _mixed_layout(off: np.ndarray, soff: np.ndarray, xoff: np.ndarray, tk: np.ndarray,
+                  tdi: np.ndarray, tdj: np.ndarray, cs: np.ndarray, sn: np.ndarray, nyp: int,
+                  nxp: int) -> tuple[np.ndarray, ...]:
+    """For :func:`_gs_vector`: which planes are stored transposed (nplanes,) bool, which
+    have turn terms on a plane of the other layout (nplanes,) bool, and the offsets ``off``
+    (nplanes, 3, NT), ``soff``, ``xoff`` (nplanes,) in the mixed layout."""
+    nplanes = off.shape[0]
+    plane = nyp * nxp
+    tposed = np.abs(cs) >= np.abs(sn)
+    ks = np.arange(nplanes)[:, None, None]
+    inplane = np.where(tposed[:, None, None], tdj * nyp + tdi, tdi * nxp + tdj)
+    offm = ((tk - ks) * plane + inplane).astype(np.int64)
+    cross = (tposed[tk] != tposed[:, None, None]).any(axis=(1, 2))
+    if (tposed[tk[:, 1]] != tposed[:, None]).any():
+        raise AssertionError("a straight move leaves its plane")
+    soffm = np.empty_like(soff)
+    for k in range(nplanes):
+        m = int(np.flatnonzero(off[k, 1] == soff[k])[0])
+        soffm[k] = offm[k, 1, m]
+    xoffm = xoff.copy()   # the twin gear's plane has the same layout (|cos|, |sin| alike)
+    if (xoff != 0).any():
+        tw_k = (np.arange(nplanes) + xoff // plane)
+        if (tposed[tw_k] != tposed).any():
+            raise AssertionError("a twin plane of the other layout")
+    return tposed, cross, offm, soffm, xoffm
+
+
+def _to_mixed(a: np.ndarray, tposed: np.ndarray) -> np.ndarray:
+    """(nplanes, nyp, nxp) -> flat (nplanes * nyp * nxp,) in the mixed layout."""
+    out = np.empty(a.shape, dtype=a.dtype)
+    out[~tposed] = a[~tposed]
+    flat = out.reshape(a.shape[0], -1)
+    for k in np.flatnonzero(tposed):
+        flat[k] = a[k].T.reshape(-1)
+    return out.reshape(-1)
+
+
+def _from_mixed(m: np.ndarray, out: np.ndarray, tposed: np.ndarray) -> None:
+    """Flat mixed layout -> ``out`` (nplanes, nyp, nxp), in place."""
+    nplanes, nyp, nxp = out.shape
+    flat = m.reshape(nplanes, -1)
+    out[~tposed] = flat[~tposed].reshape(-1, nyp, nxp)
+    for k in np.flatnonzero(tposed):
+        out[k] = flat[k].reshape(nxp, nyp).T
 
 
 #: Spins (x86 ``pause``, ~20-50 ns each) before a waiting thread yields its core: on the
@@ -779,6 +1074,7 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
     banded = False
     updates = 0
     my_yields = 0
+    no_rows = np.zeros(1, dtype=np.uint8)   # no row flags: the threads share the marks
     for p in range(max_passes):
         my_change = 0.0
         my_changed = 0
@@ -812,7 +1108,8 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
                         my_yields += _wait(prog, s - 1, stamp + need, spins)
                     ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
                                         s_inner, oo, oo + 1, b0, b1, banded, track, tt, to,
-                                        ww, uu, q11, strict, xcost, xo, ro, band_eps)
+                                        ww, uu, q11, strict, xcost, xo, ro, band_eps, no_rows,
+                                        nxp)
                     if ch > my_change:
                         my_change = ch
                     my_changed += nc
@@ -844,6 +1141,34 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates, my_yields
+
+
+def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any, ...],
+                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray
+                         ) -> tuple[int, float, int]:
+    """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
+    ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
+    banded ones (a fraction of the nodes each) by :func:`_gs_resume`: the same values,
+    passes and updates bit for bit."""
+    (tau, off, tw, sw, soff, cs, sn, pad, _, tol, max_passes, xoff, xcost, roff, band_eps,
+     band_frac) = gs_args
+    nyp, nxp = phi.shape[1:]
+    tposed, cross, offm, soffm, xoffm = _mixed_layout(off, soff, xoff, tk, tdi, tdj, cs, sn,
+                                                      nyp, nxp)
+    f = _to_mixed(phi, tposed)
+    act = _to_mixed(active, tposed)
+    mark = np.zeros(phi.size, dtype=np.uint8)
+    rowmark = np.zeros(phi.shape[0] * nyp, dtype=np.uint8)
+    passes, change, updates, band = _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs,
+                                               sn, pad, tol, max_passes, xoffm, xcost, band_eps,
+                                               band_frac, tposed, cross, tk, tdi, tdj, roff, mark,
+                                               rowmark)
+    _from_mixed(f, phi, tposed)
+    if band and passes < max_passes:
+        resume: Any = _gs_resume
+        passes, change, updates = resume(phi, active, *gs_args, passes, True, True, mark,
+                                         rowmark, updates)
+    return int(passes), float(change), int(updates)
 
 
 def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *args: object,
@@ -1206,6 +1531,8 @@ def solve_value_function(
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
+    elif strict and st.sweep_kernel == "vector":
+        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj)
     else:
         passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
     t2 = time.perf_counter()
