@@ -28,6 +28,9 @@ def register(sub: Any) -> None:
     p.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="spread the runs over the Dask cluster whose scheduler is at ADDRESS "
                         "(e.g. tcp://HOST:8786; needs the optional dask[distributed])")
+    p.add_argument("--no-reverse", dest="reverse", action="store_false",
+                   help="missions drive forwards only (PlannerSettings.reverse_fallback off): "
+                        "the baseline of the reversing comparison")
     p.set_defaults(run=run)
 
 
@@ -75,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         rows = run_scorecard(arenas, args.seeds, args.algorithms, engine,
                              say=lambda m: print(m, file=sys.stderr, flush=True),
-                             workers=args.workers, dask_address=args.dask)
+                             workers=args.workers, dask_address=args.dask,
+                             reverse=args.reverse)
     except OSError as exc:
         if args.dask is None:
             raise

@@ -576,13 +576,21 @@ def run_one(
     engine: str = "harness",
     world: World | None = None,
     say: Any = None,
+    reverse: bool = True,
 ) -> dict[str, Any]:
     """One scorecard run as a row dict (arena, algorithm, seed, error_cm, stops, travel_cm,
-    collisions, min_clearance_cm, strength_estimate, wall_s, engine)."""
+    collisions, min_clearance_cm, strength_estimate, wall_s, engine, reverse).
+
+    ``reverse`` (missions only): the mission's planner falls back to reversing
+    (``PlannerSettings.reverse_fallback``, the default); False drives forwards only, the
+    baseline of the reversing comparison in ``docs/discovery.md``. The harness drives
+    geodesics and ignores it."""
     start = arena_start(arena)
     if engine == "mission":
         from groundstation.mission import simulate
+        from groundstation.mission.station import MissionSettings
         from groundstation.planning.arena import load_arena as _load
+        from groundstation.planning.planner import PlannerSettings
 
         a = _load(arena)
         assert a.source is not None, f"{arena} has no [source]"
@@ -595,6 +603,8 @@ def run_one(
             strength=float(a.source.strength),
             seed=seed,
             say=say or (lambda _m: None),
+            settings=MissionSettings(algorithm=algorithm,
+                                     planner=PlannerSettings(reverse_fallback=reverse)),
         )
         return {
             "arena": a.name,
@@ -610,6 +620,8 @@ def run_one(
             "wall_s": float(res.get("wall_s", math.nan)),
             "phase": str(res.get("phase", "")),
             "repeat_stops": int(res.get("repeat_stops_unexplained", 0)),
+            "reverse": reverse,
+            "reverse_plans": int(res.get("reverse_plans", 0)),
         }
     w = world or build_world(arena)
     r = run_harness(w, algorithm, start, seed)
@@ -633,7 +645,8 @@ def run_one(
 _WORLDS: dict[str, World] = {}
 
 
-def _job(arena: str, algorithm: str, seed: int, engine: str) -> dict[str, Any]:
+def _job(arena: str, algorithm: str, seed: int, engine: str, reverse: bool = True
+         ) -> dict[str, Any]:
     """One run in a worker process (pool or Dask): the harness world is built once per
     arena and process, as the serial loop builds it once per arena."""
     world = None
@@ -641,7 +654,7 @@ def _job(arena: str, algorithm: str, seed: int, engine: str) -> dict[str, Any]:
         world = _WORLDS.get(arena)
         if world is None:
             world = _WORLDS[arena] = build_world(arena)
-    return run_one(arena, algorithm, seed, engine, world)
+    return run_one(arena, algorithm, seed, engine, world, reverse=reverse)
 
 
 def run_scorecard(
@@ -652,8 +665,10 @@ def run_scorecard(
     say: Any = None,
     workers: int = 1,
     dask_address: str | None = None,
+    reverse: bool = True,
 ) -> list[dict[str, Any]]:
-    """arenas x seeds x algorithms; rows as :func:`run_one`, in that order.
+    """arenas x seeds x algorithms; rows as :func:`run_one` (``reverse`` as there), in that
+    order.
 
     ``workers`` > 1 spreads the runs over a process pool on this machine, ``dask_address``
     (a scheduler address, e.g. ``tcp://10.0.0.5:8786``) over a Dask cluster (needs
@@ -674,7 +689,7 @@ def run_scorecard(
         from dask.distributed import Client, as_completed
 
         with Client(dask_address) as client:
-            futures = [client.submit(_job, a, alg, seed, engine, pure=False)
+            futures = [client.submit(_job, a, alg, seed, engine, reverse, pure=False)
                        for a, alg, seed in jobs]
             for k, fut in enumerate(as_completed(futures), 1):
                 report(k, fut.result())
@@ -685,7 +700,7 @@ def run_scorecard(
 
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futs = [pool.submit(_job, a, alg, seed, engine) for a, alg, seed in jobs]
+            futs = [pool.submit(_job, a, alg, seed, engine, reverse) for a, alg, seed in jobs]
             for k, fut in enumerate(cf.as_completed(futs), 1):
                 report(k, fut.result())
             return [f.result() for f in futs]
@@ -697,7 +712,7 @@ def run_scorecard(
             world = worlds.get(a)
             if world is None:
                 world = worlds[a] = build_world(a)
-        row = run_one(a, alg, seed, engine, world)
+        row = run_one(a, alg, seed, engine, world, reverse=reverse)
         rows.append(row)
         report(k, row)
     return rows

@@ -129,6 +129,9 @@ class Executive:
         self._primitives: list[Maneuver] = []
         #: the rest of a Reeds-Shepp plan after the segment being driven: (direction, poses)
         self._segments: list[tuple[int, np.ndarray]] = []
+        #: plans the car followed that were the planner's Reeds-Shepp fallback (summary's
+        #: ``reverse_plans``; 0: the mission drove as with ``reverse_fallback`` off)
+        self._reverse_plans = 0
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -494,6 +497,7 @@ class Executive:
         with its direction, the others kept for the changes of direction (a Reeds-Shepp plan:
         ``PathPlan.segments``). Returns the number of segments."""
         segs = plan.segments() if plan.directions is not None else [(1, plan.poses)]
+        self._reverse_plans += int(plan.directions is not None)
         # a segment shorter than the arrival tolerance would end as soon as it starts
         keep = [q for q in segs if _length(q[1]) > self.ctrl.s.arrive_tolerance]
         segs = keep or segs[-1:]
@@ -700,6 +704,7 @@ class Executive:
             "replans": len(self.record.replans),
             "rejected_targets": len(self.record.rejected),
             "repeat_stops_unexplained": self.repeat_stops(),
+            "reverse_plans": self._reverse_plans,
             "holds": len(self.record.holds),
             "commands": self.record.commands,
             "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},
