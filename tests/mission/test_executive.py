@@ -455,12 +455,13 @@ def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool)
     assert ex.phase == "done", log
     if not fallback:
         assert s["stops"] == 0 and "rejected" in s["finish_reason"], log
-        assert planner.reverse_plans == 0 and s["travel_cm"] < 1.0
+        assert planner.reverse_plans == 0 and s["reverse_plans"] == 0 and s["travel_cm"] < 1.0
         return
     assert s["stops"] == 1 and s["finish_reason"] == "measured there", log
     m = s["measurements"][0]
     assert math.hypot(m["x"] - target[0], m["y"] - target[1]) <= 6.0, log
     assert planner.reverse_plans >= 1 and "reversing where it pays" in log
+    assert 1 <= s["reverse_plans"] <= planner.reverse_plans, log
     # the car really drove backwards: displacement against its heading, out of the lane
     p = np.array([q[1:] for q in ex.record.path])
     step = np.diff(p[:, :2], axis=0)
