@@ -62,6 +62,7 @@ from groundstation.mission.contracts import (
 from groundstation.mission.timeline import PoseHistory
 from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG, Decision, Estimate
 from groundstation.planning.discovery.common import earlier_nearby
+from groundstation.planning.discovery.nostall import landed_repeat
 from groundstation.planning.planner import PathPlan
 
 __all__ = ["Executive", "SampleModel"]
@@ -132,6 +133,9 @@ class Executive:
         #: plans the car followed that were the planner's Reeds-Shepp fallback (summary's
         #: ``reverse_plans``; 0: the mission drove as with ``reverse_fallback`` off)
         self._reverse_plans = 0
+        #: stops that landed within 2 cm of two earlier ones although their decision's point
+        #: did not (``nostall.landed_repeat``; summary's ``repeat_stops_landed``)
+        self._landed_repeats = 0
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -396,6 +400,14 @@ class Executive:
             self._start_dwell(now)
             return
         self._flush_samples()      # the strategy gets the samples before the stop
+        why = landed_repeat([(q.x, q.y) for q in self.record.stops], res.x, res.y,
+                            self._leg_reason)
+        if why is not None:
+            # measured anyway (the strategy expects this stop), but said and logged, and
+            # counted apart (summary's ``repeat_stops_landed``)
+            self._leg_reason = why
+            self._landed_repeats += 1
+            self._say(now, f"no stall: {why}")
         self._stop_index += 1
         idx = self._stop_index
         self._set_phase(now, Phase.DECIDE, f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
@@ -705,6 +717,7 @@ class Executive:
             "rejected_targets": len(self.record.rejected),
             "repeat_stops_unexplained": self.repeat_stops(),
             "reverse_plans": self._reverse_plans,
+            "repeat_stops_landed": self._landed_repeats,
             "holds": len(self.record.holds),
             "commands": self.record.commands,
             "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},

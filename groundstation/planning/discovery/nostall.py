@@ -5,10 +5,14 @@ A :class:`RepeatGuard` sees every stop and every decision of one mission (the mi
 within ``REPEAT_RADIUS_CM`` (plus ``MARGIN_CM``) of two stops already measured goes back to the strategy
 (``Strategy.reject_target(point, why, repeat=True)``) until it offers one that does not, at
 most ``max_rejects`` times; then the mission ends, saying why. A decision whose reason
-contains ``REPEAT_TAG`` repeats on purpose and passes. Pure: no I/O, no clock.
+contains ``REPEAT_TAG`` repeats on purpose and passes. :func:`landed_repeat` is the same
+check on where a stop really was measured (the mission's executive asks it at every stop).
+Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 from groundstation.planning.discovery.api import (
     REPEAT_RADIUS_CM,
@@ -19,7 +23,25 @@ from groundstation.planning.discovery.api import (
 )
 from groundstation.planning.discovery.common import integrate_primitive
 
-__all__ = ["RepeatGuard", "next_stop", "reject"]
+__all__ = ["RepeatGuard", "landed_repeat", "next_stop", "reject"]
+
+
+def landed_repeat(stops: Sequence[tuple[float, float]], x: float, y: float, reason: str,
+                  radius: float = REPEAT_RADIUS_CM) -> str | None:
+    """The reason to log for a stop measured at (``x``, ``y``) cm that is the third (or later)
+    within ``radius`` cm of ``stops`` (x, y cm each, the earlier stops) although its decision's
+    ``reason`` did not ask for it (no ``REPEAT_TAG``): the decision's point passed the check,
+    but the car stopped up to the arrival tolerance away from it, and a stop's position is a
+    noisy mean. None when the stop is not such a repeat or its reason says so already.
+    Counted as ``earlier_nearby`` counts (strictly within ``radius``)."""
+    if REPEAT_TAG in reason:
+        return None
+    r2 = radius * radius
+    n = sum(1 for sx, sy in stops if (sx - x) ** 2 + (sy - y) ** 2 < r2)
+    if n < 2:
+        return None
+    return (f"{REPEAT_TAG}: the stop landed at ({x:.1f}, {y:.1f}) cm, within {radius:g} cm of "
+            f"{n} earlier stops, away from the point its decision checked ({reason})")
 
 
 def reject(strategy: Strategy, point: tuple[float, float], why: str,

@@ -10,9 +10,10 @@ import pytest
 
 from groundstation.eval.scorecard import RunResult, repeat_stops
 from groundstation.planning.discovery import Decision, DiscoveryProblem, make_strategy
-from groundstation.planning.discovery.api import REJECT_RADIUS_CM
+from groundstation.planning.discovery.api import REJECT_RADIUS_CM, REPEAT_TAG
 from groundstation.planning.discovery.common import earlier_nearby
 from groundstation.planning.discovery.gradient import Gradient
+from groundstation.planning.discovery.nostall import landed_repeat
 from groundstation.planning.discovery.reciprocity import Reciprocity
 from tests.planning.discovery.reference import DenseGreen, box_mask, sample
 
@@ -34,6 +35,20 @@ def test_earlier_nearby_counts_earlier_stops_within_the_radius() -> None:
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.5], [10.0, 0.0], [0.5, 0.5]])
     np.testing.assert_array_equal(earlier_nearby(pts, 2.0), [0, 1, 2, 0, 3])
     assert earlier_nearby(np.zeros((0, 2)), 2.0).shape == (0,)
+
+
+def test_a_stop_that_lands_as_a_third_at_a_point_gets_a_logged_repeat_reason() -> None:
+    """The executive's check on where a stop was really measured: the third within 2 cm
+    (strictly, as ``earlier_nearby``) gets a ``repeat`` reason naming the place and the
+    decision's reason; a second, a stop 2 cm away, or one already tagged gets none."""
+    stops = [(10.0, 10.0), (11.0, 10.0), (30.0, 30.0)]
+    why = landed_repeat(stops, 10.5, 11.0, "z_3: nearest in {v_k > I_k}")
+    assert why is not None and why.startswith(f"{REPEAT_TAG}: the stop landed at (10.5, 11.0)")
+    assert "2 earlier stops" in why and "z_3: nearest" in why
+    assert earlier_nearby(np.array([*stops, (10.5, 11.0)]), 2.0)[-1] == 2
+    assert landed_repeat(stops, 12.0, 10.0, "step") is None        # 2.0 cm from (10, 10)
+    assert landed_repeat(stops, 30.5, 30.0, "step") is None        # a second stop there
+    assert landed_repeat(stops, 10.5, 10.0, f"{REPEAT_TAG}: probe") is None
 
 
 def test_harness_counts_third_stops_at_a_point_without_a_repeat_reason() -> None:
