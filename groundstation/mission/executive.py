@@ -62,6 +62,7 @@ from groundstation.mission.contracts import (
 from groundstation.mission.timeline import PoseHistory
 from groundstation.planning.discovery.api import REPEAT_RADIUS_CM, REPEAT_TAG, Decision, Estimate
 from groundstation.planning.discovery.common import earlier_nearby
+from groundstation.planning.discovery.nostall import landed_repeat
 from groundstation.planning.planner import PathPlan
 
 __all__ = ["Executive", "SampleModel"]
@@ -129,6 +130,12 @@ class Executive:
         self._primitives: list[Maneuver] = []
         #: the rest of a Reeds-Shepp plan after the segment being driven: (direction, poses)
         self._segments: list[tuple[int, np.ndarray]] = []
+        #: plans the car followed that were the planner's Reeds-Shepp fallback (summary's
+        #: ``reverse_plans``; 0: the mission drove as with ``reverse_fallback`` off)
+        self._reverse_plans = 0
+        #: stops that landed within 2 cm of two earlier ones although their decision's point
+        #: did not (``nostall.landed_repeat``; summary's ``repeat_stops_landed``)
+        self._landed_repeats = 0
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -393,6 +400,14 @@ class Executive:
             self._start_dwell(now)
             return
         self._flush_samples()      # the strategy gets the samples before the stop
+        why = landed_repeat([(q.x, q.y) for q in self.record.stops], res.x, res.y,
+                            self._leg_reason)
+        if why is not None:
+            # measured anyway (the strategy expects this stop), but said and logged, and
+            # counted apart (summary's ``repeat_stops_landed``)
+            self._leg_reason = why
+            self._landed_repeats += 1
+            self._say(now, f"no stall: {why}")
         self._stop_index += 1
         idx = self._stop_index
         self._set_phase(now, Phase.DECIDE, f"stop {idx} at ({res.x:.1f}, {res.y:.1f}) cm: "
@@ -494,6 +509,7 @@ class Executive:
         with its direction, the others kept for the changes of direction (a Reeds-Shepp plan:
         ``PathPlan.segments``). Returns the number of segments."""
         segs = plan.segments() if plan.directions is not None else [(1, plan.poses)]
+        self._reverse_plans += int(plan.directions is not None)
         # a segment shorter than the arrival tolerance would end as soon as it starts
         keep = [q for q in segs if _length(q[1]) > self.ctrl.s.arrive_tolerance]
         segs = keep or segs[-1:]
@@ -700,6 +716,8 @@ class Executive:
             "replans": len(self.record.replans),
             "rejected_targets": len(self.record.rejected),
             "repeat_stops_unexplained": self.repeat_stops(),
+            "reverse_plans": self._reverse_plans,
+            "repeat_stops_landed": self._landed_repeats,
             "holds": len(self.record.holds),
             "commands": self.record.commands,
             "worker_busy_s": {k: round(v, 3) for k, v in self.worker.busy_s.items()},
