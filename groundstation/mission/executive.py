@@ -129,6 +129,7 @@ class Executive:
         self._primitives: list[Maneuver] = []
         #: the rest of a Reeds-Shepp plan after the segment being driven: (direction, poses)
         self._segments: list[tuple[int, np.ndarray]] = []
+        self._retarget_why = ""      # a team's change of target after the maneuver under way
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -316,10 +317,42 @@ class Executive:
             return False
         self._primitives = []
         self._replan_after_maneuver = True
+        self._retarget_why = ""
         self._set_phase(now, Phase.MANEUVER, f"giving way ({why}): {distance:.0f} cm "
                         + ("forward" if direction > 0 else "back"))
         self.ctrl.maneuver(Maneuver(0.0, direction, distance))
         return True
+
+    def retarget(self, now: float, why: str, distance: float = 0.0, direction: int = 0
+                 ) -> bool:
+        """Hand the leg's target back to the strategy and take its next choice (a team's car
+        that cannot make room for another on its way), after backing off ``distance`` cm in
+        ``direction`` (+1 / -1; none when 0) to have room to turn; the rejection does not
+        count towards the no-stall limit. Only while driving or planning a leg; returns
+        whether it did."""
+        if self.phase not in (Phase.DRIVE, Phase.PLAN) or self._target is None:
+            return False
+        self._primitives = []
+        self._segments = []
+        self._retarget_why = why
+        if distance > 0 and direction in (1, -1):
+            self._replan_after_maneuver = False
+            self._set_phase(now, Phase.MANEUVER, f"making room ({why}): {distance:.0f} cm "
+                            + ("forward" if direction > 0 else "back")
+                            + ", then a new target")
+            self.ctrl.maneuver(Maneuver(0.0, direction, distance))
+            return True
+        self._retarget_now(now)
+        return True
+
+    def _retarget_now(self, now: float) -> None:
+        tgt, why = self._target, self._retarget_why
+        assert tgt is not None
+        self._retarget_why = ""
+        self.ctrl.idle()
+        self._log_reject(now, tgt, why, repeat=False)
+        self._set_phase(now, Phase.DECIDE, f"changing target ({why})")
+        self.worker.submit(RejectJob((float(tgt[0]), float(tgt[1])), why), urgent=True)
 
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:
@@ -662,6 +695,8 @@ class Executive:
             if out.maneuver_done:
                 if self._primitives:
                     self.ctrl.maneuver(self._primitives.pop(0))
+                elif self._retarget_why and self._target is not None:
+                    self._retarget_now(now)
                 elif self._replan_after_maneuver and self._target is not None:
                     self._replan_after_maneuver = False
                     self._plan(now, self._target, note="planning again")

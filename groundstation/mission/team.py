@@ -46,7 +46,7 @@ from groundstation.planning.discovery.team import TeamBayes, TeamSettings
 
 __all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_from_spec",
            "build_team_brain", "finish_team", "first_done",
-           "simulate_team", "team_separation", "team_starts"]
+           "reserved_path", "simulate_team", "team_separation", "team_starts"]
 
 
 def first_done(executives: Sequence[Any], now: float) -> tuple[float, int, str] | None:
@@ -65,25 +65,96 @@ def finish_team(executives: Sequence[Any], now: float, done: tuple[float, int, s
         ex.finish(now, f"team: car {done[1]}'s decision ({done[2]})")
 
 
-def team_separation(cars: Sequence[Any], now: float, give_way: Any, safety_cm: float,
+def reserved_path(ex: Any, horizon_cm: float = 250.0) -> np.ndarray | None:
+    """What is left of the path car ``ex`` (an executive) follows, (m, 2) cm, up to
+    ``horizon_cm`` of it: the controller's path from its closest node on, the segments of
+    a Reeds-Shepp plan still ahead, or a maneuver's straight remainder; None when the car
+    follows nothing (it reserves its position only)."""
+    from groundstation.control.controller import Mode
+
+    ctrl = ex.ctrl
+    p = ex.poses.latest
+    if ctrl.mode is Mode.FOLLOW and ctrl.path is not None:
+        parts = [ctrl.path[ctrl._idx:]] + [seg[:, :2] for _d, seg in ex._segments]
+        pts = np.vstack([q for q in parts if len(q)]) if any(len(q) for q in parts) else None
+        if pts is None:
+            return None
+        step = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+        cum = np.concatenate([[0.0], np.cumsum(step)])
+        return pts[cum <= horizon_cm]
+    m = ctrl._maneuver
+    if ctrl.mode is Mode.MANEUVER and m is not None and p is not None:
+        rest = max(0.0, m.distance - ctrl._maneuver_done_dist)
+        return np.array([[p.x + m.direction * rest * math.cos(p.theta),
+                          p.y + m.direction * rest * math.sin(p.theta)]])
+    return None
+
+
+def _straight_clear(ex: Any, d: float, direction: int) -> bool:
+    """Is the straight drive of ``d`` cm in ``direction`` from car ``ex``'s pose free of
+    obstacles (the controller's clearance rule: the reference point ``clearance_min`` and
+    the leading bumper ``bumper_clearance`` from them)?"""
+    p = ex.poses.latest
+    if p is None:
+        return False
+    s = ex.ctrl.s
+    t = np.arange(0.0, d + 1e-9, 1.0) * direction
+    c, sn = math.cos(p.theta), math.sin(p.theta)
+    xs, ys = p.x + t * c, p.y + t * sn
+    off = direction * 0.5 * s.car_length
+    ref = np.asarray(ex.ctrl.clearance(xs, ys))
+    bump = np.asarray(ex.ctrl.clearance(xs + off * c, ys + off * sn))
+    return bool(ref.min() >= s.clearance_min and bump.min() >= s.bumper_clearance)
+
+
+def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_cm: float,
                     hard_cm: float) -> list[str]:
     """Each car's separation hold at ``now`` ("" = free to drive), from the cars' latest
-    poses (:func:`~groundstation.control.separation.separation_blockers`); the cars that
-    :class:`~groundstation.control.separation.GiveWay` ``give_way`` says have waited long
-    enough back off 12 cm (``Executive.give_way``). A car has ``index``, ``direction`` and
-    ``station.executive``; the lockstep and the real-time team loops share this."""
+    poses (:func:`~groundstation.control.separation.separation_blockers`) and their
+    reserved paths (:func:`reserved_path`): a
+    :class:`~groundstation.control.separation.Reservations` ``reservations`` says which car
+    makes room for which (backs off and waits until the other has passed:
+    ``Executive.give_way``; or changes target: ``Executive.retarget``). A car has
+    ``index``, ``direction`` and ``station.executive``; the lockstep and the real-time team
+    loops share this."""
     from groundstation.control.separation import separation_blockers
+    from groundstation.mission.executive import Phase
 
-    poses = []
+    poses: list[tuple[float, float, float] | None] = []
+    dirs: list[int] = []
     for c in cars:
-        p = c.station.executive.poses.latest
+        ex = c.station.executive
+        p = ex.poses.latest
         poses.append(None if p is None else (p.x, p.y, p.theta))
-    blockers = separation_blockers(poses, safety_cm, hard_cm, [c.direction for c in cars])
-    for c, go in zip(cars, give_way.update(now, blockers), strict=True):
-        if go:
-            c.station.executive.give_way(now, 12.0, -c.direction or -1,
-                                         f"car {blockers[c.index]} in the way")
-    return ["" if j is None else f"separation: car {j} in the way" for j in blockers]
+        m = ex.ctrl._maneuver
+        # a car backing off faces the way it backs, from the maneuver's first tick on
+        dirs.append(m.direction if ex.phase == Phase.MANEUVER and m is not None
+                    else c.direction)
+    exs = [c.station.executive for c in cars]
+    blockers = separation_blockers(poses, safety_cm, hard_cm, dirs)
+    holds, acts = reservations.update(
+        now, poses, [reserved_path(ex) for ex in exs], blockers,
+        [ex._target for ex in exs], [ex.phase not in (Phase.DRIVE, Phase.PLAN) for ex in exs],
+        [ex.finished for ex in exs],
+        lambda i, d, dr: _straight_clear(exs[i], d, dr), dirs)
+    for c, act in zip(cars, acts, strict=True):
+        if act is None:
+            continue
+        ex = c.station.executive
+        why = f"car {act.other} has the right of way"
+        if act.kind == "back":
+            ex.give_way(now, act.distance, act.direction, why)
+        else:
+            ex.retarget(now, why, act.distance, act.direction)
+    out = []
+    for i, j in enumerate(holds):
+        if j is None:
+            out.append("")
+        elif reservations.waiting[i] == j and blockers[i] != j:
+            out.append(f"separation: waiting for car {j} to pass")
+        else:
+            out.append(f"separation: car {j} in the way")
+    return out
 
 
 @dataclass(frozen=True)
@@ -459,9 +530,9 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
               true_arena: Any) -> dict[str, Any]:
     import cv2
 
-    from groundstation.control.separation import GiveWay
+    from groundstation.control.separation import Reservations
 
-    give_way = GiveWay(len(cars))
+    give_way = Reservations(len(cars), safety_cm)
     k = 0
     t_prev = 0
     min_sep = math.inf

@@ -69,7 +69,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
     ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
     ``adc_to_command_ms`` over all cars."""
-    from groundstation.control.separation import GiveWay
+    from groundstation.control.separation import Reservations
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
     from groundstation.mission.contracts import EstimateJob, EstimateResult
@@ -94,7 +94,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
-    give_way = GiveWay(n, after_s=2.0 * speedup)
+    give_way = Reservations(n, safety_cm, after_s=1.0 * speedup)
     try:
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:

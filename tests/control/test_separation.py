@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
 
 from groundstation.control.separation import (
     ahead,
@@ -83,3 +87,136 @@ def test_give_way_breaks_a_standstill_once_by_the_higher_index() -> None:
         assert gw2.update(t, [1, None]) == [False, False]
     assert gw2.update(6.0, [1, None]) == [True, False]
     assert gw2.update(6.5, [None, None]) == [False, False]
+
+
+def _line(a: tuple[float, ...], b: tuple[float, float]) -> np.ndarray:
+    """A straight path from ``a`` to ``b`` with nodes every ~1 cm (as a planner's), (m, 2)."""
+    m = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1])) + 1)
+    return np.linspace(a[:2], b, m)
+
+
+def _drive(paths: list[list[tuple[float, float]]], headings: list[float],
+           seconds: float = 40.0,
+           new_legs: dict[int, Callable[[tuple[float, float, float]], np.ndarray]] | None = None
+           ) -> tuple[list[bool], float, Any]:
+    """Two or more real :class:`Controller` s on an open floor, each car a unicycle
+    integrated at 10 Hz, kept apart by :class:`Reservations` as the team loop does (a
+    back-off is a straight maneuver and then the rest of the leg again; a change of target
+    drives the path ``new_legs[car](pose)`` instead). Returns (arrived per car, the smallest distance
+    between two cars, cm, the reservations)."""
+    import numpy as np
+
+    from groundstation.control.controller import Controller, ControllerSettings, Maneuver, Mode
+    from groundstation.control.separation import Reservations, separation_blockers
+    from groundstation.geometry import Pose
+
+    s = ControllerSettings()
+    n = len(paths)
+    ctrls = [Controller(s, lambda x, y: np.full(np.shape(x), 50.0)) for _ in range(n)]
+    pose = [(p[0][0], p[0][1], h) for p, h in zip(paths, headings, strict=True)]
+    goal = [p[-1] for p in paths]
+    for c, p in zip(ctrls, paths, strict=True):
+        c.follow(np.array(p))
+    res = Reservations(n, 20.0)
+    done = [False] * n
+    dirs = [1] * n
+    retarget: dict[int, Callable[[tuple[float, float, float]], np.ndarray]] = {}
+    sep = math.inf
+    for k in range(int(seconds * 10)):
+        now = k / 10
+        poses = list(pose)
+        rp = [c.path[c._idx:] if c.mode is Mode.FOLLOW and c.path is not None else None
+              for c in ctrls]
+        blockers = separation_blockers(poses, 20.0, 10.0, dirs)
+
+        def clear(i: int, d: float, dr: int) -> bool:
+            return True
+
+        holds, acts = res.update(now, poses, rp, blockers, [goal[i] for i in range(n)],
+                                 [c.mode is Mode.MANEUVER or done[i]
+                                  for i, c in enumerate(ctrls)], done, clear, dirs)
+        for i, a in enumerate(acts):
+            if a is not None and a.kind == "back":
+                ctrls[i].maneuver(Maneuver(0.0, a.direction, a.distance))
+                dirs[i] = a.direction
+            elif a is not None:          # the strategy's next choice, after backing off
+                assert new_legs is not None and i in new_legs
+                retarget[i] = new_legs.pop(i)
+                if a.distance > 0:
+                    ctrls[i].maneuver(Maneuver(0.0, a.direction, a.distance))
+                    dirs[i] = a.direction
+        for i, c in enumerate(ctrls):
+            x, y, th = pose[i]
+            out = c.update(now, Pose(x=x, y=y, theta=th, t=now), link_ok=holds[i] is None)
+            if (out.maneuver_done or c.mode is Mode.FOLLOW) and i in retarget:
+                leg = retarget.pop(i)(pose[i])
+                goal[i] = (float(leg[-1, 0]), float(leg[-1, 1]))
+                c.follow(leg)
+                dirs[i] = 1
+            elif out.maneuver_done:
+                c.follow(_line((x, y), goal[i]))
+                dirs[i] = 1
+            if out.arrived:
+                done[i] = True
+                c.idle()
+            v = out.speed if holds[i] is None else 0.0
+            pose[i] = (x + v * 0.1 * math.cos(th), y + v * 0.1 * math.sin(th),
+                       th + out.curvature * v * 0.1)
+        sep = min(sep, min_separation(pose))
+        if all(done):
+            break
+    arrived = [math.hypot(pose[i][0] - goal[i][0], pose[i][1] - goal[i][1]) < 3.0
+               for i in range(n)]
+    return arrived, sep, res
+
+
+def test_reservations_a_crossing_car_backs_off_and_waits_until_the_other_has_passed() -> None:
+    # car 0 drives east along y = 50; car 1 north along x = 70 and meets it at the crossing
+    line0 = [(40.0 + 2 * k, 50.0) for k in range(41)]          # to (120, 50)
+    line1 = [(70.0, 30.0 + 2 * k) for k in range(36)]          # to (70, 100)
+    arrived, sep, res = _drive([line0, line1], [0.0, math.pi / 2])
+    assert arrived == [True, True]
+    kinds = [(car, kind, other) for _t, car, kind, other in res.log]
+    assert kinds and all(k == (1, "back", 0) for k in kinds)   # only car 1 gives way
+    assert len(kinds) <= 2
+    assert sep >= 8.0      # the keeper drives on to the hard distance (10 cm) at 10 cm/s
+
+
+def test_reservations_a_head_on_car_that_cannot_clear_changes_target_once() -> None:
+    # a corridor: both paths on y = 50, head-on; backing off straight never leaves car 0's
+    # path, so car 1 changes target (and only car 1)
+    line0 = [(20.0 + 2 * k, 50.0) for k in range(51)]
+    line1 = [(110.0 - 2 * k, 50.0) for k in range(46)]
+
+    def turn_right_and_north(p: tuple[float, float, float]) -> np.ndarray:
+        # heading west: a quarter circle of 16 cm to the right, then 40 cm north
+        a = np.linspace(-math.pi / 2, -math.pi, 26)
+        cx, cy = p[0], p[1] + 16.0
+        arc = np.stack([cx + 16 * np.cos(a), cy + 16 * np.sin(a)], axis=1)
+        return np.vstack([arc, _line(tuple(arc[-1]), (cx - 16, cy + 40))[1:]])
+
+    arrived, sep, res = _drive([line0, line1], [0.0, math.pi],
+                               new_legs={1: turn_right_and_north})
+    assert arrived == [True, True]
+    assert [(car, kind) for _t, car, kind, _o in res.log] == [(1, "retarget")]
+    assert sep >= 8.0
+
+
+def test_reservations_swap_the_right_of_way_after_two_changes_of_target() -> None:
+    from groundstation.control.separation import Reservations
+
+    res = Reservations(2, 20.0, after_s=0.5)
+    poses = [(50.0, 50.0, 0.0), (62.0, 50.0, math.pi)]
+    paths = [np.array([[60.0 + k, 50.0] for k in range(40)]),
+             np.array([[50.0 - k, 50.0] for k in range(40)])]
+    busy, fin = [False, False], [False, False]
+    seen = []
+    for t in np.arange(0.0, 4.0, 0.1):
+        _h, acts = res.update(float(t), poses, paths, [1, 0], [(99.0, 50.0), (1.0, 50.0)],
+                              busy, fin, lambda i, d, dr: True)
+        seen += [(i, a.kind) for i, a in enumerate(acts) if a is not None]
+    # car 1 cannot clear car 0's path (a corridor): it changes target twice, then car 0
+    # has to make room, and it does
+    assert seen[:2] == [(1, "retarget"), (1, "retarget")]
+    assert seen[2][0] == 0
+    assert res.keeper(0, 1) == 1
