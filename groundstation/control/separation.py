@@ -4,6 +4,8 @@ Every car keeps its own controller; what a team adds is a *hold*: a car whose wa
 taken by another car within ``safety_cm`` is sent speed 0 until the other has moved on. When
 two cars each have the other ahead, the lower car index keeps its right of way unless they
 are closer than ``hard_cm``, where both hold (they never drive into each other).
+:class:`Reservations` resolves what holds alone cannot (two cars in each other's way): path
+reservation with a priority order, only the lower-priority car of a pair makes room.
 
 :func:`bodies_overlap` is the contact test of two car bodies (rectangles), used to count
 contacts between cars from the true poses.
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GiveWay", "Reservations", "YieldAction", "ahead", "bodies_overlap",
+__all__ = ["Reservations", "YieldAction", "ahead", "bodies_overlap",
            "min_separation", "path_distance", "separation_blockers", "separation_holds"]
 
 Pose3 = tuple[float, float, float]
@@ -74,36 +76,6 @@ def separation_blockers(poses: Sequence[Pose3 | None], safety_cm: float, hard_cm
     return out
 
 
-class GiveWay:
-    """Breaks the standstills that holds alone cannot: a car held for ``after_s`` by a car
-    that is itself held by it (each in the other's way, closer than the hard distance) gives
-    way if it has the higher index; any car held for ``3 * after_s`` gives way. Giving way
-    is the driver's to do (the executive backs the car off ``distance`` cm, away from the
-    other, and plans its leg again)."""
-
-    def __init__(self, cars: int, after_s: float = 2.0) -> None:
-        self.after_s = after_s
-        self._since: list[float | None] = [None] * cars
-
-    def update(self, now: float, blockers: Sequence[int | None]) -> list[bool]:
-        """Which cars should give way now (their timers restart)."""
-        out = [False] * len(blockers)
-        for i, j in enumerate(blockers):
-            if j is None:
-                self._since[i] = None
-                continue
-            t0 = self._since[i]
-            if t0 is None:
-                self._since[i] = now
-                continue
-            held = now - t0
-            deadlock = blockers[j] == i and i > j
-            if (deadlock and held >= self.after_s) or held >= 3 * self.after_s:
-                out[i] = True
-                self._since[i] = None
-        return out
-
-
 def path_distance(point: tuple[float, float], path: np.ndarray) -> float:
     """The smallest distance (cm) from ``point`` (x, y cm) to the polyline ``path`` ((m, 2)
     cm, m >= 1; one point: the distance to it)."""
@@ -134,7 +106,9 @@ class YieldAction:
 
 class Reservations:
     """Path reservation with a priority order: the team's answer to cars that meet head-on
-    (replaces :class:`GiveWay` in the team loops).
+    (it replaced a rule by which both cars of a standstill backed off 12 cm and planned the
+    same leg again, which two cars meeting head-on in a corridor repeated until the time
+    limit).
 
     Each car's *reserved path* is what is left of the path it follows ((m, 2) cm, first
     point its position; a standing car reserves its position only). Car ``k`` has right of

@@ -351,7 +351,10 @@ class Executive:
         self._retarget_why = ""
         self.ctrl.idle()
         self._log_reject(now, tgt, why, repeat=False)
-        self._set_phase(now, Phase.DECIDE, f"changing target ({why})")
+        self._target = None          # a plan for the old target, still on its way, is dropped
+        if self.phase == Phase.PLAN:
+            self._say(now, f"changing target ({why})")
+        self._set_phase(now, Phase.PLAN, f"changing target ({why})")
         self.worker.submit(RejectJob((float(tgt[0]), float(tgt[1])), why), urgent=True)
 
     # ------------------------------------------------------------------------ decisions

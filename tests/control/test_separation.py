@@ -70,25 +70,6 @@ def test_min_separation() -> None:
     assert min_separation([(0.0, 0.0, 0.0), (3.0, 4.0, 1.0), (30.0, 0.0, 0.0)]) == 5.0
 
 
-def test_give_way_breaks_a_standstill_once_by_the_higher_index() -> None:
-    from groundstation.control.separation import GiveWay, separation_blockers
-
-    close = [(50.0, 50.0, 0.0), (56.0, 50.0, math.pi)]     # nose to nose, 6 cm apart
-    blockers = separation_blockers(close, 20.0, 8.0)
-    assert blockers == [1, 0]
-    gw = GiveWay(2, after_s=2.0)
-    assert gw.update(0.0, blockers) == [False, False]
-    assert gw.update(1.9, blockers) == [False, False]
-    assert gw.update(2.0, blockers) == [False, True]       # car 1 gives way, car 0 waits
-    assert gw.update(2.1, blockers) == [False, False]      # car 1's timer restarted
-    # a car held by one that is not held by it gives way only after 3 x after_s
-    gw2 = GiveWay(2, after_s=2.0)
-    for t in (0.0, 2.0, 5.9):
-        assert gw2.update(t, [1, None]) == [False, False]
-    assert gw2.update(6.0, [1, None]) == [True, False]
-    assert gw2.update(6.5, [None, None]) == [False, False]
-
-
 def _line(a: tuple[float, ...], b: tuple[float, float]) -> np.ndarray:
     """A straight path from ``a`` to ``b`` with nodes every ~1 cm (as a planner's), (m, 2)."""
     m = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1])) + 1)
