@@ -6,7 +6,8 @@ chosen jointly, separation holds) on the scorecard arenas, for N = 1, 2, 4 cars 
 beside the arena's start (24 cm apart). Reported per N: success (done, error <= 5 cm, no
 collision with an obstacle or between cars), the median mission time and its ratio to one
 car's (the baseline, measured in the same run), the minimum separation between cars (from
-the true poses) and the stops. ``TEAM_SEEDS`` seeds per arena (default 1), ``TEAM_CARS``
+the true poses), the stops, the time the cars spent held for one another and the
+back-offs and changes of target of the path reservation. ``TEAM_SEEDS`` seeds per arena (default 1), ``TEAM_CARS``
 (default ``1,2,4``).
 """
 
@@ -42,7 +43,9 @@ def team_row(arena: Any, cars: int, seed: int, spread: bool = False) -> dict[str
             "error_cm": r["error_cm"], "time_s": r["travel_s"], "stops": r["stops"],
             "collisions": r["collisions"], "car_contacts": r["car_contacts"],
             "min_separation_cm": r["min_separation_cm"],
-            "min_clearance_cm": r["min_clearance_cm"], "success": ok, "wall_s": r["wall_s"]}
+            "min_clearance_cm": r["min_clearance_cm"], "success": ok, "wall_s": r["wall_s"],
+            "hold_s": sum(p["separation_hold_s"] for p in r["per_car"]),
+            "yields": len(r["yields"])}
 
 
 def study(cars: list[int], seeds: int, say: Any = print, spread: bool = False
@@ -94,12 +97,14 @@ def table(rows: list[dict[str, Any]], cars: list[int], seeds: int, spread: bool 
             f"| {statistics.median(r['stops'] for r in rs):.0f} "
             f"| {sum(r['collisions'] for r in rs)} "
             f"| {min(seps):.1f} |" if seps else f"| {n} | {len(rs)} | - | - | - | - | - | - | - |")
-    lines += ["", "| arena | cars | seed | error cm | time s | stops | min separation cm |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += ["", "| arena | cars | seed | error cm | time s | stops | min separation cm "
+              "| held for another car s (all cars) | back-offs + changes of target |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         ms = r["min_separation_cm"]
         lines.append(f"| {r['arena']} | {r['cars']} | {r['seed']} | {r['error_cm']:.2f} "
-                     f"| {r['time_s']:.1f} | {r['stops']} | {'-' if ms is None else f'{ms:.1f}'} |")
+                     f"| {r['time_s']:.1f} | {r['stops']} | {'-' if ms is None else f'{ms:.1f}'} "
+                     f"| {r['hold_s']:.1f} | {r['yields']} |")
     return "\n".join(lines)
 
 

@@ -396,6 +396,7 @@ class _Car:
     lost_frames: int = 0
     stopping: int = 0
     direction: int = 0
+    hold_s: float = 0.0
 
 
 def simulate_team(*, arena: str | Path, source: tuple[float, float],
@@ -412,7 +413,10 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
     ``error_cm``, ``travel_s`` (the team's mission time, s: from the first command to the
     decision that ended it), ``collisions`` (with obstacles, from the emulators, plus contacts
     between car bodies from the true poses), ``car_contacts``, ``min_separation_cm``,
-    ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car``, ``success``.
+    ``min_clearance_cm``, ``stops``, ``travel_cm`` (all cars), ``per_car`` (with each car's
+    ``separation_hold_s``: virtual s held for another car), ``yields`` (each back-off or
+    change of target of :class:`~groundstation.control.separation.Reservations`: t, car,
+    kind, for which car), ``success``.
 
     ``log_path``: one MCAP log of the whole team, each car's channels under ``/car<id>``
     (car ids 1..N: :class:`~groundstation.io.log.CarLog`) and the result on
@@ -596,6 +600,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         holds = team_separation(cars, now, give_way, safety_cm, hard_cm)
         for c in cars:
             ex = c.station.executive
+            if holds[c.index] and not ex.finished:
+                c.hold_s += 1.0 / steps_per_s
             if ex.finished:
                 c.stopping += 1
                 c.link.command(0.0, 0.0)
@@ -619,7 +625,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
             "car": c.index, "phase": s["phase"], "stops": s["stops"],
             "travel_cm": _travel(c.truth_pts), "collisions": c.collisions,
             "min_clearance_cm": c.min_clear if math.isfinite(c.min_clear) else None,
-            "holds": s["holds"], "tracker_lost_frames": c.lost_frames,
+            "holds": s["holds"], "separation_hold_s": round(c.hold_s, 3),
+            "tracker_lost_frames": c.lost_frames,
             "error": s["error"]})
     est_r = tw.call(0, EstimateJob())
     assert isinstance(est_r, EstimateResult)
@@ -652,6 +659,8 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         "min_clearance_cm": min((p["min_clearance_cm"] for p in per_car
                                  if p["min_clearance_cm"] is not None), default=None),
         "hj_solves": stats.hj_solves,
+        "yields": [{"t": t, "car": car, "kind": kind, "for": other}
+                   for t, car, kind, other in give_way.log],
         "virtual_s": t_prev / 1000.0,
         "per_car": per_car,
     }
