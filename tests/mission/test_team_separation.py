@@ -8,10 +8,8 @@ again) repeated this meeting until the time limit."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
 
 from groundstation.control.controller import Controller, ControllerSettings
 from groundstation.control.separation import Reservations, bodies_overlap, min_separation
@@ -76,21 +74,27 @@ class _TeamCar:
     direction: int = 0
 
 
+def _say(lines: list[str], i: int) -> Callable[[str], None]:
+    return lambda s: lines.append(f"car {i} {s}")
+
+
 def test_two_cars_meeting_head_on_make_room_once_and_both_end_done() -> None:
     arena = Arena(name="open", size=(140.0, 140.0))
     clearance = ClearanceMap.from_free_mask(free_mask(arena, H), H)
     starts = [(20.0, 70.0, 0.0), (120.0, 71.0, math.pi)]
     routes = [Route((125.0, 70.0), (20.0, 120.0)), Route((15.0, 71.0), (70.0, 125.0))]
-    cars, workers, lines = [], [], []
+    cars: list[_TeamCar] = []
+    workers: list[Worker] = []
+    lines: list[str] = []
     for i, r in enumerate(routes):
         w = Worker(brain=Brain(r, OpenFloorPlanner()))
         workers.append(w)
         ex = Executive(controller=Controller(ControllerSettings(dwell=0.5), clearance),
                        model=LinearSensor(), worker=w, max_time=120.0, clearance=clearance,
-                       say=lambda s, i=i: lines.append(f"car {i} {s}"))
+                       say=_say(lines, i))
         cars.append(_TeamCar(i, _Station(ex)))
     res = Reservations(2, 20.0)
-    state = [list(s) + [0.0] for s in starts]          # x, y, theta, actual speed
+    state = [[*s, 0.0] for s in starts]          # x, y, theta, actual speed
     cmd = [(0.0, 0.0), (0.0, 0.0)]
     sep, contact, t = math.inf, False, 0.0
     try:
