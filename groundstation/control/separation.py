@@ -131,8 +131,9 @@ class Reservations:
       ``back_max_cm / 2``: room to turn) and changes target (the strategy's next choice); the second change of target for the same keeper without the conflict going
       away swaps the pair's order (``k`` becomes the one to make room).
 
-    While ``y`` makes room, ``k`` holds (until ``y`` is off its path, or ``2 safety_cm`` away
-    and done maneuvering). A car held by another (:func:`separation_blockers`: the other within ``safety_cm`` in
+    While ``y`` makes room, ``k`` holds (until ``y`` is off its path, or done maneuvering and
+    ``2 safety_cm`` away or driving away from ``k``); a car that maneuvers is never held by
+    these rules (only by :func:`separation_blockers`), so that making room always ends. A car held by another (:func:`separation_blockers`: the other within ``safety_cm`` in
     front of it) whose next ``safety_cm`` of reserved path does not bring it any closer to
     the other drives on (a car turning away after a change of target). Pure: time, poses
     and paths are passed in. :meth:`update` returns each car's blocker
@@ -243,9 +244,10 @@ class Reservations:
                 continue
             py, pk = poses[y], poses[k]
             far = py is None or pk is None or math.hypot(py[0] - pk[0], py[1] - pk[1]) >= 2 * s
-            if finished[y] or finished[k] or not on_path(y, k) or (far and not busy[y]):
-                self.room[y] = None
-            elif holds[k] is None:
+            if finished[y] or finished[k] or not on_path(y, k) or (
+                    not busy[y] and (far or (paths[y] is not None and not approaching(y, k)))):
+                self.room[y] = None      # off k's path, or under way and leaving it
+            elif holds[k] is None and not busy[k]:
                 holds[k] = y
         # the waits: held until the keeper's reserved path is clear of the car
         for y in range(n):
@@ -302,7 +304,7 @@ class Reservations:
             if act is not None:
                 acts[y] = act
                 self.room[y] = k
-                if holds[k] is None:
+                if holds[k] is None and not busy[k]:
                     holds[k] = y
                 self._since[y] = None
                 self._held_since[y] = None
@@ -314,6 +316,10 @@ class Reservations:
              clear: Callable[[int, float, int], bool]) -> YieldAction | None:
         py, pk = poses[y], poses[k]
         assert py is not None and pk is not None
+        if self.room[k] == y:            # k no longer makes room for y (the order swapped)
+            self.room[k] = None
+        if self.waiting[k] == y:
+            self.waiting[k] = None
         key = (y, targets[y])
         if self._backs.get(key, 0) < self.max_backs:
             # forward or reverse: the one that leads away from k (never past it)
