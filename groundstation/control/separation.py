@@ -141,13 +141,14 @@ class Reservations:
 
     def __init__(self, cars: int, safety_cm: float = 20.0, after_s: float = 1.0,
                  back_max_cm: float = 40.0, step_cm: float = 2.0, margin_cm: float = 2.0,
-                 max_backs: int = 2) -> None:
+                 max_backs: int = 2, stall_s: float = 10.0) -> None:
         self.safety_cm = safety_cm
         self.after_s = after_s
         self.back_max_cm = back_max_cm
         self.step_cm = step_cm
         self.margin_cm = margin_cm
         self.max_backs = max_backs
+        self.stall_s = stall_s
         #: priority: a smaller rank has the right of way
         self.rank = list(range(cars))
         #: car -> the car whose reserved path it waits to clear
@@ -309,7 +310,37 @@ class Reservations:
                 self._since[y] = None
                 self._held_since[y] = None
                 self.log.append((now, y, act.kind, k))
+        # the safety net: a car held for stall_s on end (a standstill of three or more cars
+        # that the pairwise rules above do not see) makes room and changes target; one car
+        # per tick, the one with the lowest priority
+        stalled = [i for i in range(n) if holds[i] is not None and acts[i] is None
+                   and not busy[i] and not finished[i] and self._held_since[i] is not None
+                   and now - self._held_since[i] >= self.stall_s]
+        if stalled:
+            y = max(stalled, key=lambda i: self.rank[i])
+            k = holds[y]
+            assert k is not None
+            acts[y] = self._retarget(y, k, poses, clear)
+            self._held_since[y] = None
+            self.room[y] = k
+            self.log.append((now, y, "retarget", k))
         return holds, acts
+
+    def _retarget(self, y: int, k: int, poses: Sequence[Pose3 | None],
+                  clear: Callable[[int, float, int], bool]) -> YieldAction:
+        """Back off as far as is free (away from ``k``, up to ``back_max_cm / 2``), then a new
+        target."""
+        py, pk = poses[y], poses[k]
+        assert py is not None and pk is not None
+        away = (pk[0] - py[0]) * math.cos(py[2]) + (pk[1] - py[1]) * math.sin(py[2]) < 0
+        dr = 1 if away else -1
+        far = 0.0
+        for d in np.arange(self.step_cm, self.back_max_cm / 2 + 1e-9, self.step_cm):
+            if not clear(y, float(d), dr):
+                break
+            far = float(d)
+        self.waiting[y] = None
+        return YieldAction("retarget", k, far, dr if far > 0 else 0)
 
     def _act(self, y: int, k: int, poses: Sequence[Pose3 | None], reserved: Callable[..., Any],
              on_path: Callable[..., bool], targets: Sequence[tuple[float, float] | None],
@@ -335,21 +366,13 @@ class Reservations:
                     self.waiting[y] = k
                     return YieldAction("back", k, float(d), dr)
         # no room on k's path: back off as far as is free (room to turn), then a new target
-        away = (pk[0] - py[0]) * math.cos(py[2]) + (pk[1] - py[1]) * math.sin(py[2]) < 0
-        dr = 1 if away else -1
-        far = 0.0
-        for d in np.arange(self.step_cm, self.back_max_cm / 2 + 1e-9, self.step_cm):
-            if not clear(y, float(d), dr):
-                break
-            far = float(d)
         pair = (min(y, k), max(y, k))
         self._retargets[pair] = self._retargets.get(pair, 0) + 1
         if self._retargets[pair] >= 2:
             # the yielder could not make room twice: the other makes room from now on
             self.rank[y], self.rank[k] = self.rank[k], self.rank[y]
             self._retargets[pair] = 0
-        self.waiting[y] = None
-        return YieldAction("retarget", k, far, dr if far > 0 else 0)
+        return self._retarget(y, k, poses, clear)
 
 
 def _corners(p: Pose3, length: float, half_width: float) -> list[tuple[float, float]]:

@@ -94,7 +94,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
-    give_way = Reservations(n, safety_cm, after_s=1.0 * speedup)
+    give_way = Reservations(n, safety_cm, after_s=1.0 * speedup, stall_s=10.0 * speedup)
     try:
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:

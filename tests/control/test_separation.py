@@ -201,3 +201,20 @@ def test_reservations_swap_the_right_of_way_after_two_changes_of_target() -> Non
     assert seen[:2] == [(1, "retarget"), (1, "retarget")]
     assert seen[2][0] == 0
     assert res.keeper(0, 1) == 1
+
+
+def test_reservations_a_car_held_for_long_changes_target() -> None:
+    from groundstation.control.separation import Reservations
+
+    # car 1 stands in front of car 0 and never leaves (it is busy: measuring, say): car 0,
+    # which has the right of way, changes target after stall_s (and only then)
+    res = Reservations(2, 20.0, after_s=1.0, stall_s=10.0)
+    poses = [(50.0, 50.0, 0.0), (65.0, 50.0, 0.0)]
+    paths = [np.array([[50.0 + k, 50.0] for k in range(60)]), None]
+    seen = []
+    for t in np.arange(0.0, 12.0, 0.1):
+        holds, acts = res.update(float(t), poses, paths, [1, None], [(110.0, 50.0), None],
+                                 [False, True], [False, False], lambda i, d, dr: True)
+        assert holds[0] == 1 or acts[0] is not None
+        seen += [(round(float(t), 1), i, a.kind) for i, a in enumerate(acts) if a is not None]
+    assert seen == [(10.0, 0, "retarget")]
