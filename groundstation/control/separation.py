@@ -313,10 +313,9 @@ class Reservations:
         # the safety net: a car held for stall_s on end (a standstill of three or more cars
         # that the pairwise rules above do not see) makes room and changes target; one car
         # per tick, the one with the lowest priority
-        since = self._held_since
+        held_s = [0.0 if t0 is None else now - t0 for t0 in self._held_since]
         stalled = [i for i in range(n) if holds[i] is not None and acts[i] is None
-                   and not busy[i] and not finished[i]
-                   and now - (now if since[i] is None else since[i]) >= self.stall_s]
+                   and not busy[i] and not finished[i] and held_s[i] >= self.stall_s]
         if stalled:
             y = max(stalled, key=lambda i: self.rank[i])
             k = holds[y]
