@@ -51,10 +51,17 @@ __all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_
 
 def first_done(executives: Sequence[Any], now: float) -> tuple[float, int, str] | None:
     """(now, car index, reason) of the first car whose executive is done (its decision
-    settled the shared posterior), else None."""
+    settled the shared posterior), else None. A car that ended by the no-stall rule (no
+    target reachable from where it stands) ends only its own mission: it stands still,
+    the others carry on (unless every car has ended)."""
+    stalled = None
     for i, ex in enumerate(executives):
         if str(ex.phase) == "done":
-            return (now, i, ex._finish_reason)
+            if not ex._finish_reason.startswith("no stall"):
+                return (now, i, ex._finish_reason)
+            stalled = stalled or (now, i, ex._finish_reason)
+    if stalled is not None and all(ex.finished for ex in executives):
+        return stalled
     return None
 
 
@@ -104,7 +111,8 @@ def _straight_clear(ex: Any, d: float, direction: int) -> bool:
     off = direction * 0.5 * s.car_length
     ref = np.asarray(ex.ctrl.clearance(xs, ys))
     bump = np.asarray(ex.ctrl.clearance(xs + off * c, ys + off * sn))
-    return bool(ref.min() >= s.clearance_min and bump.min() >= s.bumper_clearance)
+    # with a margin: the planner plans from poses clearance_min + 0.2 cm clear
+    return bool(ref.min() >= s.clearance_min + 1.0 and bump.min() >= s.bumper_clearance + 0.5)
 
 
 def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_cm: float,
