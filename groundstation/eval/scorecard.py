@@ -734,38 +734,70 @@ def source_pair(arena: str | Path, seed: int, margin: float = 10.0) -> list[tupl
 
 
 def run_multi_one(arena: str | Path, k_true: int, seed: int,
-                  world: World | None = None) -> dict[str, Any]:
+                  world: World | None = None,
+                  settings: BayesMultiSettings | None = None) -> dict[str, Any]:
     """One run of the multi-source mode on the harness: ``k_true`` = 1 (the arena's source)
     or 2 (:func:`source_pair`); a row dict (arena, k_true, seed, k_estimate, k_correct,
     source_errors_cm, error_cm (the largest; inf when K is wrong), stops, travel_cm,
-    collisions, p_k, wall_s)."""
+    collisions, p_k, wall_s, phase (why it stopped), stop_points)."""
     srcs = source_pair(arena, seed) if k_true == 2 else None
     w = world if (world is not None and k_true == 1) else build_world(arena, sources=srcs)
-    r = run_harness(w, "bayes-multi", arena_start(arena), seed)
+    r = run_harness(w, "bayes-multi", arena_start(arena), seed, settings)
     return {
         "arena": r.arena, "algorithm": "bayes-multi", "k_true": k_true, "seed": seed,
         "sources": [list(t) for t in w.sources],
         "k_estimate": len(r.sources_estimate), "k_correct": r.k_correct,
+        "sources_estimate": [list(t) for t in r.sources_estimate],
         "source_errors_cm": r.source_errors_cm, "error_cm": r.error_cm, "stops": r.stops,
         "travel_cm": r.travel_cm, "collisions": r.collisions, "p_k": r.k_posterior,
         "wall_s": r.wall_s, "phase": r.reason,
+        "stop_points": [list(map(float, p)) for p in r.stop_points],
     }
 
 
-def run_multi_scorecard(arenas: Sequence[str | Path], seeds: int,
-                        k_values: Sequence[int] = (1, 2), say: Any = None) -> list[dict[str, Any]]:
-    """arenas x K x seeds of :func:`run_multi_one` (serial)."""
+def _multi_job(arena: str, k: int, seed: int,
+               settings: BayesMultiSettings | None) -> dict[str, Any]:
+    """:func:`run_multi_one` in a worker process (one world per process and arena)."""
+    w1 = None
+    if k == 1:
+        w1 = _WORLDS.get(arena)
+        if w1 is None:
+            w1 = _WORLDS[arena] = build_world(arena)
+    return run_multi_one(arena, k, seed, w1, settings)
+
+
+def run_multi_scorecard(arenas: Sequence[str | Path], seeds: int | Sequence[int],
+                        k_values: Sequence[int] = (1, 2), say: Any = None, workers: int = 1,
+                        settings: BayesMultiSettings | None = None) -> list[dict[str, Any]]:
+    """arenas x K x seeds of :func:`run_multi_one`; ``seeds``: a count (0..seeds-1) or the
+    seeds themselves. ``workers`` > 1 spreads the runs over a process pool (each run depends
+    on its seed only: the same rows as the serial run's apart from ``wall_s``, in the serial
+    order); ``say`` gets one line per finished run."""
+    seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+    jobs = [(str(a), k, seed) for a in arenas for k in k_values for seed in seed_list]
+
+    def report(row: dict[str, Any]) -> None:
+        if say is not None:
+            say(f"{row['arena']} K={row['k_true']} seed {row['seed']}: K est "
+                f"{row['k_estimate']}, errors "
+                f"{', '.join(f'{e:.1f}' for e in row['source_errors_cm'])} cm, "
+                f"{row['stops']} stops")
+
+    if workers > 1:
+        import concurrent.futures as cf
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futs = [pool.submit(_multi_job, a, k, seed, settings) for a, k, seed in jobs]
+            for fut in cf.as_completed(futs):
+                report(fut.result())
+            return [f.result() for f in futs]
     rows = []
-    for a in arenas:
-        w1 = build_world(a) if 1 in k_values else None
-        for k in k_values:
-            for seed in range(seeds):
-                row = run_multi_one(a, k, seed, w1)
-                rows.append(row)
-                if say is not None:
-                    say(f"{row['arena']} K={k} seed {seed}: K est {row['k_estimate']}, errors "
-                        f"{', '.join(f'{e:.1f}' for e in row['source_errors_cm'])} cm, "
-                        f"{row['stops']} stops")
+    for a, k, seed in jobs:
+        row = _multi_job(a, k, seed, settings)
+        rows.append(row)
+        report(row)
     return rows
 
 

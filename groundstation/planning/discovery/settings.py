@@ -265,12 +265,20 @@ class BayesMultiSettings:
             coordinate descent, this many nodes each side of each source (its estimate).
         strength_var: variance of ln c added to the model error of the readings the
             hypotheses predict (decisions).
+        k_penalty: the prior on K, nats: ``ln P(K) = -k_penalty (K - 1)`` + const (each
+            source beyond the first must pay for itself beyond its Occam factor: the model's
+            small misfits are not explained by phantom weak sources).
+        k_floor: the decisions' hypotheses give each K next to the most probable one at
+            least this share of the mass (the legs test K +- 1 too).
+        confirm_cm: before stopping, some sample (on a leg or at a stop) must have come
+            within this of each estimated source; else the car goes to the candidate nearest
+            to it (0: off).
     """
 
     base: BayesSettings = BayesSettings()
     k_max: int = 3
     cell_cm: float = 4.0
-    min_separation: float = 8.0
+    min_separation: float = 12.0
     triple_cells: int = 40
     k_confidence: float = 0.99
     spread_cm: float = 3.5
@@ -283,3 +291,6 @@ class BayesMultiSettings:
     fine_cm: float = 2.0
     polish_window: int = 2
     strength_var: float = 0.0025
+    k_penalty: float = 1.5
+    k_floor: float = 0.25
+    confirm_cm: float = 6.0

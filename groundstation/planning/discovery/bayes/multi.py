@@ -40,7 +40,12 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+)
 from groundstation.planning.discovery.bayes.kernels import (
     fit_tuples,
     pair_evidence,
@@ -372,6 +377,8 @@ class BayesMulti(Bayes):
             out.coarse.append(np.concatenate([np.ones(int(keep.sum()), dtype=bool),
                                               np.zeros(fn.shape[0], dtype=bool)]))
             out.polished.append(pol)
+        # the prior on K: each source beyond the first costs k_penalty nats
+        out.logw = [lw - ms.k_penalty * k for k, lw in enumerate(out.logw)]
         log_z = [float(logsumexp(lw)) if lw.size else -np.inf for lw in out.logw]
         while len(log_z) < ms.k_max:
             k = len(log_z) + 1
@@ -506,9 +513,24 @@ class BayesMulti(Bayes):
 
     # -- decisions --------------------------------------------------------------------------
     def hypotheses(self) -> tuple[np.ndarray, np.ndarray]:
-        """``n_hypotheses`` systematic draws from the joint posterior: (indices into the
-        concatenated (K, hypothesis) list (H,), weights (H,)); see :meth:`_hyp_list`."""
-        lw = np.concatenate(self.fit().logw)
+        """``n_hypotheses`` systematic draws from the joint posterior with the K next to the
+        most probable one raised to at least ``k_floor`` of the mass (so that the legs are
+        chosen to tell K from K +- 1 too, not only to narrow the positions of the most
+        probable K): (indices into the concatenated (K, hypothesis) list (H,), weights (H,));
+        see :meth:`_hyp_list`."""
+        f = self.fit()
+        kmap = int(np.argmax(f.pk))
+        floor = self.msettings.k_floor
+        parts = []
+        for k, lwk in enumerate(f.logw):
+            if not lwk.size:
+                parts.append(lwk)
+                continue
+            lzk = float(logsumexp(lwk))
+            if abs(k - kmap) == 1 and math.isfinite(lzk) and f.pk[k] < floor:
+                lwk = lwk - lzk + math.log(floor)
+            parts.append(lwk)
+        lw = np.concatenate(parts)
         p = np.exp(lw - lw.max())
         k = min(self.settings.n_hypotheses, p.size)
         c = np.cumsum(p)
@@ -569,7 +591,11 @@ class BayesMulti(Bayes):
             spread = np.array([math.sqrt(area * 2.0 / (math.pi * 5.991))])
         else:
             small = bool(np.all(spread <= ms.spread_cm))
+        confirm: tuple[float, float] | None = None
         if len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small:
+            confirm = self._unconfirmed()
+        if (len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small
+                and confirm is None):
             self.done = True
             self.last_reason = (f"K = {k} with P = {f.pk[k - 1]:.3f}, rms radius "
                                 f"{float(spread.max()):.1f} cm < {ms.spread_cm:g} cm")
@@ -579,12 +605,43 @@ class BayesMulti(Bayes):
             self.last_reason = f"budget: {len(self.stops)} stops"
             return Decision(done=True, reason=self.last_reason)
         self._leg_start = len(self.path_pts)
+        if confirm is not None:
+            return Decision(done=False, target=confirm, reason=(
+                f"K = {k} with P = {f.pk[k - 1]:.3f}: confirm a source no sample has been "
+                f"within {ms.confirm_cm:g} cm of"))
         tgt, why = self.next_target()
         if tgt is None:
             self.done = True
             self.last_reason = why
             return Decision(done=True, reason=why)
         return Decision(done=False, target=tgt, reason=why)
+
+    def _unconfirmed(self) -> tuple[float, float] | None:
+        """The confirmation rule: the reachable candidate nearest to the first of the most
+        probable K's estimated sources that no sample (on a leg or at a stop) has come within
+        ``confirm_cm`` of (x, y cm), or None when every source has one, or when no candidate
+        is nearer to it than the nearest sample (the car cannot get closer). One source
+        fitted where two are (between them) predicts a peak that a reading there refutes;
+        the Occam factor alone would accept it."""
+        ms = self.msettings
+        if ms.confirm_cm <= 0:
+            return None
+        pts = np.array(self.path_pts + [(x, y) for x, y, _ in self.stops], dtype=float)
+        tt = self.travel_times()
+        x, y, _ = self.pose
+        ok = np.isfinite(tt) & (np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y)
+                                >= self.settings.min_target_distance)
+        for rx, ry in self.rejected:
+            ok &= np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry) >= REJECT_RADIUS_CM
+        for sx, sy, _ in self.sources():
+            near = float(np.min(np.hypot(pts[:, 0] - sx, pts[:, 1] - sy))) if pts.size else math.inf
+            if near <= ms.confirm_cm or not ok.any():
+                continue
+            d = np.where(ok, np.hypot(self.cand_xy[:, 0] - sx, self.cand_xy[:, 1] - sy), np.inf)
+            b = int(np.argmin(d))
+            if d[b] < near - 1.0:
+                return float(self.cand_xy[b, 0]), float(self.cand_xy[b, 1])
+        return None
 
     def posterior_grid(self) -> np.ndarray:
         """The most probable K's source density on the grid (ny, nx): each hypothesis'
