@@ -270,6 +270,8 @@ class BayesMultiSettings:
             small misfits are not explained by phantom weak sources).
         k_floor: the decisions' hypotheses give each K next to the most probable one at
             least this share of the mass (the legs test K +- 1 too).
+        max_ratio: the sources of one hypothesis have strengths within 1:max_ratio (a
+            much weaker one where nothing was measured is the same hypothesis as K - 1).
         confirm_cm: before stopping, some sample (on a leg or at a stop) must have come
             within this of each estimated source; else the car goes to the candidate nearest
             to it (0: off).
@@ -293,4 +295,5 @@ class BayesMultiSettings:
     strength_var: float = 0.0025
     k_penalty: float = 1.5
     k_floor: float = 0.25
+    max_ratio: float = 4.0
     confirm_cm: float = 6.0

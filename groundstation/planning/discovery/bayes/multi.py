@@ -337,6 +337,7 @@ class BayesMulti(Bayes):
                 continue
             # stage 2: the exact likelihood at the cells' centres
             _, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            lev_k = self._ratio_prior(lev_k, lc_k)
             lw_k = lev_k - math.log(count)
             # stage 3: the tuples with most of the mass, on their footprints' nodes
             order = np.argsort(lw_k)[::-1]
@@ -416,7 +417,18 @@ class BayesMulti(Bayes):
             combos = combos[ok]
         _, fev, flc = self._exact(data, combos, np.repeat(np.asarray(lc)[None, :],
                                                           combos.shape[0], axis=0))
-        return combos, fev, flc
+        return combos, self._ratio_prior(fev, flc), flc
+
+    def _ratio_prior(self, lev: np.ndarray, lc: np.ndarray) -> np.ndarray:
+        """The prior on the strengths of one hypothesis' sources: within 1:``max_ratio``
+        of each other (a source much weaker than the others, where nothing was measured, is
+        the same hypothesis as K - 1 and would only blur the K posterior and the legs that
+        test it). Log evidence ``lev`` (P,) with the hypotheses whose fitted ln strengths
+        ``lc`` (P, K) break it pushed down by 1e6 nats (their order kept)."""
+        if lc.shape[1] < 2 or not lev.size:
+            return lev
+        bad = (lc.max(axis=1) - lc.min(axis=1)) > math.log(self.msettings.max_ratio)
+        return np.where(bad, lev - 1e6, lev)
 
     def _polish(self, data: tuple[np.ndarray, ...], nodes: np.ndarray, lc: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -557,6 +569,20 @@ class BayesMulti(Bayes):
         s = self.settings
         idx, w = self.hypotheses()
         hyps = self._hyp_list(idx)
+        # the best (polished) hypothesis of each K next to the most probable one, with half
+        # of that K's floor: its posterior draws alone are mostly the most probable K's
+        # sources plus a weak one where nothing was measured, which no leg tells apart; the
+        # best fit of K +- 1 (two sources merged into one, or one split in two) is what a
+        # leg must test
+        f = self.fit()
+        kmap = int(np.argmax(f.pk))
+        extra = [f.polished[k] for k in range(len(f.pk))
+                 if abs(k - kmap) == 1 and f.pk[k] < self.msettings.k_floor
+                 and f.logw[k].size]
+        if extra:
+            share = 0.5 * self.msettings.k_floor
+            hyps = hyps + [(np.asarray(nd), np.asarray(cs)) for nd, cs in extra]
+            w = np.concatenate([w * (1.0 - share * len(extra)), np.full(len(extra), share)])
         uniq = np.unique(np.concatenate([nd for nd, _ in hyps]))
         rows = self._hypothesis_rows(uniq)[:, used]
         where = {int(nd): r for r, nd in enumerate(uniq)}
