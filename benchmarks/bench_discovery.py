@@ -381,7 +381,9 @@ def run() -> str:
     # several sources: the multi-source mode on the harness, two sources and one
     multi_seeds = int(os.environ.get("DISCOVERY_MULTI_SEEDS", "10"))
     if multi_seeds > 0:
-        mrows = run_multi_scorecard(arenas, multi_seeds, (2, 1))
+        mrows = run_multi_scorecard(
+            arenas, multi_seeds, (2, 1),
+            workers=int(os.environ.get("DISCOVERY_MULTI_WORKERS", "1")))
         lines += [
             "",
             "### Several sources (bayes-multi), harness",
@@ -418,3 +420,34 @@ def run() -> str:
             scorecard_markdown(summary_rows(mres), "mission", mseeds),
         ]
     return "\n".join(lines)
+
+
+def multi_study(argv: list[str] | None = None) -> int:
+    """``python benchmarks/bench_discovery.py --seeds A-B [--k 2,1] [--workers N] [--json
+    OUT]``: the multi-source study alone (``run_multi_scorecard`` on every scorecard arena,
+    seeds A..B inclusive): one line per run as it finishes, then the Markdown table."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="bench_discovery.py", description=multi_study.__doc__)
+    p.add_argument("--seeds", default="0-9", help="A-B: seeds A..B (inclusive)")
+    p.add_argument("--k", default="2,1", help="true numbers of sources, comma-separated")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--json", default=None, help="write the rows here")
+    a = p.parse_args(argv)
+    try:
+        lo, hi = (int(x) for x in a.seeds.split("-"))
+        ks = tuple(int(k) for k in a.k.split(","))
+    except ValueError:
+        p.error(f"--seeds {a.seeds!r} / --k {a.k!r}: expected A-B and a list like 2,1")
+    seeds = list(range(lo, hi + 1))
+    rows = run_multi_scorecard(scorecard_arenas(ROOT / "arenas"), seeds, ks, say=print,
+                               workers=a.workers)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, default=str))
+    print(multi_scorecard_markdown(multi_summary_rows(rows), f"{len(seeds)} ({a.seeds})"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(multi_study())

@@ -824,8 +824,9 @@ def multi_summary_rows(rows: Sequence[dict[str, Any]], success_cm: float = SUCCE
     return out
 
 
-def multi_scorecard_markdown(summary: Sequence[dict[str, Any]], seeds: int) -> str:
-    """The multi-source scorecard table (Markdown)."""
+def multi_scorecard_markdown(summary: Sequence[dict[str, Any]], seeds: int | str) -> str:
+    """The multi-source scorecard table (Markdown); ``seeds``: how many per arena and K (or
+    which, e.g. ``"10 (10-19)"``)."""
     lines = [
         f"Engine: the algorithm-level harness, `bayes-multi`; {seeds} seeds per arena and K; "
         f"K = 2: the arena's source and a second one {PAIR_SEPARATION[0]:g}-"

@@ -80,6 +80,26 @@ def test_number_of_sources_positions_and_strengths(
     assert est.sources[0][2] == pytest.approx(max(c for _, _, c in truth), rel=0.25)
     g = b.posterior_grid()
     assert g.sum() == pytest.approx(1.0) and not g[~free].any()
+    # the prior on the strengths: every K >= 2 hypothesis that carries weight has its
+    # sources within 1:max_ratio; a pair 1:8 is pushed down by 1e6 nats
+    f = b.fit()
+    for k in (2, 3):
+        lw, cs = f.logw[k - 1], f.strengths[k - 1]
+        live = lw > lw.max() - 1e5
+        assert live.any() and np.all(cs[live].max(axis=1) / cs[live].min(axis=1)
+                                     <= b.msettings.max_ratio * (1 + 1e-9))
+    lev = b._ratio_prior(np.zeros(2), np.log(np.array([[1.0, 0.5], [1.0, 0.125]])))
+    assert list(lev) == [0.0, -1e6]
+    # the decisions' hypotheses: each K next to the most probable one holds >= k_floor
+    kmap = int(np.argmax(pk))
+    idx, w = b.hypotheses()
+    sizes = np.cumsum([0] + [lw.size for lw in f.logw])
+    kk = np.searchsorted(sizes, idx, side="right") - 1
+    for k in (kmap - 1, kmap + 1):
+        if 0 <= k < len(pk) and f.logw[k].size:
+            assert w[kk == k].sum() >= b.msettings.k_floor - 2.0 / b.settings.n_hypotheses
+    # the serpentine passed within 6 cm of every source: nothing left to confirm
+    assert b._unconfirmed() is None
 
 
 def test_exact_likelihood_kernel_matches_the_slow_reference(

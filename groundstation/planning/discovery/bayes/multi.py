@@ -18,16 +18,20 @@ linear surrogate (Gaussian in u, so the strengths have a closed form: ``Q = A^T 
 ``v = A^T b``); (2) the best of each K under the exact likelihood, at the cells' centres;
 (3) the cell tuples that hold ``fine_mass`` of each K's mass split into the nodes of their
 footprints, so that their evidence is the sum over nodes (a peak narrower than a cell is
-neither missed nor over-counted) and the estimate lies on the nodes. ``P(K) ~ Z_K`` (uniform
-prior over K).
+neither missed nor over-counted) and the estimate lies on the nodes. ``P(K) ~ Z_K
+exp(-k_penalty (K - 1))``; the sources of one hypothesis are ``min_separation`` apart and
+within 1:``max_ratio`` in strength (a far weak source is the K - 1 hypothesis again).
 
 Decisions. As in :class:`.strategy.Bayes` (whose machinery this class reuses): the
 candidate whose leg has the largest expected information gain per second, the hypotheses
 drawn from the joint posterior over (K, positions, strengths) and their readings predicted
 in ADC space, so a leg that tells one source from two counts as much as one that narrows a
-position. Stop once ``P(K_map) >= k_confidence`` and each of its sources' position posterior
-has an rms radius below ``spread_cm`` (after ``min_stops`` stops); with K = 1 the
-single-source posterior's own estimate and 95 % region answer.
+position; each K next to the most probable one holds at least ``k_floor`` of those
+hypotheses (half of it its best fit), so the legs test K +- 1 too. Stop once ``P(K_map) >=
+k_confidence`` and each of its sources' position posterior has an rms radius below
+``spread_cm`` (after ``min_stops`` stops) and some sample has come within ``confirm_cm`` of
+each (else the car goes there first); with K = 1 the single-source posterior's own estimate
+and 95 % region answer.
 """
 
 from __future__ import annotations
@@ -646,22 +650,28 @@ class BayesMulti(Bayes):
         """The confirmation rule: the reachable candidate nearest to the first of the most
         probable K's estimated sources that no sample (on a leg or at a stop) has come within
         ``confirm_cm`` of (x, y cm), or None when every source has one, or when no candidate
-        is nearer to it than the nearest sample (the car cannot get closer). One source
-        fitted where two are (between them) predicts a peak that a reading there refutes;
-        the Occam factor alone would accept it."""
+        is nearer to it than the nearest sample (the car cannot get closer): every source
+        reported has been measured near. (Two sources 15-20 cm apart fitted as one between
+        them are not refuted by it: near them the readings are on the sensor's flat top.)"""
         ms = self.msettings
         if ms.confirm_cm <= 0:
             return None
-        pts = np.array(self.path_pts + [(x, y) for x, y, _ in self.stops], dtype=float)
-        tt = self.travel_times()
-        x, y, _ = self.pose
-        ok = np.isfinite(tt) & (np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y)
-                                >= self.settings.min_target_distance)
-        for rx, ry in self.rejected:
-            ok &= np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry) >= REJECT_RADIUS_CM
+        pts = np.array(self.path_pts + [(x, y) for x, y, _ in self.stops],
+                       dtype=float).reshape(-1, 2)
+        ok: np.ndarray | None = None
         for sx, sy, _ in self.sources():
             near = float(np.min(np.hypot(pts[:, 0] - sx, pts[:, 1] - sy))) if pts.size else math.inf
-            if near <= ms.confirm_cm or not ok.any():
+            if near <= ms.confirm_cm:
+                continue
+            if ok is None:
+                x, y, _ = self.pose
+                ok = np.isfinite(self.travel_times()) & (
+                    np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y)
+                    >= self.settings.min_target_distance)
+                for rx, ry in self.rejected:
+                    ok &= (np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry)
+                           >= REJECT_RADIUS_CM)
+            if not ok.any():
                 continue
             d = np.where(ok, np.hypot(self.cand_xy[:, 0] - sx, self.cand_xy[:, 1] - sy), np.inf)
             b = int(np.argmin(d))
