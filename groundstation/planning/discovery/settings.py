@@ -268,8 +268,10 @@ class BayesMultiSettings:
         k_penalty: the prior on K, nats: ``ln P(K) = -k_penalty (K - 1)`` + const (each
             source beyond the first must pay for itself beyond its Occam factor: the model's
             small misfits are not explained by phantom weak sources).
-        k_floor: the decisions' hypotheses give each K next to the most probable one at
-            least this share of the mass (the legs test K +- 1 too).
+        k_floor: the decisions' hypotheses raise each K next to the most probable one to
+            this mass before the draws are normalized (with both K - 1 and K + 1 raised,
+            each holds floor / (1 + 2 floor)), half of it on its best fit: the legs test
+            K +- 1 too.
         max_ratio: the sources of one hypothesis have strengths within 1:max_ratio (a
             much weaker one where nothing was measured is the same hypothesis as K - 1).
         confirm_cm: before stopping, some sample (on a leg or at a stop) must have come

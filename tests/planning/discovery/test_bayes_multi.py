@@ -90,14 +90,17 @@ def test_number_of_sources_positions_and_strengths(
                                      <= b.msettings.max_ratio * (1 + 1e-9))
     lev = b._ratio_prior(np.zeros(2), np.log(np.array([[1.0, 0.5], [1.0, 0.125]])))
     assert list(lev) == [0.0, -1e6]
-    # the decisions' hypotheses: each K next to the most probable one holds >= k_floor
+    # the decisions' hypotheses: each K next to the most probable one raised to k_floor of
+    # the mass before the draws are normalized (with both raised, each holds floor / (1 +
+    # 2 floor))
     kmap = int(np.argmax(pk))
     idx, w = b.hypotheses()
     sizes = np.cumsum([0] + [lw.size for lw in f.logw])
     kk = np.searchsorted(sizes, idx, side="right") - 1
-    for k in (kmap - 1, kmap + 1):
-        if 0 <= k < len(pk) and f.logw[k].size:
-            assert w[kk == k].sum() >= b.msettings.k_floor - 2.0 / b.settings.n_hypotheses
+    nb = [k for k in (kmap - 1, kmap + 1) if 0 <= k < len(pk) and f.logw[k].size]
+    fl = b.msettings.k_floor
+    for k in nb:
+        assert w[kk == k].sum() >= fl / (1 + len(nb) * fl) - 2.0 / b.settings.n_hypotheses
     # the serpentine passed within 6 cm of every source: nothing left to confirm
     assert b._unconfirmed() is None
 

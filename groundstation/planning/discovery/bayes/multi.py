@@ -26,8 +26,8 @@ Decisions. As in :class:`.strategy.Bayes` (whose machinery this class reuses): t
 candidate whose leg has the largest expected information gain per second, the hypotheses
 drawn from the joint posterior over (K, positions, strengths) and their readings predicted
 in ADC space, so a leg that tells one source from two counts as much as one that narrows a
-position; each K next to the most probable one holds at least ``k_floor`` of those
-hypotheses (half of it its best fit), so the legs test K +- 1 too. Stop once ``P(K_map) >=
+position; each K next to the most probable one is raised to ``k_floor`` of their mass
+before normalizing (half of it its best fit), so the legs test K +- 1 too. Stop once ``P(K_map) >=
 k_confidence`` and each of its sources' position posterior has an rms radius below
 ``spread_cm`` (after ``min_stops`` stops) and some sample has come within ``confirm_cm`` of
 each (else the car goes there first); with K = 1 the single-source posterior's own estimate
@@ -529,8 +529,8 @@ class BayesMulti(Bayes):
 
     # -- decisions --------------------------------------------------------------------------
     def hypotheses(self) -> tuple[np.ndarray, np.ndarray]:
-        """``n_hypotheses`` systematic draws from the joint posterior with the K next to the
-        most probable one raised to at least ``k_floor`` of the mass (so that the legs are
+        """``n_hypotheses`` systematic draws from the joint posterior with each K next to the
+        most probable one raised to ``k_floor`` of the mass before normalizing (so that the legs are
         chosen to tell K from K +- 1 too, not only to narrow the positions of the most
         probable K): (indices into the concatenated (K, hypothesis) list (H,), weights (H,));
         see :meth:`_hyp_list`."""
