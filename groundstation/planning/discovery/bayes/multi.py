@@ -18,16 +18,20 @@ linear surrogate (Gaussian in u, so the strengths have a closed form: ``Q = A^T 
 ``v = A^T b``); (2) the best of each K under the exact likelihood, at the cells' centres;
 (3) the cell tuples that hold ``fine_mass`` of each K's mass split into the nodes of their
 footprints, so that their evidence is the sum over nodes (a peak narrower than a cell is
-neither missed nor over-counted) and the estimate lies on the nodes. ``P(K) ~ Z_K`` (uniform
-prior over K).
+neither missed nor over-counted) and the estimate lies on the nodes. ``P(K) ~ Z_K
+exp(-k_penalty (K - 1))``; the sources of one hypothesis are ``min_separation`` apart and
+within 1:``max_ratio`` in strength (a far weak source is the K - 1 hypothesis again).
 
 Decisions. As in :class:`.strategy.Bayes` (whose machinery this class reuses): the
 candidate whose leg has the largest expected information gain per second, the hypotheses
 drawn from the joint posterior over (K, positions, strengths) and their readings predicted
 in ADC space, so a leg that tells one source from two counts as much as one that narrows a
-position. Stop once ``P(K_map) >= k_confidence`` and each of its sources' position posterior
-has an rms radius below ``spread_cm`` (after ``min_stops`` stops); with K = 1 the
-single-source posterior's own estimate and 95 % region answer.
+position; each K next to the most probable one is raised to ``k_floor`` of their mass
+before normalizing (half of it its best fit), so the legs test K +- 1 too. Stop once ``P(K_map) >=
+k_confidence`` and each of its sources' position posterior has an rms radius below
+``spread_cm`` (after ``min_stops`` stops) and some sample has come within ``confirm_cm`` of
+each (else the car goes there first); with K = 1 the single-source posterior's own estimate
+and 95 % region answer.
 """
 
 from __future__ import annotations
@@ -40,7 +44,12 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
-from groundstation.planning.discovery.api import Decision, DiscoveryProblem, Estimate
+from groundstation.planning.discovery.api import (
+    REJECT_RADIUS_CM,
+    Decision,
+    DiscoveryProblem,
+    Estimate,
+)
 from groundstation.planning.discovery.bayes.kernels import (
     fit_tuples,
     pair_evidence,
@@ -332,6 +341,7 @@ class BayesMulti(Bayes):
                 continue
             # stage 2: the exact likelihood at the cells' centres
             _, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            lev_k = self._ratio_prior(lev_k, lc_k)
             lw_k = lev_k - math.log(count)
             # stage 3: the tuples with most of the mass, on their footprints' nodes
             order = np.argsort(lw_k)[::-1]
@@ -372,6 +382,8 @@ class BayesMulti(Bayes):
             out.coarse.append(np.concatenate([np.ones(int(keep.sum()), dtype=bool),
                                               np.zeros(fn.shape[0], dtype=bool)]))
             out.polished.append(pol)
+        # the prior on K: each source beyond the first costs k_penalty nats
+        out.logw = [lw - ms.k_penalty * k for k, lw in enumerate(out.logw)]
         log_z = [float(logsumexp(lw)) if lw.size else -np.inf for lw in out.logw]
         while len(log_z) < ms.k_max:
             k = len(log_z) + 1
@@ -409,7 +421,18 @@ class BayesMulti(Bayes):
             combos = combos[ok]
         _, fev, flc = self._exact(data, combos, np.repeat(np.asarray(lc)[None, :],
                                                           combos.shape[0], axis=0))
-        return combos, fev, flc
+        return combos, self._ratio_prior(fev, flc), flc
+
+    def _ratio_prior(self, lev: np.ndarray, lc: np.ndarray) -> np.ndarray:
+        """The prior on the strengths of one hypothesis' sources: within 1:``max_ratio``
+        of each other (a source much weaker than the others, where nothing was measured, is
+        the same hypothesis as K - 1 and would only blur the K posterior and the legs that
+        test it). Log evidence ``lev`` (P,) with the hypotheses whose fitted ln strengths
+        ``lc`` (P, K) break it pushed down by 1e6 nats (their order kept)."""
+        if lc.shape[1] < 2 or not lev.size:
+            return lev
+        bad = (lc.max(axis=1) - lc.min(axis=1)) > math.log(self.msettings.max_ratio)
+        return np.where(bad, lev - 1e6, lev)
 
     def _polish(self, data: tuple[np.ndarray, ...], nodes: np.ndarray, lc: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -506,9 +529,24 @@ class BayesMulti(Bayes):
 
     # -- decisions --------------------------------------------------------------------------
     def hypotheses(self) -> tuple[np.ndarray, np.ndarray]:
-        """``n_hypotheses`` systematic draws from the joint posterior: (indices into the
-        concatenated (K, hypothesis) list (H,), weights (H,)); see :meth:`_hyp_list`."""
-        lw = np.concatenate(self.fit().logw)
+        """``n_hypotheses`` systematic draws from the joint posterior with each K next to the
+        most probable one raised to ``k_floor`` of the mass before normalizing (so that the legs are
+        chosen to tell K from K +- 1 too, not only to narrow the positions of the most
+        probable K): (indices into the concatenated (K, hypothesis) list (H,), weights (H,));
+        see :meth:`_hyp_list`."""
+        f = self.fit()
+        kmap = int(np.argmax(f.pk))
+        floor = self.msettings.k_floor
+        parts = []
+        for k, lwk in enumerate(f.logw):
+            if not lwk.size:
+                parts.append(lwk)
+                continue
+            lzk = float(logsumexp(lwk))
+            if abs(k - kmap) == 1 and math.isfinite(lzk) and f.pk[k] < floor:
+                lwk = lwk - lzk + math.log(floor)
+            parts.append(lwk)
+        lw = np.concatenate(parts)
         p = np.exp(lw - lw.max())
         k = min(self.settings.n_hypotheses, p.size)
         c = np.cumsum(p)
@@ -535,6 +573,20 @@ class BayesMulti(Bayes):
         s = self.settings
         idx, w = self.hypotheses()
         hyps = self._hyp_list(idx)
+        # the best (polished) hypothesis of each K next to the most probable one, with half
+        # of that K's floor: its posterior draws alone are mostly the most probable K's
+        # sources plus a weak one where nothing was measured, which no leg tells apart; the
+        # best fit of K +- 1 (two sources merged into one, or one split in two) is what a
+        # leg must test
+        f = self.fit()
+        kmap = int(np.argmax(f.pk))
+        extra = [f.polished[k] for k in range(len(f.pk))
+                 if abs(k - kmap) == 1 and f.pk[k] < self.msettings.k_floor
+                 and f.logw[k].size]
+        if extra:
+            share = 0.5 * self.msettings.k_floor
+            hyps = hyps + [(np.asarray(nd), np.asarray(cs)) for nd, cs in extra]
+            w = np.concatenate([w * (1.0 - share * len(extra)), np.full(len(extra), share)])
         uniq = np.unique(np.concatenate([nd for nd, _ in hyps]))
         rows = self._hypothesis_rows(uniq)[:, used]
         where = {int(nd): r for r, nd in enumerate(uniq)}
@@ -569,7 +621,11 @@ class BayesMulti(Bayes):
             spread = np.array([math.sqrt(area * 2.0 / (math.pi * 5.991))])
         else:
             small = bool(np.all(spread <= ms.spread_cm))
+        confirm: tuple[float, float] | None = None
         if len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small:
+            confirm = self._unconfirmed()
+        if (len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small
+                and confirm is None):
             self.done = True
             self.last_reason = (f"K = {k} with P = {f.pk[k - 1]:.3f}, rms radius "
                                 f"{float(spread.max()):.1f} cm < {ms.spread_cm:g} cm")
@@ -579,12 +635,49 @@ class BayesMulti(Bayes):
             self.last_reason = f"budget: {len(self.stops)} stops"
             return Decision(done=True, reason=self.last_reason)
         self._leg_start = len(self.path_pts)
+        if confirm is not None:
+            return Decision(done=False, target=confirm, reason=(
+                f"K = {k} with P = {f.pk[k - 1]:.3f}: confirm a source no sample has been "
+                f"within {ms.confirm_cm:g} cm of"))
         tgt, why = self.next_target()
         if tgt is None:
             self.done = True
             self.last_reason = why
             return Decision(done=True, reason=why)
         return Decision(done=False, target=tgt, reason=why)
+
+    def _unconfirmed(self) -> tuple[float, float] | None:
+        """The confirmation rule: the reachable candidate nearest to the first of the most
+        probable K's estimated sources that no sample (on a leg or at a stop) has come within
+        ``confirm_cm`` of (x, y cm), or None when every source has one, or when no candidate
+        is nearer to it than the nearest sample (the car cannot get closer): every source
+        reported has been measured near. (Two sources 15-20 cm apart fitted as one between
+        them are not refuted by it: near them the readings are on the sensor's flat top.)"""
+        ms = self.msettings
+        if ms.confirm_cm <= 0:
+            return None
+        pts = np.array(self.path_pts + [(x, y) for x, y, _ in self.stops],
+                       dtype=float).reshape(-1, 2)
+        ok: np.ndarray | None = None
+        for sx, sy, _ in self.sources():
+            near = float(np.min(np.hypot(pts[:, 0] - sx, pts[:, 1] - sy))) if pts.size else math.inf
+            if near <= ms.confirm_cm:
+                continue
+            if ok is None:
+                x, y, _ = self.pose
+                ok = np.isfinite(self.travel_times()) & (
+                    np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y)
+                    >= self.settings.min_target_distance)
+                for rx, ry in self.rejected:
+                    ok &= (np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry)
+                           >= REJECT_RADIUS_CM)
+            if not ok.any():
+                continue
+            d = np.where(ok, np.hypot(self.cand_xy[:, 0] - sx, self.cand_xy[:, 1] - sy), np.inf)
+            b = int(np.argmin(d))
+            if d[b] < near - 1.0:
+                return float(self.cand_xy[b, 0]), float(self.cand_xy[b, 1])
+        return None
 
     def posterior_grid(self) -> np.ndarray:
         """The most probable K's source density on the grid (ny, nx): each hypothesis'
