@@ -97,9 +97,14 @@ def world() -> tuple[np.ndarray, PoissonSolver, np.ndarray]:
 
 
 def _drive(ex: Executive, ctrl: Controller, worker: Worker, u_true: np.ndarray,
-           start: tuple[float, float, float], t_max: float = 900.0) -> float:
+           start: tuple[float, float, float], t_max: float = 900.0,
+           sensor_offset: tuple[float, float] | None = None,
+           truth: list[tuple[float, float, float, float]] | None = None) -> float:
     """The car (first-order speed lag, exact arcs) and its sensor around ``ex`` until it is
-    finished; returns the virtual time."""
+    finished; returns the virtual time. ``sensor_offset`` (forward, left) cm: the sensor sits
+    there on the car (the emulator's convention, ``firmware_sim.world``) and samples halfway
+    between two poses (the executive must interpolate); ``truth`` then gets each sample's
+    (t s, true sensor x, y cm, commanded speed cm/s)."""
     rng = np.random.default_rng(1)
     x, y, th = start
     v_act = 0.0
@@ -108,13 +113,24 @@ def _drive(ex: Executive, ctrl: Controller, worker: Worker, u_true: np.ndarray,
     try:
         while not ex.finished and t < t_max:
             v_act += (v - v_act) * min(1.0, DT / 0.1)
+            if sensor_offset is not None:    # the sample halfway along this step
+                h = arc_points(x, y, th, k, v_act * DT / 2, step=0.1)[-1]
+                hth = th + k * v_act * DT / 2
+                fwd, left = sensor_offset
+                sx = float(h[0]) + fwd * math.cos(hth) - left * math.sin(hth)
+                sy = float(h[1]) + fwd * math.sin(hth) + left * math.cos(hth)
+                t_s = t + DT / 2
             p = arc_points(x, y, th, k, v_act * DT, step=0.2)[-1]
             x, y, th = float(p[0]), float(p[1]), th + k * v_act * DT
             t += DT
             ex.on_pose(Pose(x=x, y=y, theta=th, t=t))
-            u = float(sample(u_true, H, np.array([[x, y]]))[0])
+            if sensor_offset is None:
+                sx, sy, t_s = x, y, t
+            elif truth is not None:
+                truth.append((t_s, sx, sy, v))
+            u = float(sample(u_true, H, np.array([[sx, sy]]))[0])
             adc = int(np.clip(round(100 + 1500 * u + rng.normal(0, 3.0)), 0, 1023))
-            ex.on_adc(t, [adc], DT)
+            ex.on_adc(t_s, [adc], DT)
             worker.wait_idle(60.0)
             k, v = ex.tick(t)
             assert abs(k) <= 1 / 15 + 1e-9 and abs(v) <= ctrl.s.speed + 1e-9
@@ -438,7 +454,12 @@ def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool)
     """The real HJ planner: no forward path leaves the lane (it is too narrow to turn in), so
     the planner hands over its Reeds-Shepp plan and the controller drives its reverse
     segment (negative speeds) out of the lane to the target. Without the fallback the target
-    is unreachable (the back-off finds no way out) and the mission ends saying so."""
+    is unreachable (the back-off finds no way out) and the mission ends saying so.
+
+    The car's sensor sits off its tag (3 cm ahead, 2 cm right) on a sloped floor and samples
+    between poses: every sample, reversing or not, is placed at the true sensor point (a
+    heading taken from the motion, flipped when reversing, would put the reversing ones
+    ~7 cm off; an offset ignored, ~3.6 cm)."""
     arena = _lane()
     start, target = (135.0, 50.0, 0.0), (15.0, 30.0)
     planner = HJPlanner(arena, PlannerSettings(reverse_fallback=fallback))
@@ -446,10 +467,19 @@ def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool)
     ctrl = Controller(ControllerSettings(dwell=0.3), clearance)
     worker = Worker(brain=Brain(GoThere(target), planner))
     lines: list[str] = []
+    offset = (3.0, -2.0)
     ex = Executive(controller=ctrl, model=LinearSensor(), worker=worker, say=lines.append,
-                   max_time=300.0, clearance=clearance)
-    u = np.zeros((round(100 / H) + 1, round(160 / H) + 1))
-    _drive(ex, ctrl, worker, u, start, t_max=300.0)
+                   max_time=300.0, clearance=clearance, sensor_offset=offset)
+    gy, gx = np.mgrid[0:round(100 / H) + 1, 0:round(160 / H) + 1] * H
+    u = 0.002 * gx + 0.002 * gy                  # (51, 81) a slope: 0.002 per cm in x and y
+    truth: list[tuple[float, float, float, float]] = []
+    _drive(ex, ctrl, worker, u, start, t_max=300.0, sensor_offset=offset, truth=truth)
+    tr = {round(t, 6): (sx, sy, v) for t, sx, sy, v in truth}
+    placed = [(s[1] - tr[round(s[0], 6)][0], s[2] - tr[round(s[0], 6)][1],
+               tr[round(s[0], 6)][2]) for s in ex.record.samples]
+    err = np.array([math.hypot(dx, dy) for dx, dy, _ in placed])
+    rev = np.array([v < 0 for _, _, v in placed])
+    assert err.size > 0 and err.max() < 0.05, err.max()
     s = ex.summary()
     log = "\n".join(lines)
     assert ex.phase == "done", log
@@ -467,4 +497,5 @@ def test_a_mission_starting_nose_in_in_a_dead_end_lane_backs_out(fallback: bool)
     step = np.diff(p[:, :2], axis=0)
     back = np.einsum("ij,ij->i", step, np.c_[np.cos(p[:-1, 2]), np.sin(p[:-1, 2])]) < -1e-3
     assert np.hypot(step[back, 0], step[back, 1]).sum() > 20.0
+    assert err.size > 100 and rev.sum() > 20 and err[rev].max() < 0.05, err[rev].max()
     assert s["min_clearance_cm"] > 3.0 and s["holds"] == 0, log
