@@ -95,6 +95,7 @@ __all__ = [
 SCHEMES = ("semi-lagrangian", "upwind")
 FOOT_RULES = ("nearest", "level-set")
 SWEEP_KERNELS = ("vector", "scalar")
+BAND_KERNELS = ("spans", "rows")
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,9 @@ class HJSettings:
         sweep_kernel: one thread, semi-Lagrangian: ``"vector"`` (default: the full passes
             vectorized over the nodes of a line, :func:`_gs_vector`) or ``"scalar"`` (the
             former kernel); the same values bit for bit.
+        band_kernel: one thread: the banded passes visit each sweep segment's span of marked
+            nodes (``"spans"``, default, :func:`_span_plane`) or scan the grid rows holding a
+            mark (``"rows"``, the former way); the same values, passes and updates.
     """
 
     rho: float = 15.0
@@ -148,6 +152,7 @@ class HJSettings:
     foot_rule: str = "nearest"
     threads: int = 1
     sweep_kernel: str = "vector"
+    band_kernel: str = "spans"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -178,6 +183,9 @@ class HJSettings:
         if self.sweep_kernel not in SWEEP_KERNELS:
             raise ValueError(f"sweep_kernel must be one of {SWEEP_KERNELS}, "
                              f"not {self.sweep_kernel!r}")
+        if self.band_kernel not in BAND_KERNELS:
+            raise ValueError(f"band_kernel must be one of {BAND_KERNELS}, "
+                             f"not {self.band_kernel!r}")
 
     @property
     def ntheta(self) -> int:
@@ -696,7 +704,7 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
 
 @njit(cache=True)
 def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-                  xoff, xcost, roff, band_eps, band_frac):
+                  xoff, xcost, roff, band_eps, band_frac, keys, nsegp, shift):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -715,23 +723,27 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     ``band_eps``, the next pass marks the dependents of every node it changes by more than
     ``band_eps`` (the nodes whose stencil uses it, at flat offsets ``roff[k]`` from a node of
     plane k; 0 = none) and the passes after it update only marked nodes (a node marked
-    ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
-    pass, node updates)."""
+    ahead of the sweep is updated in the same pass). ``keys``, ``nsegp``, ``shift``: the
+    banded passes' marked spans (:func:`_span_keys`; ``keys`` a dummy (1,) array: the banded
+    passes scan the rows holding a mark instead, the former way, same updates). Returns
+    (passes, max change in the last pass, node updates)."""
     return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                       xoff, xcost, roff, band_eps, band_frac, 0, False, False,
-                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0)
+                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0, keys, nsegp,
+                      shift)
 
 
 @njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
-               updates0):
+               updates0, keys, nsegp, shift):
     """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
     ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
     ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
     dummy (1,) array while there are none; ``rowmark0`` the rows with marks, see
     :func:`_lines`): so that :func:`_gs_vector`'s full passes hand
-    over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
+    over to the banded ones; ``keys``, ``nsegp``, ``shift`` see :func:`_gauss_seidel`).
+    Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
@@ -743,6 +755,9 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     track = track0      # this pass marks dependents
     banded = banded0    # this pass updates marked nodes only
     updates = updates0
+    spans = keys.size > 1
+    slo = np.zeros(1, dtype=np.int64)
+    shi = np.zeros(1, dtype=np.int64)
     for p in range(p0, max_passes):
         change = 0.0
         nchanged = 0
@@ -750,6 +765,26 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
         if track and mark.size == 1:
             mark = np.zeros(f.size, dtype=np.uint8)
             rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
+        if banded and spans:
+            if slo.size == 1:
+                slo, shi = _spans_of(mark, act, keys, ntheta * nsegp, shift)
+            for kk in range(ntheta):
+                k = kk if p % 2 == 0 else ntheta - 1 - kk
+                tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
+                (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+                 _) = _plane_order(k, cs, sn, nyp, nxp, pad)
+                ch, nc, nu = _span_plane(f, act, mark, keys, slo, shi, k * nsegp, shift,
+                                         k * plane, o_first, o_step, o_mult, inner0, s_inner,
+                                         n_outer, n_inner, bsize, tt, to, ww, uu, q11, xcost,
+                                         xoff[k], roff[k], band_eps)
+                if ch > change:
+                    change = ch
+                nchanged += nc
+                nupd += nu
+            updates += nupd
+            if change <= tol:
+                return p + 1, change, updates
+            continue
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
@@ -774,6 +809,132 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates
+
+
+@njit(cache=True)
+def _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift):
+    """For the banded passes' marked spans: the sweep segments of every plane (a line of a
+    row-swept plane, a column's block of rows of a column-swept one, numbered in the order
+    :func:`_gs_resume` visits them, from ``k * nsegp`` for plane k) and every node's place
+    in its segment's line (``q`` of :func:`_lines`, < ``2**shift``). Returns (``keys``
+    (nplanes * nyp * nxp,) int64 = ``segment << shift | q`` (0 at the padding), ``nsegp``)."""
+    keys = np.zeros(nplanes * nyp * nxp, dtype=np.int64)
+    nsegp = 0
+    for k in range(nplanes):
+        n_outer, n_inner, _, _, _, _, _, bsize, _ = _plane_order(k, cs, sn, nyp, nxp, pad)
+        nsegp = max(nsegp, ((n_inner + bsize - 1) // bsize) * n_outer)
+    for k in range(nplanes):
+        (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+         _) = _plane_order(k, cs, sn, nyp, nxp, pad)
+        seg = k * nsegp
+        for b0 in range(0, n_inner, bsize):
+            b1 = min(b0 + bsize, n_inner)
+            for ln in range(n_outer):
+                line = k * nyp * nxp + (o_first + o_step * ln) * o_mult + inner0
+                for q in range(b0, b1):
+                    keys[line + q * s_inner] = (seg << shift) | q
+                seg += 1
+    return keys, nsegp
+
+
+@njit(cache=True)
+def _spans_of(mark, act, keys, nseg, shift):
+    """The marked spans (``slo``, ``shi`` (nseg,) int64: the first and one past the last
+    ``q`` of a segment's marked nodes that are updated, empty when ``slo >= shi``) of the
+    marks ``mark`` (nodes,) uint8 (see :func:`_span_keys`)."""
+    slo = np.full(nseg, 1 << shift, dtype=np.int64)
+    shi = np.zeros(nseg, dtype=np.int64)
+    qmask = (1 << shift) - 1
+    for idx in range(mark.size):
+        if mark[idx] != 0 and act[idx] != 0:
+            s = keys[idx] >> shift
+            q = keys[idx] & qmask
+            if q < slo[s]:
+                slo[s] = q
+            if q + 1 > shi[s]:
+                shi[s] = q + 1
+    return slo, shi
+
+
+@njit(cache=True)
+def _span_plane(f, act, mark, keys, slo, shi, seg0, shift, base, o_first, o_step, o_mult,
+                inner0, s_inner, n_outer, n_inner, bsize, tt, oo, ww, uu, q11, xcost, xo, ro,
+                band_eps):
+    """One plane of a banded pass (the usual layout, the order of :func:`_lines`: blocks of
+    ``bsize``, lines, q), visiting only each segment's marked span [``slo``, ``shi``) (see
+    :func:`_spans_of`): the same nodes updated in the same order as :func:`_lines` (a marked
+    node with class > 0 is in its segment's span; a span may also cover nodes updated
+    since, which are skipped by their cleared mark), so the same values. A changed node
+    marks its dependents (class > 0) and widens their segments' spans, the current one's
+    too (then the scan runs on to it: marked ahead of the sweep, updated in this pass).
+    Returns what :func:`_lines` returns."""
+    t0, t1, t2 = tt
+    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
+    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
+    u10, u11 = uu
+    rev = xcost < np.inf
+    nr = ro.shape[0]
+    qmask = (1 << shift) - 1
+    empty = 1 << shift
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    seg = seg0
+    for _ in range(0, n_inner, bsize):
+        for ln in range(n_outer):
+            q = slo[seg]
+            hi = shi[seg]
+            if q < hi:
+                slo[seg] = empty
+                shi[seg] = 0
+                line = base + (o_first + o_step * ln) * o_mult + inner0
+                while q < hi:
+                    idx = line + q * s_inner
+                    q += 1
+                    c = act[idx]
+                    if c == 0 or mark[idx] == 0:
+                        continue
+                    mark[idx] = 0
+                    nupd += 1
+                    old = f[idx]
+                    if c == 1:
+                        v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
+                              + w02 * f[idx + o02] + w03 * f[idx + o03])
+                        v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
+                        v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
+                              + w22 * f[idx + o22] + w23 * f[idx + o23])
+                    else:
+                        v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02,
+                                             w03, c & 4)
+                        v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12,
+                                             w13, c & 8)
+                        v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22,
+                                             w23, c & 16)
+                    best = min(v0, v1, v2)
+                    if rev:
+                        best = min(best, xcost + f[idx + xo])
+                    if best < old:
+                        f[idx] = best
+                        d = old - best
+                        if d > change:
+                            change = d
+                        if d > band_eps:
+                            nchanged += 1
+                            for r in range(nr):
+                                if ro[r] != 0:
+                                    j = idx + ro[r]
+                                    if act[j] != 0:
+                                        mark[j] = 1
+                                        s2 = keys[j] >> shift
+                                        q2 = keys[j] & qmask
+                                        if q2 < slo[s2]:
+                                            slo[s2] = q2
+                                        if q2 + 1 > shi[s2]:
+                                            shi[s2] = q2 + 1
+                                        if s2 == seg and q2 + 1 > hi:
+                                            hi = q2 + 1
+            seg += 1
+    return change, nchanged, nupd
 
 
 @njit(cache=True)
@@ -1144,12 +1305,12 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
 
 
 def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any, ...],
-                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray
-                         ) -> tuple[int, float, int]:
+                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray,
+                         spans: tuple[np.ndarray, int, int]) -> tuple[int, float, int]:
     """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
     ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
-    banded ones (a fraction of the nodes each) by :func:`_gs_resume`: the same values,
-    passes and updates bit for bit."""
+    banded ones (a fraction of the nodes each) by :func:`_gs_resume` (``spans``: its
+    ``keys``, ``nsegp``, ``shift``): the same values, passes and updates bit for bit."""
     (tau, off, tw, sw, soff, cs, sn, pad, _, tol, max_passes, xoff, xcost, roff, band_eps,
      band_frac) = gs_args
     nyp, nxp = phi.shape[1:]
@@ -1167,7 +1328,7 @@ def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any
     if band and passes < max_passes:
         resume: Any = _gs_resume
         passes, change, updates = resume(phi, active, *gs_args, passes, True, True, mark,
-                                         rowmark, updates)
+                                         rowmark, updates, *spans)
     return int(passes), float(change), int(updates)
 
 
@@ -1449,6 +1610,30 @@ def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool
             np.concatenate([tw, tw[src]]), np.concatenate([mc, -mc]), np.concatenate([ms, -ms]))
 
 
+#: The banded passes' segment keys per sweep geometry (:func:`_band_keys`), last two.
+_BAND_KEYS: OrderedDict[tuple[Any, ...], tuple[np.ndarray, int, int]] = OrderedDict()
+
+
+def _band_keys(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray,
+               sn: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """:func:`_span_keys` for the sweep geometry, cached (the last two geometries; it
+    depends only on the grid and the planes' directions): (keys, nsegp, shift)."""
+    k = (nplanes, nyp, nxp, pad, cs.tobytes(), sn.tobytes())
+    with _VIABLE_LOCK:
+        hit = _BAND_KEYS.get(k)
+        if hit is not None:
+            _BAND_KEYS.move_to_end(k)
+            return hit
+    shift = int(max(nyp, nxp)).bit_length()
+    keys, nsegp = _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift)
+    hit = (keys, int(nsegp), shift)
+    with _VIABLE_LOCK:
+        _BAND_KEYS[k] = hit
+        while len(_BAND_KEYS) > 2:
+            _BAND_KEYS.popitem(last=False)
+    return hit
+
+
 def solve_value_function(
     free: np.ndarray,
     h: float,
@@ -1528,13 +1713,16 @@ def solve_value_function(
                xoff, xcost, roff, band_eps, float(st.band_frac))
     nthreads = max(min(st.threads, nplanes // 4), 1)
     waits = 0
+    band = (_band_keys(nplanes, nyp, nxp, pad, cs, sn) if st.band_kernel == "spans"
+            else (np.zeros(1, dtype=np.int64), 0, 0))
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
     elif strict and st.sweep_kernel == "vector":
-        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj)
+        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj,
+                                                       band)
     else:
-        passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
+        passes, change, updates = _gauss_seidel(phi_p, active, *gs_args, *band)
     t2 = time.perf_counter()
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed),
