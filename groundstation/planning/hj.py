@@ -756,8 +756,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     banded = banded0    # this pass updates marked nodes only
     updates = updates0
     spans = keys.size > 1
-    slo = np.zeros(1, dtype=np.int64)
-    shi = np.zeros(1, dtype=np.int64)
+    sp = np.zeros(1, dtype=np.int32)
     for p in range(p0, max_passes):
         change = 0.0
         nchanged = 0
@@ -766,14 +765,14 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
             mark = np.zeros(f.size, dtype=np.uint8)
             rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
         if banded and spans:
-            if slo.size == 1:
-                slo, shi = _spans_of(mark, act, keys, ntheta * nsegp, shift)
+            if sp.size == 1:
+                sp = _spans_of(mark, act, keys, ntheta * nsegp, shift)
             for kk in range(ntheta):
                 k = kk if p % 2 == 0 else ntheta - 1 - kk
                 tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
                 (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
                  _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-                ch, nc, nu = _span_plane(f, act, mark, keys, slo, shi, k * nsegp, shift,
+                ch, nc, nu = _span_plane(f, act, mark, keys, sp, k * nsegp, shift,
                                          k * plane, o_first, o_step, o_mult, inner0, s_inner,
                                          n_outer, n_inner, bsize, tt, to, ww, uu, q11, xcost,
                                          xoff[k], roff[k], band_eps)
@@ -817,8 +816,8 @@ def _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift):
     row-swept plane, a column's block of rows of a column-swept one, numbered in the order
     :func:`_gs_resume` visits them, from ``k * nsegp`` for plane k) and every node's place
     in its segment's line (``q`` of :func:`_lines`, < ``2**shift``). Returns (``keys``
-    (nplanes * nyp * nxp,) int64 = ``segment << shift | q`` (0 at the padding), ``nsegp``)."""
-    keys = np.zeros(nplanes * nyp * nxp, dtype=np.int64)
+    (nplanes * nyp * nxp,) int32 = ``segment << shift | q`` (0 at the padding), ``nsegp``)."""
+    keys = np.zeros(nplanes * nyp * nxp, dtype=np.int32)
     nsegp = 0
     for k in range(nplanes):
         n_outer, n_inner, _, _, _, _, _, bsize, _ = _plane_order(k, cs, sn, nyp, nxp, pad)
@@ -832,36 +831,34 @@ def _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift):
             for ln in range(n_outer):
                 line = k * nyp * nxp + (o_first + o_step * ln) * o_mult + inner0
                 for q in range(b0, b1):
-                    keys[line + q * s_inner] = (seg << shift) | q
+                    keys[line + q * s_inner] = np.int32((seg << shift) | q)
                 seg += 1
     return keys, nsegp
 
 
 @njit(cache=True)
 def _spans_of(mark, act, keys, nseg, shift):
-    """The marked spans (``slo``, ``shi`` (nseg,) int64: the first and one past the last
-    ``q`` of a segment's marked nodes that are updated, empty when ``slo >= shi``) of the
-    marks ``mark`` (nodes,) uint8 (see :func:`_span_keys`)."""
-    slo = np.full(nseg, 1 << shift, dtype=np.int64)
-    shi = np.zeros(nseg, dtype=np.int64)
+    """The marked spans ``sp`` (2 nseg,) int32 (segment s: ``sp[2 s]`` the first and
+    ``sp[2 s + 1]`` one past the last ``q`` of its marked nodes that are updated, empty when
+    the first >= the last) of the marks ``mark`` (nodes,) uint8 (see :func:`_span_keys`)."""
+    sp = np.zeros(2 * nseg, dtype=np.int32)
+    sp[0::2] = 1 << shift
     qmask = (1 << shift) - 1
     for idx in range(mark.size):
         if mark[idx] != 0 and act[idx] != 0:
             s = keys[idx] >> shift
             q = keys[idx] & qmask
-            if q < slo[s]:
-                slo[s] = q
-            if q + 1 > shi[s]:
-                shi[s] = q + 1
-    return slo, shi
+            sp[2 * s] = min(sp[2 * s], q)
+            sp[2 * s + 1] = max(sp[2 * s + 1], q + 1)
+    return sp
 
 
 @njit(cache=True)
-def _span_plane(f, act, mark, keys, slo, shi, seg0, shift, base, o_first, o_step, o_mult,
+def _span_plane(f, act, mark, keys, sp, seg0, shift, base, o_first, o_step, o_mult,
                 inner0, s_inner, n_outer, n_inner, bsize, tt, oo, ww, uu, q11, xcost, xo, ro,
                 band_eps):
     """One plane of a banded pass (the usual layout, the order of :func:`_lines`: blocks of
-    ``bsize``, lines, q), visiting only each segment's marked span [``slo``, ``shi``) (see
+    ``bsize``, lines, q), visiting only each segment's marked span (``sp``, see
     :func:`_spans_of`): the same nodes updated in the same order as :func:`_lines` (a marked
     node with class > 0 is in its segment's span; a span may also cover nodes updated
     since, which are skipped by their cleared mark), so the same values. A changed node
@@ -882,11 +879,11 @@ def _span_plane(f, act, mark, keys, slo, shi, seg0, shift, base, o_first, o_step
     seg = seg0
     for _ in range(0, n_inner, bsize):
         for ln in range(n_outer):
-            q = slo[seg]
-            hi = shi[seg]
+            q = np.int64(sp[2 * seg])
+            hi = np.int64(sp[2 * seg + 1])
             if q < hi:
-                slo[seg] = empty
-                shi[seg] = 0
+                sp[2 * seg] = empty
+                sp[2 * seg + 1] = 0
                 line = base + (o_first + o_step * ln) * o_mult + inner0
                 while q < hi:
                     idx = line + q * s_inner
@@ -922,17 +919,15 @@ def _span_plane(f, act, mark, keys, slo, shi, seg0, shift, base, o_first, o_step
                             nchanged += 1
                             for r in range(nr):
                                 if ro[r] != 0:
+                                    # branch-free: its span covers it (and this segment's
+                                    # scan runs on to it)
                                     j = idx + ro[r]
-                                    if act[j] != 0:
-                                        mark[j] = 1
-                                        s2 = keys[j] >> shift
-                                        q2 = keys[j] & qmask
-                                        if q2 < slo[s2]:
-                                            slo[s2] = q2
-                                        if q2 + 1 > shi[s2]:
-                                            shi[s2] = q2 + 1
-                                        if s2 == seg and q2 + 1 > hi:
-                                            hi = q2 + 1
+                                    mark[j] = 1
+                                    s2 = keys[j] >> shift
+                                    q2 = keys[j] & qmask
+                                    sp[2 * s2] = min(sp[2 * s2], q2)
+                                    sp[2 * s2 + 1] = max(sp[2 * s2 + 1], q2 + 1)
+                                    hi = max(hi, q2 + 1 if s2 == seg else 0)
             seg += 1
     return change, nchanged, nupd
 
@@ -1617,7 +1612,9 @@ _BAND_KEYS: OrderedDict[tuple[Any, ...], tuple[np.ndarray, int, int]] = OrderedD
 def _band_keys(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray,
                sn: np.ndarray) -> tuple[np.ndarray, int, int]:
     """:func:`_span_keys` for the sweep geometry, cached (the last two geometries; it
-    depends only on the grid and the planes' directions): (keys, nsegp, shift)."""
+    depends only on the grid and the planes' directions): (keys, nsegp, shift); a dummy
+    (1,) ``keys`` (the former row scan) if a key would not fit in int32 (about 40 M nodes
+    per gear at 72 planes)."""
     k = (nplanes, nyp, nxp, pad, cs.tobytes(), sn.tobytes())
     with _VIABLE_LOCK:
         hit = _BAND_KEYS.get(k)
@@ -1625,6 +1622,9 @@ def _band_keys(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray,
             _BAND_KEYS.move_to_end(k)
             return hit
     shift = int(max(nyp, nxp)).bit_length()
+    big = max(nyp, nxp)
+    if (nplanes * -(-big // BLOCK) * big) << shift >= 2 ** 31:
+        return np.zeros(1, dtype=np.int32), 0, 0   # too many segments for int32: the rows
     keys, nsegp = _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift)
     hit = (keys, int(nsegp), shift)
     with _VIABLE_LOCK:
@@ -1714,7 +1714,7 @@ def solve_value_function(
     nthreads = max(min(st.threads, nplanes // 4), 1)
     waits = 0
     band = (_band_keys(nplanes, nyp, nxp, pad, cs, sn) if st.band_kernel == "spans"
-            else (np.zeros(1, dtype=np.int64), 0, 0))
+            else (np.zeros(1, dtype=np.int32), 0, 0))
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
