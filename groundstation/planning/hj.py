@@ -704,7 +704,7 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
 
 @njit(cache=True)
 def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-                  xoff, xcost, roff, band_eps, band_frac, keys, nsegp, shift):
+                  xoff, xcost, roff, band_eps, band_frac, geo, deps3, nsegp):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -729,14 +729,14 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     (passes, max change in the last pass, node updates)."""
     return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                       xoff, xcost, roff, band_eps, band_frac, 0, False, False,
-                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0, keys, nsegp,
-                      shift)
+                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0, geo, deps3,
+                      nsegp)
 
 
 @njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
-               updates0, keys, nsegp, shift):
+               updates0, geo, deps3, nsegp):
     """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
     ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
     ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
@@ -755,7 +755,7 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     track = track0      # this pass marks dependents
     banded = banded0    # this pass updates marked nodes only
     updates = updates0
-    spans = keys.size > 1
+    spans = geo.shape[0] > 1
     sp = np.zeros(1, dtype=np.int32)
     for p in range(p0, max_passes):
         change = 0.0
@@ -766,13 +766,13 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
             rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
         if banded and spans:
             if sp.size == 1:
-                sp = _spans_of(mark, act, keys, ntheta * nsegp, shift)
+                sp = _spans_of(mark, act, geo, nsegp, nyp, nxp)
             for kk in range(ntheta):
                 k = kk if p % 2 == 0 else ntheta - 1 - kk
                 tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
                 (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
                  _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-                ch, nc, nu = _span_plane(f, act, mark, keys, sp, k * nsegp, shift,
+                ch, nc, nu = _span_plane(f, act, mark, geo, deps3[k], sp, k, nsegp, nxp,
                                          k * plane, o_first, o_step, o_mult, inner0, s_inner,
                                          n_outer, n_inner, bsize, tt, to, ww, uu, q11, xcost,
                                          xoff[k], roff[k], band_eps)
@@ -811,50 +811,71 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
 
 
 @njit(cache=True)
-def _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift):
-    """For the banded passes' marked spans: the sweep segments of every plane (a line of a
+def _span_geometry(nplanes, nyp, nxp, pad, cs, sn):
+    """For the banded passes' marked spans: every plane's sweep segments (a line of a
     row-swept plane, a column's block of rows of a column-swept one, numbered in the order
-    :func:`_gs_resume` visits them, from ``k * nsegp`` for plane k) and every node's place
-    in its segment's line (``q`` of :func:`_lines`, < ``2**shift``). Returns (``keys``
-    (nplanes * nyp * nxp,) int32 = ``segment << shift | q`` (0 at the padding), ``nsegp``)."""
-    keys = np.zeros(nplanes * nyp * nxp, dtype=np.int32)
+    :func:`_gs_resume` visits them, from ``k * nsegp`` for plane k) as (``geo`` (nplanes,
+    7) int64: column-swept, first line, line step, first q, q step, lines, nodes a line;
+    ``nsegp``), so that node (k, i, j) (padded) is at place ``q`` of segment
+    :func:`_seg_of`."""
+    geo = np.zeros((nplanes, 7), dtype=np.int64)
     nsegp = 0
-    for k in range(nplanes):
-        n_outer, n_inner, _, _, _, _, _, bsize, _ = _plane_order(k, cs, sn, nyp, nxp, pad)
-        nsegp = max(nsegp, ((n_inner + bsize - 1) // bsize) * n_outer)
     for k in range(nplanes):
         (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
          _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-        seg = k * nsegp
-        for b0 in range(0, n_inner, bsize):
-            b1 = min(b0 + bsize, n_inner)
-            for ln in range(n_outer):
-                line = k * nyp * nxp + (o_first + o_step * ln) * o_mult + inner0
-                for q in range(b0, b1):
-                    keys[line + q * s_inner] = np.int32((seg << shift) | q)
-                seg += 1
-    return keys, nsegp
+        nsegp = max(nsegp, ((n_inner + bsize - 1) // bsize) * n_outer)
+        col = o_mult == 1
+        geo[k, 0] = 1 if col else 0
+        geo[k, 1] = o_first
+        geo[k, 2] = o_step
+        geo[k, 3] = inner0 // nxp if col else inner0
+        geo[k, 4] = 1 if s_inner > 0 else -1
+        geo[k, 5] = n_outer
+        geo[k, 6] = n_inner
+    return geo, nsegp
+
+
+@njit(cache=True, inline="always")
+def _seg_of(geo, nsegp, k, i, j):
+    """(segment, q) of the node (k, i, j) (padded) in the sweep order (:func:`_span_geometry`),
+    segment -1 outside the swept nodes (the padding)."""
+    if geo[k, 0] != 0:
+        ln = (j - geo[k, 1]) * geo[k, 2]
+        q = (i - geo[k, 3]) * geo[k, 4]
+    else:
+        ln = (i - geo[k, 1]) * geo[k, 2]
+        q = (j - geo[k, 3]) * geo[k, 4]
+    if ln < 0 or ln >= geo[k, 5] or q < 0 or q >= geo[k, 6]:
+        return -1, 0
+    if geo[k, 0] != 0:
+        return k * nsegp + (q // BLOCK) * geo[k, 5] + ln, q
+    return k * nsegp + ln, q
 
 
 @njit(cache=True)
-def _spans_of(mark, act, keys, nseg, shift):
-    """The marked spans ``sp`` (2 nseg,) int32 (segment s: ``sp[2 s]`` the first and
-    ``sp[2 s + 1]`` one past the last ``q`` of its marked nodes that are updated, empty when
-    the first >= the last) of the marks ``mark`` (nodes,) uint8 (see :func:`_span_keys`)."""
-    sp = np.zeros(2 * nseg, dtype=np.int32)
-    sp[0::2] = 1 << shift
-    qmask = (1 << shift) - 1
-    for idx in range(mark.size):
-        if mark[idx] != 0 and act[idx] != 0:
-            s = keys[idx] >> shift
-            q = keys[idx] & qmask
-            sp[2 * s] = min(sp[2 * s], q)
-            sp[2 * s + 1] = max(sp[2 * s + 1], q + 1)
+def _spans_of(mark, act, geo, nsegp, nyp, nxp):
+    """The marked spans ``sp`` (2 nplanes nsegp,) int32 (segment s: ``sp[2 s]`` the first
+    and ``sp[2 s + 1]`` one past the last ``q`` of its marked nodes that are updated, empty
+    when the first >= the last) of the marks ``mark`` (nodes,) uint8 (see
+    :func:`_span_geometry`)."""
+    nplanes = geo.shape[0]
+    sp = np.zeros(2 * nplanes * nsegp, dtype=np.int32)
+    sp[0::2] = 1 << 30
+    idx = 0
+    for k in range(nplanes):
+        for i in range(nyp):
+            for j in range(nxp):
+                if mark[idx] != 0 and act[idx] != 0:
+                    s, q = _seg_of(geo, nsegp, k, i, j)
+                    if s >= 0:
+                        sp[2 * s] = min(sp[2 * s], q)
+                        sp[2 * s + 1] = max(sp[2 * s + 1], q + 1)
+                idx += 1
     return sp
 
 
 @njit(cache=True)
-def _span_plane(f, act, mark, keys, sp, seg0, shift, base, o_first, o_step, o_mult,
+def _span_plane(f, act, mark, geo, dep, sp, k, nsegp, nxp, base, o_first, o_step, o_mult,
                 inner0, s_inner, n_outer, n_inner, bsize, tt, oo, ww, uu, q11, xcost, xo, ro,
                 band_eps):
     """One plane of a banded pass (the usual layout, the order of :func:`_lines`: blocks of
@@ -871,12 +892,12 @@ def _span_plane(f, act, mark, keys, sp, seg0, shift, base, o_first, o_step, o_mu
     u10, u11 = uu
     rev = xcost < np.inf
     nr = ro.shape[0]
-    qmask = (1 << shift) - 1
-    empty = 1 << shift
+    empty = 1 << 30
     change = 0.0
     nchanged = 0
     nupd = 0
-    seg = seg0
+    seg = k * nsegp
+    col = o_mult == 1
     for _ in range(0, n_inner, bsize):
         for ln in range(n_outer):
             q = np.int64(sp[2 * seg])
@@ -885,8 +906,16 @@ def _span_plane(f, act, mark, keys, sp, seg0, shift, base, o_first, o_step, o_mu
                 sp[2 * seg] = empty
                 sp[2 * seg + 1] = 0
                 line = base + (o_first + o_step * ln) * o_mult + inner0
+                o = o_first + o_step * ln
                 while q < hi:
                     idx = line + q * s_inner
+                    # the node's (padded) row and column
+                    if col:
+                        ni = inner0 // nxp + q * (s_inner // nxp)
+                        nj = o
+                    else:
+                        ni = o
+                        nj = inner0 + q * s_inner
                     q += 1
                     c = act[idx]
                     if c == 0 or mark[idx] == 0:
@@ -921,13 +950,13 @@ def _span_plane(f, act, mark, keys, sp, seg0, shift, base, o_first, o_step, o_mu
                                 if ro[r] != 0:
                                     # branch-free: its span covers it (and this segment's
                                     # scan runs on to it)
-                                    j = idx + ro[r]
-                                    mark[j] = 1
-                                    s2 = keys[j] >> shift
-                                    q2 = keys[j] & qmask
-                                    sp[2 * s2] = min(sp[2 * s2], q2)
-                                    sp[2 * s2 + 1] = max(sp[2 * s2 + 1], q2 + 1)
-                                    hi = max(hi, q2 + 1 if s2 == seg else 0)
+                                    mark[idx + ro[r]] = 1
+                                    s2, q2 = _seg_of(geo, nsegp, dep[r, 0], ni + dep[r, 1],
+                                                     nj + dep[r, 2])
+                                    if s2 >= 0:
+                                        sp[2 * s2] = min(sp[2 * s2], q2)
+                                        sp[2 * s2 + 1] = max(sp[2 * s2 + 1], q2 + 1)
+                                        hi = max(hi, q2 + 1 if s2 == seg else 0)
             seg += 1
     return change, nchanged, nupd
 
@@ -1301,7 +1330,8 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
 
 def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any, ...],
                          tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray,
-                         spans: tuple[np.ndarray, int, int]) -> tuple[int, float, int]:
+                         spans: tuple[np.ndarray, np.ndarray, int]
+                         ) -> tuple[int, float, int]:
     """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
     ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
     banded ones (a fraction of the nodes each) by :func:`_gs_resume` (``spans``: its
@@ -1605,33 +1635,17 @@ def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool
             np.concatenate([tw, tw[src]]), np.concatenate([mc, -mc]), np.concatenate([ms, -ms]))
 
 
-#: The banded passes' segment keys per sweep geometry (:func:`_band_keys`), last two.
-_BAND_KEYS: OrderedDict[tuple[Any, ...], tuple[np.ndarray, int, int]] = OrderedDict()
-
-
-def _band_keys(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray,
-               sn: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """:func:`_span_keys` for the sweep geometry, cached (the last two geometries; it
-    depends only on the grid and the planes' directions): (keys, nsegp, shift); a dummy
-    (1,) ``keys`` (the former row scan) if a key would not fit in int32 (about 40 M nodes
-    per gear at 72 planes)."""
-    k = (nplanes, nyp, nxp, pad, cs.tobytes(), sn.tobytes())
-    with _VIABLE_LOCK:
-        hit = _BAND_KEYS.get(k)
-        if hit is not None:
-            _BAND_KEYS.move_to_end(k)
-            return hit
-    shift = int(max(nyp, nxp)).bit_length()
-    big = max(nyp, nxp)
-    if (nplanes * -(-big // BLOCK) * big) << shift >= 2 ** 31:
-        return np.zeros(1, dtype=np.int32), 0, 0   # too many segments for int32: the rows
-    keys, nsegp = _span_keys(nplanes, nyp, nxp, pad, cs, sn, shift)
-    hit = (keys, int(nsegp), shift)
-    with _VIABLE_LOCK:
-        _BAND_KEYS[k] = hit
-        while len(_BAND_KEYS) > 2:
-            _BAND_KEYS.popitem(last=False)
-    return hit
+def _band_spans(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray, sn: np.ndarray,
+                roff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The banded passes' marked spans' geometry (:func:`_span_geometry`: ``geo``,
+    ``nsegp``) and the dependents ``roff`` (nplanes, R) as (plane, row, column) offsets
+    ``deps3`` (nplanes, R, 3) int64 (the plane absolute): (geo, deps3, nsegp)."""
+    geo, nsegp = _span_geometry(nplanes, nyp, nxp, pad, cs, sn)
+    plane = nyp * nxp
+    ci, cj = nyp // 2, nxp // 2
+    t = (np.arange(nplanes)[:, None] * plane + ci * nxp + cj + roff).astype(np.int64)
+    deps3 = np.stack([t // plane, (t % plane) // nxp - ci, t % nxp - cj], axis=2)
+    return geo, np.ascontiguousarray(deps3, dtype=np.int64), int(nsegp)
 
 
 def solve_value_function(
@@ -1713,8 +1727,8 @@ def solve_value_function(
                xoff, xcost, roff, band_eps, float(st.band_frac))
     nthreads = max(min(st.threads, nplanes // 4), 1)
     waits = 0
-    band = (_band_keys(nplanes, nyp, nxp, pad, cs, sn) if st.band_kernel == "spans"
-            else (np.zeros(1, dtype=np.int32), 0, 0))
+    band = (_band_spans(nplanes, nyp, nxp, pad, cs, sn, roff) if st.band_kernel == "spans"
+            else (np.zeros((1, 7), dtype=np.int64), np.zeros((1, 1, 3), dtype=np.int64), 0))
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
