@@ -95,7 +95,6 @@ __all__ = [
 SCHEMES = ("semi-lagrangian", "upwind")
 FOOT_RULES = ("nearest", "level-set")
 SWEEP_KERNELS = ("vector", "scalar")
-BAND_KERNELS = ("spans", "rows")
 
 
 @dataclass(frozen=True)
@@ -131,9 +130,6 @@ class HJSettings:
         sweep_kernel: one thread, semi-Lagrangian: ``"vector"`` (default: the full passes
             vectorized over the nodes of a line, :func:`_gs_vector`) or ``"scalar"`` (the
             former kernel); the same values bit for bit.
-        band_kernel: one thread: the banded passes visit each sweep segment's span of marked
-            nodes (``"spans"``, default, :func:`_span_plane`) or scan the grid rows holding a
-            mark (``"rows"``, the former way); the same values, passes and updates.
     """
 
     rho: float = 15.0
@@ -152,7 +148,6 @@ class HJSettings:
     foot_rule: str = "nearest"
     threads: int = 1
     sweep_kernel: str = "vector"
-    band_kernel: str = "spans"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -183,9 +178,6 @@ class HJSettings:
         if self.sweep_kernel not in SWEEP_KERNELS:
             raise ValueError(f"sweep_kernel must be one of {SWEEP_KERNELS}, "
                              f"not {self.sweep_kernel!r}")
-        if self.band_kernel not in BAND_KERNELS:
-            raise ValueError(f"band_kernel must be one of {BAND_KERNELS}, "
-                             f"not {self.band_kernel!r}")
 
     @property
     def ntheta(self) -> int:
@@ -704,7 +696,7 @@ def _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, oa, ob,
 
 @njit(cache=True)
 def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
-                  xoff, xcost, roff, band_eps, band_frac, geo, deps3, nsegp):
+                  xoff, xcost, roff, band_eps, band_frac):
     """In-place Gauss-Seidel passes over the padded ``phi`` (ntheta, ny + 2 pad, nx + 2 pad).
 
     ``phi`` holds +inf at non-free and non-viable nodes, the finite ``big`` at nodes not yet
@@ -723,27 +715,23 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
     ``band_eps``, the next pass marks the dependents of every node it changes by more than
     ``band_eps`` (the nodes whose stencil uses it, at flat offsets ``roff[k]`` from a node of
     plane k; 0 = none) and the passes after it update only marked nodes (a node marked
-    ahead of the sweep is updated in the same pass). ``keys``, ``nsegp``, ``shift``: the
-    banded passes' marked spans (:func:`_span_keys`; ``keys`` a dummy (1,) array: the banded
-    passes scan the rows holding a mark instead, the former way, same updates). Returns
-    (passes, max change in the last pass, node updates)."""
+    ahead of the sweep is updated in the same pass). Returns (passes, max change in the last
+    pass, node updates)."""
     return _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                       xoff, xcost, roff, band_eps, band_frac, 0, False, False,
-                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0, geo, deps3,
-                      nsegp)
+                      np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint8), 0)
 
 
 @njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
-               updates0, geo, deps3, nsegp):
+               updates0):
     """:func:`_gauss_seidel` from pass ``p0`` on, the passes before it having made
     ``updates0`` node updates and decided ``track0`` (this pass marks dependents) and
     ``banded0`` (it updates marked nodes only; ``mark0`` (nodes,) uint8 the marks, or a
     dummy (1,) array while there are none; ``rowmark0`` the rows with marks, see
     :func:`_lines`): so that :func:`_gs_vector`'s full passes hand
-    over to the banded ones; ``keys``, ``nsegp``, ``shift`` see :func:`_gauss_seidel`).
-    Returns what :func:`_gauss_seidel` returns."""
+    over to the banded ones. Returns what :func:`_gauss_seidel` returns."""
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
@@ -755,8 +743,6 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     track = track0      # this pass marks dependents
     banded = banded0    # this pass updates marked nodes only
     updates = updates0
-    spans = geo.shape[0] > 1
-    sp = np.zeros(1, dtype=np.int32)
     for p in range(p0, max_passes):
         change = 0.0
         nchanged = 0
@@ -764,26 +750,6 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
         if track and mark.size == 1:
             mark = np.zeros(f.size, dtype=np.uint8)
             rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
-        if banded and spans:
-            if sp.size == 1:
-                sp = _spans_of(mark, act, geo, nsegp, nyp, nxp)
-            for kk in range(ntheta):
-                k = kk if p % 2 == 0 else ntheta - 1 - kk
-                tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
-                (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
-                 _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-                ch, nc, nu = _span_plane(f, act, mark, geo, deps3[k], sp, k, nsegp, nxp,
-                                         k * plane, o_first, o_step, o_mult, inner0, s_inner,
-                                         n_outer, n_inner, bsize, tt, to, ww, uu, q11, xcost,
-                                         xoff[k], roff[k], band_eps)
-                if ch > change:
-                    change = ch
-                nchanged += nc
-                nupd += nu
-            updates += nupd
-            if change <= tol:
-                return p + 1, change, updates
-            continue
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
             tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
@@ -808,157 +774,6 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
         if not track and nchanged < band_frac * nupd:
             track = True
     return p + 1, change, updates
-
-
-@njit(cache=True)
-def _span_geometry(nplanes, nyp, nxp, pad, cs, sn):
-    """For the banded passes' marked spans: every plane's sweep segments (a line of a
-    row-swept plane, a column's block of rows of a column-swept one, numbered in the order
-    :func:`_gs_resume` visits them, from ``k * nsegp`` for plane k) as (``geo`` (nplanes,
-    7) int64: column-swept, first line, line step, first q, q step, lines, nodes a line;
-    ``nsegp``), so that node (k, i, j) (padded) is at place ``q`` of segment
-    :func:`_seg_of`."""
-    geo = np.zeros((nplanes, 7), dtype=np.int64)
-    nsegp = 0
-    for k in range(nplanes):
-        (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
-         _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-        nsegp = max(nsegp, ((n_inner + bsize - 1) // bsize) * n_outer)
-        col = o_mult == 1
-        geo[k, 0] = 1 if col else 0
-        geo[k, 1] = o_first
-        geo[k, 2] = o_step
-        geo[k, 3] = inner0 // nxp if col else inner0
-        geo[k, 4] = 1 if s_inner > 0 else -1
-        geo[k, 5] = n_outer
-        geo[k, 6] = n_inner
-    return geo, nsegp
-
-
-@njit(cache=True, inline="always")
-def _seg_of(geo, nsegp, k, i, j):
-    """(segment, q) of the node (k, i, j) (padded) in the sweep order (:func:`_span_geometry`),
-    segment -1 outside the swept nodes (the padding)."""
-    if geo[k, 0] != 0:
-        ln = (j - geo[k, 1]) * geo[k, 2]
-        q = (i - geo[k, 3]) * geo[k, 4]
-    else:
-        ln = (i - geo[k, 1]) * geo[k, 2]
-        q = (j - geo[k, 3]) * geo[k, 4]
-    if ln < 0 or ln >= geo[k, 5] or q < 0 or q >= geo[k, 6]:
-        return -1, 0
-    if geo[k, 0] != 0:
-        return k * nsegp + (q // BLOCK) * geo[k, 5] + ln, q
-    return k * nsegp + ln, q
-
-
-@njit(cache=True)
-def _spans_of(mark, act, geo, nsegp, nyp, nxp):
-    """The marked spans ``sp`` (2 nplanes nsegp,) int32 (segment s: ``sp[2 s]`` the first
-    and ``sp[2 s + 1]`` one past the last ``q`` of its marked nodes that are updated, empty
-    when the first >= the last) of the marks ``mark`` (nodes,) uint8 (see
-    :func:`_span_geometry`)."""
-    nplanes = geo.shape[0]
-    sp = np.zeros(2 * nplanes * nsegp, dtype=np.int32)
-    sp[0::2] = 1 << 30
-    idx = 0
-    for k in range(nplanes):
-        for i in range(nyp):
-            for j in range(nxp):
-                if mark[idx] != 0 and act[idx] != 0:
-                    s, q = _seg_of(geo, nsegp, k, i, j)
-                    if s >= 0:
-                        sp[2 * s] = min(sp[2 * s], q)
-                        sp[2 * s + 1] = max(sp[2 * s + 1], q + 1)
-                idx += 1
-    return sp
-
-
-@njit(cache=True)
-def _span_plane(f, act, mark, geo, dep, sp, k, nsegp, nxp, base, o_first, o_step, o_mult,
-                inner0, s_inner, n_outer, n_inner, bsize, tt, oo, ww, uu, q11, xcost, xo, ro,
-                band_eps):
-    """One plane of a banded pass (the usual layout, the order of :func:`_lines`: blocks of
-    ``bsize``, lines, q), visiting only each segment's marked span (``sp``, see
-    :func:`_spans_of`): the same nodes updated in the same order as :func:`_lines` (a marked
-    node with class > 0 is in its segment's span; a span may also cover nodes updated
-    since, which are skipped by their cleared mark), so the same values. A changed node
-    marks its dependents (class > 0) and widens their segments' spans, the current one's
-    too (then the scan runs on to it: marked ahead of the sweep, updated in this pass).
-    Returns what :func:`_lines` returns."""
-    t0, t1, t2 = tt
-    o00, o01, o02, o03, o10, o11, o12, o13, o20, o21, o22, o23 = oo
-    w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w23 = ww
-    u10, u11 = uu
-    rev = xcost < np.inf
-    nr = ro.shape[0]
-    empty = 1 << 30
-    change = 0.0
-    nchanged = 0
-    nupd = 0
-    seg = k * nsegp
-    col = o_mult == 1
-    for _ in range(0, n_inner, bsize):
-        for ln in range(n_outer):
-            q = np.int64(sp[2 * seg])
-            hi = np.int64(sp[2 * seg + 1])
-            if q < hi:
-                sp[2 * seg] = empty
-                sp[2 * seg + 1] = 0
-                line = base + (o_first + o_step * ln) * o_mult + inner0
-                o = o_first + o_step * ln
-                while q < hi:
-                    idx = line + q * s_inner
-                    # the node's (padded) row and column
-                    if col:
-                        ni = inner0 // nxp + q * (s_inner // nxp)
-                        nj = o
-                    else:
-                        ni = o
-                        nj = inner0 + q * s_inner
-                    q += 1
-                    c = act[idx]
-                    if c == 0 or mark[idx] == 0:
-                        continue
-                    mark[idx] = 0
-                    nupd += 1
-                    old = f[idx]
-                    if c == 1:
-                        v0 = (t0 + w00 * f[idx + o00] + w01 * f[idx + o01]
-                              + w02 * f[idx + o02] + w03 * f[idx + o03])
-                        v1 = t1 + u10 * f[idx + o10] + u11 * f[idx + q11]
-                        v2 = (t2 + w20 * f[idx + o20] + w21 * f[idx + o21]
-                              + w22 * f[idx + o22] + w23 * f[idx + o23])
-                    else:
-                        v0 = _candidate_slow(f, idx, t0, o00, o01, o02, o03, w00, w01, w02,
-                                             w03, c & 4)
-                        v1 = _candidate_slow(f, idx, t1, o10, o11, o12, o13, w10, w11, w12,
-                                             w13, c & 8)
-                        v2 = _candidate_slow(f, idx, t2, o20, o21, o22, o23, w20, w21, w22,
-                                             w23, c & 16)
-                    best = min(v0, v1, v2)
-                    if rev:
-                        best = min(best, xcost + f[idx + xo])
-                    if best < old:
-                        f[idx] = best
-                        d = old - best
-                        if d > change:
-                            change = d
-                        if d > band_eps:
-                            nchanged += 1
-                            for r in range(nr):
-                                if ro[r] != 0:
-                                    # branch-free: its span covers it (and this segment's
-                                    # scan runs on to it)
-                                    mark[idx + ro[r]] = 1
-                                    s2, q2 = _seg_of(geo, nsegp, dep[r, 0], ni + dep[r, 1],
-                                                     nj + dep[r, 2])
-                                    if s2 >= 0:
-                                        sp[2 * s2] = min(sp[2 * s2], q2)
-                                        sp[2 * s2 + 1] = max(sp[2 * s2 + 1], q2 + 1)
-                                        hi = max(hi, q2 + 1 if s2 == seg else 0)
-            seg += 1
-    return change, nchanged, nupd
 
 
 @njit(cache=True)
@@ -1329,13 +1144,12 @@ def _gs_wavefront(tid, nthreads, phi, active, tau, off, tw, sw, soff, cs, sn, pa
 
 
 def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any, ...],
-                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray,
-                         spans: tuple[np.ndarray, np.ndarray, int]
+                         tk: np.ndarray, tdi: np.ndarray, tdj: np.ndarray
                          ) -> tuple[int, float, int]:
     """:func:`_gauss_seidel` for the semi-Lagrangian scheme (``gs_args``: its arguments after
     ``active``), the full passes vectorized in the mixed layout (:func:`_gs_vector`), the
-    banded ones (a fraction of the nodes each) by :func:`_gs_resume` (``spans``: its
-    ``keys``, ``nsegp``, ``shift``): the same values, passes and updates bit for bit."""
+    banded ones (a fraction of the nodes each) by :func:`_gs_resume`: the same values,
+    passes and updates bit for bit."""
     (tau, off, tw, sw, soff, cs, sn, pad, _, tol, max_passes, xoff, xcost, roff, band_eps,
      band_frac) = gs_args
     nyp, nxp = phi.shape[1:]
@@ -1353,7 +1167,7 @@ def _gauss_seidel_vector(phi: np.ndarray, active: np.ndarray, gs_args: tuple[Any
     if band and passes < max_passes:
         resume: Any = _gs_resume
         passes, change, updates = resume(phi, active, *gs_args, passes, True, True, mark,
-                                         rowmark, updates, *spans)
+                                         rowmark, updates)
     return int(passes), float(change), int(updates)
 
 
@@ -1635,19 +1449,6 @@ def _gear_stencils(ntheta: int, h: float, rho: float, scheme: str, reverse: bool
             np.concatenate([tw, tw[src]]), np.concatenate([mc, -mc]), np.concatenate([ms, -ms]))
 
 
-def _band_spans(nplanes: int, nyp: int, nxp: int, pad: int, cs: np.ndarray, sn: np.ndarray,
-                roff: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """The banded passes' marked spans' geometry (:func:`_span_geometry`: ``geo``,
-    ``nsegp``) and the dependents ``roff`` (nplanes, R) as (plane, row, column) offsets
-    ``deps3`` (nplanes, R, 3) int64 (the plane absolute): (geo, deps3, nsegp)."""
-    geo, nsegp = _span_geometry(nplanes, nyp, nxp, pad, cs, sn)
-    plane = nyp * nxp
-    ci, cj = nyp // 2, nxp // 2
-    t = (np.arange(nplanes)[:, None] * plane + ci * nxp + cj + roff).astype(np.int64)
-    deps3 = np.stack([t // plane, (t % plane) // nxp - ci, t % nxp - cj], axis=2)
-    return geo, np.ascontiguousarray(deps3, dtype=np.int64), int(nsegp)
-
-
 def solve_value_function(
     free: np.ndarray,
     h: float,
@@ -1727,16 +1528,13 @@ def solve_value_function(
                xoff, xcost, roff, band_eps, float(st.band_frac))
     nthreads = max(min(st.threads, nplanes // 4), 1)
     waits = 0
-    band = (_band_spans(nplanes, nyp, nxp, pad, cs, sn, roff) if st.band_kernel == "spans"
-            else (np.zeros((1, 7), dtype=np.int64), np.zeros((1, 1, 3), dtype=np.int64), 0))
     if nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
     elif strict and st.sweep_kernel == "vector":
-        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj,
-                                                       band)
+        passes, change, updates = _gauss_seidel_vector(phi_p, active, gs_args, tk, tdi, tdj)
     else:
-        passes, change, updates = _gauss_seidel(phi_p, active, *gs_args, *band)
+        passes, change, updates = _gauss_seidel(phi_p, active, *gs_args)
     t2 = time.perf_counter()
     dt = t2 - t0
     stats = {"viability_s": t1 - t0, "doomed_nodes": float(removed),
