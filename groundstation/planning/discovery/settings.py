@@ -197,6 +197,10 @@ class BayesSettings:
             information of a leg.
         first_stop: measure at the start before the first decision when no sample has been
             observed yet (the prior alone cannot tell where to go).
+        confirm_cm: cm; the search ends (at a stop or mid-leg) only once some sample (on a
+            leg or at a stop) has come within this distance of the point estimate; a small
+            region around a spot no sample came near sends the car to the candidate nearest
+            to it first (0: off).
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
@@ -228,6 +232,7 @@ class BayesSettings:
     time_exponent: float = 1.0
     leg_samples: bool = True
     sample_rate_hz: float = 30.0
+    confirm_cm: float = 6.0
 
 
 @dataclass(frozen=True)

@@ -395,3 +395,47 @@ def test_a_stops_mean_counts_unless_its_samples_came_one_by_one(
 
     assert run(False) == 30          # the mean counted, as 30 samples (was 0: dropped)
     assert run(True) == 30           # the 30 samples, and not the mean again
+
+
+def test_stops_only_once_a_sample_came_near_the_estimate(
+    world: tuple[np.ndarray, DenseGreen],
+) -> None:
+    """The confirmation rule (``confirm_cm``): a small region around a spot no sample came
+    within 6 cm of does not end the search, neither at a stop nor mid-leg; the decision is
+    the candidate nearest to the estimate, and a stop there ends it. Without the rule the
+    same data end it at once (the score-pocket mission ended so, 10.7 cm off)."""
+    free, green = world
+    u = green.field(SOURCE)
+    stops = [(6.0, 6.0), (44.0, 6.0)]      # 21 and 25 cm from the source
+
+    def run(confirm_cm: float) -> tuple[Bayes, list[object]]:
+        b = _bayes(free, green, area_tol=60.0, confirm_cm=confirm_cm)
+        b.first_target((6.0, 6.0, 0.0))
+        out: list[object] = []
+        for x, y in stops:
+            b.pose = (x, y, 0.0)
+            uz = sample(u, H, (x, y))
+            out.append(b.observe_stop(x, y, uz, 0.005 * uz, False, 15))
+        return b, out
+
+    b0, d0 = run(0.0)
+    assert d0[-1].done and "A_eps" in d0[-1].reason  # type: ignore[attr-defined]
+    b, d = run(6.0)
+    last = d[-1]
+    assert b.region_area() < 60.0
+    ex, ey = b.point_estimate()
+    assert math.hypot(ex - SOURCE[0], ey - SOURCE[1]) < 6.0
+    assert not last.done and last.target is not None  # type: ignore[attr-defined]
+    assert "confirm" in last.reason  # type: ignore[attr-defined]
+    tx, ty = last.target  # type: ignore[attr-defined]
+    near = min(math.hypot(ex - x, ey - y) for x, y in stops)
+    assert math.hypot(tx - ex, ty - ey) < min(6.0, near - 1.0)
+    # mid-leg, far from the estimate: the region stays small, the search goes on
+    for k in range(40):
+        x, y = 44.0 - 0.2 * k, 6.0 + 0.1 * k
+        uz = sample(u, H, (x, y))
+        assert b.observe_sample(x, y, uz, 0.02 * uz, False, k) is None
+    assert b.region_area() < 60.0 and not b.done
+    b.pose = (tx, ty, 0.0)
+    uz = sample(u, H, (tx, ty))
+    assert b.observe_stop(tx, ty, uz, 0.005 * uz, False, 15).done

@@ -36,7 +36,9 @@ pairwise estimate of :func:`pairwise_information`, divided by the travel time (8
 geodesic distance on the reachable mask plus a turning penalty rho * |heading change| / 2,
 over the speed, plus ``stop_time_s``), re-ranked by ``problem.travel_time`` (e.g. the HJ value
 function) for the best few when it is given. Stop when the ``credible`` highest-posterior-
-density region is smaller than ``area_tol``; the check runs mid-leg too.
+density region is smaller than ``area_tol`` and some sample has come within ``confirm_cm`` of
+the point estimate (else, at a stop, drive to the candidate nearest to it first); the check
+runs mid-leg too.
 """
 
 from __future__ import annotations
@@ -504,7 +506,7 @@ class Bayes:
             self._since_check = 0
             self._process()
             self._last_area = self.region_area()
-            if self._last_area < self.area_tol:
+            if self._last_area < self.area_tol and self._confirmed():
                 self.done = True
                 self.last_reason = "credible region small (mid-leg)"
                 return Decision(done=True, reason=self.last_reason)
@@ -696,22 +698,73 @@ class Bayes:
             return Decision(done=True, reason=self.last_reason)
         area = self.region_area()
         self._last_area = area
+        confirm: tuple[float, float] | None = None
         if area < self.area_tol:
-            self.done = True
-            self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
-            return Decision(done=True, reason=self.last_reason)
+            confirm = self._confirm_target()
+            if confirm is None:
+                self.done = True
+                self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
+                return Decision(done=True, reason=self.last_reason)
         if len(self.stops) >= s.max_stops:
             self.done = True
             self.last_reason = f"budget: {len(self.stops)} stops"
             return Decision(done=True, reason=self.last_reason)
         self._leg_start = len(self.path_pts)
         self._since_check = 0
+        if confirm is not None:
+            ex, ey = self.point_estimate()
+            return Decision(done=False, target=confirm, reason=(
+                f"credible region {area:.1f} cm2 < A_eps, but no sample within "
+                f"{s.confirm_cm:g} cm of the estimate ({ex:.1f}, {ey:.1f}): confirm it"))
         tgt, why = self.next_target()
         if tgt is None:
             self.done = True
             self.last_reason = why
             return Decision(done=True, reason=why)
         return Decision(done=False, target=tgt, reason=why)
+
+    def _measured_near(self, x: float, y: float) -> float:
+        """Distance (cm) from (x, y) to the nearest measurement: a sample on a leg or a
+        stop (inf before any)."""
+        pts = np.array(self.path_pts + [(sx, sy) for sx, sy, _ in self.stops],
+                       dtype=float).reshape(-1, 2)
+        if not pts.size:
+            return math.inf
+        return float(np.min(np.hypot(pts[:, 0] - x, pts[:, 1] - y)))
+
+    def _confirmed(self) -> bool:
+        """The confirmation rule holds: some sample (on a leg or at a stop) has come within
+        ``confirm_cm`` of the point estimate (always with ``confirm_cm`` <= 0)."""
+        cc = self.settings.confirm_cm
+        return cc <= 0 or self._measured_near(*self.point_estimate()) <= cc
+
+    def _confirm_target(self) -> tuple[float, float] | None:
+        """Where to confirm the estimate before stopping: None when the confirmation rule
+        holds (:meth:`_confirmed`) or when no usable candidate is nearer to the point
+        estimate than the nearest measurement already is (the car cannot get closer), else
+        the usable candidate nearest to it (x, y cm; reachable, ``min_target_distance`` from
+        the car, not rejected).
+
+        Why: near the source the readings sit on the sensor's flat top, where a stronger
+        source farther away predicts the same saturated readings along a leg; the region can
+        then be small around a spot no sample came near (docs/discovery.md)."""
+        s = self.settings
+        if self._confirmed():
+            return None
+        ex, ey = self.point_estimate()
+        near = self._measured_near(ex, ey)
+        x, y, _ = self.pose
+        ok = np.isfinite(self.travel_times()) & (
+            np.hypot(self.cand_xy[:, 0] - x, self.cand_xy[:, 1] - y) >= s.min_target_distance)
+        for rx, ry in self.rejected:
+            ok &= np.hypot(self.cand_xy[:, 0] - rx, self.cand_xy[:, 1] - ry) >= REJECT_RADIUS_CM
+        if not ok.any():
+            return None
+        d = np.where(ok, np.hypot(self.cand_xy[:, 0] - ex, self.cand_xy[:, 1] - ey), np.inf)
+        b = int(np.argmin(d))
+        if d[b] < near - 1.0:
+            return float(self.cand_xy[b, 0]), float(self.cand_xy[b, 1])
+        return None
 
     def travel_times(self) -> np.ndarray:
         """Proxy travel time (s) from the current pose to each candidate (m,)."""
