@@ -197,10 +197,12 @@ class BayesSettings:
             information of a leg.
         first_stop: measure at the start before the first decision when no sample has been
             observed yet (the prior alone cannot tell where to go).
-        confirm_cm: cm; the search ends (at a stop or mid-leg) only once some sample (on a
-            leg or at a stop) has come within this distance of the point estimate; a small
-            region around a spot no sample came near sends the car to the candidate nearest
-            to it first (0: off).
+        confirm_cm: cm; the search ends mid-leg only once some sample (on a leg or at a
+            stop) has come within this distance of the point estimate; until then the leg
+            goes on to its stop (0: off).
+        confirm_stops: the same rule at a stop, too: a small region around a spot no
+            sample came within ``confirm_cm`` of sends the car to the candidate nearest to
+            it first (more stops and travel; docs/discovery.md).
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
@@ -233,6 +235,7 @@ class BayesSettings:
     leg_samples: bool = True
     sample_rate_hz: float = 30.0
     confirm_cm: float = 6.0
+    confirm_stops: bool = False
 
 
 @dataclass(frozen=True)
@@ -304,3 +307,4 @@ class BayesMultiSettings:
     k_floor: float = 0.25
     max_ratio: float = 4.0
     confirm_cm: float = 6.0
+    confirm_stops: bool = False

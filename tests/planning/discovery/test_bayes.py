@@ -13,6 +13,7 @@ from scipy.special import log_ndtr
 from groundstation.planning.discovery import (
     AdcModel,
     BayesSettings,
+    Decision,
     DiscoveryProblem,
     make_strategy,
 )
@@ -401,41 +402,44 @@ def test_stops_only_once_a_sample_came_near_the_estimate(
     world: tuple[np.ndarray, DenseGreen],
 ) -> None:
     """The confirmation rule (``confirm_cm``): a small region around a spot no sample came
-    within 6 cm of does not end the search, neither at a stop nor mid-leg; the decision is
-    the candidate nearest to the estimate, and a stop there ends it. Without the rule the
-    same data end it at once (the score-pocket mission ended so, 10.7 cm off)."""
+    within 6 cm of does not end the search mid-leg (the score-pocket mission ended so, 10.7
+    cm off); the leg's stop may. With ``confirm_stops`` the stop's decision is the candidate
+    nearest to the estimate, and a stop there ends it."""
     free, green = world
     u = green.field(SOURCE)
-    stops = [(6.0, 6.0), (44.0, 6.0)]      # 21 and 25 cm from the source
+    leg = [(44.0 - 0.2 * k, 6.0 + 0.1 * k) for k in range(40)]   # 20-25 cm from the source
 
-    def run(confirm_cm: float) -> tuple[Bayes, list[object]]:
-        b = _bayes(free, green, area_tol=60.0, confirm_cm=confirm_cm)
+    def run(**kw: object) -> tuple[Bayes, int | None, Decision | None]:
+        """(strategy, the leg sample that ended the search or None, the stop's decision)"""
+        b = _bayes(free, green, area_tol=60.0, **kw)  # type: ignore[arg-type]
         b.first_target((6.0, 6.0, 0.0))
-        out: list[object] = []
-        for x, y in stops:
-            b.pose = (x, y, 0.0)
+        uz = sample(u, H, (6.0, 6.0))
+        b.observe_stop(6.0, 6.0, uz, 0.005 * uz, False, 15)
+        for k, (x, y) in enumerate(leg):
             uz = sample(u, H, (x, y))
-            out.append(b.observe_stop(x, y, uz, 0.005 * uz, False, 15))
-        return b, out
+            d = b.observe_sample(x, y, uz, 0.02 * uz, False, k)
+            if d is not None:
+                assert d.done
+                return b, k, None
+        x, y = leg[-1]
+        b.pose = (x, y, 0.0)
+        uz = sample(u, H, (x, y))
+        return b, None, b.observe_stop(x, y, uz, 0.005 * uz, False, 15)
 
-    b0, d0 = run(0.0)
-    assert d0[-1].done and "A_eps" in d0[-1].reason  # type: ignore[attr-defined]
-    b, d = run(6.0)
-    last = d[-1]
-    assert b.region_area() < 60.0
+    _, ended, _ = run(confirm_cm=0.0)
+    assert ended is not None                 # without the rule: done mid-leg
+    b, ended, d = run()
+    assert ended is None and b.region_area() < 60.0
     ex, ey = b.point_estimate()
     assert math.hypot(ex - SOURCE[0], ey - SOURCE[1]) < 6.0
-    assert not last.done and last.target is not None  # type: ignore[attr-defined]
-    assert "confirm" in last.reason  # type: ignore[attr-defined]
-    tx, ty = last.target  # type: ignore[attr-defined]
-    near = min(math.hypot(ex - x, ey - y) for x, y in stops)
-    assert math.hypot(tx - ex, ty - ey) < min(6.0, near - 1.0)
-    # mid-leg, far from the estimate: the region stays small, the search goes on
-    for k in range(40):
-        x, y = 44.0 - 0.2 * k, 6.0 + 0.1 * k
-        uz = sample(u, H, (x, y))
-        assert b.observe_sample(x, y, uz, 0.02 * uz, False, k) is None
-    assert b.region_area() < 60.0 and not b.done
+    assert min(math.hypot(ex - x, ey - y) for x, y in [*leg, (6.0, 6.0)]) > 6.0
+    assert d is not None and d.done
+    b, ended, d = run(confirm_stops=True)
+    assert ended is None
+    assert d is not None and not d.done and d.target is not None and "confirm" in d.reason
+    tx, ty = d.target
+    ex, ey = b.point_estimate()
+    assert math.hypot(tx - ex, ty - ey) < 6.0
     b.pose = (tx, ty, 0.0)
     uz = sample(u, H, (tx, ty))
     assert b.observe_stop(tx, ty, uz, 0.005 * uz, False, 15).done

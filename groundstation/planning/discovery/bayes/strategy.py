@@ -36,9 +36,9 @@ pairwise estimate of :func:`pairwise_information`, divided by the travel time (8
 geodesic distance on the reachable mask plus a turning penalty rho * |heading change| / 2,
 over the speed, plus ``stop_time_s``), re-ranked by ``problem.travel_time`` (e.g. the HJ value
 function) for the best few when it is given. Stop when the ``credible`` highest-posterior-
-density region is smaller than ``area_tol`` and some sample has come within ``confirm_cm`` of
-the point estimate (else, at a stop, drive to the candidate nearest to it first); the check
-runs mid-leg too.
+density region is smaller than ``area_tol``, at a stop or mid-leg; mid-leg only once some
+sample has come within ``confirm_cm`` of the point estimate (else the leg goes on to its stop;
+with ``confirm_stops`` a stop, too, first drives to the candidate nearest to it).
 """
 
 from __future__ import annotations
@@ -700,7 +700,7 @@ class Bayes:
         self._last_area = area
         confirm: tuple[float, float] | None = None
         if area < self.area_tol:
-            confirm = self._confirm_target()
+            confirm = self._confirm_target() if s.confirm_stops else None
             if confirm is None:
                 self.done = True
                 self.last_reason = f"credible region {area:.1f} cm2 < A_eps"
