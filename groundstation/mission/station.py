@@ -59,6 +59,8 @@ class MissionSettings:
     algorithm: str = "bayes"
     gradient_preset: str = "paper"
     """Algorithm 2's settings (``GradientSettings.preset``: paper, fast or fit)."""
+    bayes_confirm: float = 0.0
+    """The Bayesian mode's ``BayesSettings.confirm_cm``, cm (0: off)."""
     discovery_h: float = 1.0
     """Grid of the Poisson problem the discovery strategies work on, cm."""
     target_clearance: float = 7.0
@@ -182,8 +184,11 @@ def build_brain(spec: BrainSpec) -> Brain:
         grad = GradientSettings.preset(settings.gradient_preset)
     except ValueError as exc:
         raise InputError(f"gradient preset: {exc}") from None
-    return Brain(make_strategy(settings.algorithm, problem,
-                               grad if settings.algorithm == "gradient" else None), planner)
+    chosen: GradientSettings | BayesSettings | None = (
+        grad if settings.algorithm == "gradient"
+        else BayesSettings(confirm_cm=settings.bayes_confirm) if settings.algorithm == "bayes"
+        else None)
+    return Brain(make_strategy(settings.algorithm, problem, chosen), planner)
 
 
 def build_station(*, arena_path: str | Path, floor_path: str | Path, cal_path: str | Path,

@@ -25,6 +25,9 @@ copied into the MCAP log's metadata (``station_toml``). Documented in ``docs/tes
     [discovery]
     algorithm = "bayes"     # reciprocity | gradient | bayes | bayes-multi
     gradient_preset = "paper"   # Algorithm 2's settings: paper | fast | fit (docs/discovery.md)
+    bayes_confirm = 0.0     # cm, Bayesian mode: end mid-leg only once a sample came this close
+                            # to the estimate (0: off; 6 fixes a saturated-top early stop
+                            # at one stop more, docs/discovery.md)
     grid = 1.0              # cm, the strategies' Poisson grid
     strength = 1.0          # the source strength the strategies assume
     max_time = 600.0        # s, mission time limit
@@ -59,6 +62,7 @@ _FIELDS: dict[str, dict[str, tuple[str, float, float, bool]]] = {
     "camera": {"latency": ("float", 0.0, 2.0, True)},
     "discovery": {"algorithm": ("str", 0, 0, True),
                   "gradient_preset": ("str", 0, 0, True),
+                  "bayes_confirm": ("float", 0.0, 100.0, True),
                   "grid": ("float", 0.25, 10.0, True),
                   "strength": ("float", 0.0, 1e6, False),
                   "max_time": ("float", 0.0, 86400.0, False)},
@@ -157,6 +161,7 @@ def load_station(path: str | Path | None, *, max_speed: float | None = None,
         **({"target_clearance": clear["targets"]} if "targets" in clear else {}),
         **({"algorithm": disc["algorithm"]} if "algorithm" in disc else {}),
         **({"gradient_preset": disc["gradient_preset"]} if "gradient_preset" in disc else {}),
+        **({"bayes_confirm": disc["bayes_confirm"]} if "bayes_confirm" in disc else {}),
         **({"discovery_h": disc["grid"]} if "grid" in disc else {}),
         **({"strength": disc["strength"]} if "strength" in disc else {}),
         **({"max_time": disc["max_time"]} if "max_time" in disc else {}))

@@ -26,6 +26,7 @@ latency = 0.08
 [discovery]
 algorithm = "gradient"
 gradient_preset = "fit"
+bayes_confirm = 6.0
 grid = 2.0
 strength = 2.5
 max_time = 300.0
@@ -47,6 +48,7 @@ def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
     assert s.target_clearance == 9.0
     assert (s.algorithm, s.discovery_h, s.strength, s.max_time) == ("gradient", 2.0, 2.5, 300.0)
     assert s.gradient_preset == "fit" and MissionSettings().gradient_preset == "paper"
+    assert s.bayes_confirm == 6.0 and MissionSettings().bayes_confirm == 0.0
     assert cfg.camera_latency_s == 0.08
     assert cfg.text == FULL
     # a partial file keeps the defaults of the rest
@@ -66,6 +68,7 @@ def test_every_field_lands_where_it_says(tmp_path: Path) -> None:
     ("[camera]\nlatency = 3.0\n", "camera.latency"),
     ("[discovery]\nalgorithm = 'random'\n", "discovery.algorithm"),
     ("[discovery]\ngradient_preset = 'quick'\n", "discovery.gradient_preset"),
+    ("[discovery]\nbayes_confirm = -2\n", "discovery.bayes_confirm"),
     ("[clearance]\ntargets = 2.0\n", "clearance.targets"),   # below the planner's 6 cm
     ("[radio]\nbaud = 9600\n", "radio"),
     ("format = 2\n", "format"),

@@ -199,7 +199,9 @@ class BayesSettings:
             observed yet (the prior alone cannot tell where to go).
         confirm_cm: cm; the search ends mid-leg only once some sample (on a leg or at a
             stop) has come within this distance of the point estimate; until then the leg
-            goes on to its stop (0: off).
+            goes on to its stop (0: off, the default: the rule costs one stop more in 9 of
+            10 scorecard missions for a better worst case; ``station.toml`` ``[discovery]
+            bayes_confirm = 6`` turns it on; docs/discovery.md).
         confirm_stops: the same rule at a stop, too: a small region around a spot no
             sample came within ``confirm_cm`` of sends the car to the candidate nearest to
             it first (more stops and travel; docs/discovery.md).
@@ -234,7 +236,7 @@ class BayesSettings:
     time_exponent: float = 1.0
     leg_samples: bool = True
     sample_rate_hz: float = 30.0
-    confirm_cm: float = 6.0
+    confirm_cm: float = 0.0
     confirm_stops: bool = False
 
 

@@ -426,15 +426,15 @@ def test_stops_only_once_a_sample_came_near_the_estimate(
         uz = sample(u, H, (x, y))
         return b, None, b.observe_stop(x, y, uz, 0.005 * uz, False, 15)
 
-    _, ended, _ = run(confirm_cm=0.0)
-    assert ended is not None                 # without the rule: done mid-leg
-    b, ended, d = run()
+    _, ended, _ = run()
+    assert ended is not None                 # without the rule (the default): done mid-leg
+    b, ended, d = run(confirm_cm=6.0)
     assert ended is None and b.region_area() < 60.0
     ex, ey = b.point_estimate()
     assert math.hypot(ex - SOURCE[0], ey - SOURCE[1]) < 6.0
     assert min(math.hypot(ex - x, ey - y) for x, y in [*leg, (6.0, 6.0)]) > 6.0
     assert d is not None and d.done
-    b, ended, d = run(confirm_stops=True)
+    b, ended, d = run(confirm_cm=6.0, confirm_stops=True)
     assert ended is None
     assert d is not None and not d.done and d.target is not None and "confirm" in d.reason
     tx, ty = d.target
