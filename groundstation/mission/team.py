@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import tempfile
 import threading
 import time
@@ -37,6 +38,7 @@ from groundstation.mission.contracts import (
     EstimateResult,
     Job,
     JobResult,
+    RejectJob,
     Result,
     StatsJob,
     StatsResult,
@@ -46,7 +48,7 @@ from groundstation.planning.discovery.team import TeamBayes, TeamSettings
 
 __all__ = ["CarJob", "CarRunner", "TeamBrain", "TeamSpec", "TeamWorker", "build_from_spec",
            "build_team_brain", "finish_team", "first_done",
-           "reserved_path", "simulate_team", "team_separation", "team_starts"]
+           "reserved_path", "right_of_way", "simulate_team", "team_separation", "team_starts"]
 
 
 def first_done(executives: Sequence[Any], now: float) -> tuple[float, int, str] | None:
@@ -149,7 +151,7 @@ def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_c
         if act is None:
             continue
         ex = c.station.executive
-        why = f"car {act.other} has the right of way"
+        why = right_of_way(act.other)
         if act.kind == "back":
             ex.give_way(now, act.distance, act.direction, why)
         else:
@@ -163,6 +165,17 @@ def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_c
         else:
             out.append(f"separation: car {j} in the way")
     return out
+
+
+_RIGHT_OF_WAY = re.compile(r"car (\d+) has the right of way")
+
+
+def right_of_way(keeper: int) -> str:
+    """Why a car makes room (a change of target's reason): car ``keeper`` has the right of
+    way. :class:`TeamBrain` reads it back from the change of target's
+    :class:`~groundstation.mission.contracts.RejectJob` and tells the strategy
+    (:meth:`~groundstation.planning.discovery.team.TeamBayes.make_room`)."""
+    return f"car {keeper} has the right of way"
 
 
 @dataclass(frozen=True)
@@ -203,6 +216,10 @@ class TeamBrain(Brain):
                 len(st.stops), tuple(st.car_stops.get(i, 0) for i in range(st.team.cars)))
         if isinstance(job, CarJob):
             self.strategy.for_car(job.car)
+            if isinstance(job.job, RejectJob):
+                m = _RIGHT_OF_WAY.search(job.job.why)
+                if m is not None:       # a change of target to make room for that car
+                    self.strategy.make_room(int(m.group(1)))
             return super().run(job.job)
         return super().run(job)
 

@@ -15,6 +15,16 @@ car's stop will already explain; divided by the car's own travel time as in the 
 mode. Candidates closer than ``separation_cm`` to another car's target or position are not
 offered at all (two cars never meet at one place).
 
+Who gets a target: the best candidate for the asking car goes to another car instead when
+that car is about to ask too (it measures at the start, or at the stop it was sent to) and
+would get there ``claim_margin_s`` sooner (proxy travel times from each car's pose); the
+candidate is then *claimed* for that car (the other cars' choices are conditioned on it and
+kept apart from it, until that car decides) and the asking car chooses again. A car making
+room for another (:meth:`TeamBayes.make_room`, the path reservation's change of target) is
+not offered candidates whose geodesic leg passes within ``room_cm`` of the other car's
+position, nor ones that end within ``room_cm`` of the other car's way to its target (the
+geodesic from its pose): its new target is never behind the other car again.
+
 The strategy contract (:mod:`~groundstation.planning.discovery.api`) is unchanged; the caller
 says which car the next call is for with :meth:`TeamBayes.for_car` (the mission's team brain
 does, before every job). With one car it decides exactly as :class:`Bayes`.
@@ -22,6 +32,7 @@ does, before every job). With one car it decides exactly as :class:`Bayes`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,12 +60,18 @@ class TeamSettings:
             keeps them apart; for the study in benchmarks).
         stops_per_car: the stop budget grows with the team: ``max_stops`` of the Bayesian
             settings plus this many per car beyond the first.
+        claim_margin_s: the best candidate goes to another car about to ask when that car
+            would get there this much sooner (proxy travel time, s).
+        room_cm: a car making room for another is not offered a candidate whose leg passes
+            this close to the other car, or that ends this close to the other's way, cm.
     """
 
     cars: int = 1
     separation_cm: float = 30.0
     condition: bool = True
     stops_per_car: int = 6
+    claim_margin_s: float = 0.5
+    room_cm: float = 20.0
 
     def __post_init__(self) -> None:
         if self.cars < 1:
@@ -80,6 +97,12 @@ class TeamBayes(Bayes):
         self.assigned: dict[int, tuple[float, float]] = {}
         #: stops per car
         self.car_stops: dict[int, int] = {}
+        #: candidates claimed for a car about to ask (x cm, y cm), until it decides
+        self.claims: dict[int, tuple[float, float]] = {}
+        #: cars whose decision ended their part of the mission
+        self.ended: set[int] = set()
+        #: car -> the car it makes room for (its next choice keeps clear of that car's way)
+        self.room_for: dict[int, int] = {}
 
     # -- which car ---------------------------------------------------------------------------
     def for_car(self, car: int) -> None:
@@ -91,6 +114,10 @@ class TeamBayes(Bayes):
             self.pose = self.car_poses[car]
 
     def _assign(self, d: Decision) -> Decision:
+        self.claims.pop(self.car, None)
+        self.room_for.pop(self.car, None)
+        if d.done:
+            self.ended.add(self.car)
         if d.target is not None:
             self.assigned[self.car] = (float(d.target[0]), float(d.target[1]))
         else:
@@ -114,10 +141,21 @@ class TeamBayes(Bayes):
         self.car_poses[self.car] = self.pose
         return self._assign(d)
 
+    def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
+                      ) -> Decision:
+        return self._assign(super().reject_target(point, why, repeat))
+
+    def make_room(self, keeper: int) -> None:
+        """This car's next choice (its change of target) makes room for car ``keeper``:
+        no candidate whose leg passes near ``keeper`` or that ends on its way."""
+        if keeper != self.car and 0 <= keeper < self.team.cars:
+            self.room_for[self.car] = keeper
+
     # -- joint choice --------------------------------------------------------------------------
     def _others(self) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
         """The other cars' assigned targets and positions (cm)."""
         tg = [t for c, t in self.assigned.items() if c != self.car]
+        tg += [t for c, t in self.claims.items() if c != self.car]
         ps = [(p[0], p[1]) for c, p in self.car_poses.items() if c != self.car]
         return tg, ps
 
@@ -168,10 +206,89 @@ class TeamBayes(Bayes):
             out[c] = max(0.0, pairwise_information(f[pts], prec, w) - base)
         return out
 
+    def _travel_times_from(self, pose: tuple[float, float, float]) -> np.ndarray:
+        """:meth:`Bayes.travel_times` from ``pose`` (x cm, y cm, theta rad) instead of this
+        car's pose (m,) s."""
+        own = self.pose
+        self.pose = pose
+        try:
+            return self.travel_times()
+        finally:
+            self.pose = own
+
+    def _way(self, car: int) -> np.ndarray:
+        """Car ``car``'s way (k, 2) cm: its position, then the geodesic (the strategy's
+        8-connected tree) from its pose to its assigned target, if it has one."""
+        p = self.car_poses[car]
+        pts = [(p[0], p[1])]
+        tgt = self.assigned.get(car)
+        if tgt is None:
+            return np.array(pts)
+        own = self.pose
+        self.pose = p
+        try:
+            _dist, pred, _hop, root = self._tree()
+        finally:
+            self.pose = own
+        fi, fj = self._geo_ij
+        k = self.geo.nearest_node(tgt)
+        chain: list[int] = []
+        while k >= 0 and len(chain) <= pred.size:
+            chain.append(k)
+            if k == root:
+                break
+            k = int(pred[k])
+        if not chain or chain[-1] != root:     # not reachable: its target alone
+            return np.array([*pts, tgt])
+        idx = np.array(chain[::-1])
+        return np.vstack([np.array(pts), np.column_stack([fj[idx] * self.h, fi[idx] * self.h]),
+                          np.array([tgt])])
+
+    def _room_blocked(self, keeper: int) -> tuple[np.ndarray, np.ndarray]:
+        """For this car making room for ``keeper``: (candidates whose geodesic leg passes
+        within ``room_cm`` of the keeper's position, candidates that end within
+        ``room_cm`` of the keeper's way), both (m,) bool."""
+        r = self.team.room_cm
+        kx, ky = self.car_poses[keeper][:2]
+        _d, ptr, nodes, _bins = self._legs_flat()
+        fi, fj = self._geo_ij
+        close = np.hypot(fj[nodes] * self.h - kx, fi[nodes] * self.h - ky) < r
+        cs = np.concatenate([[0], np.cumsum(close, dtype=np.int64)])
+        past = (cs[ptr[1:]] - cs[ptr[:-1]]) > 0
+        way = self._way(keeper)
+        cx, cy = self.cand_xy[:, 0], self.cand_xy[:, 1]
+        d2 = np.full(cx.shape, np.inf)
+        for wx, wy in way:
+            d2 = np.minimum(d2, (cx - wx) ** 2 + (cy - wy) ** 2)
+        return past, d2 < r * r
+
+    def _claimant(self, b: int, tt: np.ndarray) -> int | None:
+        """The other car about to ask (measuring at the start or at its stop) that would
+        reach candidate ``b`` ``claim_margin_s`` sooner than this car (``tt``: this car's
+        proxy travel times (m,) s), the soonest of them; None: this car takes it."""
+        s = self.settings
+        bx, by = (float(v) for v in self.cand_xy[b])
+        best, best_t = None, float(tt[b]) - self.team.claim_margin_s
+        for j in range(self.team.cars):
+            if j == self.car or j in self.ended or j in self.claims or j not in self.car_poses:
+                continue
+            pj = self.car_poses[j]
+            tj = self.assigned.get(j)
+            if tj is not None and math.hypot(tj[0] - pj[0], tj[1] - pj[1]) > 3.0:
+                continue                       # under way to its target: not asking soon
+            if math.hypot(bx - pj[0], by - pj[1]) < s.min_target_distance:
+                continue                       # it would not be sent there
+            t = float(self._travel_times_from(pj)[b])
+            if t < best_t:
+                best, best_t = j, t
+        return best
+
     def next_target(self) -> tuple[tuple[float, float] | None, str]:
         """This car's target: the candidate with the largest information per second given
-        the other cars' assigned stops, away from the other cars (see the module
-        docstring). One car: :meth:`Bayes.next_target`."""
+        the other cars' assigned (and claimed) stops, away from the other cars, unless
+        another car about to ask would get there first (it is claimed for that car and
+        this car chooses again); a car making room keeps clear of the other car's way (see
+        the module docstring). One car: :meth:`Bayes.next_target`."""
         if self.team.cars == 1:
             return super().next_target()
         s = self.settings
@@ -183,16 +300,49 @@ class TeamBayes(Bayes):
         near = np.hypot(cx - x, cy - y) < s.min_target_distance
         for rx, ry in self.rejected:   # the no-stall rule (Bayes.reject_target)
             near |= np.hypot(cx - rx, cy - ry) < REJECT_RADIUS_CM
-        targets, positions = self._others()
-        apart = np.ones(cx.shape, dtype=bool)
-        for ox, oy in targets + positions:
-            apart &= np.hypot(cx - ox, cy - oy) >= self.team.separation_cm
-        ok = np.isfinite(tt) & ~near
-        if (ok & apart).any():
-            ok &= apart
-        if not ok.any():
-            return None, "no reachable candidate"
-        ig = self.team_information(targets)
+        ok0 = np.isfinite(tt) & ~near
+        keeper = self.room_for.get(self.car)
+        room = ""
+        if keeper is not None and keeper in self.car_poses and ok0.any():
+            past, on_way = self._room_blocked(keeper)
+            if (ok0 & ~past & ~on_way).any():
+                ok0 &= ~past & ~on_way
+                room = f", clear of car {keeper}'s way"
+            elif (ok0 & ~past).any():
+                ok0 &= ~past
+                room = f", not past car {keeper}"
+        claimed = []
+        while True:
+            targets, positions = self._others()
+            apart = np.ones(cx.shape, dtype=bool)
+            for ox, oy in targets + positions:
+                apart &= np.hypot(cx - ox, cy - oy) >= self.team.separation_cm
+            ok = ok0.copy()
+            if (ok & apart).any():
+                ok &= apart
+            if not ok.any():
+                return None, "no reachable candidate"
+            ig = self.team_information(targets)
+            b = self._best(ok, tt, ig)
+            if b is None:
+                return None, "no reachable candidate"
+            j = self._claimant(b, tt)
+            if j is None:
+                break
+            self.claims[j] = (float(cx[b]), float(cy[b]))
+            claimed.append(j)
+        tx, ty = self.cand_xy[b]
+        why = (f"car {self.car}: max team info gain/s: {ig[b]:.2f} nats in {tt[b]:.1f} s "
+               f"given {len(targets)} assigned stop(s)")
+        if claimed:
+            why += " (nearer car(s) " + ", ".join(str(j) for j in claimed) + " first)"
+        return (float(tx), float(ty)), why + room
+
+    def _best(self, ok: np.ndarray, tt: np.ndarray, ig: np.ndarray) -> int | None:
+        """The index of the candidate with the best information per second among ``ok``
+        (m,) bool (``tt`` proxy travel times (m,) s, ``ig`` information (m,) nats),
+        re-ranked by the planner's travel time when the problem has one."""
+        s = self.settings
         rate = np.where(ok, ig / tt**s.time_exponent, -np.inf)
         b = int(np.argmax(rate))
         if self.problem.travel_time is not None:
@@ -208,7 +358,4 @@ class TeamBayes(Bayes):
                               ig[best] / (t2 + s.stop_time_s) ** s.time_exponent, -np.inf)
                 b = int(best[int(np.argmax(r2))])
                 break
-        tx, ty = self.cand_xy[b]
-        return (float(tx), float(ty)), (f"car {self.car}: max team info gain/s: {ig[b]:.2f} "
-                                        f"nats in {tt[b]:.1f} s given {len(targets)} "
-                                        "assigned stop(s)")
+        return b

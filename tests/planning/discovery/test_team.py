@@ -119,3 +119,79 @@ def test_a_rejected_target_is_never_offered_again_in_a_team(
     assert math.dist(again.target, first.target) >= REJECT_RADIUS_CM
     t, _why = team.next_target()
     assert t is not None and math.dist(t, first.target) >= REJECT_RADIUS_CM
+
+
+def _two_cars(free: np.ndarray, green: DenseGreen, pose1: tuple[float, float, float]
+              ) -> TeamBayes:
+    """Car 1 measuring at ``pose1``, car 0 at (6, 6) after one leg's samples and its stop
+    there (not yet decided); separation 10 cm."""
+    team = TeamBayes(_problem(free, green), SETTINGS, TeamSettings(cars=2, separation_cm=10.0))
+    team.for_car(1)
+    team.first_target(pose1)
+    team.for_car(0)
+    team.first_target((6.0, 6.0, 0.0))
+    _feed(team, green, [(6.0 + k, 6.0 + 0.5 * k) for k in range(10)])
+    return team
+
+
+def test_the_best_target_goes_to_the_car_that_gets_there_first(
+        world: tuple[np.ndarray, DenseGreen]) -> None:
+    """Car 0 asks first; car 1, measuring at its start, is nearer car 0's best candidate:
+    that one is claimed for car 1 (car 0 is sent elsewhere, its choice conditioned on the
+    claim), and car 1 takes it when it asks."""
+    free, green = world
+    u = green.field(SOURCE, 1.0)
+    u0 = sample(u, H, (6.0, 6.0))
+    far = _two_cars(free, green, (6.0, 38.0, 0.0))     # car 1 out of the way
+    best = far.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30).target
+    assert best is not None and far.claims == {}
+    p1 = (best[0], best[1] - 12.0, math.pi / 2)         # 12 cm below it, facing it
+    team = _two_cars(free, green, p1)
+    i = int(np.argmin(np.hypot(team.cand_xy[:, 0] - best[0], team.cand_xy[:, 1] - best[1])))
+    assert team._travel_times_from(p1)[i] + 1.0 < team.travel_times()[i]
+    a = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30)
+    assert a.target is not None and math.dist(a.target, best) >= 10.0
+    assert team.claims == {1: best} and "nearer car(s) 1 first" in a.reason
+    u1 = sample(u, H, p1[:2])
+    team.for_car(1)
+    b = team.observe_stop(p1[0], p1[1], u1, 0.05 * u1, False, 30)
+    assert b.target == best and team.claims == {}
+    assert team.assigned == {0: a.target, 1: best}
+
+
+def test_a_car_making_room_is_not_sent_past_the_other(
+        world: tuple[np.ndarray, DenseGreen]) -> None:
+    """The path reservation's change of target (a ``RejectJob`` whose reason is
+    ``right_of_way(keeper)``, through the team's brain): car 0's next target is one whose
+    geodesic leg keeps ``room_cm`` from car 1 and that ends ``room_cm`` off car 1's way
+    (here a straight line to its target); the plain rejection sends car 0 right past car 1."""
+    from groundstation.mission.contracts import DecisionResult, RejectJob
+    from groundstation.mission.team import CarJob, TeamBrain, right_of_way
+
+    free, green = world
+    u0 = sample(green.field(SOURCE, 1.0), H, (6.0, 6.0))
+    keeper, way_to = (30.0, 8.0), (12.0, 4.0)
+    out = {}
+    for why in ("unreachable (test)", right_of_way(1)):
+        team = _two_cars(free, green, (*keeper, math.pi))
+        team.assigned[1] = way_to                         # car 1 drives west to (12, 4)
+        first = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30).target
+        assert first is not None
+        r = TeamBrain(team, None).run(CarJob(0, RejectJob(first, why)))
+        assert isinstance(r, DecisionResult) and r.decision.target is not None
+        tgt = r.decision.target
+        team.for_car(0)
+        c = int(np.argmin(np.hypot(team.cand_xy[:, 0] - tgt[0], team.cand_xy[:, 1] - tgt[1])))
+        nodes, _bins = team.legs()[1][c]
+        fi_fj = team._geo_ij
+        leg = np.column_stack([fi_fj[1][nodes] * H, fi_fj[0][nodes] * H])
+        off_way = min(math.dist(tgt, (keeper[0] + f * (way_to[0] - keeper[0]),
+                                      keeper[1] + f * (way_to[1] - keeper[1])))
+                      for f in np.linspace(0.0, 1.0, 50))
+        out[why] = (float(np.hypot(*(leg - keeper).T).min()), off_way, r.decision.reason)
+    plain, room = out["unreachable (test)"], out[right_of_way(1)]
+    print(out)
+    assert plain[0] < 10.0                       # past car 1 (the bug this guards)
+    room_cm = TeamSettings().room_cm
+    assert room[0] >= room_cm and room[1] >= room_cm
+    assert "clear of car 1's way" in room[2]
