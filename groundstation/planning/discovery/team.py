@@ -103,6 +103,8 @@ class TeamBayes(Bayes):
         self.ended: set[int] = set()
         #: car -> the car it makes room for (its next choice keeps clear of that car's way)
         self.room_for: dict[int, int] = {}
+        #: the car of each queued sample (the queue's first entries; later ones: this car)
+        self._queue_cars: list[int] = []
 
     # -- which car ---------------------------------------------------------------------------
     def for_car(self, car: int) -> None:
@@ -132,6 +134,24 @@ class TeamBayes(Bayes):
     def observe_pose(self, pose: tuple[float, float, float]) -> None:
         self.car_poses[self.car] = tuple(float(v) for v in pose)  # type: ignore[assignment]
         super().observe_pose(pose)
+
+    def observe_sample(self, x: float, y: float, u: float, sigma_u: float, saturated: bool,
+                       t_s: float) -> Decision | None:
+        self._queue_cars.append(self.car)
+        return super().observe_sample(x, y, u, sigma_u, saturated, t_s)
+
+    def _process(self) -> None:
+        """Bin each car's queued samples on their own (:meth:`Bayes._process` merges
+        *consecutive* samples within ``bin_cm``; the cars' batches arrive interleaved, and
+        a leg's stretch cut into several bins would count its model error several times:
+        each bin's model error does not average down)."""
+        q = self._queue
+        if self.team.cars > 1 and len(q) > 1:
+            tags = (self._queue_cars + [self.car] * len(q))[: len(q)]
+            order = sorted(range(len(q)), key=tags.__getitem__)     # stable: each car's order
+            self._queue = [q[k] for k in order]
+        self._queue_cars = []
+        super()._process()
 
     def observe_stop(self, x: float, y: float, u: float, sigma_u: float, saturated: bool,
                      n_samples: int) -> Decision:

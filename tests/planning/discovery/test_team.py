@@ -3,6 +3,7 @@ candidate at another car's assigned stop is worth ~nothing more; targets stay ap
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -195,3 +196,38 @@ def test_a_car_making_room_is_not_sent_past_the_other(
     room_cm = TeamSettings().room_cm
     assert room[0] >= room_cm and room[1] >= room_cm
     assert "clear of car 1's way" in room[2]
+
+
+def test_each_cars_samples_are_binned_on_their_own(world: tuple[np.ndarray, DenseGreen]
+                                                    ) -> None:
+    """Two cars' leg samples arriving interleaved (batches of 2) give the team's posterior
+    the bins of each car's samples taken in a row (the single-car mode fed car by car);
+    binned as they came, each stretch would be cut into more bins and its model error,
+    which does not average down, counted more often (more weight W, a smaller region)."""
+    free, green = world
+    u = green.field(SOURCE, 1.0)
+    legs = [[(6.0 + 0.4 * k, 6.0) for k in range(24)],
+            [(6.0 + 0.4 * k, 34.0) for k in range(24)]]
+
+    def feed(b: Bayes, order: list[tuple[int, int]]) -> None:
+        for car, k in order:
+            if isinstance(b, TeamBayes):
+                b.for_car(car)
+            x, y = legs[car][k]
+            uz = sample(u, H, (x, y))
+            b.observe_sample(x, y, uz, 0.05 * uz, False, k / 30)
+        b._process()
+
+    interleaved = [(c, k) for k0 in range(0, 24, 2) for c in (0, 1) for k in (k0, k0 + 1)]
+    grouped = [(c, k) for c in (0, 1) for k in range(24)]
+    once = dataclasses.replace(SETTINGS, check_every=100)   # one _process, at the end
+    team = TeamBayes(_problem(free, green), once, TeamSettings(cars=2))
+    feed(team, interleaved)
+    ref = Bayes(_problem(free, green), once)
+    feed(ref, grouped)
+    naive = Bayes(_problem(free, green), once)
+    feed(naive, interleaved)
+    assert len(team._obs) == len(ref._obs)
+    assert abs(team.W - ref.W) <= 1e-12 * ref.W
+    assert len(naive._obs) > 1.5 * len(ref._obs) and naive.W > 1.2 * ref.W
+    assert team.region_area() == pytest.approx(ref.region_area(), rel=1e-9)
