@@ -317,3 +317,26 @@ def test_ground_station_sigkill_leaves_a_readable_log(prep: Prepared, tmp_path: 
     assert stamps, "nothing readable in the killed ground station's log"
     assert any(r.topic == "/link/rx" for r in contents.records)
     assert t_kill - max(stamps) <= 1_000_000_000, (t_kill - max(stamps)) / 1e9
+
+
+def test_station_files_bayes_confirm_reaches_the_strategy(prep: Prepared, tmp_path: Path
+                                                          ) -> None:
+    """``[discovery] bayes_confirm`` goes from station.toml through ``build_brain`` into the
+    Bayesian strategy's ``confirm_cm`` (the same brain the planning child builds); without
+    the field the rule stays off."""
+    from groundstation.mission.brain import BrainSpec
+    from groundstation.mission.station import build_brain
+    from groundstation.mission.stationfile import load_station
+
+    station = tmp_path / "station.toml"
+    start = (START[0], START[1], math.radians(START[2]))
+    got = []
+    for text in ("[discovery]\nalgorithm = 'bayes'\nbayes_confirm = 6.0\n",
+                 "[discovery]\nalgorithm = 'bayes'\n"):
+        station.write_text(text)
+        settings = load_station(station).settings
+        brain = build_brain(BrainSpec(str(ARENA), str(prep.floor), str(prep.cal), start,
+                                      settings))
+        assert brain.strategy.name == "bayes"
+        got.append(brain.strategy.settings.confirm_cm)    # type: ignore[attr-defined]
+    assert got == [6.0, 0.0]
