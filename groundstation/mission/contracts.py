@@ -204,11 +204,14 @@ class ExtractJob:
 class RejectJob:
     """The last decision cannot be carried out at ``point`` (x, y cm; ``why`` says why: the
     target is unreachable, or a stop there would repeat earlier ones): the strategy's
-    next-best decision (``Strategy.reject_target``; the no-stall rule)."""
+    next-best decision (``Strategy.reject_target``; the no-stall rule). ``room_for``: a
+    team's change of target that makes room for that car (it has the right of way; the team
+    strategy keeps the next choice clear of its way), None otherwise."""
 
     point: tuple[float, float]
     why: str
     repeat: bool = False
+    room_for: int | None = None
     kind: ClassVar[str] = "reject"
 
 

@@ -137,6 +137,7 @@ class Executive:
         #: did not (``nostall.landed_repeat``; summary's ``repeat_stops_landed``)
         self._landed_repeats = 0
         self._retarget_why = ""      # a team's change of target after the maneuver under way
+        self._retarget_for: int | None = None     # ... and the car it makes room for
         self._dwell: Dwell | None = None
         self._last_hold = ""
         self._last_out: ControlOutput | None = None
@@ -330,18 +331,19 @@ class Executive:
         self.ctrl.maneuver(Maneuver(0.0, direction, distance))
         return True
 
-    def retarget(self, now: float, why: str, distance: float = 0.0, direction: int = 0
-                 ) -> bool:
+    def retarget(self, now: float, why: str, distance: float = 0.0, direction: int = 0,
+                 room_for: int | None = None) -> bool:
         """Hand the leg's target back to the strategy and take its next choice (a team's car
-        that cannot make room for another on its way), after backing off ``distance`` cm in
-        ``direction`` (+1 / -1; none when 0) to have room to turn; the rejection does not
-        count towards the no-stall limit. Only while driving or planning a leg; returns
-        whether it did."""
+        that cannot make room for another on its way: ``room_for``, that car's index, rides
+        on the ``RejectJob``), after backing off ``distance`` cm in ``direction`` (+1 / -1;
+        none when 0) to have room to turn; the rejection does not count towards the no-stall
+        limit. Only while driving or planning a leg; returns whether it did."""
         if self.phase not in (Phase.DRIVE, Phase.PLAN) or self._target is None:
             return False
         self._primitives = []
         self._segments = []
         self._retarget_why = why
+        self._retarget_for = room_for
         if distance > 0 and direction in (1, -1):
             self._replan_after_maneuver = False
             self._set_phase(now, Phase.MANEUVER, f"making room ({why}): {distance:.0f} cm "
@@ -362,7 +364,8 @@ class Executive:
         if self.phase == Phase.PLAN:
             self._say(now, f"changing target ({why})")
         self._set_phase(now, Phase.PLAN, f"changing target ({why})")
-        self.worker.submit(RejectJob((float(tgt[0]), float(tgt[1])), why), urgent=True)
+        self.worker.submit(RejectJob((float(tgt[0]), float(tgt[1])), why,
+                                     room_for=self._retarget_for), urgent=True)
 
     # ------------------------------------------------------------------------ decisions
     def _apply_decision(self, now: float, d: Decision) -> None:

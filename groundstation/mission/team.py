@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 import tempfile
 import threading
 import time
@@ -155,7 +154,7 @@ def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_c
         if act.kind == "back":
             ex.give_way(now, act.distance, act.direction, why)
         else:
-            ex.retarget(now, why, act.distance, act.direction)
+            ex.retarget(now, why, act.distance, act.direction, room_for=act.other)
     out = []
     for i, j in enumerate(holds):
         if j is None:
@@ -167,13 +166,10 @@ def team_separation(cars: Sequence[Any], now: float, reservations: Any, safety_c
     return out
 
 
-_RIGHT_OF_WAY = re.compile(r"car (\d+) has the right of way")
-
-
 def right_of_way(keeper: int) -> str:
     """Why a car makes room (a change of target's reason): car ``keeper`` has the right of
-    way. :class:`TeamBrain` reads it back from the change of target's
-    :class:`~groundstation.mission.contracts.RejectJob` and tells the strategy
+    way. The change of target's :class:`~groundstation.mission.contracts.RejectJob` carries
+    ``room_for=keeper``; :class:`TeamBrain` tells the strategy
     (:meth:`~groundstation.planning.discovery.team.TeamBayes.make_room`)."""
     return f"car {keeper} has the right of way"
 
@@ -216,10 +212,8 @@ class TeamBrain(Brain):
                 len(st.stops), tuple(st.car_stops.get(i, 0) for i in range(st.team.cars)))
         if isinstance(job, CarJob):
             self.strategy.for_car(job.car)
-            if isinstance(job.job, RejectJob):
-                m = _RIGHT_OF_WAY.search(job.job.why)
-                if m is not None:       # a change of target to make room for that car
-                    self.strategy.make_room(int(m.group(1)))
+            if isinstance(job.job, RejectJob) and job.job.room_for is not None:
+                self.strategy.make_room(job.job.room_for)   # a change of target makes room
             return super().run(job.job)
         return super().run(job)
 

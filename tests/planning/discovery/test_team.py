@@ -162,8 +162,8 @@ def test_the_best_target_goes_to_the_car_that_gets_there_first(
 
 def test_a_car_making_room_is_not_sent_past_the_other(
         world: tuple[np.ndarray, DenseGreen]) -> None:
-    """The path reservation's change of target (a ``RejectJob`` whose reason is
-    ``right_of_way(keeper)``, through the team's brain): car 0's next target is one whose
+    """The path reservation's change of target (a ``RejectJob`` with ``room_for=keeper``
+    and the reason ``right_of_way(keeper)``, through the team's brain): car 0's next target is one whose
     geodesic leg keeps ``room_cm`` from car 1 and that ends ``room_cm`` off car 1's way
     (here a straight line to its target); the plain rejection sends car 0 right past car 1."""
     from groundstation.mission.contracts import DecisionResult, RejectJob
@@ -178,7 +178,8 @@ def test_a_car_making_room_is_not_sent_past_the_other(
         team.assigned[1] = way_to                         # car 1 drives west to (12, 4)
         first = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30).target
         assert first is not None
-        r = TeamBrain(team, None).run(CarJob(0, RejectJob(first, why)))
+        room_for = 1 if why == right_of_way(1) else None
+        r = TeamBrain(team, None).run(CarJob(0, RejectJob(first, why, room_for=room_for)))
         assert isinstance(r, DecisionResult) and r.decision.target is not None
         tgt = r.decision.target
         team.for_car(0)
