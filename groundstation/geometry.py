@@ -1,5 +1,5 @@
-"""Geometry every layer of the ground station shares: the car's pose, angle wrap, arcs, the
-clearance lookup, and the car's own geometry (:class:`CarGeometry`).
+"""Geometry every layer of the ground station shares: the car's pose, angle wrap, arcs,
+polylines, the clearance lookup, and the car's own geometry (:class:`CarGeometry`).
 
 Units: cm, s, radians (counter-clockwise from +x); curvature in 1/cm (+ = left). Pure: numpy
 and the standard library only.
@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CarGeometry", "ClearanceMap", "Pose", "arc_points", "wrap_angle"]
+__all__ = ["CarGeometry", "ClearanceMap", "Pose", "arc_points", "polyline_length",
+           "polyline_prefix", "wrap_angle"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -71,6 +72,23 @@ class CarGeometry:
 def wrap_angle(a: float) -> float:
     """``a`` wrapped into [-pi, pi), rad."""
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def polyline_length(points: object) -> float:
+    """Length (cm) of the polyline through ``points`` ((n, 2+) cm, or a list of (x, y));
+    0 for fewer than two points."""
+    p = np.asarray(points, dtype=float)
+    if len(p) < 2:
+        return 0.0
+    return float(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])).sum())
+
+
+def polyline_prefix(points: np.ndarray, length: float) -> np.ndarray:
+    """The points of the polyline ``points`` ((n, 2+) cm) whose distance along it from the
+    first is at most ``length`` cm (the first always)."""
+    p = np.asarray(points, dtype=float)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])))])
+    return p[cum <= length]
 
 
 def arc_points(x: float, y: float, theta: float, curvature: float, length: float,

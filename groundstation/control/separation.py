@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.geometry import polyline_prefix
+
 __all__ = ["Reservations", "YieldAction", "ahead", "bodies_overlap",
            "min_separation", "path_distance", "separation_blockers", "separation_holds"]
 
@@ -206,9 +208,7 @@ class Reservations:
             pth = reserved(i)
             if pth is None or len(pth) < 2:
                 return None
-            step = np.hypot(np.diff(pth[:, 0]), np.diff(pth[:, 1]))
-            cum = np.concatenate([[0.0], np.cumsum(step)])
-            part = pth[cum <= length]
+            part = polyline_prefix(pth, length)
             return part if len(part) >= 2 else pth[:2]
 
         def approaching(i: int, j: int) -> bool:

@@ -36,7 +36,7 @@ from groundstation.control.controller import (
     Maneuver,
     Mode,
 )
-from groundstation.geometry import Pose
+from groundstation.geometry import Pose, polyline_length
 from groundstation.mission.contracts import (
     TRANSITIONS,
     DecisionResult,
@@ -78,12 +78,6 @@ class SampleModel(Protocol):
 #: ADC counts the executive tabulates (10-bit readings, 0..1023)
 ADC_COUNTS = 1024
 
-
-
-def _length(poses: np.ndarray) -> float:
-    """Length of the polyline ``poses`` (n, 2+), cm."""
-    p = np.asarray(poses, dtype=float)
-    return float(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])).sum()) if len(p) > 1 else 0.0
 
 
 def sensor_point(x: float, y: float, theta: float,
@@ -550,7 +544,7 @@ class Executive:
         segs = plan.segments() if plan.directions is not None else [(1, plan.poses)]
         self._reverse_plans += int(plan.directions is not None)
         # a segment shorter than the arrival tolerance would end as soon as it starts
-        keep = [q for q in segs if _length(q[1]) > self.ctrl.s.arrive_tolerance]
+        keep = [q for q in segs if polyline_length(q[1]) > self.ctrl.s.arrive_tolerance]
         segs = keep or segs[-1:]
         direction, first = segs[0]
         self._segments = list(segs[1:])
@@ -692,7 +686,7 @@ class Executive:
                 direction, seg = self._segments.pop(0)
                 self.ctrl.follow(seg, direction=direction)
                 self._say(now, "changing direction: " + ("forward" if direction > 0 else
-                                                         "reverse") + f" for {_length(seg):.0f} cm")
+                                                         "reverse") + f" for {polyline_length(seg):.0f} cm")
             elif out.arrived and pose is not None and self._target is not None and \
                     self._repeats_here(*sensor_point(pose.x, pose.y, pose.theta,
                                                      self.sensor_offset)):

@@ -31,6 +31,7 @@ import numpy as np
 
 from groundstation import resources
 from groundstation.clock import VirtualClock
+from groundstation.geometry import polyline_length
 from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
@@ -137,13 +138,6 @@ def _adc_args(extra: list[str]) -> list[str]:
             if "=" not in a and i + 1 < len(extra):
                 out.append(extra[i + 1])
     return out
-
-
-def _truth_travel(points: list[tuple[float, float]]) -> float:
-    if len(points) < 2:
-        return 0.0
-    a = np.asarray(points)
-    return float(np.sum(np.hypot(np.diff(a[:, 0]), np.diff(a[:, 1]))))
 
 
 def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[float, float, float],
@@ -389,7 +383,7 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
     s.update({
         "collisions": collisions,
         "min_clearance_cm": float(min_clear) if math.isfinite(min_clear) else None,
-        "travel_cm": _truth_travel(truth_pts),
+        "travel_cm": polyline_length(truth_pts),
         "travel_cm_tracked": s["travel_cm"],
         "frames_rx": snap.frames,
         "frames_by_type": dict(snap.counts_by_type),

@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from groundstation.geometry import polyline_length, polyline_prefix
 from groundstation.mission.brain import Brain, BrainSpec
 from groundstation.mission.contracts import (
     EstimateJob,
@@ -83,13 +84,9 @@ def reserved_path(ex: Any, horizon_cm: float = 250.0) -> np.ndarray | None:
     ctrl = ex.ctrl
     p = ex.poses.latest
     if ctrl.mode is Mode.FOLLOW and ctrl.path is not None:
-        parts = [ctrl.path[ctrl._idx:]] + [seg[:, :2] for _d, seg in ex._segments]
-        pts = np.vstack([q for q in parts if len(q)]) if any(len(q) for q in parts) else None
-        if pts is None:
-            return None
-        step = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
-        cum = np.concatenate([[0.0], np.cumsum(step)])
-        return pts[cum <= horizon_cm]
+        parts = [q for q in [ctrl.path[ctrl._idx:], *(seg[:, :2] for _d, seg in ex._segments)]
+                 if len(q)]
+        return polyline_prefix(np.vstack(parts), horizon_cm) if parts else None
     m = ctrl._maneuver
     if ctrl.mode is Mode.MANEUVER and m is not None and p is not None:
         rest = max(0.0, m.distance - ctrl._maneuver_done_dist)
@@ -448,7 +445,6 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
         STEPS_PER_S,
         SUCCESS_CM,
         _adc_args,
-        _truth_travel,
         render_floor,
     )
     from groundstation.mission.station import InputError, MissionSettings, build_station
@@ -523,7 +519,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
                            bodies_overlap, min_separation, clearance_at, true_arena)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
-        result["travel_cm"] = float(sum(_truth_travel(c.truth_pts) for c in cars))
+        result["travel_cm"] = float(sum(polyline_length(c.truth_pts) for c in cars))
         if log is not None:
             log.register("/team/summary", {"title": "groundstation.TeamSummary",
                                            "type": "object", "additionalProperties": True})
@@ -642,7 +638,7 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
         s = c.station.executive.summary()
         per_car.append({
             "car": c.index, "phase": s["phase"], "stops": s["stops"],
-            "travel_cm": _travel(c.truth_pts), "collisions": c.collisions,
+            "travel_cm": polyline_length(c.truth_pts), "collisions": c.collisions,
             "min_clearance_cm": c.min_clear if math.isfinite(c.min_clear) else None,
             "holds": s["holds"], "separation_hold_s": round(c.hold_s, 3),
             "tracker_lost_frames": c.lost_frames,
@@ -685,9 +681,4 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
     }
 
 
-def _travel(points: list[tuple[float, float]]) -> float:
-    if len(points) < 2:
-        return 0.0
-    a = np.asarray(points)
-    return float(np.sum(np.hypot(np.diff(a[:, 0]), np.diff(a[:, 1]))))
 
