@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -90,6 +89,13 @@ def path_distance(point: tuple[float, float], path: np.ndarray) -> float:
     L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
     t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) / L2, 0.0, 1.0)
     return float(np.min(np.hypot(x - (a[:, 0] + t * ab[:, 0]), y - (a[:, 1] + t * ab[:, 1]))))
+
+
+def _away_from(p: Pose3, other: Pose3) -> int:
+    """The straight direction (+1 forward, -1 reverse) in which a car at pose ``p`` drives
+    away from the car at ``other``: forward when ``other`` is behind it, else reverse."""
+    ahead_of_p = (other[0] - p[0]) * math.cos(p[2]) + (other[1] - p[1]) * math.sin(p[2])
+    return 1 if ahead_of_p < 0 else -1
 
 
 @dataclass(frozen=True)
@@ -301,7 +307,7 @@ class Reservations:
                 self._since[y] = t_c = now
             if busy[y] or now - t_c < self.after_s:
                 continue
-            act = self._act(y, k, poses, reserved, on_path, targets, clear)
+            act = self._act(y, k, poses, on_path, targets, clear)
             if act is not None:
                 acts[y] = act
                 self.room[y] = k
@@ -332,8 +338,7 @@ class Reservations:
         target."""
         py, pk = poses[y], poses[k]
         assert py is not None and pk is not None
-        away = (pk[0] - py[0]) * math.cos(py[2]) + (pk[1] - py[1]) * math.sin(py[2]) < 0
-        dr = 1 if away else -1
+        dr = _away_from(py, pk)
         far = 0.0
         for d in np.arange(self.step_cm, self.back_max_cm / 2 + 1e-9, self.step_cm):
             if not clear(y, float(d), dr):
@@ -342,7 +347,7 @@ class Reservations:
         self.waiting[y] = None
         return YieldAction("retarget", k, far, dr if far > 0 else 0)
 
-    def _act(self, y: int, k: int, poses: Sequence[Pose3 | None], reserved: Callable[..., Any],
+    def _act(self, y: int, k: int, poses: Sequence[Pose3 | None],
              on_path: Callable[..., bool], targets: Sequence[tuple[float, float] | None],
              clear: Callable[[int, float, int], bool]) -> YieldAction | None:
         py, pk = poses[y], poses[k]
@@ -354,17 +359,15 @@ class Reservations:
         key = (y, targets[y])
         if self._backs.get(key, 0) < self.max_backs:
             # forward or reverse: the one that leads away from k (never past it)
-            away = (pk[0] - py[0]) * math.cos(py[2]) + (pk[1] - py[1]) * math.sin(py[2]) < 0
-            dirs = (1,) if away else (-1,)
+            dr = _away_from(py, pk)
             need = self.safety_cm + self.margin_cm
             for d in np.arange(self.step_cm, self.back_max_cm + 1e-9, self.step_cm):
-                for dr in dirs:
-                    q = (py[0] + dr * d * math.cos(py[2]), py[1] + dr * d * math.sin(py[2]))
-                    if on_path(y, k, q, need) or not clear(y, float(d), dr):
-                        continue
-                    self._backs[key] = self._backs.get(key, 0) + 1
-                    self.waiting[y] = k
-                    return YieldAction("back", k, float(d), dr)
+                q = (py[0] + dr * d * math.cos(py[2]), py[1] + dr * d * math.sin(py[2]))
+                if on_path(y, k, q, need) or not clear(y, float(d), dr):
+                    continue
+                self._backs[key] = self._backs.get(key, 0) + 1
+                self.waiting[y] = k
+                return YieldAction("back", k, float(d), dr)
         # no room on k's path: back off as far as is free (room to turn), then a new target
         pair = (min(y, k), max(y, k))
         self._retargets[pair] = self._retargets.get(pair, 0) + 1
