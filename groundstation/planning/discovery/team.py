@@ -32,7 +32,9 @@ does, before every job). With one car it decides exactly as :class:`Bayes`.
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -226,15 +228,22 @@ class TeamBayes(Bayes):
             out[c] = max(0.0, pairwise_information(f[pts], prec, w) - base)
         return out
 
-    def _travel_times_from(self, pose: tuple[float, float, float]) -> np.ndarray:
-        """:meth:`Bayes.travel_times` from ``pose`` (x cm, y cm, theta rad) instead of this
-        car's pose (m,) s."""
+    @contextlib.contextmanager
+    def _posed(self, pose: tuple[float, float, float]) -> Iterator[None]:
+        """Within it, the strategy's pose is ``pose`` (x cm, y cm, theta rad) instead of
+        this car's (the proxies :meth:`Bayes.travel_times` and ``_tree`` start there)."""
         own = self.pose
         self.pose = pose
         try:
-            return self.travel_times()
+            yield
         finally:
             self.pose = own
+
+    def _travel_times_from(self, pose: tuple[float, float, float]) -> np.ndarray:
+        """:meth:`Bayes.travel_times` from ``pose`` (x cm, y cm, theta rad) instead of this
+        car's pose (m,) s."""
+        with self._posed(pose):
+            return self.travel_times()
 
     def _way(self, car: int) -> np.ndarray:
         """Car ``car``'s way (k, 2) cm: its position, then the geodesic (the strategy's
@@ -244,12 +253,8 @@ class TeamBayes(Bayes):
         tgt = self.assigned.get(car)
         if tgt is None:
             return np.array(pts)
-        own = self.pose
-        self.pose = p
-        try:
+        with self._posed(p):
             _dist, pred, _hop, root = self._tree()
-        finally:
-            self.pose = own
         fi, fj = self._geo_ij
         k = self.geo.nearest_node(tgt)
         chain: list[int] = []
