@@ -28,12 +28,13 @@ import dataclasses
 import math
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
-from groundstation.geometry import arc_points
+from groundstation.geometry import arc_points, polyline_length
 from groundstation.planning.arena import Arena, clearance_at, inflate
 from groundstation.planning.hj import HJSettings, ValueFunction, solve_value_function
 
@@ -133,6 +134,11 @@ class PlannerSettings:
     is more than any forward loop on an open floor costs (2 pi rho = 94 cm), so only detours
     round obstacles qualify (a pocket mission drove a 303 cm forward loop to a target 16 cm
     behind the car); inf: only where no forward path exists."""
+
+
+def _key(point: tuple[float, float]) -> tuple[float, float]:
+    """The caches' key of a target (x, y cm, rounded to 1 mm)."""
+    return (round(point[0], 1), round(point[1], 1))
 
 
 def _values(vf: ValueFunction, poses: np.ndarray) -> np.ndarray:
@@ -242,42 +248,38 @@ class HJPlanner:
         return (float(X[i, j]), float(Y[i, j]))
 
     def prepare(self, target: tuple[float, float]) -> ValueFunction:
-        key = (round(target[0], 1), round(target[1], 1))
-        with self._lock:
-            vf = self._cache.get(key)
-            if vf is not None:
-                self._cache.move_to_end(key)
-                return vf
-        goal = target
-        try:
-            vf = solve_value_function(self.free, self.s.h, goal, self.hj)
-        except ValueError:
-            goal = self.snap(target)      # the target lies too close to an obstacle
-            vf = solve_value_function(self.free, self.s.h, goal, self.hj)
-        with self._lock:
-            self.solves += 1
-            self.solve_s += vf.solve_s
-            self._cache[key] = vf
-            while len(self._cache) > self.s.cache:
-                self._cache.popitem(last=False)
-        return vf
+        def solve() -> ValueFunction:
+            try:
+                return solve_value_function(self.free, self.s.h, target, self.hj)
+            except ValueError:            # the target lies too close to an obstacle
+                return solve_value_function(self.free, self.s.h, self.snap(target), self.hj)
+
+        return self._cached(self._cache, _key(target), self.s.cache, solve)
 
     def prepare_reverse(self, target: tuple[float, float]) -> ValueFunction:
         """The Reeds-Shepp value function (``HJSettings.reverse``) of ``target``, a point
         of the free mask (a forward value function's ``target``); cached like :meth:`prepare`."""
-        key = (round(target[0], 1), round(target[1], 1))
+        return self._cached(self._rs_cache, _key(target), max(2, self.s.cache // 4),
+                            lambda: solve_value_function(self.free, self.s.h, target,
+                                                         self.hj_rs))
+
+    def _cached(self, cache: OrderedDict[tuple[float, float], ValueFunction],
+                key: tuple[float, float], limit: int,
+                solve: Callable[[], ValueFunction]) -> ValueFunction:
+        """``cache[key]`` (least recently used first out, at most ``limit`` entries), solved
+        by ``solve()`` and counted in ``solves`` / ``solve_s`` when missing."""
         with self._lock:
-            vf = self._rs_cache.get(key)
+            vf = cache.get(key)
             if vf is not None:
-                self._rs_cache.move_to_end(key)
+                cache.move_to_end(key)
                 return vf
-        vf = solve_value_function(self.free, self.s.h, target, self.hj_rs)
+        vf = solve()
         with self._lock:
             self.solves += 1
             self.solve_s += vf.solve_s
-            self._rs_cache[key] = vf
-            while len(self._rs_cache) > max(2, self.s.cache // 4):
-                self._rs_cache.popitem(last=False)
+            cache[key] = vf
+            while len(cache) > limit:
+                cache.popitem(last=False)
         return vf
 
     def extract(self, prepared: ValueFunction, pose: tuple[float, float, float]
@@ -295,7 +297,7 @@ class HJPlanner:
             # a leg that needed reversing has its Reeds-Shepp value solved already: it is
             # compared at no cost (else a replan on the way out, where a forward path
             # exists again, would turn a short reverse into a long forward loop)
-            key = (round(prepared.target[0], 1), round(prepared.target[1], 1))
+            key = _key(prepared.target)
             with self._lock:
                 cached = self._rs_cache.get(key)
             margin = self.s.reverse_margin
@@ -318,7 +320,7 @@ class HJPlanner:
             return plan
         with self._lock:
             self.reverse_plans += 1
-            self._rs_used.add((round(rs_vf.target[0], 1), round(rs_vf.target[1], 1)))
+            self._rs_used.add(_key(rs_vf.target))
         return rs
 
     def _extract_forward(self, prepared: ValueFunction, pose: tuple[float, float, float]
@@ -339,9 +341,7 @@ class HJPlanner:
             p = trace_path(prepared, pose, self.s.rho, self.s.ds, self.s.probe)
         if p is None or len(p) < 2:
             return None
-        seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
-        clr = clearance_at(self.arena, p[:, :2])
-        return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target)
+        return self._plan(p, prepared.target)
 
     def _extract_rs(self, prepared: ValueFunction, pose: tuple[float, float, float]
                     ) -> PathPlan | None:
@@ -356,9 +356,14 @@ class HJPlanner:
         if math.hypot(p[0, 0] - pose[0], p[0, 1] - pose[1]) > 1e-6:
             p = np.vstack([np.asarray(pose, dtype=float)[None, :], p])
             d = np.concatenate([d[:1], d])
-        seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
-        clr = clearance_at(self.arena, p[:, :2])
-        return PathPlan(p, float(seg.sum()), float(clr.min()), prepared.target, directions=d)
+        return self._plan(p, prepared.target, d)
+
+    def _plan(self, p: np.ndarray, target: tuple[float, float],
+              directions: np.ndarray | None = None) -> PathPlan:
+        """The :class:`PathPlan` of poses ``p`` (n, 3) to ``target``: its length and least
+        clearance (cm)."""
+        return PathPlan(p, polyline_length(p), float(clearance_at(self.arena, p[:, :2]).min()),
+                        target, directions=directions)
 
     def _clearance(self, pts: np.ndarray) -> np.ndarray:
         """Clearance beyond the planner's inflation less 1.5 cm (> 0: the tag centre may be
@@ -431,7 +436,7 @@ class HJPlanner:
         if self.backoff(home, pose) is not None:
             return False
         with self._lock:
-            self._traps.add((round(target[0], 1), round(target[1], 1)))
+            self._traps.add(_key(target))
         return True
 
     def travel_time(self, speed: float) -> object:
@@ -441,7 +446,7 @@ class HJPlanner:
         def tt(pose: tuple[float, float, float], targets: np.ndarray) -> np.ndarray:
             out = np.empty(len(targets))
             for i, (tx, ty) in enumerate(np.asarray(targets, dtype=float)):
-                key = (round(tx, 1), round(ty, 1))
+                key = _key((tx, ty))
                 vf = self._cache.get(key)
                 if key in self._traps:
                     out[i] = math.inf
@@ -449,8 +454,7 @@ class HJPlanner:
                     out[i] = math.hypot(tx - pose[0], ty - pose[1]) / speed
                 else:
                     v = float(vf.value_at(np.array([pose]))[0])
-                    rs = None if v < 0.5 * vf.big else self._rs_cache.get(
-                        (round(vf.target[0], 1), round(vf.target[1], 1)))
+                    rs = None if v < 0.5 * vf.big else self._rs_cache.get(_key(vf.target))
                     if rs is not None:       # no forward path; the Reeds-Shepp one counts
                         v = float(rs.value_at(np.array([pose]))[0])
                     out[i] = v / speed if v < 0.5 * vf.big else math.inf
