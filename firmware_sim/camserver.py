@@ -294,14 +294,15 @@ class CameraServer:
 
 
 class ZenohCamera:
-    """Publishes frames from a :class:`FrameSource` on ``PREFIX/camera`` while matched."""
+    """Publishes frames from a :class:`FrameSource` on ``PREFIX/camera`` while matched
+    (``mode``: the Zenoh session's, ``peer`` or ``client`` of a router)."""
 
     def __init__(self, source: FrameSource, prefix: str, connect: list[str],
-                 listen: list[str]) -> None:
+                 listen: list[str], mode: str = "peer") -> None:
         import zenoh
 
         conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("listen/endpoints", json.dumps(listen))

@@ -9,6 +9,11 @@ prints, one per line on stdout: the link (``PTY /dev/pts/N``, ``SOCKET 127.0.0.1
 Lockstep: ``firmware-sim --lockstep --arena ... --floor ... --start ...`` serves the World on
 stdin/stdout (binary exchange, docs/emulator.md).
 
+A camera that sees every car: ``firmware-sim camera --link zenoh://PREFIX?mode=client&connect=
+tcp/127.0.0.1:PORT --floor floor.toml`` (``firmware_sim.scene``) renders the cars that publish
+their truth on ``PREFIX/<id>/truth`` (every car on a Zenoh link does) into one frame and prints
+``ZENOH PREFIX``, ``CAMERA http://...``, ``CAMERA-ZENOH PREFIX/camera``, ``HTTP ...``, ``READY``.
+
 Bad input: a one-line error naming the file and field on stderr, exit status 2.
 """
 
@@ -31,6 +36,7 @@ from firmware_sim.cbuild import BuildError
 from firmware_sim.config import (
     DEFAULT_TESTBED,
     ConfigError,
+    Testbed,
     check_floor_matches,
     load_arena,
     load_floor,
@@ -48,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the emulated car (firmware, vehicle, floor sensor, overhead camera) "
         "as a real-time process on a serial pty, a socket or Zenoh, or in lockstep on "
         "stdin/stdout.",
+        epilog="'firmware-sim camera --help': one overhead camera that sees every car of a "
+        "team on one Zenoh router (docs/emulator.md, 'One camera for several cars').",
     )
     parser.add_argument("--link", metavar="URL",
                         help="'pty' (make a pty and print its path), socket://127.0.0.1:PORT "
@@ -91,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(built on first use with the system C compiler; the default) or the "
                         "Python executable specification")
     parser.add_argument("--car-id", type=int, default=1)
+    parser.add_argument("--roof-tag", type=int, default=None, metavar="ID",
+                        help="the ArUco id of the tag on the car's roof (default: testbed.toml "
+                             "roof_tag.id); a team's cars wear distinct tags")
     parser.add_argument("--adc-noise", type=float, default=12.0, metavar="SIGMA",
                         help="sensor noise sigma in ADC counts")
     f = parser.add_argument_group("faults (override the profile; link faults both ways)")
@@ -184,6 +195,18 @@ def fault_profile(args: argparse.Namespace) -> FaultProfile:
         sensor=SensorFaults(tuple(stuck), spike, prof.sensor.spike_adc))
 
 
+def _tag_id(tag: int, tb: Testbed, what: str) -> int:
+    """A roof-tag id of the testbed's dictionary that no corner marker uses."""
+    import cv2
+
+    n = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, tb.dictionary)).bytesList.shape[0]
+    if not 0 <= tag < n:
+        raise UsageFailure(f"{what} {tag}: not an id of {tb.dictionary} (0..{n - 1})")
+    if tag in {m.id for m in tb.corner_markers}:
+        raise UsageFailure(f"{what} {tag}: a corner marker's id")
+    return tag
+
+
 def read_key(path: str) -> bytes:
     try:
         raw = Path(path).read_bytes()
@@ -209,6 +232,9 @@ def _run(args: argparse.Namespace) -> int:
     if not args.speedup > 0 or not math.isfinite(args.speedup):
         raise UsageFailure(f"--speedup {args.speedup}: must be > 0")
     tb = load_testbed(args.testbed)
+    if args.roof_tag is not None:
+        tb = dataclasses.replace(tb, roof_tag=dataclasses.replace(
+            tb.roof_tag, id=_tag_id(args.roof_tag, tb, "--roof-tag")))
     arena = load_arena(args.arena)
     floor = load_floor(args.floor)
     check_floor_matches(floor, arena, args.floor, args.arena)
@@ -314,10 +340,93 @@ def _watch_parent(stop: threading.Event, period_s: float = 0.25) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def build_camera_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="firmware-sim camera",
+        description="One overhead camera that sees every car of a team: renders each car that "
+        "publishes its truth on PREFIX/<id>/truth (every firmware-sim on a Zenoh link does) "
+        "with its own roof tag into one frame, served as MJPEG over HTTP and as JPEG samples "
+        "on PREFIX/camera (docs/emulator.md).")
+    parser.add_argument("--link", required=True, metavar="URL",
+                        help="zenoh://PREFIX?mode=client&connect=tcp/127.0.0.1:PORT (PREFIX: "
+                             "the cars' common base, e.g. testbed/car)")
+    parser.add_argument("--floor", required=True, metavar="floor.toml")
+    parser.add_argument("--testbed", metavar="T.toml", default=str(DEFAULT_TESTBED),
+                        help="testbed description (default: config/testbed.toml)")
+    parser.add_argument("--camera-model", default="ideal", metavar="ideal|webcam|FILE.toml",
+                        help="the camera's imperfections, latency and drops (as for a car's "
+                             "camera)")
+    parser.add_argument("--camera-fps", type=float, default=None, metavar="FPS",
+                        help="wall-clock frame rate (default: testbed.toml camera.fps)")
+    parser.add_argument("--camera-port", type=int, default=0, metavar="PORT",
+                        help="HTTP port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--cover-marker", action="append", type=int, default=[], metavar="ID",
+                        help="the camera does not see corner marker ID (repeatable)")
+    parser.add_argument("--speedup", type=float, default=1.0, metavar="K",
+                        help="the frames' time stamps run K times the wall clock (as the "
+                             "cars' --speedup)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="exit after S wall seconds")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop when the process that started this one dies")
+    return parser
+
+
+def _run_camera(args: argparse.Namespace) -> int:
+    from firmware_sim.scene import SceneCamera, SceneRenderer, parse_zenoh_url
+
     try:
-        return _run(args)
+        prefix, _, _, _ = parse_zenoh_url(args.link)
+    except ValueError as e:
+        raise UsageFailure(f"--link: {e}") from None
+    tb = load_testbed(args.testbed)
+    floor = load_floor(args.floor)
+    if not args.speedup > 0 or not math.isfinite(args.speedup):
+        raise UsageFailure(f"--speedup {args.speedup}: must be > 0")
+    fps = args.camera_fps if args.camera_fps is not None else tb.camera.fps
+    if not fps > 0:
+        raise UsageFailure(f"--camera-fps {fps}: must be > 0")
+    unknown = sorted(set(args.cover_marker) - {m.id for m in tb.corner_markers})
+    if unknown:
+        raise UsageFailure(f"--cover-marker {unknown[0]}: not a corner marker id of the testbed")
+    model = camera_model_from(args.camera_model)
+    if args.cover_marker:
+        model = dataclasses.replace(model, covered_markers=tuple(args.cover_marker))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    if args.exit_with_parent:
+        _watch_parent(stop)
+    renderer = SceneRenderer(floor, tb, model, seed=args.seed)
+    import zenoh
+
+    try:
+        cam = SceneCamera(args.link, renderer, fps, args.camera_port, args.speedup)
+    except OSError as exc:
+        raise UsageFailure(f"--camera-port {args.camera_port}: cannot open ({exc})") from None
+    except zenoh.ZError as exc:
+        raise UsageFailure(f"--link {args.link}: cannot open the zenoh session ({exc})"
+                           ) from None
+    try:
+        for line in (f"ZENOH {prefix}", f"CAMERA {cam.server.url}",
+                     f"CAMERA-ZENOH {cam.zcam.key}", f"HTTP {cam.server.base}", "READY"):
+            print(line, flush=True)
+        stop.wait(args.duration)
+    finally:
+        cam.close()
+        print(f"firmware-sim camera: stopped, {cam.frames} frames, {cam.source.dropped} "
+              f"dropped, {len(cam.cars)} car(s) seen", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    camera = bool(argv) and argv[0] == "camera"
+    args = (build_camera_parser().parse_args(argv[1:]) if camera
+            else build_parser().parse_args(argv))
+    try:
+        return _run_camera(args) if camera else _run(args)
     except (ConfigError, UsageFailure, BuildError) as e:
         print(f"firmware-sim: error: {e}", file=sys.stderr)
         return 2

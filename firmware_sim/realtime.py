@@ -16,6 +16,7 @@ from typing import IO, Any
 from urllib.parse import parse_qs, urlsplit
 
 from firmware_sim.camserver import CameraServer, FrameSource, ZenohCamera
+from firmware_sim.scene import CarTruth, TruthPublisher
 from firmware_sim.world import World
 from protocol.errors import LinkLost
 from protocol.transports import Transport, open_transport
@@ -67,6 +68,7 @@ class Realtime:
         self.camserver: CameraServer | None = None
         self.zcam: ZenohCamera | None = None
         self.source: FrameSource | None = None
+        self.truthpub: TruthPublisher | None = None
         self.t0 = 0.0
         self.link_lost = 0
 
@@ -109,6 +111,14 @@ class Realtime:
             self._views = cam.charuco_views(40)
         rv, tv = self._views[view % len(self._views)]
         return cam.encode_jpeg(cam.render_charuco(rv, tv, view * 0.1))
+
+    def _car_truth(self) -> CarTruth:
+        """The car's state for the shared camera (call under ``lock``)."""
+        w = self.world
+        st = w.vehicle.state
+        return CarTruth(car=w.fw_settings.car_id, tag=w.testbed.roof_tag.id, t_ms=w.t_ms,
+                        wall_ns=time.time_ns(), x=st.x, y=st.y, theta=st.theta, v=st.v,
+                        kappa=st.kappa, visible=not w.occluded(), speedup=self.opts.speedup)
 
     def _truth(self) -> dict[str, Any]:
         with self.lock:
@@ -160,6 +170,10 @@ class Realtime:
                 self.zcam = ZenohCamera(self.source, prefix, connect=listen + connect,
                                         listen=[])
                 self._print(f"CAMERA-ZENOH {self.zcam.key}")
+        if url.startswith("zenoh://"):
+            # where the car is, for a camera that sees every car (firmware_sim.scene)
+            self.truthpub = TruthPublisher(url)
+            self._print(f"TRUTH-ZENOH {self.truthpub.key}")
         self._print(f"HTTP {self.camserver.base}")
         threading.Thread(target=self._reader, name="radio-rx", daemon=True).start()
         self.t0 = time.monotonic()
@@ -200,6 +214,8 @@ class Realtime:
                     w.send_to_car(d)
                 pending.clear()
                 out = w.receive_from_car()
+                if self.truthpub is not None:
+                    self.truthpub.publish(time.monotonic(), self._car_truth)
             self._write(out)
             with contextlib.suppress(queue.Empty):
                 pending.append(self.inbox.get(timeout=opts.tick_s))
@@ -210,6 +226,8 @@ class Realtime:
             self.world.drive = (0.0, 0.0)
         if self.zcam is not None:
             self.zcam.close()
+        if self.truthpub is not None:
+            self.truthpub.close()
         if self.camserver is not None:
             self.camserver.close()
         if self.source is not None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -38,6 +39,7 @@ from groundstation.vision.testbed import CameraCalibration, Testbed, square_corn
 
 __all__ = [
     "Detection",
+    "MultiTagTracker",
     "TagTracker",
     "TrackResult",
     "TrackerSettings",
@@ -325,16 +327,19 @@ class TagTracker:
     """
 
     def __init__(self, testbed: Testbed, calibration: CameraCalibration | None = None,
-                 settings: TrackerSettings = TrackerSettings()) -> None:
+                 settings: TrackerSettings = TrackerSettings(), *,
+                 tag_id: int | None = None) -> None:
         self.testbed = testbed
         self.calibration = calibration
         self.settings = settings
+        #: the roof tag followed (default: testbed.toml's; a team's cars wear distinct ones)
+        self.tag_id = testbed.roof_tag.id if tag_id is None else int(tag_id)
         d = testbed.aruco_dictionary_id
         self.detector = make_detector(d, settings)
         self.fast_detector = make_detector(d, settings, windows=(settings.fast_window,) * 2 + (10,),
                                            min_perimeter_rate=settings.fast_min_perimeter_rate)
         self.roi_detector = make_detector(d, settings, windows=(settings.roi_window,) * 2 + (10,))
-        self._expected = {m.id for m in testbed.corner_markers} | {testbed.roof_tag.id}
+        self._expected = {m.id for m in testbed.corner_markers} | {self.tag_id}
         self._state = _State()
 
     # -- state -----------------------------------------------------------------------------
@@ -411,7 +416,7 @@ class TagTracker:
     def _choose(self, det: Detection, t: float) -> tuple[Pose | None, Pose | None]:
         """(the plausible tag pose nearest the last one or None, the first candidate or
         None when the tag is not in ``det``)."""
-        poses = [self._pose_from(c, t) for c in det.all(self.testbed.roof_tag.id)]
+        poses = [self._pose_from(c, t) for c in det.all(self.tag_id)]
         if not poses:
             return None, None
         ok = [p for p in poses if self._plausible(p)]
@@ -460,7 +465,7 @@ class TagTracker:
             if x1 - x0 >= 8 and y1 - y0 >= 8:
                 crop = gray[y0:y1, x0:x1]
                 det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
-                if not det.all(self.testbed.roof_tag.id):
+                if not det.all(self.tag_id):
                     det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
                 pose, _ = self._choose(det, t)
                 if pose is not None:
@@ -491,3 +496,101 @@ class TagTracker:
         return self._finish(TrackResult(t=t, status="full", pose=pose,
                                         homography_updated=updated, roi=roi,
                                         markers_seen=len(det.ids)))
+
+
+class MultiTagTracker:
+    """Follows several roof tags in one camera's frames (a team's cars, one tag each; not
+    thread-safe; one per camera).
+
+    ``process(image, t)`` returns one :class:`TrackResult` per tag of ``tags`` (a dict keyed
+    by tag id), each as a :class:`TagTracker` of that tag alone would have made it: a tag
+    tracked in the last ``roi_max_age`` s is searched first in its own region of interest;
+    the whole frame is searched once, for every tag not found there (and for the corner
+    markers, whose homography all the tags share), only when some tag was not found in its
+    region or the homography is due for a refresh. A lost tag leaves the others' results
+    alone. ``trackers[tag]`` keeps each tag's last pose, counts and plausibility limits."""
+
+    def __init__(self, testbed: Testbed, tags: Sequence[int],
+                 calibration: CameraCalibration | None = None,
+                 settings: TrackerSettings = TrackerSettings()) -> None:
+        if not tags or len(set(tags)) != len(tags):
+            raise ValueError(f"tags {list(tags)}: give one distinct tag id per car")
+        corners = {m.id for m in testbed.corner_markers}
+        if corners & set(tags):
+            raise ValueError(f"tags {list(tags)}: a corner marker's id is not a roof tag")
+        self.testbed = testbed
+        self.calibration = calibration
+        self.settings = settings
+        self.tags = tuple(int(t) for t in tags)
+        self.trackers = {t: TagTracker(testbed, calibration, settings, tag_id=t)
+                         for t in self.tags}
+        first = self.trackers[self.tags[0]]
+        self.detector, self.fast_detector = first.detector, first.fast_detector
+        self.roi_detector = first.roi_detector
+        self._corners = corners
+        self.full_searches = 0
+
+    @property
+    def homography(self) -> np.ndarray | None:
+        return self.trackers[self.tags[0]].homography
+
+    def process(self, image: np.ndarray, t: float) -> dict[int, TrackResult]:
+        """Track every tag in one frame captured at clock time ``t``. ValueError when the
+        camera calibration is for another resolution than ``image``."""
+        gray = _gray(image)
+        if self.calibration is not None:
+            self.calibration.check_frame(gray.shape[1], gray.shape[0])
+        s = self.settings
+        first = self.trackers[self.tags[0]]._state
+        refresh_due = t - first.H_time >= s.homography_refresh
+        out: dict[int, TrackResult] = {}
+        todo: list[tuple[int, tuple[int, int, int, int] | None]] = []
+        for tag in self.tags:
+            tr = self.trackers[tag]
+            st = tr._state
+            last = st.last
+            roi: tuple[int, int, int, int] | None = None
+            if (st.H is not None and last is not None and not refresh_due
+                    and t - last.t <= s.roi_max_age):
+                roi = tr._roi(last, t - last.t, gray.shape[:2])
+                x0, y0, x1, y1 = roi
+                if x1 - x0 >= 8 and y1 - y0 >= 8:
+                    crop = gray[y0:y1, x0:x1]
+                    det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
+                    if not det.all(tag):
+                        det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
+                    pose, _ = tr._choose(det, t)
+                    if pose is not None:
+                        out[tag] = tr._finish(TrackResult(t=t, status="roi", pose=pose,
+                                                          roi=roi, markers_seen=len(det.ids)))
+                        continue
+            todo.append((tag, roi))
+        if not todo:
+            return out
+        # the full frame, once, for the corner markers and every tag still missing
+        self.full_searches += 1
+        expected = self._corners | {tag for tag, _ in todo}
+        det = detect_markers(self.fast_detector, gray, (0, 0), self.calibration)
+        if not expected <= set(det.ids.tolist()):
+            slow = detect_markers(self.detector, gray, (0, 0), self.calibration)
+            if len(set(slow.ids.tolist()) & expected) >= len(set(det.ids.tolist()) & expected):
+                det = slow
+        H = homography_from_markers(self.testbed, det)
+        if H is not None:
+            for tr in self.trackers.values():
+                tr._set_h(H, t)
+        updated = H is not None
+        for tag, roi in todo:
+            tr = self.trackers[tag]
+            seen = len(det.ids)
+            if tr._state.H is None:
+                res = TrackResult(t=t, status="no_homography", roi=roi, markers_seen=seen)
+            else:
+                pose, candidate = tr._choose(det, t)
+                status: Status = ("lost" if candidate is None else
+                                  "rejected" if pose is None else "full")
+                res = TrackResult(t=t, status=status, pose=pose,
+                                  candidate=candidate if status == "rejected" else None,
+                                  homography_updated=updated, roi=roi, markers_seen=seen)
+            out[tag] = tr._finish(res)
+        return {tag: out[tag] for tag in self.tags}
