@@ -108,9 +108,10 @@ def table(rows: list[dict[str, Any]], cars: list[int], seeds: int, spread: bool 
     return "\n".join(lines)
 
 
-def latency(cars: int, work: Path) -> dict[str, Any]:
+def latency(cars: int, work: Path, shared: bool = True) -> dict[str, Any]:
     """A real-time team mission of ``cars`` cars over a Zenoh router (one ``firmware-sim``
-    each, with its camera; the team's brain in its planning child): the summary of
+    each; ``shared``: one ``firmware-sim camera`` that sees every car, each car with its own
+    roof tag, else each car with its own camera): the summary of
     :func:`~groundstation.mission.teamrealtime.run_team_mission`."""
     from groundstation.mission.lockstep import DEFAULT_TESTBED, render_floor
     from groundstation.mission.station import MissionSettings
@@ -125,30 +126,41 @@ def latency(cars: int, work: Path) -> dict[str, Any]:
                          1.0, work / "floor")
     cal = emulator_calibration(work / "cache", DEFAULT_TESTBED, say=lambda _s: None)
     starts = team_starts(a, (15.0, 15.0, 45.0), cars)
+    from groundstation.vision.testbed import load_testbed
+
+    first_tag = load_testbed(DEFAULT_TESTBED).roof_tag.id if shared else None
     with open(work / f"emu-{cars}.err", "w") as err, Fleet(
             ["--arena", str(arena), "--floor", str(floor)], starts,
-            prefix=f"bench{os.getpid()}/car").start(stderr=err) as fl:
+            prefix=f"bench{os.getpid()}/car", first_tag=first_tag).start(stderr=err) as fl:
         return run_team_mission(
             links=fl.links, cameras=fl.cameras, arena=arena, floor=floor, calibration=cal,
             testbed=DEFAULT_TESTBED, settings=MissionSettings(algorithm="bayes", max_time=60.0),
-            starts=[(x, y, math.radians(t)) for x, y, t in starts], say=lambda _s: None)
+            starts=[(x, y, math.radians(t)) for x, y, t in starts], say=lambda _s: None,
+            tags=fl.tags)
 
 
 def latency_table(work: Path) -> str:
     lines = ["### ADC-to-command latency with several cars (real time, over a Zenoh router)",
              "",
              "The real-time team mission on the paper-like arena (cars launched beside "
-             "(15, 15), one `firmware-sim` each with its 30 fps camera, all on one router); "
-             "from the link manager's read of a frame holding an ADC batch to the write of "
-             "the command computed after it, over all cars' batches. 1 car is the baseline "
-             "of the same run.", "",
-             "| cars | batches | p50 ms | p99 ms | mission s | phase |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for n in (1, 4):
-        s = latency(n, work)
+             "(15, 15), one `firmware-sim` each, all on one router); from the link manager's "
+             "read of a frame holding an ADC batch to the write of the command computed after "
+             "it, over all cars' batches. Camera \"shared\": one `firmware-sim camera` at "
+             "30 fps sees every car (each its own roof tag), the ground station tracks every "
+             "tag in it (one decode per frame); \"per car\": each car's own 30 fps camera "
+             "(the ground station decodes and tracks N streams). 1 car and the per-car "
+             "cameras are the baselines of the same run; frames: camera frames with the "
+             "car's tag found, summed over the cars.", "",
+             "| cars | camera | batches | p50 ms | p99 ms | frames with the tag | mission s "
+             "| phase |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for n, shared in ((1, True), (4, True), (4, False)):
+        s = latency(n, work, shared)
         q = s["adc_to_command_ms"]
         ts = s["travel_s"]
-        lines.append(f"| {n} | {q['n']} | {q['p50']:.2f} | {q['p99']:.2f} "
+        frames = sum(int(c["camera_frames"] or 0) for c in s["per_car"])
+        lines.append(f"| {n} | {'shared' if shared else 'per car'} | {q['n']} "
+                     f"| {q['p50']:.2f} | {q['p99']:.2f} | {frames} "
                      f"| {'-' if ts is None else f'{ts:.1f}'} | {s['phase']} |")
     return "\n".join(lines)
 

@@ -12,6 +12,9 @@ HTTP endpoints (``http://127.0.0.1:PORT``):
   emulator time, as ``--blackout`` but at a moment of the caller's choosing (the truth log
   records it like the scheduled ones); answers ``{"blackout": [start_s, end_s], ...truth}``.
 
+- ``POST /NAME?...``: an action of the server's owner (``actions``; the shared camera's
+  ``/occlude``, ``firmware_sim.scene``); 400 with its one-line reason on bad parameters.
+
 - ``GET /stream.mjpg?scene=charuco[&hold=N]``: instead of the floor, the calibration board
   (testbed.toml [charuco]) held in front of the camera at a new pose every ``N`` frames
   (default 8), as a user moves it to calibrate the lens (:meth:`Camera.charuco_views`).
@@ -133,7 +136,9 @@ class CameraServer:
     def __init__(self, source: FrameSource | None, truth: Callable[[], dict[str, Any]],
                  place: Callable[[float, float, float], dict[str, Any]], port: int = 0,
                  charuco: Callable[[int], bytes] | None = None, fps: float = 30.0,
-                 blackout: Callable[[float], dict[str, Any]] | None = None) -> None:
+                 blackout: Callable[[float], dict[str, Any]] | None = None,
+                 actions: dict[str, Callable[[dict[str, str]], dict[str, Any]]] | None = None
+                 ) -> None:
         self.source = source
         self.charuco = charuco
         server = self
@@ -255,6 +260,13 @@ class CameraServer:
             def do_POST(self) -> None:
                 parts = urlsplit(self.path)
                 q = {k: v[-1] for k, v in parse_qs(parts.query).items()}
+                act = (actions or {}).get(parts.path.lstrip("/"))
+                if act is not None:        # POST /NAME?...: the caller's own action
+                    try:
+                        self._json(200, act(q))
+                    except ValueError as e:
+                        self._json(400, {"error": str(e)})
+                    return
                 if parts.path == "/fault" and blackout is not None:
                     try:
                         s = float(q["blackout"])

@@ -10,7 +10,8 @@ they share physically, the floor under one camera, is emulated here over the Zen
   ``PREFIX/*/truth``, renders one frame per capture with every car in view (each with its own
   roof tag, :class:`SceneRenderer`), and serves it as a car's camera is served
   (``firmware_sim.camserver``: MJPEG and JPEG over HTTP, JPEG samples on ``PREFIX/camera``),
-  with the camera model's latency and drops.
+  with the camera model's latency and drops. ``GET /truth`` lists the cars it draws;
+  ``POST /occlude?car=ID&s=S`` hides one car's tag for S s (a hand over it).
 
 The truth samples are the emulators' stand-in for physics (where each car really is); the
 ground station never subscribes to them: it sees the cars only in the camera's frames.
@@ -303,7 +304,9 @@ class SceneCamera:
         md = renderer.model
         self.source = FrameSource(self._render, fps, latency_ms=md.latency_ms,
                                   drop_rate=md.drop_rate, seed=renderer.seed)
-        self.server = CameraServer(self.source, self.truth, self._place, port, fps=fps)
+        self._hidden: dict[int, float] = {}         # car id -> until (this camera's s)
+        self.server = CameraServer(self.source, self.truth, self._place, port, fps=fps,
+                                   actions={"occlude": self._occlude})
         self.zcam = ZenohCamera(self.source, prefix, connect=connect,
                                 listen=listen if mode == "peer" else [], mode=mode)
 
@@ -317,13 +320,34 @@ class SceneCamera:
             if old is None or t.wall_ns >= old.wall_ns:
                 self.cars[t.car] = t
 
+    def now(self) -> float:
+        """This camera's clock, s: wall time since its start times ``speedup``."""
+        return (time.monotonic() - self._t0) * self.speedup
+
+    def _occlude(self, q: dict[str, str]) -> dict[str, Any]:
+        """``POST /occlude?car=ID&s=S``: a hand over car ID's roof tag for S s of this
+        camera's clock, from now (the car is left out of the frames, as with its emulator's
+        ``--occlude``, but at a moment of the caller's choosing)."""
+        try:
+            car, s = int(q["car"]), float(q["s"])
+        except (KeyError, ValueError):
+            raise ValueError("/occlude needs car=ID and s=SECONDS") from None
+        if not (math.isfinite(s) and 0.0 < s <= 3600.0):
+            raise ValueError(f"/occlude: s={s} is not in (0, 3600]")
+        t = self.now()
+        with self._lock:
+            self._hidden[car] = t + s
+        return {"car": car, "occluded": [t, t + s]}
+
     def views(self, wall_ns: int) -> list[CarView]:
         """Every visible car as it is at the wall time ``wall_ns``, in car id order."""
+        t = self.now()
         with self._lock:
             cars = sorted(self.cars.values(), key=lambda c: c.car)
+            hidden = {k for k, until in self._hidden.items() if t < until}
         out = []
         for c in cars:
-            if not c.visible:
+            if not c.visible or c.car in hidden:
                 continue
             x, y, th, v, k = c.at(wall_ns)
             out.append(CarView(x, y, th, c.tag, v, k))
@@ -331,7 +355,7 @@ class SceneCamera:
 
     def _render(self) -> tuple[int, bytes]:
         wall = time.time_ns()
-        t = (time.monotonic() - self._t0) * self.speedup
+        t = self.now()
         views = self.views(wall)
         r = self.renderer
         img = (r.render(views, t) if views else
@@ -341,10 +365,12 @@ class SceneCamera:
 
     def truth(self) -> dict[str, Any]:
         """``GET /truth``: every car's newest sample and the camera's counters."""
+        t = self.now()
         with self._lock:
             cars = [asdict(c) for c in sorted(self.cars.values(), key=lambda c: c.car)]
-        return {"cars": cars, "frames": self.frames, "dropped": self.source.dropped,
-                "bad_samples": self.bad_samples}
+            hidden = sorted(k for k, until in self._hidden.items() if t < until)
+        return {"t": t, "cars": cars, "occluded": hidden, "frames": self.frames,
+                "dropped": self.source.dropped, "bad_samples": self.bad_samples}
 
     @staticmethod
     def _place(x: float, y: float, theta_deg: float) -> dict[str, Any]:

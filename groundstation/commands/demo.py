@@ -262,7 +262,8 @@ def _run_team_demo(args: argparse.Namespace) -> int:
         with open(out / "firmware-sim.log", "w") as err, Fleet(
                 ["--arena", str(PAPER_ARENA), "--floor", str(floor), "--testbed",
                  str(DEFAULT_TESTBED), "--speedup", str(args.speedup)], starts,
-                truth_dir=out, seed=args.seed).start(stderr=err) as fleet:
+                truth_dir=out, seed=args.seed, first_tag=tb.roof_tag.id
+                ).start(stderr=err) as fleet:
             print(f"demo: router {fleet.router.endpoint}; links "
                   + ", ".join(fleet.links), flush=True)
             s = run_team_mission(
@@ -271,7 +272,7 @@ def _run_team_demo(args: argparse.Namespace) -> int:
                 settings=dataclasses.replace(station_cfg.settings, algorithm="bayes"),
                 starts=[(x, y, math.radians(t)) for x, y, t in starts],
                 say=lambda line: print(line, flush=True), speedup=args.speedup,
-                stop_event=stop)
+                stop_event=stop, tags=fleet.tags)
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)

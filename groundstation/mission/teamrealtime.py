@@ -1,9 +1,13 @@
-"""A team mission against live cars (issue 19): several radio links and cameras, one
-posterior, on the real clock (``groundstation demo --cars N``).
+"""A team mission against live cars (issue 19): several radio links, one camera that sees
+every car (or one camera per car), one posterior, on the real clock (``groundstation demo
+--cars N``).
 
 Every car has its own :class:`~groundstation.mission.ground.LinkSide` (its own link manager,
-session and the car's own 0.5 s watchdog), its own camera thread and tracker, its own
-executive; the team shares one planning worker thread (:class:`~groundstation.mission.team.
+session and the car's own 0.5 s watchdog) and its own executive. With ``tags`` (one roof-tag
+id per car) the team has one overhead camera and one camera thread: its
+:class:`~groundstation.vision.tracker.MultiTagTracker` follows every tag in view and feeds
+each car's executive its own poses (:class:`_TeamCamera`); without, each car has its own
+camera thread and tracker. The team shares one planning worker thread (:class:`~groundstation.mission.team.
 TeamWorker`: one posterior, targets chosen jointly, one HJ planner). The control loop polls
 every link, sends each car a command after each of its ADC packets and at least every
 ``period_s``, and holds a car whose way is taken by another (:func:`~groundstation.control.
@@ -40,6 +44,64 @@ from groundstation.planning.discovery.team import TeamSettings
 __all__ = ["run_team_mission"]
 
 
+class _TeamCamera(threading.Thread):
+    """The one camera that sees every car: reads the source, dates each frame (its capture
+    time when the source has one, else its arrival minus ``latency_s``), tracks every tag
+    with one :class:`~groundstation.vision.tracker.MultiTagTracker` and puts car ``i``'s pose
+    (tag ``tags[i]``) on ``outs[i]``. A car whose tag is not found gets nothing (its executive
+    holds it when its pose grows stale); the others go on. A tracker ValueError (a lens file
+    for another resolution) ends the thread with ``error`` set."""
+
+    def __init__(self, source: Any, tracker: Any, tags: Sequence[int],
+                 outs: Sequence[queue.Queue[Any]], nice: int = 0, latency_s: float = 0.0
+                 ) -> None:
+        from groundstation.vision.sources import FrameStats
+
+        super().__init__(name="team-camera", daemon=True)
+        self.source = source
+        self.tracker = tracker
+        self.tags = list(tags)
+        self.outs = list(outs)
+        self.nice = nice
+        self.latency_s = latency_s
+        self.stats = FrameStats(None, default_latency_s=latency_s)
+        self.stop = threading.Event()
+        self.frames = 0
+        self.seen = [0] * len(self.tags)
+        self.error: str | None = None
+        self.track_s: list[float] = []
+
+    def run(self) -> None:
+        import os
+        import time
+
+        if self.nice > 0:
+            with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+        while not self.stop.is_set():
+            f = self.source.read(0.1)
+            if f is None:
+                if self.source.ended:
+                    return
+                continue
+            self.frames += 1
+            t_cap = f.capture_t if f.capture_t is not None else f.t - self.latency_s
+            self.stats.arrived(f.t, t_cap, f.frame_n, getattr(self.source, "frames_dropped",
+                                                               None))
+            t0 = time.perf_counter()
+            try:
+                res = self.tracker.process(f.image, t_cap)
+            except ValueError as exc:
+                self.error = str(exc)
+                return
+            self.track_s.append(time.perf_counter() - t0)
+            for i, tag in enumerate(self.tags):
+                pose = res[tag].pose
+                if pose is not None:
+                    self.seen[i] += 1
+                    self.outs[i].put(pose)
+
+
 @dataclass
 class _Live:
     index: int
@@ -63,22 +125,30 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                      options: RealtimeOptions | None = None,
                      speedup: float = 1.0, team: TeamSettings | None = None,
                      safety_cm: float = 20.0, hard_cm: float = 10.0,
-                     stop_event: threading.Event | None = None) -> dict[str, Any]:
-    """Run the team's mission in real time; ``links[i]``, ``cameras[i]``, ``starts[i]``
-    (x cm, y cm, theta rad) are car ``i``'s. Returns the summary: ``phase`` ("done" when the
-    shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
-    ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
-    ``adc_to_command_ms`` over all cars."""
+                     stop_event: threading.Event | None = None,
+                     tags: Sequence[int] | None = None) -> dict[str, Any]:
+    """Run the team's mission in real time; ``links[i]``, ``starts[i]`` (x cm, y cm, theta
+    rad) are car ``i``'s. ``tags`` given: ``cameras`` is the one camera that sees every car
+    and car ``i`` wears roof tag ``tags[i]``; else ``cameras[i]`` is car ``i``'s own camera
+    (showing its tag alone, testbed.toml's roof tag). Returns the summary: ``phase`` ("done"
+    when the shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission
+    time), ``per_car`` (each car's phase, stops, link events, camera frames with its tag and
+    ADC-to-command latency), ``adc_to_command_ms`` over all cars, ``camera`` (the shared
+    camera's frames, drops and latency, with ``tags``)."""
     from groundstation.control.separation import Reservations
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
     from groundstation.mission.contracts import EstimateJob, EstimateResult
     from groundstation.vision.sources import open_source
     from groundstation.vision.testbed import load_testbed
+    from groundstation.vision.tracker import MultiTagTracker
 
     options = options or RealtimeOptions()
     n = len(links)
-    if not (len(cameras) == len(starts) == n >= 1):
+    if tags is not None:
+        if not (len(cameras) == 1 and len(tags) == len(starts) == n >= 1):
+            raise ValueError("one camera, and one link, tag and start per car")
+    elif not (len(cameras) == len(starts) == n >= 1):
         raise ValueError("one link, camera and start per car")
     team = team or TeamSettings(cars=n)
     old_switch = sys.getswitchinterval()
@@ -95,7 +165,13 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
     give_way = Reservations(n, safety_cm, after_s=1.0 * speedup, stall_s=10.0 * speedup)
+    team_cam: _TeamCamera | None = None
     try:
+        queues: list[queue.Queue[Any]] = [queue.Queue() for _ in range(n)]
+        if tags is not None:
+            shared = open_source(cameras[0], clock)
+            team_cam = _TeamCamera(shared, MultiTagTracker(tb, tags), tags, queues,
+                                   nice=options.camera_nice, latency_s=cam_latency)
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:
                 say(f"car {i} {s}")
@@ -117,15 +193,19 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
 
             side = LinkSide(station.executive, links[i], clock, LinkSettings(),
                             on_event=on_event, on_adc_frame=on_adc)
-            source = open_source(cameras[i], clock)
-            poses: queue.Queue[Any] = queue.Queue()
-            cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
-                          latency_s=cam_latency)
-            live = _Live(i, station, side, source, cam, poses, got, rx_t, [], events,
+            poses = queues[i]
+            cam: Any = team_cam
+            if team_cam is None:
+                source = open_source(cameras[i], clock)
+                cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
+                              latency_s=cam_latency)
+                cam.start()
+            live = _Live(i, station, side, cam.source, cam, poses, got, rx_t, [], events,
                          next_cmd=t_start)
             cars.append(live)
             station.executive.pose_latency = cam_latency
-            cam.start()
+        if team_cam is not None:
+            team_cam.start()
         t_start = clock.monotonic()
         while not all(c.station.executive.finished for c in cars):
             if stop_event is not None and stop_event.is_set():
@@ -179,11 +259,15 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                 with contextlib.suppress(Exception):
                     c.side.command(0.0, 0.0)
                     c.side.poll(0.005)
-        for c in cars:
-            c.cam.stop.set()
-        for c in cars:
-            c.cam.join(timeout=2.0)
-            c.source.close()
+        cams = {id(c.cam): c.cam for c in cars}
+        if team_cam is not None:
+            cams[id(team_cam)] = team_cam
+        for cm in cams.values():
+            cm.stop.set()
+        for cm in cams.values():
+            if cm.ident is not None:       # started
+                cm.join(timeout=2.0)
+            cm.source.close()
         sys.setswitchinterval(old_switch)
     per_car = []
     lat_all: list[float] = []
@@ -198,7 +282,8 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         per_car.append({
             "car": c.index, "phase": s.get("phase"), "stops": s.get("stops"),
             "error": s.get("error"), "holds": s.get("holds"),
-            "link_events": c.events, "camera_frames": c.cam.frames,
+            "link_events": c.events,
+            "camera_frames": c.cam.frames if team_cam is None else team_cam.seen[c.index],
             "link_frames": None if snap is None else snap.frames,
             "adc_to_command_ms": _quantiles(lat)})
     est_r = tw.call(0, EstimateJob())
@@ -219,6 +304,10 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         "travel_s": None if team_done is None else float(team_done[0] - t_first),
         "per_car": per_car,
         "adc_to_command_ms": _quantiles(sorted(lat_all)),
+        "camera": None if team_cam is None else {
+            **team_cam.stats.summary(), "error": team_cam.error,
+            "track_ms_median": (1000.0 * sorted(team_cam.track_s)[len(team_cam.track_s) // 2]
+                                if team_cam.track_s else None)},
         "wall_s": clock.monotonic() - t_start,
     }
 

@@ -32,8 +32,10 @@ def free_port() -> int:
 class EmulatorProcess:
     """A running ``firmware-sim --link ...``; use as a context manager.
 
-    ``link`` is ``"pty"`` or ``"zenoh"``; ``args`` the emulator's other options. After
-    :meth:`start`: ``ground_link`` (the URL the ground station opens), ``camera_url``.
+    ``link`` is ``"pty"`` or ``"zenoh"``; ``args`` the emulator's other options;
+    ``subcommand`` goes before them (``("camera",)``: ``firmware-sim camera``, the camera that
+    sees every car). After :meth:`start`: ``ground_link`` (the URL the ground station opens),
+    ``camera_url``.
     """
 
     link: str
@@ -44,6 +46,7 @@ class EmulatorProcess:
     ground_link: str = ""
     camera_url: str = ""
     lines: list[str] = field(default_factory=list)
+    subcommand: Sequence[str] = ()
     _stderr: IO[str] | None = None
     _ready: threading.Event = field(default_factory=threading.Event)
 
@@ -58,7 +61,7 @@ class EmulatorProcess:
 
     def start(self, timeout_s: float = 60.0, stderr: IO[str] | int | None = None
               ) -> EmulatorProcess:
-        cmd = [*firmware_sim_command(), "--link", self.car_link(), "--exit-with-parent",
+        cmd = [*firmware_sim_command(), *self.subcommand, "--link", self.car_link(), "--exit-with-parent",
                *self.args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr,
                                      text=True, bufsize=1, start_new_session=True)

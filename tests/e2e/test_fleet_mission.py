@@ -1,8 +1,10 @@
 """A team mission in real time over a Zenoh router (issue 19): a router process, two
 ``firmware-sim`` processes (car ids 1 and 2, key prefixes ``.../car/1`` and ``.../car/2``,
-clients of the router, each with its camera), the ground station's team mission (one link,
-camera and executive per car, one posterior). Mid-mission the router is restarted (both
-links come back), then car 2's emulator is killed: its car is held, car 1 finishes the
+roof tags 10 and 11, clients of the router, publishing their truth), one ``firmware-sim
+camera`` that sees both cars, the ground station's team mission (one link and executive per
+car, one tracker following both tags in the one camera, one posterior). Mid-mission the
+router is restarted (both links come back), a hand covers car 2's tag (car 2 alone is held
+for its stale pose), then car 2's emulator is killed: its car is held, car 1 finishes the
 mission and the estimate is right."""
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -70,22 +73,29 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
     emus: list[EmulatorProcess] = []
     lines: list[str] = []
     result: dict[str, Any] = {}
+    connect = f"mode=client&connect=tcp/127.0.0.1:{port}"
+    tags = [10, 11]
     try:
         for i, (x, y, deg) in enumerate(STARTS):
             car_id = i + 1
-            url = f"zenoh://{base}/{car_id}?mode=client&connect=tcp/127.0.0.1:{port}"
+            url = f"zenoh://{base}/{car_id}?{connect}"
             emu = EmulatorProcess(url, [
                 "--arena", str(ARENA), "--floor", str(prep.floor), "--start", f"{x},{y},{deg}",
-                "--seed", str(car_id), "--car-id", str(car_id),
-                "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl"),
+                "--seed", str(car_id), "--car-id", str(car_id), "--roof-tag", str(tags[i]),
+                "--no-camera", "--truth-log", str(tmp_path / f"truth-{car_id}.jsonl"),
                 "--speedup", str(SPEEDUP)])
             emu.start(stderr=open(tmp_path / f"emu-{car_id}.err", "w"))  # noqa: SIM115
             emu.ground_link = url
             emus.append(emu)
+        cam = EmulatorProcess(f"zenoh://{base}?{connect}", [
+            "--floor", str(prep.floor), "--speedup", str(SPEEDUP)], subcommand=("camera",))
+        cam.start(stderr=open(tmp_path / "camera.err", "w"))  # noqa: SIM115
+        emus.append(cam)
+        assert any(ln == f"CAMERA-ZENOH {base}/camera" for ln in cam.lines), cam.lines
         runner = threading.Thread(target=lambda: result.update(run_team_mission(
-            links=[e.ground_link for e in emus], cameras=[e.camera_url for e in emus],
-            arena=ARENA, floor=prep.floor, calibration=prep.cal, testbed=DEFAULT_TESTBED,
-            settings=MissionSettings(algorithm="bayes", max_time=120.0),
+            links=[e.ground_link for e in emus[:2]], cameras=[f"zenoh://{base}/camera?{connect}"],
+            tags=tags, arena=ARENA, floor=prep.floor, calibration=prep.cal,
+            testbed=DEFAULT_TESTBED, settings=MissionSettings(algorithm="bayes", max_time=120.0),
             starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append,
             speedup=SPEEDUP)),
             daemon=True)
@@ -107,6 +117,19 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
         router = _router(port)
         wait_for(lambda: all(sum(ln.startswith(f"car {i} link up") for ln in lines) > n_up[i]
                              for i in (0, 1)), 30, "the links did not come back")
+        # a hand over car 2's tag: the camera still sees car 1, car 2 alone is held
+        truth = json.loads(urllib.request.urlopen(cam.camera_url.rsplit("/", 1)[0] + "/truth",
+                                                  timeout=10).read())
+        assert [(c["car"], c["tag"]) for c in truth["cars"]] == [(1, 10), (2, 11)], truth
+        n_held = len(lines)
+        req = urllib.request.Request(cam.camera_url.rsplit("/", 1)[0] + "/occlude?car=2&s=3",
+                                     method="POST")
+        assert json.loads(urllib.request.urlopen(req, timeout=10).read())["car"] == 2
+
+        def stale(i: int) -> bool:
+            return any(ln.startswith(f"car {i} ") and "holding: stale-pose" in ln
+                       for ln in lines[n_held:])
+        wait_for(lambda: stale(1), 30, "car 2 was not held when its tag was hidden")
         # car 2's emulator dies: car 1 finishes the mission
         emus[1].kill()
         runner.join(timeout=200)
@@ -123,9 +146,15 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
     lost_car = result["per_car"][1]
     assert "lost" in lost_car["link_events"]
     assert result["per_car"][0]["phase"] == "done"
+    # one camera, both tags followed in it; car 1's tag in more frames (car 2's was hidden)
+    cam_frames = result["camera"]["frames"]
+    seen = [c["camera_frames"] for c in result["per_car"]]
+    assert cam_frames > 100 and seen[1] > 50 and seen[0] > seen[1], (cam_frames, seen)
+    assert result["camera"]["error"] is None
     p99 = result["adc_to_command_ms"]["p99"]
     print(f"team mission {result['travel_s']:.1f} s, {result['stops_per_car']} stops, "
-          f"error {err:.2f} cm, ADC-to-command p99 {p99:.2f} ms")
+          f"error {err:.2f} cm, ADC-to-command p99 {p99:.2f} ms, camera {result['camera']}, "
+          f"frames with each tag {seen}")
 
 
 def test_a_team_of_one_car_ends_done(prep: Prepared, tmp_path: Path) -> None:
