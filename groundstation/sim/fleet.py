@@ -75,7 +75,7 @@ def camera_args(args: Sequence[str]) -> list[str]:
     out: list[str] = []
     it = iter(args)
     for a in it:
-        name, eq, value = a.partition("=")
+        name, eq, _ = a.partition("=")
         if name in CAMERA_OPTIONS:
             out += [a] if eq else [a, next(it, "")]
     return out

@@ -66,3 +66,21 @@ def test_main_exit_2_on_bad_arena(tmp_path: Path, capsys: pytest.CaptureFixture[
     rc = main(["--link", "pty", "--lockstep", "--arena", str(arena), "--floor", "x",
                "--start", "1,2,3"])
     assert rc == 2 and "exactly one of" in capsys.readouterr().err
+
+
+def test_roof_tag_and_camera_bad_input_exit_2(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """``--roof-tag`` must be a tag of the dictionary no corner marker uses; ``firmware-sim
+    camera`` wants a zenoh URL and a floor file: one line, exit 2, before anything starts."""
+    arena = str(ROOT / "arenas" / "paper-like.toml")
+    for tag, needle in (("2", "a corner marker's id"), ("50", "not an id of DICT_4X4_50")):
+        rc = main(["--lockstep", "--arena", arena, "--floor", "x.toml", "--start", "15,15,45",
+                   "--roof-tag", tag])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and needle in err[0] and "--roof-tag" in err[0], err
+    rc = main(["camera", "--link", "socket://127.0.0.1:1", "--floor", "x.toml"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--link" in err[0] and "zenoh://" in err[0], err
+    rc = main(["camera", "--link", "zenoh://testbed/car", "--floor", str(tmp_path / "no.toml")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "no.toml" in err[0], err
