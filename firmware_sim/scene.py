@@ -38,7 +38,8 @@ import numpy as np
 from firmware_sim.camera import BODY_HEIGHT, Camera, CameraModel, advance_pose
 from firmware_sim.config import Floor, Testbed
 
-__all__ = ["CarTruth", "SceneCamera", "SceneRenderer", "TruthPublisher", "parse_zenoh_url"]
+__all__ = ["CarTruth", "CarView", "SceneCamera", "SceneRenderer", "TruthPublisher",
+           "parse_zenoh_url"]
 
 TRUTH_SUFFIX = "truth"
 #: a car silent this long (wall s) is drawn at rest where it was last seen
