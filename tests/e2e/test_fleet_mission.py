@@ -158,28 +158,35 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
 
 
 def test_a_team_of_one_car_ends_done(prep: Prepared, tmp_path: Path) -> None:
-    """``demo --cars 1``'s path: a one-car team over the router ends ``done`` when its car's
-    decision settles the posterior (it once ended ``failed``: the loop stopped with the
-    car before the check for the first done car could see it)."""
+    """``demo --cars 1``'s path: a one-car team over the router (its camera the one that
+    sees every car, here one) ends ``done`` when its car's decision settles the posterior (it
+    once ended ``failed``: the loop stopped with the car before the check for the first done
+    car could see it)."""
     port = free_port()
     router = _router(port)
-    url = f"zenoh://solo{os.getpid()}/car/1?mode=client&connect=tcp/127.0.0.1:{port}"
+    connect = f"mode=client&connect=tcp/127.0.0.1:{port}"
+    url = f"zenoh://solo{os.getpid()}/car/1?{connect}"
     x, y, deg = STARTS[0]
     emu = EmulatorProcess(url, ["--arena", str(ARENA), "--floor", str(prep.floor), "--start",
                                 f"{x},{y},{deg}", "--seed", "1", "--car-id", "1",
-                                "--speedup", str(SPEEDUP)])
+                                "--no-camera", "--roof-tag", "10", "--speedup", str(SPEEDUP)])
+    cam = EmulatorProcess(f"zenoh://solo{os.getpid()}/car?{connect}", [
+        "--floor", str(prep.floor), "--speedup", str(SPEEDUP)], subcommand=("camera",))
     lines: list[str] = []
     try:
         with open(tmp_path / "emu.err", "w") as err:
             emu.start(stderr=err)
+            cam.start(stderr=err)
             emu.ground_link = url
             result = run_team_mission(
-                links=[url], cameras=[emu.camera_url], arena=ARENA, floor=prep.floor,
+                links=[url], cameras=[f"zenoh://solo{os.getpid()}/car/camera?{connect}"],
+                tags=[10], arena=ARENA, floor=prep.floor,
                 calibration=prep.cal, testbed=DEFAULT_TESTBED,
                 settings=MissionSettings(algorithm="bayes", max_time=120.0),
                 starts=[(x, y, math.radians(deg))], say=lines.append, speedup=SPEEDUP)
     finally:
         emu.stop()
+        cam.stop()
         _stop(router)
         (tmp_path / "mission.txt").write_text("\n".join(lines) + "\n")
     assert result["per_car"][0]["phase"] == "done", "\n".join(lines[-20:])
