@@ -205,6 +205,10 @@ class BayesSettings:
         confirm_stops: the same rule at a stop, too: a small region around a spot no
             sample came within ``confirm_cm`` of sends the car to the candidate nearest to
             it first (more stops and travel; docs/discovery.md).
+        strength_rel_sd: the search ends mid-leg only while the posterior sd of the
+            strength is at most this times its mean; else the leg goes on to its stop,
+            where the region decides as before (the flat top's position-strength
+            ambiguity; 0: off; docs/discovery.md).
     """
 
     strength_range: tuple[float, float] = (0.25, 4.0)
@@ -238,6 +242,7 @@ class BayesSettings:
     sample_rate_hz: float = 30.0
     confirm_cm: float = 0.0
     confirm_stops: bool = False
+    strength_rel_sd: float = 0.3
 
 
 @dataclass(frozen=True)

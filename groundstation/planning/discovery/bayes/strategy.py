@@ -506,7 +506,7 @@ class Bayes:
             self._since_check = 0
             self._process()
             self._last_area = self.region_area()
-            if self._last_area < self.area_tol and self._confirmed():
+            if self._last_area < self.area_tol and self._confirmed() and self._strength_settled():
                 self.done = True
                 self.last_reason = "credible region small (mid-leg)"
                 return Decision(done=True, reason=self.last_reason)
@@ -737,6 +737,21 @@ class Bayes:
         ``confirm_cm`` of the point estimate (always with ``confirm_cm`` <= 0)."""
         cc = self.settings.confirm_cm
         return cc <= 0 or self._measured_near(*self.point_estimate()) <= cc
+
+    def _strength_settled(self) -> bool:
+        """The mid-leg stop's strength rule holds: the posterior sd of c is at most
+        ``strength_rel_sd`` times its mean (always with ``strength_rel_sd`` <= 0).
+
+        Why: on the sensor's flat top a stronger source farther from the path predicts the
+        same near-saturated readings, so the strength is then undetermined, and the position
+        region, though small, rests on ADC differences of a count or two, the size of the
+        station's curve error (docs/discovery.md: the pocket mission that stopped 10.7 cm
+        off had sd/mean 0.42, every correct mid-leg stop of the scorecard but one 0.07-0.15)."""
+        r = self.settings.strength_rel_sd
+        if r <= 0:
+            return True
+        c, c_sd = self.strength_posterior()
+        return c_sd <= r * c
 
     def _confirm_target(self) -> tuple[float, float] | None:
         """Where to confirm the estimate before stopping: None when the confirmation rule
