@@ -403,7 +403,8 @@ def test_stops_only_once_a_sample_came_near_the_estimate(
 ) -> None:
     """The confirmation rule (``confirm_cm``): a small region around a spot no sample came
     within 6 cm of does not end the search mid-leg (the score-pocket mission ended so, 10.7
-    cm off); the leg's stop may. With ``confirm_stops`` the stop's decision is the candidate
+    cm off); the leg's stop may. The strength rule (``strength_rel_sd``, on by default)
+    does the same while the strength is undetermined, as it is here. With ``confirm_stops`` the stop's decision is the candidate
     nearest to the estimate, and a stop there ends it."""
     free, green = world
     u = green.field(SOURCE)
@@ -426,8 +427,15 @@ def test_stops_only_once_a_sample_came_near_the_estimate(
         uz = sample(u, H, (x, y))
         return b, None, b.observe_stop(x, y, uz, 0.005 * uz, False, 15)
 
-    _, ended, _ = run()
-    assert ended is not None                 # without the rule (the default): done mid-leg
+    b, ended, _ = run(strength_rel_sd=0.0)
+    assert ended is not None                 # without either rule: done mid-leg ...
+    c, c_sd = b.strength_posterior()
+    assert c_sd > 0.3 * c                    # ... with the strength undetermined (sd 0.6 c)
+    # the strength rule (the default, strength_rel_sd = 0.3): the leg goes on to its stop,
+    # whose decision the region makes as before
+    b, ended, d = run()
+    assert ended is None and not b._strength_settled()
+    assert d is not None and d.done and b.region_area() < 60.0
     b, ended, d = run(confirm_cm=6.0)
     assert ended is None and b.region_area() < 60.0
     ex, ey = b.point_estimate()
