@@ -49,8 +49,9 @@ def register(sub: Any) -> None:
     p.add_argument("--station", metavar="station.toml", default=None,
                    help="the ground station's settings (see docs/testbed.md)")
     p.add_argument("--cars", type=int, default=1, metavar="N",
-                   help="a team of N emulated cars on one Zenoh router, one posterior "
-                        "(docs/mission.md, 'Several cars'); default 1")
+                   help="a team of N emulated cars on one Zenoh router, one posterior; "
+                        "the live view and the log show every car (docs/mission.md, "
+                        "'Several cars'); default 1")
     p.set_defaults(run=run)
 
 
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     view = view_options(args, PAPER_SOURCE)
     if args.cars != 1:
-        return _run_team_demo(args)
+        return _run_team_demo(args, view)
     out = _out_folder(args.out)
     t0 = time.perf_counter()
     stop = threading.Event()
@@ -223,13 +224,13 @@ if __name__ == "__main__":  # pragma: no cover
     sys.exit(0)
 
 
-def _run_team_demo(args: argparse.Namespace) -> int:
+def _run_team_demo(args: argparse.Namespace, view: Any = None) -> int:
     """``demo --cars N``: a router, N emulators (one process each), the team mission."""
     import dataclasses
 
     from groundstation.errors import UsageError as CliError
     from groundstation.eval.report import jsonable
-    from groundstation.mission.lockstep import DEFAULT_TESTBED, render_floor
+    from groundstation.mission.lockstep import DEFAULT_TESTBED, mission_metadata, render_floor
     from groundstation.mission.stationfile import load_station
     from groundstation.mission.team import team_starts
     from groundstation.mission.teamrealtime import run_team_mission
@@ -251,10 +252,13 @@ def _run_team_demo(args: argparse.Namespace) -> int:
     station_cfg = load_station(args.station, max_speed=tb.max_speed, inflation=tb.car.inflation)
     starts = team_starts(load_arena(PAPER_ARENA), PAPER_START, args.cars)
     print(f"demo: {args.cars} cars on arena {PAPER_ARENA.stem} from "
-          + ", ".join(f"({x:.0f}, {y:.0f})" for x, y, _ in starts)
-          + "; the live view and the MCAP log are one-car only for now", flush=True)
+          + ", ".join(f"({x:.0f}, {y:.0f})" for x, y, _ in starts), flush=True)
     floor = render_floor(PAPER_ARENA, PAPER_SOURCE, 1.0, out / "floor")
     cal = emulator_calibration(out / "cache", DEFAULT_TESTBED, say=print)
+    md = mission_metadata(mode="demo-team", algorithm="bayes", arena=PAPER_ARENA, floor=floor,
+                          calibration=cal, testbed=DEFAULT_TESTBED, start=starts[0],
+                          source=PAPER_SOURCE)
+    md["team_starts"] = json.dumps([list(st) for st in starts])
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     old_int = signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -271,7 +275,7 @@ def _run_team_demo(args: argparse.Namespace) -> int:
                 settings=dataclasses.replace(station_cfg.settings, algorithm="bayes"),
                 starts=[(x, y, math.radians(t)) for x, y, t in starts],
                 say=lambda line: print(line, flush=True), speedup=args.speedup,
-                stop_event=stop)
+                stop_event=stop, log_path=out / "mission.mcap", view=view, metadata=md)
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
@@ -284,6 +288,6 @@ def _run_team_demo(args: argparse.Namespace) -> int:
     print(f"demo: {args.cars} cars: estimate ({est[0]:.2f}, {est[1]:.2f}) cm, error "
           f"{s['error_cm']:.2f} cm, {s['stops']} stops, mission {s['travel_s'] or 0:.1f} s, "
           f"ADC-to-command p99 {s['adc_to_command_ms']['p99'] or 0:.2f} ms, "
-          f"{'success' if s['success'] else 'FAILED'}; summary in {out}/ "
+          f"{'success' if s['success'] else 'FAILED'}; summary and log in {out}/ "
           f"({time.perf_counter() - t0:.0f} s)")
     return 0 if s["success"] else 1

@@ -10,7 +10,7 @@ from typing import Any
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("replay", help="re-run estimator and planner on a logged mission and redraw its figures", description="Re-run estimator and planner on a logged mission and redraw its figures.")
+    p = sub.add_parser("replay", help="re-run estimator and planner on a logged mission and redraw its figures", description="Re-run estimator and planner on a logged mission and redraw its figures. A team's log (sim --cars N --log, demo --cars N) is replayed with the team's shared posterior: a summary per car, mission.png and signal.png of the whole team and team.png with every car's track in its colour; --view plays it with every car.")
 
     p.add_argument("log", metavar="LOG.mcap")
     p.add_argument("--algorithm", default=None, choices=["reciprocity", "gradient", "bayes"])
@@ -36,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = replay(args.log, algorithm=args.algorithm,
                          report=functools.partial(write_mission_report, out),
-                         say=(lambda s: None) if args.json else print)
+                         say=(lambda s: None) if args.json else print,
+                         team_figure=Path(out) / "team.png")
     except OSError as exc:
         raise CliError(f"{exc.filename or args.log}: cannot read or write "
                        f"({exc.strerror or exc})") from None
@@ -44,10 +45,15 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(jsonable(summary), indent=2))
     else:
         est = summary["estimate"]
+        for c in summary.get("per_car") or []:
+            print(f"replay: car {c['car']}: {c['poses']} poses, {c['samples']} samples, "
+                  f"{c['stops']} stops ({', '.join(c['decisions']) or '-'}), "
+                  f"{c['travel_cm']:.0f} cm")
         err = summary.get("error_cm")
         print(f"replay: estimate ({est[0]:.2f}, {est[1]:.2f}) cm"
               + (f", error {err:.2f} cm" if err is not None else "")
-              + f", {summary['stops']} stops; figures in {out}/")
+              + f", {summary['stops']} stops; figures in {out}/"
+              + (" (team.png: every car's track)" if summary.get("per_car") else ""))
     return 0
 
 

@@ -31,7 +31,7 @@ from groundstation.mission.contracts import MissionReport, Reporter
 from groundstation.mission.executive import MissionRecord, StopRecord, sensor_point
 from groundstation.mission.timeline import PoseHistory
 
-__all__ = ["read_metadata", "replay"]
+__all__ = ["draw_team", "read_metadata", "replay"]
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
@@ -51,35 +51,15 @@ class _Samples:
         self.batches.append((t, tuple(adcs), dt))
 
 
-def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | None = None,
-           say: Callable[[str], None] = print) -> dict[str, Any]:
+def _ground_station(md: dict[str, str]) -> tuple[Any, Any, tuple[float, float]]:
+    """The arena, the signal model (calibration and print map) and the sensor's offset from
+    the tag (cm), as the mission used them, from a log's metadata."""
     from calibration import load_calibration
     from calibration.floormap import FloorMap
     from calibration.model import SignalModel
-    from groundstation.io.log import read_log
-    from groundstation.mission.ground import LinkSide
-    from groundstation.mission.station import MissionSettings, discovery_problem
     from groundstation.planning.arena import load_arena
-    from groundstation.planning.discovery import make_strategy
-    from groundstation.planning.planner import HJPlanner
     from groundstation.vision.testbed import load_testbed
-    from protocol.codec import DatagramDecoder, StreamDecoder
 
-    md = read_metadata(log)
-    need = ("arena_toml", "floor_toml", "cal_toml")
-    missing = [k for k in need if k not in md]
-    if missing:
-        head = read_log(log, topics=[])
-        if not head.complete and head.error and not head.error.startswith("byte 0"):
-            raise InputError(f"{log}: the log ends before its mission metadata is whole: "
-                             f"{head.error}; nothing to replay")
-        raise InputError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
-                         "missing); it was not written by groundstation sim/run/demo")
-    alg = algorithm or md.get("algorithm", "bayes")
-    contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
-                                     "/mission/target", "/mission/samples",
-                                     "/mission/reject"])
-    settings = MissionSettings(algorithm=alg)
     with tempfile.TemporaryDirectory(prefix="gs-replay-") as tmp:
         arena_p = Path(tmp) / "arena.toml"
         arena_p.write_text(md["arena_toml"])
@@ -95,7 +75,42 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
     m = tomllib.loads(md["floor_toml"])["map"]
     fmap = FloorMap(kind=str(m["kind"]), u_lo=float(m["u_lo"]), u_hi=float(m["u_hi"]),
                     gray_lo=float(m.get("gray_lo", 0.0)), gray_hi=float(m.get("gray_hi", 255.0)))
-    model = SignalModel(cal, fmap)
+    return arena, SignalModel(cal, fmap), offset
+
+
+def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | None = None,
+           say: Callable[[str], None] = print,
+           team_figure: str | Path | None = None) -> dict[str, Any]:
+    """Replay the log at ``log`` (see the module docstring); ``report`` draws the figures.
+    A team's log (``groundstation sim --cars N --log``, ``demo --cars N``: metadata
+    ``team_starts``) is replayed by :func:`_replay_team` (the Bayesian mode shared by the
+    team; ``algorithm`` is ignored), which also draws every car's track into
+    ``team_figure`` when given."""
+    from groundstation.io.log import read_log
+    from groundstation.mission.ground import LinkSide
+    from groundstation.mission.station import MissionSettings, discovery_problem
+    from groundstation.planning.discovery import make_strategy
+    from groundstation.planning.planner import HJPlanner
+    from protocol.codec import DatagramDecoder, StreamDecoder
+
+    md = read_metadata(log)
+    need = ("arena_toml", "floor_toml", "cal_toml")
+    missing = [k for k in need if k not in md]
+    if missing:
+        head = read_log(log, topics=[])
+        if not head.complete and head.error and not head.error.startswith("byte 0"):
+            raise InputError(f"{log}: the log ends before its mission metadata is whole: "
+                             f"{head.error}; nothing to replay")
+        raise InputError(f"{log}: the log has no mission metadata ({', '.join(missing)} "
+                         "missing); it was not written by groundstation sim/run/demo")
+    if "team_starts" in md:
+        return _replay_team(log, md, report=report, say=say, team_figure=team_figure)
+    alg = algorithm or md.get("algorithm", "bayes")
+    contents = read_log(log, topics=["/link/rx", "/tracker/pose", "/mission/stop",
+                                     "/mission/target", "/mission/samples",
+                                     "/mission/reject"])
+    settings = MissionSettings(algorithm=alg)
+    arena, model, offset = _ground_station(md)
 
     # poses and samples, exactly as the live ground station placed them
     poses = PoseHistory(keep_s=1e9)
@@ -278,3 +293,216 @@ def replay(log: str | Path, *, algorithm: str | None = None, report: Reporter | 
         report(MissionReport(summary=summary, record=record, arena=arena, estimate=est,
                              source=src, h_field=h))
     return summary
+
+
+def _replay_team(log: str | Path, md: dict[str, str], *, report: Reporter | None,
+                 say: Callable[[str], None], team_figure: str | Path | None
+                 ) -> dict[str, Any]:
+    """Replay a team's log: car ``k`` (ids 1..N, as in the log's ``/car<k>/...`` channels)
+    is the team strategy's car ``k - 1``. Every car's calibrated sample batches
+    (``/car<k>/mission/samples``), stops (``/car<k>/mission/stop``, as the live dwell
+    averaged them) and handed-back targets (``/car<k>/mission/reject``) go to one shared
+    :class:`~groundstation.planning.discovery.team.TeamBayes` in the order the log recorded
+    them (the order the team's worker got them, to within one record); the decisions after
+    each stop are printed beside the logged ones. The summary has ``per_car`` (poses,
+    frames, samples, stops, travel, decisions) and the team's logged ``/team/summary`` as
+    ``logged``; ``report`` gets one record of the whole team (the tracks one after the other,
+    apart), ``team_figure`` every car's track in its own colour."""
+    from groundstation.io.log import read_log
+    from groundstation.mission.station import MissionSettings, discovery_problem
+    from groundstation.planning.discovery import BayesSettings
+    from groundstation.planning.discovery.team import TeamBayes, TeamSettings
+    from groundstation.planning.planner import HJPlanner
+
+    starts = [tuple(float(v) for v in st) for st in json.loads(md["team_starts"])]
+    n = len(starts)
+    if not 1 <= n <= 64:
+        raise InputError(f"{log}: metadata team_starts has {n} cars")
+    ids = list(range(1, n + 1))
+    kinds = ("tracker/pose", "link/rx", "mission/stop", "mission/target", "mission/samples",
+             "mission/reject")
+    contents = read_log(log, topics=[f"/car{i}/{k}" for i in ids for k in kinds]
+                        + ["/team/summary"])
+    arena, model, _offset = _ground_station(md)
+    settings = MissionSettings(algorithm="bayes")
+    planner = HJPlanner(arena, settings.planner)
+    start0 = (starts[0][0], starts[0][1], math.radians(starts[0][2]))
+    planner.home = (start0[0], start0[1])
+    problem = discovery_problem(arena, settings, model, planner, start0)
+    strat = TeamBayes(problem, BayesSettings(), TeamSettings(cars=n))
+    records = [MissionRecord() for _ in ids]
+    poses = [PoseHistory(keep_s=1e9) for _ in ids]
+    events: list[tuple[int, int, int, str, dict[str, Any]]] = []   # log time, seq, car, kind
+    for k, cid in enumerate(ids):
+        for r in contents.topic(f"/car{cid}/tracker/pose"):
+            d = r.data
+            p = Pose(x=float(d["x"]), y=float(d["y"]), theta=float(d["theta"]), t=float(d["t"]))
+            poses[k].add(p)
+            records[k].path.append((p.t, p.x, p.y, p.theta))
+        for kind in ("mission/samples", "mission/stop", "mission/reject"):
+            for r in contents.topic(f"/car{cid}/{kind}"):
+                events.append((int(r.log_time_ns), len(events), k, kind, r.data))
+        for r in contents.topic(f"/car{cid}/mission/target"):
+            records[k].targets.append((float(r.data["x"]), float(r.data["y"])))
+    events.sort()
+    for k, (x, y, th) in enumerate(starts):
+        strat.for_car(k)
+        strat.first_target((x, y, math.radians(th)))
+    strat.estimate()
+    per_car: list[dict[str, Any]] = [
+        {"car": cid, "poses": len(records[k].path), "samples": 0, "stops": 0,
+         "frames": len(contents.topic(f"/car{cid}/link/rx")), "decisions": [],
+         "logged_decisions": []} for k, cid in enumerate(ids)]
+    say(f"replay of {log}: a team of {n} cars, "
+        + ", ".join(f"car {c['car']}: {c['poses']} poses" for c in per_car)
+        + f"; {sum(1 for e in events if e[3] == 'mission/stop')} stops")
+    if not contents.complete:
+        say(f"replay: the log is incomplete: {contents.describe()}")
+    team_stops = 0
+    for _t, _seq, k, kind, d in events:
+        strat.for_car(k)
+        rec = records[k]
+        if kind == "mission/samples":
+            rows = list(zip(d["ts"], d["x"], d["y"], d["u"], d["sigma"], d["saturated"],
+                            strict=True))
+            for t, x, y, u, sg, sa in rows:
+                strat.observe_sample(float(x), float(y), float(u), float(sg), bool(sa),
+                                     float(t))
+                rec.samples.append((float(t), float(x), float(y), float(u), float(sg),
+                                    bool(sa)))
+            per_car[k]["samples"] += len(rows)
+        elif kind == "mission/reject":
+            strat.reject_target((float(d["x"]), float(d["y"])), str(d["why"]),
+                                bool(d.get("repeat", False)))
+        elif all(key in d for key in ("x", "y", "u", "sigma", "n", "saturated", "t1")):
+            ps = poses[k].at(float(d["t1"]))
+            if ps is not None:
+                strat.observe_pose((ps.x, ps.y, ps.theta))
+            dec = strat.observe_stop(float(d["x"]), float(d["y"]), float(d["u"]),
+                                     float(d["sigma"]), float(d["saturated"]) >= 0.5,
+                                     int(d["n"]))
+            strat.estimate()
+            team_stops += 1
+            what = "done" if dec.done else ("target" if dec.target is not None
+                                            else "maneuver")
+            per_car[k]["stops"] += 1
+            per_car[k]["decisions"].append(what)
+            per_car[k]["logged_decisions"].append(d.get("decision"))
+            rec.stops.append(StopRecord(team_stops, float(d["t1"]), float(d["x"]),
+                                        float(d["y"]), float(d["u"]), float(d["sigma"]),
+                                        int(d["n"]), float(d["saturated"]),
+                                        float(d.get("adc") or math.nan), what, dec.target))
+            say(f"car {ids[k]} stop {per_car[k]['stops']} at ({float(d['x']):.1f}, "
+                f"{float(d['y']):.1f}): u = {float(d['u']):.4g}: replayed {what}"
+                + (f" ({dec.target[0]:.1f}, {dec.target[1]:.1f})" if dec.target is not None
+                   else "") + f"; logged {d.get('decision')}")
+    est = strat.estimate()
+    for k, c in enumerate(per_car):
+        pa = np.asarray(records[k].path)
+        c["travel_cm"] = (float(np.sum(np.hypot(np.diff(pa[:, 1]), np.diff(pa[:, 2]))))
+                          if len(pa) > 1 else 0.0)
+    logged = [r.data for r in contents.topic("/team/summary")]
+    summary: dict[str, Any] = {
+        "log": str(log), "algorithm": "bayes", "logged_algorithm": md.get("algorithm"),
+        "cars": n, "estimate": [float(est.position[0]), float(est.position[1])],
+        "strength_estimate": float(est.strength), "region_area_cm2": float(est.region_area),
+        "stops": team_stops, "stops_per_car": [c["stops"] for c in per_car],
+        "samples_used": int(est.samples_used),
+        "travel_cm": float(sum(c["travel_cm"] for c in per_car)), "per_car": per_car,
+        "decisions": [w for c in per_car for w in c["decisions"]],
+        "frames": sum(c["frames"] for c in per_car),
+        "logged": logged[-1] if logged else None,
+        "log_complete": contents.complete, "log_records": len(contents.records),
+        "log_bytes_read": contents.bytes_read, "log_size": contents.size,
+        "log_error": contents.error,
+    }
+    src = json.loads(md["true_source"]) if "true_source" in md else None
+    if src is not None:
+        summary["error_cm"] = float(math.hypot(est.position[0] - src[0],
+                                               est.position[1] - src[1]))
+    team = MissionRecord()
+    gap = (math.nan, math.nan, math.nan, math.nan)
+    for k, rec in enumerate(records):     # one after the other, a gap (NaN) between cars
+        team.path.extend(([gap] if k and team.path else []) + rec.path)
+        team.samples.extend(rec.samples)
+        team.stops.extend(rec.stops)
+        team.targets.extend(rec.targets)
+    team.samples.sort()
+    team.stops.sort(key=lambda st: st.index)
+    if report is not None:
+        report(MissionReport(summary=summary, record=team, arena=arena, estimate=est,
+                             source=src, h_field=settings.discovery_h))
+    if team_figure is not None:
+        draw_team(team_figure, arena=arena, records=records, ids=ids, estimate=est,
+                  summary=summary, source=src, h_field=settings.discovery_h)
+    return summary
+
+
+def draw_team(path: str | Path, *, arena: Any, records: list[MissionRecord], ids: list[int],
+              estimate: Any, summary: dict[str, Any], source: Any = None,
+              h_field: float = 1.0) -> Path:
+    """Every car's track, targets and stops in its own colour (the live view's) with its id,
+    over the shared posterior (log scale), the estimate and the true source when known."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle as CircleP
+    from matplotlib.patches import Polygon as PolygonP
+
+    from groundstation.view.hub import car_color
+
+    fig, ax = plt.subplots(figsize=(7.0, 7.0), dpi=110)
+    fld = getattr(estimate, "field", None)
+    if fld is not None:
+        f = np.asarray(fld, dtype=float)
+        fmax = float(np.nanmax(f)) if np.nanmax(f) > 0 else 1.0
+        ny, nx = f.shape
+        ax.imshow(np.log10(np.clip(f / fmax, 1e-6, None)), origin="lower", cmap="viridis",
+                  alpha=0.6, zorder=1, extent=(-h_field / 2, (nx - 0.5) * h_field,
+                                               -h_field / 2, (ny - 0.5) * h_field))
+    for o in arena.obstacles:
+        ax.add_patch(PolygonP(np.asarray(o.points), closed=True, fc="0.55", ec="0.2", zorder=2)
+                     if hasattr(o, "points") else
+                     CircleP(o.center, o.radius, fc="0.55", ec="0.2", zorder=2))
+    ax.add_patch(PolygonP(np.array([[0, 0], [arena.width, 0], [arena.width, arena.height],
+                                    [0, arena.height]]), closed=True, fill=False, ec="k",
+                          zorder=2))
+    for cid, rec in zip(ids, records, strict=True):
+        col = car_color(cid)
+        if rec.path:
+            pa = np.asarray(rec.path)
+            ax.plot(pa[:, 1], pa[:, 2], color=col, lw=1.6, zorder=4,
+                    label=f"car {cid}: {len(rec.stops)} stops")
+            ax.annotate(f"car {cid}", (pa[-1, 1], pa[-1, 2]), xytext=(5, 5),
+                        textcoords="offset points", color=col, fontsize=9, weight="bold",
+                        zorder=9)
+        if rec.targets:
+            tg = np.asarray(rec.targets)
+            ax.scatter(tg[:, 0], tg[:, 1], marker="x", color=col, s=30, zorder=5)
+        for st in rec.stops:
+            ax.scatter([st.x], [st.y], s=60, facecolors="none", edgecolors=col, lw=1.8,
+                       zorder=6)
+            ax.annotate(str(st.index), (st.x, st.y), xytext=(4, -10),
+                        textcoords="offset points", color=col, fontsize=8, zorder=7)
+    est = summary["estimate"]
+    ax.scatter([est[0]], [est[1]], marker="D", color="magenta", s=60, zorder=8,
+               edgecolors="k", label="estimate")
+    if source is not None:
+        ax.scatter([source[0]], [source[1]], marker="*", color="lime", s=120, zorder=8,
+                   edgecolors="k", label="true source")
+    ax.set_xlim(-2, arena.width + 2)
+    ax.set_ylim(-2, arena.height + 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    err = summary.get("error_cm")
+    ax.set_title(f"a team of {len(ids)}: {summary['stops']} stops, "
+                 f"{summary['travel_cm']:.0f} cm driven"
+                 + (f", error {err:.1f} cm" if isinstance(err, float) else ""))
+    ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

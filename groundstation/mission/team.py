@@ -515,8 +515,16 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
             sim = LockstepClient(args)
             cars.append(_Car(i, station, link, car_end, sim, FrameStats(car_log), car_log))
             cars[-1].tx = car_end.read(0.0)
+        view = None
+        if log is not None:     # the view's channels in the log: replay --view draws every car
+            from groundstation.view import ViewConfig
+            from groundstation.view.team import TeamLogView
+            view = TeamLogView(log, clock, ViewConfig(
+                arena=cars[0].station.arena, car_length=tb.car.length,
+                car_width=2 * tb.car.half_width, algorithm="bayes", h=st_settings.discovery_h,
+                source=(float(source[0]), float(source[1]))))
         result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
-                           bodies_overlap, min_separation, clearance_at, true_arena)
+                           bodies_overlap, min_separation, clearance_at, true_arena, view)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         result["travel_cm"] = float(sum(polyline_length(c.truth_pts) for c in cars))
@@ -546,7 +554,7 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
 
 def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, steps_per_s: int,
               tb: Any, safety_cm: float, hard_cm: float, bodies_overlap: Any, min_separation: Any, clearance_at: Any,
-              true_arena: Any) -> dict[str, Any]:
+              true_arena: Any, view: Any = None) -> dict[str, Any]:
     import cv2
 
     from groundstation.control.separation import Reservations
@@ -629,6 +637,10 @@ def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, st
             tw.worker.wait_idle()
             c.link.command(kc, vc)
             c.tx = c.car_end.read(0.0)
+        if view is not None:
+            view.update(now, [c.station.executive for c in cars],
+                        [c.link.link.snapshot() for c in cars],
+                        "done" if team_done is not None else "running")
         if all(c.stopping > steps_per_s // 2 for c in cars):
             break
     finals = [c.sim.quit() for c in cars]

@@ -63,12 +63,18 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                      options: RealtimeOptions | None = None,
                      speedup: float = 1.0, team: TeamSettings | None = None,
                      safety_cm: float = 20.0, hard_cm: float = 10.0,
-                     stop_event: threading.Event | None = None) -> dict[str, Any]:
+                     stop_event: threading.Event | None = None,
+                     log_path: str | Path | None = None, view: Any = None,
+                     metadata: dict[str, str] | None = None) -> dict[str, Any]:
     """Run the team's mission in real time; ``links[i]``, ``cameras[i]``, ``starts[i]``
     (x cm, y cm, theta rad) are car ``i``'s. Returns the summary: ``phase`` ("done" when the
     shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission time),
     ``per_car`` (each car's phase, stops, link events and ADC-to-command latency),
-    ``adc_to_command_ms`` over all cars."""
+    ``adc_to_command_ms`` over all cars.
+
+    ``log_path``: one MCAP log of the team (each car's channels under ``/car<id>``, car ids
+    1..N, the view's channels and ``/team/summary``); ``view`` (a
+    :class:`groundstation.view.ViewOptions`): the live view of every car."""
     from groundstation.control.separation import Reservations
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
@@ -91,6 +97,8 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
           else TeamWorker(build_team_brain(spec, team), n))
     lat_ms = tb.camera.latency_ms
     cam_latency = (DEFAULT_CAMERA_LATENCY_S if lat_ms is None else lat_ms / 1000.0) * speedup
+    from groundstation.view.team import start_team_view
+    tv = start_team_view(log_path, view, clock, metadata, arena, tb, settings, say)
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
@@ -99,9 +107,10 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:
                 say(f"car {i} {s}")
+            car_log = None if tv is None else tv.car_log(i + 1)
             station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                                     testbed_path=testbed, start=starts[i], settings=settings,
-                                    say=car_say, worker=tw.runner(i))
+                                    say=car_say, worker=tw.runner(i), log=car_log)
             got: list[bool] = [False]
             rx_t: list[float] = []
             events: list[str] = []
@@ -116,17 +125,19 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     say(f"car {i} link {ev.kind}" + (f": {ev.detail}" if ev.detail else ""))
 
             side = LinkSide(station.executive, links[i], clock, LinkSettings(),
-                            on_event=on_event, on_adc_frame=on_adc)
+                            on_event=on_event, on_adc_frame=on_adc, log=car_log)
             source = open_source(cameras[i], clock)
             poses: queue.Queue[Any] = queue.Queue()
             cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
-                          latency_s=cam_latency)
+                          latency_s=cam_latency, log=car_log,
+                          view=tv.publisher if tv is not None and i == 0 else None)
             live = _Live(i, station, side, source, cam, poses, got, rx_t, [], events,
                          next_cmd=t_start)
             cars.append(live)
             station.executive.pose_latency = cam_latency
             cam.start()
         t_start = clock.monotonic()
+        next_view = t_start
         while not all(c.station.executive.finished for c in cars):
             if stop_event is not None and stop_event.is_set():
                 for c in cars:
@@ -169,6 +180,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     c.next_cmd = now + options.period_s
                     if now - t_start > settings.max_time:
                         ex._fail(now, "team mission time limit")
+            if tv is not None and clock.monotonic() >= next_view:   # after the commands
+                next_view = clock.monotonic() + 0.05 * speedup
+                tv.show(clock.monotonic(), cars, team_done is not None)
             if team_done is None:
                 # a car whose decision settled the posterior this round (with one car the
                 # loop ends right after it, before its top could see it)
@@ -206,9 +220,11 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     est = est_r.estimate
     ts = tw.team_stats()
     tw.close()
+    if tv is not None:
+        tv.show(clock.monotonic(), cars, team_done is not None, final=True)
     t0s = [c.station.executive.t0 for c in cars if c.station.executive.t0 is not None]
     t_first = min(t0s) if t0s else t_start
-    return {
+    summary: dict[str, Any] = {
         "cars": n,
         "phase": "done" if team_done is not None else "failed",
         "finish_reason": "" if team_done is None else team_done[2],
@@ -221,6 +237,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         "adc_to_command_ms": _quantiles(sorted(lat_all)),
         "wall_s": clock.monotonic() - t_start,
     }
+    if tv is not None:
+        tv.finish(summary)
+    return summary
 
 
 def _quantiles(lat: list[float]) -> dict[str, Any]:

@@ -17,9 +17,10 @@ from groundstation.view.live import LiveView, ViewOptions
 from groundstation.view.publisher import (
     MissionControls,
     MissionSnapshot,
+    TeamSnapshot,
     ViewConfig,
     ViewPublisher,
 )
 
-__all__ = ["LiveView", "MissionControls", "MissionSnapshot", "ViewConfig", "ViewOptions",
-           "ViewPublisher"]
+__all__ = ["LiveView", "MissionControls", "MissionSnapshot", "TeamSnapshot", "ViewConfig",
+           "ViewOptions", "ViewPublisher"]

@@ -2,7 +2,8 @@
 served by the ``foxglove-sdk`` package: a Foxglove user opens *Open connection* ->
 ``ws://127.0.0.1:PORT`` and sees the mission live, with the schemas the MCAP log uses.
 
-Each channel is JSON-encoded with its JSON schema (:data:`groundstation.view.hub.CHANNEL_SCHEMAS`).
+Each channel is JSON-encoded with its JSON schema (:data:`groundstation.view.hub.CHANNEL_SCHEMAS`);
+a team's ``/car<id>/pose`` channels (``foxglove.PoseInFrame``) are added as their cars appear.
 The SDK's server runs on its own (native) threads; a slow client loses messages, never blocks
 the hub.
 """
@@ -41,6 +42,11 @@ class FoxgloveSink:
     def send(self, batch: list[tuple[str, int, Any, bool]]) -> None:
         for topic, t_ns, msg, _ in batch:
             ch = self._channels.get(topic)
+            if ch is None and topic.endswith("/pose"):     # a team's /car<id>/pose
+                import foxglove
+
+                ch = self._channels[topic] = foxglove.Channel(
+                    topic, schema=CHANNEL_SCHEMAS["/pose"], context=self._ctx)
             if ch is None or not ch.has_sinks():
                 continue
             ch.base.log(json.dumps(msg, separators=(",", ":")).encode(), int(t_ns))

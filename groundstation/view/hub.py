@@ -38,9 +38,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from groundstation.io import schemas as fx
-from groundstation.view.publisher import MissionSnapshot, ViewConfig, ViewPublisher
+from groundstation.view.publisher import (
+    MissionSnapshot,
+    TeamSnapshot,
+    ViewConfig,
+    ViewPublisher,
+)
 
-__all__ = ["CHANNEL_SCHEMAS", "LogSink", "Sink", "ViewHub"]
+__all__ = ["CAR_COLORS", "CHANNEL_SCHEMAS", "LogSink", "Sink", "ViewHub", "car_color",
+           "hold_kind"]
 
 #: the output channels and their schemas
 CHANNEL_SCHEMAS: dict[str, dict[str, Any]] = {
@@ -68,8 +74,8 @@ class LogSink:
     """The MCAP log as a sink: registers the view's channels with their Foxglove schemas and
     writes ``/scene`` and ``/mission/state`` at most every ``slow_s`` (and whenever targets,
     stops or the planned path change), ``/camera`` every ``camera_s``, ``/posterior``,
-    ``/signal`` and ``/log`` (as ``name = "mission"``) always; ``/pose`` not at all (the mission
-    logs every pose itself)."""
+    ``/signal`` and ``/log`` (as ``name = "mission"``) always; ``/pose`` (and a team's
+    ``/car<id>/pose``) not at all (the mission logs every pose itself)."""
 
     def __init__(self, log: Any, slow_s: float = 0.5, camera_s: float = 1.0) -> None:
         self.log = log
@@ -82,7 +88,7 @@ class LogSink:
 
     def send(self, batch: Batch) -> None:
         for topic, t_ns, msg, changed in batch:
-            if topic == "/pose":
+            if topic.endswith("/pose"):     # /pose, a team's /car<id>/pose
                 continue
             gap = {"/scene": self.slow_s, "/mission/state": self.slow_s,
                    "/camera": self.camera_s}.get(topic)
@@ -106,6 +112,75 @@ def _decimate(points: Sequence[Any], out: list[tuple[float, float]], min_step: f
             out.append((x, y))
 
 
+#: the cars' colours in a team (RGBA 0..1; car id 1 the first); the page uses the same
+CAR_COLORS: tuple[tuple[float, float, float, float], ...] = (
+    (0.10, 0.30, 0.90, 1.0), (0.85, 0.35, 0.05, 1.0), (0.10, 0.60, 0.25, 1.0),
+    (0.60, 0.15, 0.70, 1.0), (0.00, 0.60, 0.65, 1.0), (0.70, 0.55, 0.00, 1.0),
+    (0.80, 0.10, 0.40, 1.0), (0.35, 0.35, 0.35, 1.0))
+
+
+def car_color(car_id: int) -> tuple[float, float, float, float]:
+    """Car ``car_id``'s colour (ids 1..N; cycles after 8)."""
+    return CAR_COLORS[(int(car_id) - 1) % len(CAR_COLORS)]
+
+
+def hold_kind(hold: str) -> str:
+    """What holds a car: ``separation`` (another car in its way), ``operator`` (Stop),
+    ``failsafe`` (its link or its pose: ``link``, ``stale-pose``), ``blocked`` (an obstacle
+    ahead, ``blocked``, ``no-path``), or "" (free to drive)."""
+    if not hold:
+        return ""
+    if hold.startswith("separation"):
+        return "separation"
+    if hold == "operator":
+        return "operator"
+    if hold in ("link", "stale-pose") or hold.startswith(("link", "no pose", "stale")):
+        return "failsafe"
+    return "blocked"
+
+
+class _Track:
+    """What the hub remembers of one car's records between steps: the driven path
+    (decimated), how far it read the path and the samples, the newest pose."""
+
+    def __init__(self, car_id: int | None) -> None:
+        self.car_id = car_id
+        self.pose_topic = "/pose" if car_id is None else f"/car{car_id}/pose"
+        self.driven: list[tuple[float, float]] = []
+        self.path_i = 0
+        self.samples_i = 0
+        self.last_pose_t: float | None = None
+        self.pose: tuple[float, float, float] | None = None
+        self.counts: tuple[int, int, int] = (0, 0, 0)
+
+    def update(self, s: MissionSnapshot, t_ns: int, wall_ns: Any) -> Batch:
+        """The newest pose (if new) and the samples placed since the last look."""
+        out: Batch = []
+        path = s.path
+        n = len(path)
+        if n:
+            last = path[n - 1]
+            if last[0] != self.last_pose_t:
+                self.last_pose_t = last[0]
+                self.pose = (float(last[1]), float(last[2]), float(last[3]))
+                tp = wall_ns(float(last[0]))
+                out.append((self.pose_topic, tp, fx.pose_in_frame(tp, *self.pose), True))
+            _decimate(path[self.path_i:n], self.driven, 0.5)
+            self.path_i = n
+        m = len(s.samples)
+        if m > self.samples_i:
+            new = s.samples[self.samples_i:m]
+            self.samples_i = m
+            sig: dict[str, Any] = {
+                "t": [float(v[0]) for v in new], "x": [round(float(v[1]), 2) for v in new],
+                "y": [round(float(v[2]), 2) for v in new], "u": [float(v[3]) for v in new],
+                "sigma": [float(v[4]) for v in new], "saturated": [bool(v[5]) for v in new]}
+            if self.car_id is not None:
+                sig["car"] = self.car_id
+            out.append(("/signal", t_ns, sig, True))
+        return out
+
+
 class ViewHub:
     """See the module docstring. ``clock`` is the mission's clock (``monotonic()`` s,
     ``wall_ns()``); ``tracker`` (optional) projects floor points into the camera image for the
@@ -127,15 +202,11 @@ class ViewHub:
         self.nice = nice
         self.config: ViewConfig | None = None
         self._static: list[dict[str, Any]] = []
-        self._driven: list[tuple[float, float]] = []
-        self._path_i = 0
-        self._samples_i = 0
+        self._track = _Track(None)
+        self._tracks: dict[int, _Track] = {}
         self._estimate: Any = None
-        self._counts: tuple[int, int, int] = (0, 0, 0)
         self._last_scene = -math.inf
         self._last_cam = -math.inf
-        self._last_pose_t: float | None = None
-        self._pose: tuple[float, float, float] | None = None
         self.steps = 0
         self.step_s_max = 0.0
         self.errors = 0
@@ -195,6 +266,9 @@ class ViewHub:
         snap = slots.get("mission")
         if isinstance(snap, MissionSnapshot):
             batch.extend(self._mission(snap))
+        team = slots.get("team")
+        if isinstance(team, TeamSnapshot):
+            batch.extend(self._team(team))
         cam = slots.get("camera")
         if cam is not None:
             t_mono = time.monotonic()
@@ -231,46 +305,18 @@ class ViewHub:
     def _mission(self, s: MissionSnapshot) -> Batch:
         out: Batch = []
         t_ns = self._wall_ns(s.t)
-        # the newest pose
-        path = s.path
-        n = len(path)
-        if n:
-            last = path[n - 1]
-            if last[0] != self._last_pose_t:
-                self._last_pose_t = last[0]
-                self._pose = (float(last[1]), float(last[2]), float(last[3]))
-                tp = self._wall_ns(float(last[0]))
-                out.append(("/pose", tp, fx.pose_in_frame(tp, *self._pose), True))
-            _decimate(path[self._path_i:n], self._driven, 0.5)
-            self._path_i = n
-        # new samples
-        m = len(s.samples)
-        if m > self._samples_i:
-            new = s.samples[self._samples_i:m]
-            self._samples_i = m
-            out.append(("/signal", t_ns, {
-                "t": [float(v[0]) for v in new], "x": [round(float(v[1]), 2) for v in new],
-                "y": [round(float(v[2]), 2) for v in new], "u": [float(v[3]) for v in new],
-                "sigma": [float(v[4]) for v in new], "saturated": [bool(v[5]) for v in new]},
-                True))
-        # the estimate's field
+        tr = self._track
+        out.extend(tr.update(s, t_ns, self._wall_ns))
         est = s.estimate
-        if est is not None and est is not self._estimate:
-            self._estimate = est
-            fld = getattr(est, "field", None)
-            if fld is not None and self.config is not None:
-                kind = getattr(est, "field_kind", "posterior")
-                levels = fx.level_sets(fld, kind, getattr(est, "region", None))
-                out.append(("/posterior", t_ns,
-                            fx.grid_message(t_ns, fld, self.config.h, levels), True))
+        out.extend(self._posterior(est, t_ns))
         # the scene
         counts = (len(s.targets), len(s.stops), len(s.planned))
-        changed = counts != self._counts
-        wall = time.monotonic()
-        if changed or wall - self._last_scene >= self.scene_period_s:
-            self._counts = counts
-            self._last_scene = wall
-            out.append(("/scene", t_ns, fx.scene_update(self._scene(t_ns, s)), changed))
+        changed = counts != tr.counts
+        if self._scene_due(changed):
+            tr.counts = counts
+            ents = [*self._static, *self._car_entities(t_ns, s, tr),
+                    *self._estimate_entity(t_ns, est)]
+            out.append(("/scene", t_ns, fx.scene_update(ents), changed))
         # the state
         st = self._state(s, est)
         key = (st["phase"], st["hold"], st["paused"], st["stops"], st["error"])
@@ -278,32 +324,110 @@ class ViewHub:
         self._state_key = key
         return out
 
-    def _scene(self, t_ns: int, s: MissionSnapshot) -> list[dict[str, Any]]:
-        ents = list(self._static)
-        if self._driven:
-            ents.append(fx.line_entity(t_ns, "driven", "driven", self._driven,
-                                       (0.1, 0.3, 0.9, 1.0), thickness_cm=0.5))
+    def _team(self, team: TeamSnapshot) -> Batch:
+        """A team's snapshot: each car's pose on ``/car<id>/pose``, its samples on
+        ``/signal`` (with ``car``), one ``/scene`` with every car's entities (ids
+        ``car<id>/...``, metadata ``car``, the car's colour) and the shared estimate once, one
+        ``/posterior``, and ``/mission/state`` with a ``cars`` list (each car's phase, hold and
+        what holds it, stops, link)."""
+        out: Batch = []
+        t_ns = self._wall_ns(team.t)
+        changed = False
+        ents: list[dict[str, Any]] = list(self._static)
+        for cid, s in zip(team.ids, team.cars, strict=True):
+            tr = self._tracks.get(cid)
+            if tr is None:
+                tr = self._tracks[cid] = _Track(cid)
+            out.extend(tr.update(s, t_ns, self._wall_ns))
+            counts = (len(s.targets), len(s.stops), len(s.planned))
+            changed = changed or counts != tr.counts
+            tr.counts = counts
+        est = team.estimate
+        out.extend(self._posterior(est, t_ns))
+        if self._scene_due(changed):
+            for cid, s in zip(team.ids, team.cars, strict=True):
+                ents.extend(self._car_entities(t_ns, s, self._tracks[cid]))
+            ents.extend(self._estimate_entity(t_ns, est))
+            out.append(("/scene", t_ns, fx.scene_update(ents), changed))
+        cars = []
+        for cid, s in zip(team.ids, team.cars, strict=True):
+            one = self._state(s, None)
+            cars.append({"car": cid, "phase": one["phase"], "hold": one["hold"],
+                         "hold_kind": hold_kind(one["hold"]), "paused": one["paused"],
+                         "error": one["error"], "stops": one["stops"], "link": one["link"]})
+        t0s = [s.t0 for s in team.cars if s.t0 is not None]
+        st = self._state(team.cars[0], est) if team.cars else {}
+        st.update({"t": float(team.t), "t0": min(t0s) if t0s else None,
+                   "phase": str(team.phase), "hold": "", "paused": bool(team.paused),
+                   "error": team.error, "stops": sum(c["stops"] for c in cars), "link": None,
+                   "cars": cars, **team.extra})
+        key = (st["phase"], st["stops"], st["error"],
+               tuple((c["phase"], c["hold"], c["link"] and c["link"].get("state"))
+                     for c in cars))
+        out.append(("/mission/state", t_ns, st, key != self._state_key))
+        self._state_key = key
+        return out
+
+    def _scene_due(self, changed: bool) -> bool:
+        """Send the scene now: something changed, or ``scene_period_s`` passed."""
+        wall = time.monotonic()
+        if changed or wall - self._last_scene >= self.scene_period_s:
+            self._last_scene = wall
+            return True
+        return False
+
+    def _posterior(self, est: Any, t_ns: int) -> Batch:
+        """The estimate's field as a grid, when the estimate is new."""
+        if est is None or est is self._estimate:
+            return []
+        self._estimate = est
+        fld = getattr(est, "field", None)
+        if fld is None or self.config is None:
+            return []
+        kind = getattr(est, "field_kind", "posterior")
+        levels = fx.level_sets(fld, kind, getattr(est, "region", None))
+        return [("/posterior", t_ns, fx.grid_message(t_ns, fld, self.config.h, levels), True)]
+
+    def _estimate_entity(self, t_ns: int, est: Any) -> list[dict[str, Any]]:
+        if est is None:
+            return []
+        return [fx.spheres_entity(t_ns, "estimate", "estimate", [est.position], 3.0,
+                                  (0.1, 0.7, 0.2, 1.0))]
+
+    def _car_entities(self, t_ns: int, s: MissionSnapshot, tr: _Track
+                      ) -> list[dict[str, Any]]:
+        """One car's driven and planned path, targets, stops and footprint. A team's car
+        (``tr.car_id``): ids ``car<id>/<name>``, a ``car`` metadata entry, its colour."""
+        ents = []
+        cid = tr.car_id
+        col = car_color(cid) if cid is not None else None
+        if tr.driven:
+            ents.append(fx.line_entity(t_ns, "driven", "driven", tr.driven,
+                                       col or (0.1, 0.3, 0.9, 1.0), thickness_cm=0.5))
         if s.planned:
             plan = np.asarray(s.planned[-1])
             if plan.ndim == 2 and len(plan) >= 2:
                 step = max(1, len(plan) // 300)
                 ents.append(fx.line_entity(t_ns, "planned", "planned", plan[::step, :2],
-                                           (0.95, 0.6, 0.1, 1.0), thickness_cm=0.4))
+                                           (0.95, 0.6, 0.1, 1.0) if col is None else
+                                           (*col[:3], 0.6), thickness_cm=0.4))
         if s.targets:
             ents.append(fx.spheres_entity(t_ns, "targets", "target", s.targets, 2.0,
-                                          (0.95, 0.6, 0.1, 1.0)))
+                                          col or (0.95, 0.6, 0.1, 1.0)))
         if s.stops:
             ents.append(fx.spheres_entity(t_ns, "stops", "stop",
                                           [(st.x, st.y) for st in s.stops], 2.0,
                                           (0.85, 0.1, 0.1, 1.0)))
-        est = s.estimate
-        if est is not None:
-            ents.append(fx.spheres_entity(t_ns, "estimate", "estimate", [est.position], 3.0,
-                                          (0.1, 0.7, 0.2, 1.0)))
-        if self._pose is not None and self.config is not None:
-            x, y, th = self._pose
+        if tr.pose is not None and self.config is not None:
+            x, y, th = tr.pose
             ents.append(fx.footprint_entity(t_ns, x, y, th, self.config.car_length,
-                                            self.config.car_width, (0.1, 0.3, 0.9, 0.8)))
+                                            self.config.car_width,
+                                            (0.1, 0.3, 0.9, 0.8) if col is None else
+                                            (*col[:3], 0.8)))
+        if cid is not None:
+            for e in ents:
+                e["id"] = f"car{cid}/{e['id']}"
+                e["metadata"] = [*e["metadata"], {"key": "car", "value": str(cid)}]
         return ents
 
     def _state(self, s: MissionSnapshot, est: Any) -> dict[str, Any]:

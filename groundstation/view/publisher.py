@@ -14,6 +14,8 @@ Input channels (what the mission publishes; the hub documents what it makes of t
 ``config``             once: ``ViewConfig`` (arena, car size, algorithm, grid spacing)
 ``mission``            ``MissionSnapshot``: references to the executive's append-only
                        records, its phase and hold, the estimate, a link snapshot
+``team``               ``TeamSnapshot``: a team mission (issue 19): one ``MissionSnapshot``
+                       per car, the car ids, the team's phase and shared estimate
 ``camera``             ``(image (h, w, 3) uint8 BGR, TrackResult or None)``
 ``log``                ``(level, text)``: a progress line
 =====================  ============================================================
@@ -29,7 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-__all__ = ["MissionControls", "MissionSnapshot", "ViewConfig", "ViewPublisher"]
+__all__ = ["MissionControls", "MissionSnapshot", "TeamSnapshot", "ViewConfig",
+           "ViewPublisher"]
 
 #: channels whose every message counts (the rest keep only the newest)
 EVENT_CHANNELS = frozenset({"log"})
@@ -85,6 +88,24 @@ class MissionSnapshot:
     stops: list[Any]
     estimate: Any
     link: Any
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TeamSnapshot:
+    """One look at a team mission: ``cars[k]`` is car ``ids[k]``'s
+    :class:`MissionSnapshot` (its own records, phase, hold, link; its ``estimate`` is not
+    used), ``estimate`` the team's shared one (drawn once), ``phase`` the team's
+    (``done`` when the shared posterior was settled), ``t`` on the ground station's clock
+    (s)."""
+
+    t: float
+    phase: str
+    cars: tuple[MissionSnapshot, ...]
+    ids: tuple[int, ...]
+    estimate: Any = None
+    paused: bool = False
+    error: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
 

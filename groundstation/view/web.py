@@ -9,7 +9,8 @@ Routes:
   "controls": bool}``;
 - ``GET /events``: ``text/event-stream``; each event's data is a JSON list of
   ``[topic, log_time_ns, message]``; a new client first gets the newest message of every state
-  channel, the last 300 log lines and the last 3000 samples (one event), then every batch;
+  channel (a team's ``/car<id>/pose`` too), the last 300 log lines and the last 200 signal
+  batches (one event), then every batch;
 - ``GET /api/log``: replay mode: every message of the log, ``[[topic, log_time_ns, message],
   ...]`` in time order;
 - ``POST /api/stop``, ``POST /api/resume``: the buttons (``409`` when there is no mission,
@@ -142,6 +143,7 @@ class WebSink:
 
     def _snapshot_locked(self) -> list[tuple[str, int, Any]]:
         return ([self._latest[t] for t in STATE_TOPICS if t in self._latest]
+                + [v for t, v in self._latest.items() if t not in STATE_TOPICS]
                 + list(self._logs) + list(self._signal))
 
     def send(self, batch: list[tuple[str, int, Any, bool]]) -> None:
@@ -149,7 +151,7 @@ class WebSink:
         data = self._event(items)
         with self._lock:
             for it in items:
-                if it[0] in STATE_TOPICS:
+                if it[0] in STATE_TOPICS or it[0].endswith("/pose"):   # a team's /car<id>/pose
                     self._latest[it[0]] = it
                 elif it[0] == "/log":
                     self._logs.append(it)

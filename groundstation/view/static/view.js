@@ -7,7 +7,12 @@
 const viewState = window.viewState = {
   mode: "live", connected: false, updates: 0, rendered: 0, pose: null, carPx: null,
   stops: 0, posteriorCells: 0, phase: "", paused: false, ended: false, t: 0,
+  cars: {},   // a team (issue 19): car id -> { px, pose, phase, hold, holdKind, link, stops }
 };
+// the cars' colours in a team (car id 1 the first), as the hub's CAR_COLORS
+const CAR_COLORS = ["#1a4de6", "#d9590d", "#1a9940", "#9926b3", "#0099a6", "#b38c00", "#cc1a66", "#595959"];
+const carColor = (id) => CAR_COLORS[(Number(id) - 1) % CAR_COLORS.length];
+const carPoseRe = /^\/car(\d+)\/pose$/;
 const $ = (id) => document.getElementById(id);
 const store = { latest: {}, logs: [], sig: [], t0: null };
 const MAX_SIG = 6000, MAX_LOGS = 300;
@@ -20,7 +25,7 @@ function apply(topic, ns, msg) {
   if (topic === "/log") {
     store.logs.push(msg); if (store.logs.length > MAX_LOGS) store.logs.shift();
   } else if (topic === "/signal") {
-    for (let i = 0; i < msg.t.length; i++) store.sig.push([msg.t[i], msg.u[i], !!(msg.saturated && msg.saturated[i])]);
+    for (let i = 0; i < msg.t.length; i++) store.sig.push([msg.t[i], msg.u[i], !!(msg.saturated && msg.saturated[i]), msg.car]);
     if (store.sig.length > MAX_SIG) store.sig.splice(0, store.sig.length - MAX_SIG);
   } else {
     store.latest[topic] = msg;
@@ -38,7 +43,10 @@ function setSize(w, h) {
 }
 const X = (xcm) => PAD + xcm * SC;
 const Y = (ycm) => PAD + (H - ycm) * SC;
-const role = (e) => { for (const kv of e.metadata || []) if (kv.key === "role") return kv.value; return ""; };
+const meta = (e, key) => { for (const kv of e.metadata || []) if (kv.key === key) return kv.value; return ""; };
+const role = (e) => meta(e, "role");
+// an entity's colour: its car's in a team, else the role's
+const tint = (e, dflt) => { const c = meta(e, "car"); return c ? carColor(c) : dflt; };
 
 function pathOf(line) {
   fctx.beginPath();
@@ -133,11 +141,12 @@ function drawFloor() {
   }
   for (const e of by.floor || []) for (const l of e.lines) { pathOf(l); fctx.strokeStyle = "#222"; fctx.lineWidth = 2; fctx.stroke(); }
   for (const e of by.planned || []) for (const l of e.lines) {
-    pathOf(l); fctx.setLineDash([6, 4]); fctx.strokeStyle = "#f29a1a"; fctx.lineWidth = 2; fctx.stroke(); fctx.setLineDash([]);
+    pathOf(l); fctx.setLineDash([6, 4]); fctx.strokeStyle = tint(e, "#f29a1a"); fctx.lineWidth = 2; fctx.stroke(); fctx.setLineDash([]);
   }
-  for (const e of by.driven || []) for (const l of e.lines) { pathOf(l); fctx.strokeStyle = "#1a4ee6"; fctx.lineWidth = 2; fctx.stroke(); }
-  for (const e of by.target || []) for (const s of e.spheres) dot(s.pose.position.x * 100, s.pose.position.y * 100, 5, null, "#f29a1a");
-  for (const e of by.stop || []) for (const s of e.spheres) dot(s.pose.position.x * 100, s.pose.position.y * 100, 4, "#d91a1a", "#600");
+  for (const e of by.driven || []) for (const l of e.lines) { pathOf(l); fctx.strokeStyle = tint(e, "#1a4ee6"); fctx.lineWidth = 2; fctx.stroke(); }
+  for (const e of by.target || []) for (const s of e.spheres) dot(s.pose.position.x * 100, s.pose.position.y * 100, 5, null, tint(e, "#f29a1a"));
+  // a team's stops: red inside, the car's colour around
+  for (const e of by.stop || []) for (const s of e.spheres) dot(s.pose.position.x * 100, s.pose.position.y * 100, 4, "#d91a1a", tint(e, "#600"));
   for (const e of by.source || []) for (const s of e.spheres) {
     const x = X(s.pose.position.x * 100), y = Y(s.pose.position.y * 100);
     fctx.strokeStyle = "#c0c"; fctx.lineWidth = 2; fctx.beginPath();
@@ -147,20 +156,37 @@ function drawFloor() {
     const x = X(s.pose.position.x * 100), y = Y(s.pose.position.y * 100);
     fctx.fillStyle = "#1bb33a"; fctx.fillRect(x - 5, y - 5, 10, 10); fctx.strokeStyle = "#063"; fctx.strokeRect(x - 5, y - 5, 10, 10);
   }
-  // the car: footprint from the scene's size, at the newest pose
-  const pose = store.latest["/pose"];
+  // the car: footprint from the scene's size, at the newest pose (a team: every car's
+  // /car<id>/pose, in its colour, with its id)
   let size = { x: 0.07, y: 0.038 };
   for (const e of by.car || []) if (e.cubes.length) size = e.cubes[0].size;
-  if (pose) {
+  const drawCar = (pose, fill, label) => {
     const px = pose.pose.position.x * 100, py = pose.pose.position.y * 100, th = yawOf(pose.pose.orientation);
-    viewState.pose = { x: px, y: py, theta: th };
-    viewState.carPx = [X(px), Y(py)];
     fctx.save(); fctx.translate(X(px), Y(py)); fctx.rotate(-th);
     const L = size.x * 100 * SC, Wd = size.y * 100 * SC;
-    fctx.fillStyle = "rgba(26,78,230,0.85)"; fctx.fillRect(-L / 2, -Wd / 2, L, Wd);
+    fctx.globalAlpha = 0.85; fctx.fillStyle = fill; fctx.fillRect(-L / 2, -Wd / 2, L, Wd); fctx.globalAlpha = 1;
     fctx.strokeStyle = "#012"; fctx.lineWidth = 1.5; fctx.strokeRect(-L / 2, -Wd / 2, L, Wd);
     fctx.beginPath(); fctx.moveTo(0, 0); fctx.lineTo(L / 2 + 10, 0); fctx.strokeStyle = "#f22"; fctx.lineWidth = 2; fctx.stroke();
     fctx.restore();
+    if (label) {
+      fctx.font = "bold 12px sans-serif"; fctx.lineWidth = 3; fctx.strokeStyle = "#fff";
+      fctx.strokeText(label, X(px) + 9, Y(py) - 9); fctx.fillStyle = fill; fctx.fillText(label, X(px) + 9, Y(py) - 9);
+    }
+    return { x: px, y: py, theta: th, px: [X(px), Y(py)] };
+  };
+  const pose = store.latest["/pose"];
+  if (pose) {
+    const p = drawCar(pose, "rgb(26,78,230)", "");
+    viewState.pose = { x: p.x, y: p.y, theta: p.theta };
+    viewState.carPx = p.px;
+  }
+  for (const [topic, msg] of Object.entries(store.latest)) {
+    const m = carPoseRe.exec(topic);
+    if (!m) continue;
+    const id = m[1], p = drawCar(msg, carColor(id), "car " + id);
+    const c = viewState.cars[id] = viewState.cars[id] || {};
+    c.pose = { x: p.x, y: p.y, theta: p.theta }; c.px = p.px;
+    if (viewState.carPx === null || id === "1") { viewState.carPx = p.px; viewState.pose = c.pose; }
   }
   // scale bar
   fctx.fillStyle = "#222"; fctx.fillRect(X(W) - 10 * SC - 4, Y(0) - 8, 10 * SC, 3);
@@ -182,7 +208,7 @@ function drawSignal() {
   if (!isFinite(lo)) return;
   if (hi - lo < 0.5) { hi += 0.25; lo -= 0.25; }
   const px = (t) => 30 + (t - t0) / tmax * (w - 34), py = (u) => 4 + (hi - Math.log10(u)) / (hi - lo) * (h - 22);
-  for (const p of pts) if (p[1] > 0) { sctx.fillStyle = p[2] ? "#d91a1a" : "#1a4ee6"; sctx.fillRect(px(p[0]) - 1, py(p[1]) - 1, 2, 2); }
+  for (const p of pts) if (p[1] > 0) { sctx.fillStyle = p[2] ? "#d91a1a" : (p[3] != null ? carColor(p[3]) : "#1a4ee6"); sctx.fillRect(px(p[0]) - 1, py(p[1]) - 1, 2, 2); }
   sctx.fillStyle = "#333"; sctx.font = "10px sans-serif";
   sctx.fillText("1e" + hi.toFixed(1), 0, 12); sctx.fillText("1e" + lo.toFixed(1), 0, h - 20);
   sctx.fillText("0 s", 30, h - 6); sctx.fillText(tmax.toFixed(0) + " s", w - 30, h - 6);
@@ -210,6 +236,7 @@ function drawPanels() {
       (e.region_area != null ? `region ${e.region_area.toFixed(0)} cm², ` : "") + `${st.stops} stops, ${st.algorithm} (${e.field_kind})` + (st.error ? " — " + st.error : "")
       : (st.error || "-");
     $("stop").disabled = !cfg.controls || st.paused || st.phase === "done" || st.phase === "failed";
+    drawCars(st.cars);
     $("resume").disabled = !cfg.controls || !st.paused;
   }
   const cam = store.latest["/camera"];
@@ -218,6 +245,32 @@ function drawPanels() {
   ul.textContent = "";
   for (const m of logs) { const li = document.createElement("li"); li.className = "l" + m.level; li.textContent = m.message; ul.appendChild(li); }
   ul.scrollTop = ul.scrollHeight;
+}
+
+// a team's cars: one row each (its colour and id, phase, what holds it, stops, link)
+function drawCars(cars) {
+  const panel = $("cars-panel");
+  panel.hidden = !cars || !cars.length;
+  if (!cars || !cars.length) return;
+  const tb = $("cars"); tb.textContent = "";
+  const head = document.createElement("tr");
+  for (const h of ["car", "phase", "hold", "stops", "link", "RTT"]) { const th = document.createElement("th"); th.textContent = h; head.appendChild(th); }
+  tb.appendChild(head);
+  for (const c of cars) {
+    const v = viewState.cars[c.car] = viewState.cars[c.car] || {};
+    const l = c.link || {};
+    Object.assign(v, { phase: c.phase, hold: c.hold, holdKind: c.hold_kind || "", stops: c.stops, link: l.state || null });
+    const tr = document.createElement("tr"); tr.id = "car-" + c.car;
+    tr.className = c.hold_kind ? "held " + c.hold_kind : "";
+    const cells = ["car " + c.car, c.phase, c.hold ? c.hold_kind + ": " + c.hold : "-", String(c.stops),
+      l.state || "-", fmt(l.rtt_ms_last, 1, " ms")];
+    cells.forEach((text, k) => {
+      const td = document.createElement("td"); td.textContent = text;
+      if (k === 0) { td.style.color = carColor(c.car); td.style.fontWeight = "bold"; }
+      tr.appendChild(td);
+    });
+    tb.appendChild(tr);
+  }
 }
 
 function render() {
