@@ -272,7 +272,55 @@ def test_mcap_log_uses_the_same_schemas(demo_run: DemoRun) -> None:
     assert c.topic("/link/rx") and c.topic("/mission/samples") and c.topic("/mission/stop")
 
 
-def test_replay_view_plays_the_log_with_a_time_slider(demo_run: DemoRun) -> None:
+def check_team_page(browser: Any, tmp: Path) -> None:
+    """A team's log (two cars; ``tests/view/test_view.py``'s) in the replay page, in the
+    same browser: both cars drawn in their colours where their poses put them, a row each
+    in the cars panel with what holds car 2 (its failsafe: link lost), the shared posterior
+    once; earlier on the slider, car 2 is not held yet and fewer stops are made."""
+    import cv2
+    import numpy as np
+
+    from groundstation.view.replay import log_messages
+    from groundstation.view.web import WebSink
+    from tests.view.test_view import write_team_log
+
+    web = WebSink(0, mode="replay", log_messages=log_messages(write_team_log(tmp / "t.mcap")))
+    try:
+        page = browser.new_page(viewport={"width": 1100, "height": 760})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(web.url)
+        page.wait_for_function("() => viewState.rendered > 0 && "
+                               "Object.keys(viewState.cars).length === 2", timeout=30_000)
+        cars = page.evaluate("viewState.cars")
+        rows = page.evaluate("[...document.querySelectorAll('#cars tr[id]')]"
+                             ".map(r => [r.id, r.className])")
+        shot = cv2.imdecode(np.frombuffer(page.locator("#floor").screenshot(), np.uint8),
+                            cv2.IMREAD_COLOR)
+        n = page.evaluate("viewState.rendered")
+        page.fill("#slider", "300")
+        page.wait_for_function("n => viewState.rendered > n", arg=n, timeout=30_000)
+        early = page.evaluate("viewState.cars")
+        page.close()
+    finally:
+        web.close(linger_s=0.0)
+    assert errors == []
+    assert rows == [["car-1", ""], ["car-2", "held failsafe"]]
+    assert (cars["1"]["holdKind"], cars["2"]["holdKind"], cars["2"]["link"]) == (
+        "", "failsafe", "lost")
+    assert cars["1"]["pose"]["y"] == pytest.approx(20.0) and cars["2"]["pose"]["y"] == \
+        pytest.approx(100.0)
+    # each footprint in its car's colour (BGR): car 1 blue, car 2 orange
+    for cid, blue in (("1", True), ("2", False)):
+        x, y = (int(round(v)) for v in cars[cid]["px"])
+        b, _g, r = (int(v) for v in shot[y, x - 3])
+        assert (b > r + 60) if blue else (r > b + 60), (cid, b, r)
+    assert early["2"]["holdKind"] == "" and early["1"]["stops"] == 1
+    assert early["1"]["pose"]["x"] < cars["1"]["pose"]["x"]
+
+
+def test_replay_view_plays_the_log_with_a_time_slider(demo_run: DemoRun,
+                                                      tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     proc = subprocess.Popen([str(GS), "replay", str(demo_run.out / "mission.mcap"), "--view"],
@@ -297,6 +345,7 @@ def test_replay_view_plays_the_log_with_a_time_slider(demo_run: DemoRun) -> None
             page.wait_for_function("n => viewState.rendered > n", arg=n, timeout=30_000)
             early = page.evaluate("[viewState.phase, viewState.carPx, viewState.stops]")
             assert page.is_disabled("#stop")          # a replay cannot move the car
+            check_team_page(browser, tmp_path)        # and a team's log: every car
             browser.close()
         assert errors == []
         assert end[0] == "done" and end[2] >= 2

@@ -4,6 +4,7 @@ publisher, the hub, the page server (SSE, buttons, slow clients) and the Foxglov
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import math
 import threading
@@ -211,6 +212,135 @@ def test_hub_turns_a_mission_snapshot_into_foxglove_messages() -> None:
     pub.publish("mission", snapshot(2.1, path, est))
     again = [b[0] for b in hub.step()]
     assert "/posterior" not in again and "/pose" not in again and "/mission/state" in again
+
+
+class _Stop:
+    def __init__(self, x: float, y: float) -> None:
+        self.x, self.y = x, y
+
+
+def team_snapshots(t: float, t0: float = 0.0) -> Any:
+    """A team of two ``t`` s into its mission (begun at ``t0`` s on the clock): car 1 drives
+    along y = 20 (two stops, a target), car 2 along y = 100 and is held by its failsafe
+    (link lost) after 1 s; one shared estimate."""
+    from groundstation.view import TeamSnapshot
+
+    k = int(t * 10)
+    cars = []
+    for cid, y in ((1, 20.0), (2, 100.0)):
+        path = [(t0 + 0.1 * j, 15.0 + j, y, 0.0) for j in range(k + 1)]
+        samples = [(t0 + 0.1 * j, 15.0 + j, y, 1e-3 * cid * (j + 1), 1e-5, False)
+                   for j in range(k + 1)]
+        held = cid == 2 and t >= 1.0
+        link = {"state": "lost" if held else "up", "rtt_ms_last": 2.0, "rtt_ms_median": 2.0,
+                "loss": 0.0, "since_rx_s": 0.1, "frames": 10 * k, "lost": 0, "tx_frames": k}
+
+        class Link:
+            pass
+
+        ln = Link()
+        ln.__dict__.update(link)
+        cars.append(snapshot(t0 + t, path, None, t0=t0, samples=samples,
+                             stops=[_Stop(15.0, y)] + ([_Stop(30.0, y)] if t >= 1.5 else []),
+                             targets=[(60.0, y + 10)], hold="link" if held else "",
+                             planned=[np.array([[15.0 + k, y, 0.0], [60.0, y + 10, 0.5]])],
+                             link=ln))
+    return TeamSnapshot(t=t0 + t, phase="running", cars=tuple(cars), ids=(1, 2),
+                        estimate=_shared_estimate())
+
+
+@functools.cache
+def _shared_estimate() -> Estimate:
+    """One estimate object for the whole team mission (a new one means a new grid)."""
+    return gaussian_estimate()
+
+
+def test_hub_draws_every_car_of_a_team() -> None:
+    from groundstation.view.hub import CAR_COLORS, hold_kind
+
+    pub = ViewPublisher()
+    sink = Collect()
+    hub = ViewHub(pub, RealClock(), [sink])
+    pub.publish("config", ViewConfig(arena=load_arena(ARENA)))
+    pub.publish("team", team_snapshots(1.6))
+    out = hub.step()
+    topics = [b[0] for b in out]
+    assert topics.count("/car1/pose") == 1 and topics.count("/car2/pose") == 1
+    assert "/pose" not in topics
+    assert topics.count("/scene") == 1 and topics.count("/posterior") == 1   # shared: once
+    msg: dict[str, Any] = {}
+    for topic, _, m, _ in out:
+        validator(CHANNEL_SCHEMAS["/pose" if topic.endswith("/pose") else topic]).validate(m)
+        msg.setdefault(topic, m)
+    assert msg["/car2/pose"]["pose"]["position"]["y"] == pytest.approx(1.0)    # metres
+    sig = [m for t, _, m, _ in out if t == "/signal"]
+    assert [m["car"] for m in sig] == [1, 2] and len(sig[1]["u"]) == 17
+    ents = {e["id"]: e for e in msg["/scene"]["entities"]}
+    for cid in (1, 2):
+        for name in ("driven", "planned", "targets", "stops", "car"):
+            e = ents[f"car{cid}/{name}"]
+            assert {"key": "car", "value": str(cid)} in e["metadata"]
+        c = ents[f"car{cid}/driven"]["lines"][0]["color"]
+        assert (c["r"], c["g"], c["b"]) == pytest.approx(CAR_COLORS[cid - 1][:3])
+        assert len(ents[f"car{cid}/stops"]["spheres"]) == 2
+    assert [k for k in ents if "estimate" in k] == ["estimate"]
+    st = msg["/mission/state"]
+    assert st["stops"] == 4 and st["phase"] == "running"
+    assert [(c["car"], c["hold_kind"], c["link"]["state"]) for c in st["cars"]] == [
+        (1, "", "up"), (2, "failsafe", "lost")]
+    assert st["estimate"]["x"] == pytest.approx(70.0)
+    assert [hold_kind(h) for h in ("separation: car 1 in the way", "link", "stale-pose",
+                                   "operator", "blocked", "")] == [
+        "separation", "failsafe", "failsafe", "operator", "blocked", ""]
+    # a new page gets every car's newest pose first
+    web = WebSink(0)
+    try:
+        web.send(out)
+        ev = _Events(web.url + "events")
+        assert ev.first.wait(10)
+        first = {t for t, _, _ in ev.items[0]}
+        assert {"/car1/pose", "/car2/pose", "/scene", "/mission/state"} <= first
+    finally:
+        web.close(linger_s=0.0)
+
+
+def write_team_log(path: Path) -> Path:
+    """A team log as ``sim --cars 2 --log`` writes one (each car's poses on
+    ``/car<id>/pose`` by its :class:`~groundstation.io.log.CarLog`, the view's channels by the
+    team's hub through :class:`~groundstation.view.hub.LogSink`), of :func:`team_snapshots`
+    over 2 s."""
+    from groundstation.geometry import Pose
+    from groundstation.io.log import CarLog
+    from groundstation.view.team import TeamLogView
+
+    clock = RealClock()
+    log = LogWriter(path, clock, background_flush=False)
+    view = TeamLogView(log, clock, ViewConfig(arena=load_arena(ARENA), source=(70.21, 70.21)))
+    cars = {cid: CarLog(log, cid) for cid in (1, 2)}
+    t0 = clock.monotonic()
+    for k in range(21):
+        snap = team_snapshots(0.1 * k, t0)
+        for cid, s in zip(snap.ids, snap.cars, strict=True):
+            t, x, y, th = s.path[-1]
+            cars[cid].log_pose(Pose(x=x, y=y, theta=th, t=t))
+        view.publisher.publish("team", snap)
+        view.hub.step()
+    view.close()
+    log.close()
+    return path
+
+
+def test_a_team_log_has_every_car_for_the_replay_view(tmp_path: Path) -> None:
+    from groundstation.view.replay import log_messages
+
+    msgs = log_messages(write_team_log(tmp_path / "team.mcap"))
+    topics = [m[0] for m in msgs]
+    assert topics.count("/car1/pose") == 21 and topics.count("/car2/pose") == 21
+    assert "/pose" not in topics and topics.count("/posterior") == 1
+    states = [m[2] for m in msgs if m[0] == "/mission/state"]
+    assert states and all(len(st["cars"]) == 2 for st in states)
+    assert states[-1]["cars"][1]["hold_kind"] == "failsafe"
+    assert [m[1] for m in msgs] == sorted(m[1] for m in msgs)
 
 
 def test_hub_draws_the_camera_overlay() -> None:

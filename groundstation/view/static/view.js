@@ -249,9 +249,10 @@ function drawPanels() {
 
 // a team's cars: one row each (its colour and id, phase, what holds it, stops, link)
 function drawCars(cars) {
-  const panel = $("cars-panel");
-  panel.hidden = !cars || !cars.length;
-  if (!cars || !cars.length) return;
+  const panel = $("cars-panel"), team = !!(cars && cars.length);
+  panel.hidden = !team;
+  $("link-panel").hidden = team;     // a team: each car's link is in its row
+  if (!team) return;
   const tb = $("cars"); tb.textContent = "";
   const head = document.createElement("tr");
   for (const h of ["car", "phase", "hold", "stops", "link", "RTT"]) { const th = document.createElement("th"); th.textContent = h; head.appendChild(th); }
