@@ -236,6 +236,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         "per_car": per_car,
         "adc_to_command_ms": _quantiles(sorted(lat_all)),
         "wall_s": clock.monotonic() - t_start,
+        # each back-off or change of target that made room for another car (as sim's)
+        "yields": [{"t": t, "car": car, "kind": kind, "for": other}
+                   for t, car, kind, other in give_way.log],
     }
     if tv is not None:
         tv.finish(summary)

@@ -329,7 +329,8 @@ class ViewHub:
         ``/signal`` (with ``car``), one ``/scene`` with every car's entities (ids
         ``car<id>/...``, metadata ``car``, the car's colour) and the shared estimate once, one
         ``/posterior``, and ``/mission/state`` with a ``cars`` list (each car's phase, hold and
-        what holds it, stops, link)."""
+        what holds it, stops, link; ``hold_kind`` is ``failsafe`` too for a car whose link is
+        lost or down, whose own watchdog holds it, :func:`hold_kind`)."""
         out: Batch = []
         t_ns = self._wall_ns(team.t)
         changed = False
@@ -352,8 +353,13 @@ class ViewHub:
         cars = []
         for cid, s in zip(team.ids, team.cars, strict=True):
             one = self._state(s, None)
+            kind = hold_kind(one["hold"])
+            lstate = str((one["link"] or {}).get("state") or "")
+            if not kind and lstate in ("lost", "down") and one["phase"] not in ("done",
+                                                                                 "failed"):
+                kind = "failsafe"     # no link: the car's own 0.5 s watchdog holds it
             cars.append({"car": cid, "phase": one["phase"], "hold": one["hold"],
-                         "hold_kind": hold_kind(one["hold"]), "paused": one["paused"],
+                         "hold_kind": kind, "paused": one["paused"],
                          "error": one["error"], "stops": one["stops"], "link": one["link"]})
         t0s = [s.t0 for s in team.cars if s.t0 is not None]
         st = self._state(team.cars[0], est) if team.cars else {}

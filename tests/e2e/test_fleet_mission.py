@@ -3,7 +3,9 @@
 clients of the router, each with its camera), the ground station's team mission (one link,
 camera and executive per car, one posterior). Mid-mission the router is restarted (both
 links come back), then car 2's emulator is killed: its car is held, car 1 finishes the
-mission and the estimate is right."""
+mission and the estimate is right. The mission serves the live view of both cars (the page's
+first event has both cars' poses) and writes the team's log (every car's channels under its
+id; the view's ``/mission/state`` says car 2 was held by its failsafe, link lost)."""
 
 from __future__ import annotations
 
@@ -19,13 +21,27 @@ from typing import Any
 
 import pytest
 
+from groundstation.io.log import read_log
 from groundstation.mission.lockstep import DEFAULT_TESTBED
 from groundstation.mission.station import MissionSettings
 from groundstation.mission.teamrealtime import run_team_mission
 from groundstation.sim.emuproc import EmulatorProcess, free_port
+from groundstation.view import ViewOptions
 from tests.e2e.harness import ARENA, SOURCE, SPEEDUP, Prepared
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+
+def first_event(url: str) -> list[Any]:
+    """The first Server-Sent Event of the live view at ``url``: the newest message of every
+    state channel, ``[[topic, log_time_ns, message], ...]``."""
+    import urllib.request
+
+    with urllib.request.urlopen(url + "events", timeout=10) as r:
+        for line in r:
+            if line.startswith(b"data: "):
+                return list(json.loads(line[6:]))
+    raise AssertionError("no event")
 
 STARTS = [(15.0, 15.0, 45.0), (15.0, 40.0, 45.0)]
 
@@ -87,7 +103,8 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
             arena=ARENA, floor=prep.floor, calibration=prep.cal, testbed=DEFAULT_TESTBED,
             settings=MissionSettings(algorithm="bayes", max_time=120.0),
             starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append,
-            speedup=SPEEDUP)),
+            speedup=SPEEDUP, log_path=tmp_path / "team.mcap",
+            view=ViewOptions(page=True, port=0, foxglove_port=None))),
             daemon=True)
         runner.start()
 
@@ -100,6 +117,7 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
 
         # both cars measured at their starts and one is on its way: restart the router
         wait_for(lambda: any("driving" in ln for ln in lines), 120, "no car drove")
+        page = first_event(next(ln.split()[1] for ln in lines if ln.startswith("view: ")))
         n_up = [sum(ln.startswith(f"car {i} link up") for ln in lines) for i in (0, 1)]
         _stop(router)
         wait_for(lambda: all(any(ln.startswith(f"car {i} link lost") for ln in lines)
@@ -123,6 +141,20 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
     lost_car = result["per_car"][1]
     assert "lost" in lost_car["link_events"]
     assert result["per_car"][0]["phase"] == "done"
+    # the live view had every car; the log has every car and what held car 2
+    assert {"/car1/pose", "/car2/pose", "/scene", "/mission/state"} <= {t for t, _, _ in page}
+    c = read_log(tmp_path / "team.mcap")
+    assert c.complete
+    for car in (1, 2):     # (car 2 may be killed before it drove: samples of car 1 only)
+        for kind in ("pose", "link/rx", "link/tx", "mission/stop", "mission/target"):
+            assert c.topic(f"/car{car}/{kind}"), (car, kind)
+    assert c.topic("/car1/mission/samples")
+    states = [r.data["cars"] for r in c.topic("/mission/state")]
+    assert all([k["car"] for k in cs] == [1, 2] for cs in states)
+    # after the kill: car 2 held by its failsafe (link lost) while car 1 drives on
+    assert any(cs[1]["hold_kind"] == "failsafe" and cs[1]["link"]["state"] == "lost"
+               and cs[0]["link"]["state"] == "up" for cs in states)
+    assert c.topic("/team/summary")[0].data["finished_by"] == 0
     p99 = result["adc_to_command_ms"]["p99"]
     print(f"team mission {result['travel_s']:.1f} s, {result['stops_per_car']} stops, "
           f"error {err:.2f} cm, ADC-to-command p99 {p99:.2f} ms")

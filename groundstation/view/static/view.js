@@ -263,7 +263,7 @@ function drawCars(cars) {
     Object.assign(v, { phase: c.phase, hold: c.hold, holdKind: c.hold_kind || "", stops: c.stops, link: l.state || null });
     const tr = document.createElement("tr"); tr.id = "car-" + c.car;
     tr.className = c.hold_kind ? "held " + c.hold_kind : "";
-    const cells = ["car " + c.car, c.phase, c.hold ? c.hold_kind + ": " + c.hold : "-", String(c.stops),
+    const cells = ["car " + c.car, c.phase, c.hold_kind ? c.hold_kind + ": " + (c.hold || "link " + (l.state || "-")) : "-", String(c.stops),
       l.state || "-", fmt(l.rtt_ms_last, 1, " ms")];
     cells.forEach((text, k) => {
       const td = document.createElement("td"); td.textContent = text;
