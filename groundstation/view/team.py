@@ -18,7 +18,7 @@ from typing import Any
 from groundstation.view.hub import LogSink, ViewHub
 from groundstation.view.publisher import MissionSnapshot, TeamSnapshot, ViewConfig, ViewPublisher
 
-__all__ = ["TEAM_SUMMARY_SCHEMA", "TeamLiveView", "TeamLogView", "shared_estimate",
+__all__ = ["TEAM_SUMMARY_SCHEMA", "TeamControls", "TeamLiveView", "TeamLogView", "shared_estimate",
            "start_team_view", "team_snapshot"]
 
 
@@ -85,6 +85,38 @@ class TeamLogView:
         self.hub.step()
 
 
+class TeamControls:
+    """The page's Stop / Resume for a team (a :class:`~groundstation.view.publisher.
+    MissionControls`): the buttons (the page server's thread) only set what is wanted; the
+    team's control loop applies it to every car still on its mission at its next
+    :meth:`TeamLiveView.show` (``Executive.set_paused``: speed-0 commands, no samples used,
+    the paused time not counted, an ``operator`` hold), so no executive is touched from
+    another thread."""
+
+    def __init__(self) -> None:
+        self.want: bool | None = None
+        self._paused = False
+
+    @property
+    def paused(self) -> bool:
+        return self._paused if self.want is None else self.want
+
+    def stop(self) -> None:
+        self.want = True
+
+    def resume(self) -> None:
+        self.want = False
+
+    def apply(self, now: float, executives: Sequence[Any]) -> None:
+        want = self.want
+        if want is None or want == self._paused:
+            return
+        for ex in executives:
+            if not ex.finished:
+                ex.set_paused(now, want)
+        self._paused = want
+
+
 class TeamLiveView:
     """The live view and the log of a real-time team mission (``demo --cars N``): the team's
     MCAP log (each car's channels under ``/car<id>``: :meth:`car_log`), a
@@ -96,6 +128,8 @@ class TeamLiveView:
         self.log = log
         self.live = live
         self.publisher = live.publisher
+        self.controls = TeamControls()
+        self.publisher.set_controls(self.controls)
         self._closed = False
 
     def car_log(self, car_id: int) -> Any:
@@ -105,8 +139,11 @@ class TeamLiveView:
         return None if self.log is None else CarLog(self.log, car_id)
 
     def show(self, now: float, cars: Sequence[Any], done: bool, final: bool = False) -> None:
-        """Publish the team (``cars``: each with ``station.executive`` and ``side.link``)."""
+        """Apply the page's Stop / Resume and publish the team (``cars``: each with
+        ``station.executive`` and ``side.link``); from the team's control loop."""
         exs = [c.station.executive for c in cars]
+        if not final:
+            self.controls.apply(now, exs)
         links = [None if c.side.link is None else c.side.link.snapshot() for c in cars]
         phase = "done" if done else ("failed" if final else "running")
         self.publisher.publish("team", team_snapshot(now, exs, links, phase))

@@ -304,6 +304,33 @@ def test_hub_draws_every_car_of_a_team() -> None:
         web.close(linger_s=0.0)
 
 
+def test_team_stop_is_applied_by_the_control_loop_to_every_car_on_its_mission() -> None:
+    """The page's Stop for a team only sets what is wanted (the page server's thread); the
+    loop's next look applies it to each car still on its mission, once."""
+    from groundstation.view.team import TeamControls
+
+    class Car:        # the two members of an executive the controls use
+        def __init__(self, finished: bool) -> None:
+            self.finished = finished
+            self.calls: list[tuple[float, bool]] = []
+
+        def set_paused(self, now: float, paused: bool) -> None:
+            self.calls.append((now, paused))
+
+    cars = [Car(False), Car(True), Car(False)]
+    pub = ViewPublisher()
+    ctl = TeamControls()
+    pub.set_controls(ctl)
+    assert pub.stop() and pub.paused
+    assert all(c.calls == [] for c in cars)            # nothing touched from this thread
+    ctl.apply(1.0, cars)
+    ctl.apply(1.1, cars)
+    assert pub.resume() and not pub.paused
+    ctl.apply(2.0, cars)
+    assert [c.calls for c in cars] == [[(1.0, True), (2.0, False)], [],
+                                       [(1.0, True), (2.0, False)]]
+
+
 def write_team_log(path: Path) -> Path:
     """A team log as ``sim --cars 2 --log`` writes one (each car's poses on
     ``/car<id>/pose`` by its :class:`~groundstation.io.log.CarLog`, the view's channels by the
