@@ -33,7 +33,9 @@ def register(sub: Any) -> None:
     p.add_argument("--json", metavar="OUT", help="write the result as JSON ('-' for stdout)")
     p.add_argument("--work", metavar="DIR",
                    help="keep the rendered floor and the log here (default: a temporary folder)")
-    p.add_argument("--log", metavar="OUT.mcap", help="write the mission's MCAP log")
+    p.add_argument("--log", metavar="OUT.mcap", help="write the mission's MCAP log (with --cars: every car's "
+                   "channels under /car<id> and the live view's channels of the team; "
+                   "groundstation replay and replay --view read it)")
     p.add_argument("--report", metavar="DIR", help="write the mission figures and summary here")
     p.add_argument("--quiet", action="store_true", help="do not print the mission's progress")
     p.add_argument("--camera-model", metavar="ideal|webcam|FILE.toml",
