@@ -314,10 +314,15 @@ def _replay_team(log: str | Path, md: dict[str, str], *, report: Reporter | None
     from groundstation.planning.discovery.team import TeamBayes, TeamSettings
     from groundstation.planning.planner import HJPlanner
 
-    starts = [tuple(float(v) for v in st) for st in json.loads(md["team_starts"])]
+    try:
+        starts = [(float(st[0]), float(st[1]), float(st[2]))
+                  for st in json.loads(md["team_starts"])]
+    except (ValueError, TypeError, IndexError, KeyError):
+        raise InputError(f"{log}: metadata team_starts is not a list of X,Y,THETA_DEG "
+                         "starts") from None
     n = len(starts)
     if not 1 <= n <= 64:
-        raise InputError(f"{log}: metadata team_starts has {n} cars")
+        raise InputError(f"{log}: metadata team_starts has {n} cars (1..64)")
     ids = list(range(1, n + 1))
     kinds = ("tracker/pose", "link/rx", "mission/stop", "mission/target", "mission/samples",
              "mission/reject")
