@@ -313,6 +313,7 @@ def check_team_page(browser: Any, tmp: Path) -> None:
     # each footprint in its car's colour (BGR): car 1 blue, car 2 orange
     for cid, blue in (("1", True), ("2", False)):
         x, y = (round(v) for v in cars[cid]["px"])
+        assert shot is not None
         b, _g, r = (int(v) for v in shot[y, x - 3])
         assert (b > r + 60) if blue else (r > b + 60), (cid, b, r)
     assert early["2"]["holdKind"] == "" and early["1"]["stops"] == 1
