@@ -99,6 +99,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     cam_latency = (DEFAULT_CAMERA_LATENCY_S if lat_ms is None else lat_ms / 1000.0) * speedup
     from groundstation.view.team import start_team_view
     tv = start_team_view(log_path, view, clock, metadata, arena, tb, settings, say)
+    say = say if tv is None else tv.echo(say)    # the progress lines in the page and the log
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()

@@ -132,6 +132,14 @@ class TeamLiveView:
         self.publisher.set_controls(self.controls)
         self._closed = False
 
+    def echo(self, say: Any) -> Any:
+        """``say`` that also shows each line in the page's messages and logs it on ``/log``
+        (``name = "mission"``), as the one-car mission does."""
+        def both(line: str) -> None:
+            say(line)
+            self.publisher.publish("log", ("info", line))
+        return both
+
     def car_log(self, car_id: int) -> Any:
         """Car ``car_id``'s log (a :class:`~groundstation.io.log.CarLog`), or None."""
         from groundstation.io.log import CarLog
