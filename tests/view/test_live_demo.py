@@ -208,8 +208,12 @@ def test_car_marker_moves_between_two_screenshots(demo_run: DemoRun) -> None:
     import numpy as np
 
     a, b = (cv2.imdecode(np.frombuffer(s, np.uint8), cv2.IMREAD_COLOR) for s in demo_run.shots)
-    assert a is not None and b is not None and a.shape == b.shape
-    diff = np.abs(a.astype(int) - b.astype(int)).sum(axis=2) > 60
+    assert a is not None and b is not None
+    # the element's box may sit on a fractional pixel: its screenshots then differ by a row
+    # or column of the border (622 or 623 px); the canvas is drawn from the same origin
+    assert abs(a.shape[0] - b.shape[0]) <= 1 and abs(a.shape[1] - b.shape[1]) <= 1
+    h, w = min(a.shape[0], b.shape[0]), min(a.shape[1], b.shape[1])
+    diff = np.abs(a[:h, :w].astype(int) - b[:h, :w].astype(int)).sum(axis=2) > 60
     # the marker left where it was and is drawn where it is now (canvas px = image px)
     def changed_near(x: float, y: float) -> bool:
         return bool(diff[max(0, int(y) - 8):int(y) + 8, max(0, int(x) - 8):int(x) + 8].any())
