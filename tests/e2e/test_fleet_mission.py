@@ -104,7 +104,7 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
             settings=MissionSettings(algorithm="bayes", max_time=120.0),
             starts=[(x, y, math.radians(t)) for x, y, t in STARTS], say=lines.append,
             speedup=SPEEDUP, log_path=tmp_path / "team.mcap",
-            view=ViewOptions(page=True, port=0, foxglove_port=None))),
+            view=ViewOptions(page=True, port=0, foxglove_port=None, camera_period_s=1.0))),
             daemon=True)
         runner.start()
 
