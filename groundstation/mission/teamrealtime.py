@@ -53,8 +53,8 @@ class _TeamCamera(threading.Thread):
     for another resolution) ends the thread with ``error`` set."""
 
     def __init__(self, source: Any, tracker: Any, tags: Sequence[int],
-                 outs: Sequence[queue.Queue[Any]], nice: int = 0, latency_s: float = 0.0
-                 ) -> None:
+                 outs: Sequence[queue.Queue[Any]], nice: int = 0, latency_s: float = 0.0,
+                 view: Any = None) -> None:
         from groundstation.vision.sources import FrameStats
 
         super().__init__(name="team-camera", daemon=True)
@@ -70,6 +70,8 @@ class _TeamCamera(threading.Thread):
         self.seen = [0] * len(self.tags)
         self.error: str | None = None
         self.track_s: list[float] = []
+        self.logs: list[Any] = [None] * len(self.tags)   # car i's log (its /tracker/frame)
+        self.view = view
 
     def run(self) -> None:
         import os
@@ -95,7 +97,11 @@ class _TeamCamera(threading.Thread):
                 self.error = str(exc)
                 return
             self.track_s.append(time.perf_counter() - t0)
+            if self.view is not None:     # the frame and what the tracker made of car 1's tag
+                self.view.publish("camera", (f.image, res[self.tags[0]]))
             for i, tag in enumerate(self.tags):
+                if self.logs[i] is not None:
+                    self.logs[i].log_track(res[tag])   # /car<id>/tracker/frame, /pose
                 pose = res[tag].pose
                 if pose is not None:
                     self.seen[i] += 1
@@ -126,7 +132,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                      speedup: float = 1.0, team: TeamSettings | None = None,
                      safety_cm: float = 20.0, hard_cm: float = 10.0,
                      stop_event: threading.Event | None = None,
-                     tags: Sequence[int] | None = None) -> dict[str, Any]:
+                     tags: Sequence[int] | None = None,
+                     log_path: str | Path | None = None, view: Any = None,
+                     metadata: dict[str, str] | None = None) -> dict[str, Any]:
     """Run the team's mission in real time; ``links[i]``, ``starts[i]`` (x cm, y cm, theta
     rad) are car ``i``'s. ``tags`` given: ``cameras`` is the one camera that sees every car
     and car ``i`` wears roof tag ``tags[i]``; else ``cameras[i]`` is car ``i``'s own camera
@@ -134,7 +142,11 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     when the shared posterior was settled), ``estimate``, ``travel_s`` (the team's mission
     time), ``per_car`` (each car's phase, stops, link events, camera frames with its tag and
     ADC-to-command latency), ``adc_to_command_ms`` over all cars, ``camera`` (the shared
-    camera's frames, drops and latency, with ``tags``)."""
+    camera's frames, drops and latency, with ``tags``).
+
+    ``log_path``: one MCAP log of the team (each car's channels under ``/car<id>``, car ids
+    1..N, the view's channels and ``/team/summary``); ``view`` (a
+    :class:`groundstation.view.ViewOptions`): the live view of every car."""
     from groundstation.control.separation import Reservations
     from groundstation.io.link import LinkSettings
     from groundstation.mission.brain import BrainSpec
@@ -161,6 +173,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
           else TeamWorker(build_team_brain(spec, team), n))
     lat_ms = tb.camera.latency_ms
     cam_latency = (DEFAULT_CAMERA_LATENCY_S if lat_ms is None else lat_ms / 1000.0) * speedup
+    from groundstation.view.team import start_team_view
+    tv = start_team_view(log_path, view, clock, metadata, arena, tb, settings, say)
+    say = say if tv is None else tv.echo(say)    # the progress lines in the page and the log
     cars: list[_Live] = []
     team_done: tuple[float, int, str] | None = None
     t_start = clock.monotonic()
@@ -171,13 +186,15 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         if tags is not None:
             shared = open_source(cameras[0], clock)
             team_cam = _TeamCamera(shared, MultiTagTracker(tb, tags), tags, queues,
-                                   nice=options.camera_nice, latency_s=cam_latency)
+                                   nice=options.camera_nice, latency_s=cam_latency,
+                                   view=tv.publisher if tv is not None else None)
         for i in range(n):
             def car_say(s: str, i: int = i) -> None:
                 say(f"car {i} {s}")
+            car_log = None if tv is None else tv.car_log(i + 1)
             station = build_station(arena_path=arena, floor_path=floor, cal_path=calibration,
                                     testbed_path=testbed, start=starts[i], settings=settings,
-                                    say=car_say, worker=tw.runner(i))
+                                    say=car_say, worker=tw.runner(i), log=car_log)
             got: list[bool] = [False]
             rx_t: list[float] = []
             events: list[str] = []
@@ -192,14 +209,17 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     say(f"car {i} link {ev.kind}" + (f": {ev.detail}" if ev.detail else ""))
 
             side = LinkSide(station.executive, links[i], clock, LinkSettings(),
-                            on_event=on_event, on_adc_frame=on_adc)
+                            on_event=on_event, on_adc_frame=on_adc, log=car_log)
             poses = queues[i]
             cam: Any = team_cam
             if team_cam is None:
                 source = open_source(cameras[i], clock)
                 cam = _Camera(source, station.tracker, poses, nice=options.camera_nice,
-                              latency_s=cam_latency)
+                              latency_s=cam_latency, log=car_log,
+                              view=tv.publisher if tv is not None and i == 0 else None)
                 cam.start()
+            else:
+                team_cam.logs[i] = car_log
             live = _Live(i, station, side, cam.source, cam, poses, got, rx_t, [], events,
                          next_cmd=t_start)
             cars.append(live)
@@ -207,6 +227,7 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
         if team_cam is not None:
             team_cam.start()
         t_start = clock.monotonic()
+        next_view = t_start
         while not all(c.station.executive.finished for c in cars):
             if stop_event is not None and stop_event.is_set():
                 for c in cars:
@@ -249,6 +270,9 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
                     c.next_cmd = now + options.period_s
                     if now - t_start > settings.max_time:
                         ex._fail(now, "team mission time limit")
+            if tv is not None and clock.monotonic() >= next_view:   # after the commands
+                next_view = clock.monotonic() + 0.05 * speedup
+                tv.show(clock.monotonic(), cars, team_done is not None)
             if team_done is None:
                 # a car whose decision settled the posterior this round (with one car the
                 # loop ends right after it, before its top could see it)
@@ -291,9 +315,11 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
     est = est_r.estimate
     ts = tw.team_stats()
     tw.close()
+    if tv is not None:
+        tv.show(clock.monotonic(), cars, team_done is not None, final=True)
     t0s = [c.station.executive.t0 for c in cars if c.station.executive.t0 is not None]
     t_first = min(t0s) if t0s else t_start
-    return {
+    summary: dict[str, Any] = {
         "cars": n,
         "phase": "done" if team_done is not None else "failed",
         "finish_reason": "" if team_done is None else team_done[2],
@@ -309,7 +335,13 @@ def run_team_mission(*, links: Sequence[str], cameras: Sequence[str], arena: str
             "track_ms_median": (1000.0 * sorted(team_cam.track_s)[len(team_cam.track_s) // 2]
                                 if team_cam.track_s else None)},
         "wall_s": clock.monotonic() - t_start,
+        # each back-off or change of target that made room for another car (as sim's)
+        "yields": [{"t": t, "car": car, "kind": kind, "for": other}
+                   for t, car, kind, other in give_way.log],
     }
+    if tv is not None:
+        tv.finish(summary)
+    return summary
 
 
 def _quantiles(lat: list[float]) -> dict[str, Any]:
