@@ -723,6 +723,31 @@ def _gauss_seidel(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol,
 
 
 @njit(cache=True)
+def _lines_plane(k, f, act, mark, rowmark, tau, off, tw, sw, soff, cs, sn, nyp, nxp, pad,
+                 strict, xcost, xoff, roff, band_eps, banded, track):
+    """One sweep of plane k in the order of :func:`_plane_order` by :func:`_lines` (flat
+    ``f``, ``act`` in the usual layout; the other arguments as in :func:`_gs_resume`).
+    Returns (max change, number changed by more than ``band_eps``, number updated)."""
+    tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
+    (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
+     _) = _plane_order(k, cs, sn, nyp, nxp, pad)
+    base = k * nyp * nxp
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    for b0 in range(0, n_inner, bsize):
+        b1 = min(b0 + bsize, n_inner)
+        ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0, s_inner, 0,
+                            n_outer, b0, b1, banded, track, tt, to, ww, uu, q11, strict, xcost,
+                            xoff[k], roff[k], band_eps, rowmark, nxp)
+        if ch > change:
+            change = ch
+        nchanged += nc
+        nupd += nu
+    return change, nchanged, nupd
+
+
+@njit(cache=True)
 def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes,
                xoff, xcost, roff, band_eps, band_frac, p0, track0, banded0, mark0, rowmark0,
                updates0):
@@ -735,7 +760,6 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
     ntheta, nyp, nxp = phi.shape
     f = phi.reshape(ntheta * nyp * nxp)
     act = active.reshape(ntheta * nyp * nxp)
-    plane = nyp * nxp
     change = 0.0
     p = p0
     mark = mark0
@@ -752,21 +776,13 @@ def _gs_resume(phi, active, tau, off, tw, sw, soff, cs, sn, pad, strict, tol, ma
             rowmark = np.zeros(ntheta * nyp, dtype=np.uint8)
         for kk in range(ntheta):
             k = kk if p % 2 == 0 else ntheta - 1 - kk
-            tt, to, ww, uu, q11 = _plane_terms(k, tau, off, tw, sw, soff)
-            xo = xoff[k]
-            ro = roff[k]
-            (n_outer, n_inner, o_mult, s_inner, o_first, o_step, inner0, bsize,
-             _) = _plane_order(k, cs, sn, nyp, nxp, pad)
-            base = k * plane
-            for b0 in range(0, n_inner, bsize):
-                b1 = min(b0 + bsize, n_inner)
-                ch, nc, nu = _lines(f, act, mark, base, o_first, o_step, o_mult, inner0,
-                                    s_inner, 0, n_outer, b0, b1, banded, track, tt, to, ww, uu,
-                                    q11, strict, xcost, xo, ro, band_eps, rowmark, nxp)
-                if ch > change:
-                    change = ch
-                nchanged += nc
-                nupd += nu
+            ch, nc, nu = _lines_plane(k, f, act, mark, rowmark, tau, off, tw, sw, soff, cs, sn,
+                                      nyp, nxp, pad, strict, xcost, xoff, roff, band_eps,
+                                      banded, track)
+            if ch > change:
+                change = ch
+            nchanged += nc
+            nupd += nu
         updates += nupd
         if change <= tol:
             return p + 1, change, updates
@@ -894,6 +910,46 @@ def _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step, n_outer, lo, 
 
 
 @njit(cache=True)
+def _spans(act, tposed, nyp, nxp, pad):
+    """(nplanes, max(nyp, nxp), 2) int64: per plane and line of the mixed layout
+    (:func:`_gs_vector`), the first and one past the last node of its run (inner coordinates
+    from ``pad``) that is updated (class > 0)."""
+    nplanes = tposed.shape[0]
+    plane = nyp * nxp
+    span = np.zeros((nplanes, max(nyp, nxp), 2), dtype=np.int64)
+    for k in range(nplanes):
+        stride = nyp if tposed[k] else nxp
+        for o in range(plane // stride):
+            first = stride
+            last = -1
+            for q in range(stride - 2 * pad):
+                if act[k * plane + o * stride + pad + q] != 0:
+                    if first == stride:
+                        first = q
+                    last = q
+            span[k, o, 0] = first
+            span[k, o, 1] = last + 1
+    return span
+
+
+@njit(cache=True)
+def _vec_plane(k, f, act, buf, tb, ts, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, xoffm,
+               xcost, band_eps, tposed, cross, tk, tdi, tdj, roff, mark, rowmark, span, track):
+    """One full sweep of plane k in the mixed layout by :func:`_vec_lines` (the arguments as
+    in :func:`_gs_vector`; ``buf`` (max(nyp, nxp),), ``tb``, ``ts`` (8,) int64 scratch;
+    ``span`` from :func:`_spans`). Whole lines: the scalar kernel's blocks of rows
+    (column-swept planes) give the same values, as a node's straight foot lies in its block
+    or in one swept before. Returns (max change, number changed by more than ``band_eps``,
+    number updated)."""
+    tt, to, ww, uu, q11 = _plane_terms(k, tau, offm, tw, sw, soffm)
+    n_outer, n_inner, _, _, o_first, o_step, _, _, _ = _plane_order(k, cs, sn, nyp, nxp, pad)
+    stride = nyp if tposed[k] else nxp
+    return _vec_lines(f, act, buf, tb, ts, k * nyp * nxp, stride, o_first, o_step, n_outer, pad,
+                      n_inner, tt, to, ww, uu, q11, xcost, xoffm[k], band_eps, cross[k], k,
+                      tposed, tk, tdi, tdj, nyp, nxp, track, mark, roff[k], span[k], rowmark)
+
+
+@njit(cache=True)
 def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max_passes, xoffm,
                xcost, band_eps, band_frac, tposed, cross, tk, tdi, tdj, roff, mark, rowmark):
     """The full (unbanded) passes of :func:`_gauss_seidel` for the semi-Lagrangian scheme,
@@ -913,25 +969,10 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
     and their rows in ``rowmark`` (see :func:`_lines`), is made here too). Returns (passes made, max change of the last, node updates, whether
     the banded passes start with the next pass)."""
     nplanes = tau.shape[0]
-    plane = nyp * nxp
     buf = np.empty(max(nyp, nxp))
     tb = np.zeros(8, dtype=np.int64)
     ts = np.zeros(8, dtype=np.int64)
-    # per plane and line: the span of its run (inner coordinates from pad) holding the nodes
-    # that are updated
-    span = np.zeros((nplanes, max(nyp, nxp), 2), dtype=np.int64)
-    for k in range(nplanes):
-        stride = nyp if tposed[k] else nxp
-        for o in range(plane // stride):
-            first = stride
-            last = -1
-            for q in range(stride - 2 * pad):
-                if act[k * plane + o * stride + pad + q] != 0:
-                    if first == stride:
-                        first = q
-                    last = q
-            span[k, o, 0] = first
-            span[k, o, 1] = last + 1
+    span = _spans(act, tposed, nyp, nxp, pad)
     change = 0.0
     updates = 0
     track = False
@@ -942,28 +983,13 @@ def _gs_vector(f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, tol, max
         nupd = 0
         for kk in range(nplanes):
             k = kk if p % 2 == 0 else nplanes - 1 - kk
-            ro = roff[k]
-            tt, to, ww, uu, q11 = _plane_terms(k, tau, offm, tw, sw, soffm)
-            xo = xoffm[k]
-            n_outer, n_inner, _, s_inner, o_first, o_step, _, bsize, _ = _plane_order(
-                k, cs, sn, nyp, nxp, pad)
-            stride = nyp if tposed[k] else nxp
-            base = k * plane
-            # whole lines: the scalar kernel's blocks of rows (column-swept planes) give the
-            # same values, as a node's straight foot lies in its block or in one swept before
-            bsize = n_inner
-            for b0 in range(0, n_inner, bsize):
-                b1 = min(b0 + bsize, n_inner)
-                n = b1 - b0
-                lo = pad + n_inner - b1 if s_inner < 0 else pad + b0
-                ch, nc, nu = _vec_lines(f, act, buf, tb, ts, base, stride, o_first, o_step,
-                                        n_outer, lo, n, tt, to, ww, uu, q11, xcost, xo,
-                                        band_eps, cross[k], k, tposed, tk, tdi, tdj, nyp, nxp,
-                                        track, mark, ro, span[k], rowmark)
-                if ch > change:
-                    change = ch
-                nchanged += nc
-                nupd += nu
+            ch, nc, nu = _vec_plane(k, f, act, buf, tb, ts, nyp, nxp, tau, offm, tw, sw, soffm,
+                                    cs, sn, pad, xoffm, xcost, band_eps, tposed, cross, tk, tdi,
+                                    tdj, roff, mark, rowmark, span, track)
+            if ch > change:
+                change = ch
+            nchanged += nc
+            nupd += nu
         updates += nupd
         if change <= tol:
             return p + 1, change, updates, False
