@@ -95,6 +95,7 @@ __all__ = [
 SCHEMES = ("semi-lagrangian", "upwind")
 FOOT_RULES = ("nearest", "level-set")
 SWEEP_KERNELS = ("vector", "scalar")
+THREAD_MODES = ("split", "wavefront")
 
 
 @dataclass(frozen=True)
@@ -148,6 +149,7 @@ class HJSettings:
     foot_rule: str = "nearest"
     threads: int = 1
     sweep_kernel: str = "vector"
+    thread_mode: str = "split"
 
     def __post_init__(self) -> None:
         if not (self.rho > 0 and math.isfinite(self.rho)):
@@ -178,6 +180,9 @@ class HJSettings:
         if self.sweep_kernel not in SWEEP_KERNELS:
             raise ValueError(f"sweep_kernel must be one of {SWEEP_KERNELS}, "
                              f"not {self.sweep_kernel!r}")
+        if self.thread_mode not in THREAD_MODES:
+            raise ValueError(f"thread_mode must be one of {THREAD_MODES}, "
+                             f"not {self.thread_mode!r}")
 
     @property
     def ntheta(self) -> int:
@@ -1232,6 +1237,359 @@ def _gauss_seidel_threads(nthreads: int, phi: np.ndarray, active: np.ndarray, *a
     return int(res[0]), float(res[1]), int(res[2]), waits
 
 
+@njit(cache=True, nogil=True)
+def _copy_planes(dst, src, planes, plane):
+    """``dst[k] = src[k]`` for the planes ``planes`` (int64) of flat (nplanes * plane,)
+    arrays."""
+    for q in range(planes.size):
+        k = planes[q]
+        dst[k * plane:(k + 1) * plane] = src[k * plane:(k + 1) * plane]
+
+
+@njit(cache=True, nogil=True)
+def _publish(tid, par, f, nyp, plane, pub_k, slot, pub, mark, rowmark, mout_k, mslot, pubm,
+             pubr):
+    """The end of a pass of one thread of the split (:func:`_gauss_seidel_split`; flat ``f``,
+    ``mark`` (nodes,), ``rowmark`` (nplanes * nyp,)): the values of its planes that other
+    threads read (``pub_k``) into ``pub[par, slot[k]]`` ((2, slots, plane) float64), its
+    marks on other threads' planes (``mout_k``) into ``pubm``, ``pubr[par, tid, mslot[k]]``
+    ((2, nthreads, slots, plane) and (..., nyp) uint8), which it then clears. ``par``: the
+    pass parity (double buffering: a buffer is written again two passes later, after the
+    barrier of the pass between, so after every reader has taken it)."""
+    for q in range(pub_k.size):
+        k = pub_k[q]
+        pub[par, slot[k], :] = f[k * plane:(k + 1) * plane]
+    for q in range(mout_k.size):
+        k = mout_k[q]
+        s = mslot[k]
+        pubm[par, tid, s, :] = mark[k * plane:(k + 1) * plane]
+        mark[k * plane:(k + 1) * plane] = 0
+        pubr[par, tid, s, :] = rowmark[k * nyp:(k + 1) * nyp]
+        rowmark[k * nyp:(k + 1) * nyp] = 0
+
+
+@njit(cache=True, nogil=True)
+def _receive(tid, par, f, nyp, plane, get_k, slot, pub, mark, rowmark, min_k, mslot, pubm,
+             pubr):
+    """After the barrier: the other threads' planes this thread reads (``get_k``) from
+    ``pub[par]`` into ``f``, and their marks on its planes (``min_k``) ORed into ``mark``,
+    ``rowmark`` (see :func:`_publish`)."""
+    for q in range(get_k.size):
+        k = get_k[q]
+        f[k * plane:(k + 1) * plane] = pub[par, slot[k], :]
+    for q in range(min_k.size):
+        k = min_k[q]
+        s = mslot[k]
+        for t in range(pubm.shape[1]):
+            if t == tid:
+                continue
+            for i in range(plane):
+                mark[k * plane + i] |= pubm[par, t, s, i]
+            for i in range(nyp):
+                rowmark[k * nyp + i] |= pubr[par, t, s, i]
+
+
+@njit(cache=True, nogil=True)
+def _split_vector_pass(tid, p, recv, f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad,
+                       xoffm, xcost, band_eps, tposed, cross, tk, tdi, tdj, roff, mark,
+                       rowmark, span, track, mine, pub_k, get_k, slot, pub, pstats, buf, tb,
+                       ts):
+    """Pass p of :func:`_gs_vector` on one thread of the split: (``recv``: first take the
+    other threads' planes of pass p - 1, :func:`_receive`) the full sweep of its own planes
+    ``mine`` (int64, ascending; swept ascending in even passes, descending in odd ones) in
+    its own copy ``f`` (mixed layout), then :func:`_publish` and its counts into ``pstats[p
+    % 2, tid]`` (max change, changed, updated). The marks of a ``track`` pass stay in its
+    ``mark`` (the caller merges them)."""
+    plane = nyp * nxp
+    none = np.zeros(0, dtype=np.int64)
+    nom = np.zeros((2, 1, 1, 1), dtype=np.uint8)
+    if recv:
+        _receive(tid, (p - 1) % 2, f, nyp, plane, get_k, slot, pub, mark, rowmark, none, slot,
+                 nom, nom)
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    m = mine.size
+    for kk in range(m):
+        k = mine[kk] if (p + tid) % 2 == 0 else mine[m - 1 - kk]
+        ch, nc, nu = _vec_plane(k, f, act, buf, tb, ts, nyp, nxp, tau, offm, tw, sw, soffm, cs,
+                                sn, pad, xoffm, xcost, band_eps, tposed, cross, tk, tdi, tdj,
+                                roff, mark, rowmark, span, track)
+        if ch > change:
+            change = ch
+        nchanged += nc
+        nupd += nu
+    _publish(tid, p % 2, f, nyp, plane, pub_k, slot, pub, mark, rowmark, none, slot, nom, nom)
+    pstats[p % 2, tid, 0] = change
+    pstats[p % 2, tid, 1] = nchanged
+    pstats[p % 2, tid, 2] = nupd
+
+
+@njit(cache=True, nogil=True)
+def _split_lines_pass(tid, p, recv, f, act, tau, off, tw, sw, soff, cs, sn, nyp, nxp, pad,
+                      strict, xcost, xoff, roff, band_eps, banded, track, mark, rowmark, mine,
+                      pub_k, get_k, slot, pub, mout_k, min_k, mslot, pubm, pubr, pstats):
+    """Pass p of :func:`_gs_resume` on one thread of the split: as
+    :func:`_split_vector_pass` in the usual layout by :func:`_lines_plane`, the band's marks
+    in its own ``mark`` (nodes,), ``rowmark`` (nplanes * nyp,) uint8; the marks it sets on
+    other threads' planes are handed over with the values (their nodes are updated from the
+    next pass on)."""
+    plane = nyp * nxp
+    if recv:
+        _receive(tid, (p - 1) % 2, f, nyp, plane, get_k, slot, pub, mark, rowmark, min_k, mslot,
+                 pubm, pubr)
+    change = 0.0
+    nchanged = 0
+    nupd = 0
+    m = mine.size
+    for kk in range(m):
+        k = mine[kk] if (p + tid) % 2 == 0 else mine[m - 1 - kk]
+        ch, nc, nu = _lines_plane(k, f, act, mark, rowmark, tau, off, tw, sw, soff, cs, sn, nyp,
+                                  nxp, pad, strict, xcost, xoff, roff, band_eps, banded, track)
+        if ch > change:
+            change = ch
+        nchanged += nc
+        nupd += nu
+    _publish(tid, p % 2, f, nyp, plane, pub_k, slot, pub, mark, rowmark, mout_k, mslot, pubm,
+             pubr)
+    pstats[p % 2, tid, 0] = change
+    pstats[p % 2, tid, 1] = nchanged
+    pstats[p % 2, tid, 2] = nupd
+
+
+def _run_threads(nthreads: int, fn: Any, barrier: threading.Barrier | None = None) -> list[Any]:
+    """``fn(tid)`` for tid < ``nthreads``: tid 0 on this thread, the others on threads
+    started for it (numba ``nogil`` kernels run at once); their results. An exception in
+    one breaks ``barrier`` (so the others stop waiting) and is re-raised here."""
+    out: list[Any] = [None] * nthreads
+
+    def run(tid: int) -> None:
+        try:
+            out[tid] = fn(tid)
+        except BaseException as e:   # re-raised in the caller's thread
+            out[tid] = e
+            if barrier is not None:
+                barrier.abort()
+
+    helpers = [threading.Thread(target=run, args=(t,), daemon=True) for t in range(1, nthreads)]
+    for th in helpers:
+        th.start()
+    run(0)
+    for th in helpers:
+        th.join()
+    errors = [r for r in out if isinstance(r, BaseException)]
+    if errors:
+        raise next((e for e in errors if not isinstance(e, threading.BrokenBarrierError)),
+                   errors[0])
+    return out
+
+
+@dataclass(frozen=True)
+class _Split:
+    """The split of the planes between threads (:func:`_split_plan`): ``owner`` (nplanes,)
+    int64; per thread ``mine`` (its planes, ascending), ``pub_k`` (its planes that other
+    threads read), ``get_k`` (other threads' planes it reads), ``mout_k`` (other threads'
+    planes holding dependents of its nodes), ``min_k`` (its planes holding dependents of
+    other threads' nodes), all int64; ``slot`` / ``mslot`` (nplanes,) int64: a published
+    plane's index in the value / mark buffers (-1: none), ``nslot`` / ``nmslot`` their
+    counts."""
+
+    owner: np.ndarray
+    mine: tuple[np.ndarray, ...]
+    pub_k: tuple[np.ndarray, ...]
+    get_k: tuple[np.ndarray, ...]
+    mout_k: tuple[np.ndarray, ...]
+    min_k: tuple[np.ndarray, ...]
+    slot: np.ndarray
+    mslot: np.ndarray
+    nslot: int
+    nmslot: int
+
+
+def _split_plan(nthreads: int, active: np.ndarray, tk: np.ndarray, xoff: np.ndarray,
+                roff: np.ndarray) -> _Split:
+    """Contiguous arcs of the theta circle, one per thread, balanced by the number of
+    updated nodes (``active`` (nplanes, nyp, nxp) > 0; both gears of a heading go to the
+    same thread, so the twin is always local), and the planes the threads exchange."""
+    nplanes = active.shape[0]
+    ngear = 2 if (xoff != 0).any() else 1
+    nt = nplanes // ngear
+    work = np.count_nonzero(active.reshape(ngear, nt, -1), axis=2).sum(axis=0).astype(float)
+    mid = np.cumsum(work) - 0.5 * work
+    arc = np.minimum((mid * nthreads / max(work.sum(), 1.0)).astype(np.int64), nthreads - 1)
+    if np.bincount(arc, minlength=nthreads).min() < 2:      # degenerate: equal arcs
+        arc = (np.arange(nt) * nthreads) // nt
+    owner = np.tile(arc, ngear).astype(np.int64)
+    return _split_sets(nthreads, owner.tobytes(), tk.tobytes(), tk.shape, xoff.tobytes(),
+                       roff.tobytes(), roff.shape, active.shape[1] * active.shape[2])
+
+
+@functools.lru_cache(maxsize=8)
+def _split_sets(nthreads: int, owner_b: bytes, tk_b: bytes, tk_shape: tuple[int, ...],
+                xoff_b: bytes, roff_b: bytes, roff_shape: tuple[int, ...], plane: int) -> _Split:
+    """:func:`_split_plan`'s exchanged planes for the owners ``owner_b`` (the arrays as
+    bytes, for the cache): the planes another thread's stencils read (``tk`` (nplanes, 3,
+    NT), the twin at ``xoff``) and those holding dependents (``roff``, :func:`_dependents`)
+    of another thread's nodes."""
+    owner = np.frombuffer(owner_b, dtype=np.int64)
+    tk = np.frombuffer(tk_b, dtype=np.int64).reshape(tk_shape)
+    xoff = np.frombuffer(xoff_b, dtype=np.int64)
+    roff = np.frombuffer(roff_b, dtype=np.int64).reshape(roff_shape)
+    nplanes = owner.size
+    reads: list[set[int]] = [set() for _ in range(nthreads)]
+    deps: list[set[int]] = [set() for _ in range(nthreads)]
+    for k in range(nplanes):
+        t = int(owner[k])
+        q = {int(x) for x in tk[k].ravel()}
+        if xoff[k] != 0:
+            q.add(k + int(xoff[k]) // plane)
+        reads[t] |= {x for x in q if owner[x] != t}
+        d = {k + round(int(r) / plane) for r in roff[k] if r != 0}
+        deps[t] |= {x for x in d if owner[x] != t}
+
+    def slots(sets: list[set[int]]) -> tuple[np.ndarray, int]:
+        every = sorted(set().union(*sets))
+        s = np.full(nplanes, -1, dtype=np.int64)
+        s[every] = np.arange(len(every))
+        s.setflags(write=False)
+        return s, len(every)
+
+    def arr(q: Any) -> np.ndarray:
+        a = np.array(sorted(q), dtype=np.int64)
+        a.setflags(write=False)
+        return a
+
+    slot, nslot = slots(reads)
+    mslot, nmslot = slots(deps)
+    own = np.array(owner)
+    own.setflags(write=False)
+    return _Split(owner=own, mine=tuple(arr(np.flatnonzero(owner == t)) for t in range(nthreads)),
+                  pub_k=tuple(arr(k for k in np.flatnonzero(slot >= 0) if owner[k] == t)
+                              for t in range(nthreads)),
+                  get_k=tuple(arr(q) for q in reads), mout_k=tuple(arr(q) for q in deps),
+                  min_k=tuple(arr(k for k in np.flatnonzero(mslot >= 0) if owner[k] == t)
+                              for t in range(nthreads)),
+                  slot=slot, mslot=mslot, nslot=nslot, nmslot=nmslot)
+
+
+def _gauss_seidel_split(nthreads: int, phi: np.ndarray, active: np.ndarray,
+                        gs_args: tuple[Any, ...], tk: np.ndarray, tdi: np.ndarray,
+                        tdj: np.ndarray, vector: bool, big: float) -> tuple[int, float, int]:
+    """:func:`_gauss_seidel` (``gs_args``: its arguments after ``active``) on ``nthreads``
+    threads, each sweeping Gauss-Seidel over its own arc of the theta circle
+    (:func:`_split_plan`) in its own copy of the values; the planes at the arcs' ends and
+    the band's marks on them are exchanged once per pass, at a barrier
+    (``threading.Barrier``: a waiting thread sleeps and leaves its core to the others), so
+    the values do not depend on the timing, and every thread takes the same stop and band
+    decisions from all threads' counts. With ``vector`` (semi-Lagrangian) the full passes
+    run the vectorized kernel (:func:`_split_vector_pass`, mixed layout), the banded ones
+    the line kernel (:func:`_split_lines_pass`), as on one thread. Not the serial order: a
+    plane next to another thread's arc reads that arc's values of the pass before (as plane 0
+    reads plane 71 in an ascending serial pass), so the values differ from one thread's by
+    about the tolerance and the passes may be more. Returns (passes, max change in the last
+    pass, node updates)."""
+    (tau, off, tw, sw, soff, cs, sn, pad, strict, tol, max_passes, xoff, xcost, roff, band_eps,
+     band_frac) = gs_args
+    nplanes, nyp, nxp = phi.shape
+    plane = nyp * nxp
+    sp = _split_plan(nthreads, active, tk, xoff, roff)
+    pstats = np.zeros((2, nthreads, 3))
+    pub = np.empty((2, max(sp.nslot, 1), plane))
+    barrier = threading.Barrier(nthreads)
+    priv = [np.empty(0)] + [np.empty(phi.size) for _ in range(1, nthreads)]
+    ms = [np.zeros(phi.size, dtype=np.uint8) for _ in range(nthreads)]
+    rs = [np.zeros(nplanes * nyp, dtype=np.uint8) for _ in range(nthreads)]
+
+    def passes_of(tid: int, shared: np.ndarray, sweep: Any, p0: int, updates: int, track: bool,
+                  banded: bool) -> tuple[int, float, int, bool]:
+        """Thread tid's passes from p0 (its copy from ``shared`` and back); returns (passes,
+        max change of the last, updates, whether the banded passes start next: vector)."""
+        f = shared if tid == 0 else priv[tid]
+        if tid:
+            _copy_planes(f, shared, sp.mine[tid], plane)
+        change = math.inf
+        p = p0
+        band = False
+        for p in range(p0, max_passes):
+            sweep(tid, p, p > p0, f, track, banded)
+            barrier.wait()
+            s = pstats[p % 2]
+            change = float(s[:, 0].max())
+            nchanged, nupd = float(s[:, 1].sum()), int(s[:, 2].sum())
+            updates += nupd
+            if change <= tol:
+                break
+            if vector and not banded:      # _gs_vector's rule
+                if track:
+                    band = True
+                    break
+            else:                          # _gs_resume's rule
+                banded = track
+            if not track and change < 0.5 * big and nchanged < band_frac * nupd:
+                track = True
+        if tid:
+            _copy_planes(shared, f, sp.mine[tid], plane)
+        return p + 1, change, updates, band
+
+    passes, change, updates = 0, math.inf, 0
+    track = banded = False
+    if vector:
+        tposed, cross, offm, soffm, xoffm = _mixed_layout(off, soff, xoff, tk, tdi, tdj, cs, sn,
+                                                          nyp, nxp)
+        fm = _to_mixed(phi, tposed)
+        act = _to_mixed(active, tposed)
+        span = _spans(act, tposed, nyp, nxp, pad)
+        for t in range(1, nthreads):
+            _copy_planes(priv[t], fm, sp.get_k[t], plane)
+        scratch = [(np.empty(max(nyp, nxp)), np.zeros(8, dtype=np.int64),
+                    np.zeros(8, dtype=np.int64)) for _ in range(nthreads)]
+        vpass: Any = _split_vector_pass
+
+        def vsweep(tid: int, p: int, recv: bool, f: np.ndarray, track: bool, banded: bool) -> None:
+            vpass(tid, p, recv, f, act, nyp, nxp, tau, offm, tw, sw, soffm, cs, sn, pad, xoffm,
+                  xcost, band_eps, tposed, cross, tk, tdi, tdj, roff, ms[tid], rs[tid], span,
+                  track, sp.mine[tid], sp.pub_k[tid], sp.get_k[tid], sp.slot, pub, pstats,
+                  *scratch[tid])
+
+        out = _run_threads(nthreads, lambda t: passes_of(t, fm, vsweep, 0, 0, False, False),
+                           barrier)
+        passes, change, updates, band = out[0]
+        _from_mixed(fm, phi, tposed)
+        if not band or passes >= max_passes:
+            return passes, change, updates
+        track = banded = True
+        # the last full pass's marks: each thread's on its own planes, from all threads
+        m2 = [m.reshape(nplanes, plane) for m in ms]
+        r2 = [r.reshape(nplanes, nyp) for r in rs]
+        for t in range(nthreads):
+            for u in range(nthreads):
+                if u != t:
+                    m2[t][sp.min_k[t]] |= m2[u][sp.min_k[t]]
+                    r2[t][sp.min_k[t]] |= r2[u][sp.min_k[t]]
+        for t in range(nthreads):
+            m2[t][sp.mout_k[t]] = 0
+            r2[t][sp.mout_k[t]] = 0
+    f0 = phi.reshape(-1)
+    for t in range(1, nthreads):
+        _copy_planes(priv[t], f0, sp.get_k[t], plane)
+    pubm = np.zeros((2, nthreads, max(sp.nmslot, 1), plane), dtype=np.uint8)
+    pubr = np.zeros((2, nthreads, max(sp.nmslot, 1), nyp), dtype=np.uint8)
+    act_flat = active.reshape(-1)
+    lpass: Any = _split_lines_pass
+
+    def lsweep(tid: int, p: int, recv: bool, f: np.ndarray, track: bool, banded: bool) -> None:
+        lpass(tid, p, recv, f, act_flat, tau, off, tw, sw, soff, cs, sn, nyp, nxp, pad, strict,
+              xcost, xoff, roff, band_eps, banded, track, ms[tid], rs[tid], sp.mine[tid],
+              sp.pub_k[tid], sp.get_k[tid], sp.slot, pub, sp.mout_k[tid], sp.min_k[tid],
+              sp.mslot, pubm, pubr, pstats)
+
+    p0, u0 = passes, updates
+    out = _run_threads(nthreads, lambda t: passes_of(t, f0, lsweep, p0, u0, track, banded),
+                       barrier)
+    passes, change, updates, _ = out[0]
+    return passes, change, updates
+
+
 @njit(cache=True)
 def _cell(shape, h, dth, x, y, th):
     """The (x, y, theta) grid cell of a pose: (inside, i0, j0, k0, tx, ty, tt), the lower
@@ -1554,7 +1912,11 @@ def solve_value_function(
                xoff, xcost, roff, band_eps, float(st.band_frac))
     nthreads = max(min(st.threads, nplanes // 4), 1)
     waits = 0
-    if nthreads > 1:
+    if nthreads > 1 and st.thread_mode == "split":
+        passes, change, updates = _gauss_seidel_split(
+            nthreads, phi_p, active, gs_args, tk, tdi, tdj, strict and st.sweep_kernel == "vector",
+            float(st.big))
+    elif nthreads > 1:
         passes, change, updates, waits = _gauss_seidel_threads(
             nthreads, phi_p, active, *gs_args, reach=int(np.abs(tdi).max()))
     elif strict and st.sweep_kernel == "vector":
