@@ -57,6 +57,12 @@ def test_free_space_default_grid_matches_exact_cs_value() -> None:
     # and it is an honest number, not a loose bound (measured: median 0.22 cm with the exact
     # values near the target, 0.42 cm without; issue 18 asks for <= 0.4 cm)
     assert np.median(err) <= 0.4
+    # two threads (the theta circle split in two arcs) keep that accuracy
+    two = solve_value_function(_free_square(L, 1.0), 1.0, vf.target,
+                               HJSettings(rho=RHO, dtheta_deg=5.0, threads=2))
+    assert two.converged and two.stats["threads"] == 2.0
+    err2 = np.abs(two.value_at(poses) - refs)
+    assert np.median(err2) <= 0.4 and np.percentile(err2, 90) <= 2.5
 
 
 def test_halving_h_and_dtheta_roughly_halves_the_error() -> None:
@@ -135,20 +141,38 @@ def test_solver_tolerance_changes_values_by_little() -> None:
 
 
 def test_two_threads_give_the_one_thread_values_passes_and_updates_exactly() -> None:
-    """The wavefront over the theta planes keeps the serial Gauss-Seidel order, so every
-    value is the same float, bit for bit: paper-like arena with obstacles at the default
-    grid, the Reeds-Shepp car (two gears) and the upwind scheme on a coarser one. The
-    one-thread solves of the semi-Lagrangian scheme run the vectorized kernel (the
-    wavefront the scalar one), so this also checks the two kernels give the same floats."""
+    """The wavefront over the theta planes (``thread_mode="wavefront"``) keeps the serial
+    Gauss-Seidel order, so every value is the same float, bit for bit: paper-like arena
+    with obstacles at the default grid, the Reeds-Shepp car (two gears) and the upwind
+    scheme on a coarser one. The one-thread solves of the semi-Lagrangian scheme run the
+    vectorized kernel (the wavefront the scalar one), so this also checks the two kernels
+    give the same floats. The split (default ``thread_mode``: two arcs of the theta circle,
+    boundary planes exchanged once per pass) is not the serial order: the same nodes
+    reached, values within a few times the tolerance of one thread's (measured max 0.011,
+    0.008, 0.012 cm), converged, and the same floats from run to run (the exchange is at a
+    barrier, so the timing does not enter)."""
     from groundstation.planning.arena import inflate, load_arena
 
     arena = load_arena("arenas/paper-like.toml")
     cases = [(1.0, HJSettings()), (2.0, HJSettings(reverse=True)),
              (2.0, HJSettings(scheme="upwind", dtheta_deg=10.0))]
-    for h, st in cases:
+    for n, (h, st) in enumerate(cases):
         free = inflate(arena, h, 1.9 + h / 2)
         one = solve_value_function(free, h, (70.21, 70.21), st)
-        two = solve_value_function(free, h, (70.21, 70.21), replace(st, threads=2))
+        split = solve_value_function(free, h, (70.21, 70.21), replace(st, threads=2))
+        assert split.converged and split.stats["threads"] == 2.0
+        m = one.reached()
+        assert np.array_equal(split.reached(), m)
+        diff = np.abs(split.phi - one.phi)[m]
+        assert diff.max() <= 5 * st.tol and 0 < np.median(diff) <= 0.1 * st.tol, (h, st)
+        assert split.passes <= one.passes + 3
+        if n == 1:   # the Reeds-Shepp car: both gears, and run to run
+            assert split.gears is not None and one.gears is not None
+            assert np.abs(split.gears - one.gears)[one.gears < 0.5 * st.big].max() <= 5 * st.tol
+            again = solve_value_function(free, h, (70.21, 70.21), replace(st, threads=2))
+            assert np.array_equal(again.phi, split.phi) and again.passes == split.passes
+        two = solve_value_function(free, h, (70.21, 70.21),
+                                   replace(st, threads=2, thread_mode="wavefront"))
         assert one.settings.threads == 1 and two.settings.threads == 2
         assert np.array_equal(one.phi, two.phi), (h, st)
         assert one.passes == two.passes and one.converged and two.converged
@@ -168,3 +192,5 @@ def test_two_threads_give_the_one_thread_values_passes_and_updates_exactly() -> 
         HJSettings(threads=0)
     with pytest.raises(ValueError, match="sweep_kernel"):
         HJSettings(sweep_kernel="simd")
+    with pytest.raises(ValueError, match="thread_mode"):
+        HJSettings(thread_mode="halves")
