@@ -191,35 +191,60 @@ def poisson_rows(arena: Any) -> list[tuple[str, str, str, str, str]]:
 
 
 def hj_threads_rows(free: np.ndarray, n: int = 11) -> list[tuple[str, str, str, str, str]]:
-    """HJ on 2 threads (the wavefront, ``HJSettings(threads=2)``) against 1 thread in the same
-    run on both cores, alternating the two (the machine is shared: a run of one must not
-    meet a quieter moment than the other's). Medians of wall and CPU time (all threads),
-    the load average before and after; the values must be the same bit for bit."""
+    """HJ on 2 threads against 1 thread in the same run on both cores: the split
+    (``HJSettings(threads=2)``: two arcs of the theta circle, boundary planes exchanged once
+    per pass) and the wavefront (``thread_mode="wavefront"``, the serial order), the three
+    alternated in rotating order (the machine is shared: no variant may meet a quieter moment
+    than the others). Medians of wall and CPU time (all threads), the spread of the per-round
+    wall ratios, the load average before and after; the split's values against one thread's
+    (max, median |dV| over the reached nodes); the wavefront's must be the same bit for bit."""
     from groundstation.planning.hj import HJSettings, solve_value_function
 
-    st1, st2 = HJSettings(threads=1), HJSettings(threads=2)
-    one = solve_value_function(free, 1.0, TARGET, st1)
-    two = solve_value_function(free, 1.0, TARGET, st2)
-    if not (np.array_equal(one.phi, two.phi) and one.passes == two.passes):
-        raise AssertionError("HJ on 2 threads differs from 1 thread")
-    wall: dict[int, list[float]] = {1: [], 2: []}
-    cpu: dict[int, list[float]] = {1: [], 2: []}
+    sts = {"one": HJSettings(threads=1), "split": HJSettings(threads=2),
+           "wavefront": HJSettings(threads=2, thread_mode="wavefront")}
+    ref = {k: solve_value_function(free, 1.0, TARGET, st) for k, st in sts.items()}
+    one, split, wave = ref["one"], ref["split"], ref["wavefront"]
+    if not (np.array_equal(one.phi, wave.phi) and one.passes == wave.passes):
+        raise AssertionError("HJ wavefront on 2 threads differs from 1 thread")
+    m = one.reached()
+    if not (split.converged and np.array_equal(split.reached(), m)):
+        raise AssertionError("HJ split on 2 threads reaches other nodes than 1 thread")
+    dv = np.abs(split.phi - one.phi)[m]
+    wall: dict[str, list[float]] = {k: [] for k in sts}
+    cpu: dict[str, list[float]] = {k: [] for k in sts}
+    keys = list(sts)
     load0 = os.getloadavg()[0]
     for r in range(n):
-        for t in ((1, 2) if r % 2 == 0 else (2, 1)):
+        for k in keys[r % 3:] + keys[:r % 3]:
             c0, t0 = time.process_time(), time.perf_counter()
-            solve_value_function(free, 1.0, TARGET, st1 if t == 1 else st2)
-            wall[t].append(time.perf_counter() - t0)
-            cpu[t].append(time.process_time() - c0)
+            solve_value_function(free, 1.0, TARGET, sts[k])
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
     load1 = os.getloadavg()[0]
-    w1, w2 = statistics.median(wall[1]), statistics.median(wall[2])
-    c1, c2 = statistics.median(cpu[1]), statistics.median(cpu[2])
+    w = {k: statistics.median(v) for k, v in wall.items()}
+    c = {k: statistics.median(v) for k, v in cpu.items()}
+
+    def spread(k: str) -> str:
+        q = sorted(a / b for a, b in zip(wall["one"], wall[k], strict=True))
+        return f"{q[len(q) // 4]:.2f}-{q[(3 * len(q)) // 4]:.2f}"
+
     grid = "141 x 141 x 72"
-    note = f"{one.passes} passes both, values identical, load {load0:.1f} -> {load1:.1f}"
-    return [(f"HJ on 2 threads (wavefront over the planes), wall time ({note})", grid,
-             f"{w2 * 1e3:.0f} ms", f"1 thread {w1 * 1e3:.0f} ms", f"{w1 / w2:.2f}x faster"),
-            ("HJ on 2 threads, CPU time (both threads, spinning included)", grid,
-             f"{c2 * 1e3:.0f} ms", f"1 thread {c1 * 1e3:.0f} ms", f"{c2 / c1:.2f}x the CPU")]
+    note = f"median of {n} alternated, load {load0:.1f} -> {load1:.1f}"
+    return [(f"HJ on 2 threads, split: two arcs of the theta circle, boundary planes exchanged "
+             f"once per pass ({split.passes} passes against {one.passes}, "
+             f"{split.stats['node_updates'] / 1e6:.2f} M updates against "
+             f"{one.stats['node_updates'] / 1e6:.2f} M; |dV| vs 1 thread max {dv.max():.4f}, "
+             f"median {np.median(dv):.5f} cm), wall time ({note})", grid,
+             f"{w['split'] * 1e3:.0f} ms", f"1 thread {w['one'] * 1e3:.0f} ms",
+             f"{w['one'] / w['split']:.2f}x faster (quartiles {spread('split')})"),
+            ("HJ on 2 threads, split, CPU time (both threads)", grid,
+             f"{c['split'] * 1e3:.0f} ms", f"1 thread {c['one'] * 1e3:.0f} ms",
+             f"{c['split'] / c['one']:.2f}x the CPU"),
+            (f"HJ on 2 threads, wavefront over the planes (the serial order, values identical, "
+             f"{wave.passes} passes), wall time (same run)", grid,
+             f"{w['wavefront'] * 1e3:.0f} ms", f"1 thread {w['one'] * 1e3:.0f} ms",
+             f"{w['one'] / w['wavefront']:.2f}x faster (quartiles {spread('wavefront')}); "
+             f"CPU {c['wavefront'] / c['one']:.2f}x")]
 
 
 def hj_kernel_rows(free: np.ndarray, n: int = 15) -> list[tuple[str, str, str, str, str]]:

@@ -32,9 +32,13 @@ On one thread the full passes of the semi-Lagrangian scheme run vectorized
 (``sweep_kernel="vector"``, :func:`_gs_vector`): the planes swept column by column are stored
 transposed for the solve, so every line is contiguous and its nodes' candidates are one SIMD
 loop (the same floats, passes and updates as the scalar kernel, ``sweep_kernel="scalar"``).
-``threads = 2`` runs the same passes on two threads as a wavefront over the planes that keeps
-this order exactly (the same values bit for bit; :func:`_gs_wavefront`); it is off by
-default: on the loaded 2-core machine it was not faster (docs/numerics.md).
+``threads = 2`` splits the theta circle into two arcs (:func:`_gauss_seidel_split`): each
+thread sweeps its own arc, in the opposite direction to the other's, in its own copy of the
+values, and the planes at the arcs' ends (with the band's marks on them) are exchanged once
+per pass at a barrier: the same values from run to run, within 0.011 cm of one thread's, in
+17 passes instead of 19. ``thread_mode="wavefront"`` instead keeps the serial order exactly
+(the same values bit for bit; :func:`_gs_wavefront`), synchronizing on every plane. Both are
+off by default: on the loaded 2-core machine neither was faster (docs/numerics.md).
 
 Target (14): a small disk of radius ``r_t >= 2h`` (never a single node). Its nodes whose
 heading points into the target's half plane (``cos(theta - bearing) >= 0``) are fixed at
@@ -126,11 +130,16 @@ class HJSettings:
             ``"level-set"`` (also the level-set viability function < 0 at the foot's own
             position; fewer finite values without a path, slower first solve on a mask and
             some real paths closed, see docs/numerics.md).
-        threads: sweep on this many threads (a wavefront over the theta planes in the serial
-            order: the same values and passes as one thread; see :func:`_gs_wavefront`).
+        threads: sweep on this many threads (see ``thread_mode``; 1: the serial kernels).
         sweep_kernel: one thread, semi-Lagrangian: ``"vector"`` (default: the full passes
             vectorized over the nodes of a line, :func:`_gs_vector`) or ``"scalar"`` (the
             former kernel); the same values bit for bit.
+        thread_mode: with ``threads > 1``: ``"split"`` (default: each thread sweeps its own
+            arc of the theta circle, the boundary planes exchanged once per pass; values
+            within a few times ``tol`` of one thread's, the same from run to run; see
+            :func:`_gauss_seidel_split`) or ``"wavefront"`` (the serial order over the
+            planes: one thread's values bit for bit, a wait per plane; see
+            :func:`_gs_wavefront`).
     """
 
     rho: float = 15.0
