@@ -149,7 +149,8 @@ class Reservations:
 
     def __init__(self, cars: int, safety_cm: float = 20.0, after_s: float = 1.0,
                  back_max_cm: float = 40.0, step_cm: float = 2.0, margin_cm: float = 2.0,
-                 max_backs: int = 2, stall_s: float = 10.0) -> None:
+                 max_backs: int = 2, stall_s: float = 10.0, cross_window_cm: float = 0.0,
+                 cross_retargets: int = 2) -> None:
         self.safety_cm = safety_cm
         self.after_s = after_s
         self.back_max_cm = back_max_cm
@@ -157,6 +158,12 @@ class Reservations:
         self.margin_cm = margin_cm
         self.max_backs = max_backs
         self.stall_s = stall_s
+        self.cross_window_cm = cross_window_cm
+        self.cross_retargets = cross_retargets
+        #: (car, target) of each leg checked for crossings
+        self._checked: set[tuple[int, tuple[float, float] | None]] = set()
+        #: changes of target for crossings since each car last measured
+        self._crossings = [0] * cars
         #: priority: a smaller rank has the right of way
         self.rank = list(range(cars))
         #: car -> the car whose reserved path it waits to clear
@@ -316,6 +323,34 @@ class Reservations:
                 self._since[y] = None
                 self._held_since[y] = None
                 self.log.append((now, y, act.kind, k))
+        # a new leg that crosses another car's reserved path where both would be at about
+        # the same time: the car with the new leg changes target at once (first come, first
+        # served), at most cross_retargets times until it measures
+        fresh = []
+        for i in range(n if self.cross_window_cm > 0 else 0):
+            if busy[i]:
+                self._crossings[i] = 0
+            key = (i, targets[i])
+            if (busy[i] or finished[i] or acts[i] is not None or paths[i] is None
+                    or targets[i] is None or key in self._checked):
+                continue
+            self._checked.add(key)
+            if self._crossings[i] < self.cross_retargets:
+                fresh.append(i)
+        for i in sorted(fresh, key=lambda c: -self.rank[c]):   # the lowest priority first
+            for k in range(n):
+                if k == i or finished[k] or self.room[k] == i or (
+                        acts[k] is not None and acts[k].kind == "retarget"):
+                    continue           # (a car changing target leaves its path)
+                if k in fresh and self.rank[k] > self.rank[i] and acts[k] is None:
+                    continue           # both legs new: the one of lower priority gives way
+                pk = reserved(k)
+                if pk is None or not self.crosses(reserved(i), pk):
+                    continue
+                self._crossings[i] += 1
+                acts[i] = YieldAction("retarget", k)
+                self.log.append((now, i, "cross", k))
+                break
         # the safety net: a car held for stall_s on end (a standstill of three or more cars
         # that the pairwise rules above do not see) makes room and changes target; one car
         # per tick, the one with the lowest priority
@@ -331,6 +366,24 @@ class Reservations:
             self.room[y] = k
             self.log.append((now, y, "retarget", k))
         return holds, acts
+
+    def crosses(self, a: np.ndarray | None, b: np.ndarray, step_cm: float = 4.0) -> bool:
+        """Do paths ``a`` and ``b`` ((m, 2) cm each, from the cars' positions on) come within
+        ``safety_cm`` of each other at points whose distances along their paths differ by
+        less than ``cross_window_cm`` (two cars at about the same speed there at about the
+        same time)? A car's own first ``safety_cm`` (where it stands beside the other) does
+        not count."""
+        if a is None or len(a) < 2:
+            return False
+        pa, sa = _resample(a, step_cm)
+        pb, sb = _resample(b, step_cm)
+        keep = sa >= self.safety_cm
+        pa, sa = pa[keep], sa[keep]
+        if not pa.size:
+            return False
+        d = np.hypot(pa[:, None, 0] - pb[None, :, 0], pa[:, None, 1] - pb[None, :, 1])
+        near = (d < self.safety_cm) & (np.abs(sa[:, None] - sb[None, :]) < self.cross_window_cm)
+        return bool(near.any())
 
     def _retarget(self, y: int, k: int, poses: Sequence[Pose3 | None],
                   clear: Callable[[int, float, int], bool]) -> YieldAction:
@@ -376,6 +429,18 @@ class Reservations:
             self.rank[y], self.rank[k] = self.rank[k], self.rank[y]
             self._retargets[pair] = 0
         return self._retarget(y, k, poses, clear)
+
+
+def _resample(path: np.ndarray, step_cm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step_cm`` along the polyline ``path`` ((m, 2) cm) and their distances
+    along it (cm): ((k, 2), (k,))."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if p.shape[0] == 1:
+        return p, np.zeros(1)
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(0.0, s[-1] + 1e-9, step_cm)
+    return np.column_stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])]), t
 
 
 def _corners(p: Pose3, length: float, half_width: float) -> list[tuple[float, float]]:

@@ -422,7 +422,8 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
                   say: Callable[[str], None] = print, cache: str | Path | None = None,
                   frame_every: int = 1, emulator_args: list[str] | None = None,
                   safety_cm: float = 20.0, hard_cm: float = 10.0,
-                  log_path: str | Path | None = None) -> dict[str, Any]:
+                  log_path: str | Path | None = None, cross_window_cm: float = 60.0
+                  ) -> dict[str, Any]:
     """One team mission in lockstep: ``len(starts)`` cars (x cm, y cm, theta degrees each),
     one ``firmware-sim --lockstep`` per car, one shared posterior. Returns the result dict:
     ``cars``, ``phase`` (done when the shared posterior was settled), ``estimate``,
@@ -433,6 +434,11 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
     ``separation_hold_s``: virtual s held for another car), ``yields`` (each back-off or
     change of target of :class:`~groundstation.control.separation.Reservations`: t, car,
     kind, for which car), ``success``.
+
+    ``cross_window_cm``: a car whose new leg crosses another car's reserved path where
+    the two would be within this much of the same distance along their paths changes
+    target at once (:meth:`~groundstation.control.separation.Reservations.crosses`; 0:
+    off).
 
     ``log_path``: one MCAP log of the whole team, each car's channels under ``/car<id>``
     (car ids 1..N: :class:`~groundstation.io.log.CarLog`) and the result on
@@ -516,7 +522,8 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
             cars.append(_Car(i, station, link, car_end, sim, FrameStats(car_log), car_log))
             cars[-1].tx = car_end.read(0.0)
         result = _run_team(cars, tw, clock, frame_every, STEPS_PER_S, tb, safety_cm, hard_cm,
-                           bodies_overlap, min_separation, clearance_at, true_arena)
+                           bodies_overlap, min_separation, clearance_at, true_arena,
+                           cross_window_cm)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         result["travel_cm"] = float(sum(polyline_length(c.truth_pts) for c in cars))
@@ -546,12 +553,12 @@ def simulate_team(*, arena: str | Path, source: tuple[float, float],
 
 def _run_team(cars: list[_Car], tw: TeamWorker, clock: Any, frame_every: int, steps_per_s: int,
               tb: Any, safety_cm: float, hard_cm: float, bodies_overlap: Any, min_separation: Any, clearance_at: Any,
-              true_arena: Any) -> dict[str, Any]:
+              true_arena: Any, cross_window_cm: float = 0.0) -> dict[str, Any]:
     import cv2
 
     from groundstation.control.separation import Reservations
 
-    give_way = Reservations(len(cars), safety_cm)
+    give_way = Reservations(len(cars), safety_cm, cross_window_cm=cross_window_cm)
     k = 0
     t_prev = 0
     min_sep = math.inf

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -218,3 +219,50 @@ def test_reservations_a_car_held_for_long_changes_target() -> None:
         assert holds[0] == 1 or acts[0] is not None
         seen += [(round(float(t), 1), i, a.kind) for i, a in enumerate(acts) if a is not None]
     assert seen == [(10.0, 0, "retarget")]
+
+
+def test_reservations_a_new_leg_that_crosses_another_cars_path_changes_target_once() -> None:
+    from groundstation.control.separation import Reservations
+
+    res = Reservations(2, 20.0, cross_window_cm=60.0)
+    east = np.array([[40.0 + 2 * k, 50.0] for k in range(41)])     # (40, 50) to (120, 50)
+    north = np.array([[70.0, 20.0 + 2 * k] for k in range(41)])    # crosses at 30 cm / 30 cm
+    late = np.array([[110.0, -110.0 + 2 * k] for k in range(101)])  # at 160 cm / 70 cm
+    assert res.crosses(north, east) and res.crosses(east, north)
+    assert not res.crosses(late, east)                 # 160 vs 70 cm along: not together
+    assert Reservations(2, 20.0, cross_window_cm=120.0).crosses(late, east)
+
+    # slow reference: every pair of points 1 cm apart along each path
+    def slow(a: np.ndarray, b: np.ndarray, win: float) -> bool:
+        def pts(p: np.ndarray) -> list[tuple[float, float, float]]:
+            out, s = [], 0.0
+            for (x0, y0), (x1, y1) in itertools.pairwise(p):
+                L = math.hypot(x1 - x0, y1 - y0)
+                for f in np.arange(0.0, L, 1.0):
+                    out.append((x0 + (x1 - x0) * f / L, y0 + (y1 - y0) * f / L, s + f))
+                s += L
+            return out
+        return any(math.hypot(xa - xb, ya - yb) < 20.0 and abs(sa - sb) < win and sa >= 20.0
+                   for xa, ya, sa in pts(a) for xb, yb, sb in pts(b))
+
+    for a, b in ((north, east), (late, east), (east, late)):
+        assert res.crosses(a, b) == slow(a, b, 60.0)
+    # in update: car 1's new leg crosses car 0's: car 1 (not car 0) changes target, once per
+    # leg, and at most twice before it measures
+    poses = [(40.0, 50.0, 0.0), (70.0, 20.0, math.pi / 2)]
+    fin = [False, False]
+    acts_seen = []
+    for t, tgt in ((0.0, (70.0, 100.0)), (0.1, (70.0, 100.0)), (0.2, (70.0, 101.0)),
+                   (0.3, (70.0, 102.0))):
+        _h, acts = res.update(t, poses, [east, north], [None, None], [(120.0, 50.0), tgt],
+                              [False, False], fin, lambda i, d, dr: True)
+        acts_seen.append([(i, a.kind, a.other, a.distance) for i, a in enumerate(acts)
+                          if a is not None])
+    assert acts_seen == [[(1, "retarget", 0, 0.0)], [], [(1, "retarget", 0, 0.0)], []]
+    assert [(car, kind) for _t, car, kind, _o in res.log] == [(1, "cross"), (1, "cross")]
+    # off by default
+    plain = Reservations(2, 20.0)
+    _h, acts = plain.update(0.0, poses, [east, north], [None, None],
+                            [(120.0, 50.0), (70.0, 100.0)], [False, False], fin,
+                            lambda i, d, dr: True)
+    assert acts == [None, None]

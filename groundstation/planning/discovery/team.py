@@ -33,6 +33,7 @@ does, before every job). With one car it decides exactly as :class:`Bayes`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -66,6 +67,10 @@ class TeamSettings:
             would get there this much sooner (proxy travel time, s).
         room_cm: a car making room for another is not offered a candidate whose leg passes
             this close to the other car, or that ends this close to the other's way, cm.
+        keep_clear: every car's choice keeps the same way clear of the other cars (their
+            positions and their geodesics to their targets), while any candidate does so
+            (else clear of their positions, else any): two legs that cross make one car hold
+            for the other, or back off.
     """
 
     cars: int = 1
@@ -74,6 +79,7 @@ class TeamSettings:
     stops_per_car: int = 6
     claim_margin_s: float = 0.5
     room_cm: float = 20.0
+    keep_clear: bool = True
 
     def __post_init__(self) -> None:
         if self.cars < 1:
@@ -87,7 +93,6 @@ class TeamBayes(Bayes):
                  team: TeamSettings | None = None) -> None:
         team = team or TeamSettings()
         if team.cars > 1:
-            import dataclasses
             settings = dataclasses.replace(
                 settings, max_stops=settings.max_stops + team.stops_per_car * (team.cars - 1))
         super().__init__(problem, settings)
@@ -105,6 +110,8 @@ class TeamBayes(Bayes):
         self.ended: set[int] = set()
         #: car -> the car it makes room for (its next choice keeps clear of that car's way)
         self.room_for: dict[int, int] = {}
+        #: targets a car set aside to make room for another (x cm, y cm), until its next stop
+        self.set_aside: dict[int, list[tuple[float, float]]] = {}
         #: the car of each queued sample (the queue's first entries; later ones: this car)
         self._queue_cars: list[int] = []
 
@@ -158,6 +165,7 @@ class TeamBayes(Bayes):
     def observe_stop(self, x: float, y: float, u: float, sigma_u: float, saturated: bool,
                      n_samples: int) -> Decision:
         self.assigned.pop(self.car, None)        # measured: no longer ahead of the car
+        self.set_aside.pop(self.car, None)
         self.car_stops[self.car] = self.car_stops.get(self.car, 0) + 1
         d = super().observe_stop(x, y, u, sigma_u, saturated, n_samples)
         self.car_poses[self.car] = self.pose
@@ -165,6 +173,14 @@ class TeamBayes(Bayes):
 
     def reject_target(self, point: tuple[float, float], why: str, repeat: bool = False
                       ) -> Decision:
+        """The no-stall rule as :meth:`Bayes.reject_target` (the point dropped for good, for
+        every car), except for a change of target that makes room for another car
+        (:meth:`make_room`): the target is still good, only not now for this car: it is
+        set aside for this car until its next stop."""
+        if self.car in self.room_for:
+            self.set_aside.setdefault(self.car, []).append((float(point[0]), float(point[1])))
+            d = self._decide()
+            return self._assign(dataclasses.replace(d, reason=f"{d.reason} ({why})"))
         return self._assign(super().reject_target(point, why, repeat))
 
     def make_room(self, keeper: int) -> None:
@@ -287,6 +303,37 @@ class TeamBayes(Bayes):
             d2 = np.minimum(d2, (cx - wx) ** 2 + (cy - wy) ** 2)
         return past, d2 < r * r
 
+    def _clear_of_others(self) -> tuple[np.ndarray, np.ndarray]:
+        """For this car: (candidates whose geodesic leg keeps ``room_cm`` from every other
+        car's way (its position and its geodesic to its target) and that end ``room_cm``
+        off it, candidates whose leg keeps ``room_cm`` from every other car's position),
+        both (m,) bool; cars that ended count by their position only."""
+        from scipy.spatial import cKDTree
+
+        r = self.team.room_cm
+        m = self.cand_xy.shape[0]
+        clear_way = np.ones(m, dtype=bool)
+        clear_pos = np.ones(m, dtype=bool)
+        others = [c for c in self.car_poses if c != self.car]
+        if not others:
+            return clear_way, clear_pos
+        ways = {c: (self._way(c) if c not in self.ended
+                    else np.array([self.car_poses[c][:2]])) for c in others}
+        _d, ptr, nodes, _bins = self._legs_flat()
+        fi, fj = self._geo_ij
+        xy = np.column_stack([fj[nodes] * self.h, fi[nodes] * self.h])
+        cs0 = ptr[:-1]
+        cs1 = ptr[1:]
+        for c in others:
+            way = ways[c]
+            pos = way[:1]
+            for pts, out in ((way, clear_way), (pos, clear_pos)):
+                close = cKDTree(pts).query(xy, distance_upper_bound=r)[0] < r
+                cs = np.concatenate([[0], np.cumsum(close, dtype=np.int64)])
+                out &= (cs[cs1] - cs[cs0]) == 0
+                out &= cKDTree(pts).query(self.cand_xy, distance_upper_bound=r)[0] >= r
+        return clear_way, clear_pos
+
     def _claimant(self, b: int, tt: np.ndarray) -> int | None:
         """The other car about to ask (measuring at the start or at its stop) that would
         reach candidate ``b`` ``claim_margin_s`` sooner than this car (``tt``: this car's
@@ -323,8 +370,8 @@ class TeamBayes(Bayes):
         x, y, _ = self.pose
         cx, cy = self.cand_xy[:, 0], self.cand_xy[:, 1]
         near = np.hypot(cx - x, cy - y) < s.min_target_distance
-        for rx, ry in self.rejected:   # the no-stall rule (Bayes.reject_target)
-            near |= np.hypot(cx - rx, cy - ry) < REJECT_RADIUS_CM
+        for rx, ry in self.rejected + self.set_aside.get(self.car, []):
+            near |= np.hypot(cx - rx, cy - ry) < REJECT_RADIUS_CM  # the no-stall rule
         ok0 = np.isfinite(tt) & ~near
         keeper = self.room_for.get(self.car)
         room = ""
@@ -336,6 +383,14 @@ class TeamBayes(Bayes):
             elif (ok0 & ~past).any():
                 ok0 &= ~past
                 room = f", not past car {keeper}"
+        elif self.team.keep_clear and ok0.any():
+            clear_way, clear_pos = self._clear_of_others()
+            if (ok0 & clear_way).any():
+                ok0 &= clear_way
+                room = ", clear of the other cars' ways"
+            elif (ok0 & clear_pos).any():
+                ok0 &= clear_pos
+                room = ", clear of the other cars"
         claimed = []
         while True:
             targets, positions = self._others()
