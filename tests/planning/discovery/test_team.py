@@ -122,11 +122,12 @@ def test_a_rejected_target_is_never_offered_again_in_a_team(
     assert t is not None and math.dist(t, first.target) >= REJECT_RADIUS_CM
 
 
-def _two_cars(free: np.ndarray, green: DenseGreen, pose1: tuple[float, float, float]
-              ) -> TeamBayes:
+def _two_cars(free: np.ndarray, green: DenseGreen, pose1: tuple[float, float, float],
+              keep_clear: bool = True) -> TeamBayes:
     """Car 1 measuring at ``pose1``, car 0 at (6, 6) after one leg's samples and its stop
     there (not yet decided); separation 10 cm."""
-    team = TeamBayes(_problem(free, green), SETTINGS, TeamSettings(cars=2, separation_cm=10.0))
+    team = TeamBayes(_problem(free, green), SETTINGS,
+                     TeamSettings(cars=2, separation_cm=10.0, keep_clear=keep_clear))
     team.for_car(1)
     team.first_target(pose1)
     team.for_car(0)
@@ -143,11 +144,16 @@ def test_the_best_target_goes_to_the_car_that_gets_there_first(
     free, green = world
     u = green.field(SOURCE, 1.0)
     u0 = sample(u, H, (6.0, 6.0))
-    far = _two_cars(free, green, (6.0, 38.0, 0.0))     # car 1 out of the way
+    far = _two_cars(free, green, (6.0, 38.0, 0.0), keep_clear=False)   # car 1 out of the way
     best = far.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30).target
     assert best is not None and far.claims == {}
     p1 = (best[0], best[1] - 12.0, math.pi / 2)         # 12 cm below it, facing it
-    team = _two_cars(free, green, p1)
+    # (keep_clear would not offer car 0 a candidate this close to car 1 at all)
+    kept = _two_cars(free, green, p1)
+    k = kept.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30)
+    assert k.target is not None and math.dist(k.target, p1[:2]) >= TeamSettings().room_cm
+    assert kept.claims == {} and "clear of the other cars" in k.reason
+    team = _two_cars(free, green, p1, keep_clear=False)
     i = int(np.argmin(np.hypot(team.cand_xy[:, 0] - best[0], team.cand_xy[:, 1] - best[1])))
     assert team._travel_times_from(p1)[i] + 1.0 < team.travel_times()[i]
     a = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30)
@@ -174,7 +180,8 @@ def test_a_car_making_room_is_not_sent_past_the_other(
     keeper, way_to = (30.0, 8.0), (12.0, 4.0)
     out = {}
     for why in ("unreachable (test)", right_of_way(1)):
-        team = _two_cars(free, green, (*keeper, math.pi))
+        # (keep_clear off: the plain rejection would keep clear of car 1's way too)
+        team = _two_cars(free, green, (*keeper, math.pi), keep_clear=False)
         team.assigned[1] = way_to                         # car 1 drives west to (12, 4)
         first = team.observe_stop(6.0, 6.0, u0, 0.05 * u0, False, 30).target
         assert first is not None
@@ -191,6 +198,13 @@ def test_a_car_making_room_is_not_sent_past_the_other(
                                       keeper[1] + f * (way_to[1] - keeper[1])))
                       for f in np.linspace(0.0, 1.0, 50))
         out[why] = (float(np.hypot(*(leg - keeper).T).min()), off_way, r.decision.reason)
+        if room_for is None:      # the no-stall rule: dropped for good, for every car
+            assert team.rejected == [first] and team.set_aside == {}
+        else:                     # making room: set aside for car 0 only, until it measures
+            assert team.rejected == [] and team.set_aside == {0: [first]}
+            ut = sample(green.field(SOURCE, 1.0), H, tgt)
+            team.observe_stop(tgt[0], tgt[1], ut, 0.05 * ut, False, 30)
+            assert team.set_aside == {}
     plain, room = out["unreachable (test)"], out[right_of_way(1)]
     print(out)
     assert plain[0] < 10.0                       # past car 1 (the bug this guards)
