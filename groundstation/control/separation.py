@@ -139,6 +139,13 @@ class Reservations:
       ``back_max_cm / 2``: room to turn) and changes target (the strategy's next choice); the second change of target for the same keeper without the conflict going
       away swaps the pair's order (``k`` becomes the one to make room).
 
+    With ``cross_window_cm`` > 0 (the lockstep team missions use 60 cm), a car's *new leg*
+    (a target not seen before, once it follows a path) that crosses another car's reserved
+    path (:meth:`crosses`: within ``safety_cm`` at points whose distances along the two
+    paths differ by less than ``cross_window_cm``) changes target at once, before anyone
+    holds ("cross" in the log): first come, first served; when both legs are new, the car of
+    lower priority; at most ``cross_retargets`` times before the car measures again.
+
     While ``y`` makes room, ``k`` holds (until ``y`` is off its path, or done maneuvering and
     ``2 safety_cm`` away or driving away from ``k``); a car that maneuvers is never held by
     these rules (only by :func:`separation_blockers`), so that making room always ends. A car held by another (:func:`separation_blockers`: the other within ``safety_cm`` in
@@ -339,13 +346,14 @@ class Reservations:
                 fresh.append(i)
         for i in sorted(fresh, key=lambda c: -self.rank[c]):   # the lowest priority first
             for k in range(n):
+                ak = acts[k]
                 if k == i or finished[k] or self.room[k] == i or (
-                        acts[k] is not None and acts[k].kind == "retarget"):
+                        ak is not None and ak.kind == "retarget"):
                     continue           # (a car changing target leaves its path)
-                if k in fresh and self.rank[k] > self.rank[i] and acts[k] is None:
+                if k in fresh and self.rank[k] > self.rank[i] and ak is None:
                     continue           # both legs new: the one of lower priority gives way
-                pk = reserved(k)
-                if pk is None or not self.crosses(reserved(i), pk):
+                rk = reserved(k)
+                if rk is None or not self.crosses(reserved(i), rk):
                     continue
                 self._crossings[i] += 1
                 acts[i] = YieldAction("retarget", k)

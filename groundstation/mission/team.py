@@ -239,7 +239,8 @@ def build_team_brain(spec: BrainSpec, team: TeamSettings) -> TeamBrain:
     start = spec.start if spec.start is not None else (arena.width / 2, arena.height / 2, 0.0)
     planner.home = (float(start[0]), float(start[1]))
     problem = discovery_problem(arena, settings, model, planner, start)
-    return TeamBrain(TeamBayes(problem, BayesSettings(), team), planner)
+    return TeamBrain(TeamBayes(problem, BayesSettings(confirm_cm=settings.bayes_confirm), team),
+                     planner)
 
 
 @dataclass(frozen=True)

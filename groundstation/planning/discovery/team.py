@@ -23,7 +23,12 @@ kept apart from it, until that car decides) and the asking car chooses again. A 
 room for another (:meth:`TeamBayes.make_room`, the path reservation's change of target) is
 not offered candidates whose geodesic leg passes within ``room_cm`` of the other car's
 position, nor ones that end within ``room_cm`` of the other car's way to its target (the
-geodesic from its pose): its new target is never behind the other car again.
+geodesic from its pose): its new target is never behind the other car again; the target it
+gave up is set aside for that car until its next stop (not dropped for the team, as the
+no-stall rule drops an unreachable one). Every other choice keeps clear of all the other cars
+in the same way (``keep_clear``: no leg within ``room_cm`` of another car's position or of
+its geodesic to its target, no target within ``room_cm`` of either, while some candidate
+qualifies): crossing legs make one car hold for the other, or back off.
 
 The strategy contract (:mod:`~groundstation.planning.discovery.api`) is unchanged; the caller
 says which car the next call is for with :meth:`TeamBayes.for_car` (the mission's team brain
