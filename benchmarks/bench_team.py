@@ -7,7 +7,7 @@ beside the arena's start (24 cm apart). Reported per N: success (done, error <= 
 collision with an obstacle or between cars), the median mission time and its ratio to one
 car's (the baseline, measured in the same run), the minimum separation between cars (from
 the true poses), the stops, the time the cars spent held for one another and the
-back-offs and changes of target of the path reservation. ``TEAM_SEEDS`` seeds per arena (default 1), ``TEAM_CARS``
+back-offs, changes of target and crossing-leg changes of target of the path reservation. ``TEAM_SEEDS`` seeds per arena (default 1), ``TEAM_CARS``
 (default ``1,2,4``).
 """
 
@@ -98,7 +98,7 @@ def table(rows: list[dict[str, Any]], cars: list[int], seeds: int, spread: bool 
             f"| {sum(r['collisions'] for r in rs)} "
             f"| {min(seps):.1f} |" if seps else f"| {n} | {len(rs)} | - | - | - | - | - | - | - |")
     lines += ["", "| arena | cars | seed | error cm | time s | stops | min separation cm "
-              "| held for another car s (all cars) | back-offs + changes of target |",
+              "| held for another car s (all cars) | back-offs + changes of target + crossings |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         ms = r["min_separation_cm"]
