@@ -252,6 +252,10 @@ class Camera:
         self._last_noise: tuple[int, np.ndarray] | None = None
         self._tag_f32 = self._tag_img.astype(np.float32)
         self._ones_tag = np.ones(self._tag_img.shape, np.float32)
+        #: the car's finished region (before gain and noise, which depend on the time) of the
+        #: last frame, with the pose it was drawn at: a car standing still is drawn once
+        self._last_patch: tuple[tuple[float, ...], tuple[int, int, np.ndarray] | None] | None \
+            = None
 
     def _aim_rotation(self) -> np.ndarray:
         """World -> camera rotation before the small unknown tilt and roll: looking straight
@@ -548,37 +552,52 @@ class Camera:
         Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``. ``out`` (gray only): a
         C-contiguous (720, 1280) uint8 buffer the frame is written into (and returned); when
         :meth:`prefill` prepared it for the same ``t``, only the car's region is drawn."""
-        w, h = self.size
         patch: tuple[int, int, np.ndarray] | None = None      # (x0, y0, int16 pixels)
         if tag_visible:
-            layer = self._car_canvas(x, y, theta, v, kappa)
-            if layer is not None:
-                (cx0, cy0, cx1, cy1), lum, cov = layer
-                if self._maps is None:
-                    sx0, sy0, sx1, sy1 = cx0, cy0, cx1, cy1
-                    comp = self._bg_raw[cy0:cy1, cx0:cx1] * (1 - cov) + lum
-                else:
-                    pxl, pyl = self._lens_pad
-                    box = np.array([[cx0, cy0], [cx1, cy0], [cx1, cy1], [cx0, cy1]], float)
-                    sb = self.distort_px(box - np.array([pxl, pyl]))
-                    sx0 = max(0, math.floor(sb[:, 0].min()) - 2)
-                    sy0 = max(0, math.floor(sb[:, 1].min()) - 2)
-                    sx1 = min(w, math.ceil(sb[:, 0].max()) + 3)
-                    sy1 = min(h, math.ceil(sb[:, 1].max()) + 3)
-                    canvas = self._canvas_raw.copy()
-                    canvas[cy0:cy1, cx0:cx1] = canvas[cy0:cy1, cx0:cx1] * (1 - cov) + lum
-                    comp = self._lens(canvas, (sx0, sy0, sx1, sy1)) if sx1 > sx0 and \
-                        sy1 > sy0 else None
-                if comp is not None and comp.size:
-                    mg = math.ceil(3 * self.model.blur_sigma) + 1
-                    bx0, by0 = max(0, sx0 - mg), max(0, sy0 - mg)
-                    bx1, by1 = min(w, sx1 + mg), min(h, sy1 + mg)
-                    region = self._bg_raw[by0:by1, bx0:bx1].copy()
-                    region[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0] = comp
-                    out_r = self._blur(region * self._gain[by0:by1, bx0:bx1])
-                    patch = (sx0, sy0, np.rint(
-                        out_r[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0]).astype(np.int16))
+            key = (float(x), float(y), float(theta), float(v), float(kappa))
+            last = self._last_patch
+            if last is not None and last[0] == key:
+                patch = last[1]         # the same pose: the same pixels, byte for byte
+            else:
+                patch = self._car_patch(x, y, theta, v, kappa)
+                self._last_patch = (key, patch)
         return self._finish(self._bg16, t, color, patch, out)
+
+    def _car_patch(self, x: float, y: float, theta: float, v: float, kappa: float
+                   ) -> tuple[int, int, np.ndarray] | None:
+        """The car's region of a frame, finished but for the gain and the pixel noise (which
+        depend on the frame's time, not the pose): (x0, y0, int16 pixels (h, w)), or None
+        when the car is outside the frame."""
+        w, h = self.size
+        patch: tuple[int, int, np.ndarray] | None = None
+        layer = self._car_canvas(x, y, theta, v, kappa)
+        if layer is not None:
+            (cx0, cy0, cx1, cy1), lum, cov = layer
+            if self._maps is None:
+                sx0, sy0, sx1, sy1 = cx0, cy0, cx1, cy1
+                comp = self._bg_raw[cy0:cy1, cx0:cx1] * (1 - cov) + lum
+            else:
+                pxl, pyl = self._lens_pad
+                box = np.array([[cx0, cy0], [cx1, cy0], [cx1, cy1], [cx0, cy1]], float)
+                sb = self.distort_px(box - np.array([pxl, pyl]))
+                sx0 = max(0, math.floor(sb[:, 0].min()) - 2)
+                sy0 = max(0, math.floor(sb[:, 1].min()) - 2)
+                sx1 = min(w, math.ceil(sb[:, 0].max()) + 3)
+                sy1 = min(h, math.ceil(sb[:, 1].max()) + 3)
+                canvas = self._canvas_raw.copy()
+                canvas[cy0:cy1, cx0:cx1] = canvas[cy0:cy1, cx0:cx1] * (1 - cov) + lum
+                comp = self._lens(canvas, (sx0, sy0, sx1, sy1)) if sx1 > sx0 and \
+                    sy1 > sy0 else None
+            if comp is not None and comp.size:
+                mg = math.ceil(3 * self.model.blur_sigma) + 1
+                bx0, by0 = max(0, sx0 - mg), max(0, sy0 - mg)
+                bx1, by1 = min(w, sx1 + mg), min(h, sy1 + mg)
+                region = self._bg_raw[by0:by1, bx0:bx1].copy()
+                region[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0] = comp
+                out_r = self._blur(region * self._gain[by0:by1, bx0:bx1])
+                patch = (sx0, sy0, np.rint(
+                    out_r[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0]).astype(np.int16))
+        return patch
 
     @staticmethod
     def _noise_key(t: float) -> int:
