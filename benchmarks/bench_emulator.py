@@ -195,6 +195,18 @@ def run() -> str:
                 total += time.perf_counter() - t0
             return total / len(poses)
 
+        def still_all() -> float:
+            """A car standing still (every frame at the pose of the one before, as during a
+            stop's dwell): its region is kept from the frame before, the gain and the pixel
+            noise are the frame's own."""
+            total = 0.0
+            for i in range(len(poses)):
+                cam_obj.prefill(slots[i % 2], i / 30)
+                t0 = time.perf_counter()
+                cam_obj.render(*poses[0], i / 30, out=slots[i % 2])
+                total += time.perf_counter() - t0
+            return total / len(poses)
+
         def jpeg_all() -> float:
             t0 = time.perf_counter()
             for _ in poses:
@@ -209,6 +221,7 @@ def run() -> str:
         render = _median(render_all, 5)
         prefill = _median(prefill_all, 5)
         prefilled = _median(prefilled_all, 5)
+        still = _median(still_all, 5)
         jpg = _median(jpeg_all, 5)
         setup = _median(build, 3)
     rows = [
@@ -223,6 +236,9 @@ def run() -> str:
         ("render into a slot prefilled for its time (the car's region only: what a "
          "lockstep STEP waits for)", "1280 x 720 gray", f"{prefilled * 1000:.2f} ms",
          f"{prefilled / render:.2f} x one render"),
+        ("the same, the car standing still (its region kept from the frame before: only "
+         "the gain and the noise are new)", "1280 x 720 gray", f"{still * 1000:.2f} ms",
+         f"{still / prefilled:.2f} x a moving car's"),
         ("prefill a slot (background, lighting, noise of the next frame; while the ground "
          "station tracks)", "1280 x 720 gray", f"{prefill * 1000:.2f} ms",
          f"{prefill / render:.2f} x one render"),

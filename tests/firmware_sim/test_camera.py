@@ -89,6 +89,18 @@ def test_a_frame_rendered_into_a_prefilled_buffer_is_the_same_frame(floor_toml: 
         c.prefill(buf, t if i != 4 else t + 1 / 30)        # the last one guessed wrong
         got = c.render(x, y, th, t, v=v, kappa=0.01, tag_visible=vis, out=buf)
         assert got is buf and np.array_equal(got, want), i
+    # a car standing still: its region is kept from the frame before (only gain and noise
+    # are new), byte for byte the frame drawn whole (the reference camera draws another pose
+    # in between, so it never reuses a region); with the tag hidden in between, too
+    ref = make_camera(floor_toml, model=camera_model_from(model), seed=4)
+    still = (55.0, 65.0, 0.8)
+    for i, vis in enumerate([True, True, False, True]):
+        t = 2.0 + i / 30
+        c.prefill(slots[i % 2], t)
+        got = c.render(*still, t, tag_visible=vis, out=slots[i % 2])
+        ref.render(30.0, 30.0, 0.0, t)
+        assert np.array_equal(got, ref.render(*still, t, tag_visible=vis)), i
+        assert i == 0 or not np.array_equal(got, slots[(i + 1) % 2])    # new noise each frame
     c.prefill(slots[0], 1.0)
     other = slots[0].copy()                  # another object over other memory: all of it
     assert np.array_equal(c.render(60.0, 60.0, 0.0, 1.0, out=other), c.render(60.0, 60.0, 0.0,
