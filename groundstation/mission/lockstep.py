@@ -32,10 +32,10 @@ import numpy as np
 from groundstation import resources
 from groundstation.clock import VirtualClock
 from groundstation.geometry import polyline_length
-from groundstation.mission.contracts import MissionReport, Reporter, StatsJob, StatsResult
+from groundstation.mission.contracts import MissionReport, Phase, Reporter, StatsJob, StatsResult
 from groundstation.mission.ground import LinkSide
 from groundstation.mission.station import InputError, MissionSettings, build_station
-from groundstation.sim.lockstep import LockstepClient
+from groundstation.sim.lockstep import LockstepClient, start_spare
 from groundstation.vision.sources import FrameStats
 
 __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
@@ -43,6 +43,8 @@ __all__ = ["DEFAULT_TESTBED", "render_floor", "simulate"]
 DEFAULT_TESTBED = resources.testbed()
 STEPS_PER_S = 30
 _LOCKSTEP_IDS = itertools.count()
+#: missions this process has run (from the second on, each starts the next one's emulator)
+_MISSIONS = itertools.count()
 SUCCESS_CM = 6.0
 
 
@@ -152,7 +154,8 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
              sensor_offset: tuple[float, float] | None = None,
              metadata: dict[str, str] | None = None, jpeg_frames: bool = False,
              camera: bool = True,
-             sources: list[tuple[float, float, float]] | None = None) -> dict[str, Any]:
+             sources: list[tuple[float, float, float]] | None = None,
+             spare: bool | None = None) -> dict[str, Any]:
     """Run one mission in lockstep; returns the result dict (see ``groundstation sim``).
 
     ``sources`` (x, y, c): several true sources instead of ``source``/``strength`` (the
@@ -170,11 +173,18 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     JPEG-encoded (the camera's ``jpeg_quality``) instead of raw. ``camera=False`` is a speed
     baseline only: the emulator runs without its camera (``--no-camera``) and the executive is
     given the emulator's true pose every step instead of the tracker's (nothing is tracked).
+    ``spare``: start the next mission's emulator process during this one (at the first wait
+    for the planning worker, when a core is idle), so that the next mission's setup does not
+    wait for its imports (:func:`~groundstation.sim.lockstep.start_spare`); None: from the
+    second mission of this process on (a scorecard's, a benchmark's), never for a single one.
+    The mission itself is the same either way.
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
 
     wall0 = time.perf_counter()
+    if spare is None:
+        spare = next(_MISSIONS) > 0
     st_settings = settings or MissionSettings(algorithm=algorithm)
     if st_settings.algorithm != algorithm:
         import dataclasses
@@ -222,7 +232,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         from groundstation.sim.lockstep import LockstepClient
 
         # the emulator starts (imports, builds its World and camera) while the station is built
-        with LockstepClient(args, wait_ready=False) as sim:
+        with LockstepClient(args, wait_ready=False, use_spare=True) as sim:
             station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                     testbed_path=testbed,
                                     start=(x0, y0, math.radians(th0)), settings=st_settings,
@@ -234,7 +244,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
                 station.close()
                 raise
             result = _run_lockstep(sim, station, clock, log, frame_every,
-                                   jpeg_frames=jpeg_frames, camera=camera)
+                                   jpeg_frames=jpeg_frames, camera=camera, spare=spare)
         est = result["estimate"]
         result["error_cm"] = float(math.hypot(est[0] - source[0], est[1] - source[1]))
         if len(srcs) > 1 or result.get("sources_estimate"):
@@ -277,7 +287,7 @@ def _tracking_error(errors: list[float]) -> dict[str, Any]:
 
 def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
                   log: Any, frame_every: int, *, jpeg_frames: bool = False,
-                  camera: bool = True) -> dict[str, Any]:
+                  camera: bool = True, spare: bool = False) -> dict[str, Any]:
     """The lockstep loop. The ground station's link is the same
     :class:`~groundstation.mission.ground.LinkSide` (and link manager) as in real time, over an
     in-memory pair: each step the car's radio bytes are written into the pair's car end, the
@@ -360,6 +370,12 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
             # work, tracking and link): nothing before the tick reads their results, so
             # waiting here, not right after the tick, changes nothing but the wall time.
             w0 = time.perf_counter()
+            if spare and ex.phase in (Phase.DECIDE, Phase.PLAN) and \
+                    not worker.wait_idle(timeout=0.0):
+                # the first wait for a decision or a plan: the emulator and this thread are
+                # idle, the next mission's emulator imports meanwhile
+                spare = False
+                start_spare()
             worker.wait_idle()
             waited += time.perf_counter() - w0
             kc, vc = ex.tick(now, link_ok=link.healthy)
@@ -393,6 +409,7 @@ def _run_lockstep(sim: LockstepClient, station: Any, clock: VirtualClock,
         "virtual_s": t_prev / 1000.0,
         "wall_lockstep_s": loop_s,          # the loop, from the first step to QUIT
         "wall_planning_wait_s": waited,     # of which waiting for the planning worker
+        "emulator_spare": sim.spare,        # the emulator was a spare (imports done before)
         "hj_solves": hj_solves,
     })
     return s

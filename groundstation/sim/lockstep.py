@@ -8,7 +8,8 @@ client -> server: ``0x01 STEP u32 advance_ms | u8 want | u32 n | n radio bytes``
 a frame, bit 1: the truth, bit 2: the frame raw), ``0x02 PLACE f64 x | f64 y | f64 theta_deg``,
 ``0x03 QUIT``, ``0x04 MAP path`` (a file the server maps; STEP want bit 3: the raw frame is
 written there instead of into STEPPED; a file of two frames holds two slots, used in turn, the
-stamp's ``slot`` says which);
+stamp's ``slot`` says which), ``0x05 ARGS JSON`` (to a spare, ``python -m
+firmware_sim.lockstep --spare``: the options it then runs ``firmware-sim --lockstep`` with);
 server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
 blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``,
 ``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x14 MAPPED u64 t_ms``, ``0x1F ERROR reason``.
@@ -16,6 +17,7 @@ blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import json
 import mmap
@@ -33,9 +35,9 @@ import numpy as np
 
 from groundstation.errors import EmulatorError
 
-__all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command"]
+__all__ = ["LockstepClient", "LockstepError", "Stepped", "firmware_sim_command", "start_spare"]
 
-STEP, PLACE, QUIT, MAP = 0x01, 0x02, 0x03, 0x04
+STEP, PLACE, QUIT, MAP, ARGS = 0x01, 0x02, 0x03, 0x04, 0x05
 READY, STEPPED, PLACED, BYE, MAPPED, ERROR = 0x10, 0x11, 0x12, 0x13, 0x14, 0x1F
 WANT_FRAME, WANT_TRUTH, WANT_RAW, WANT_SHARED = 0x01, 0x02, 0x04, 0x08
 MAX_MESSAGE = 64 * 1024 * 1024
@@ -94,6 +96,63 @@ def firmware_sim_command() -> list[str]:
             "sys.exit(main())"]
 
 
+#: a started spare emulator (its imports done, waiting for ARGS), by where it was started
+#: (Python, PYTHONPATH, working folder: relative paths in the options must mean the same)
+_spare: tuple[tuple[str, str, str], subprocess.Popen[bytes], IO[bytes]] | None = None
+
+
+def _spare_key() -> tuple[str, str, str]:
+    return sys.executable, os.environ.get("PYTHONPATH", ""), os.getcwd()
+
+
+def start_spare() -> None:
+    """Start an emulator for the next :class:`LockstepClient` now (``python -m
+    firmware_sim.lockstep --spare``): it imports everything while the caller works, and the
+    next client hands it its options instead of starting a process (``docs/emulator.md``).
+    At most one; one left unused ends with this process (its stdin closes)."""
+    global _spare
+    if _spare is not None and (_spare[0] != _spare_key() or _spare[1].poll() is not None):
+        _end_spare()
+    if _spare is not None:
+        return
+    err = tempfile.TemporaryFile()  # noqa: SIM115 (handed to the client that takes it)
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.lockstep", "--spare"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
+    _spare = (_spare_key(), proc, err)
+
+
+def _take_spare() -> tuple[subprocess.Popen[bytes], IO[bytes]] | None:
+    global _spare
+    if _spare is None:
+        return None
+    key, proc, err = _spare
+    if key != _spare_key() or proc.poll() is not None:
+        _end_spare()
+        return None
+    _spare = None
+    return proc, err
+
+
+@atexit.register
+def _end_spare() -> None:
+    """End an unused spare (its stdin closed: it exits at once)."""
+    global _spare
+    if _spare is None:
+        return
+    _, proc, err = _spare
+    _spare = None
+    for fh in (proc.stdin, proc.stdout):
+        with contextlib.suppress(OSError):
+            if fh is not None:
+                fh.close()
+    try:
+        proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    err.close()
+
+
 def _read_exact(fh: IO[bytes], n: int) -> bytes:
     buf = bytearray()
     while len(buf) < n:
@@ -111,16 +170,25 @@ class LockstepClient:
     Use as a context manager; :meth:`close` ends the process (QUIT, then kill). With
     ``wait_ready=False`` the constructor only starts the process (its imports and its World
     build then overlap the caller's own work) and :meth:`ready` reads its READY.
+    ``use_spare``: take the spare that :func:`start_spare` started (same Python, PYTHONPATH
+    and working folder; ``stderr`` None), if there is one, instead of a new process: it then
+    only builds the World.
     """
 
     def __init__(self, args: Sequence[str], *, stderr: IO[bytes] | int | None = None,
-                 wait_ready: bool = True) -> None:
+                 wait_ready: bool = True, use_spare: bool = False) -> None:
         cmd = [*firmware_sim_command(), "--lockstep", *args]
-        # stderr to a file (never a pipe nobody reads, which could fill and block the emulator)
-        self._errfile: IO[bytes] | None = (
-            tempfile.TemporaryFile() if stderr is None else None)  # noqa: SIM115 (closed in close())
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self._errfile if stderr is None else stderr)
+        taken = _take_spare() if use_spare and stderr is None else None
+        self.spare = taken is not None      # a spare's imports were done beforehand
+        if taken is not None:
+            self.proc, errfile = taken
+            self._errfile: IO[bytes] | None = errfile
+        else:
+            # stderr to a file (never a pipe nobody reads, which could fill and block it)
+            self._errfile = (tempfile.TemporaryFile()  # noqa: SIM115 (closed in close())
+                             if stderr is None else None)
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=self._errfile if stderr is None else stderr)
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._in = self.proc.stdout
         self._out = self.proc.stdin
@@ -133,6 +201,8 @@ class LockstepClient:
         self.version = 0
         self.info: dict[str, Any] = {}
         self._ready = False
+        if taken is not None:
+            self._write(ARGS, json.dumps([str(a) for a in args]).encode())
         if wait_ready:
             self.ready()
 

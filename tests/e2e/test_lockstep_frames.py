@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from groundstation.mission.lockstep import DEFAULT_TESTBED, cached_floor, simulate
-from groundstation.sim.lockstep import LockstepClient, LockstepError, Stepped
+from groundstation.sim.lockstep import LockstepClient, LockstepError, Stepped, start_spare
 from groundstation.vision.testbed import load_testbed
 from groundstation.vision.tracker import TagTracker
 from protocol.codec import Encoder
@@ -123,10 +123,25 @@ def test_a_map_of_a_file_too_small_is_refused_in_one_line(floor: Path) -> None:
         os.unlink(path)
 
 
-def test_the_no_camera_baseline_runs_a_mission_without_frames() -> None:
+def test_the_no_camera_baseline_runs_a_mission_without_frames(floor: Path) -> None:
     r = simulate(arena=ARENA, source=SOURCE, start=(45.0, 55.0, 0.0), algorithm="bayes",
-                 seed=1, say=lambda _m: None, camera=False)
+                 seed=1, say=lambda _m: None, camera=False, spare=True)
     assert r["phase"] == "done" and r["success"] is True and r["error_cm"] <= 6.0
     assert r["camera"]["frames"] == 0 and r["tracking_error_cm"]["n"] == 0
     assert r["tracker_lost_frames"] == 0
     assert 0 <= r["wall_planning_wait_s"] <= r["wall_lockstep_s"] <= r["wall_s"]
+    assert r["emulator_spare"] is False
+    # the spare that mission started (for the next one) runs the options a client hands it:
+    # the same world as a process of its own; then none is left, and a bad option handed to
+    # a new spare fails in one line as on the command line
+    args = ["--arena", str(ARENA), "--floor", str(floor), "--testbed", str(DEFAULT_TESTBED),
+            "--start", "45,55,0", "--seed", "7", "--no-camera"]
+    with LockstepClient(args, use_spare=True) as sim:
+        assert sim.spare and sim.info["camera"] is None and sim.info["start"][:2] == [45, 55]
+        tr = sim.step(100, truth=True).truth
+        assert tr is not None and tr["t_ms"] == 100 and tr["x"] == 45.0
+    with LockstepClient(args, use_spare=True) as sim:
+        assert not sim.spare
+    start_spare()
+    with pytest.raises(LockstepError, match=r"^firmware-sim: error: .*--seed"):
+        LockstepClient([*args[:-3], "--seed", "x"], use_spare=True)
