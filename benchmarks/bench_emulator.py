@@ -37,6 +37,8 @@ MISSION_MODES: list[tuple[str, dict[str, bool]]] = [
     ("no camera (true poses; baseline)", {"camera": False}),
     ("camera 30 fps, raw frames (default)", {}),
     ("camera 30 fps, JPEG frames (`--camera-jpeg`: the frames as before)", {"jpeg_frames": True}),
+    ("camera 30 fps, raw frames, the emulator a process of its own (no spare: a single "
+     "mission's setup)", {"spare": False}),
 ]
 
 
@@ -97,16 +99,20 @@ def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
     src = (float(a.source.position[0]), float(a.source.position[1]))
     x, y, th = arena_start(ARENA)
     out: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in MISSION_MODES}
-    # one mission first to fill the caches (floor, calibration, numba), not measured
-    simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)), algorithm="bayes",
-             cache=folder / "cache", say=lambda _m: None, camera=False)
+    # two missions first, not measured: the first fills the caches (floor, calibration,
+    # numba), the second starts the spare emulator the first measured mission takes (as
+    # every mission of a scorecard after its first does; the last mode goes without)
+    for _ in range(2):
+        simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)), algorithm="bayes",
+                 cache=folder / "cache", say=lambda _m: None, camera=False, spare=True)
     for _ in range(MISSION_RUNS):
         for label, kw in MISSION_MODES:
             (g0, e0), t0 = _cpu(), time.perf_counter()
             r = simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)),
                          algorithm="bayes", cache=folder / "cache", say=lambda _m: None,
                          camera=kw.get("camera", True),
-                         jpeg_frames=kw.get("jpeg_frames", False))
+                         jpeg_frames=kw.get("jpeg_frames", False),
+                         spare=kw.get("spare", True))
             r["bench_wall_s"] = time.perf_counter() - t0
             g1, e1 = _cpu()
             r["bench_cpu_gs_s"], r["bench_cpu_emu_s"] = g1 - g0, e1 - e0
@@ -145,14 +151,16 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
             f"{med(r['bench_cpu_emu_s'] / r['virtual_s'] for r in rs):.3f} | {track} | "
             f"{med(r['error_cm'] for r in rs):.2f} cm, {r0['stops']} stops, "
             f"{'success' if all(r['success'] for r in rs) else 'FAILED'} |")
-    cam = MISSION_MODES[1][0]
+    cam, cold = MISSION_MODES[1][0], MISSION_MODES[3][0]
     growth = [f"| lockstep speed, whole paper-like mission ({runs[cam][0]['virtual_s']:.0f} "
               f"sim s, 30 fps) | without camera {speed[base_label]:.2f}x, with camera "
               f"{speed[cam]:.2f}x real time (ratio {speed[cam] / speed[base_label]:.2f}); "
               f"lockstep alone (planning waits taken out) {loop[base_label]:.1f}x and "
               f"{loop[cam]:.1f}x (ratio {loop[cam] / loop[base_label]:.2f}); per CPU second "
               f"(both processes, planning included) {cpu[base_label]:.2f} and "
-              f"{cpu[cam]:.2f} sim s (ratio {cpu[cam] / cpu[base_label]:.2f}) |"]
+              f"{cpu[cam]:.2f} sim s (ratio {cpu[cam] / cpu[base_label]:.2f}); with the "
+              f"camera and the emulator a process of its own (a single mission) "
+              f"{speed[cold]:.2f}x |"]
     return rows, growth
 
 
@@ -265,7 +273,13 @@ def run() -> str:
               f"whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
               "'planning waits out' divides the simulated time by the lockstep loop's wall "
               "time minus the time it waited for the planning worker (HJ solves, Bayesian "
-              "decisions and updates), which costs no simulated time."]
+              "decisions and updates), which costs no simulated time. From a process's "
+              "second mission on, each mission starts the next one's emulator during its "
+              "first wait for a decision or a plan (a spare: its imports done, it waits for "
+              "its options), so that a mission's setup waits only for the World; the last "
+              "mode starts its own, as a single `groundstation sim` does. A car standing "
+              "still is drawn once: its frames are the background, gain and noise of their "
+              "time over the car's region kept from the frame before (the same bytes)."]
     m_rows, growth = _mission_table(missions)
     lines += ["", "Whole missions in lockstep (`groundstation sim`: the scorecard's paper-like "
               "mission, Bayesian mode, seed 0; wall time from the call to the result, "

@@ -173,18 +173,21 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     JPEG-encoded (the camera's ``jpeg_quality``) instead of raw. ``camera=False`` is a speed
     baseline only: the emulator runs without its camera (``--no-camera``) and the executive is
     given the emulator's true pose every step instead of the tracker's (nothing is tracked).
-    ``spare``: start the next mission's emulator process during this one (at the first wait
-    for the planning worker, when a core is idle), so that the next mission's setup does not
-    wait for its imports (:func:`~groundstation.sim.lockstep.start_spare`); None: from the
-    second mission of this process on (a scorecard's, a benchmark's), never for a single one.
+    ``spare``: True: take the spare emulator an earlier mission of this process started
+    (its imports done: the setup waits only for the World) and start the next mission's
+    during this one (at its first wait for a decision or a plan, when a core is idle;
+    :func:`~groundstation.sim.lockstep.start_spare`); False: neither, the emulator is a
+    process of its own; None: take one if there is one, and start one from the second
+    mission of this process on (a scorecard's, a benchmark's), never for a single mission.
     The mission itself is the same either way.
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
 
     wall0 = time.perf_counter()
-    if spare is None:
-        spare = next(_MISSIONS) > 0
+    earlier = next(_MISSIONS)
+    take_spare = spare is not False
+    spare = earlier > 0 if spare is None else spare
     st_settings = settings or MissionSettings(algorithm=algorithm)
     if st_settings.algorithm != algorithm:
         import dataclasses
@@ -232,7 +235,7 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
         from groundstation.sim.lockstep import LockstepClient
 
         # the emulator starts (imports, builds its World and camera) while the station is built
-        with LockstepClient(args, wait_ready=False, use_spare=True) as sim:
+        with LockstepClient(args, wait_ready=False, use_spare=take_spare) as sim:
             station = build_station(arena_path=arena, floor_path=floor, cal_path=cal,
                                     testbed_path=testbed,
                                     start=(x0, y0, math.radians(th0)), settings=st_settings,
