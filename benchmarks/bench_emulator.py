@@ -121,6 +121,28 @@ def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
+def _startups(floor: Path, n: int = 5) -> tuple[float, float]:
+    """Median wall s from starting ``firmware-sim --lockstep`` (with its camera) to its
+    READY: a process of its own, and a spare started 1 s before (imports done), interleaved."""
+    from groundstation.resources import testbed
+    from groundstation.sim.lockstep import LockstepClient, start_spare
+
+    args = ["--arena", str(ARENA), "--floor", str(floor), "--testbed", str(testbed()),
+            "--start", "15,15,45"]
+    own: list[float] = []
+    spare: list[float] = []
+    for _ in range(n):
+        for out, use in ((own, False), (spare, True)):
+            if use:
+                start_spare()
+                time.sleep(1.0)
+            t0 = time.perf_counter()
+            with LockstepClient(args, use_spare=use) as sim:
+                out.append(time.perf_counter() - t0)
+                assert sim.spare == use
+    return statistics.median(own), statistics.median(spare)
+
+
 def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], list[str]]:
     """(rows of the whole-mission table, the growth-table row)."""
     med = statistics.median
@@ -232,6 +254,7 @@ def run() -> str:
         still = _median(still_all, 5)
         jpg = _median(jpeg_all, 5)
         setup = _median(build, 3)
+        own, spare = _startups(floor)
     rows = [
         ("lockstep, no camera", f"{SIM_S} sim s", f"{SIM_S / no_cam:.0f} sim s / wall s",
          f"{(SIM_S / no_cam):.0f}x real time"),
@@ -253,6 +276,10 @@ def run() -> str:
         ("JPEG encode one frame (baseline)", "1280 x 720, q 90", f"{jpg * 1000:.2f} ms", "1.00"),
         ("build a World with camera", "1400 x 1400 floor", f"{setup * 1000:.0f} ms",
          f"{setup / render:.0f} x one render"),
+        ("start `firmware-sim --lockstep` with its camera to READY: a process of its own "
+         "(baseline)", "1400 x 1400 floor", f"{own * 1000:.0f} ms", "1.00"),
+        ("the same from a spare started 1 s before (imports done: the World only)",
+         "1400 x 1400 floor", f"{spare * 1000:.0f} ms", f"{spare / own:.2f}"),
     ]
     lines = ["## Emulator (firmware_sim)", "",
              "| what | size | median | ratio |", "|---|---|---|---|"]
