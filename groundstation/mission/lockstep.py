@@ -177,17 +177,17 @@ def simulate(*, arena: str | Path, source: tuple[float, float], start: tuple[flo
     (its imports done: the setup waits only for the World) and start the next mission's
     during this one (at its first wait for a decision or a plan, when a core is idle;
     :func:`~groundstation.sim.lockstep.start_spare`); False: neither, the emulator is a
-    process of its own; None: take one if there is one, and start one from the second
-    mission of this process on (a scorecard's, a benchmark's), never for a single mission.
-    The mission itself is the same either way.
+    process of its own; None (default): take one if there is one, start none (measured under
+    load, the spare's imports during a mission cost that mission more than they saved the
+    next one's setup). The mission itself is the same either way.
     """
     from groundstation.planning.arena import clearance_at, load_arena
     from groundstation.sim.emucal import emulator_calibration
 
     wall0 = time.perf_counter()
-    earlier = next(_MISSIONS)
+    next(_MISSIONS)
     take_spare = spare is not False
-    spare = earlier > 0 if spare is None else spare
+    spare = bool(spare)
     st_settings = settings or MissionSettings(algorithm=algorithm)
     if st_settings.algorithm != algorithm:
         import dataclasses
