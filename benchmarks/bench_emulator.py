@@ -300,11 +300,11 @@ def run() -> str:
               f"whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
               "'planning waits out' divides the simulated time by the lockstep loop's wall "
               "time minus the time it waited for the planning worker (HJ solves, Bayesian "
-              "decisions and updates), which costs no simulated time. From a process's "
-              "second mission on, each mission starts the next one's emulator during its "
-              "first wait for a decision or a plan (a spare: its imports done, it waits for "
-              "its options), so that a mission's setup waits only for the World; the last "
-              "mode starts its own, as a single `groundstation sim` does. A car standing "
+              "decisions and updates), which costs no simulated time. The first three "
+              "modes run with `simulate(spare=True)`: each mission starts the next one's "
+              "emulator during its first wait for a decision or a plan (a spare: its imports "
+              "done, it waits for its options), so that a mission's setup waits only for the "
+              "World; the last mode starts its own, as `groundstation sim` does. A car standing "
               "still is drawn once: its frames are the background, gain and noise of their "
               "time over the car's region kept from the frame before (the same bytes)."]
     m_rows, growth = _mission_table(missions)
