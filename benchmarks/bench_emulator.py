@@ -37,6 +37,8 @@ MISSION_MODES: list[tuple[str, dict[str, bool]]] = [
     ("no camera (true poses; baseline)", {"camera": False}),
     ("camera 30 fps, raw frames (default)", {}),
     ("camera 30 fps, JPEG frames (`--camera-jpeg`: the frames as before)", {"jpeg_frames": True}),
+    ("camera 30 fps, raw frames, the emulator a process of its own (no spare: a single "
+     "mission's setup)", {"spare": False}),
 ]
 
 
@@ -97,22 +99,48 @@ def _whole_missions(folder: Path) -> dict[str, list[dict[str, Any]]]:
     src = (float(a.source.position[0]), float(a.source.position[1]))
     x, y, th = arena_start(ARENA)
     out: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in MISSION_MODES}
-    # one mission first to fill the caches (floor, calibration, numba), not measured
-    simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)), algorithm="bayes",
-             cache=folder / "cache", say=lambda _m: None, camera=False)
+    # two missions first, not measured: the first fills the caches (floor, calibration,
+    # numba), the second starts the spare emulator the first measured mission takes (as
+    # every mission of a scorecard after its first does; the last mode goes without)
+    for _ in range(2):
+        simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)), algorithm="bayes",
+                 cache=folder / "cache", say=lambda _m: None, camera=False, spare=True)
     for _ in range(MISSION_RUNS):
         for label, kw in MISSION_MODES:
             (g0, e0), t0 = _cpu(), time.perf_counter()
             r = simulate(arena=ARENA, source=src, start=(x, y, math.degrees(th)),
                          algorithm="bayes", cache=folder / "cache", say=lambda _m: None,
                          camera=kw.get("camera", True),
-                         jpeg_frames=kw.get("jpeg_frames", False))
+                         jpeg_frames=kw.get("jpeg_frames", False),
+                         spare=kw.get("spare", True))
             r["bench_wall_s"] = time.perf_counter() - t0
             g1, e1 = _cpu()
             r["bench_cpu_gs_s"], r["bench_cpu_emu_s"] = g1 - g0, e1 - e0
             r["bench_cpu_s"] = r["bench_cpu_gs_s"] + r["bench_cpu_emu_s"]
             out[label].append(r)
     return out
+
+
+def _startups(floor: Path, n: int = 5) -> tuple[float, float]:
+    """Median wall s from starting ``firmware-sim --lockstep`` (with its camera) to its
+    READY: a process of its own, and a spare started 1 s before (imports done), interleaved."""
+    from groundstation.resources import testbed
+    from groundstation.sim.lockstep import LockstepClient, start_spare
+
+    args = ["--arena", str(ARENA), "--floor", str(floor), "--testbed", str(testbed()),
+            "--start", "15,15,45"]
+    own: list[float] = []
+    spare: list[float] = []
+    for _ in range(n):
+        for out, use in ((own, False), (spare, True)):
+            if use:
+                start_spare()
+                time.sleep(1.0)
+            t0 = time.perf_counter()
+            with LockstepClient(args, use_spare=use) as sim:
+                out.append(time.perf_counter() - t0)
+                assert sim.spare == use
+    return statistics.median(own), statistics.median(spare)
 
 
 def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], list[str]]:
@@ -145,14 +173,16 @@ def _mission_table(runs: dict[str, list[dict[str, Any]]]) -> tuple[list[str], li
             f"{med(r['bench_cpu_emu_s'] / r['virtual_s'] for r in rs):.3f} | {track} | "
             f"{med(r['error_cm'] for r in rs):.2f} cm, {r0['stops']} stops, "
             f"{'success' if all(r['success'] for r in rs) else 'FAILED'} |")
-    cam = MISSION_MODES[1][0]
+    cam, cold = MISSION_MODES[1][0], MISSION_MODES[3][0]
     growth = [f"| lockstep speed, whole paper-like mission ({runs[cam][0]['virtual_s']:.0f} "
               f"sim s, 30 fps) | without camera {speed[base_label]:.2f}x, with camera "
               f"{speed[cam]:.2f}x real time (ratio {speed[cam] / speed[base_label]:.2f}); "
               f"lockstep alone (planning waits taken out) {loop[base_label]:.1f}x and "
               f"{loop[cam]:.1f}x (ratio {loop[cam] / loop[base_label]:.2f}); per CPU second "
               f"(both processes, planning included) {cpu[base_label]:.2f} and "
-              f"{cpu[cam]:.2f} sim s (ratio {cpu[cam] / cpu[base_label]:.2f}) |"]
+              f"{cpu[cam]:.2f} sim s (ratio {cpu[cam] / cpu[base_label]:.2f}); with the "
+              f"camera and the emulator a process of its own (a single mission) "
+              f"{speed[cold]:.2f}x |"]
     return rows, growth
 
 
@@ -195,6 +225,18 @@ def run() -> str:
                 total += time.perf_counter() - t0
             return total / len(poses)
 
+        def still_all() -> float:
+            """A car standing still (every frame at the pose of the one before, as during a
+            stop's dwell): its region is kept from the frame before, the gain and the pixel
+            noise are the frame's own."""
+            total = 0.0
+            for i in range(len(poses)):
+                cam_obj.prefill(slots[i % 2], i / 30)
+                t0 = time.perf_counter()
+                cam_obj.render(*poses[0], i / 30, out=slots[i % 2])
+                total += time.perf_counter() - t0
+            return total / len(poses)
+
         def jpeg_all() -> float:
             t0 = time.perf_counter()
             for _ in poses:
@@ -209,8 +251,10 @@ def run() -> str:
         render = _median(render_all, 5)
         prefill = _median(prefill_all, 5)
         prefilled = _median(prefilled_all, 5)
+        still = _median(still_all, 5)
         jpg = _median(jpeg_all, 5)
         setup = _median(build, 3)
+        own, spare = _startups(floor)
     rows = [
         ("lockstep, no camera", f"{SIM_S} sim s", f"{SIM_S / no_cam:.0f} sim s / wall s",
          f"{(SIM_S / no_cam):.0f}x real time"),
@@ -223,12 +267,19 @@ def run() -> str:
         ("render into a slot prefilled for its time (the car's region only: what a "
          "lockstep STEP waits for)", "1280 x 720 gray", f"{prefilled * 1000:.2f} ms",
          f"{prefilled / render:.2f} x one render"),
+        ("the same, the car standing still (its region kept from the frame before: only "
+         "the gain and the noise are new)", "1280 x 720 gray", f"{still * 1000:.2f} ms",
+         f"{still / prefilled:.2f} x a moving car's"),
         ("prefill a slot (background, lighting, noise of the next frame; while the ground "
          "station tracks)", "1280 x 720 gray", f"{prefill * 1000:.2f} ms",
          f"{prefill / render:.2f} x one render"),
         ("JPEG encode one frame (baseline)", "1280 x 720, q 90", f"{jpg * 1000:.2f} ms", "1.00"),
         ("build a World with camera", "1400 x 1400 floor", f"{setup * 1000:.0f} ms",
          f"{setup / render:.0f} x one render"),
+        ("start `firmware-sim --lockstep` with its camera to READY: a process of its own "
+         "(baseline)", "1400 x 1400 floor", f"{own * 1000:.0f} ms", "1.00"),
+        ("the same from a spare started 1 s before (imports done: the World only)",
+         "1400 x 1400 floor", f"{spare * 1000:.0f} ms", f"{spare / own:.2f}"),
     ]
     lines = ["## Emulator (firmware_sim)", "",
              "| what | size | median | ratio |", "|---|---|---|---|"]
@@ -249,7 +300,13 @@ def run() -> str:
               f"whole missions: {MISSION_RUNS} runs of each mode, interleaved, medians; "
               "'planning waits out' divides the simulated time by the lockstep loop's wall "
               "time minus the time it waited for the planning worker (HJ solves, Bayesian "
-              "decisions and updates), which costs no simulated time."]
+              "decisions and updates), which costs no simulated time. The first three "
+              "modes run with `simulate(spare=True)`: each mission starts the next one's "
+              "emulator during its first wait for a decision or a plan (a spare: its imports "
+              "done, it waits for its options), so that a mission's setup waits only for the "
+              "World; the last mode starts its own, as `groundstation sim` does. A car standing "
+              "still is drawn once: its frames are the background, gain and noise of their "
+              "time over the car's region kept from the frame before (the same bytes)."]
     m_rows, growth = _mission_table(missions)
     lines += ["", "Whole missions in lockstep (`groundstation sim`: the scorecard's paper-like "
               "mission, Bayesian mode, seed 0; wall time from the call to the result, "
