@@ -310,3 +310,8 @@ class BayesMultiSettings:
     max_ratio: float = 4.0
     confirm_cm: float = 6.0
     confirm_stops: bool = False
+    local_cm: float = 20.0
+    rivals: int = 4
+    rival_sep: float = 15.0
+    rival_nats: float = 1.0
+    rival_share: float = 0.3

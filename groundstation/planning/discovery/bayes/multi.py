@@ -88,6 +88,7 @@ class MultiFit:
         self.best: list[int] = []
         self.spread: list[np.ndarray] = []
         self.polished: list[tuple[np.ndarray, np.ndarray]] = []
+        self.rivals: list[tuple[np.ndarray, np.ndarray, float]] = []
         self.log_z = np.zeros(0)
         self.pk = np.zeros(0)
 
@@ -331,6 +332,7 @@ class BayesMulti(Bayes):
             n3 = max(1.0, math.comb(nc, 3) * frac**3)
             stage1.append((tr[top], c3[top], n3))
         lfp = math.log(self._footprint.shape[1])
+        local: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         for k, (cells_k, cs_k, count) in enumerate(stage1, start=1):
             if not cells_k.shape[0]:
                 out.nodes.append(np.zeros((0, k), dtype=np.int64))
@@ -339,8 +341,16 @@ class BayesMulti(Bayes):
                 out.coarse.append(np.zeros(0, dtype=bool))
                 out.polished.append((np.zeros(k, dtype=np.int64), np.ones(k)))
                 continue
+            if k == 2 and ms.local_cm > 0:
+                # the pairs around the best single source: near two sources 15-30 cm apart
+                # the readings are on the flat top, which the linear surrogate leaves out,
+                # so it ranks the true pair low; every pair of cells within local_cm of the
+                # K = 1 estimate goes to the exact stage too
+                cells_k, cs_k = self._with_local_pairs(cells_k, cs_k, out.polished[0])
             # stage 2: the exact likelihood at the cells' centres
-            _, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            ll_k, lev_k, lc_k = self._exact(data, cn[cells_k], np.log(cs_k))
+            if k == 2:
+                local = (cells_k, ll_k, lc_k)
             lev_k = self._ratio_prior(lev_k, lc_k)
             lw_k = lev_k - math.log(count)
             # stage 3: the tuples with most of the mass, on their footprints' nodes
@@ -382,6 +392,8 @@ class BayesMulti(Bayes):
             out.coarse.append(np.concatenate([np.ones(int(keep.sum()), dtype=bool),
                                               np.zeros(fn.shape[0], dtype=bool)]))
             out.polished.append(pol)
+        if local is not None:
+            out.rivals = self._rivals(data, *local, out.polished[0], out.polished[1])
         # the prior on K: each source beyond the first costs k_penalty nats
         out.logw = [lw - ms.k_penalty * k for k, lw in enumerate(out.logw)]
         log_z = [float(logsumexp(lw)) if lw.size else -np.inf for lw in out.logw]
@@ -401,6 +413,87 @@ class BayesMulti(Bayes):
         out.spread = [self._spread(out, k)[0] for k in range(1, ms.k_max + 1)]
         self._fit_cache = out
         return out
+
+    def _with_local_pairs(self, cells: np.ndarray, cs: np.ndarray,
+                          single: tuple[np.ndarray, np.ndarray]
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The K = 2 cell pairs ``cells`` (P, 2) with strengths ``cs`` (P, 2) and every pair
+        of cells within ``local_cm`` of the K = 1 estimate ``single`` (its node (1,) and
+        strength (1,)), ``min_separation`` apart, not yet among them (each source starting
+        at half the single source's strength)."""
+        ms = self.msettings
+        xy = self.nodes[single[0][0]]
+        near = np.nonzero(np.hypot(self.cell_xy[:, 0] - xy[0], self.cell_xy[:, 1] - xy[1])
+                          <= ms.local_cm)[0]
+        if near.size < 2:
+            return cells, cs
+        a, b = np.triu_indices(near.size, 1)
+        pa, pb = near[a], near[b]
+        d2 = np.sum((self.cell_xy[pa] - self.cell_xy[pb]) ** 2, axis=1)
+        ok = d2 >= ms.min_separation**2
+        loc = np.stack([pa[ok], pb[ok]], axis=1)
+        if not loc.size:
+            return cells, cs
+        have = {(int(i), int(j)) for i, j in np.sort(cells, axis=1)}
+        new = np.array([(i, j) not in have for i, j in loc], dtype=bool)
+        loc = loc[new]
+        c0 = np.full(loc.shape, 0.5 * float(single[1][0]))
+        return (np.concatenate([cells, loc]).astype(np.int64),
+                np.concatenate([cs, np.clip(c0, self.c_lo, self.c_hi)]))
+
+    def _rivals(self, data: tuple[np.ndarray, ...], cells: np.ndarray, ll: np.ndarray,
+                lc: np.ndarray, single: tuple[np.ndarray, np.ndarray],
+                pair: tuple[np.ndarray, np.ndarray]
+                ) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """The pairs that fit the data about as well as the single source ``single`` and
+        could have merged into it: cell pairs ``cells`` (P, 2) with both sources within
+        ``local_cm`` of it, ``rival_sep`` apart, strengths within 1:``max_ratio``, whose
+        log-likelihood (``ll`` (P,), ln strengths ``lc`` (P, 2)) is within ``rival_nats``
+        of the single source's; the best ``rivals`` of them, each polished and at least
+        ``cell_cm`` from the others in one of its sources: [(nodes (2,), strengths (2,),
+        log-likelihood minus the single source's)], best first."""
+        ms = self.msettings
+        if ms.rivals <= 0 or not cells.shape[0]:
+            return []
+        ll1 = float(self._exact(data, np.asarray(single[0])[None, :],
+                                np.log(np.asarray(single[1]))[None, :])[0][0])
+        ll2 = float(self._exact(data, np.asarray(pair[0])[None, :],
+                                np.log(np.asarray(pair[1]))[None, :])[0][0])
+        ref = max(ll1, ll2)
+        best2 = self.nodes[np.asarray(pair[0])]
+        xy = self.cell_xy[cells]  # (P, 2, 2)
+        s0 = self.nodes[single[0][0]]
+        dist = np.hypot(xy[..., 0] - s0[0], xy[..., 1] - s0[1]).max(axis=1)
+        sep = np.hypot(*(xy[:, 0] - xy[:, 1]).T)
+        ok = ((dist <= ms.local_cm) & (sep >= ms.rival_sep)
+              & (np.abs(lc[:, 0] - lc[:, 1]) <= math.log(ms.max_ratio))
+              & (ll >= ref - ms.rival_nats - 2.0))
+        out: list[tuple[np.ndarray, np.ndarray, float]] = []
+        tries = 0
+        for j in np.nonzero(ok)[0][np.argsort(-ll[ok])]:
+            if len(out) >= ms.rivals or tries >= 3 * ms.rivals:
+                break
+            if (self._same_pair(best2, self.cell_node[cells[j]])
+                    or any(self._same_pair(self.cell_xy[cells[j]], nd) for nd, _, _ in out)):
+                continue
+            tries += 1
+            nd, cs = self._polish(data, self.cell_node[cells[j]], lc[j])
+            if (self._same_pair(best2, nd)
+                    or any(self._same_pair(self.nodes[nd], o) for o, _, _ in out)):
+                continue
+            if max(cs) > ms.max_ratio * min(cs):
+                continue
+            llp = float(self._exact(data, nd[None, :], np.log(cs)[None, :])[0][0])
+            if llp >= ref - ms.rival_nats:
+                out.append((nd, cs, llp - ref))
+        return out
+
+    def _same_pair(self, xy: np.ndarray, nodes: np.ndarray) -> bool:
+        """Whether the pair at ``xy`` (2, 2) cm and the pair at the free nodes ``nodes``
+        (2,) are the same up to 1.5 cells (either order)."""
+        q = self.nodes[nodes]
+        d = min(float(np.hypot(*(q - xy[::o]).T).max()) for o in (1, -1))
+        return d < 1.5 * self.msettings.cell_cm
 
     def _sites(self, data: tuple[np.ndarray, ...], cells: np.ndarray, lc: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -543,7 +636,8 @@ class BayesMulti(Bayes):
                 parts.append(lwk)
                 continue
             lzk = float(logsumexp(lwk))
-            if abs(k - kmap) == 1 and math.isfinite(lzk) and f.pk[k] < floor:
+            if (abs(k - kmap) == 1 and math.isfinite(lzk) and f.pk[k] < floor
+                    and not (kmap == 0 and self.msettings.rivals > 0)):
                 lwk = lwk - lzk + math.log(floor)
             parts.append(lwk)
         lw = np.concatenate(parts)
@@ -587,6 +681,13 @@ class BayesMulti(Bayes):
             share = 0.5 * self.msettings.k_floor
             hyps = hyps + [(np.asarray(nd), np.asarray(cs)) for nd, cs in extra]
             w = np.concatenate([w * (1.0 - share * len(extra)), np.full(len(extra), share)])
+        if f.rivals and kmap <= 1:
+            # the pairs that fit as well as the single source and could have merged into it
+            # (their readings on the flat top): the legs must tell them from it
+            rw = np.exp(np.array([d for _, _, d in f.rivals]))
+            rw = self.msettings.rival_share * rw / rw.sum()
+            hyps = hyps + [(nd, cs) for nd, cs, _ in f.rivals]
+            w = np.concatenate([w * (1.0 - self.msettings.rival_share), rw])
         uniq = np.unique(np.concatenate([nd for nd, _ in hyps]))
         rows = self._hypothesis_rows(uniq)[:, used]
         where = {int(nd): r for r, nd in enumerate(uniq)}
@@ -621,6 +722,10 @@ class BayesMulti(Bayes):
             spread = np.array([math.sqrt(area * 2.0 / (math.pi * 5.991))])
         else:
             small = bool(np.all(spread <= ms.spread_cm))
+        if k <= 2 and f.rivals:
+            # a pair that fits as well and could have merged into the single source is not
+            # excluded yet
+            small = False
         confirm: tuple[float, float] | None = None
         if len(self.stops) >= ms.min_stops and f.pk[k - 1] >= ms.k_confidence and small:
             confirm = self._unconfirmed()
