@@ -287,6 +287,20 @@ class BayesMultiSettings:
         confirm_cm: before stopping, some sample (on a leg or at a stop) must have come
             within this of each estimated source; else the car goes to the candidate nearest
             to it (0: off).
+        confirm_stops: (unused by this mode; the single-source setting's counterpart).
+        local_cm: every pair of cells within this of the K = 1 estimate goes to the exact
+            stage beside the linear stage's best pairs, cm (0: off): near two sources 15-30
+            cm apart the readings are on the flat top, which the linear stage leaves out.
+        rivals: at most this many rival pairs: pairs within ``local_cm`` of the K = 1
+            estimate, ``rival_sep`` apart, strengths within 1:``max_ratio``, other than the
+            best pair, whose log-likelihood (maximized, no Occam factor) is within
+            ``rival_nats`` of the best of K = 1 and K = 2 (0: off). While one is left the
+            mode does not stop with K <= 2, and the decisions' hypotheses carry them with
+            ``rival_share`` of the weight (instead of the K = 2 floor when K = 1 leads), so
+            the legs go where they and the estimate differ.
+        rival_sep: cm, see ``rivals``.
+        rival_nats: see ``rivals``.
+        rival_share: see ``rivals``.
     """
 
     base: BayesSettings = BayesSettings()

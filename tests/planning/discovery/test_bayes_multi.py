@@ -52,7 +52,7 @@ def _feed(b: Bayes, u: np.ndarray, path: np.ndarray, seed: int, rel: float = 0.0
 
 def _multi(free: np.ndarray, green: DenseGreen) -> BayesMulti:
     s = BayesMultiSettings(base=BayesSettings(sample_lattice=None, candidate_spacing=8.0),
-                           cell_cm=4.0, triple_cells=16)
+                           cell_cm=4.0, triple_cells=16, local_cm=12.0)
     b = make_strategy("bayes-multi", _problem(free, green), s)
     assert isinstance(b, BayesMulti)
     return b
@@ -98,9 +98,29 @@ def test_number_of_sources_positions_and_strengths(
     sizes = np.cumsum([0] + [lw.size for lw in f.logw])
     kk = np.searchsorted(sizes, idx, side="right") - 1
     nb = [k for k in (kmap - 1, kmap + 1) if 0 <= k < len(pk) and f.logw[k].size]
+    # (with K = 1 the most probable, the rival pairs stand in for the K = 2 floor)
+    raised = [k for k in nb if not (kmap == 0 and b.msettings.rivals > 0)]
     fl = b.msettings.k_floor
-    for k in nb:
+    for k in raised:
         assert w[kk == k].sum() >= fl / (1 + len(nb) * fl) - 2.0 / b.settings.n_hypotheses
+    # the serpentine measured off the flat top all round: no pair other than the best one
+    # (K = 2) or merged into the single source (K = 1) fits within rival_nats
+    assert f.rivals == []
+    if len(truth) == 2:
+        # the rival rule itself: against a wrong "best" pair the true pair's cells come
+        # back as a rival, polished onto the truth and fitting better; against the true
+        # best pair they are the same pair and no rival
+        b.msettings = dataclasses.replace(b.msettings, local_cm=60.0)
+        data = b._bins()
+        node = [int(np.argmin(np.hypot(*(b.nodes - np.array([x, y])).T))) for x, y, _ in truth]
+        cells = b._cell_of_node[np.array(node)][None, :]
+        ll, _, lc = b._exact(data, b.cell_node[cells], np.log([[1.0, 1.0]]))
+        wrong = (np.array([int(np.argmin(np.hypot(*(b.nodes - np.array(q)).T)))
+                           for q in ((46.0, 46.0), (8.0, 44.0))]), np.array([1.0, 1.0]))
+        riv = b._rivals(data, cells, ll, lc, f.polished[0], wrong)
+        assert len(riv) == 1 and riv[0][2] > 0.0
+        assert max(match_sources(truth, [tuple(p) for p in b.nodes[riv[0][0]]])) < 2.5
+        assert b._rivals(data, cells, ll, lc, f.polished[0], f.polished[1]) == []
     # the serpentine passed within 6 cm of every source: nothing left to confirm
     assert b._unconfirmed() is None
 

@@ -31,7 +31,12 @@ before normalizing (half of it its best fit), so the legs test K +- 1 too. Stop 
 k_confidence`` and each of its sources' position posterior has an rms radius below
 ``spread_cm`` (after ``min_stops`` stops) and some sample has come within ``confirm_cm`` of
 each (else the car goes there first); with K = 1 the single-source posterior's own estimate
-and 95 % region answer.
+and 95 % region answer. Rival pairs: the pairs around the K = 1 estimate (every pair of
+cells within ``local_cm`` of it goes to the exact stage) that fit within ``rival_nats`` of
+the best hypothesis (likelihood, no Occam factor), other than the best pair, join the
+decisions' hypotheses with ``rival_share`` of the weight and block a stop with K <= 2 while
+one is left: near a pair 15-30 cm apart the readings are on the flat top and one source
+between them fits as well, so the legs must go where the two models' contours differ.
 """
 
 from __future__ import annotations
@@ -445,13 +450,18 @@ class BayesMulti(Bayes):
                 lc: np.ndarray, single: tuple[np.ndarray, np.ndarray],
                 pair: tuple[np.ndarray, np.ndarray]
                 ) -> list[tuple[np.ndarray, np.ndarray, float]]:
-        """The pairs that fit the data about as well as the single source ``single`` and
-        could have merged into it: cell pairs ``cells`` (P, 2) with both sources within
-        ``local_cm`` of it, ``rival_sep`` apart, strengths within 1:``max_ratio``, whose
-        log-likelihood (``ll`` (P,), ln strengths ``lc`` (P, 2)) is within ``rival_nats``
-        of the single source's; the best ``rivals`` of them, each polished and at least
-        ``cell_cm`` from the others in one of its sources: [(nodes (2,), strengths (2,),
-        log-likelihood minus the single source's)], best first."""
+        """The pairs that fit the data about as well as the best hypothesis and could have
+        merged into the single source ``single`` (its node (1,) and strength (1,)): cell
+        pairs ``cells`` (P, 2) with both sources within ``local_cm`` of it, ``rival_sep``
+        apart, strengths within 1:``max_ratio``, other than the best pair ``pair`` (nodes
+        (2,), strengths (2,)), whose log-likelihood (``ll`` (P,) at the cells' centres, ln
+        strengths ``lc`` (P, 2); maximized over the strengths, no Occam factor) is within
+        ``rival_nats`` of the better of ``single`` and ``pair`` once polished on the nodes;
+        at most ``rivals`` of them (``3 rivals`` polished at most), none within 1.5 cells of
+        another: [(nodes (2,), strengths (2,), log-likelihood minus the better one's)],
+        best first. Near two sources 15-30 cm apart every reading is on the flat top and
+        one source between them fits as well as the pair: only readings where their
+        contours differ tell them apart, and while such a rival is left the data have not."""
         ms = self.msettings
         if ms.rivals <= 0 or not cells.shape[0]:
             return []
