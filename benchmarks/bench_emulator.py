@@ -45,7 +45,9 @@ MISSION_MODES: list[tuple[str, dict[str, bool]]] = [
 def _floor(folder: Path) -> Path:
     yy, xx = np.mgrid[0:1400, 0:1400]
     g = 40 + 190 * np.exp(-((xx - 700) ** 2 + (yy - 700) ** 2) / (2 * 420.0 ** 2))
-    return write_floor(folder / "floor.toml", g.astype(np.uint8), (140.0, 140.0))
+    # named for ARENA: firmware-sim (the start-to-READY rows) refuses a floor of another arena
+    return write_floor(folder / "floor.toml", g.astype(np.uint8), (140.0, 140.0),
+                       arena=ARENA.stem)
 
 
 def _mission(floor: Path, fps: float, jpeg: bool) -> float:
