@@ -552,16 +552,36 @@ class Camera:
         Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``. ``out`` (gray only): a
         C-contiguous (720, 1280) uint8 buffer the frame is written into (and returned); when
         :meth:`prefill` prepared it for the same ``t``, only the car's region is drawn."""
-        patch: tuple[int, int, np.ndarray] | None = None      # (x0, y0, int16 pixels)
-        if tag_visible:
-            key = (float(x), float(y), float(theta), float(v), float(kappa))
-            last = self._last_patch
-            if last is not None and last[0] == key:
-                patch = last[1]         # the same pose: the same pixels, byte for byte
-            else:
-                patch = self._car_patch(x, y, theta, v, kappa)
-                self._last_patch = (key, patch)
+        patch = self._cached_patch(x, y, theta, v, kappa) if tag_visible else None
         return self._finish(self._bg16, t, color, patch, out)
+
+    def _cached_patch(self, x: float, y: float, theta: float, v: float, kappa: float
+                      ) -> tuple[int, int, np.ndarray] | None:
+        """:meth:`_car_patch`, drawn once while the car stands at the same pose."""
+        key = (float(x), float(y), float(theta), float(v), float(kappa))
+        last = self._last_patch
+        if last is not None and last[0] == key:
+            return last[1]              # the same pose: the same pixels, byte for byte
+        patch = self._car_patch(x, y, theta, v, kappa)
+        self._last_patch = (key, patch)
+        return patch
+
+    def render_patch(self, x: float, y: float, theta: float, t: float = 0.0, *,
+                     v: float = 0.0, kappa: float = 0.0) -> tuple[int, int, np.ndarray] | None:
+        """Only the car's region of the gray frame ``render(x, y, theta, t, v=v,
+        kappa=kappa)``: (x0, y0, uint8 pixels (h, w)), the same bytes as that frame's
+        ``[y0:y0 + h, x0:x0 + w]``; outside it the frame is the empty one
+        (``render(..., t, tag_visible=False)``), byte for byte. None when the car is outside
+        the frame. Costs the car's region, not a frame (a scene with several cars draws each
+        car's patch over one empty frame)."""
+        patch = self._cached_patch(x, y, theta, v, kappa)
+        if patch is None:
+            return None
+        x0, y0, px = patch
+        ph, pw = px.shape
+        noise = self._noise_at(t)
+        return x0, y0, cv2.add(self._gained(px, t), noise[y0:y0 + ph, x0:x0 + pw],
+                               dtype=cv2.CV_8U)
 
     def _car_patch(self, x: float, y: float, theta: float, v: float, kappa: float
                    ) -> tuple[int, int, np.ndarray] | None:

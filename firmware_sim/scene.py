@@ -199,7 +199,8 @@ class SceneRenderer:
     backgrounds and the pixel noise of a time ``t`` are the same, byte for byte, so a frame
     rendered with car k alone differs from the empty frame of ``t`` only where car k is drawn.
     The frame with every car is the empty frame with, for each car, the pixels of its own
-    frame that differ from the empty one inside the car's image region (its body and roof tag
+    frame (only its patch is drawn: :meth:`Camera.render_patch`) that differ from the empty
+    one inside the car's image region (its body and roof tag
     projected at every pose of the exposure and the rolling shutter's readout, widened by the
     blur). Where two cars' blurred edges touch, the later car's pixels are kept (cars closer
     than ~10 cm are a collision anyway)."""
@@ -266,11 +267,18 @@ class SceneRenderer:
         empty = self.base.render(0.0, 0.0, 0.0, t, tag_visible=False)
         frame = empty.copy()
         for c in cars:
-            img = self.camera(c.tag).render(c.x, c.y, c.theta, t, v=c.v, kappa=c.kappa)
-            x0, y0, x1, y1 = self.car_region(c)
+            # the car's own frame differs from the empty one only inside its patch: only the
+            # patch is drawn (Camera.render_patch), not the whole frame
+            got = self.camera(c.tag).render_patch(c.x, c.y, c.theta, t, v=c.v, kappa=c.kappa)
+            if got is None:
+                continue
+            px0, py0, px = got
+            rx0, ry0, rx1, ry1 = self.car_region(c)
+            x0, y0 = max(rx0, px0), max(ry0, py0)
+            x1, y1 = min(rx1, px0 + px.shape[1]), min(ry1, py0 + px.shape[0])
             if x1 <= x0 or y1 <= y0:
                 continue
-            sub = img[y0:y1, x0:x1]
+            sub = px[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
             np.copyto(frame[y0:y1, x0:x1], sub, where=sub != empty[y0:y1, x0:x1])
         return frame
 

@@ -30,6 +30,15 @@ def test_one_frame_many_tags_each_followed_and_lost_alone() -> None:
     for c in cars:
         x0, y0, x1, y1 = scene.car_region(c)
         alone = scene.camera(c.tag).render(c.x, c.y, c.theta, 0.0, v=c.v)
+        # the car's patch alone (what the composite draws) is its own frame there, and that
+        # frame is the empty one everywhere else
+        got = scene.camera(c.tag).render_patch(c.x, c.y, c.theta, 0.0, v=c.v)
+        assert got is not None
+        px0, py0, patch = got
+        ph, pw = patch.shape
+        assert np.array_equal(patch, alone[py0:py0 + ph, px0:px0 + pw])
+        differs = alone != empty
+        assert differs[py0:py0 + ph, px0:px0 + pw].sum() == differs.sum()
         if c.tag == 12:
             assert np.array_equal(frame[y0:y1, x0:x1], alone[y0:y1, x0:x1])
         outside[y0:y1, x0:x1] = False
