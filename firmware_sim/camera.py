@@ -19,8 +19,9 @@ The ground-truth helpers (:meth:`Camera.project`, :meth:`Camera.tag_corners_px`,
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -256,6 +257,22 @@ class Camera:
         #: last frame, with the pose it was drawn at: a car standing still is drawn once
         self._last_patch: tuple[tuple[float, ...], tuple[int, int, np.ndarray] | None] | None \
             = None
+
+    def with_roof_tag(self, tag_id: int) -> Camera:
+        """This camera with roof tag ``tag_id`` on the car instead: the same floor, model and
+        seed, so the same frames but for the tag's pattern. The background, lens maps and
+        noise tiles (read only) are shared with this camera, not built again (~1 ms instead
+        of ~0.2 s); the per-frame caches are its own."""
+        cam = copy.copy(self)
+        cam.testbed = replace(self.testbed,
+                              roof_tag=replace(self.testbed.roof_tag, id=int(tag_id)))
+        cam._tag_img = _marker_image(self.dictionary, int(tag_id), 16)
+        cam._tag_f32 = cam._tag_img.astype(np.float32)
+        cam._prefilled = []
+        cam._last_noise = None
+        cam._last_patch = None
+        cam._board = None
+        return cam
 
     def _aim_rotation(self) -> np.ndarray:
         """World -> camera rotation before the small unknown tilt and roll: looking straight

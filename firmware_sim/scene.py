@@ -216,12 +216,17 @@ class SceneRenderer:
         self.base = self.camera(testbed.roof_tag.id)
 
     def camera(self, tag: int) -> Camera:
-        """The camera drawing roof tag ``tag`` (made on first use, ~0.3 s)."""
+        """The camera drawing roof tag ``tag`` (made on first use from the first one,
+        :meth:`Camera.with_roof_tag`: its background is shared, not built again)."""
         with self._lock:
             cam = self._cams.get(tag)
             if cam is None:
-                tb = replace(self.testbed, roof_tag=replace(self.testbed.roof_tag, id=int(tag)))
-                cam = Camera(self.floor, tb, self.model, self.seed)
+                if self._cams:
+                    cam = next(iter(self._cams.values())).with_roof_tag(tag)
+                else:
+                    tb = replace(self.testbed,
+                                 roof_tag=replace(self.testbed.roof_tag, id=int(tag)))
+                    cam = Camera(self.floor, tb, self.model, self.seed)
                 self._cams[tag] = cam
             return cam
 

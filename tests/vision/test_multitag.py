@@ -5,8 +5,11 @@ MultiTagTracker follows each tag; a tag that disappears is lost alone and found 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+
+from firmware_sim.camera import Camera
 
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
@@ -44,6 +47,13 @@ def test_one_frame_many_tags_each_followed_and_lost_alone() -> None:
         outside[y0:y1, x0:x1] = False
         assert (alone != empty).sum() > 300        # the car is drawn
     assert np.array_equal(frame[outside], empty[outside])
+    # a tag's camera shares the first one's background (Camera.with_roof_tag): its frames are
+    # those of a camera built for that tag on its own, byte for byte
+    tb12 = replace(scene.testbed, roof_tag=replace(scene.testbed.roof_tag, id=12))
+    own = Camera(scene.floor, tb12, scene.model, scene.seed)
+    c = cars[2]
+    assert np.array_equal(own.render(c.x, c.y, c.theta, 0.5, v=c.v, kappa=c.kappa),
+                          scene.camera(12).render(c.x, c.y, c.theta, 0.5, v=c.v, kappa=c.kappa))
 
     tb = load_testbed()
     tr = MultiTagTracker(tb, TAGS)
