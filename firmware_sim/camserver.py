@@ -27,8 +27,10 @@ number>,wall_ns=<time.time_ns() at the capture>`` (while someone subscribes).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import random
 import threading
 import time
@@ -46,13 +48,16 @@ class FrameSource:
     capture. With ``latency_ms`` = (min, max) a frame is handed out that long after its
     capture (uniform per frame, never overtaking the previous one), and with ``drop_rate``
     a captured frame is lost; frame numbers count captures, so a drop leaves a gap.
-    ``wall_ns`` of each frame is ``time.time_ns()`` at its capture.
+    ``wall_ns`` of each frame is ``time.time_ns()`` at its capture. ``nice`` > 0: the
+    rendering thread's niceness (Linux, per thread; a camera is hardware of its own, its
+    emulation yields the CPU to the ground station under test).
     """
 
     def __init__(self, render: Callable[[], tuple[int, bytes]], fps: float,
                  latency_ms: tuple[float, float] = (0.0, 0.0), drop_rate: float = 0.0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, nice: int = 0) -> None:
         self._render = render
+        self.nice = nice
         self.period = 1.0 / max(0.1, fps)
         self.latency_ms = latency_ms
         self.drop_rate = drop_rate
@@ -68,6 +73,9 @@ class FrameSource:
         self._thread.start()
 
     def _run(self) -> None:
+        if self.nice > 0:
+            with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
         next_t = time.monotonic()
         pending: deque[tuple[float, int, int, bytes, int]] = deque()
         last_due = 0.0

@@ -297,10 +297,14 @@ class SceneCamera:
     ``PREFIX/camera`` (:class:`~firmware_sim.camserver.ZenohCamera`).
 
     ``t`` of a frame (its noise and ``t_ms`` stamp) is this process's own clock times
-    ``speedup``; the poses are those of the capture's wall time."""
+    ``speedup``; the poses are those of the capture's wall time. ``nice``: the rendering
+    thread's niceness (:class:`~firmware_sim.camserver.FrameSource`; default 5, as the
+    ground station's own camera thread, ``RealtimeOptions.camera_nice``): the camera is
+    hardware of its own, and its emulation, the busiest process beside the ground station,
+    must not preempt the ground station's command path on a machine with few cores."""
 
     def __init__(self, url: str, renderer: SceneRenderer, fps: float, port: int = 0,
-                 speedup: float = 1.0) -> None:
+                 speedup: float = 1.0, nice: int = 5) -> None:
         from firmware_sim.camserver import CameraServer, FrameSource, ZenohCamera
 
         prefix, mode, connect, listen = parse_zenoh_url(url)
@@ -317,7 +321,7 @@ class SceneCamera:
                                                      self._on_truth)
         md = renderer.model
         self.source = FrameSource(self._render, fps, latency_ms=md.latency_ms,
-                                  drop_rate=md.drop_rate, seed=renderer.seed)
+                                  drop_rate=md.drop_rate, seed=renderer.seed, nice=nice)
         self._hidden: dict[int, float] = {}         # car id -> until (this camera's s)
         self.server = CameraServer(self.source, self.truth, self._place, port, fps=fps,
                                    actions={"occlude": self._occlude})
