@@ -10,7 +10,6 @@ from dataclasses import replace
 import numpy as np
 
 from firmware_sim.camera import Camera
-
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
 from firmware_sim.scene import CarTruth, CarView, SceneRenderer
