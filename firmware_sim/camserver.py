@@ -49,8 +49,8 @@ class FrameSource:
     capture (uniform per frame, never overtaking the previous one), and with ``drop_rate``
     a captured frame is lost; frame numbers count captures, so a drop leaves a gap.
     ``wall_ns`` of each frame is ``time.time_ns()`` at its capture. ``nice`` > 0: the
-    rendering thread's niceness (Linux, per thread; a camera is hardware of its own, its
-    emulation yields the CPU to the ground station under test).
+    rendering thread's niceness, at least (Linux, per thread; a camera is hardware of its
+    own, its emulation yields the CPU to the ground station under test).
     """
 
     def __init__(self, render: Callable[[], tuple[int, bytes]], fps: float,
@@ -75,7 +75,9 @@ class FrameSource:
     def _run(self) -> None:
         if self.nice > 0:
             with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+                tid = threading.get_native_id()      # never above the process's priority
+                os.setpriority(os.PRIO_PROCESS, tid,
+                               max(self.nice, os.getpriority(os.PRIO_PROCESS, tid)))
         next_t = time.monotonic()
         pending: deque[tuple[float, int, int, bytes, int]] = deque()
         last_due = 0.0

@@ -95,3 +95,28 @@ def test_car_truth_round_trip_and_extrapolation() -> None:
     assert (round(x, 9), y, th, v) == (13.0, 20.0, 0.0, 15.0)
     x, _, _, v, _ = t.at(10**9 + 2 * 10**9)             # silent for 2 s: at rest where it was
     assert (x, v) == (10.0, 0.0)
+
+
+def test_frame_source_renders_at_its_niceness() -> None:
+    """The shared camera's rendering thread yields the CPU (SceneCamera's nice=5): the
+    thread that renders runs at the FrameSource's niceness, frame after frame."""
+    import os
+    import threading
+
+    from firmware_sim.camserver import FrameSource
+
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen: list[int] = []
+
+    def render() -> tuple[int, bytes]:
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return len(seen), b"jpeg"
+
+    src = FrameSource(render, fps=200.0, nice=3)
+    try:
+        src.want(1)
+        assert src.next_frame(1, timeout=5.0) is not None      # two frames rendered
+    finally:
+        src.stop()
+    assert len(seen) >= 2 and set(seen) == {max(base, 3)}
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base
