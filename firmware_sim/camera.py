@@ -19,8 +19,9 @@ The ground-truth helpers (:meth:`Camera.project`, :meth:`Camera.tag_corners_px`,
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -256,6 +257,22 @@ class Camera:
         #: last frame, with the pose it was drawn at: a car standing still is drawn once
         self._last_patch: tuple[tuple[float, ...], tuple[int, int, np.ndarray] | None] | None \
             = None
+
+    def with_roof_tag(self, tag_id: int) -> Camera:
+        """This camera with roof tag ``tag_id`` on the car instead: the same floor, model and
+        seed, so the same frames but for the tag's pattern. The background, lens maps and
+        noise tiles (read only) are shared with this camera, not built again (~1 ms instead
+        of ~0.2 s); the per-frame caches are its own."""
+        cam = copy.copy(self)
+        cam.testbed = replace(self.testbed,
+                              roof_tag=replace(self.testbed.roof_tag, id=int(tag_id)))
+        cam._tag_img = _marker_image(self.dictionary, int(tag_id), 16)
+        cam._tag_f32 = cam._tag_img.astype(np.float32)
+        cam._prefilled = []
+        cam._last_noise = None
+        cam._last_patch = None
+        cam._board = None
+        return cam
 
     def _aim_rotation(self) -> np.ndarray:
         """World -> camera rotation before the small unknown tilt and roll: looking straight
@@ -552,16 +569,36 @@ class Camera:
         Returns (720, 1280) uint8, or (720, 1280, 3) BGR if ``color``. ``out`` (gray only): a
         C-contiguous (720, 1280) uint8 buffer the frame is written into (and returned); when
         :meth:`prefill` prepared it for the same ``t``, only the car's region is drawn."""
-        patch: tuple[int, int, np.ndarray] | None = None      # (x0, y0, int16 pixels)
-        if tag_visible:
-            key = (float(x), float(y), float(theta), float(v), float(kappa))
-            last = self._last_patch
-            if last is not None and last[0] == key:
-                patch = last[1]         # the same pose: the same pixels, byte for byte
-            else:
-                patch = self._car_patch(x, y, theta, v, kappa)
-                self._last_patch = (key, patch)
+        patch = self._cached_patch(x, y, theta, v, kappa) if tag_visible else None
         return self._finish(self._bg16, t, color, patch, out)
+
+    def _cached_patch(self, x: float, y: float, theta: float, v: float, kappa: float
+                      ) -> tuple[int, int, np.ndarray] | None:
+        """:meth:`_car_patch`, drawn once while the car stands at the same pose."""
+        key = (float(x), float(y), float(theta), float(v), float(kappa))
+        last = self._last_patch
+        if last is not None and last[0] == key:
+            return last[1]              # the same pose: the same pixels, byte for byte
+        patch = self._car_patch(x, y, theta, v, kappa)
+        self._last_patch = (key, patch)
+        return patch
+
+    def render_patch(self, x: float, y: float, theta: float, t: float = 0.0, *,
+                     v: float = 0.0, kappa: float = 0.0) -> tuple[int, int, np.ndarray] | None:
+        """Only the car's region of the gray frame ``render(x, y, theta, t, v=v,
+        kappa=kappa)``: (x0, y0, uint8 pixels (h, w)), the same bytes as that frame's
+        ``[y0:y0 + h, x0:x0 + w]``; outside it the frame is the empty one
+        (``render(..., t, tag_visible=False)``), byte for byte. None when the car is outside
+        the frame. Costs the car's region, not a frame (a scene with several cars draws each
+        car's patch over one empty frame)."""
+        patch = self._cached_patch(x, y, theta, v, kappa)
+        if patch is None:
+            return None
+        x0, y0, px = patch
+        ph, pw = px.shape
+        noise = self._noise_at(t)
+        return x0, y0, cv2.add(self._gained(px, t), noise[y0:y0 + ph, x0:x0 + pw],
+                               dtype=cv2.CV_8U)
 
     def _car_patch(self, x: float, y: float, theta: float, v: float, kappa: float
                    ) -> tuple[int, int, np.ndarray] | None:

@@ -199,7 +199,8 @@ class SceneRenderer:
     backgrounds and the pixel noise of a time ``t`` are the same, byte for byte, so a frame
     rendered with car k alone differs from the empty frame of ``t`` only where car k is drawn.
     The frame with every car is the empty frame with, for each car, the pixels of its own
-    frame that differ from the empty one inside the car's image region (its body and roof tag
+    frame (only its patch is drawn: :meth:`Camera.render_patch`) that differ from the empty
+    one inside the car's image region (its body and roof tag
     projected at every pose of the exposure and the rolling shutter's readout, widened by the
     blur). Where two cars' blurred edges touch, the later car's pixels are kept (cars closer
     than ~10 cm are a collision anyway)."""
@@ -215,12 +216,17 @@ class SceneRenderer:
         self.base = self.camera(testbed.roof_tag.id)
 
     def camera(self, tag: int) -> Camera:
-        """The camera drawing roof tag ``tag`` (made on first use, ~0.3 s)."""
+        """The camera drawing roof tag ``tag`` (made on first use from the first one,
+        :meth:`Camera.with_roof_tag`: its background is shared, not built again)."""
         with self._lock:
             cam = self._cams.get(tag)
             if cam is None:
-                tb = replace(self.testbed, roof_tag=replace(self.testbed.roof_tag, id=int(tag)))
-                cam = Camera(self.floor, tb, self.model, self.seed)
+                if self._cams:
+                    cam = next(iter(self._cams.values())).with_roof_tag(tag)
+                else:
+                    tb = replace(self.testbed,
+                                 roof_tag=replace(self.testbed.roof_tag, id=int(tag)))
+                    cam = Camera(self.floor, tb, self.model, self.seed)
                 self._cams[tag] = cam
             return cam
 
@@ -266,11 +272,18 @@ class SceneRenderer:
         empty = self.base.render(0.0, 0.0, 0.0, t, tag_visible=False)
         frame = empty.copy()
         for c in cars:
-            img = self.camera(c.tag).render(c.x, c.y, c.theta, t, v=c.v, kappa=c.kappa)
-            x0, y0, x1, y1 = self.car_region(c)
+            # the car's own frame differs from the empty one only inside its patch: only the
+            # patch is drawn (Camera.render_patch), not the whole frame
+            got = self.camera(c.tag).render_patch(c.x, c.y, c.theta, t, v=c.v, kappa=c.kappa)
+            if got is None:
+                continue
+            px0, py0, px = got
+            rx0, ry0, rx1, ry1 = self.car_region(c)
+            x0, y0 = max(rx0, px0), max(ry0, py0)
+            x1, y1 = min(rx1, px0 + px.shape[1]), min(ry1, py0 + px.shape[0])
             if x1 <= x0 or y1 <= y0:
                 continue
-            sub = img[y0:y1, x0:x1]
+            sub = px[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
             np.copyto(frame[y0:y1, x0:x1], sub, where=sub != empty[y0:y1, x0:x1])
         return frame
 
@@ -284,10 +297,14 @@ class SceneCamera:
     ``PREFIX/camera`` (:class:`~firmware_sim.camserver.ZenohCamera`).
 
     ``t`` of a frame (its noise and ``t_ms`` stamp) is this process's own clock times
-    ``speedup``; the poses are those of the capture's wall time."""
+    ``speedup``; the poses are those of the capture's wall time. ``nice``: the rendering
+    thread's niceness (:class:`~firmware_sim.camserver.FrameSource`; default 5, as the
+    ground station's own camera thread, ``RealtimeOptions.camera_nice``): the camera is
+    hardware of its own, and its emulation, the busiest process beside the ground station,
+    must not preempt the ground station's command path on a machine with few cores."""
 
     def __init__(self, url: str, renderer: SceneRenderer, fps: float, port: int = 0,
-                 speedup: float = 1.0) -> None:
+                 speedup: float = 1.0, nice: int = 5) -> None:
         from firmware_sim.camserver import CameraServer, FrameSource, ZenohCamera
 
         prefix, mode, connect, listen = parse_zenoh_url(url)
@@ -304,7 +321,7 @@ class SceneCamera:
                                                      self._on_truth)
         md = renderer.model
         self.source = FrameSource(self._render, fps, latency_ms=md.latency_ms,
-                                  drop_rate=md.drop_rate, seed=renderer.seed)
+                                  drop_rate=md.drop_rate, seed=renderer.seed, nice=nice)
         self._hidden: dict[int, float] = {}         # car id -> until (this camera's s)
         self.server = CameraServer(self.source, self.truth, self._place, port, fps=fps,
                                    actions={"occlude": self._occlude})

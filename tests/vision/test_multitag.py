@@ -5,9 +5,11 @@ MultiTagTracker follows each tag; a tag that disappears is lost alone and found 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
+from firmware_sim.camera import Camera
 from firmware_sim.config import Floor
 from firmware_sim.config import load_testbed as emulator_testbed
 from firmware_sim.scene import CarTruth, CarView, SceneRenderer
@@ -30,11 +32,27 @@ def test_one_frame_many_tags_each_followed_and_lost_alone() -> None:
     for c in cars:
         x0, y0, x1, y1 = scene.car_region(c)
         alone = scene.camera(c.tag).render(c.x, c.y, c.theta, 0.0, v=c.v)
+        # the car's patch alone (what the composite draws) is its own frame there, and that
+        # frame is the empty one everywhere else
+        got = scene.camera(c.tag).render_patch(c.x, c.y, c.theta, 0.0, v=c.v)
+        assert got is not None
+        px0, py0, patch = got
+        ph, pw = patch.shape
+        assert np.array_equal(patch, alone[py0:py0 + ph, px0:px0 + pw])
+        differs = alone != empty
+        assert differs[py0:py0 + ph, px0:px0 + pw].sum() == differs.sum()
         if c.tag == 12:
             assert np.array_equal(frame[y0:y1, x0:x1], alone[y0:y1, x0:x1])
         outside[y0:y1, x0:x1] = False
         assert (alone != empty).sum() > 300        # the car is drawn
     assert np.array_equal(frame[outside], empty[outside])
+    # a tag's camera shares the first one's background (Camera.with_roof_tag): its frames are
+    # those of a camera built for that tag on its own, byte for byte
+    tb12 = replace(scene.testbed, roof_tag=replace(scene.testbed.roof_tag, id=12))
+    own = Camera(scene.floor, tb12, scene.model, scene.seed)
+    c = cars[2]
+    assert np.array_equal(own.render(c.x, c.y, c.theta, 0.5, v=c.v, kappa=c.kappa),
+                          scene.camera(12).render(c.x, c.y, c.theta, 0.5, v=c.v, kappa=c.kappa))
 
     tb = load_testbed()
     tr = MultiTagTracker(tb, TAGS)
@@ -77,3 +95,28 @@ def test_car_truth_round_trip_and_extrapolation() -> None:
     assert (round(x, 9), y, th, v) == (13.0, 20.0, 0.0, 15.0)
     x, _, _, v, _ = t.at(10**9 + 2 * 10**9)             # silent for 2 s: at rest where it was
     assert (x, v) == (10.0, 0.0)
+
+
+def test_frame_source_renders_at_its_niceness() -> None:
+    """The shared camera's rendering thread yields the CPU (SceneCamera's nice=5): the
+    thread that renders runs at the FrameSource's niceness, frame after frame."""
+    import os
+    import threading
+
+    from firmware_sim.camserver import FrameSource
+
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen: list[int] = []
+
+    def render() -> tuple[int, bytes]:
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return len(seen), b"jpeg"
+
+    src = FrameSource(render, fps=200.0, nice=3)
+    try:
+        src.want(1)
+        assert src.next_frame(1, timeout=5.0) is not None      # two frames rendered
+    finally:
+        src.stop()
+    assert len(seen) >= 2 and set(seen) == {max(base, 3)}
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base
