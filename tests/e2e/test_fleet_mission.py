@@ -135,12 +135,18 @@ def test_team_mission_over_a_router_survives_a_router_restart_and_a_lost_car(
         router = _router(port)
         wait_for(lambda: all(sum(ln.startswith(f"car {i} link up") for ln in lines) > n_up[i]
                              for i in (0, 1)), 30, "the links did not come back")
+        # car 2 goes on after the router came back (it may have held for its link and not
+        # yet resumed: a tag hidden while it is held anyway would show nothing)
+        up2 = max(k for k, ln in enumerate(lines) if ln.startswith("car 1 link up"))
+        wait_for(lambda: any(ln.startswith("car 1 [") and any(w in ln for w in (
+            "resuming", "driving", "stop ", "next target")) for ln in lines[up2:]), 30,
+            "car 2 did not go on after the router came back")
         # a hand over car 2's tag: the camera still sees car 1, car 2 alone is held
         truth = json.loads(urllib.request.urlopen(cam.camera_url.rsplit("/", 1)[0] + "/truth",
                                                   timeout=10).read())
         assert [(c["car"], c["tag"]) for c in truth["cars"]] == [(1, 10), (2, 11)], truth
         n_held = len(lines)
-        req = urllib.request.Request(cam.camera_url.rsplit("/", 1)[0] + "/occlude?car=2&s=3",
+        req = urllib.request.Request(cam.camera_url.rsplit("/", 1)[0] + "/occlude?car=2&s=6",
                                      method="POST")
         assert json.loads(urllib.request.urlopen(req, timeout=10).read())["car"] == 2
 
