@@ -149,14 +149,18 @@ class _Camera(threading.Thread):
                 self.error = str(exc)
                 return
             self.track_s.append(time.perf_counter() - t0)
-            if self.log is not None:
-                self.log.log_track(res)       # /tracker/frame, and /pose when there is one
-            if self.view is not None:     # the frame and what the tracker made of it
-                self.view.publish("camera", (f.image, res))
-            if res.pose is not None:
-                self.out.put(res.pose)
-            else:
-                self.lost += 1
+            self._deliver(f.image, res)
+
+    def _deliver(self, image: Any, res: Any) -> None:
+        """Log the tracker's result, show it in the view and hand on the pose."""
+        if self.log is not None:
+            self.log.log_track(res)       # /tracker/frame, and /pose when there is one
+        if self.view is not None:     # the frame and what the tracker made of it
+            self.view.publish("camera", (image, res))
+        if res.pose is not None:
+            self.out.put(res.pose)
+        else:
+            self.lost += 1
 
 
 def run_mission(*, link_url: str, camera_url: str, arena: str | Path, floor: str | Path,

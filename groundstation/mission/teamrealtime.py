@@ -44,68 +44,33 @@ from groundstation.planning.discovery.team import TeamSettings
 __all__ = ["run_team_mission"]
 
 
-class _TeamCamera(threading.Thread):
-    """The one camera that sees every car: reads the source, dates each frame (its capture
-    time when the source has one, else its arrival minus ``latency_s``), tracks every tag
-    with one :class:`~groundstation.vision.tracker.MultiTagTracker` and puts car ``i``'s pose
-    (tag ``tags[i]``) on ``outs[i]``. A car whose tag is not found gets nothing (its executive
-    holds it when its pose grows stale); the others go on. A tracker ValueError (a lens file
-    for another resolution) ends the thread with ``error`` set."""
+class _TeamCamera(_Camera):
+    """The one camera that sees every car: :class:`~groundstation.mission.realtime._Camera`'s
+    loop (read, date, track; a tracker ValueError ends it with ``error`` set) with one
+    :class:`~groundstation.vision.tracker.MultiTagTracker`, which puts car ``i``'s pose (tag
+    ``tags[i]``) on ``outs[i]`` and logs it in ``logs[i]``. A car whose tag is not found gets
+    nothing (its executive holds it when its pose grows stale); the others go on."""
 
     def __init__(self, source: Any, tracker: Any, tags: Sequence[int],
                  outs: Sequence[queue.Queue[Any]], nice: int = 0, latency_s: float = 0.0,
                  view: Any = None) -> None:
-        from groundstation.vision.sources import FrameStats
-
-        super().__init__(name="team-camera", daemon=True)
-        self.source = source
-        self.tracker = tracker
+        super().__init__(source, tracker, outs[0], nice=nice, latency_s=latency_s, view=view)
+        self.name = "team-camera"
         self.tags = list(tags)
         self.outs = list(outs)
-        self.nice = nice
-        self.latency_s = latency_s
-        self.stats = FrameStats(None, default_latency_s=latency_s)
-        self.stop = threading.Event()
-        self.frames = 0
         self.seen = [0] * len(self.tags)
-        self.error: str | None = None
-        self.track_s: list[float] = []
         self.logs: list[Any] = [None] * len(self.tags)   # car i's log (its /tracker/frame)
-        self.view = view
 
-    def run(self) -> None:
-        import os
-        import time
-
-        if self.nice > 0:
-            with contextlib.suppress(OSError, AttributeError):   # Linux: this thread only
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-        while not self.stop.is_set():
-            f = self.source.read(0.1)
-            if f is None:
-                if self.source.ended:
-                    return
-                continue
-            self.frames += 1
-            t_cap = f.capture_t if f.capture_t is not None else f.t - self.latency_s
-            self.stats.arrived(f.t, t_cap, f.frame_n, getattr(self.source, "frames_dropped",
-                                                               None))
-            t0 = time.perf_counter()
-            try:
-                res = self.tracker.process(f.image, t_cap)
-            except ValueError as exc:
-                self.error = str(exc)
-                return
-            self.track_s.append(time.perf_counter() - t0)
-            if self.view is not None:     # the frame and what the tracker made of car 1's tag
-                self.view.publish("camera", (f.image, res[self.tags[0]]))
-            for i, tag in enumerate(self.tags):
-                if self.logs[i] is not None:
-                    self.logs[i].log_track(res[tag])   # /car<id>/tracker/frame, /pose
-                pose = res[tag].pose
-                if pose is not None:
-                    self.seen[i] += 1
-                    self.outs[i].put(pose)
+    def _deliver(self, image: Any, res: Any) -> None:
+        if self.view is not None:     # the frame and what the tracker made of car 1's tag
+            self.view.publish("camera", (image, res[self.tags[0]]))
+        for i, tag in enumerate(self.tags):
+            if self.logs[i] is not None:
+                self.logs[i].log_track(res[tag])   # /car<id>/tracker/frame, /pose
+            pose = res[tag].pose
+            if pose is not None:
+                self.seen[i] += 1
+                self.outs[i].put(pose)
 
 
 @dataclass
