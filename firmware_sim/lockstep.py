@@ -31,7 +31,7 @@ server -> client
   0x13 BYE    UTF-8 JSON final truth
   0x1F ERROR  UTF-8 one-line reason (the server then exits with status 2)
 
-A spare (``python -m firmware_sim.lockstep --spare``): a process that has imported the
+A spare (``python -m firmware_sim.spare``): a process that has imported the
 emulator (numpy, OpenCV, the camera, the firmware's bindings) and waits for its options:
 ``0x05 ARGS`` UTF-8 JSON list of ``firmware-sim`` options (those after ``--lockstep``), the
 only message it reads before it is ``firmware-sim --lockstep OPTIONS`` (READY follows; end of
@@ -53,7 +53,6 @@ import json
 import math
 import mmap
 import struct
-import sys
 from typing import IO, Any
 
 import numpy as np
@@ -278,36 +277,3 @@ class LockstepClient:
         if kind != BYE:
             raise LockstepError(f"expected BYE, got 0x{kind:02x}")
         return dict(json.loads(p))
-
-
-def spare_main(fin: IO[bytes], fout: IO[bytes]) -> int:
-    """``python -m firmware_sim.lockstep --spare``: the imports done, wait for ``ARGS``, then
-    run ``firmware-sim --lockstep OPTIONS`` on the same stdin/stdout (see the module
-    docstring); returns its exit status."""
-    from firmware_sim import cfirmware, cli  # noqa: F401  (imported before the options come)
-
-    try:
-        kind, p = read_message(fin)
-    except EOFError:
-        return 0                        # never needed
-    except LockstepError as e:
-        write_message(fout, ERROR, str(e).encode())
-        return 2
-    try:
-        argv = json.loads(p.decode()) if kind == ARGS else None
-    except (UnicodeDecodeError, ValueError):
-        argv = None
-    if not isinstance(argv, list) or not all(isinstance(a, str) for a in argv):
-        write_message(fout, ERROR, (f"a spare expects ARGS (a JSON list of strings), got "
-                                    f"kind 0x{kind:02x}").encode())
-        return 2
-    sys.argv[0] = "firmware-sim"        # what its messages are signed with
-    return cli.main(["--lockstep", *argv])
-
-
-if __name__ == "__main__":
-    if sys.argv[1:] != ["--spare"]:
-        print("usage: python -m firmware_sim.lockstep --spare (see its docstring)",
-              file=sys.stderr)
-        sys.exit(2)
-    sys.exit(spare_main(sys.stdin.buffer, sys.stdout.buffer))

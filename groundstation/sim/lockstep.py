@@ -9,7 +9,7 @@ a frame, bit 1: the truth, bit 2: the frame raw), ``0x02 PLACE f64 x | f64 y | f
 ``0x03 QUIT``, ``0x04 MAP path`` (a file the server maps; STEP want bit 3: the raw frame is
 written there instead of into STEPPED; a file of two frames holds two slots, used in turn, the
 stamp's ``slot`` says which), ``0x05 ARGS JSON`` (to a spare, ``python -m
-firmware_sim.lockstep --spare``: the options it then runs ``firmware-sim --lockstep`` with);
+firmware_sim.spare``: the options it then runs ``firmware-sim --lockstep`` with);
 server -> client: ``0x10 READY u32 version | JSON``, ``0x11 STEPPED u64 t_ms | blob radio |
 blob frame (JPEG, or raw gray8 rows) | blob truth-json | blob frame-stamp-json``,
 ``0x12 PLACED u64 t_ms``, ``0x13 BYE JSON``, ``0x14 MAPPED u64 t_ms``, ``0x1F ERROR reason``.
@@ -107,7 +107,7 @@ def _spare_key() -> tuple[str, str, str]:
 
 def start_spare() -> None:
     """Start an emulator for the next :class:`LockstepClient` now (``python -m
-    firmware_sim.lockstep --spare``): it imports everything while the caller works, and the
+    firmware_sim.spare``): it imports everything while the caller works, and the
     next client hands it its options instead of starting a process (``docs/emulator.md``).
     At most one; one left unused ends with this process (its stdin closes)."""
     global _spare
@@ -116,7 +116,7 @@ def start_spare() -> None:
     if _spare is not None:
         return
     err = tempfile.TemporaryFile()  # noqa: SIM115 (handed to the client that takes it)
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.lockstep", "--spare"],
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.spare"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
     _spare = (_spare_key(), proc, err)
 

@@ -133,13 +133,23 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRun]:
             page.goto(url)
             # 1. the car's marker moves between two screenshots
             page.wait_for_function("() => viewState.carPx !== null", timeout=300_000)
-            px0 = page.evaluate("viewState.carPx")
-            shot0 = page.locator("#floor").screenshot()
+
+            def steady_shot() -> tuple[list[float], bytes]:
+                """A screenshot with the marker where ``carPx`` says: the page redraws while
+                it is taken, so it counts only if the marker moved < 4 px meanwhile."""
+                t_end = time.monotonic() + 120
+                while True:
+                    before = page.evaluate("viewState.carPx")
+                    shot = page.locator("#floor").screenshot()
+                    after = page.evaluate("viewState.carPx")
+                    if math.hypot(after[0] - before[0], after[1] - before[1]) < 4:
+                        return after, shot
+                    assert time.monotonic() < t_end, "the marker never held still for a shot"
+            px0, shot0 = steady_shot()
             page.wait_for_function(
                 "p => Math.hypot(viewState.carPx[0] - p[0], viewState.carPx[1] - p[1]) > 25",
                 arg=px0, timeout=300_000)
-            px1 = page.evaluate("viewState.carPx")
-            shot1 = page.locator("#floor").screenshot()
+            px1, shot1 = steady_shot()
             # 2. the posterior is drawn after the first stop
             page.wait_for_function("() => viewState.stops >= 1 && viewState.posteriorCells > 0",
                                    timeout=300_000)
