@@ -29,7 +29,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -448,6 +448,30 @@ class TagTracker:
             self._state.last = result.pose
         return result
 
+    def _search_roi(self, gray: np.ndarray, t: float, refresh_due: bool, roi_detector: Any,
+                    detector: Any, calibration: Any
+                    ) -> tuple[tuple[int, int, int, int] | None, TrackResult | None]:
+        """The tag searched in the region around its last pose (when the homography is
+        fresh and the pose recent): (the region or None, the finished ``roi`` result or None
+        when the tag was not found there; the caller then searches the full frame)."""
+        st, s = self._state, self.settings
+        last = st.last
+        if (st.H is None or last is None or refresh_due or t - last.t > s.roi_max_age):
+            return None, None
+        roi = self._roi(last, t - last.t, gray.shape[:2])
+        x0, y0, x1, y1 = roi
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return roi, None
+        crop = gray[y0:y1, x0:x1]
+        det = detect_markers(roi_detector, crop, (x0, y0), calibration)
+        if not det.all(self.tag_id):
+            det = detect_markers(detector, crop, (x0, y0), calibration)
+        pose, _ = self._choose(det, t)
+        if pose is None:
+            return roi, None
+        return roi, self._finish(TrackResult(t=t, status="roi", pose=pose, roi=roi,
+                                             markers_seen=len(det.ids)))
+
     def process(self, image: np.ndarray, t: float) -> TrackResult:
         """Track the tag in one frame captured at clock time ``t``. ValueError when the
         camera calibration is for another resolution than ``image``."""
@@ -455,22 +479,11 @@ class TagTracker:
         if self.calibration is not None:
             self.calibration.check_frame(gray.shape[1], gray.shape[0])
         st, s = self._state, self.settings
-        roi: tuple[int, int, int, int] | None = None
-        last = st.last
         refresh_due = t - st.H_time >= s.homography_refresh
-        if (st.H is not None and last is not None and not refresh_due
-                and t - last.t <= s.roi_max_age):
-            roi = self._roi(last, t - last.t, gray.shape[:2])
-            x0, y0, x1, y1 = roi
-            if x1 - x0 >= 8 and y1 - y0 >= 8:
-                crop = gray[y0:y1, x0:x1]
-                det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
-                if not det.all(self.tag_id):
-                    det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
-                pose, _ = self._choose(det, t)
-                if pose is not None:
-                    return self._finish(TrackResult(t=t, status="roi", pose=pose, roi=roi,
-                                                    markers_seen=len(det.ids)))
+        roi, found = self._search_roi(gray, t, refresh_due, self.roi_detector, self.detector,
+                                      self.calibration)
+        if found is not None:
+            return found
         # full frame: corner markers and tag
         det = detect_markers(self.fast_detector, gray, (0, 0), self.calibration)
         if not self._expected <= set(det.ids.tolist()):
@@ -546,25 +559,12 @@ class MultiTagTracker:
         out: dict[int, TrackResult] = {}
         todo: list[tuple[int, tuple[int, int, int, int] | None]] = []
         for tag in self.tags:
-            tr = self.trackers[tag]
-            st = tr._state
-            last = st.last
-            roi: tuple[int, int, int, int] | None = None
-            if (st.H is not None and last is not None and not refresh_due
-                    and t - last.t <= s.roi_max_age):
-                roi = tr._roi(last, t - last.t, gray.shape[:2])
-                x0, y0, x1, y1 = roi
-                if x1 - x0 >= 8 and y1 - y0 >= 8:
-                    crop = gray[y0:y1, x0:x1]
-                    det = detect_markers(self.roi_detector, crop, (x0, y0), self.calibration)
-                    if not det.all(tag):
-                        det = detect_markers(self.detector, crop, (x0, y0), self.calibration)
-                    pose, _ = tr._choose(det, t)
-                    if pose is not None:
-                        out[tag] = tr._finish(TrackResult(t=t, status="roi", pose=pose,
-                                                          roi=roi, markers_seen=len(det.ids)))
-                        continue
-            todo.append((tag, roi))
+            roi, found = self.trackers[tag]._search_roi(gray, t, refresh_due, self.roi_detector,
+                                                        self.detector, self.calibration)
+            if found is not None:
+                out[tag] = found
+            else:
+                todo.append((tag, roi))
         if not todo:
             return out
         # the full frame, once, for the corner markers and every tag still missing
